@@ -1,0 +1,1 @@
+//! arm-bench (placeholder)

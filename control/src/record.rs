@@ -1,0 +1,101 @@
+//! One row of a run: what the plant, the estimator and the controller knew at cycle k.
+//!
+//! The in-process simulator and the multi-process launcher both produce a `Vec<CycleRecord>`,
+//! and one writer turns it into `run.csv`, so equal numbers give equal bytes.
+
+use crate::MAX_LINKS;
+
+/// Everything logged for control cycle k (sample time t_k = k / rate).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleRecord {
+    /// Sequence number of the sensor sample (= k).
+    pub seq: u64,
+    /// Simulation time t_k [s].
+    pub t: f64,
+    /// Link angles q_L(t_k) [rad] (true = measured).
+    pub q_l: [f64; MAX_LINKS],
+    /// Motor angles q_a(t_k) [rad].
+    pub q_a: [f64; MAX_LINKS],
+    /// Estimated link speeds [rad/s].
+    pub dq_l_hat: [f64; MAX_LINKS],
+    /// Estimated motor speeds [rad/s].
+    pub dq_a_hat: [f64; MAX_LINKS],
+    /// Applied link disturbance f_dis,1(t_k) [N m].
+    pub f_l: [f64; MAX_LINKS],
+    /// Applied motor disturbance f_dis,2(t_k) [N m].
+    pub f_a: [f64; MAX_LINKS],
+    /// NDO estimate of f_dis,1 [N m].
+    pub fhat_l: [f64; MAX_LINKS],
+    /// NDO estimate of f_dis,2 [N m].
+    pub fhat_a: [f64; MAX_LINKS],
+    /// Torque applied over [t_k, t_k+1) [N m], eq. (1) units.
+    pub u: [f64; MAX_LINKS],
+    /// True link speeds [rad/s].
+    pub dq_l: [f64; MAX_LINKS],
+    /// True motor speeds [rad/s].
+    pub dq_a: [f64; MAX_LINKS],
+}
+
+impl Default for CycleRecord {
+    fn default() -> Self {
+        let z = [0.0; MAX_LINKS];
+        Self {
+            seq: 0,
+            t: 0.0,
+            q_l: z,
+            q_a: z,
+            dq_l_hat: z,
+            dq_a_hat: z,
+            f_l: z,
+            f_a: z,
+            fhat_l: z,
+            fhat_a: z,
+            u: z,
+            dq_l: z,
+            dq_a: z,
+        }
+    }
+}
+
+/// Results of one run, ready for `run.csv` and `summary.json`.
+#[derive(Debug, Clone)]
+pub struct RunRecord {
+    /// Number of links n.
+    pub n: usize,
+    /// Loop rate [Hz].
+    pub rate_hz: f64,
+    /// Whether NDO compensation was on.
+    pub ndo: bool,
+    /// One record per cycle.
+    pub records: Vec<CycleRecord>,
+}
+
+impl RunRecord {
+    /// Per link: max |q_L,i| over the last `window_s` seconds [rad].
+    pub fn steady_state_error(&self, window_s: f64) -> Vec<f64> {
+        let t_end = self.records.last().map_or(0.0, |r| r.t);
+        let mut out = vec![0.0f64; self.n];
+        for r in self.records.iter().filter(|r| r.t >= t_end - window_s) {
+            for (o, q) in out.iter_mut().zip(&r.q_l[..self.n]) {
+                *o = o.max(q.abs());
+            }
+        }
+        out
+    }
+
+    /// Per channel (links then motors): RMS of f - f_hat over the last `window_s` seconds.
+    pub fn ndo_rms_error(&self, window_s: f64) -> Vec<f64> {
+        let n = self.n;
+        let t_end = self.records.last().map_or(0.0, |r| r.t);
+        let mut sum = vec![0.0f64; 2 * n];
+        let mut count = 0usize;
+        for r in self.records.iter().filter(|r| r.t >= t_end - window_s) {
+            for i in 0..n {
+                sum[i] += (r.f_l[i] - r.fhat_l[i]).powi(2);
+                sum[n + i] += (r.f_a[i] - r.fhat_a[i]).powi(2);
+            }
+            count += 1;
+        }
+        sum.iter().map(|s| (s / count.max(1) as f64).sqrt()).collect()
+    }
+}

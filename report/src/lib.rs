@@ -1,0 +1,1 @@
+//! arm-report (placeholder)

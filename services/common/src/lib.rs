@@ -1,0 +1,1 @@
+//! arm-service (placeholder)

@@ -1,0 +1,1 @@
+//! arm-types (placeholder)
