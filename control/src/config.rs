@@ -358,8 +358,18 @@ fn validate_arm(prefix: &str, a: &ArmParams) -> Result<(), ConfigError> {
     }
     let pos = |x: f64| x > 0.0;
     let nonneg = |x: f64| x >= 0.0;
-    check_each(&format!("{prefix}.link_mass_kg"), &a.link_mass_kg, pos, "> 0")?;
-    check_each(&format!("{prefix}.link_length_m"), &a.link_length_m, pos, "> 0")?;
+    check_each(
+        &format!("{prefix}.link_mass_kg"),
+        &a.link_mass_kg,
+        pos,
+        "> 0",
+    )?;
+    check_each(
+        &format!("{prefix}.link_length_m"),
+        &a.link_length_m,
+        pos,
+        "> 0",
+    )?;
     check_each(
         &format!("{prefix}.link_inertia_kgm2"),
         &a.link_inertia_kgm2,
@@ -461,7 +471,10 @@ impl Scenario {
         let a = &self.arm;
         ArmParams {
             n_links: a.n_links,
-            link_mass_kg: o.link_mass_kg.clone().unwrap_or_else(|| a.link_mass_kg.clone()),
+            link_mass_kg: o
+                .link_mass_kg
+                .clone()
+                .unwrap_or_else(|| a.link_mass_kg.clone()),
             link_length_m: o
                 .link_length_m
                 .clone()
@@ -498,8 +511,12 @@ impl Scenario {
 
     /// Per-joint torque limits [N m] (n entries).
     pub fn torque_limit(&self) -> Vec<f64> {
-        expand_per_link("safety.torque_limit_nm", &self.safety.torque_limit_nm, self.n())
-            .unwrap_or_else(|_| vec![f64::INFINITY; self.n()])
+        expand_per_link(
+            "safety.torque_limit_nm",
+            &self.safety.torque_limit_nm,
+            self.n(),
+        )
+        .unwrap_or_else(|_| vec![f64::INFINITY; self.n()])
     }
 
     /// Per-link position limits [rad] (n entries).
@@ -522,11 +539,7 @@ impl Scenario {
 
     /// The disturbance profile of the plant.
     pub fn profile(&self) -> Profile {
-        Profile::new(
-            self.n(),
-            &self.disturbance.link,
-            &self.disturbance.motor,
-        )
+        Profile::new(self.n(), &self.disturbance.link, &self.disturbance.motor)
     }
 
     /// Checks every value once; the error names the field, the value and the allowed range.
@@ -535,8 +548,18 @@ impl Scenario {
         let n = self.n();
         validate_arm("plant", &self.actual_arm())?;
         let t = &self.timing;
-        check_scalar("timing.rate_hz", t.rate_hz, |x| (1.0..=100_000.0).contains(&x), "1 ..= 100000")?;
-        check_scalar("timing.duration_s", t.duration_s, |x| x > 0.0 && x <= 1.0e6, "0 < duration <= 1e6")?;
+        check_scalar(
+            "timing.rate_hz",
+            t.rate_hz,
+            |x| (1.0..=100_000.0).contains(&x),
+            "1 ..= 100000",
+        )?;
+        check_scalar(
+            "timing.duration_s",
+            t.duration_s,
+            |x| x > 0.0 && x <= 1.0e6,
+            "0 < duration <= 1e6",
+        )?;
         if !(1..=1000).contains(&t.rk4_substeps) {
             return Err(ConfigError::OutOfRange {
                 field: "timing.rk4_substeps".into(),
@@ -550,7 +573,12 @@ impl Scenario {
         check_each("x_hat0", &self.x_hat0, |_| true, "finite")?;
         check_len("lqr.q_diag", self.lqr.q_diag.len(), n, 4 * n)?;
         check_len("lqr.r_diag", self.lqr.r_diag.len(), n, n)?;
-        check_each("lqr.q_diag", &self.lqr.q_diag, |x| x >= 0.0, ">= 0 (Q positive semidefinite)")?;
+        check_each(
+            "lqr.q_diag",
+            &self.lqr.q_diag,
+            |x| x >= 0.0,
+            ">= 0 (Q positive semidefinite)",
+        )?;
         for (i, &r) in self.lqr.r_diag.iter().enumerate() {
             if !r.is_finite() || r <= 0.0 {
                 return Err(ConfigError::NotDefinite {
@@ -566,7 +594,12 @@ impl Scenario {
         }
         check_len("observer.w_diag", self.observer.w_diag.len(), n, 4 * n)?;
         check_len("observer.v_diag", self.observer.v_diag.len(), n, 2 * n)?;
-        check_each("observer.w_diag", &self.observer.w_diag, |x| x >= 0.0, ">= 0 (W positive semidefinite)")?;
+        check_each(
+            "observer.w_diag",
+            &self.observer.w_diag,
+            |x| x >= 0.0,
+            ">= 0 (W positive semidefinite)",
+        )?;
         for (i, &v) in self.observer.v_diag.iter().enumerate() {
             if !v.is_finite() || v <= 0.0 {
                 return Err(ConfigError::NotDefinite {
@@ -577,7 +610,11 @@ impl Scenario {
             }
         }
         check_scalar("ndo.c", self.ndo.c, |x| x > 0.0, "> 0")?;
-        let speeds = expand_per_link("ndo.max_joint_speed_rad_s", &self.ndo.max_joint_speed_rad_s, n)?;
+        let speeds = expand_per_link(
+            "ndo.max_joint_speed_rad_s",
+            &self.ndo.max_joint_speed_rad_s,
+            n,
+        )?;
         check_each("ndo.max_joint_speed_rad_s", &speeds, |x| x > 0.0, "> 0")?;
         let d = &self.disturbance;
         if !d.link.is_empty() {

@@ -240,7 +240,7 @@ mod tests {
             duration_s: 10.0,
         };
         // phase(t) = t + 0.5 t^2 for t < 10; check against asin-free closed form.
-        for &t in &[0.3, 2.0, 7.5] {
+        for &t in &[0.3f64, 2.0, 7.5] {
             let expected = (t + 0.5 * t * t).sin();
             assert!((c.eval(t) - expected).abs() < 1e-12);
         }

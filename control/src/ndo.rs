@@ -1,1 +1,105 @@
-//! todo
+//! Nonlinear disturbance observer, eq. (17), (18), (20), (22): acceleration-free, one estimate
+//! per link and per motor.
+//!
+//! `p(q̇) = c [A q̇_L; q̇_a]` (eq. 20), `L = c diag(A M⁻¹, J⁻¹)` (eq. 22),
+//! `ψ' = −L ψ + L (r − p)` with `r = [K(q_L − q_a) + b + h; K(q_a − q_L) − u]` (eq. 17) and
+//! `f̂ = ψ + p` (eq. 18). ψ starts so that f̂(0) = 0.
+//!
+//! Discretisation: backward (implicit) Euler over the loop period with q, q̇ and u taken at the
+//! end of the step, which is unconditionally stable for every c (explicit Euler would need
+//! dt·λ_max(L) < 2, i.e. an upper bound on c). For the link block,
+//! `ψ⁺ = r_p + M d` with `(M + dt·c·A) d = ψ − r_p` and `r_p = r − p`; the motor block is diagonal.
+
+use crate::model::{lu_solve, ArmModel};
+use crate::MAX_LINKS;
+
+/// NDO state. `step` allocates nothing.
+#[derive(Debug, Clone)]
+pub struct Ndo {
+    model: ArmModel,
+    c: f64,
+    dt: f64,
+    psi: [f64; 2 * MAX_LINKS],
+    started: bool,
+}
+
+impl Ndo {
+    /// NDO with gain `c` on the nominal `model`, updated every `dt` seconds.
+    pub fn new(model: ArmModel, c: f64, dt: f64) -> Self {
+        Self {
+            model,
+            c,
+            dt,
+            psi: [0.0; 2 * MAX_LINKS],
+            started: false,
+        }
+    }
+
+    /// p(q̇) of eq. (20) into `out[..2n]`.
+    #[inline]
+    fn p(&self, dq: &[f64], out: &mut [f64; 2 * MAX_LINKS]) {
+        let n = self.model.n();
+        let mut acc = 0.0;
+        for i in 0..n {
+            acc += dq[i];
+            out[i] = self.c * acc;
+            out[n + i] = self.c * dq[n + i];
+        }
+    }
+
+    /// One update with positions `q` = [q_L; q_a] (2n, measured), speeds `dq` = [q̇_L; q̇_a]
+    /// (2n, from the state observer) and the torque `u` (n) applied over the last period.
+    /// Writes f̂ = [f̂_1; f̂_2] (2n) into `f_hat`. The first call only initialises (f̂ = 0).
+    #[inline]
+    pub fn step(&mut self, q: &[f64], dq: &[f64], u: &[f64], f_hat: &mut [f64; 2 * MAX_LINKS]) {
+        let n = self.model.n();
+        let mut p = [0.0; 2 * MAX_LINKS];
+        self.p(dq, &mut p);
+        if !self.started {
+            self.started = true;
+            for i in 0..2 * n {
+                self.psi[i] = -p[i];
+            }
+            f_hat[..2 * n].fill(0.0);
+            return;
+        }
+        let (q_l, q_a) = q.split_at(n);
+        let mut bh = [0.0; MAX_LINKS];
+        let mut h = [0.0; MAX_LINKS];
+        self.model.coriolis(q_l, &dq[..n], &mut bh);
+        self.model.gravity(q_l, &mut h);
+        let k = self.model.stiffness();
+        let j = self.model.motor_inertia();
+        let hc = self.dt * self.c;
+        // Link block.
+        let mut m = [[0.0; MAX_LINKS]; MAX_LINKS];
+        self.model.mass_matrix(q_l, &mut m);
+        let mut rp = [0.0; MAX_LINKS];
+        let mut d = [0.0; MAX_LINKS];
+        for i in 0..n {
+            rp[i] = k[i] * (q_l[i] - q_a[i]) + bh[i] + h[i] - p[i];
+            d[i] = self.psi[i] - rp[i];
+        }
+        let mut lhs = m;
+        for (r, row) in lhs.iter_mut().enumerate().take(n) {
+            // + dt·c·A, A lower-triangular ones (eq. 5)
+            for v in row.iter_mut().take(r + 1) {
+                *v += hc;
+            }
+        }
+        lu_solve(n, &mut lhs, &mut d);
+        for i in 0..n {
+            let md: f64 = (0..n).map(|c| m[i][c] * d[c]).sum();
+            self.psi[i] = rp[i] + md;
+        }
+        // Motor block: L = c J⁻¹ diagonal.
+        for i in 0..n {
+            let r = k[i] * (q_a[i] - q_l[i]) - u[i] - p[n + i];
+            let g = hc / j[i];
+            self.psi[n + i] = (self.psi[n + i] + g * r) / (1.0 + g);
+        }
+        for i in 0..2 * n {
+            f_hat[i] = self.psi[i] + p[i];
+        }
+    }
+}

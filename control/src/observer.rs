@@ -1,1 +1,90 @@
-//! todo
+//! Optimal state observer, eq. (49)-(51), in the general form
+//! `x̂' = A x̂ + B_u u + Gᵀ (y − C x̂)` with the torque actually applied (it reduces to eq. (49)
+//! when u = −K x̂; with NDO compensation in the loop eq. (49) as printed would be biased).
+//!
+//! Discretised at the loop rate exactly for u held over the period and y linear between two
+//! samples (see [`crate::design::discretize_observer`]): the discrete poles are exp(λ dt) of the
+//! continuous ones (|λ| ≈ 270 rad/s, so λ dt ≈ 0.27 at 1 kHz), hence stable at any rate, and
+//! the update uses the newest measurement y_k. Works in deviation coordinates about x_op.
+
+use crate::design::Design;
+use crate::{MAX_LINKS, MAX_STATES};
+
+/// Discrete observer state and matrices. `step` allocates nothing.
+#[derive(Debug, Clone)]
+pub struct StateObserver {
+    n: usize,
+    w: Vec<f64>,
+    cols: usize,
+    x_op: [f64; MAX_STATES],
+    u_op: [f64; MAX_LINKS],
+    /// Deviation estimate x̂ − x_op.
+    dx: [f64; MAX_STATES],
+    /// Previous measurement deviation y_{k−1} − C x_op.
+    dy_prev: [f64; 2 * MAX_LINKS],
+}
+
+impl StateObserver {
+    /// Observer from a design, starting at `x_hat0` (4n) when the first sample `y0` (2n) comes.
+    pub fn new(d: &Design, x_hat0: &[f64]) -> Self {
+        let n = d.n;
+        let mut dx = [0.0; MAX_STATES];
+        for i in 0..4 * n {
+            dx[i] = x_hat0[i] - d.x_op[i];
+        }
+        Self {
+            n,
+            w: d.observer.w.clone(),
+            cols: d.observer.cols,
+            x_op: d.x_op,
+            u_op: d.u_op,
+            dx,
+            dy_prev: [0.0; 2 * MAX_LINKS],
+        }
+    }
+
+    /// Records the first measurement y_0 without moving x̂ (x̂_0 is given by the scenario).
+    pub fn start(&mut self, y0: &[f64]) {
+        for i in 0..2 * self.n {
+            self.dy_prev[i] = y0[i] - self.x_op[i];
+        }
+    }
+
+    /// One update: x̂_k from x̂_{k−1}, the torque `u_prev` applied over [t_{k−1}, t_k) and the
+    /// measurements y_{k−1} (kept from the last call) and `y` = y_k.
+    #[inline]
+    pub fn step(&mut self, y: &[f64], u_prev: &[f64]) {
+        let n = self.n;
+        let ns = 4 * n;
+        // z = [δx̂; δu; δy_{k−1}; δy_k], laid out as the columns of w.
+        let mut z = [0.0; 9 * MAX_LINKS];
+        z[..ns].copy_from_slice(&self.dx[..ns]);
+        for i in 0..n {
+            z[ns + i] = u_prev[i] - self.u_op[i];
+        }
+        let mut dy = [0.0; 2 * MAX_LINKS];
+        for i in 0..2 * n {
+            dy[i] = y[i] - self.x_op[i];
+            z[ns + n + i] = self.dy_prev[i];
+            z[ns + 3 * n + i] = dy[i];
+        }
+        let cols = self.cols;
+        for (r, out) in self.dx[..ns].iter_mut().enumerate() {
+            let row = &self.w[r * cols..(r + 1) * cols];
+            let mut acc = 0.0;
+            for (a, b) in row.iter().zip(&z[..cols]) {
+                acc += a * b;
+            }
+            *out = acc;
+        }
+        self.dy_prev[..2 * n].copy_from_slice(&dy[..2 * n]);
+    }
+
+    /// Current estimate x̂_k (4n entries) written into `out`.
+    #[inline]
+    pub fn estimate(&self, out: &mut [f64; MAX_STATES]) {
+        for i in 0..4 * self.n {
+            out[i] = self.dx[i] + self.x_op[i];
+        }
+    }
+}

@@ -96,6 +96,8 @@ impl RunRecord {
             }
             count += 1;
         }
-        sum.iter().map(|s| (s / count.max(1) as f64).sqrt()).collect()
+        sum.iter()
+            .map(|s| (s / count.max(1) as f64).sqrt())
+            .collect()
     }
 }

@@ -1,10 +1,67 @@
 //! In-process closed-loop simulator: the reference every multi-process run is compared with.
+//!
+//! Cycle k (t_k = k dt): the plant's measurement y_k = [q_L; q_a](t_k) → estimator (with the
+//! torque applied over the previous period) → controller → u_k, held by the plant over
+//! [t_k, t_{k+1}). The service processes run the same sequence over shared memory.
 
 use crate::config::Scenario;
-use crate::design::DesignError;
-use crate::record::RunRecord;
+use crate::design::{Design, DesignError};
+use crate::record::{CycleRecord, RunRecord};
+use crate::stack::{Controller, Estimator, Plant};
+use crate::MAX_LINKS;
 
-/// Runs the scenario with NDO compensation on or off.
-pub fn simulate(_s: &Scenario, _ndo: bool) -> Result<RunRecord, DesignError> {
-    Err(DesignError::Todo)
+/// Fills the plant-side fields of a record (true state, applied disturbance, t, seq).
+pub fn plant_fields(plant: &Plant, r: &mut CycleRecord) {
+    let n = plant.n();
+    let x = plant.state();
+    r.seq = plant.cycle();
+    r.t = plant.time();
+    r.q_l[..n].copy_from_slice(&x[..n]);
+    r.q_a[..n].copy_from_slice(&x[n..2 * n]);
+    r.dq_l[..n].copy_from_slice(&x[2 * n..3 * n]);
+    r.dq_a[..n].copy_from_slice(&x[3 * n..4 * n]);
+    let mut f = [0.0; 2 * MAX_LINKS];
+    plant.disturbance(&mut f);
+    r.f_l[..n].copy_from_slice(&f[..n]);
+    r.f_a[..n].copy_from_slice(&f[n..2 * n]);
+}
+
+/// Runs the scenario with NDO compensation on or off (the NDO runs and reports either way).
+pub fn simulate(s: &Scenario, ndo: bool) -> Result<RunRecord, DesignError> {
+    let d = Design::new(s)?;
+    Ok(simulate_with(s, &d, ndo))
+}
+
+/// Runs the scenario on an existing design.
+pub fn simulate_with(s: &Scenario, d: &Design, ndo: bool) -> RunRecord {
+    let n = s.n();
+    let mut plant = Plant::new(s);
+    let mut est = Estimator::new(d, s);
+    let mut ctl = Controller::new(d, ndo);
+    let cycles = s.cycles();
+    let mut records = Vec::with_capacity(cycles as usize);
+    let mut u_prev = [0.0; MAX_LINKS];
+    for _ in 0..cycles {
+        let mut r = CycleRecord::default();
+        plant_fields(&plant, &mut r);
+        let x = plant.state();
+        let mut y = [0.0; 2 * MAX_LINKS];
+        y[..2 * n].copy_from_slice(&x[..2 * n]);
+        let e = est.step(&y[..2 * n], &u_prev[..n]);
+        r.dq_l_hat[..n].copy_from_slice(&e.x_tilde[2 * n..3 * n]);
+        r.dq_a_hat[..n].copy_from_slice(&e.x_tilde[3 * n..4 * n]);
+        r.fhat_l[..n].copy_from_slice(&e.f_hat[..n]);
+        r.fhat_a[..n].copy_from_slice(&e.f_hat[n..2 * n]);
+        let c = ctl.step(&e.x_tilde, &e.f_hat);
+        r.u[..n].copy_from_slice(&c.u[..n]);
+        plant.step(&c.u[..n]);
+        u_prev = c.u;
+        records.push(r);
+    }
+    RunRecord {
+        n,
+        rate_hz: s.timing.rate_hz,
+        ndo,
+        records,
+    }
 }

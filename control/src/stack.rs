@@ -1,1 +1,251 @@
-//! todo
+//! The three run-time tasks of the stack, free of IPC: [`Plant`] (the simulated actual arm),
+//! [`Estimator`] (state observer + NDO) and [`Controller`] (LQR + NDO compensation).
+//!
+//! The in-process simulator and the three service processes call exactly these `step`s in the
+//! same order with the same numbers, which is what makes a lockstep multi-process run
+//! byte-identical to the in-process one. No `step` allocates or returns an error: bad data is
+//! held and flagged.
+
+use crate::config::Scenario;
+use crate::design::Design;
+use crate::disturbance::Profile;
+use crate::model::{ArmModel, Rk4};
+use crate::ndo::Ndo;
+use crate::observer::StateObserver;
+use crate::{MAX_LINKS, MAX_STATES};
+
+/// Simulated actual arm: RK4 substeps per period, torque held, disturbances applied.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    model: ArmModel,
+    profile: Profile,
+    rk4: Rk4,
+    dt: f64,
+    x: [f64; MAX_STATES],
+    k: u64,
+}
+
+impl Plant {
+    /// The scenario's actual arm at x(0).
+    pub fn new(s: &Scenario) -> Self {
+        let n = s.n();
+        let mut x = [0.0; MAX_STATES];
+        x[..4 * n].copy_from_slice(&s.x0);
+        Self {
+            model: ArmModel::new(&s.actual_arm()),
+            profile: s.profile(),
+            rk4: Rk4::new(n, s.dt(), s.timing.rk4_substeps),
+            dt: s.dt(),
+            x,
+            k: 0,
+        }
+    }
+
+    /// Number of links.
+    pub fn n(&self) -> usize {
+        self.model.n()
+    }
+
+    /// Cycle index k of the current state.
+    pub fn cycle(&self) -> u64 {
+        self.k
+    }
+
+    /// Time t_k = k dt [s] of the current state.
+    pub fn time(&self) -> f64 {
+        self.k as f64 * self.dt
+    }
+
+    /// True state x(t_k) (4n entries used).
+    pub fn state(&self) -> &[f64; MAX_STATES] {
+        &self.x
+    }
+
+    /// Applied disturbance f_dis(t_k) into `out[..2n]`.
+    pub fn disturbance(&self, out: &mut [f64; 2 * MAX_LINKS]) {
+        self.profile.eval_into(self.time(), out);
+    }
+
+    /// Integrates over [t_k, t_{k+1}) with `u` (n, joint side) held.
+    pub fn step(&mut self, u: &[f64]) {
+        let t = self.time();
+        let profile = &self.profile;
+        self.rk4.step(&self.model, &mut self.x, t, u, |ts, f| {
+            profile.eval_into(ts, f)
+        });
+        self.k += 1;
+    }
+}
+
+/// Output of one estimator cycle.
+#[derive(Debug, Clone, Copy)]
+pub struct Estimate {
+    /// x̃ of eq. (50): measured positions [q_L; q_a] then estimated speeds [q̇_L; q̇_a] (4n).
+    pub x_tilde: [f64; MAX_STATES],
+    /// Full observer state x̂ (4n).
+    pub x_hat: [f64; MAX_STATES],
+    /// NDO estimate [f̂_1; f̂_2] (2n) [N m].
+    pub f_hat: [f64; 2 * MAX_LINKS],
+    /// True when the input held NaN/inf and the last good values were used instead.
+    pub invalid_input: bool,
+}
+
+/// State observer + NDO on measured positions and the torque actually applied.
+#[derive(Debug, Clone)]
+pub struct Estimator {
+    n: usize,
+    observer: StateObserver,
+    ndo: Ndo,
+    started: bool,
+    last: Estimate,
+    y_good: [f64; 2 * MAX_LINKS],
+    u_good: [f64; MAX_LINKS],
+    /// Number of cycles whose input was replaced by the last good one.
+    pub invalid_inputs: u64,
+}
+
+impl Estimator {
+    /// Estimator for a design, starting from the scenario's x̂(0).
+    pub fn new(d: &Design, s: &Scenario) -> Self {
+        Self {
+            n: d.n,
+            observer: StateObserver::new(d, &s.x_hat0),
+            ndo: Ndo::new(d.model.clone(), d.ndo_c, d.dt),
+            started: false,
+            last: Estimate {
+                x_tilde: [0.0; MAX_STATES],
+                x_hat: [0.0; MAX_STATES],
+                f_hat: [0.0; 2 * MAX_LINKS],
+                invalid_input: false,
+            },
+            y_good: [0.0; 2 * MAX_LINKS],
+            u_good: [0.0; MAX_LINKS],
+            invalid_inputs: 0,
+        }
+    }
+
+    /// One cycle with measurement `y` = [q_L; q_a] (2n) at t_k and the torque `u_prev` (n)
+    /// applied over [t_{k−1}, t_k). The first call initialises (x̂ = x̂(0), f̂ = 0).
+    pub fn step(&mut self, y: &[f64], u_prev: &[f64]) -> &Estimate {
+        let n = self.n;
+        let bad = y[..2 * n]
+            .iter()
+            .chain(&u_prev[..n])
+            .any(|v| !v.is_finite());
+        if bad {
+            // Degrade, don't propagate: keep the last estimate, count, flag.
+            self.invalid_inputs += 1;
+            self.last.invalid_input = true;
+            return &self.last;
+        }
+        self.y_good[..2 * n].copy_from_slice(&y[..2 * n]);
+        self.u_good[..n].copy_from_slice(&u_prev[..n]);
+        if self.started {
+            self.observer.step(&self.y_good[..2 * n], &self.u_good[..n]);
+        } else {
+            self.observer.start(&self.y_good[..2 * n]);
+        }
+        self.started = true;
+        let e = &mut self.last;
+        self.observer.estimate(&mut e.x_hat);
+        e.x_tilde[..2 * n].copy_from_slice(&self.y_good[..2 * n]);
+        let (pos, vel) = e.x_tilde.split_at_mut(2 * n);
+        vel[..2 * n].copy_from_slice(&e.x_hat[2 * n..4 * n]);
+        self.ndo
+            .step(pos, &vel[..2 * n], &self.u_good[..n], &mut e.f_hat);
+        e.invalid_input = false;
+        &self.last
+    }
+}
+
+/// Output of one controller cycle.
+#[derive(Debug, Clone, Copy)]
+pub struct Command {
+    /// Torque to apply, u of eq. (1)/(19) [N m] (n).
+    pub u: [f64; MAX_LINKS],
+    /// LQR part u_c [N m] (n).
+    pub u_c: [f64; MAX_LINKS],
+    /// True when the estimate held NaN/inf and the last good command was repeated.
+    pub invalid_input: bool,
+}
+
+/// LQR state feedback on x̃ plus NDO compensation u = u_c − f̂_1 − f̂_2 (eq. 19).
+#[derive(Debug, Clone)]
+pub struct Controller {
+    n: usize,
+    k: Vec<f64>,
+    gear: [f64; MAX_LINKS],
+    x_op: [f64; MAX_STATES],
+    u_op: [f64; MAX_LINKS],
+    /// Whether the NDO estimate is subtracted (eq. 19).
+    pub compensation: bool,
+    last: Command,
+    /// Number of cycles whose estimate was not finite.
+    pub invalid_inputs: u64,
+}
+
+impl Controller {
+    /// Controller for a design, compensation on or off.
+    pub fn new(d: &Design, compensation: bool) -> Self {
+        let n = d.n;
+        let ns = 4 * n;
+        let mut k = vec![0.0; n * ns];
+        for r in 0..n {
+            for c in 0..ns {
+                k[r * ns + c] = d.lqr_gain[(r, c)];
+            }
+        }
+        let mut gear = [0.0; MAX_LINKS];
+        gear[..n].copy_from_slice(d.model.gear_ratio());
+        Self {
+            n,
+            k,
+            gear,
+            x_op: d.x_op,
+            u_op: d.u_op,
+            compensation,
+            last: Command {
+                u: [0.0; MAX_LINKS],
+                u_c: [0.0; MAX_LINKS],
+                invalid_input: false,
+            },
+            invalid_inputs: 0,
+        }
+    }
+
+    /// One cycle on x̃ (4n) and f̂ (2n).
+    #[inline]
+    pub fn step(&mut self, x_tilde: &[f64], f_hat: &[f64]) -> &Command {
+        let n = self.n;
+        let ns = 4 * n;
+        if x_tilde[..ns]
+            .iter()
+            .chain(&f_hat[..2 * n])
+            .any(|v| !v.is_finite())
+        {
+            self.invalid_inputs += 1;
+            self.last.invalid_input = true;
+            return &self.last;
+        }
+        let mut e = [0.0; MAX_STATES];
+        for i in 0..ns {
+            e[i] = x_tilde[i] - self.x_op[i];
+        }
+        let c = &mut self.last;
+        for r in 0..n {
+            let row = &self.k[r * ns..(r + 1) * ns];
+            let mut tau = 0.0;
+            for (a, b) in row.iter().zip(&e[..ns]) {
+                tau -= a * b;
+            }
+            c.u_c[r] = self.u_op[r] + self.gear[r] * tau;
+            c.u[r] = if self.compensation {
+                c.u_c[r] - f_hat[r] - f_hat[n + r]
+            } else {
+                c.u_c[r]
+            };
+        }
+        c.invalid_input = false;
+        &self.last
+    }
+}

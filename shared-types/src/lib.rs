@@ -1,1 +1,47 @@
-//! arm-types (placeholder)
+//! `arm-types`: the wire contract between the processes of the arm control stack, and
+//! nothing else.
+//!
+//! - [`samples`]: the `#[repr(C)]` payloads (`SensorSample`, `StateEstimate`,
+//!   `TorqueCommand`) with their flags and pinned layout;
+//! - [`services`]: the service names, their QoS and the `open_*` helpers, so no process spells
+//!   a name or sets a QoS by hand, plus [`check_header`].
+//!
+//! ```
+//! use arm_types::{check_header, SensorSample, SampleHeader, MAX_LINKS};
+//!
+//! let mut s = SensorSample::default();
+//! s.header = SampleHeader::new(2, 0);
+//! s.header.set(SensorSample::FLAG_HAS_TRUE_STATE, true);
+//! s.link_pos_rad[0] = 0.1;
+//! assert!(check_header(&s.header, 2).is_ok());
+//! assert!(check_header(&s.header, 3).is_err());
+//! assert_eq!(s.link_pos_rad.len(), MAX_LINKS);
+//! ```
+//!
+//! Opening a service (any process, any start order):
+//!
+//! ```no_run
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! use iceoryx2::prelude::*;
+//! let node = NodeBuilder::new().create::<ipc::Service>()?;
+//! let sensor = arm_types::sensor_service(&node)?;
+//! let publisher = sensor.publisher_builder().create()?;
+//! # Ok(())
+//! # }
+//! ```
+#![warn(missing_docs)]
+
+pub mod samples;
+pub mod services;
+
+pub use samples::{
+    SampleHeader, SensorSample, StateEstimate, TorqueCommand, CONTRACT_VERSION, MAX_LINKS,
+    NO_COMMAND_SEQ,
+};
+pub use services::{
+    check_header, command_service, command_wake_service, estimate_service, estimate_wake_service,
+    open_sample_service, open_wake_service, sensor_service, sensor_wake_service, Contract,
+    ContractError, Ipc, SampleQos, SampleService, ServiceOpenError, WakeQos, WakeService,
+    COMMAND_SERVICE, COMMAND_WAKE_SERVICE, ESTIMATE_SERVICE, ESTIMATE_WAKE_SERVICE, SAMPLE_QOS,
+    SENSOR_SERVICE, SENSOR_WAKE_SERVICE, WAKE_QOS,
+};

@@ -1,1 +1,209 @@
-fn main() {}
+//! `arm-controller`: LQR state feedback (eq. 45-50) plus NDO compensation u = u_c − f̂1 − f̂2
+//! (eq. 19) as a process. Wakes on each state estimate and publishes the torque command
+//! answering the same sensor sample.
+
+use anyhow::{bail, Context, Result};
+use arm_control::config::Scenario;
+use arm_control::design::Design;
+use arm_control::stack::Controller;
+use arm_service::records::ControllerRow;
+use arm_service::{
+    create_node, init_tracing, list_peers, monotonic_ns, pin_to_cpu, CommonArgs, CsvLog,
+    LatencyRecorder, PeerState, RecvError, SampleRx, SampleTx,
+};
+use arm_types::{check_header, SampleHeader, StateEstimate, TorqueCommand, MAX_LINKS};
+use clap::Parser;
+use serde::Serialize;
+use std::time::{Duration, Instant};
+use tracing::{error, info, warn};
+
+/// NDO compensation switch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum OnOff {
+    On,
+    Off,
+}
+
+/// LQR + NDO compensation.
+#[derive(Debug, Parser)]
+#[command(name = "arm-controller", version)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// NDO compensation (eq. 19); default: the scenario's `ndo.compensation`.
+    #[arg(long, value_enum)]
+    ndo: Option<OnOff>,
+    /// Give up when no estimate arrives for this long and the estimator is gone [s].
+    #[arg(long, default_value_t = 3.0)]
+    peer_timeout_s: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct ControllerSummary {
+    cycles: u64,
+    lost_samples: u64,
+    invalid_inputs: u64,
+    compensation: bool,
+    compute_ns: arm_service::LatencySummary,
+    log_dropped: u64,
+    stop_reason: String,
+}
+
+fn main() {
+    init_tracing();
+    if let Err(e) = run(Args::parse()) {
+        error!("{e:#}");
+        eprintln!("arm-controller: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    let s = match &args.common.config {
+        Some(p) => Scenario::from_file(p).with_context(|| format!("config {}", p.display()))?,
+        None => Scenario::paper_two_link(),
+    };
+    let d = Design::new(&s).context("designing the LQR controller")?;
+    let compensation = args.ndo.map_or(s.ndo.compensation, |v| v == OnOff::On);
+    let n = s.n();
+    pin_to_cpu(args.common.cpu).context("pinning to the requested CPU")?;
+    let (node, _) =
+        create_node(&args.common.domain, "arm-controller").context("creating the iceoryx2 node")?;
+    // Subscribe before publishing: the plant takes our publisher as "controller ready".
+    let mut rx = SampleRx::<StateEstimate>::open(&node, args.common.wait_config())
+        .context("opening arm/estimate")?;
+    let mut tx = SampleTx::<TorqueCommand>::open(&node).context("opening arm/command")?;
+    let mut log = match &args.common.log_dir {
+        Some(dir) => Some(
+            CsvLog::create(
+                dir.join("controller.csv"),
+                &ControllerRow::header(n),
+                ControllerRow::format,
+                8192,
+            )
+            .context("creating controller.csv")?,
+        ),
+        None => None,
+    };
+    let mut ctl = Controller::new(&d, compensation);
+    let mut compute = LatencyRecorder::new()?;
+    let (mut cycles, mut lost) = (0u64, 0u64);
+    let mut expected: Option<u64> = None;
+    let mut last_sample = Instant::now();
+    let mut seen = false;
+    let stop_reason;
+    info!(n, compensation, "controller waiting for estimates");
+    loop {
+        match rx.recv(Duration::from_millis(100)) {
+            Ok(Some(e)) => {
+                let t_rx = monotonic_ns();
+                seen = true;
+                last_sample = Instant::now();
+                if let Err(err) = check_header(&e.header, n) {
+                    bail!("refusing state estimates: {err}");
+                }
+                let k = e.header.seq;
+                if let Some(x) = expected {
+                    lost += k.saturating_sub(x);
+                }
+                expected = Some(k + 1);
+                let mut x_tilde = [0.0; 4 * MAX_LINKS];
+                x_tilde[..n].copy_from_slice(&e.link_pos_rad[..n]);
+                x_tilde[n..2 * n].copy_from_slice(&e.motor_pos_rad[..n]);
+                x_tilde[2 * n..3 * n].copy_from_slice(&e.link_vel_hat_rad_s[..n]);
+                x_tilde[3 * n..4 * n].copy_from_slice(&e.motor_vel_hat_rad_s[..n]);
+                let mut f_hat = [0.0; 2 * MAX_LINKS];
+                f_hat[..n].copy_from_slice(&e.f_hat_link_nm[..n]);
+                f_hat[n..2 * n].copy_from_slice(&e.f_hat_motor_nm[..n]);
+                let c = ctl.step(&x_tilde[..4 * n], &f_hat[..2 * n]);
+                let t_done = monotonic_ns();
+                let invalid = c.invalid_input;
+                tx.send_with(|o| {
+                    o.header = SampleHeader::new(n as u32, k);
+                    o.header
+                        .set(TorqueCommand::FLAG_COMPENSATION_ON, compensation);
+                    o.header.set(TorqueCommand::FLAG_INVALID_INPUT, invalid);
+                    o.sim_time_s = e.sim_time_s;
+                    o.t_sensor_publish_ns = e.t_sensor_publish_ns;
+                    o.t_est_receive_ns = e.t_receive_ns;
+                    o.t_est_publish_ns = e.t_publish_ns;
+                    o.t_receive_ns = t_rx;
+                    o.compute_ns = t_done - t_rx;
+                    o.torque_nm[..n].copy_from_slice(&c.u[..n]);
+                    o.u_c_nm[..n].copy_from_slice(&c.u_c[..n]);
+                    o.t_publish_ns = monotonic_ns();
+                })
+                .context("publishing a torque command")?;
+                compute.record(t_done - t_rx);
+                cycles += 1;
+                if let Some(l) = log.as_mut() {
+                    let mut row = ControllerRow {
+                        n: n as u32,
+                        seq: k,
+                        u: [0.0; MAX_LINKS],
+                        u_c: [0.0; MAX_LINKS],
+                        compute_ns: t_done - t_rx,
+                    };
+                    row.u[..n].copy_from_slice(&c.u[..n]);
+                    row.u_c[..n].copy_from_slice(&c.u_c[..n]);
+                    l.try_log(row);
+                }
+            }
+            Ok(None) => {
+                // The estimator exits after the plant's final sample; leave with it once
+                // its queue is drained (this branch means nothing arrived for 100 ms).
+                if seen && rx.publisher_count() == 0 {
+                    stop_reason = "estimator finished".to_owned();
+                    break;
+                }
+                if seen && last_sample.elapsed().as_secs_f64() > args.peer_timeout_s {
+                    let alive = list_peers(node.config())
+                        .map(|p| {
+                            p.iter().any(|p| {
+                                (p.name.contains("arm-estimator") || p.name.contains("arm-plant"))
+                                    && p.state == PeerState::Alive
+                            })
+                        })
+                        .unwrap_or(false);
+                    if !alive {
+                        stop_reason = "estimator and plant gone".to_owned();
+                        warn!("{stop_reason}; stopping");
+                        break;
+                    }
+                    if rx.publisher_count() == 0 {
+                        stop_reason = "estimator gone".to_owned();
+                        warn!("{stop_reason}; stopping");
+                        break;
+                    }
+                }
+            }
+            Err(RecvError::Stop) => {
+                stop_reason = "signal".to_owned();
+                break;
+            }
+            Err(err) => return Err(err).context("receiving state estimates"),
+        }
+    }
+    let dropped = match log.take() {
+        Some(l) => l.finish().context("flushing controller.csv")?.dropped,
+        None => 0,
+    };
+    let summary = ControllerSummary {
+        cycles,
+        lost_samples: lost,
+        invalid_inputs: ctl.invalid_inputs,
+        compensation,
+        compute_ns: compute.summary(),
+        log_dropped: dropped,
+        stop_reason,
+    };
+    if let Some(dir) = &args.common.log_dir {
+        std::fs::write(
+            dir.join("controller_summary.json"),
+            serde_json::to_string_pretty(&summary)?,
+        )
+        .context("writing controller_summary.json")?;
+    }
+    info!(cycles, lost, "controller done");
+    Ok(())
+}

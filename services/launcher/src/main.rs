@@ -1,1 +1,553 @@
-fn main() {}
+//! `arm-launch`: starts estimator, controller and plant (or a driver) as three processes for
+//! each NDO setting, supervises them, and turns their logs into `run.csv`, `timing.csv`,
+//! `summary.json`, the paper's plots and the results table. `scripts/run.sh` calls it.
+//!
+//! Supervision: if one process fails, the others are stopped and its error is shown; Ctrl-C
+//! (SIGINT) or SIGTERM is forwarded, every process flushes its log, and the results of what
+//! ran are still written.
+
+use std::collections::HashMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use arm_control::config::Scenario;
+use arm_control::design::Design;
+use arm_control::record::{CycleRecord, RunRecord};
+use arm_control::sim::simulate_with;
+use arm_report::csv::write_run_csv;
+use arm_report::plots::plot_runs;
+use arm_report::summary::{write_summary, DesignInfo, LatencyStats, SafeStop, Summary};
+use arm_report::table::results_table;
+use arm_service::records::read_log;
+use clap::{Parser, ValueEnum};
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+
+/// Which NDO settings to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum NdoSel {
+    On,
+    Off,
+    Both,
+}
+
+/// Where the three processes run (core_affinity pins).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Placement {
+    /// All three on core 0: hand-offs are context switches, no cross-core wake-ups
+    /// (the best event-wake figures in the latency floor).
+    SameCore,
+    /// Plant alone on core 1, estimator and controller on core 0.
+    PlantAlone,
+    /// Plant and controller on core 0, estimator on core 1.
+    Spread,
+    /// No pinning: the scheduler decides.
+    None,
+}
+
+/// Runs the paper's two-link scenario (or any scenario) through plant, estimator and
+/// controller processes and writes results and plots.
+#[derive(Debug, Parser)]
+#[command(name = "arm-launch", version)]
+struct Args {
+    /// Scenario file (default: config/paper_two_link.toml, built in).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+    /// NDO compensation on, off or both (two runs).
+    #[arg(long, value_enum, default_value_t = NdoSel::Both)]
+    ndo: NdoSel,
+    /// `realtime`: plant on the wall clock; `lockstep`: deterministic, as fast as possible.
+    #[arg(long, value_enum, default_value_t = arm_service::RunMode::Realtime)]
+    mode: arm_service::RunMode,
+    /// Run the in-process simulator instead of three processes (the reference).
+    #[arg(long)]
+    in_process: bool,
+    /// How estimator, controller and plant wait for samples.
+    #[arg(long, value_enum, default_value_t = arm_service::WaitStrategy::Event)]
+    wait: arm_service::WaitStrategy,
+    /// Spin window for `--wait spin-block` [µs].
+    #[arg(long, default_value_t = 20)]
+    spin_us: u64,
+    /// CPU placement preset (overridden per process by --cpu-*).
+    #[arg(long, value_enum, default_value_t = Placement::SameCore)]
+    placement: Placement,
+    /// Pin the plant to this core.
+    #[arg(long)]
+    cpu_plant: Option<usize>,
+    /// Pin the estimator to this core.
+    #[arg(long)]
+    cpu_estimator: Option<usize>,
+    /// Pin the controller to this core.
+    #[arg(long)]
+    cpu_controller: Option<usize>,
+    /// iceoryx2 domain (resource prefix); separate runs with different domains are isolated.
+    #[arg(long, default_value = "arm")]
+    domain: String,
+    /// Run the plant side with this executable instead of `arm-plant` (a hardware driver
+    /// speaking the same contract); it gets the same arguments.
+    #[arg(long)]
+    driver: Option<PathBuf>,
+    /// Extra argument passed to the driver (repeatable).
+    #[arg(long = "driver-arg", allow_hyphen_values = true)]
+    driver_args: Vec<String>,
+    /// Folder with the service binaries (default: next to this executable).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+    /// Skip the PNG plots.
+    #[arg(long)]
+    no_plots: bool,
+    /// Stop each run after this many cycles (default: the scenario's duration).
+    #[arg(long)]
+    cycles: Option<u64>,
+}
+
+fn main() {
+    let args = Args::parse();
+    match run(args) {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("arm-launch: error: {e:#}");
+            std::process::exit(1);
+        }
+    }
+}
+
+fn placement(args: &Args) -> [Option<usize>; 3] {
+    // [plant, estimator, controller]
+    let preset = match args.placement {
+        Placement::SameCore => [Some(0), Some(0), Some(0)],
+        Placement::PlantAlone => [Some(1), Some(0), Some(0)],
+        Placement::Spread => [Some(0), Some(1), Some(0)],
+        Placement::None => [None, None, None],
+    };
+    let cores = core_affinity::get_core_ids().map_or(1, |c| c.len());
+    let clamp = |c: Option<usize>| c.filter(|&c| c < cores);
+    [
+        clamp(args.cpu_plant.or(preset[0])),
+        clamp(args.cpu_estimator.or(preset[1])),
+        clamp(args.cpu_controller.or(preset[2])),
+    ]
+}
+
+fn run(args: Args) -> Result<i32> {
+    let (scenario, config_path) = match &args.config {
+        Some(p) => (
+            Scenario::from_file(p).with_context(|| format!("config {}", p.display()))?,
+            p.clone(),
+        ),
+        None => {
+            let p = args.out.join("scenario.toml");
+            fs::create_dir_all(&args.out)?;
+            fs::write(&p, arm_control::config::PAPER_TWO_LINK_TOML)?;
+            (Scenario::paper_two_link(), p)
+        }
+    };
+    let design = Design::new(&scenario).context("designing controller, observer and NDO")?;
+    for w in &design.warnings {
+        eprintln!("arm-launch: warning: {w}");
+    }
+    let info = DesignInfo::from(&design);
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+            .context("installing the Ctrl-C handler")?;
+    }
+    let settings: Vec<bool> = match args.ndo {
+        NdoSel::On => vec![true],
+        NdoSel::Off => vec![false],
+        NdoSel::Both => vec![true, false],
+    };
+    let mut runs: Vec<RunRecord> = Vec::new();
+    let mut summaries = Vec::new();
+    let mut exit_code = 0;
+    for ndo in settings {
+        let dir = args.out.join(if ndo { "ndo_on" } else { "ndo_off" });
+        fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let (run, summary) = if args.in_process {
+            let run = simulate_with(&scenario, &design, ndo);
+            let mut s = Summary::from_run(&run, &scenario.name, &info);
+            s.mode = Some("in-process".into());
+            (run, s)
+        } else {
+            for f in [
+                "plant.csv",
+                "estimator.csv",
+                "controller.csv",
+                "plant_summary.json",
+            ] {
+                let _ = fs::remove_file(dir.join(f));
+            }
+            let outcome = supervise(&args, &config_path, &dir, ndo, &stop)?;
+            let (run, mut s) = merge(&args, &scenario, &info, &dir, ndo)?;
+            if let Some(msg) = outcome {
+                s.warnings.push(msg.clone());
+                eprintln!("arm-launch: {msg}");
+                exit_code = if stop.load(Ordering::SeqCst) { 130 } else { 1 };
+            }
+            (run, s)
+        };
+        write_run_csv(&dir.join("run.csv"), &run).context("writing run.csv")?;
+        write_summary(&dir.join("summary.json"), &summary).context("writing summary.json")?;
+        eprintln!(
+            "arm-launch: {} cycles with NDO {} → {}",
+            run.records.len(),
+            if ndo { "on" } else { "off" },
+            dir.display()
+        );
+        runs.push(run);
+        summaries.push(summary);
+        if exit_code != 0 {
+            break;
+        }
+    }
+    if !args.no_plots {
+        let on = runs.iter().find(|r| r.ndo);
+        let off = runs.iter().find(|r| !r.ndo);
+        if runs.iter().any(|r| !r.records.is_empty()) {
+            match plot_runs(&args.out.join("plots"), on, off) {
+                Ok(files) => eprintln!(
+                    "arm-launch: {} plots in {}",
+                    files.len(),
+                    args.out.join("plots").display()
+                ),
+                Err(e) => eprintln!("arm-launch: plots not written: {e}"),
+            }
+        }
+    }
+    println!("{}", results_table(&summaries));
+    Ok(exit_code)
+}
+
+/// Starts the three processes and waits for them. Returns a message when the run did not
+/// end normally (a process failed, or the user interrupted).
+fn supervise(
+    args: &Args,
+    config: &Path,
+    dir: &Path,
+    ndo: bool,
+    stop: &AtomicBool,
+) -> Result<Option<String>> {
+    let bin_dir = match &args.bin_dir {
+        Some(d) => d.clone(),
+        None => std::env::current_exe()?
+            .parent()
+            .map(Path::to_path_buf)
+            .context("locating the service binaries")?,
+    };
+    let cpus = placement(args);
+    let common = |cpu: Option<usize>| {
+        let mut v: Vec<String> = vec![
+            "--config".into(),
+            config.display().to_string(),
+            "--domain".into(),
+            args.domain.clone(),
+            "--log-dir".into(),
+            dir.display().to_string(),
+            "--mode".into(),
+            args.mode.to_possible_value_name(),
+            "--wait".into(),
+            args.wait.to_possible_value_name(),
+            "--spin-us".into(),
+            args.spin_us.to_string(),
+        ];
+        if let Some(c) = cpu {
+            v.push("--cpu".into());
+            v.push(c.to_string());
+        }
+        v
+    };
+    let spawn = |name: &str, exe: PathBuf, extra: Vec<String>| -> Result<(String, Child)> {
+        let log = fs::File::create(dir.join(format!("{name}.log")))?;
+        let child = Command::new(&exe)
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("starting {} (build with scripts/run.sh)", exe.display()))?;
+        Ok((name.to_owned(), child))
+    };
+    let mut children: Vec<(String, Child)> = Vec::new();
+    let mut est_args = common(cpus[1]);
+    est_args.push("--plant-timeout-s".into());
+    est_args.push("3".into());
+    children.push(spawn("estimator", bin_dir.join("arm-estimator"), est_args)?);
+    let mut ctl_args = common(cpus[2]);
+    ctl_args.extend(["--ndo".into(), if ndo { "on" } else { "off" }.into()]);
+    children.push(spawn(
+        "controller",
+        bin_dir.join("arm-controller"),
+        ctl_args,
+    )?);
+    let mut plant_args = common(cpus[0]);
+    if let Some(c) = args.cycles {
+        plant_args.extend(["--cycles".into(), c.to_string()]);
+    }
+    let plant_exe = args
+        .driver
+        .clone()
+        .unwrap_or_else(|| bin_dir.join("arm-plant"));
+    plant_args.extend(args.driver_args.iter().cloned());
+    children.push(spawn("plant", plant_exe, plant_args)?);
+
+    let mut status: HashMap<String, ExitStatus> = HashMap::new();
+    let mut failure: Option<String> = None;
+    let mut forwarded = false;
+    let mut term_sent: Option<Instant> = None;
+    while status.len() < children.len() {
+        if stop.load(Ordering::SeqCst) && !forwarded {
+            forwarded = true;
+            failure.get_or_insert_with(|| {
+                "interrupted (SIGINT/SIGTERM): stopped all processes; logs kept".into()
+            });
+            signal_all(&children, &status, Signal::SIGINT);
+            term_sent = Some(Instant::now());
+        }
+        for (name, child) in children.iter_mut() {
+            if status.contains_key(name) {
+                continue;
+            }
+            if let Some(st) = child.try_wait()? {
+                status.insert(name.clone(), st);
+                if !st.success() && failure.is_none() {
+                    let tail = log_tail(&dir.join(format!("{name}.log")), 6);
+                    failure = Some(format!("{name} failed ({st}):\n{tail}"));
+                    term_sent = Some(Instant::now());
+                }
+            }
+        }
+        if failure.is_some() && !forwarded {
+            forwarded = true;
+            signal_all(&children, &status, Signal::SIGTERM);
+        }
+        // Processes that ignore the stop for 5 s are killed, so none is left behind.
+        if let Some(t) = term_sent {
+            if t.elapsed() > Duration::from_secs(5) {
+                signal_all(&children, &status, Signal::SIGKILL);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(failure)
+}
+
+fn signal_all(children: &[(String, Child)], done: &HashMap<String, ExitStatus>, sig: Signal) {
+    for (name, child) in children {
+        if !done.contains_key(name) {
+            let _ = kill(Pid::from_raw(child.id() as i32), sig);
+        }
+    }
+}
+
+fn log_tail(path: &Path, lines: usize) -> String {
+    let text = fs::read_to_string(path).unwrap_or_default();
+    let v: Vec<&str> = text.lines().collect();
+    v[v.len().saturating_sub(lines)..]
+        .iter()
+        .map(|l| format!("    {l}"))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+trait ValueName {
+    fn to_possible_value_name(&self) -> String;
+}
+impl<T: ValueEnum> ValueName for T {
+    fn to_possible_value_name(&self) -> String {
+        self.to_possible_value()
+            .map(|v| v.get_name().to_owned())
+            .unwrap_or_default()
+    }
+}
+
+fn col(header: &[String], name: &str) -> Result<usize> {
+    header
+        .iter()
+        .position(|h| h == name)
+        .with_context(|| format!("log column {name} missing"))
+}
+
+/// Merges the three process logs into the run record, `timing.csv` and the summary.
+fn merge(
+    args: &Args,
+    s: &Scenario,
+    info: &DesignInfo,
+    dir: &Path,
+    ndo: bool,
+) -> Result<(RunRecord, Summary)> {
+    let n = s.n();
+    let mut records: Vec<CycleRecord> = Vec::new();
+    let plant_log = dir.join("plant.csv");
+    let (ph, prows) = if plant_log.exists() {
+        read_log(&plant_log).context("reading plant.csv")?
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    let (eh, erows) = read_log(&dir.join("estimator.csv")).unwrap_or_default();
+    let mut est: HashMap<u64, &Vec<f64>> = HashMap::new();
+    for r in &erows {
+        est.insert(r[0] as u64, r);
+    }
+    let (ch, crows) = read_log(&dir.join("controller.csv")).unwrap_or_default();
+    let mut ctl: HashMap<u64, &Vec<f64>> = HashMap::new();
+    for r in &crows {
+        ctl.insert(r[0] as u64, r);
+    }
+    let mut timing = String::from(
+        "seq,lat_pe_ns,lat_ec_ns,lat_cp_ns,loop_ns,est_compute_ns,ctl_compute_ns,flags\n",
+    );
+    if !prows.is_empty() {
+        let base = col(&ph, "qL1")?;
+        let fcol = col(&ph, "f_L1")?;
+        let ucol = col(&ph, "u1")?;
+        let lat = col(&ph, "lat_pe_ns")?;
+        let flags = col(&ph, "flags")?;
+        let ecol = if eh.is_empty() {
+            0
+        } else {
+            col(&eh, "dqL_hat1")?
+        };
+        let est_compute = if eh.is_empty() {
+            0
+        } else {
+            col(&eh, "compute_ns")?
+        };
+        let ctl_compute = if ch.is_empty() {
+            0
+        } else {
+            col(&ch, "compute_ns")?
+        };
+        for p in &prows {
+            let seq = p[0] as u64;
+            let mut r = CycleRecord {
+                seq,
+                t: p[1],
+                ..CycleRecord::default()
+            };
+            r.q_l[..n].copy_from_slice(&p[base..base + n]);
+            r.q_a[..n].copy_from_slice(&p[base + n..base + 2 * n]);
+            r.dq_l[..n].copy_from_slice(&p[base + 2 * n..base + 3 * n]);
+            r.dq_a[..n].copy_from_slice(&p[base + 3 * n..base + 4 * n]);
+            r.f_l[..n].copy_from_slice(&p[fcol..fcol + n]);
+            r.f_a[..n].copy_from_slice(&p[fcol + n..fcol + 2 * n]);
+            r.u[..n].copy_from_slice(&p[ucol..ucol + n]);
+            let e = est.get(&seq);
+            match e {
+                Some(e) => {
+                    r.dq_l_hat[..n].copy_from_slice(&e[ecol..ecol + n]);
+                    r.dq_a_hat[..n].copy_from_slice(&e[ecol + n..ecol + 2 * n]);
+                    r.fhat_l[..n].copy_from_slice(&e[ecol + 2 * n..ecol + 3 * n]);
+                    r.fhat_a[..n].copy_from_slice(&e[ecol + 3 * n..ecol + 4 * n]);
+                }
+                None => {
+                    // The estimator never answered this sample: say so with NaN, not zeros.
+                    for a in [
+                        &mut r.dq_l_hat,
+                        &mut r.dq_a_hat,
+                        &mut r.fhat_l,
+                        &mut r.fhat_a,
+                    ] {
+                        a[..n].fill(f64::NAN);
+                    }
+                }
+            }
+            let ec = e.map_or(-1.0, |e| e[est_compute]);
+            let cc = ctl.get(&seq).map_or(-1.0, |c| c[ctl_compute]);
+            timing.push_str(&format!(
+                "{seq},{},{},{},{},{ec},{cc},{}\n",
+                p[lat],
+                p[lat + 1],
+                p[lat + 2],
+                p[lat + 3],
+                p[flags]
+            ));
+            records.push(r);
+        }
+    }
+    fs::write(dir.join("timing.csv"), timing).context("writing timing.csv")?;
+    let run = RunRecord {
+        n,
+        rate_hz: s.timing.rate_hz,
+        ndo,
+        records,
+    };
+    let mut summary = Summary::from_run(&run, &s.name, info);
+    summary.mode = Some(args.mode.to_possible_value_name());
+    let read_json = |name: &str| -> Option<serde_json::Value> {
+        let text = fs::read_to_string(dir.join(name)).ok()?;
+        serde_json::from_str(&text).ok()
+    };
+    let stat = |v: &serde_json::Value| LatencyStats {
+        p50: v["p50_ns"].as_u64().unwrap_or(0),
+        p90: v["p90_ns"].as_u64().unwrap_or(0),
+        p99: v["p99_ns"].as_u64().unwrap_or(0),
+        p999: v["p999_ns"].as_u64().unwrap_or(0),
+        p9999: v["p9999_ns"].as_u64().unwrap_or(0),
+        max: v["max_ns"].as_u64().unwrap_or(0),
+        count: v["count"].as_u64().unwrap_or(0),
+    };
+    let mut lat = std::collections::BTreeMap::new();
+    let mut lost = 0;
+    if let Some(p) = read_json("plant_summary.json") {
+        if let Some(m) = p["latency_ns"].as_object() {
+            for (k, v) in m {
+                lat.insert(k.clone(), stat(v));
+            }
+        }
+        summary.deadline_misses = p["deadline_misses"].as_u64();
+        lost += p["lost_commands"].as_u64().unwrap_or(0);
+        if let Some(ss) = p.get("safe_stop").filter(|v| !v.is_null()) {
+            summary.safe_stop = Some(SafeStop {
+                fault: ss["fault"].as_str().unwrap_or("").to_owned(),
+                cycle: ss["cycle"].as_u64().unwrap_or(0),
+                last_good_cycle: ss["last_good_cycle"].as_u64().unwrap_or(0),
+                time_to_safe_ns: ss["time_to_safe_ns"].as_u64().unwrap_or(0),
+                detail: ss["detail"].as_str().unwrap_or("").to_owned(),
+            });
+        }
+    } else {
+        summary
+            .warnings
+            .push("plant_summary.json missing: the plant did not finish".into());
+    }
+    for (file, key) in [
+        ("estimator_summary.json", "estimator_compute"),
+        ("controller_summary.json", "controller_compute"),
+    ] {
+        match read_json(file) {
+            Some(v) => {
+                lat.insert(key.to_owned(), stat(&v["compute_ns"]));
+                lost += v["lost_samples"].as_u64().unwrap_or(0);
+            }
+            None => summary
+                .warnings
+                .push(format!("{file} missing: that process did not finish")),
+        }
+    }
+    summary.latency_ns = Some(lat);
+    summary.lost_samples = Some(lost);
+    if run.records.is_empty() {
+        bail_if_empty(dir)?;
+    }
+    Ok((run, summary))
+}
+
+fn bail_if_empty(dir: &Path) -> Result<()> {
+    let tail = log_tail(&dir.join("plant.log"), 6);
+    if tail.trim().is_empty() {
+        return Ok(());
+    }
+    bail!(
+        "no cycles were logged in {}; plant log:\n{tail}",
+        dir.display()
+    )
+}

@@ -1,0 +1,324 @@
+//! `summary.json`: the numbers of one run that the paper reports, plus, for multi-process
+//! runs, latency, deadline and safe-stop statistics.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::Path;
+
+use arm_control::record::RunRecord;
+use serde::{Deserialize, Deserializer, Serialize};
+
+/// Window at the end of a run over which the steady-state error is taken [s].
+pub const STEADY_STATE_WINDOW_S: f64 = 5.0;
+/// Window at the end of a run over which the NDO RMS error is taken [s].
+pub const NDO_RMS_WINDOW_S: f64 = 10.0;
+
+/// Latency percentiles of one measured path [ns].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct LatencyStats {
+    /// Median.
+    pub p50: u64,
+    /// 90th percentile.
+    pub p90: u64,
+    /// 99th percentile.
+    pub p99: u64,
+    /// 99.9th percentile.
+    pub p999: u64,
+    /// 99.99th percentile.
+    pub p9999: u64,
+    /// Largest sample.
+    pub max: u64,
+    /// Number of samples.
+    pub count: u64,
+}
+
+/// What happened when a run was brought to a safe stop.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SafeStop {
+    /// Kind of fault (e.g. "deadline_miss", "torque_limit", "process_exit").
+    pub fault: String,
+    /// Cycle at which the fault was detected.
+    pub cycle: u64,
+    /// Last cycle with a valid command.
+    pub last_good_cycle: u64,
+    /// Time from detection to the safe action being applied [ns].
+    pub time_to_safe_ns: u64,
+    /// Human-readable detail.
+    pub detail: String,
+}
+
+/// Contents of `summary.json`.
+///
+/// Non-finite floats are written as `null` by serde_json; reading `null` back into an `f64`
+/// field gives NaN, so a summary of a diverged run still round-trips.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Scenario name (e.g. "paper_two_link").
+    pub scenario: String,
+    /// Whether NDO compensation was on.
+    pub ndo: bool,
+    /// Loop rate [Hz].
+    pub rate_hz: f64,
+    /// Number of control cycles recorded.
+    pub cycles: u64,
+    /// Number of links n.
+    pub n_links: usize,
+    /// LQR gain K, rows = inputs (eq. 48 convention), columns = the 4n states.
+    pub lqr_gain: Vec<Vec<f64>>,
+    /// State observer gain G^T of eq. (49), row by row.
+    pub observer_gain: Vec<Vec<f64>>,
+    /// NDO gain c used.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub ndo_c: f64,
+    /// Lower bound on c from the paper's formula (eq. 32/36/40).
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub ndo_c_bound_paper: f64,
+    /// Numerically tight lower bound on c.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub ndo_c_bound_tight: f64,
+    /// Per link: max |q_L,i| over the last [`STEADY_STATE_WINDOW_S`] [rad].
+    #[serde(deserialize_with = "vec_f64_or_nan")]
+    pub steady_state_error_rad: Vec<f64>,
+    /// Per channel (links then motors): RMS of f - f_hat over the last [`NDO_RMS_WINDOW_S`]
+    /// [N m].
+    #[serde(deserialize_with = "vec_f64_or_nan")]
+    pub ndo_rms_error: Vec<f64>,
+    /// Execution mode of a multi-process run (absent for the in-process simulator).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<String>,
+    /// Latency statistics per measured path [ns].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency_ns: Option<BTreeMap<String, LatencyStats>>,
+    /// Number of cycles whose deadline was missed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deadline_misses: Option<u64>,
+    /// Number of sensor samples lost between processes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lost_samples: Option<u64>,
+    /// Safe stop, if one happened (always written; `null` when nothing happened).
+    #[serde(default)]
+    pub safe_stop: Option<SafeStop>,
+    /// Human-readable warnings (design and run).
+    #[serde(default)]
+    pub warnings: Vec<String>,
+}
+
+fn f64_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+fn vec_f64_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+    Ok(Vec::<Option<f64>>::deserialize(d)?
+        .into_iter()
+        .map(|x| x.unwrap_or(f64::NAN))
+        .collect())
+}
+
+/// The design quantities a [`Summary`] reports, as plain numbers.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct DesignInfo {
+    /// LQR gain K, rows = inputs.
+    pub lqr_gain: Vec<Vec<f64>>,
+    /// Observer gain G^T, row by row.
+    pub observer_gain: Vec<Vec<f64>>,
+    /// NDO gain c used.
+    pub ndo_c: f64,
+    /// Paper-formula bound on c.
+    pub ndo_c_bound_paper: f64,
+    /// Tight bound on c.
+    pub ndo_c_bound_tight: f64,
+    /// Design warnings, copied into [`Summary::warnings`].
+    pub warnings: Vec<String>,
+}
+
+impl From<&arm_control::design::Design> for DesignInfo {
+    fn from(d: &arm_control::design::Design) -> Self {
+        // Inherent methods and `Index` of the matrix type: no direct faer dependency needed.
+        let lqr = &d.lqr_gain;
+        let obs = &d.observer_gain;
+        Self {
+            lqr_gain: (0..lqr.nrows())
+                .map(|i| (0..lqr.ncols()).map(|j| lqr[(i, j)]).collect())
+                .collect(),
+            observer_gain: (0..obs.nrows())
+                .map(|i| (0..obs.ncols()).map(|j| obs[(i, j)]).collect())
+                .collect(),
+            ndo_c: d.ndo_c,
+            ndo_c_bound_paper: d.ndo_c_bound_paper,
+            ndo_c_bound_tight: d.ndo_c_bound_tight,
+            warnings: d.warnings.clone(),
+        }
+    }
+}
+
+impl Summary {
+    /// Summary of an in-process run: run statistics from `run`, gains and bounds from
+    /// `design`; multi-process keys empty (fill them in afterwards if needed).
+    pub fn from_run(run: &RunRecord, scenario: &str, design: &DesignInfo) -> Self {
+        Self {
+            scenario: scenario.to_string(),
+            ndo: run.ndo,
+            rate_hz: run.rate_hz,
+            cycles: run.records.len() as u64,
+            n_links: run.n,
+            lqr_gain: design.lqr_gain.clone(),
+            observer_gain: design.observer_gain.clone(),
+            ndo_c: design.ndo_c,
+            ndo_c_bound_paper: design.ndo_c_bound_paper,
+            ndo_c_bound_tight: design.ndo_c_bound_tight,
+            steady_state_error_rad: run.steady_state_error(STEADY_STATE_WINDOW_S),
+            ndo_rms_error: run.ndo_rms_error(NDO_RMS_WINDOW_S),
+            mode: None,
+            latency_ns: None,
+            deadline_misses: None,
+            lost_samples: None,
+            safe_stop: None,
+            warnings: design.warnings.clone(),
+        }
+    }
+}
+
+/// Writes `summary` to `path` as pretty-printed JSON (with a final newline).
+pub fn write_summary(path: &Path, summary: &Summary) -> io::Result<()> {
+    let mut w = BufWriter::new(File::create(path)?);
+    serde_json::to_writer_pretty(&mut w, summary).map_err(io::Error::other)?;
+    w.write_all(b"\n")?;
+    w.flush()
+}
+
+/// Reads a `summary.json` written by [`write_summary`].
+pub fn read_summary(path: &Path) -> io::Result<Summary> {
+    let text = std::fs::read_to_string(path)?;
+    serde_json::from_str(&text).map_err(|e| io::Error::new(io::ErrorKind::InvalidData, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arm_control::record::CycleRecord;
+
+    fn run() -> RunRecord {
+        let records = (0..2000)
+            .map(|k| {
+                let t = k as f64 / 100.0;
+                let mut r = CycleRecord {
+                    seq: k,
+                    t,
+                    ..CycleRecord::default()
+                };
+                r.q_l[0] = 0.5 * (-t).exp();
+                r.q_l[1] = -0.01;
+                r.f_l[0] = 1.0;
+                r.fhat_l[0] = 0.9;
+                r
+            })
+            .collect();
+        RunRecord {
+            n: 2,
+            rate_hz: 100.0,
+            ndo: true,
+            records,
+        }
+    }
+
+    fn design() -> DesignInfo {
+        DesignInfo {
+            lqr_gain: vec![vec![1.0; 8], vec![2.0; 8]],
+            observer_gain: vec![vec![0.5; 4]; 8],
+            ndo_c: 10.0,
+            ndo_c_bound_paper: 4.0,
+            ndo_c_bound_tight: 2.0,
+            warnings: vec!["w".into()],
+        }
+    }
+
+    #[test]
+    fn from_run_fills_statistics() {
+        let s = Summary::from_run(&run(), "paper_two_link", &design());
+        assert_eq!(s.cycles, 2000);
+        assert_eq!(s.n_links, 2);
+        assert!(s.ndo);
+        assert_eq!(s.steady_state_error_rad.len(), 2);
+        assert!((s.steady_state_error_rad[1] - 0.01).abs() < 1e-15);
+        assert_eq!(s.ndo_rms_error.len(), 4);
+        assert!((s.ndo_rms_error[0] - 0.1).abs() < 1e-12);
+        assert_eq!(s.warnings, vec!["w".to_string()]);
+    }
+
+    #[test]
+    fn json_keys_and_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("summary.json");
+        let mut s = Summary::from_run(&run(), "paper_two_link", &design());
+        write_summary(&path, &s).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let obj = v.as_object().unwrap();
+        for key in [
+            "scenario",
+            "ndo",
+            "rate_hz",
+            "cycles",
+            "n_links",
+            "lqr_gain",
+            "observer_gain",
+            "ndo_c",
+            "ndo_c_bound_paper",
+            "ndo_c_bound_tight",
+            "steady_state_error_rad",
+            "ndo_rms_error",
+            "safe_stop",
+            "warnings",
+        ] {
+            assert!(obj.contains_key(key), "missing {key}");
+        }
+        assert!(obj["safe_stop"].is_null());
+        for key in ["mode", "latency_ns", "deadline_misses", "lost_samples"] {
+            assert!(!obj.contains_key(key), "unexpected {key}");
+        }
+        assert_eq!(read_summary(&path).unwrap(), s);
+
+        s.mode = Some("multi_process".into());
+        s.latency_ns = Some(BTreeMap::from([(
+            "sensor_to_command".to_string(),
+            LatencyStats {
+                p50: 1,
+                p90: 2,
+                p99: 3,
+                p999: 4,
+                p9999: 5,
+                max: 6,
+                count: 7,
+            },
+        )]));
+        s.deadline_misses = Some(0);
+        s.lost_samples = Some(1);
+        s.safe_stop = Some(SafeStop {
+            fault: "deadline_miss".into(),
+            cycle: 10,
+            last_good_cycle: 9,
+            time_to_safe_ns: 1000,
+            detail: "controller late".into(),
+        });
+        write_summary(&path, &s).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains("\"p9999\": 5"));
+        assert!(text.ends_with("}\n"));
+        assert_eq!(read_summary(&path).unwrap(), s);
+    }
+
+    #[test]
+    fn nan_survives_as_null() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("summary.json");
+        let mut s = Summary::from_run(&run(), "x", &design());
+        s.steady_state_error_rad[0] = f64::NAN;
+        s.ndo_c_bound_tight = f64::INFINITY;
+        write_summary(&path, &s).unwrap();
+        let back = read_summary(&path).unwrap();
+        assert!(back.steady_state_error_rad[0].is_nan());
+        assert!(back.ndo_c_bound_tight.is_nan());
+        assert_eq!(back.steady_state_error_rad[1], s.steady_state_error_rad[1]);
+    }
+}

@@ -1,0 +1,328 @@
+//! The results table: our numbers next to the ones the paper reports in section 5.
+
+use crate::summary::Summary;
+
+/// Paper, section 5: steady-state link error with NDO is below this [rad].
+pub const PAPER_SS_ERROR_NDO_RAD: f64 = 0.02;
+/// Paper, section 5: steady-state link error without NDO is below this [rad].
+pub const PAPER_SS_ERROR_NO_NDO_RAD: f64 = 0.27;
+/// Paper, eq. (40): the NDO is stable for c bigger than this (at 1 rad/s).
+pub const PAPER_C_BOUND: f64 = 4.0;
+/// Paper, section 5.2: the NDO gain used.
+pub const PAPER_C: f64 = 10.0;
+/// Paper, eq. (48): the LQR gain (rows = inputs, columns = states of eq. 41).
+pub const PAPER_K: [[f64; 8]; 2] = [
+    [-16.7, 45.6, 22.8, -47.2, 5.4, 2.2, 5.6, -2.5],
+    [5.8, -6.9, -5.1, 9.6, 2.6, 0.7, -0.5, 2.9],
+];
+/// Eq. (48) is printed with one decimal: a deviation up to this is rounding.
+pub const PAPER_K_ROUNDING: f64 = 0.1;
+
+/// Largest |K_ij - K_paper,ij|, or `None` if `k` is not 2 x 8.
+pub fn lqr_deviation_from_paper(k: &[Vec<f64>]) -> Option<f64> {
+    if k.len() != 2 || k.iter().any(|row| row.len() != 8) {
+        return None;
+    }
+    let dev = k
+        .iter()
+        .zip(&PAPER_K)
+        .flat_map(|(ours, paper)| ours.iter().zip(paper).map(|(a, b)| (a - b).abs()))
+        .fold(0.0f64, |m, d| if d.is_nan() { f64::NAN } else { m.max(d) });
+    Some(dev)
+}
+
+/// A number for the table: 4 decimals in [1e-3, 1e5), else 3-digit scientific.
+fn num(x: f64) -> String {
+    if x.is_nan() {
+        "NaN".into()
+    } else if x.is_infinite() {
+        if x > 0.0 { "inf" } else { "-inf" }.into()
+    } else if x == 0.0 {
+        "0".into()
+    } else if (1e-3..1e5).contains(&x.abs()) {
+        format!("{x:.4}")
+    } else {
+        format!("{x:.3e}")
+    }
+}
+
+fn yes_no(ok: bool) -> String {
+    if ok { "yes" } else { "NO" }.into()
+}
+
+fn run_label(s: &Summary) -> String {
+    let mut l = format!("{}, NDO {}", s.scenario, if s.ndo { "on" } else { "off" });
+    if let Some(mode) = &s.mode {
+        l.push_str(&format!(" [{mode}]"));
+    }
+    l
+}
+
+/// One table row: quantity, run, ours, paper, agrees.
+type Row = [String; 5];
+
+fn channel_name(i: usize, n: usize) -> String {
+    if i < n {
+        format!("link {}", i + 1)
+    } else {
+        format!("motor {}", i - n + 1)
+    }
+}
+
+/// Builds the results table printed by the main job: one row per reported quantity and run,
+/// with our value, the paper's and whether they agree. Design rows (gain bounds, c, LQR gain)
+/// are printed once per scenario.
+pub fn results_table(summaries: &[Summary]) -> String {
+    let mut rows: Vec<Row> = Vec::new();
+    let row = |q: String, run: String, ours: String, paper: &str, ok: String| -> Row {
+        [q, run, ours, paper.to_string(), ok]
+    };
+
+    // Steady-state errors: NDO runs first, then the others (as the paper lists them).
+    for want_ndo in [true, false] {
+        for s in summaries.iter().filter(|s| s.ndo == want_ndo) {
+            let (limit, paper) = if s.ndo {
+                (PAPER_SS_ERROR_NDO_RAD, "< 0.02")
+            } else {
+                (PAPER_SS_ERROR_NO_NDO_RAD, "< 0.27")
+            };
+            for (i, e) in s.steady_state_error_rad.iter().enumerate() {
+                rows.push(row(
+                    format!("steady-state error link {} [rad]", i + 1),
+                    run_label(s),
+                    num(*e),
+                    paper,
+                    yes_no(*e < limit),
+                ));
+            }
+        }
+    }
+
+    // Design quantities, once per scenario.
+    let mut seen: Vec<&str> = Vec::new();
+    for s in summaries {
+        if seen.contains(&s.scenario.as_str()) {
+            continue;
+        }
+        seen.push(&s.scenario);
+        let sc = s.scenario.clone();
+        let near_paper_bound = (s.ndo_c_bound_paper - PAPER_C_BOUND).abs() <= 0.05 * PAPER_C_BOUND;
+        rows.push(row(
+            "NDO gain bound, paper formula (40)".into(),
+            sc.clone(),
+            num(s.ndo_c_bound_paper),
+            "c > 4 (at 1 rad/s)",
+            if s.n_links == 2 {
+                yes_no(near_paper_bound)
+            } else {
+                String::new()
+            },
+        ));
+        rows.push(row(
+            "NDO gain bound, tight".into(),
+            sc.clone(),
+            num(s.ndo_c_bound_tight),
+            "-",
+            String::new(),
+        ));
+        rows.push(row(
+            "NDO gain c used (> both bounds?)".into(),
+            sc.clone(),
+            num(s.ndo_c),
+            "10",
+            yes_no(s.ndo_c > s.ndo_c_bound_paper && s.ndo_c > s.ndo_c_bound_tight),
+        ));
+        if s.n_links == 2 {
+            if let Some(dev) = lqr_deviation_from_paper(&s.lqr_gain) {
+                rows.push(row(
+                    "LQR gain K: max abs(K - K_eq48)".into(),
+                    sc.clone(),
+                    num(dev),
+                    "0 (printed to 0.1)",
+                    yes_no(dev <= PAPER_K_ROUNDING + 1e-9),
+                ));
+            }
+        }
+    }
+
+    // NDO estimation error per channel.
+    for s in summaries {
+        for (i, e) in s.ndo_rms_error.iter().enumerate() {
+            rows.push(row(
+                format!("NDO RMS error {} [N m]", channel_name(i, s.n_links)),
+                run_label(s),
+                num(*e),
+                "Fig. 4-7 (plot only)",
+                String::new(),
+            ));
+        }
+    }
+
+    // Multi-process runs.
+    for s in summaries.iter().filter(|s| s.mode.is_some()) {
+        if let Some(m) = s.deadline_misses {
+            rows.push(row(
+                "deadline misses".into(),
+                run_label(s),
+                m.to_string(),
+                "-",
+                String::new(),
+            ));
+        }
+        if let Some(m) = s.lost_samples {
+            rows.push(row(
+                "lost samples".into(),
+                run_label(s),
+                m.to_string(),
+                "-",
+                String::new(),
+            ));
+        }
+        for (path, l) in s.latency_ns.iter().flatten() {
+            rows.push(row(
+                format!("latency {path} p50/p99/max [us]"),
+                run_label(s),
+                format!(
+                    "{:.1}/{:.1}/{:.1}",
+                    l.p50 as f64 / 1e3,
+                    l.p99 as f64 / 1e3,
+                    l.max as f64 / 1e3
+                ),
+                "-",
+                String::new(),
+            ));
+        }
+        rows.push(row(
+            "safe stop".into(),
+            run_label(s),
+            match &s.safe_stop {
+                None => "none".into(),
+                Some(st) => format!(
+                    "{} at cycle {} (safe after {:.1} us)",
+                    st.fault,
+                    st.cycle,
+                    st.time_to_safe_ns as f64 / 1e3
+                ),
+            },
+            "-",
+            String::new(),
+        ));
+    }
+
+    render(&rows)
+}
+
+fn render(rows: &[Row]) -> String {
+    let head: Row = [
+        "quantity".into(),
+        "run".into(),
+        "ours".into(),
+        "paper".into(),
+        "agrees".into(),
+    ];
+    let mut width = [0usize; 5];
+    for r in std::iter::once(&head).chain(rows) {
+        for (w, c) in width.iter_mut().zip(r) {
+            *w = (*w).max(c.chars().count());
+        }
+    }
+    let line = |r: &Row| -> String {
+        let cells: Vec<String> = r
+            .iter()
+            .zip(&width)
+            .map(|(c, w)| format!("{c:<w$}"))
+            .collect();
+        format!("| {} |\n", cells.join(" | "))
+    };
+    let mut out = line(&head);
+    let sep: Vec<String> = width.iter().map(|w| "-".repeat(*w)).collect();
+    out.push_str(&format!("|-{}-|\n", sep.join("-|-")));
+    for r in rows {
+        out.push_str(&line(r));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary(ndo: bool, sse: [f64; 2]) -> Summary {
+        Summary {
+            scenario: "paper_two_link".into(),
+            ndo,
+            rate_hz: 1000.0,
+            cycles: 20000,
+            n_links: 2,
+            lqr_gain: vec![
+                vec![-16.71, 45.6, 22.8, -47.2, 5.4, 2.2, 5.6, -2.5],
+                vec![5.8, -6.9, -5.1, 9.6, 2.6, 0.7, -0.5, 2.93],
+            ],
+            observer_gain: vec![vec![0.0; 4]; 8],
+            ndo_c: 10.0,
+            ndo_c_bound_paper: 4.0,
+            ndo_c_bound_tight: 2.5,
+            steady_state_error_rad: sse.to_vec(),
+            ndo_rms_error: vec![0.125, 0.25, 0.5, 1.5],
+            mode: None,
+            latency_ns: None,
+            deadline_misses: None,
+            lost_samples: None,
+            safe_stop: None,
+            warnings: vec![],
+        }
+    }
+
+    #[test]
+    fn table_has_our_and_paper_numbers() {
+        let t = results_table(&[summary(true, [0.0123, 0.0045]), summary(false, [0.2, 0.3])]);
+        println!("{t}");
+        for s in [
+            "0.0123", "0.0045", "0.2000", "0.3000", "< 0.02", "< 0.27", "4.0000", "2.5000",
+            "10.0000", "c > 4", "0.0300", "0.1250", "1.5000", "motor 2",
+        ] {
+            assert!(t.contains(s), "table lacks {s}:\n{t}");
+        }
+        // link 2 without NDO exceeds 0.27.
+        let bad = t
+            .lines()
+            .find(|l| l.contains("link 2 [rad]") && l.contains("NDO off"))
+            .unwrap();
+        assert!(bad.contains("NO"));
+        // Design rows once per scenario.
+        assert_eq!(t.matches("LQR gain K").count(), 1);
+        // All lines equally wide.
+        let widths: Vec<usize> = t.lines().map(|l| l.chars().count()).collect();
+        assert!(widths.windows(2).all(|w| w[0] == w[1]));
+    }
+
+    #[test]
+    fn lqr_deviation() {
+        let k: Vec<Vec<f64>> = PAPER_K.iter().map(|r| r.to_vec()).collect();
+        assert_eq!(lqr_deviation_from_paper(&k), Some(0.0));
+        assert_eq!(lqr_deviation_from_paper(&k[..1]), None);
+    }
+
+    #[test]
+    fn multi_process_rows() {
+        let mut s = summary(true, [0.01, 0.01]);
+        s.mode = Some("multi_process".into());
+        s.deadline_misses = Some(3);
+        s.latency_ns = Some(
+            [(
+                "loop".to_string(),
+                crate::summary::LatencyStats {
+                    p50: 12_000,
+                    p99: 40_500,
+                    max: 90_000,
+                    ..Default::default()
+                },
+            )]
+            .into(),
+        );
+        let t = results_table(&[s]);
+        assert!(t.contains("12.0/40.5/90.0"));
+        assert!(t.contains("deadline misses"));
+        assert!(t.contains("| none"));
+    }
+}

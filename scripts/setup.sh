@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# Installs the system packages the project needs (Debian/Ubuntu, run as root).
+#
+# Idempotent: a package already installed is left alone, and apt-get runs only when
+# something is missing. Later steps add their packages to APT_PACKAGES below, one per line
+# with the reason.
+#
+# Usage: bash scripts/setup.sh
+set -euo pipefail
+
+APT_PACKAGES=(
+    fonts-dejavu-core   # TrueType font for the PNG plots of arm-report (plotters, ab_glyph)
+)
+
+log() { echo "setup.sh: $*"; }
+
+if ! command -v dpkg-query >/dev/null 2>&1 || ! command -v apt-get >/dev/null 2>&1; then
+    log "not a Debian system (no dpkg-query/apt-get): install these by hand: ${APT_PACKAGES[*]}" >&2
+    exit 1
+fi
+
+missing=()
+for pkg in "${APT_PACKAGES[@]}"; do
+    if dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q '^install ok installed$'; then
+        log "$pkg: already installed"
+    else
+        missing+=("$pkg")
+    fi
+done
+
+if ((${#missing[@]} == 0)); then
+    log "nothing to install"
+    exit 0
+fi
+
+if ((EUID != 0)); then
+    log "must run as root to install: ${missing[*]}" >&2
+    exit 1
+fi
+
+log "installing: ${missing[*]}"
+export DEBIAN_FRONTEND=noninteractive
+apt-get update -qq
+apt-get install -y -qq --no-install-recommends "${missing[@]}"
+for pkg in "${missing[@]}"; do
+    log "$pkg: installed"
+done

@@ -1,0 +1,195 @@
+//! The command-line arguments every arm service binary shares, to be `#[command(flatten)]`ed
+//! into each binary's own `Args`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Arguments common to all arm service binaries.
+///
+/// ```
+/// use clap::Parser;
+/// #[derive(Parser)]
+/// struct Args {
+///     #[command(flatten)]
+///     common: arm_service::CommonArgs,
+/// }
+/// let a = Args::parse_from(["arm-x", "--domain", "test-1", "--wait", "spin-block"]);
+/// assert_eq!(a.common.domain, "test-1");
+/// assert_eq!(a.common.wait, arm_service::WaitStrategy::SpinBlock);
+/// ```
+#[derive(Debug, Clone, PartialEq, Eq, clap::Args)]
+pub struct CommonArgs {
+    /// System configuration (TOML). If omitted, the binary uses its built-in default scenario.
+    #[arg(long, value_name = "PATH")]
+    pub config: Option<PathBuf>,
+
+    /// Isolation domain: the iceoryx2 resource prefix. Processes only see peers of the same
+    /// domain, so concurrent runs and tests must use different ones. ASCII letters, digits,
+    /// '-' and '_', at most 64 characters.
+    #[arg(long, value_name = "NAME", default_value = "arm", value_parser = parse_domain)]
+    pub domain: String,
+
+    /// Pin this process to CPU core N (core_affinity). Unpinned if omitted.
+    #[arg(long, value_name = "N")]
+    pub cpu: Option<usize>,
+
+    /// How to wait for the next input sample.
+    #[arg(long, value_enum, default_value_t = WaitStrategy::Event)]
+    pub wait: WaitStrategy,
+
+    /// For `--wait spin-block`: microseconds to spin on receive before blocking on the event.
+    #[arg(long, value_name = "N", default_value_t = 20)]
+    pub spin_us: u64,
+
+    /// Directory for this process's per-cycle CSV log. No CSV log if omitted.
+    #[arg(long, value_name = "PATH")]
+    pub log_dir: Option<PathBuf>,
+
+    /// `realtime`: the plant paces itself by the clock. `lockstep`: the plant waits for the
+    /// command answering each sample before the next tick (deterministic, as fast as possible).
+    #[arg(long, value_enum, default_value_t = RunMode::Realtime)]
+    pub mode: RunMode,
+}
+
+impl CommonArgs {
+    /// The wait strategy and its spin window, as the endpoints take it.
+    pub fn wait_config(&self) -> WaitConfig {
+        WaitConfig {
+            strategy: self.wait,
+            spin: Duration::from_micros(self.spin_us),
+        }
+    }
+}
+
+/// How a receiver waits for the next sample. See `latency-floor.md` for measured costs: on 2
+/// vCPUs, three spinning processes starve each other, so `event` is the default.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WaitStrategy {
+    /// Spin on `receive()`. Lowest latency for two parties on two cores; burns a core.
+    Busy,
+    /// `receive()`, then `std::thread::yield_now()`. Best median when stages share a core.
+    Yield,
+    /// Block on the iceoryx2 event the publisher notifies after each send. ~0% CPU when idle.
+    #[default]
+    Event,
+    /// Spin for `--spin-us`, then block on the event.
+    SpinBlock,
+}
+
+/// How the plant advances time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RunMode {
+    /// Paced by the clock at the configured rate.
+    #[default]
+    Realtime,
+    /// Each tick waits for the command answering the previous sample.
+    Lockstep,
+}
+
+/// A wait strategy plus its parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WaitConfig {
+    /// The strategy.
+    pub strategy: WaitStrategy,
+    /// Spin window for [`WaitStrategy::SpinBlock`].
+    pub spin: Duration,
+}
+
+impl WaitConfig {
+    /// `strategy` with the default 20 µs spin window.
+    pub const fn new(strategy: WaitStrategy) -> Self {
+        Self {
+            strategy,
+            spin: Duration::from_micros(20),
+        }
+    }
+}
+
+impl Default for WaitConfig {
+    fn default() -> Self {
+        Self::new(WaitStrategy::Event)
+    }
+}
+
+/// Longest accepted domain name. The prefix ends up in file names under `/dev/shm` and
+/// `/tmp/iceoryx2`, together with a hash and a suffix, which must fit iceoryx2's file names.
+pub const MAX_DOMAIN_LEN: usize = 64;
+
+/// Validates a `--domain` value: non-empty, at most [`MAX_DOMAIN_LEN`] of `[A-Za-z0-9_-]`.
+pub fn parse_domain(s: &str) -> Result<String, String> {
+    if s.is_empty() || s.len() > MAX_DOMAIN_LEN {
+        return Err(format!(
+            "domain must be 1..={MAX_DOMAIN_LEN} characters long"
+        ));
+    }
+    if let Some(c) = s
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || *c == '-' || *c == '_'))
+    {
+        return Err(format!(
+            "domain may contain only ASCII letters, digits, '-' and '_' (found {c:?})"
+        ));
+    }
+    Ok(s.to_owned())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Args {
+        #[command(flatten)]
+        common: CommonArgs,
+    }
+
+    #[test]
+    fn defaults_are_event_wait_realtime_and_domain_arm() {
+        let a = Args::parse_from(["x"]).common;
+        assert_eq!(a.domain, "arm");
+        assert_eq!(a.wait, WaitStrategy::Event);
+        assert_eq!(a.spin_us, 20);
+        assert_eq!(a.mode, RunMode::Realtime);
+        assert_eq!(a.cpu, None);
+        assert_eq!(a.config, None);
+        assert_eq!(a.log_dir, None);
+    }
+
+    #[test]
+    fn all_options_parse() {
+        let a = Args::parse_from([
+            "x",
+            "--config",
+            "c.toml",
+            "--domain",
+            "t_1-a",
+            "--cpu",
+            "1",
+            "--wait",
+            "yield",
+            "--spin-us",
+            "5",
+            "--log-dir",
+            "out",
+            "--mode",
+            "lockstep",
+        ])
+        .common;
+        assert_eq!(a.config, Some(PathBuf::from("c.toml")));
+        assert_eq!(a.cpu, Some(1));
+        assert_eq!(a.wait, WaitStrategy::Yield);
+        assert_eq!(a.wait_config().spin, Duration::from_micros(5));
+        assert_eq!(a.log_dir, Some(PathBuf::from("out")));
+        assert_eq!(a.mode, RunMode::Lockstep);
+    }
+
+    #[test]
+    fn domain_with_path_separator_is_rejected() {
+        assert!(Args::try_parse_from(["x", "--domain", "a/b"]).is_err());
+        assert!(Args::try_parse_from(["x", "--domain", ""]).is_err());
+        assert!(parse_domain(&"a".repeat(MAX_DOMAIN_LEN + 1)).is_err());
+    }
+}

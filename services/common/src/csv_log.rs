@@ -1,0 +1,313 @@
+//! Per-cycle CSV logging off the control thread.
+//!
+//! The control thread only pushes fixed-size `Copy` records into a bounded channel
+//! ([`CsvLog::try_log`], never blocks, never allocates); a writer thread formats and writes
+//! them. If the writer falls behind the channel fills and records are *dropped and counted*
+//! rather than delaying the loop; with the default capacity of 65 536 records that takes
+//! over a minute of a stalled disk at 1 kHz.
+
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::thread::JoinHandle;
+
+use crossbeam_channel::{Sender, TrySendError};
+
+/// A record type with a fixed CSV layout.
+pub trait CsvRecord: Copy + Send + 'static {
+    /// The header line, without the trailing newline.
+    const HEADER: &'static str;
+    /// Appends this record's fields (comma-separated, no newline) to `out`.
+    fn write_row(&self, out: &mut String);
+}
+
+/// Counts of a finished log.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct CsvLogStats {
+    /// Records written to the file.
+    pub written: u64,
+    /// Records dropped because the channel was full (or the writer had failed).
+    pub dropped: u64,
+}
+
+/// Failure of a CSV log.
+#[derive(Debug, thiserror::Error)]
+pub enum CsvLogError {
+    /// Creating the file or writing the header failed.
+    #[error("cannot create CSV log {path}: {source}")]
+    Create {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: io::Error,
+    },
+    /// The writer thread could not be started.
+    #[error("cannot start the CSV writer thread for {path}: {source}")]
+    Spawn {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: io::Error,
+    },
+    /// Writing a row or flushing failed; `written` rows made it to the file.
+    #[error("writing CSV log {path} failed after {written} rows: {source}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Rows written before the failure.
+        written: u64,
+        /// The I/O error.
+        source: io::Error,
+    },
+    /// The writer thread panicked (a formatter bug).
+    #[error("the CSV writer thread for {path} panicked")]
+    WriterPanicked {
+        /// The file.
+        path: PathBuf,
+    },
+}
+
+type WriterResult = Result<u64, (u64, io::Error)>;
+
+/// A CSV file written by a background thread from records of type `T`.
+pub struct CsvLog<T: Copy + Send + 'static> {
+    tx: Option<Sender<T>>,
+    writer: Option<JoinHandle<WriterResult>>,
+    dropped: u64,
+    path: PathBuf,
+}
+
+impl<T: Copy + Send + 'static> CsvLog<T> {
+    /// Channel capacity that [`CsvLog::create`] callers should normally use.
+    pub const DEFAULT_CAPACITY: usize = 1 << 16;
+
+    /// Creates `path` (and its parent directories), writes `header` and a newline
+    /// synchronously, so that a bad path fails at start-up, then starts the writer thread.
+    /// `format` appends one record's fields (no newline) to the reused line buffer.
+    pub fn create(
+        path: impl AsRef<Path>,
+        header: &str,
+        format: fn(&T, &mut String),
+        capacity: usize,
+    ) -> Result<Self, CsvLogError> {
+        let path = path.as_ref().to_path_buf();
+        let create_err = |source| CsvLogError::Create {
+            path: path.clone(),
+            source,
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(create_err)?;
+        }
+        let mut file = BufWriter::with_capacity(1 << 16, File::create(&path).map_err(create_err)?);
+        file.write_all(header.as_bytes())
+            .and_then(|()| file.write_all(b"\n"))
+            .and_then(|()| file.flush())
+            .map_err(create_err)?;
+
+        let (tx, rx) = crossbeam_channel::bounded::<T>(capacity.max(1));
+        let thread_name = format!(
+            "csv:{}",
+            path.file_name()
+                .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+        );
+        let writer = std::thread::Builder::new()
+            .name(thread_name)
+            .spawn(move || -> WriterResult {
+                let mut line = String::with_capacity(1024);
+                let mut written = 0u64;
+                // Ends when every sender is gone, after draining what is queued.
+                for rec in rx.iter() {
+                    line.clear();
+                    format(&rec, &mut line);
+                    line.push('\n');
+                    file.write_all(line.as_bytes()).map_err(|e| (written, e))?;
+                    written += 1;
+                }
+                file.flush().map_err(|e| (written, e))?;
+                Ok(written)
+            })
+            .map_err(|source| CsvLogError::Spawn {
+                path: path.clone(),
+                source,
+            })?;
+
+        Ok(Self {
+            tx: Some(tx),
+            writer: Some(writer),
+            dropped: 0,
+            path,
+        })
+    }
+
+    /// Queues `rec` for writing. Never blocks: if the queue is full the record is dropped
+    /// and counted. Returns whether it was queued.
+    pub fn try_log(&mut self, rec: T) -> bool {
+        let queued = match &self.tx {
+            Some(tx) => match tx.try_send(rec) {
+                Ok(()) => true,
+                Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => false,
+            },
+            None => false,
+        };
+        if !queued {
+            self.dropped += 1;
+        }
+        queued
+    }
+
+    /// Records dropped so far.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Closes the queue, lets the writer drain it, flushes and joins it.
+    pub fn finish(mut self) -> Result<CsvLogStats, CsvLogError> {
+        self.tx = None;
+        let Some(writer) = self.writer.take() else {
+            return Err(CsvLogError::WriterPanicked {
+                path: self.path.clone(),
+            });
+        };
+        match writer.join() {
+            Ok(Ok(written)) => Ok(CsvLogStats {
+                written,
+                dropped: self.dropped,
+            }),
+            Ok(Err((written, source))) => Err(CsvLogError::Write {
+                path: self.path.clone(),
+                written,
+                source,
+            }),
+            Err(_) => Err(CsvLogError::WriterPanicked {
+                path: self.path.clone(),
+            }),
+        }
+    }
+}
+
+impl<T: Copy + Send + 'static> std::fmt::Debug for CsvLog<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CsvLog")
+            .field("path", &self.path)
+            .field("dropped", &self.dropped)
+            .field("open", &self.tx.is_some())
+            .finish()
+    }
+}
+
+impl<T: CsvRecord> CsvLog<T> {
+    /// [`CsvLog::create`] with the record type's own header and formatter and the default
+    /// capacity.
+    pub fn for_record(path: impl AsRef<Path>) -> Result<Self, CsvLogError> {
+        Self::create(path, T::HEADER, T::write_row, Self::DEFAULT_CAPACITY)
+    }
+}
+
+impl<T: Copy + Send + 'static> Drop for CsvLog<T> {
+    /// A log dropped without [`finish`](CsvLog::finish) (early return, panic) still drains
+    /// and flushes what was queued.
+    fn drop(&mut self) {
+        self.tx = None;
+        if let Some(writer) = self.writer.take() {
+            let _ = writer.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::fmt::Write as _;
+
+    #[derive(Clone, Copy)]
+    struct Row {
+        seq: u64,
+        value: f64,
+    }
+
+    impl CsvRecord for Row {
+        const HEADER: &'static str = "seq,value";
+        fn write_row(&self, out: &mut String) {
+            let _ = write!(out, "{},{}", self.seq, self.value);
+        }
+    }
+
+    fn temp_path(name: &str) -> PathBuf {
+        std::env::temp_dir()
+            .join(format!("arm-service-csv-test-{}", std::process::id()))
+            .join(name)
+    }
+
+    #[test]
+    fn writes_header_then_every_record_in_order() {
+        let path = temp_path("ordered.csv");
+        let mut log = CsvLog::<Row>::for_record(&path).unwrap();
+        for seq in 0..1000 {
+            assert!(log.try_log(Row {
+                seq,
+                value: seq as f64 * 0.5
+            }));
+        }
+        let stats = log.finish().unwrap();
+        assert_eq!(
+            stats,
+            CsvLogStats {
+                written: 1000,
+                dropped: 0
+            }
+        );
+
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 1001);
+        assert_eq!(lines[0], "seq,value");
+        assert_eq!(lines[1], "0,0");
+        assert_eq!(lines[1000], "999,499.5");
+        let _ = std::fs::remove_file(&path);
+    }
+
+    fn slow_format(r: &Row, out: &mut String) {
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        let _ = write!(out, "{}", r.seq);
+    }
+
+    #[test]
+    fn full_queue_drops_and_counts_instead_of_blocking() {
+        let path = temp_path("slow.csv");
+        let mut log = CsvLog::<Row>::create(&path, "seq", slow_format, 4).unwrap();
+        let start = std::time::Instant::now();
+        for seq in 0..200 {
+            log.try_log(Row { seq, value: 0.0 });
+        }
+        // 200 pushes against a 2 ms/row writer: had try_log blocked this would take 0.4 s.
+        assert!(start.elapsed() < std::time::Duration::from_millis(200));
+        let stats = log.finish().unwrap();
+        assert_eq!(stats.written + stats.dropped, 200);
+        assert!(stats.dropped >= 100, "{stats:?}");
+        let lines = std::fs::read_to_string(&path).unwrap().lines().count() as u64;
+        assert_eq!(lines, 1 + stats.written);
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn unwritable_path_fails_at_create() {
+        let err = CsvLog::<Row>::for_record("/proc/definitely/not/here.csv").unwrap_err();
+        assert!(matches!(err, CsvLogError::Create { .. }), "{err:?}");
+    }
+
+    #[test]
+    fn dropping_without_finish_still_flushes() {
+        let path = temp_path("dropped.csv");
+        {
+            let mut log = CsvLog::<Row>::for_record(&path).unwrap();
+            log.try_log(Row { seq: 7, value: 1.0 });
+        }
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "seq,value\n7,1\n");
+        let _ = std::fs::remove_file(&path);
+    }
+}

@@ -1,0 +1,400 @@
+//! Typed endpoints on the contract's services: [`SampleTx`] (publisher + wake-up notifier)
+//! and [`SampleRx`] (subscriber + wake-up listener + a [`Waiter`]).
+//!
+//! A sample service carries the data; its wake-up event service lets a receiver sleep in the
+//! kernel instead of spinning. The sender always notifies after sending, so each receiver may
+//! pick its own [`WaitStrategy`] without the sender knowing.
+//!
+//! Neither `send_with` nor `recv` allocates: iceoryx2 loans the sample from pre-allocated
+//! shared memory and the event wait only touches pre-opened sockets.
+
+use std::time::{Duration, Instant};
+
+use arm_types::{open_sample_service, open_wake_service, Contract, Ipc, ServiceOpenError};
+use iceoryx2::port::listener::{Listener, ListenerCreateError, ListenerWaitError};
+use iceoryx2::port::notifier::{Notifier, NotifierCreateError, NotifierNotifyError};
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
+use iceoryx2::port::{LoanError, ReceiveError};
+use iceoryx2::prelude::{Node, PortFactory};
+
+use crate::args::{WaitConfig, WaitStrategy};
+use crate::stop::stop_requested;
+
+/// Longest single block on the event before re-checking for a stop request. A signal usually
+/// interrupts the wait at once, but it may be delivered to another thread (the CSV writer);
+/// this bounds the delay in that case.
+const STOP_POLL: Duration = Duration::from_millis(20);
+
+/// How often spinning strategies look at the clock for a stop request.
+const SPIN_STOP_POLL: Duration = Duration::from_millis(1);
+
+/// Failure to open an endpoint.
+#[derive(Debug, thiserror::Error)]
+pub enum EndpointOpenError {
+    /// The service could not be opened (this includes the contract-version check).
+    #[error(transparent)]
+    Service(#[from] ServiceOpenError),
+    /// The publisher could not be created, e.g. another process already publishes.
+    #[error("{service}: cannot create publisher: {source:?} (is another process already publishing? only one may)")]
+    Publisher {
+        /// Service name.
+        service: &'static str,
+        /// iceoryx2's error.
+        source: PublisherCreateError,
+    },
+    /// The subscriber could not be created.
+    #[error("{service}: cannot create subscriber: {source:?}")]
+    Subscriber {
+        /// Service name.
+        service: &'static str,
+        /// iceoryx2's error.
+        source: SubscriberCreateError,
+    },
+    /// The wake-up notifier could not be created.
+    #[error("{service}: cannot create notifier: {source:?}")]
+    Notifier {
+        /// Service name.
+        service: &'static str,
+        /// iceoryx2's error.
+        source: NotifierCreateError,
+    },
+    /// The wake-up listener could not be created.
+    #[error("{service}: cannot create listener: {source:?}")]
+    Listener {
+        /// Service name.
+        service: &'static str,
+        /// iceoryx2's error.
+        source: ListenerCreateError,
+    },
+}
+
+/// Failure to send a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SendError {
+    /// No free sample to loan (all loaned or queued): the caller should count it and skip the
+    /// tick.
+    #[error("cannot loan a sample: {0:?}")]
+    Loan(LoanError),
+    /// Delivering the sample failed.
+    #[error("cannot send the sample: {0:?}")]
+    Send(iceoryx2::port::SendError),
+    /// The sample was sent but the wake-up notification failed; event-waiting receivers will
+    /// see it only at their next timeout.
+    #[error("sample sent, but the wake-up notification failed: {0:?}")]
+    Notify(NotifierNotifyError),
+}
+
+/// Failure or end of a receive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum RecvError {
+    /// SIGINT/SIGTERM received (or [`request_stop`](crate::request_stop) called): the
+    /// process should finish and exit. Not a fault.
+    #[error("stop requested")]
+    Stop,
+    /// Receiving from the subscriber failed.
+    #[error("receive failed: {0:?}")]
+    Receive(ReceiveError),
+    /// Waiting on the wake-up event failed.
+    #[error("waiting for the wake-up event failed: {0:?}")]
+    Wait(ListenerWaitError),
+}
+
+/// Publisher of `T` plus the notifier of its wake-up service.
+#[derive(Debug)]
+pub struct SampleTx<T: Contract> {
+    publisher: Publisher<Ipc, T, ()>,
+    notifier: Notifier<Ipc>,
+    service: arm_types::SampleService<T>,
+    sent: u64,
+    failed: u64,
+}
+
+impl<T: Contract> SampleTx<T> {
+    /// Opens `T`'s services (creating them if needed) and creates the publisher and notifier.
+    pub fn open(node: &Node<Ipc>) -> Result<Self, EndpointOpenError> {
+        let service = open_sample_service::<T>(node)?;
+        let wake = open_wake_service::<T>(node)?;
+        let publisher = service.publisher_builder().create().map_err(|source| {
+            EndpointOpenError::Publisher {
+                service: T::SERVICE,
+                source,
+            }
+        })?;
+        let notifier =
+            wake.notifier_builder()
+                .create()
+                .map_err(|source| EndpointOpenError::Notifier {
+                    service: T::WAKE_SERVICE,
+                    source,
+                })?;
+        Ok(Self {
+            publisher,
+            notifier,
+            service,
+            sent: 0,
+            failed: 0,
+        })
+    }
+
+    /// Loans a sample, initialises it to `T::default()`, lets `f` fill it in place, sends it
+    /// and wakes the listeners. No heap allocation.
+    pub fn send_with(&mut self, f: impl FnOnce(&mut T)) -> Result<(), SendError> {
+        let sample = match self.publisher.loan_uninit() {
+            Ok(s) => s,
+            Err(e) => {
+                self.failed += 1;
+                return Err(SendError::Loan(e));
+            }
+        };
+        let mut sample = sample.write_payload(T::default());
+        f(sample.payload_mut());
+        if let Err(e) = sample.send() {
+            self.failed += 1;
+            return Err(SendError::Send(e));
+        }
+        self.sent += 1;
+        self.notifier.notify().map_err(SendError::Notify)?;
+        Ok(())
+    }
+
+    /// Sends a copy of `value` (see [`send_with`](Self::send_with)).
+    pub fn send(&mut self, value: &T) -> Result<(), SendError> {
+        self.send_with(|s| *s = *value)
+    }
+
+    /// Subscribers currently connected to the sample service (all processes).
+    pub fn subscriber_count(&self) -> usize {
+        self.service.dynamic_config().number_of_subscribers()
+    }
+
+    /// Samples sent so far.
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
+
+    /// Sends that failed (loan or delivery) so far.
+    pub fn failed(&self) -> u64 {
+        self.failed
+    }
+}
+
+/// Waits for something a poll function produces, following a [`WaitStrategy`], sleeping on
+/// an iceoryx2 listener when the strategy blocks.
+#[derive(Debug)]
+pub struct Waiter {
+    config: WaitConfig,
+    listener: Listener<Ipc>,
+}
+
+impl Waiter {
+    /// A waiter on `listener` (the wake-up listener of what `poll` reads).
+    pub fn new(listener: Listener<Ipc>, config: WaitConfig) -> Self {
+        Self { config, listener }
+    }
+
+    /// The strategy in use.
+    pub fn config(&self) -> WaitConfig {
+        self.config
+    }
+
+    /// Calls `poll` until it yields `Some`, waiting in between according to the strategy,
+    /// but never longer than `timeout` in total (`Ok(None)` then). Returns
+    /// [`RecvError::Stop`] once a stop is requested. `poll` is called at least once, even
+    /// with a zero timeout.
+    pub fn wait_for<R>(
+        &mut self,
+        timeout: Duration,
+        mut poll: impl FnMut() -> Result<Option<R>, RecvError>,
+    ) -> Result<Option<R>, RecvError> {
+        if let Some(r) = poll()? {
+            return Ok(Some(r));
+        }
+        if stop_requested() {
+            return Err(RecvError::Stop);
+        }
+        let start = Instant::now();
+        // `checked_add` so that `Duration::MAX` means "no timeout" instead of panicking.
+        let deadline = start.checked_add(timeout);
+        let expired = |now: Instant| deadline.is_some_and(|d| now >= d);
+
+        match self.config.strategy {
+            WaitStrategy::Busy | WaitStrategy::Yield => {
+                let yield_cpu = self.config.strategy == WaitStrategy::Yield;
+                self.spin(&mut poll, deadline, None, yield_cpu)
+            }
+            WaitStrategy::Event => self.block(&mut poll, deadline, &expired),
+            WaitStrategy::SpinBlock => {
+                let spin_end = start.checked_add(self.config.spin);
+                if let Some(r) = self.spin(&mut poll, deadline, spin_end, false)? {
+                    return Ok(Some(r));
+                }
+                if expired(Instant::now()) {
+                    return Ok(None);
+                }
+                self.block(&mut poll, deadline, &expired)
+            }
+        }
+    }
+
+    /// Spins on `poll` until it yields, `deadline` passes (→ `None`) or `spin_end` passes
+    /// (→ `None`, caller continues).
+    fn spin<R>(
+        &mut self,
+        poll: &mut impl FnMut() -> Result<Option<R>, RecvError>,
+        deadline: Option<Instant>,
+        spin_end: Option<Instant>,
+        yield_cpu: bool,
+    ) -> Result<Option<R>, RecvError> {
+        let end = match (deadline, spin_end) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        };
+        let mut next_stop_check = Instant::now() + SPIN_STOP_POLL;
+        loop {
+            if let Some(r) = poll()? {
+                return Ok(Some(r));
+            }
+            if yield_cpu {
+                std::thread::yield_now();
+            } else {
+                core::hint::spin_loop();
+            }
+            let now = Instant::now();
+            if end.is_some_and(|e| now >= e) {
+                return Ok(None);
+            }
+            if now >= next_stop_check {
+                if stop_requested() {
+                    return Err(RecvError::Stop);
+                }
+                next_stop_check = now + SPIN_STOP_POLL;
+            }
+        }
+    }
+
+    /// Blocks on the listener between polls.
+    fn block<R>(
+        &mut self,
+        poll: &mut impl FnMut() -> Result<Option<R>, RecvError>,
+        deadline: Option<Instant>,
+        expired: &impl Fn(Instant) -> bool,
+    ) -> Result<Option<R>, RecvError> {
+        loop {
+            // A notification that arrives between the poll and this wait stays pending in the
+            // listener, so the wait returns at once: no lost wake-up.
+            let now = Instant::now();
+            if expired(now) {
+                return Ok(None);
+            }
+            let slice = deadline.map_or(STOP_POLL, |d| (d - now).min(STOP_POLL));
+            match self.listener.timed_wait(|_| {}, slice) {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(RecvError::Wait(e)),
+            }
+            if let Some(r) = poll()? {
+                return Ok(Some(r));
+            }
+            if stop_requested() {
+                return Err(RecvError::Stop);
+            }
+        }
+    }
+}
+
+/// Subscriber of `T` plus the wake-up listener and the wait strategy.
+#[derive(Debug)]
+pub struct SampleRx<T: Contract> {
+    subscriber: Subscriber<Ipc, T, ()>,
+    waiter: Waiter,
+    service: arm_types::SampleService<T>,
+    received: u64,
+}
+
+impl<T: Contract> SampleRx<T> {
+    /// Opens `T`'s services (creating them if needed) and creates the subscriber and listener.
+    ///
+    /// The subscriber only sees samples sent after this returns (history 0); a sender that
+    /// must not lose the first sample waits for [`SampleTx::subscriber_count`].
+    pub fn open(node: &Node<Ipc>, wait: WaitConfig) -> Result<Self, EndpointOpenError> {
+        let service = open_sample_service::<T>(node)?;
+        let wake = open_wake_service::<T>(node)?;
+        let subscriber = service.subscriber_builder().create().map_err(|source| {
+            EndpointOpenError::Subscriber {
+                service: T::SERVICE,
+                source,
+            }
+        })?;
+        let listener =
+            wake.listener_builder()
+                .create()
+                .map_err(|source| EndpointOpenError::Listener {
+                    service: T::WAKE_SERVICE,
+                    source,
+                })?;
+        Ok(Self {
+            subscriber,
+            waiter: Waiter::new(listener, wait),
+            service,
+            received: 0,
+        })
+    }
+
+    /// Next sample in send order, waiting according to the strategy but at most `timeout`.
+    /// `Ok(None)` on timeout, [`RecvError::Stop`] after SIGINT/SIGTERM. Copies the sample
+    /// out (about 1 KiB) and releases the shared-memory slot at once.
+    pub fn recv(&mut self, timeout: Duration) -> Result<Option<T>, RecvError> {
+        let subscriber = &self.subscriber;
+        let got = self.waiter.wait_for(timeout, || {
+            subscriber
+                .receive()
+                .map(|s| s.map(|s| *s.payload()))
+                .map_err(RecvError::Receive)
+        })?;
+        if got.is_some() {
+            self.received += 1;
+        }
+        Ok(got)
+    }
+
+    /// Next sample if one is queued; never waits.
+    pub fn try_recv(&mut self) -> Result<Option<T>, RecvError> {
+        let got = self
+            .subscriber
+            .receive()
+            .map(|s| s.map(|s| *s.payload()))
+            .map_err(RecvError::Receive)?;
+        if got.is_some() {
+            self.received += 1;
+        }
+        Ok(got)
+    }
+
+    /// Drains the queue and returns the newest sample with the number of older ones skipped
+    /// (latest-value semantics for real-time consumers); `None` if the queue was empty.
+    pub fn try_recv_latest(&mut self) -> Result<Option<(T, u64)>, RecvError> {
+        let mut latest = None;
+        let mut skipped = 0;
+        while let Some(s) = self.try_recv()? {
+            if latest.replace(s).is_some() {
+                skipped += 1;
+            }
+        }
+        Ok(latest.map(|s| (s, skipped)))
+    }
+
+    /// Publishers currently connected to the sample service.
+    pub fn publisher_count(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+
+    /// Samples received so far.
+    pub fn received(&self) -> u64 {
+        self.received
+    }
+
+    /// The wait strategy in use.
+    pub fn wait_config(&self) -> WaitConfig {
+        self.waiter.config()
+    }
+}
