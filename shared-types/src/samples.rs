@@ -98,28 +98,28 @@ impl Default for SampleHeader {
 pub struct SensorSample {
     /// `seq` = tick `k`; flags are `SensorSample::FLAG_*`.
     pub header: SampleHeader,
-    /// Plant time `t_k = k / rate` [s].
+    /// Plant time `t_k = k / rate` \[s\].
     pub sim_time_s: f64,
-    /// `CLOCK_MONOTONIC` time at which this sample was published [ns].
+    /// `CLOCK_MONOTONIC` time at which this sample was published \[ns\].
     pub t_publish_ns: u64,
-    /// Measured link angles `q_L` [rad], eq. (1).
+    /// Measured link angles `q_L` \[rad\], eq. (1).
     pub link_pos_rad: [f64; MAX_LINKS],
-    /// Measured motor angles `q_a` [rad], on the joint side of the gear (eq. (1) units).
+    /// Measured motor angles `q_a` \[rad\], on the joint side of the gear (eq. (1) units).
     pub motor_pos_rad: [f64; MAX_LINKS],
-    /// Torque `u` [N m] applied over `[t_{k-1}, t_k)`, joint side, eq. (1) units.
+    /// Torque `u` \[N m\] applied over `[t_{k-1}, t_k)`, joint side, eq. (1) units.
     pub applied_torque_nm: [f64; MAX_LINKS],
     /// `seq` of the [`TorqueCommand`] that produced `applied_torque_nm`, or
     /// [`NO_COMMAND_SEQ`] (`u64::MAX`) when none did (start-up, safe state).
     pub applied_cmd_seq: u64,
-    /// True link speeds `q_L'` [rad/s]. Only a simulator knows them (for logging and checks);
+    /// True link speeds `q_L'` \[rad/s\]. Only a simulator knows them (for logging and checks);
     /// hardware leaves 0 and clears [`SensorSample::FLAG_HAS_TRUE_STATE`].
     pub link_vel_rad_s: [f64; MAX_LINKS],
-    /// True motor speeds `q_a'` [rad/s]; simulator only, like `link_vel_rad_s`.
+    /// True motor speeds `q_a'` \[rad/s\]; simulator only, like `link_vel_rad_s`.
     pub motor_vel_rad_s: [f64; MAX_LINKS],
-    /// Disturbance torque applied on the link side [N m] over `[t_{k-1}, t_k)`; simulator
+    /// Disturbance torque applied on the link side \[N m\] over `[t_{k-1}, t_k)`; simulator
     /// only (0 on hardware), the ground truth for the NDO's `f_hat_link_nm`.
     pub f_link_nm: [f64; MAX_LINKS],
-    /// Disturbance torque applied on the motor side [N m]; simulator only, ground truth for
+    /// Disturbance torque applied on the motor side \[N m\]; simulator only, ground truth for
     /// `f_hat_motor_nm`.
     pub f_motor_nm: [f64; MAX_LINKS],
 }
@@ -144,31 +144,31 @@ impl SensorSample {
 pub struct StateEstimate {
     /// `seq` = the [`SensorSample`] `seq` this answers; flags are `StateEstimate::FLAG_*`.
     pub header: SampleHeader,
-    /// Plant time `t_k` [s] of the sensor sample answered.
+    /// Plant time `t_k` \[s\] of the sensor sample answered.
     pub sim_time_s: f64,
-    /// `t_publish_ns` of the sensor sample answered [ns], copied for hop latencies.
+    /// `t_publish_ns` of the sensor sample answered \[ns\], copied for hop latencies.
     pub t_sensor_publish_ns: u64,
-    /// `CLOCK_MONOTONIC` time at which the estimator received the sensor sample [ns].
+    /// `CLOCK_MONOTONIC` time at which the estimator received the sensor sample \[ns\].
     pub t_receive_ns: u64,
-    /// `CLOCK_MONOTONIC` time at which this estimate was published [ns].
+    /// `CLOCK_MONOTONIC` time at which this estimate was published \[ns\].
     pub t_publish_ns: u64,
-    /// Time the estimator spent computing this estimate [ns].
+    /// Time the estimator spent computing this estimate \[ns\].
     pub compute_ns: u64,
-    /// Link angles `q_L` [rad] used as measurement, part of `x_tilde` of eq. (50).
+    /// Link angles `q_L` \[rad\] used as measurement, part of `x_tilde` of eq. (50).
     pub link_pos_rad: [f64; MAX_LINKS],
-    /// Motor angles `q_a` [rad] used as measurement, part of `x_tilde` of eq. (50).
+    /// Motor angles `q_a` \[rad\] used as measurement, part of `x_tilde` of eq. (50).
     pub motor_pos_rad: [f64; MAX_LINKS],
-    /// Estimated link speeds `q_L'^` [rad/s], observer eq. (49)-(51).
+    /// Estimated link speeds `q_L'^` \[rad/s\], observer eq. (49)-(51).
     pub link_vel_hat_rad_s: [f64; MAX_LINKS],
-    /// Estimated motor speeds `q_a'^` [rad/s], observer eq. (49)-(51).
+    /// Estimated motor speeds `q_a'^` \[rad/s\], observer eq. (49)-(51).
     pub motor_vel_hat_rad_s: [f64; MAX_LINKS],
-    /// Observer's link angles `q_L^` [rad] (its own position states, not the measurement).
+    /// Observer's link angles `q_L^` \[rad\] (its own position states, not the measurement).
     pub link_pos_hat_rad: [f64; MAX_LINKS],
-    /// Observer's motor angles `q_a^` [rad].
+    /// Observer's motor angles `q_a^` \[rad\].
     pub motor_pos_hat_rad: [f64; MAX_LINKS],
-    /// Estimated lumped link-side disturbance `f_hat_L` [N m], NDO eq. (17)-(22).
+    /// Estimated lumped link-side disturbance `f_hat_L` \[N m\], NDO eq. (17)-(22).
     pub f_hat_link_nm: [f64; MAX_LINKS],
-    /// Estimated lumped motor-side disturbance `f_hat_a` [N m], NDO eq. (17)-(22).
+    /// Estimated lumped motor-side disturbance `f_hat_a` \[N m\], NDO eq. (17)-(22).
     pub f_hat_motor_nm: [f64; MAX_LINKS],
 }
 
@@ -187,24 +187,24 @@ impl StateEstimate {
 pub struct TorqueCommand {
     /// `seq` = the [`SensorSample`] `seq` this answers; flags are `TorqueCommand::FLAG_*`.
     pub header: SampleHeader,
-    /// Plant time `t_k` [s] of the sensor sample answered.
+    /// Plant time `t_k` \[s\] of the sensor sample answered.
     pub sim_time_s: f64,
-    /// `t_publish_ns` of the sensor sample answered [ns].
+    /// `t_publish_ns` of the sensor sample answered \[ns\].
     pub t_sensor_publish_ns: u64,
-    /// `t_receive_ns` of the estimate answered (estimator received the sensor sample) [ns].
+    /// `t_receive_ns` of the estimate answered (estimator received the sensor sample) \[ns\].
     pub t_est_receive_ns: u64,
-    /// `t_publish_ns` of the estimate answered [ns].
+    /// `t_publish_ns` of the estimate answered \[ns\].
     pub t_est_publish_ns: u64,
-    /// `CLOCK_MONOTONIC` time at which the controller received the estimate [ns].
+    /// `CLOCK_MONOTONIC` time at which the controller received the estimate \[ns\].
     pub t_receive_ns: u64,
-    /// `CLOCK_MONOTONIC` time at which this command was published [ns].
+    /// `CLOCK_MONOTONIC` time at which this command was published \[ns\].
     pub t_publish_ns: u64,
-    /// Time the controller spent computing this command [ns].
+    /// Time the controller spent computing this command \[ns\].
     pub compute_ns: u64,
-    /// Total torque `u` [N m] to apply, joint side, eq. (1) units: `u_c` plus the disturbance
+    /// Total torque `u` \[N m\] to apply, joint side, eq. (1) units: `u_c` plus the disturbance
     /// compensation when [`TorqueCommand::FLAG_COMPENSATION_ON`] is set.
     pub torque_nm: [f64; MAX_LINKS],
-    /// The LQR part `u_c` [N m] of `torque_nm` (eq. (47)), for logging the compensation's share.
+    /// The LQR part `u_c` \[N m\] of `torque_nm` (eq. (47)), for logging the compensation's share.
     pub u_c_nm: [f64; MAX_LINKS],
 }
 

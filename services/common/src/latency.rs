@@ -18,17 +18,17 @@ pub struct LatencyRecorder {
 /// Percentiles of a [`LatencyRecorder`], in nanoseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct LatencySummary {
-    /// Median [ns].
+    /// Median \[ns\].
     pub p50_ns: u64,
-    /// 90th percentile [ns].
+    /// 90th percentile \[ns\].
     pub p90_ns: u64,
-    /// 99th percentile [ns].
+    /// 99th percentile \[ns\].
     pub p99_ns: u64,
-    /// 99.9th percentile [ns].
+    /// 99.9th percentile \[ns\].
     pub p999_ns: u64,
-    /// 99.99th percentile [ns].
+    /// 99.99th percentile \[ns\].
     pub p9999_ns: u64,
-    /// Exact maximum recorded [ns] (not bucketed, not clamped).
+    /// Exact maximum recorded \[ns\] (not bucketed, not clamped).
     pub max_ns: u64,
     /// Number of values recorded.
     pub count: u64,
@@ -37,9 +37,9 @@ pub struct LatencySummary {
 }
 
 impl LatencyRecorder {
-    /// Smallest distinguishable value [ns].
+    /// Smallest distinguishable value \[ns\].
     pub const LOWEST_NS: u64 = 1;
-    /// Largest value recorded without saturation [ns] (10 s).
+    /// Largest value recorded without saturation \[ns\] (10 s).
     pub const HIGHEST_NS: u64 = 10_000_000_000;
     /// Significant decimal digits kept.
     pub const SIGNIFICANT_DIGITS: u8 = 3;
@@ -77,7 +77,7 @@ impl LatencyRecorder {
         self.histogram.len()
     }
 
-    /// Exact maximum recorded [ns].
+    /// Exact maximum recorded \[ns\].
     pub fn max_ns(&self) -> u64 {
         self.max_ns
     }
@@ -105,12 +105,15 @@ impl LatencyRecorder {
         if h.is_empty() {
             return LatencySummary::default();
         }
+        // A bucket's reported value is its upper edge, which can exceed the exact maximum;
+        // clamp so that a summary never reads p99.99 > max.
+        let q = |quantile: f64| h.value_at_quantile(quantile).min(self.max_ns);
         LatencySummary {
-            p50_ns: h.value_at_quantile(0.50),
-            p90_ns: h.value_at_quantile(0.90),
-            p99_ns: h.value_at_quantile(0.99),
-            p999_ns: h.value_at_quantile(0.999),
-            p9999_ns: h.value_at_quantile(0.9999),
+            p50_ns: q(0.50),
+            p90_ns: q(0.90),
+            p99_ns: q(0.99),
+            p999_ns: q(0.999),
+            p9999_ns: q(0.9999),
             max_ns: self.max_ns,
             count: h.len(),
             saturated: self.saturated,
@@ -136,7 +139,19 @@ mod tests {
         assert!(close(s.p99_ns, 9_900_000), "{s:?}");
         assert!(close(s.p999_ns, 9_990_000), "{s:?}");
         assert_eq!(s.max_ns, 10_000_000);
+        assert!(s.p9999_ns <= s.max_ns, "{s:?}");
         assert_eq!(s.saturated, 0);
+    }
+
+    #[test]
+    fn percentiles_never_exceed_the_exact_maximum() {
+        let mut r = LatencyRecorder::new().unwrap();
+        r.record(144_822); // lands in a bucket whose upper edge is above it
+        let s = r.summary();
+        assert_eq!(
+            (s.p50_ns, s.p9999_ns, s.max_ns),
+            (144_822, 144_822, 144_822)
+        );
     }
 
     #[test]

@@ -1,5 +1,9 @@
 //! Endpoint behaviour within one process (the cross-process tests are in `ipc.rs`).
 
+// Integration tests: clippy's allow-unwrap-in-tests only covers `#[test]` fns, not the
+// helpers (child processes, fixtures) around them.
+#![allow(clippy::unwrap_used)]
+
 use std::time::{Duration, Instant};
 
 use arm_service::{create_node, SampleRx, SampleTx, WaitConfig, WaitStrategy};

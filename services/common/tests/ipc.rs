@@ -4,6 +4,10 @@
 //! The second process is this test binary itself, re-run with `--exact child_process` and
 //! the role in an environment variable; no nested cargo build is needed.
 
+// Integration tests: clippy's allow-unwrap-in-tests only covers `#[test]` fns, not the
+// helpers (child processes, fixtures) around them.
+#![allow(clippy::unwrap_used)]
+
 use std::io::{BufRead, BufReader};
 use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -213,8 +217,10 @@ fn echo_round_trips(test: &str, wait: WaitStrategy) {
     }
     assert_eq!(answered, (0..100).collect::<Vec<_>>());
 
-    let mut last = SensorSample::default();
-    last.header = arm_types::SampleHeader::new(2, 100);
+    let mut last = SensorSample {
+        header: arm_types::SampleHeader::new(2, 100),
+        ..Default::default()
+    };
     last.header.set(SensorSample::FLAG_STOPPING, true);
     tx.send(&last).unwrap();
     let bye = rx.recv(Duration::from_secs(5)).unwrap().unwrap();

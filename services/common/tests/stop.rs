@@ -1,5 +1,9 @@
 //! `request_stop` is process-wide, so these tests live in their own test binary.
 
+// Integration tests: clippy's allow-unwrap-in-tests only covers `#[test]` fns, not the
+// helpers (child processes, fixtures) around them.
+#![allow(clippy::unwrap_used)]
+
 use std::time::{Duration, Instant};
 
 use arm_service::{

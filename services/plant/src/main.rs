@@ -61,6 +61,7 @@ struct PlantSummary {
     latency_ns: std::collections::BTreeMap<String, arm_service::LatencySummary>,
     log_dropped: u64,
     stale_nodes_removed: usize,
+    plant_overruns: u64,
 }
 
 fn main() {
@@ -153,8 +154,12 @@ fn run(args: Args) -> Result<()> {
         latency_ns: Default::default(),
         log_dropped: 0,
         stale_nodes_removed: cleanup.count(),
+        plant_overruns: 0,
     };
-    let start = Instant::now();
+    // The schedule is anchored when the first command has arrived (cycle 0 waits like
+    // lockstep): cold caches and page faults of the first cycle are not deadline misses.
+    let mut start = Instant::now();
+    let mut overruns = 0u64;
     let mut interrupted = false;
 
     for k in 0..cycles {
@@ -195,8 +200,8 @@ fn run(args: Args) -> Result<()> {
         loop {
             let now = Instant::now();
             let until = match mode {
-                RunMode::Realtime => deadline,
-                RunMode::Lockstep => stall_deadline,
+                RunMode::Realtime if k > 0 => deadline,
+                _ => stall_deadline,
             };
             if now >= until {
                 break;
@@ -326,7 +331,18 @@ fn run(args: Args) -> Result<()> {
         }
         counts.cycles = k + 1;
 
+        if mode == RunMode::Realtime && k == 0 {
+            start = Instant::now();
+        }
         if mode == RunMode::Realtime {
+            let deadline = start + period * (k as u32 + 1);
+            // If the plant itself was descheduled (host stall) past the next tick, re-anchor
+            // the schedule instead of firing a burst of catch-up ticks; counted as overruns.
+            let now = Instant::now();
+            if now > deadline + period {
+                overruns += 1;
+                start = now - period * (k as u32 + 1);
+            }
             // Hold the tick: sleep most of the remaining period, then yield to the deadline.
             let now = Instant::now();
             if deadline > now + Duration::from_micros(200) {
@@ -353,6 +369,7 @@ fn run(args: Args) -> Result<()> {
         info!(cycles = counts.cycles, "interrupted; logs flushed");
     }
     counts.safe_stop = safe;
+    counts.plant_overruns = overruns;
     let names = [
         "plant_to_estimator",
         "estimator_to_controller",

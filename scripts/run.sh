@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# The main job: builds (release) and runs the paper's two-link scenario through the three
+# processes (plant, estimator, controller over iceoryx2), NDO on and off, and writes
+# run.csv, timing.csv, summary.json per run plus the paper's plots to the output folder.
+#
+# Usage: scripts/run.sh [--config FILE] [--out DIR] [--ndo on|off|both]
+#                       [--mode realtime|lockstep] [--placement same-core|plant-alone|spread|none]
+#                       [--wait event|yield|busy|spin-block] [--in-process] [--driver PATH] ...
+# Every option is passed to arm-launch; `scripts/run.sh --help` lists them all.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh >&2
+cargo build --release --quiet -p arm-launch -p arm-plant -p arm-estimator -p arm-controller
+exec target/release/arm-launch "$@"
