@@ -187,11 +187,20 @@ fn run(args: Args) -> Result<i32> {
                 let _ = fs::remove_file(dir.join(f));
             }
             let outcome = supervise(&args, &config_path, &dir, ndo, &stop)?;
-            let (run, mut s) = merge(&args, &scenario, &info, &dir, ndo)?;
-            if let Some(msg) = outcome {
-                s.warnings.push(msg.clone());
+            if let Some(msg) = &outcome {
                 eprintln!("arm-launch: {msg}");
                 exit_code = if stop.load(Ordering::SeqCst) { 130 } else { 1 };
+            }
+            let (run, mut s) = match merge(&args, &scenario, &info, &dir, ndo) {
+                Ok(v) => v,
+                Err(e) if outcome.is_some() => {
+                    eprintln!("arm-launch: no results for this run: {e:#}");
+                    return Ok(exit_code);
+                }
+                Err(e) => return Err(e),
+            };
+            if let Some(msg) = outcome {
+                s.warnings.push(msg);
             }
             (run, s)
         };

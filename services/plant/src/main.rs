@@ -37,6 +37,9 @@ struct Args {
     /// Stop after this many cycles (default: the scenario's duration).
     #[arg(long)]
     cycles: Option<u64>,
+    /// Test hook: stamp samples with this contract version to exercise the peers' refusal.
+    #[arg(long, hide = true)]
+    contract_version_for_test: Option<u32>,
 }
 
 /// What ended the run in a safe state.
@@ -131,6 +134,7 @@ fn run(args: Args) -> Result<()> {
     let pos_limits = scenario.position_limit();
     let timeout_periods = u64::from(scenario.safety.command_timeout_periods);
     let mode = args.common.mode;
+    let wire_version = args.contract_version_for_test.unwrap_or(CONTRACT_VERSION);
     info!(
         ?mode,
         cycles,
@@ -172,6 +176,7 @@ fn run(args: Args) -> Result<()> {
         sensor_tx
             .send_with(|s| {
                 s.header = SampleHeader::new(n as u32, k);
+                s.header.contract_version = wire_version;
                 s.header.set(SensorSample::FLAG_HAS_TRUE_STATE, true);
                 s.header.set(SensorSample::FLAG_SAFE_STATE, safe_now);
                 s.sim_time_s = plant.time();
