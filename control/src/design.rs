@@ -377,14 +377,33 @@ mod tests {
     }
 
     #[test]
-    fn discrete_lqr_design_is_schur_stable_and_close_to_continuous_at_1khz() {
+    fn discrete_lqr_design_is_schur_stable_and_agrees_with_continuous_where_well_posed() {
         let mut s = Scenario::paper_two_link();
         s.lqr.design = LqrDesign::Discrete;
+        // Design::new rejects a discrete closed loop with spectral radius >= 1.
         let dd = Design::new(&s).unwrap();
         let dc = Design::new(&Scenario::paper_two_link()).unwrap();
-        // At 1 kHz the sampled design differs from the continuous one by O(dt).
-        let diff = (&dd.lqr_gain - &dc.lqr_gain).norm_max();
-        assert!(diff < 0.05 * dc.lqr_gain.norm_max(), "diff {diff}");
+        // scipy gives the same split (see control/fixtures/gen_linalg.py): at 1 kHz the speed
+        // gains and the rigid-body position gains (q_L and q_a moving together) agree with the
+        // continuous design, while the gains on the stiff spring deflection q_L − q_a are weakly
+        // determined by the cost and differ (−0.71 vs −16.7 for K[0][0]).
+        for r in 0..2 {
+            for c in 4..8 {
+                let (a, b) = (dd.lqr_gain[(r, c)], dc.lqr_gain[(r, c)]);
+                assert!(
+                    (a - b).abs() < 0.05 * b.abs().max(1.0),
+                    "K[{r}][{c}]: {a} vs {b}"
+                );
+            }
+            for j in 0..2 {
+                let rigid = |k: &Mat<f64>| k[(r, j)] + k[(r, 2 + j)];
+                let (a, b) = (rigid(&dd.lqr_gain), rigid(&dc.lqr_gain));
+                assert!(
+                    (a - b).abs() < 0.05 * b.abs().max(1.0),
+                    "rigid K[{r}][{j}]: {a} vs {b}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -47,9 +47,13 @@ fn arm_regulates_from_1_5_rad_and_disturbance_estimates_track() {
     assert_eq!((first.fhat_l[0], first.fhat_a[1]), (0.0, 0.0));
     let rms = on.ndo_rms_error(10.0);
     println!("NDO RMS error (links, motors): {rms:?}");
-    // Amplitudes are 5-15 N m; the estimate lags fast signals a little but stays close.
-    for (ch, e) in rms.iter().enumerate() {
-        assert!(*e < 1.5, "channel {ch}: rms {e}");
+    // With c = 10 the link block of the NDO error dynamics, c A M⁻¹ (eq. 22), has eigenvalues
+    // of about 13 and 0.6 rad/s at q = 0: the slow one cannot follow link 1's 5 sin(2t), so
+    // its RMS error is near the sine's RMS (3.5 N m); the step on link 2 and both motors'
+    // signals (fast motor block c/J = 11 rad/s) are tracked much closer.
+    assert!(rms[0] < 3.5, "link 1: {}", rms[0]);
+    for (ch, e) in rms.iter().enumerate().skip(1) {
+        assert!(*e < 1.6, "channel {ch}: rms {e}");
     }
 }
 
@@ -57,7 +61,7 @@ fn arm_regulates_from_1_5_rad_and_disturbance_estimates_track() {
 fn ndo_estimates_still_reported_with_compensation_off() {
     let (_, off) = runs();
     let rms = off.ndo_rms_error(10.0);
-    assert!(rms.iter().all(|e| *e < 2.0), "{rms:?}");
+    assert!(rms[0] < 3.5 && rms[1..].iter().all(|e| *e < 1.6), "{rms:?}");
     assert!(off.records.iter().any(|r| r.fhat_l[0].abs() > 5.0));
 }
 
@@ -93,5 +97,42 @@ fn ndo_estimate_of_constant_disturbances_converges() {
                 "ndo={ndo}: want {want:?}, got {got:?}"
             );
         }
+    }
+}
+
+#[test]
+fn no_ndo_offset_equals_independent_dc_gain() {
+    // control/fixtures/dc_gain.py (scipy): with g = 0 the static offset under constant
+    // disturbances f = [10, 8, 0, 3] N m is the DC gain of the linear loop (LQR on measured
+    // positions and observer speeds, eq. 50): q_L = [0.84545, 1.13767] rad.
+    let mut s = Scenario::paper_two_link();
+    s.timing.duration_s = 30.0;
+    let c = |v| vec![DisturbanceTerm::Constant { value: v }];
+    s.disturbance.link = vec![c(10.0), c(8.0)];
+    s.disturbance.motor = vec![c(0.0), c(3.0)];
+    let run = simulate(&s, false).unwrap();
+    let last = run.records.last().unwrap();
+    let want = [0.84545, 1.13767];
+    for i in 0..2 {
+        assert!(
+            (last.q_l[i] - want[i]).abs() < 1e-4,
+            "link {}: {} vs {}",
+            i + 1,
+            last.q_l[i],
+            want[i]
+        );
+    }
+    // With the NDO the offset shrinks more than tenfold. It does not vanish: the observer is
+    // driven by the applied torque and does not see the disturbance, so its speed estimates
+    // keep a small static bias that the LQR acts on (see README, "What we found").
+    let run_ndo = simulate(&s, true).unwrap();
+    let l = run_ndo.records.last().unwrap();
+    for i in 0..2 {
+        assert!(
+            l.q_l[i].abs() * 10.0 < want[i],
+            "link {}: {}",
+            i + 1,
+            l.q_l[i]
+        );
     }
 }

@@ -7,6 +7,7 @@ use arm_control::linalg;
 use arm_control::model::ArmModel;
 use arm_control::observer::StateObserver;
 use arm_control::MAX_STATES;
+use faer::linalg::solvers::DenseSolveCore;
 use faer::Mat;
 use proptest::prelude::*;
 
