@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Cost of one control cycle (state observer + NDO + LQR with compensation), in process, for
 //! n = 2, 4, 7 and 16 links, timed per cycle with hdrhistogram. The plant is stepped too (so
 //! the estimator sees realistic inputs) but is not timed.

@@ -25,6 +25,9 @@
 #![warn(missing_docs)]
 #![allow(non_snake_case)]
 #![forbid(unsafe_code)]
+// Numerical kernels index several arrays with one index (M[i][j], rhs[i], x[n + i]); iterator
+// chains would hide the maths the docs cite.
+#![allow(clippy::needless_range_loop)]
 
 pub mod bound;
 pub mod config;

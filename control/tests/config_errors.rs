@@ -1,3 +1,5 @@
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
+#![allow(clippy::needless_range_loop)]
 //! Bad scenarios are rejected once, with an error naming the field, value and allowed range.
 
 use arm_control::config::{ConfigError, Scenario, PAPER_TWO_LINK_TOML};

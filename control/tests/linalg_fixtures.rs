@@ -1,3 +1,5 @@
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
+#![allow(clippy::needless_range_loop)]
 //! Checks `arm_control::linalg` against SciPy reference values.
 //!
 //! The fixtures come from `control/fixtures/gen_linalg.py` (rerun with

@@ -1,3 +1,5 @@
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
+#![allow(clippy::needless_range_loop)]
 //! The paper's section 5 scenario through the in-process loop: NDO on vs off, disturbance
 //! estimates, determinism.
 

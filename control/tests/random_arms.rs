@@ -1,3 +1,5 @@
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
+#![allow(clippy::needless_range_loop)]
 //! Property tests over random arms: designs converge, closed loops are stable, the discrete
 //! observer tracks the continuous one.
 

@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
 //! System tests: the real binaries over real iceoryx2 shared memory, each test on its own
 //! domain so they can run in parallel. No mocks of the IPC.
 
@@ -203,7 +204,7 @@ fn sigint_to_the_launcher_keeps_complete_logs_and_leaves_no_process() {
     let cfg = scenario(&d, 60.0);
     let out = d.join("o");
     let domain = "sys_sigint";
-    let mut child = Command::new(env!("CARGO_BIN_EXE_arm-launch"))
+    let child = Command::new(env!("CARGO_BIN_EXE_arm-launch"))
         .arg("--bin-dir")
         .arg(bin_dir())
         .args([
