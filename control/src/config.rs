@@ -437,6 +437,15 @@ impl Scenario {
         Self::from_toml_str(&text)
     }
 
+    /// The scenario of `path`, or the shipped paper scenario when no path is given (what every
+    /// service binary does with its optional `--config`).
+    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        match path {
+            Some(p) => Self::from_file(p),
+            None => Ok(Self::paper_two_link()),
+        }
+    }
+
     /// Parses and validates a scenario from TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
         let s: Scenario = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;

@@ -59,10 +59,7 @@ fn main() {
 }
 
 fn run(args: Args) -> Result<()> {
-    let s = match &args.common.config {
-        Some(p) => Scenario::from_file(p).with_context(|| format!("config {}", p.display()))?,
-        None => Scenario::paper_two_link(),
-    };
+    let s = Scenario::load(args.common.config.as_deref()).context("loading the scenario")?;
     let d = Design::new(&s).context("designing the LQR controller")?;
     let compensation = args.ndo.map_or(s.ndo.compensation, |v| v == OnOff::On);
     let n = s.n();

@@ -48,10 +48,7 @@ fn main() {
 }
 
 fn run(args: Args) -> Result<()> {
-    let s = match &args.common.config {
-        Some(p) => Scenario::from_file(p).with_context(|| format!("config {}", p.display()))?,
-        None => Scenario::paper_two_link(),
-    };
+    let s = Scenario::load(args.common.config.as_deref()).context("loading the scenario")?;
     let d = Design::new(&s).context("designing observer and NDO")?;
     for w in &d.warnings {
         warn!("{w}");

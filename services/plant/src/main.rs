@@ -77,10 +77,7 @@ fn main() {
 }
 
 fn run(args: Args) -> Result<()> {
-    let scenario = match &args.common.config {
-        Some(p) => Scenario::from_file(p).with_context(|| format!("config {}", p.display()))?,
-        None => Scenario::paper_two_link(),
-    };
+    let scenario = Scenario::load(args.common.config.as_deref()).context("loading the scenario")?;
     let n = scenario.n();
     pin_to_cpu(args.common.cpu).context("pinning to the requested CPU")?;
     let (node, cleanup) =
