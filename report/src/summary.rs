@@ -93,9 +93,21 @@ pub struct Summary {
     /// Number of cycles whose deadline was missed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub deadline_misses: Option<u64>,
+    /// Of the deadline misses, those on ticks the host started late (it did not run the
+    /// driver in time): misses the host caused, not the stack.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deadline_misses_host: Option<u64>,
     /// Number of sensor samples lost between processes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lost_samples: Option<u64>,
+    /// Per process (`plant`, `estimator`, `controller`): CPU use and heap allocations of its
+    /// loop (`cpu_pct`, `cpu_s`, `wall_s`, `allocs_in_loop`, `allocs_per_cycle`,
+    /// `alloc_counting`), as each process measured it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub processes: Option<BTreeMap<String, serde_json::Value>>,
+    /// Driver-specific counters (e.g. rejected datagrams of the UDP bridge).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub driver_counters: Option<BTreeMap<String, u64>>,
     /// Safe stop, if one happened (always written; `null` when nothing happened).
     #[serde(default)]
     pub safe_stop: Option<SafeStop>,
@@ -173,6 +185,9 @@ impl Summary {
             latency_ns: None,
             deadline_misses: None,
             lost_samples: None,
+            deadline_misses_host: None,
+            processes: None,
+            driver_counters: None,
             safe_stop: None,
             warnings: design.warnings.clone(),
         }

@@ -161,10 +161,26 @@ pub fn results_table(summaries: &[Summary]) -> String {
     // Multi-process runs.
     for s in summaries.iter().filter(|s| s.mode.is_some()) {
         if let Some(m) = s.deadline_misses {
+            let host = s.deadline_misses_host.map_or(String::new(), |h| {
+                format!(" ({h} on ticks the host started late)")
+            });
             rows.push(row(
                 "deadline misses".into(),
                 run_label(s),
-                m.to_string(),
+                format!("{m}{host}"),
+                "-",
+                String::new(),
+            ));
+        }
+        for (name, p) in s.processes.iter().flatten() {
+            let (Some(cpu), Some(allocs)) = (p["cpu_pct"].as_f64(), p["allocs_in_loop"].as_u64())
+            else {
+                continue;
+            };
+            rows.push(row(
+                format!("{name}: CPU [% of a core] / heap allocations in the loop"),
+                run_label(s),
+                format!("{cpu:.1} / {allocs}"),
                 "-",
                 String::new(),
             ));
@@ -268,6 +284,9 @@ mod tests {
             latency_ns: None,
             deadline_misses: None,
             lost_samples: None,
+            deadline_misses_host: None,
+            processes: None,
+            driver_counters: None,
             safe_stop: None,
             warnings: vec![],
         }

@@ -176,6 +176,9 @@ impl StateEstimate {
     /// The sensor sample contained NaN/inf; the estimator held its last good state and this
     /// estimate repeats it.
     pub const FLAG_INVALID_INPUT: u32 = 1 << 0;
+    /// The sensor sample said the driver is in its safe state (forwarded for the
+    /// controller, which may then ask for a re-arm).
+    pub const FLAG_DRIVER_SAFE: u32 = 1 << 1;
 }
 
 /// Motor torque command, published by the controller once per state estimate.

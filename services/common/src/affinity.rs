@@ -1,4 +1,4 @@
-//! Optional CPU pinning (`--cpu N`).
+//! Optional CPU pinning (`--cpu N`) and real-time scheduling (`--rt-priority N`).
 
 /// Failure to pin.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -40,6 +40,51 @@ pub fn pin_to_cpu(cpu: Option<usize>) -> Result<bool, PinError> {
     } else {
         tracing::warn!(cpu, "pinning to CPU refused by the OS");
         Err(PinError::Refused { cpu })
+    }
+}
+
+/// Puts the calling thread under `SCHED_FIFO` at `priority` (1-99); `None` or 0 does
+/// nothing. Call it on the loop thread *after* spawning helper threads (the CSV writer),
+/// which should stay ordinary: they must not compete with the loop.
+///
+/// Under `SCHED_FIFO` the loop preempts every ordinary process on its core (a compiler, a
+/// browser), which is what keeps a shared 2-core machine from delaying the control cycle;
+/// the kernel's RT throttling (95 % by default) still protects the machine. Refusal (no
+/// `CAP_SYS_NICE`, `RLIMIT_RTPRIO` 0) is not an error: the process logs it and runs as an
+/// ordinary one. Returns whether the policy was applied.
+pub fn set_realtime_priority(priority: Option<u8>) -> bool {
+    use thread_priority::{
+        set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy,
+        ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+    };
+    let Some(p) = priority.filter(|&p| p > 0) else {
+        tracing::info!("ordinary scheduling (no --rt-priority)");
+        return false;
+    };
+    let value = match ThreadPriorityValue::try_from(p.min(99)) {
+        Ok(v) => v,
+        Err(e) => {
+            tracing::warn!(priority = p, "invalid real-time priority: {e}");
+            return false;
+        }
+    };
+    match set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    ) {
+        Ok(()) => {
+            tracing::info!(priority = p, "loop thread runs SCHED_FIFO");
+            true
+        }
+        Err(e) => {
+            tracing::warn!(
+                priority = p,
+                "SCHED_FIFO refused ({e:?}; needs CAP_SYS_NICE or an rtprio limit): \
+                 running with ordinary scheduling"
+            );
+            false
+        }
     }
 }
 

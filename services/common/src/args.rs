@@ -33,6 +33,11 @@ pub struct CommonArgs {
     #[arg(long, value_name = "N")]
     pub cpu: Option<usize>,
 
+    /// Run the loop thread under SCHED_FIFO at this priority (1-99; 0 = ordinary
+    /// scheduling). Refused without CAP_SYS_NICE, which is logged, not fatal.
+    #[arg(long, value_name = "N", default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub rt_priority: u8,
+
     /// How to wait for the next input sample.
     #[arg(long, value_enum, default_value_t = WaitStrategy::Event)]
     pub wait: WaitStrategy,

@@ -2,7 +2,7 @@
 //!
 //! The control thread only pushes fixed-size `Copy` records into a bounded channel
 //! ([`CsvLog::try_log`], never blocks, never allocates); a writer thread formats and writes
-//! them. If the writer falls behind the channel fills and records are *dropped and counted*
+//! them in batches (every 10 ms, so it does not wake per cycle). If the writer falls behind the channel fills and records are *dropped and counted*
 //! rather than delaying the loop; with the default capacity of 65 536 records that takes
 //! over a minute of a stalled disk at 1 kHz.
 
@@ -11,7 +11,11 @@ use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::thread::JoinHandle;
 
-use crossbeam_channel::{Sender, TrySendError};
+use crossbeam_channel::{Sender, TryRecvError, TrySendError};
+
+/// How often the writer thread wakes to drain the queue (100 Hz: at 10 kHz a batch is 1000
+/// records, far below any queue capacity callers use).
+const WRITER_INTERVAL: std::time::Duration = std::time::Duration::from_millis(10);
 
 /// A record type with a fixed CSV layout.
 pub trait CsvRecord: Copy + Send + 'static {
@@ -115,16 +119,28 @@ impl<T: Copy + Send + 'static> CsvLog<T> {
             .spawn(move || -> WriterResult {
                 let mut line = String::with_capacity(1024);
                 let mut written = 0u64;
-                // Ends when every sender is gone, after draining what is queued.
-                for rec in rx.iter() {
-                    line.clear();
-                    format(&rec, &mut line);
-                    line.push('\n');
-                    file.write_all(line.as_bytes()).map_err(|e| (written, e))?;
-                    written += 1;
+                // Drain in batches on a timer instead of blocking on each record: a writer
+                // woken per record costs the control loop a context switch every cycle
+                // when it shares the core. Ends when every sender is gone, after draining.
+                loop {
+                    std::thread::sleep(WRITER_INTERVAL);
+                    loop {
+                        match rx.try_recv() {
+                            Ok(rec) => {
+                                line.clear();
+                                format(&rec, &mut line);
+                                line.push('\n');
+                                file.write_all(line.as_bytes()).map_err(|e| (written, e))?;
+                                written += 1;
+                            }
+                            Err(TryRecvError::Empty) => break,
+                            Err(TryRecvError::Disconnected) => {
+                                file.flush().map_err(|e| (written, e))?;
+                                return Ok(written);
+                            }
+                        }
+                    }
                 }
-                file.flush().map_err(|e| (written, e))?;
-                Ok(written)
             })
             .map_err(|source| CsvLogError::Spawn {
                 path: path.clone(),
@@ -153,6 +169,26 @@ impl<T: Copy + Send + 'static> CsvLog<T> {
             self.dropped += 1;
         }
         queued
+    }
+
+    /// Queues `rec`, waiting for room if the queue is full: for loops without a deadline
+    /// (lockstep), where losing a row would be worse than waiting for the disk.
+    pub fn log_blocking(&mut self, rec: T) -> bool {
+        let queued = self.tx.as_ref().is_some_and(|tx| tx.send(rec).is_ok());
+        if !queued {
+            self.dropped += 1;
+        }
+        queued
+    }
+
+    /// Queues `rec` without waiting ([`try_log`](Self::try_log)) or waiting for room
+    /// ([`log_blocking`](Self::log_blocking)).
+    pub fn log(&mut self, rec: T, wait_for_room: bool) -> bool {
+        if wait_for_room {
+            self.log_blocking(rec)
+        } else {
+            self.try_log(rec)
+        }
     }
 
     /// Records dropped so far.
@@ -280,12 +316,11 @@ mod tests {
     fn full_queue_drops_and_counts_instead_of_blocking() {
         let path = temp_path("slow.csv");
         let mut log = CsvLog::<Row>::create(&path, "seq", slow_format, 4).unwrap();
-        let start = std::time::Instant::now();
         for seq in 0..200 {
             log.try_log(Row { seq, value: 0.0 });
         }
-        // 200 pushes against a 2 ms/row writer: had try_log blocked this would take 0.4 s.
-        assert!(start.elapsed() < std::time::Duration::from_millis(200));
+        // 200 pushes into a 4-slot queue against a 2 ms/row writer: a blocking try_log
+        // would have waited for room and dropped nothing.
         let stats = log.finish().unwrap();
         assert_eq!(stats.written + stats.dropped, 200);
         assert!(stats.dropped >= 100, "{stats:?}");

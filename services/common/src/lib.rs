@@ -46,19 +46,21 @@ pub mod csv_log;
 pub mod endpoint;
 pub mod latency;
 pub mod logging;
+pub mod meter;
 pub mod node;
 pub mod records;
 pub mod stop;
 
-pub use affinity::{pin_to_cpu, PinError};
+pub use affinity::{pin_to_cpu, set_realtime_priority, PinError};
 pub use args::{parse_domain, CommonArgs, RunMode, WaitConfig, WaitStrategy, MAX_DOMAIN_LEN};
 pub use clock::monotonic_ns;
 pub use csv_log::{CsvLog, CsvLogError, CsvLogStats, CsvRecord};
 pub use endpoint::{EndpointOpenError, RecvError, SampleRx, SampleTx, SendError, Waiter};
 pub use latency::{LatencyRecorder, LatencySummary};
 pub use logging::{init_tracing, process_name};
+pub use meter::{LoopCost, LoopMeter};
 pub use node::{
-    create_node, dead_peers, domain_config, list_peers, remove_stale_nodes, sleep_or_stop,
-    NodeSetupError, Peer, PeerState, StaleCleanup,
+    create_node, dead_peers, domain_config, driver_liveness, list_peers, remove_stale_nodes,
+    sleep_or_stop, DriverLiveness, NodeSetupError, OnDriverLoss, Peer, PeerState, StaleCleanup,
 };
 pub use stop::{request_stop, stop_requested};

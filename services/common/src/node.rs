@@ -254,3 +254,37 @@ fn describe(details: &Option<iceoryx2::node::NodeDetails>) -> String {
         None => "<unknown node>".to_owned(),
     }
 }
+
+/// What dead-node detection says about the driver (node names `arm-driver-*`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DriverLiveness {
+    /// A driver node is alive.
+    Alive,
+    /// The driver's process died without cleaning up (iceoryx2 dead-node detection).
+    Dead(String),
+    /// No driver node at all (it exited, or its dead node was already cleaned up).
+    Gone,
+}
+
+/// Liveness of the domain's driver, from iceoryx2's node registry.
+pub fn driver_liveness(config: &Config) -> DriverLiveness {
+    let peers = list_peers(config).unwrap_or_default();
+    let drivers = || peers.iter().filter(|p| p.name.starts_with("arm-driver"));
+    if drivers().any(|p| p.state == PeerState::Alive) {
+        return DriverLiveness::Alive;
+    }
+    match drivers().find(|p| p.state == PeerState::Dead) {
+        Some(p) => DriverLiveness::Dead(format!("{} (pid {})", p.name, p.pid)),
+        None => DriverLiveness::Gone,
+    }
+}
+
+/// What a consumer does when its driver is lost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum OnDriverLoss {
+    /// Finish the run and exit (the default).
+    #[default]
+    Stop,
+    /// Keep waiting for a driver to come back (its samples restart the estimator).
+    Wait,
+}

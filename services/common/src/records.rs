@@ -45,6 +45,10 @@ impl PlantRow {
     pub const FLAG_SAFE_STATE: u32 = 1 << 1;
     /// The command was rejected (NaN/inf or beyond a limit) or clamped.
     pub const FLAG_REJECTED: u32 = 1 << 2;
+    /// The tick started over a quarter period late: the host did not run the driver in time.
+    pub const FLAG_HOST_LATE: u32 = 1 << 3;
+    /// A re-arm command took the arm out of its safe state at this tick.
+    pub const FLAG_REARMED: u32 = 1 << 4;
 
     /// A zeroed row.
     pub fn zeroed(n: usize) -> Self {

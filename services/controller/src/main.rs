@@ -8,14 +8,17 @@ use arm_control::design::Design;
 use arm_control::stack::Controller;
 use arm_service::records::ControllerRow;
 use arm_service::{
-    create_node, init_tracing, list_peers, monotonic_ns, pin_to_cpu, CommonArgs, CsvLog,
-    LatencyRecorder, PeerState, RecvError, SampleRx, SampleTx,
+    create_node, driver_liveness, init_tracing, monotonic_ns, pin_to_cpu, CommonArgs, CsvLog,
+    DriverLiveness, LatencyRecorder, LoopCost, LoopMeter, OnDriverLoss, RecvError, SampleRx,
+    SampleTx,
 };
 use arm_types::{check_header, SampleHeader, StateEstimate, TorqueCommand, MAX_LINKS};
 use clap::Parser;
 use serde::Serialize;
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
+
+arm_service::counting_allocator!();
 
 /// NDO compensation switch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -33,9 +36,17 @@ struct Args {
     /// NDO compensation (eq. 19); default: the scenario's `ndo.compensation`.
     #[arg(long, value_enum)]
     ndo: Option<OnOff>,
-    /// Give up when no estimate arrives for this long and the estimator is gone [s].
-    #[arg(long, default_value_t = 3.0)]
+    /// Check the peers' liveness when no estimate arrived for this long [s].
+    #[arg(long, default_value_t = 0.5)]
     peer_timeout_s: f64,
+    /// When the driver is lost (its node dead or gone): stop, or wait for it to come back.
+    #[arg(long, value_enum, default_value_t = OnDriverLoss::Stop)]
+    on_driver_loss: OnDriverLoss,
+    /// Ask the driver to leave its safe state: while estimates say the driver is safe, flag
+    /// the commands `REARM`. For a controller (re)joining a running driver; an explicit
+    /// operator decision, never the default.
+    #[arg(long)]
+    rearm: bool,
 }
 
 #[derive(Debug, Serialize)]
@@ -47,6 +58,8 @@ struct ControllerSummary {
     compute_ns: arm_service::LatencySummary,
     log_dropped: u64,
     stop_reason: String,
+    rearm_requests: u64,
+    process: LoopCost,
 }
 
 fn main() {
@@ -89,7 +102,16 @@ fn run(args: Args) -> Result<()> {
     let mut last_sample = Instant::now();
     let mut seen = false;
     let stop_reason;
-    info!(n, compensation, "controller waiting for estimates");
+    let mut rearm_requests = 0u64;
+    let mut driver_lost_logged = false;
+    info!(
+        n,
+        compensation,
+        rearm = args.rearm,
+        "controller waiting for estimates"
+    );
+    arm_service::set_realtime_priority(Some(args.common.rt_priority));
+    let meter = LoopMeter::start();
     loop {
         match rx.recv(Duration::from_millis(100)) {
             Ok(Some(e)) => {
@@ -115,8 +137,16 @@ fn run(args: Args) -> Result<()> {
                 let c = ctl.step(&x_tilde[..4 * n], &f_hat[..2 * n]);
                 let t_done = monotonic_ns();
                 let invalid = c.invalid_input;
+                let rearm = args.rearm && e.header.has(StateEstimate::FLAG_DRIVER_SAFE);
+                if rearm {
+                    rearm_requests += 1;
+                    if rearm_requests == 1 {
+                        info!(seq = k, "driver in its safe state: requesting a re-arm");
+                    }
+                }
                 tx.send_with(|o| {
                     o.header = SampleHeader::new(n as u32, k);
+                    o.header.set(TorqueCommand::FLAG_REARM, rearm);
                     o.header
                         .set(TorqueCommand::FLAG_COMPENSATION_ON, compensation);
                     o.header.set(TorqueCommand::FLAG_INVALID_INPUT, invalid);
@@ -143,7 +173,7 @@ fn run(args: Args) -> Result<()> {
                     };
                     row.u[..n].copy_from_slice(&c.u[..n]);
                     row.u_c[..n].copy_from_slice(&c.u_c[..n]);
-                    l.try_log(row);
+                    l.log(row, args.common.mode == arm_service::RunMode::Lockstep);
                 }
             }
             Ok(None) => {
@@ -153,24 +183,32 @@ fn run(args: Args) -> Result<()> {
                     stop_reason = "estimator finished".to_owned();
                     break;
                 }
-                if seen && last_sample.elapsed().as_secs_f64() > args.peer_timeout_s {
-                    let alive = list_peers(node.config())
-                        .map(|p| {
-                            p.iter().any(|p| {
-                                (p.name.contains("arm-estimator") || p.name.contains("arm-plant"))
-                                    && p.state == PeerState::Alive
-                            })
-                        })
-                        .unwrap_or(false);
-                    if !alive {
-                        stop_reason = "estimator and plant gone".to_owned();
-                        warn!("{stop_reason}; stopping");
-                        break;
-                    }
-                    if rx.publisher_count() == 0 {
+                if last_sample.elapsed().as_secs_f64() > args.peer_timeout_s {
+                    if rx.publisher_count() == 0 && seen {
                         stop_reason = "estimator gone".to_owned();
                         warn!("{stop_reason}; stopping");
                         break;
+                    }
+                    let why = match driver_liveness(node.config()) {
+                        DriverLiveness::Alive => None,
+                        DriverLiveness::Dead(who) => Some(format!("driver {who} died")),
+                        DriverLiveness::Gone if seen => {
+                            Some("driver gone without a final sample".to_owned())
+                        }
+                        DriverLiveness::Gone => None,
+                    };
+                    if let Some(why) = why {
+                        if args.on_driver_loss == OnDriverLoss::Stop {
+                            stop_reason = format!("{why}; stopping (--on-driver-loss stop)");
+                            warn!("{stop_reason}");
+                            break;
+                        }
+                        if !driver_lost_logged {
+                            warn!("{why}; waiting for a driver (--on-driver-loss wait)");
+                            driver_lost_logged = true;
+                        }
+                    } else {
+                        driver_lost_logged = false;
                     }
                 }
             }
@@ -193,6 +231,8 @@ fn run(args: Args) -> Result<()> {
         compute_ns: compute.summary(),
         log_dropped: dropped,
         stop_reason,
+        rearm_requests,
+        process: meter.finish(cycles, tx.sent()),
     };
     if let Some(dir) = &args.common.log_dir {
         std::fs::write(

@@ -8,8 +8,9 @@ use arm_control::design::Design;
 use arm_control::stack::Estimator;
 use arm_service::records::EstimatorRow;
 use arm_service::{
-    create_node, init_tracing, list_peers, monotonic_ns, pin_to_cpu, CommonArgs, CsvLog,
-    LatencyRecorder, PeerState, RecvError, SampleRx, SampleTx,
+    create_node, driver_liveness, init_tracing, monotonic_ns, pin_to_cpu, CommonArgs, CsvLog,
+    DriverLiveness, LatencyRecorder, LoopCost, LoopMeter, OnDriverLoss, RecvError, SampleRx,
+    SampleTx,
 };
 use arm_types::{check_header, SampleHeader, SensorSample, StateEstimate, MAX_LINKS};
 use clap::Parser;
@@ -17,15 +18,20 @@ use serde::Serialize;
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
 
+arm_service::counting_allocator!();
+
 /// State observer + nonlinear disturbance observer.
 #[derive(Debug, Parser)]
 #[command(name = "arm-estimator", version)]
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
-    /// Give up when no sensor sample arrives for this long after the plant has gone [s].
-    #[arg(long, default_value_t = 3.0)]
+    /// Check the driver's liveness when no sensor sample arrived for this long [s].
+    #[arg(long, default_value_t = 0.5)]
     plant_timeout_s: f64,
+    /// When the driver is lost (its node dead or gone): stop, or wait for it to come back.
+    #[arg(long, value_enum, default_value_t = OnDriverLoss::Stop)]
+    on_driver_loss: OnDriverLoss,
 }
 
 #[derive(Debug, Serialize)]
@@ -36,6 +42,7 @@ struct EstimatorSummary {
     compute_ns: arm_service::LatencySummary,
     log_dropped: u64,
     stop_reason: String,
+    process: LoopCost,
 }
 
 fn main() {
@@ -79,8 +86,11 @@ fn run(args: Args) -> Result<()> {
     let mut expected: Option<u64> = None;
     let mut last_sample = Instant::now();
     let mut seen_plant = false;
+    let mut waiting_for_driver = false;
     let stop_reason;
     info!(n, c = d.ndo_c, "estimator waiting for sensor samples");
+    arm_service::set_realtime_priority(Some(args.common.rt_priority));
+    let meter = LoopMeter::start();
     loop {
         match rx.recv(Duration::from_millis(100)) {
             Ok(Some(smp)) => {
@@ -95,6 +105,13 @@ fn run(args: Args) -> Result<()> {
                     bail!("refusing sensor samples: {e}");
                 }
                 let k = smp.header.seq;
+                if waiting_for_driver || expected.is_some_and(|e| k + 1 < e) {
+                    // A driver (re)started: its arm state has nothing to do with ours.
+                    info!(seq = k, "driver samples (re)started: estimator reset");
+                    est = Estimator::new(&d, &s);
+                    expected = None;
+                    waiting_for_driver = false;
+                }
                 if let Some(e) = expected {
                     lost += k.saturating_sub(e);
                 }
@@ -105,9 +122,11 @@ fn run(args: Args) -> Result<()> {
                 let e = est.step(&y[..2 * n], &smp.applied_torque_nm[..n]);
                 let t_done = monotonic_ns();
                 let invalid = e.invalid_input;
+                let driver_safe = smp.header.has(SensorSample::FLAG_SAFE_STATE);
                 tx.send_with(|o| {
                     o.header = SampleHeader::new(n as u32, k);
                     o.header.set(StateEstimate::FLAG_INVALID_INPUT, invalid);
+                    o.header.set(StateEstimate::FLAG_DRIVER_SAFE, driver_safe);
                     o.sim_time_s = smp.sim_time_s;
                     o.t_sensor_publish_ns = smp.t_publish_ns;
                     o.t_receive_ns = t_rx;
@@ -136,24 +155,30 @@ fn run(args: Args) -> Result<()> {
                     };
                     row.dq_hat[..2 * n].copy_from_slice(&e.x_tilde[2 * n..4 * n]);
                     row.f_hat[..2 * n].copy_from_slice(&e.f_hat[..2 * n]);
-                    l.try_log(row);
+                    l.log(row, args.common.mode == arm_service::RunMode::Lockstep);
                 }
             }
             Ok(None) => {
-                // No sample: is the plant still there? (iceoryx2 node liveness, not a guess.)
-                if seen_plant && last_sample.elapsed().as_secs_f64() > args.plant_timeout_s {
-                    let alive = list_peers(node.config())
-                        .map(|p| {
-                            p.iter().any(|p| {
-                                p.name.contains("arm-plant") && p.state == PeerState::Alive
-                            })
-                        })
-                        .unwrap_or(false);
-                    if !alive {
-                        stop_reason =
-                            "plant gone (dead or exited without a final sample)".to_owned();
-                        warn!("{stop_reason}; stopping");
-                        break;
+                // No sample: is the driver still there? (iceoryx2 dead-node detection.)
+                if seen_plant
+                    && !waiting_for_driver
+                    && last_sample.elapsed().as_secs_f64() > args.plant_timeout_s
+                {
+                    let why = match driver_liveness(node.config()) {
+                        DriverLiveness::Alive => None,
+                        DriverLiveness::Dead(who) => Some(format!("driver {who} died")),
+                        DriverLiveness::Gone => {
+                            Some("driver gone without a final sample".to_owned())
+                        }
+                    };
+                    if let Some(why) = why {
+                        if args.on_driver_loss == OnDriverLoss::Stop {
+                            stop_reason = format!("{why}; stopping (--on-driver-loss stop)");
+                            warn!("{stop_reason}");
+                            break;
+                        }
+                        warn!("{why}; waiting for a driver (--on-driver-loss wait)");
+                        waiting_for_driver = true;
                     }
                 }
             }
@@ -175,6 +200,7 @@ fn run(args: Args) -> Result<()> {
         compute_ns: compute.summary(),
         log_dropped: dropped,
         stop_reason,
+        process: meter.finish(cycles, tx.sent()),
     };
     if let Some(dir) = &args.common.log_dir {
         std::fs::write(

@@ -73,6 +73,12 @@ struct Args {
     /// How estimator, controller and plant wait for samples.
     #[arg(long, value_enum, default_value_t = arm_service::WaitStrategy::Event)]
     wait: arm_service::WaitStrategy,
+    /// SCHED_FIFO priority of the three loop threads (0 = ordinary scheduling). Keeps other
+    /// work on the machine (a compiler, tests) from delaying the cycle. Ignored with
+    /// `--wait busy` (a spinning FIFO thread would starve its core-mates) and in lockstep
+    /// (no deadlines; a saturated FIFO ring would starve the log writers).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u8).range(0..=99))]
+    rt_priority: u8,
     /// Spin window for `--wait spin-block` [µs].
     #[arg(long, default_value_t = 20)]
     spin_us: u64,
@@ -91,10 +97,14 @@ struct Args {
     /// iceoryx2 domain (resource prefix); separate runs with different domains are isolated.
     #[arg(long, default_value = "arm")]
     domain: String,
-    /// Run the plant side with this executable instead of `arm-plant` (a hardware driver
-    /// speaking the same contract); it gets the same arguments.
-    #[arg(long)]
-    driver: Option<PathBuf>,
+    /// The driver on the arm's side: `sim` (the simulated arm, `arm-plant`), `udp` (the UDP
+    /// bridge `arm-driver-udp` to the robot controller at `--driver-addr`) or the path of any
+    /// executable speaking the driver contract (it gets the same arguments as `arm-plant`).
+    #[arg(long, default_value = "sim")]
+    driver: String,
+    /// For `--driver udp`: the robot controller's UDP address (e.g. 127.0.0.1:30200).
+    #[arg(long, value_name = "ADDR")]
+    driver_addr: Option<String>,
     /// Extra argument passed to the driver (repeatable).
     #[arg(long = "driver-arg", allow_hyphen_values = true)]
     driver_args: Vec<String>,
@@ -267,6 +277,15 @@ fn supervise(
             args.wait.to_possible_value_name(),
             "--spin-us".into(),
             args.spin_us.to_string(),
+            "--rt-priority".into(),
+            if args.wait == arm_service::WaitStrategy::Busy
+                || args.mode == arm_service::RunMode::Lockstep
+            {
+                0
+            } else {
+                args.rt_priority
+            }
+            .to_string(),
         ];
         if let Some(c) = cpu {
             v.push("--cpu".into());
@@ -286,9 +305,7 @@ fn supervise(
         Ok((name.to_owned(), child))
     };
     let mut children: Vec<(String, Child)> = Vec::new();
-    let mut est_args = common(cpus[1]);
-    est_args.push("--plant-timeout-s".into());
-    est_args.push("3".into());
+    let est_args = common(cpus[1]);
     children.push(spawn("estimator", bin_dir.join("arm-estimator"), est_args)?);
     let mut ctl_args = common(cpus[2]);
     ctl_args.extend(["--ndo".into(), if ndo { "on" } else { "off" }.into()]);
@@ -301,10 +318,18 @@ fn supervise(
     if let Some(c) = args.cycles {
         plant_args.extend(["--cycles".into(), c.to_string()]);
     }
-    let plant_exe = args
-        .driver
-        .clone()
-        .unwrap_or_else(|| bin_dir.join("arm-plant"));
+    let plant_exe = match args.driver.as_str() {
+        "sim" => bin_dir.join("arm-plant"),
+        "udp" => {
+            let addr = args
+                .driver_addr
+                .as_ref()
+                .context("--driver udp needs --driver-addr HOST:PORT (the robot controller)")?;
+            plant_args.extend(["--robot-addr".into(), addr.clone()]);
+            bin_dir.join("arm-driver-udp")
+        }
+        path => PathBuf::from(path),
+    };
     plant_args.extend(args.driver_args.iter().cloned());
     children.push(spawn("plant", plant_exe, plant_args)?);
 
@@ -505,6 +530,7 @@ fn merge(
         count: v["count"].as_u64().unwrap_or(0),
     };
     let mut lat = std::collections::BTreeMap::new();
+    let mut processes = std::collections::BTreeMap::new();
     let mut lost = 0;
     if let Some(p) = read_json("plant_summary.json") {
         if let Some(m) = p["latency_ns"].as_object() {
@@ -513,6 +539,15 @@ fn merge(
             }
         }
         summary.deadline_misses = p["deadline_misses"].as_u64();
+        summary.deadline_misses_host = p["deadline_misses_host"].as_u64();
+        processes.insert("plant".to_owned(), p["process"].clone());
+        if let Some(m) = p["driver_counters"].as_object().filter(|m| !m.is_empty()) {
+            summary.driver_counters = Some(
+                m.iter()
+                    .map(|(k, v)| (k.clone(), v.as_u64().unwrap_or(0)))
+                    .collect(),
+            );
+        }
         lost += p["lost_commands"].as_u64().unwrap_or(0);
         if let Some(ss) = p.get("safe_stop").filter(|v| !v.is_null()) {
             summary.safe_stop = Some(SafeStop {
@@ -528,13 +563,18 @@ fn merge(
             .warnings
             .push("plant_summary.json missing: the plant did not finish".into());
     }
-    for (file, key) in [
-        ("estimator_summary.json", "estimator_compute"),
-        ("controller_summary.json", "controller_compute"),
+    for (file, key, name) in [
+        ("estimator_summary.json", "estimator_compute", "estimator"),
+        (
+            "controller_summary.json",
+            "controller_compute",
+            "controller",
+        ),
     ] {
         match read_json(file) {
             Some(v) => {
                 lat.insert(key.to_owned(), stat(&v["compute_ns"]));
+                processes.insert(name.to_owned(), v["process"].clone());
                 lost += v["lost_samples"].as_u64().unwrap_or(0);
             }
             None => summary
@@ -543,6 +583,7 @@ fn merge(
         }
     }
     summary.latency_ns = Some(lat);
+    summary.processes = Some(processes);
     summary.lost_samples = Some(lost);
     if run.records.is_empty() {
         bail_if_empty(dir)?;

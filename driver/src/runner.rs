@@ -1,0 +1,733 @@
+//! The driver loop, done once for every [`Driver`]: handshake, timing, command validation,
+//! watchdog, safe state, re-arm, logging and the run summary.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use arm_control::config::{OverLimit, SafeAction, Scenario};
+use arm_service::records::PlantRow;
+use arm_service::{
+    create_node, init_tracing, list_peers, monotonic_ns, pin_to_cpu, stop_requested, CommonArgs,
+    CsvLog, LatencyRecorder, LatencySummary, LoopCost, LoopMeter, PeerState, RecvError, RunMode,
+    SampleRx, SampleTx,
+};
+use arm_types::{
+    check_header, SampleHeader, SensorSample, TorqueCommand, CONTRACT_VERSION, MAX_LINKS,
+    NO_COMMAND_SEQ,
+};
+use serde::Serialize;
+use tracing::{error, info, warn};
+
+use crate::{Clock, Driver, SensorReading};
+
+/// How far past its timeout a wait may return before the difference counts as time the host
+/// did not run the process (wake-up latency on this machine class is far below this).
+const HOST_STALL_SLACK: Duration = Duration::from_micros(300);
+
+/// The tail of each period the driver spins (yielding) instead of sleeping through, so the
+/// tick starts on time despite the timer's wake-up latency.
+const TICK_SPIN_MARGIN: Duration = Duration::from_micros(50);
+
+/// Arguments every driver binary takes (`#[command(flatten)]` them into its own `Args`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct DriverArgs {
+    /// The arguments all services share (`--config --domain --cpu --wait --log-dir --mode`).
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// How long to wait for estimator and controller to connect before giving up [s].
+    #[arg(long, default_value_t = 20.0)]
+    pub connect_timeout_s: f64,
+    /// How long the first command (and, in lockstep, any command) may take before the run is
+    /// stopped in the safe state [s].
+    #[arg(long, default_value_t = 5.0)]
+    pub stall_timeout_s: f64,
+    /// Stop after this many cycles (default: the scenario's duration).
+    #[arg(long)]
+    pub cycles: Option<u64>,
+    /// Test hook: stamp samples with this contract version to exercise the peers' refusal.
+    #[arg(long, hide = true)]
+    pub contract_version_for_test: Option<u32>,
+}
+
+/// How the arm came to its safe state.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct SafeStop {
+    /// `stale_command` (no fresh valid command within the timeout), `controller_lost` /
+    /// `estimator_lost` (the same, with the peer's node found dead by iceoryx2),
+    /// `position_limit`, `command_stall` (lockstep), `no_first_command`, `driver_fault`.
+    pub fault: String,
+    /// Tick at which the safe state was entered.
+    pub cycle: u64,
+    /// Tick whose command was the last one applied (0 if none was).
+    pub last_good_cycle: u64,
+    /// Time from the arrival of the last good command to entering the safe state [ns]
+    /// (for faults not about commands: from detecting the fault, i.e. ~0).
+    pub time_to_safe_ns: u64,
+    /// What happened, in words.
+    pub detail: String,
+}
+
+/// Contents of `plant_summary.json` (every driver writes this file under this name).
+#[derive(Debug, Clone, Serialize)]
+pub struct DriverSummary {
+    /// The driver's [`Driver::name`].
+    pub driver: String,
+    /// Contract version spoken.
+    pub contract_version: u32,
+    /// Completed ticks.
+    pub cycles: u64,
+    /// Ticks whose command had not arrived by the deadline (previous torque held).
+    pub deadline_misses: u64,
+    /// Of those, ticks that started late because the host did not run the driver in time
+    /// (its tick began more than a quarter period late): misses the host caused.
+    pub deadline_misses_host: u64,
+    /// Commands that arrived after their deadline (not applied).
+    pub late_commands: u64,
+    /// Ticks without an applied answer (misses, rejections, safe state).
+    pub lost_commands: u64,
+    /// Commands refused (NaN/inf, or beyond a torque limit with `over_limit = "reject"`).
+    pub rejected_commands: u64,
+    /// Commands clamped to the torque limit (`over_limit = "clamp"`).
+    pub clamped_commands: u64,
+    /// Valid commands ignored because the arm was in its safe state without a re-arm.
+    pub ignored_in_safe_state: u64,
+    /// Times a re-arm command left the safe state.
+    pub rearms: u64,
+    /// The first safe stop of the run (null if none).
+    pub safe_stop: Option<SafeStop>,
+    /// Every safe-state entry, in order.
+    pub safe_events: Vec<SafeStop>,
+    /// Hop and loop latency [ns]: `plant_to_estimator`, `estimator_to_controller`,
+    /// `controller_to_plant`, `loop`; and `tick_late` (how late each tick started).
+    pub latency_ns: BTreeMap<String, LatencySummary>,
+    /// CPU and allocations of the loop.
+    pub process: LoopCost,
+    /// Rows the CSV log had to drop.
+    pub log_dropped: u64,
+    /// Stale iceoryx2 nodes of crashed runs removed at start.
+    pub stale_nodes_removed: usize,
+    /// Times the driver itself was descheduled past a whole period and re-anchored its clock.
+    pub plant_overruns: u64,
+    /// Driver-specific counters ([`Driver::counters`]).
+    pub driver_counters: BTreeMap<String, u64>,
+    /// Why the loop ended: `completed`, `signal`, `command_stall`, `no_first_command`,
+    /// `driver_fault`.
+    pub stop_reason: String,
+}
+
+/// Parses `A`, loads the scenario, builds the driver with `make` and runs it; exits the
+/// process with 1 and the error on stderr on failure. The whole `main` of a driver binary.
+pub fn driver_main<A, D>(make: impl FnOnce(&A, &Scenario) -> Result<D>)
+where
+    A: clap::Parser + AsRef<DriverArgs>,
+    D: Driver,
+{
+    init_tracing();
+    let args = A::parse();
+    let result = (|| {
+        let d = args.as_ref();
+        let scenario =
+            Scenario::load(d.common.config.as_deref()).context("loading the scenario")?;
+        let mut driver = make(&args, &scenario).context("starting the driver")?;
+        run_driver(&mut driver, &scenario, d).map(|_| ())
+    })();
+    if let Err(e) = result {
+        error!("{e:#}");
+        eprintln!("{}: error: {e:#}", arm_service::process_name());
+        std::process::exit(1);
+    }
+}
+
+/// Safe-state bookkeeping: the current episode and the history.
+struct Safety {
+    current: Option<SafeStop>,
+    events: Vec<SafeStop>,
+    action: SafeAction,
+}
+
+impl Safety {
+    fn is_safe(&self) -> bool {
+        self.current.is_some()
+    }
+
+    /// Enters the safe state now (tells the driver at once) unless already in it.
+    fn enter(
+        &mut self,
+        driver: &mut impl Driver,
+        fault: &str,
+        k: u64,
+        last_good: Option<(u64, u64)>,
+        detail: String,
+    ) {
+        if self.current.is_some() {
+            return;
+        }
+        let now = monotonic_ns();
+        let (last_cycle, t_last) = last_good.unwrap_or((0, now));
+        let time_to_safe_ns = match fault {
+            "stale_command" | "controller_lost" | "estimator_lost" | "command_stall" => {
+                now.saturating_sub(t_last)
+            }
+            _ => 0,
+        };
+        if let Err(e) = driver.enter_safe_state(self.action) {
+            error!("the driver failed to enter its safe state: {e}");
+        }
+        warn!(
+            fault,
+            cycle = k,
+            last_good_cycle = last_cycle,
+            time_to_safe_us = time_to_safe_ns / 1000,
+            action = ?self.action,
+            "{detail} → safe state"
+        );
+        let stop = SafeStop {
+            fault: fault.to_owned(),
+            cycle: k,
+            last_good_cycle: last_cycle,
+            time_to_safe_ns,
+            detail,
+        };
+        self.events.push(stop.clone());
+        self.current = Some(stop);
+    }
+}
+
+/// Why commands went stale: a peer whose iceoryx2 node is dead, if any.
+fn stale_fault(node: &iceoryx2::prelude::Node<arm_types::Ipc>) -> (&'static str, String) {
+    let peers = list_peers(node.config()).unwrap_or_default();
+    let dead = |role: &str| {
+        peers
+            .iter()
+            .find(|p| p.name.contains(role) && p.state != PeerState::Alive)
+            .map(|p| format!("{} (pid {}) is dead", p.name, p.pid))
+    };
+    let alive = |role: &str| {
+        peers
+            .iter()
+            .any(|p| p.name.contains(role) && p.state == PeerState::Alive)
+    };
+    if let Some(d) = dead("arm-controller") {
+        return ("controller_lost", d);
+    }
+    if let Some(d) = dead("arm-estimator") {
+        return ("estimator_lost", d);
+    }
+    if !alive("arm-controller") {
+        return ("controller_lost", "arm-controller has left".to_owned());
+    }
+    if !alive("arm-estimator") {
+        return ("estimator_lost", "arm-estimator has left".to_owned());
+    }
+    (
+        "stale_command",
+        "estimator and controller are alive".to_owned(),
+    )
+}
+
+/// Runs `driver` for the scenario until the last cycle, a signal or a fault; writes
+/// `plant.csv` and `plant_summary.json` into `--log-dir`. A driver fault is returned as an
+/// error after the logs and summary are written.
+pub fn run_driver<D: Driver>(
+    driver: &mut D,
+    scenario: &Scenario,
+    args: &DriverArgs,
+) -> Result<DriverSummary> {
+    let n = scenario.n();
+    if driver.n_links() != n {
+        bail!(
+            "the driver has {} links, the scenario {n}",
+            driver.n_links()
+        );
+    }
+    pin_to_cpu(args.common.cpu).context("pinning to the requested CPU")?;
+    let node_name = format!("arm-driver-{}", driver.name());
+    let (node, cleanup) =
+        create_node(&args.common.domain, &node_name).context("creating the iceoryx2 node")?;
+    let mut sensor_tx = SampleTx::<SensorSample>::open(&node).context("opening arm/sensor")?;
+    let mut cmd_rx = SampleRx::<TorqueCommand>::open(&node, args.common.wait_config())
+        .context("opening arm/command")?;
+
+    let mut log = match &args.common.log_dir {
+        Some(dir) => Some(
+            CsvLog::create(
+                dir.join("plant.csv"),
+                &PlantRow::header(n),
+                PlantRow::format,
+                1 << 14,
+            )
+            .context("creating plant.csv")?,
+        ),
+        None => None,
+    };
+    let mut lat: [LatencyRecorder; 5] = [
+        LatencyRecorder::new()?,
+        LatencyRecorder::new()?,
+        LatencyRecorder::new()?,
+        LatencyRecorder::new()?,
+        LatencyRecorder::new()?,
+    ];
+
+    // Start-up handshake: wait for the estimator (sensor subscriber) and the controller
+    // (command publisher; it subscribes to estimates before it publishes, so nothing the
+    // estimator sends is lost).
+    let t_connect = Instant::now();
+    while sensor_tx.subscriber_count() == 0 || cmd_rx.publisher_count() == 0 {
+        if stop_requested() {
+            info!("stopped before the loop started");
+            let _ = driver.shutdown();
+            bail!("interrupted before estimator and controller connected");
+        }
+        if t_connect.elapsed().as_secs_f64() > args.connect_timeout_s {
+            let _ = driver.shutdown();
+            bail!(
+                "estimator or controller did not connect within {} s (domain {:?})",
+                args.connect_timeout_s,
+                args.common.domain
+            );
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+
+    let cycles = args.cycles.unwrap_or_else(|| scenario.cycles());
+    let period = Duration::from_secs_f64(scenario.dt());
+    let limits = scenario.torque_limit();
+    let pos_limits = scenario.position_limit();
+    let watchdog = period * scenario.safety.command_timeout_periods;
+    let stall = Duration::from_secs_f64(args.stall_timeout_s);
+    let mode = args.common.mode;
+    let clock = driver.clock();
+    let wire_version = args.contract_version_for_test.unwrap_or(CONTRACT_VERSION);
+    info!(
+        driver = driver.name(),
+        ?mode,
+        ?clock,
+        cycles,
+        rate_hz = scenario.timing.rate_hz,
+        n,
+        "driver running"
+    );
+
+    let mut reading = SensorReading::default();
+    let mut u_applied = [0.0; MAX_LINKS];
+    let mut applied_seq = NO_COMMAND_SEQ;
+    // (cycle, arrival ns) of the last applied command; arrival of the last valid one (a late
+    // but valid command proves the controller alive: it feeds the watchdog, not the arm).
+    let mut last_good: Option<(u64, u64)> = None;
+    let mut last_alive: Option<Instant> = None;
+    // Publish time of the oldest sample not yet answered: a controller is never blamed for
+    // a sample it has not had a full period to answer (when the host delays the driver's
+    // own tick, the watchdog waits for the delayed sample's answer instead of tripping).
+    let mut first_unanswered: Option<Instant> = None;
+    let mut safety = Safety {
+        current: None,
+        events: Vec::with_capacity(8),
+        action: scenario.safety.safe_action,
+    };
+    let mut s = DriverSummary {
+        driver: driver.name().to_owned(),
+        contract_version: CONTRACT_VERSION,
+        cycles: 0,
+        deadline_misses: 0,
+        deadline_misses_host: 0,
+        late_commands: 0,
+        lost_commands: 0,
+        rejected_commands: 0,
+        clamped_commands: 0,
+        ignored_in_safe_state: 0,
+        rearms: 0,
+        safe_stop: None,
+        safe_events: Vec::new(),
+        latency_ns: BTreeMap::new(),
+        process: LoopMeter::start().finish(0, 0),
+        log_dropped: 0,
+        stale_nodes_removed: cleanup.count(),
+        plant_overruns: 0,
+        driver_counters: BTreeMap::new(),
+        stop_reason: "completed".to_owned(),
+    };
+    let mut fault: Option<anyhow::Error> = None;
+    // Host clock: the schedule is anchored once the first command has arrived (cycle 0 waits
+    // like lockstep), so start-up page faults are not deadline misses.
+    let mut start = Instant::now();
+    arm_service::set_realtime_priority(Some(args.common.rt_priority));
+    let meter = LoopMeter::start();
+
+    for k in 0..cycles {
+        let scheduled = start + period * (k as u32);
+        if let Err(e) = driver.read_sensors(k, &mut reading) {
+            safety.enter(
+                driver,
+                "driver_fault",
+                k,
+                last_good,
+                format!("reading sensors: {e}"),
+            );
+            s.stop_reason = "driver_fault".to_owned();
+            fault = Some(anyhow::Error::new(e).context(format!("reading sensors at tick {k}")));
+            break;
+        }
+        let t_read = Instant::now();
+        let t_pub = monotonic_ns();
+        first_unanswered.get_or_insert(t_read);
+        // How late this tick started; a tick the host did not run in time excuses its miss.
+        let mut host_late = if mode == RunMode::Realtime && clock == Clock::Host && k > 0 {
+            let late = t_read.saturating_duration_since(scheduled);
+            lat[4].record(late.as_nanos() as u64);
+            late > period / 4
+        } else {
+            false
+        };
+        let in_safe = safety.is_safe();
+        let r = &reading;
+        sensor_tx
+            .send_with(|smp| {
+                smp.header = SampleHeader::new(n as u32, k);
+                smp.header.contract_version = wire_version;
+                smp.header
+                    .set(SensorSample::FLAG_HAS_TRUE_STATE, r.has_truth);
+                smp.header.set(SensorSample::FLAG_SAFE_STATE, in_safe);
+                smp.sim_time_s = r.arm_time_s;
+                smp.t_publish_ns = t_pub;
+                smp.link_pos_rad[..n].copy_from_slice(&r.link_pos_rad[..n]);
+                smp.motor_pos_rad[..n].copy_from_slice(&r.motor_pos_rad[..n]);
+                smp.link_vel_rad_s[..n].copy_from_slice(&r.link_vel_rad_s[..n]);
+                smp.motor_vel_rad_s[..n].copy_from_slice(&r.motor_vel_rad_s[..n]);
+                smp.applied_torque_nm[..n].copy_from_slice(&u_applied[..n]);
+                smp.applied_cmd_seq = applied_seq;
+                smp.f_link_nm[..n].copy_from_slice(&r.f_link_nm[..n]);
+                smp.f_motor_nm[..n].copy_from_slice(&r.f_motor_nm[..n]);
+            })
+            .context("publishing a sensor sample")?;
+
+        let mut row = PlantRow::zeroed(n);
+        row.seq = k;
+        row.t = r.arm_time_s;
+        row.x[..n].copy_from_slice(&r.link_pos_rad[..n]);
+        row.x[n..2 * n].copy_from_slice(&r.motor_pos_rad[..n]);
+        row.x[2 * n..3 * n].copy_from_slice(&r.link_vel_rad_s[..n]);
+        row.x[3 * n..4 * n].copy_from_slice(&r.motor_vel_rad_s[..n]);
+        row.f[..n].copy_from_slice(&r.f_link_nm[..n]);
+        row.f[n..2 * n].copy_from_slice(&r.f_motor_nm[..n]);
+        if host_late {
+            row.flags |= PlantRow::FLAG_HOST_LATE;
+        }
+
+        // Wait for the command answering sample k, watching for stale commands meanwhile.
+        let deadline = match (mode, clock) {
+            (RunMode::Realtime, _) if k == 0 => t_read + stall,
+            (RunMode::Realtime, Clock::Host) => start + period * (k as u32 + 1),
+            (RunMode::Realtime, Clock::Hardware) => t_read + period,
+            (RunMode::Lockstep, _) => t_read + stall,
+        };
+        let mut answer: Option<(TorqueCommand, u64)> = None;
+        let mut interrupted = false;
+        loop {
+            let now = Instant::now();
+            let watch = match (mode, last_alive, first_unanswered) {
+                (RunMode::Realtime, Some(t), Some(p)) if !safety.is_safe() => {
+                    Some((t + watchdog).max(p + period))
+                }
+                _ => None,
+            };
+            if watch.is_some_and(|w| now >= w) {
+                let (f, why) = stale_fault(&node);
+                let detail = format!(
+                    "no fresh valid torque command for {} periods ({why})",
+                    scenario.safety.command_timeout_periods
+                );
+                safety.enter(driver, f, k, last_good, detail);
+                continue;
+            }
+            if now >= deadline {
+                break;
+            }
+            let until = watch.map_or(deadline, |w| w.min(deadline));
+            let got = cmd_rx.recv(until - now);
+            // Returning well after `until` means the host did not run this process (the
+            // estimator and controller share its fate on a shared core): the peers lost that
+            // time too, so it does not count against them, and a miss is the host's.
+            let stolen = Instant::now().saturating_duration_since(until + HOST_STALL_SLACK);
+            if !stolen.is_zero() {
+                last_alive = last_alive.map(|t| t + stolen);
+                first_unanswered = first_unanswered.map(|t| t + stolen);
+                host_late |= stolen > period / 4;
+            }
+            match got {
+                Ok(Some(c)) => {
+                    let t_rx = monotonic_ns();
+                    if let Err(e) = check_header(&c.header, n) {
+                        safety.enter(
+                            driver,
+                            "driver_fault",
+                            k,
+                            last_good,
+                            format!("refusing torque commands: {e}"),
+                        );
+                        fault = Some(anyhow::anyhow!("refusing torque commands: {e}"));
+                        break;
+                    }
+                    match c.header.seq.cmp(&k) {
+                        std::cmp::Ordering::Equal => {
+                            answer = Some((c, t_rx));
+                            break;
+                        }
+                        std::cmp::Ordering::Less => {
+                            s.late_commands += 1;
+                            if valid(&c, n, &limits, scenario.safety.over_limit) {
+                                last_alive = Some(Instant::now());
+                                first_unanswered = Some(t_read);
+                            }
+                        }
+                        std::cmp::Ordering::Greater => {
+                            warn!(seq = c.header.seq, k, "command from the future ignored");
+                        }
+                    }
+                }
+                Ok(None) => {}
+                Err(RecvError::Stop) => {
+                    interrupted = true;
+                    break;
+                }
+                Err(e) => {
+                    fault = Some(anyhow::Error::new(e).context("receiving torque commands"));
+                    break;
+                }
+            }
+        }
+        if fault.is_some() {
+            s.stop_reason = "driver_fault".to_owned();
+            break;
+        }
+        if interrupted {
+            s.stop_reason = "signal".to_owned();
+            break;
+        }
+
+        match answer {
+            Some((c, t_rx)) => {
+                let l = [
+                    c.t_est_receive_ns.saturating_sub(c.t_sensor_publish_ns),
+                    c.t_receive_ns.saturating_sub(c.t_est_publish_ns),
+                    t_rx.saturating_sub(c.t_publish_ns),
+                    t_rx.saturating_sub(c.t_sensor_publish_ns),
+                ];
+                for (r, v) in lat.iter_mut().zip(l) {
+                    r.record(v);
+                }
+                row.latency_ns = l;
+                row.ctl_compute_ns = c.compute_ns;
+                let finite = c.torque_nm[..n].iter().all(|v| v.is_finite());
+                let over = c.torque_nm[..n]
+                    .iter()
+                    .zip(&limits)
+                    .any(|(v, lim)| v.abs() > *lim);
+                if !valid(&c, n, &limits, scenario.safety.over_limit) {
+                    s.rejected_commands += 1;
+                    row.flags |= PlantRow::FLAG_REJECTED;
+                    if s.rejected_commands <= 5 || s.rejected_commands.is_multiple_of(1000) {
+                        warn!(
+                            seq = k,
+                            finite,
+                            over_limit = over,
+                            rejected = s.rejected_commands,
+                            "torque command rejected (non-finite or beyond the limit); previous torque held"
+                        );
+                    }
+                } else {
+                    let rearm = c.header.has(TorqueCommand::FLAG_REARM);
+                    if safety.is_safe() && rearm {
+                        if let Err(e) = driver.leave_safe_state() {
+                            warn!("the driver refused to leave its safe state: {e}");
+                        } else {
+                            safety.current = None;
+                            s.rearms += 1;
+                            row.flags |= PlantRow::FLAG_REARMED;
+                            info!(cycle = k, "re-armed by command {k}: leaving the safe state");
+                        }
+                    }
+                    if safety.is_safe() {
+                        s.ignored_in_safe_state += 1;
+                    } else {
+                        for i in 0..n {
+                            u_applied[i] = c.torque_nm[i].clamp(-limits[i], limits[i]);
+                        }
+                        if over {
+                            s.clamped_commands += 1;
+                            row.flags |= PlantRow::FLAG_REJECTED;
+                        }
+                        applied_seq = k;
+                        last_good = Some((k, t_rx));
+                        last_alive = Some(Instant::now());
+                        first_unanswered = None;
+                    }
+                }
+            }
+            None => {
+                if mode == RunMode::Lockstep || k == 0 {
+                    let (f, reason) = if k == 0 && mode == RunMode::Realtime {
+                        ("no_first_command", "no first command")
+                    } else {
+                        ("command_stall", "no command")
+                    };
+                    let detail =
+                        format!("{reason} for sample {k} within {} s", args.stall_timeout_s);
+                    safety.enter(driver, f, k, last_good, detail);
+                    s.stop_reason = f.to_owned();
+                } else {
+                    s.deadline_misses += 1;
+                    if host_late {
+                        s.deadline_misses_host += 1;
+                    }
+                    row.flags |= PlantRow::FLAG_DEADLINE_MISS;
+                }
+            }
+        }
+        if !safety.is_safe() {
+            if let Some(i) = (0..n).find(|&i| reading.link_pos_rad[i].abs() > pos_limits[i]) {
+                let detail = format!(
+                    "link {} at {:.4} rad beyond ±{} rad",
+                    i + 1,
+                    reading.link_pos_rad[i],
+                    pos_limits[i]
+                );
+                safety.enter(driver, "position_limit", k, last_good, detail);
+            }
+        }
+        if safety.is_safe() {
+            row.flags |= PlantRow::FLAG_SAFE_STATE;
+            applied_seq = NO_COMMAND_SEQ;
+            if safety.action == SafeAction::ZeroTorque {
+                u_applied = [0.0; MAX_LINKS];
+            }
+        }
+
+        if let Err(e) = driver.write_torques(k, &u_applied[..n]) {
+            safety.enter(
+                driver,
+                "driver_fault",
+                k,
+                last_good,
+                format!("writing torques: {e}"),
+            );
+            s.stop_reason = "driver_fault".to_owned();
+            fault = Some(anyhow::Error::new(e).context(format!("writing torques at tick {k}")));
+            break;
+        }
+        row.u[..n].copy_from_slice(&u_applied[..n]);
+        row.cmd_seq = applied_seq;
+        if let Some(l) = log.as_mut() {
+            l.log(row, args.common.mode == arm_service::RunMode::Lockstep);
+        }
+        s.cycles = k + 1;
+        if s.stop_reason != "completed" {
+            // A stalled lockstep run or a missing first command ends the run (safe state).
+            break;
+        }
+
+        if mode == RunMode::Realtime && clock == Clock::Host {
+            if k == 0 {
+                start = Instant::now();
+            }
+            let next = start + period * (k as u32 + 1);
+            // If the driver itself was descheduled past the next tick (host stall), re-anchor
+            // the schedule instead of firing a burst of catch-up ticks; counted as overruns.
+            let now = Instant::now();
+            let next = if now > next + period {
+                s.plant_overruns += 1;
+                start = now - period * (k as u32 + 1);
+                now
+            } else {
+                next
+            };
+            // Hold the tick: sleep most of the remaining period, then yield to the tick (the
+            // margin covers the timer's wake-up latency; spinning it costs ~5 % of a core).
+            let now = Instant::now();
+            if next > now + TICK_SPIN_MARGIN {
+                std::thread::sleep(next - now - TICK_SPIN_MARGIN);
+            }
+            while Instant::now() < next {
+                std::thread::yield_now();
+            }
+        }
+        if stop_requested() {
+            s.stop_reason = "signal".to_owned();
+            break;
+        }
+    }
+    s.process = meter.finish(s.cycles, sensor_tx.sent());
+
+    // Tell estimator and controller the run is over.
+    let last = s.cycles;
+    let _ = sensor_tx.send_with(|smp| {
+        smp.header = SampleHeader::new(n as u32, last);
+        smp.header.set(SensorSample::FLAG_STOPPING, true);
+        smp.header
+            .set(SensorSample::FLAG_SAFE_STATE, safety.is_safe());
+        smp.t_publish_ns = monotonic_ns();
+    });
+    if let Err(e) = driver.shutdown() {
+        warn!("driver shutdown: {e}");
+    }
+    if s.stop_reason == "signal" {
+        info!(cycles = s.cycles, "interrupted; logs flushed");
+    }
+    let names = [
+        "plant_to_estimator",
+        "estimator_to_controller",
+        "controller_to_plant",
+        "loop",
+        "tick_late",
+    ];
+    for (name, r) in names.iter().zip(&lat) {
+        s.latency_ns.insert((*name).to_owned(), r.summary());
+    }
+    if let Some(l) = log.take() {
+        let stats = l.finish().context("flushing plant.csv")?;
+        s.log_dropped = stats.dropped;
+    }
+    s.lost_commands = s.cycles.saturating_sub(lat[3].count());
+    s.safe_stop = safety.events.first().cloned();
+    s.safe_events = safety.events;
+    s.driver_counters = driver
+        .counters()
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), v))
+        .collect();
+    if let Some(dir) = &args.common.log_dir {
+        write_json(&dir.join("plant_summary.json"), &s)?;
+    }
+    info!(
+        cycles = s.cycles,
+        deadline_misses = s.deadline_misses,
+        deadline_misses_host = s.deadline_misses_host,
+        stop_reason = %s.stop_reason,
+        cpu_pct = format_args!("{:.1}", s.process.cpu_pct),
+        own_allocs_per_cycle = s.process.own_allocs_per_cycle,
+        contract = CONTRACT_VERSION,
+        "driver done"
+    );
+    match fault {
+        Some(e) => Err(e),
+        None if s.stop_reason == "command_stall" || s.stop_reason == "no_first_command" => {
+            let d = s.safe_stop.as_ref().map_or("", |x| x.detail.as_str());
+            bail!("stopped in the safe state: {d}")
+        }
+        None => Ok(s),
+    }
+}
+
+/// A command the arm may apply: finite, and within the torque limits unless they clamp.
+fn valid(c: &TorqueCommand, n: usize, limits: &[f64], over_limit: OverLimit) -> bool {
+    c.torque_nm[..n]
+        .iter()
+        .zip(limits)
+        .all(|(v, lim)| v.is_finite() && (over_limit == OverLimit::Clamp || v.abs() <= *lim))
+}
+
+fn write_json(path: &Path, v: &impl Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(v)?;
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}

@@ -1,0 +1,146 @@
+//! What a service loop costs the machine: CPU time and heap allocations between
+//! [`LoopMeter::start`] (after set-up) and [`LoopMeter::finish`] (after the last cycle).
+//!
+//! Allocations are counted by `stats_alloc`'s instrumented system allocator, which each
+//! service binary installs with [`counting_allocator!`]; a binary that did not install it
+//! reports `alloc_counting: false` instead of a misleading zero.
+
+use std::time::Instant;
+
+use nix::sys::resource::{getrusage, UsageWho};
+use serde::Serialize;
+
+/// Installs the counting global allocator (one relaxed atomic add per allocation). Put it
+/// at the top level of a service binary's `main.rs`.
+#[macro_export]
+macro_rules! counting_allocator {
+    () => {
+        #[global_allocator]
+        static GLOBAL: &$crate::meter::StatsAlloc<std::alloc::System> =
+            &$crate::meter::INSTRUMENTED_SYSTEM;
+    };
+}
+
+pub use stats_alloc::{StatsAlloc, INSTRUMENTED_SYSTEM};
+
+/// CPU and allocation cost of a loop, as written into each service's summary.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+pub struct LoopCost {
+    /// CPU time (user + system, all threads of the process) over wall time, in % of one core.
+    pub cpu_pct: f64,
+    /// CPU time over the loop [s].
+    pub cpu_s: f64,
+    /// Wall time of the loop [s].
+    pub wall_s: f64,
+    /// Heap allocations (all threads, including the CSV writer's) during the loop.
+    pub allocs_in_loop: u64,
+    /// `allocs_in_loop / cycles`.
+    pub allocs_per_cycle: f64,
+    /// Of `allocs_in_loop`, those inside iceoryx2's `loan` (one per sample sent, see the
+    /// `counting_alloc` test): `samples_sent`.
+    pub allocs_in_iceoryx2_loan: u64,
+    /// `(allocs_in_loop - allocs_in_iceoryx2_loan) / cycles`: what the stack's own code
+    /// allocates per cycle (0 is the goal).
+    pub own_allocs_per_cycle: f64,
+    /// Whether the counting allocator is installed (else the allocation figures are 0).
+    pub alloc_counting: bool,
+}
+
+/// Started after set-up, finished after the loop.
+#[derive(Debug)]
+pub struct LoopMeter {
+    t0: Instant,
+    cpu0: f64,
+    allocs0: u64,
+    counting: bool,
+}
+
+fn cpu_seconds() -> f64 {
+    getrusage(UsageWho::RUSAGE_SELF).map_or(0.0, |u| {
+        let tv = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 * 1e-6;
+        tv(u.user_time()) + tv(u.system_time())
+    })
+}
+
+fn allocations() -> u64 {
+    INSTRUMENTED_SYSTEM.stats().allocations as u64
+}
+
+impl LoopMeter {
+    /// Starts measuring. Probes once whether the counting allocator is installed.
+    pub fn start() -> Self {
+        let before = allocations();
+        let probe = std::hint::black_box(Box::new(0u64));
+        drop(probe);
+        let counting = allocations() > before;
+        Self {
+            t0: Instant::now(),
+            cpu0: cpu_seconds(),
+            allocs0: allocations(),
+            counting,
+        }
+    }
+
+    /// Heap allocations since [`start`](Self::start) (0 without the counting allocator).
+    pub fn allocs_so_far(&self) -> u64 {
+        allocations().saturating_sub(self.allocs0)
+    }
+
+    /// The cost of the loop that ran `cycles` cycles and sent `samples_sent` samples.
+    pub fn finish(&self, cycles: u64, samples_sent: u64) -> LoopCost {
+        let wall_s = self.t0.elapsed().as_secs_f64();
+        let cpu_s = (cpu_seconds() - self.cpu0).max(0.0);
+        let allocs = self.allocs_so_far();
+        let per_cycle = |a: u64| {
+            if cycles > 0 {
+                a as f64 / cycles as f64
+            } else {
+                0.0
+            }
+        };
+        LoopCost {
+            cpu_pct: if wall_s > 0.0 {
+                100.0 * cpu_s / wall_s
+            } else {
+                0.0
+            },
+            cpu_s,
+            wall_s,
+            allocs_in_loop: allocs,
+            allocs_per_cycle: per_cycle(allocs),
+            allocs_in_iceoryx2_loan: if self.counting { samples_sent } else { 0 },
+            own_allocs_per_cycle: per_cycle(allocs.saturating_sub(samples_sent)),
+            alloc_counting: self.counting,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn without_the_counting_allocator_says_so() {
+        // The test binary does not install it.
+        let m = LoopMeter::start();
+        let v: Vec<u64> = (0..1000).collect();
+        std::hint::black_box(&v);
+        let cost = m.finish(10, 0);
+        assert!(!cost.alloc_counting);
+        assert_eq!(cost.allocs_in_loop, 0);
+    }
+
+    #[test]
+    fn cpu_time_of_a_busy_loop_is_counted() {
+        let m = LoopMeter::start();
+        let t = Instant::now();
+        let mut x = 0u64;
+        while t.elapsed().as_millis() < 50 {
+            x = std::hint::black_box(x.wrapping_add(1));
+        }
+        let cost = m.finish(1, 0);
+        assert!(cost.wall_s >= 0.05);
+        // Spinning for 50 ms costs CPU time; a host may steal some, never most of it.
+        assert!(cost.cpu_s > 0.01, "{cost:?}");
+    }
+}
