@@ -9,9 +9,9 @@ use anyhow::{bail, Context, Result};
 use arm_control::config::{OverLimit, SafeAction, Scenario};
 use arm_service::records::PlantRow;
 use arm_service::{
-    create_node, init_tracing, list_peers, monotonic_ns, pin_to_cpu, stop_requested, CommonArgs,
-    CsvLog, LatencyRecorder, LatencySummary, LoopCost, LoopMeter, PeerState, RecvError, RunMode,
-    SampleRx, SampleTx,
+    create_node, init_tracing, list_peers, monotonic_ns, pin_to_cpu, remove_stale_nodes,
+    stop_requested, CommonArgs, CsvLog, LatencyRecorder, LatencySummary, LoopCost, LoopMeter,
+    PeerState, RecvError, RunMode, SampleRx, SampleTx,
 };
 use arm_types::{
     check_header, SampleHeader, SensorSample, TorqueCommand, CONTRACT_VERSION, MAX_LINKS,
@@ -29,6 +29,13 @@ const HOST_STALL_SLACK: Duration = Duration::from_micros(300);
 /// The tail of each period the driver spins (yielding) instead of sleeping through, so the
 /// tick starts on time despite the timer's wake-up latency.
 const TICK_SPIN_MARGIN: Duration = Duration::from_micros(50);
+
+/// How much earlier than the command timeout the watchdog wakes, so that the safe state is
+/// in force by the timeout despite the wake-up latency (~20-50 µs here).
+const WATCHDOG_WAKE_MARGIN: Duration = Duration::from_micros(100);
+
+/// For how many ticks after commands went stale the driver keeps looking for a dead peer.
+const CAUSE_RECHECK_TICKS: u64 = 500;
 
 /// Arguments every driver binary takes (`#[command(flatten)]` them into its own `Args`).
 #[derive(Debug, Clone, clap::Args)]
@@ -112,6 +119,9 @@ pub struct DriverSummary {
     pub plant_overruns: u64,
     /// Driver-specific counters ([`Driver::counters`]).
     pub driver_counters: BTreeMap<String, u64>,
+    /// Whether the driver knows the true state and disturbance (simulators): without it,
+    /// disturbance-estimation errors cannot be computed.
+    pub has_truth: bool,
     /// Why the loop ended: `completed`, `signal`, `command_stall`, `no_first_command`,
     /// `driver_fault`.
     pub stop_reason: String,
@@ -195,6 +205,18 @@ impl Safety {
     }
 }
 
+impl Safety {
+    /// Names the fault of the current episode once its cause is known (after the fact, so
+    /// finding it out does not delay the safe state).
+    fn explain(&mut self, fault: &str, detail: String) {
+        warn!(fault, "{detail}");
+        for stop in self.current.iter_mut().chain(self.events.last_mut()) {
+            stop.fault = fault.to_owned();
+            stop.detail.clone_from(&detail);
+        }
+    }
+}
+
 /// Why commands went stale: a peer whose iceoryx2 node is dead, if any.
 fn stale_fault(node: &iceoryx2::prelude::Node<arm_types::Ipc>) -> (&'static str, String) {
     let peers = list_peers(node.config()).unwrap_or_default();
@@ -209,10 +231,16 @@ fn stale_fault(node: &iceoryx2::prelude::Node<arm_types::Ipc>) -> (&'static str,
             .iter()
             .any(|p| p.name.contains(role) && p.state == PeerState::Alive)
     };
-    if let Some(d) = dead("arm-controller") {
+    let dead_ctl = dead("arm-controller");
+    let dead_est = dead("arm-estimator");
+    if dead_ctl.is_some() || dead_est.is_some() {
+        // Remove the dead peer's resources at once, so a restarted one finds a clean service.
+        let _ = remove_stale_nodes(node.config());
+    }
+    if let Some(d) = dead_ctl {
         return ("controller_lost", d);
     }
-    if let Some(d) = dead("arm-estimator") {
+    if let Some(d) = dead_est {
         return ("estimator_lost", d);
     }
     if !alive("arm-controller") {
@@ -295,7 +323,10 @@ pub fn run_driver<D: Driver>(
     let period = Duration::from_secs_f64(scenario.dt());
     let limits = scenario.torque_limit();
     let pos_limits = scenario.position_limit();
-    let watchdog = period * scenario.safety.command_timeout_periods;
+    // The safe torque must be applied within `command_timeout_periods` of the last good
+    // command, wake-up latency included: fire a little early.
+    let watchdog =
+        (period * scenario.safety.command_timeout_periods).saturating_sub(WATCHDOG_WAKE_MARGIN);
     let stall = Duration::from_secs_f64(args.stall_timeout_s);
     let mode = args.common.mode;
     let clock = driver.clock();
@@ -346,9 +377,12 @@ pub fn run_driver<D: Driver>(
         stale_nodes_removed: cleanup.count(),
         plant_overruns: 0,
         driver_counters: BTreeMap::new(),
+        has_truth: false,
         stop_reason: "completed".to_owned(),
     };
     let mut fault: Option<anyhow::Error> = None;
+    // Tick at which commands went stale with both peers still alive (cause not yet known).
+    let mut cause_pending: Option<u64> = None;
     // Host clock: the schedule is anchored once the first command has arrived (cycle 0 waits
     // like lockstep), so start-up page faults are not deadline misses.
     let mut start = Instant::now();
@@ -433,12 +467,14 @@ pub fn run_driver<D: Driver>(
                 _ => None,
             };
             if watch.is_some_and(|w| now >= w) {
+                // Safe first, then find out why (listing the nodes takes milliseconds).
+                let periods = scenario.safety.command_timeout_periods;
+                let detail = format!("no fresh valid torque command for {periods} periods");
+                safety.enter(driver, "stale_command", k, last_good, detail.clone());
                 let (f, why) = stale_fault(&node);
-                let detail = format!(
-                    "no fresh valid torque command for {} periods ({why})",
-                    scenario.safety.command_timeout_periods
-                );
-                safety.enter(driver, f, k, last_good, detail);
+                safety.explain(f, format!("{detail} ({why})"));
+                // A peer killed a moment ago may still look alive: look again for a while.
+                cause_pending = (f == "stale_command").then_some(k);
                 continue;
             }
             if now >= deadline {
@@ -576,7 +612,8 @@ pub fn run_driver<D: Driver>(
                         format!("{reason} for sample {k} within {} s", args.stall_timeout_s);
                     safety.enter(driver, f, k, last_good, detail);
                     s.stop_reason = f.to_owned();
-                } else {
+                } else if !safety.is_safe() {
+                    // (In the safe state no command is expected: not a miss.)
                     s.deadline_misses += 1;
                     if host_late {
                         s.deadline_misses_host += 1;
@@ -622,6 +659,21 @@ pub fn run_driver<D: Driver>(
             l.log(row, args.common.mode == arm_service::RunMode::Lockstep);
         }
         s.cycles = k + 1;
+        if let Some(k0) = cause_pending {
+            if !safety.is_safe() || k - k0 > CAUSE_RECHECK_TICKS {
+                cause_pending = None;
+            } else if (k - k0) % 10 == 0 {
+                let (f, why) = stale_fault(&node);
+                if f != "stale_command" {
+                    let periods = scenario.safety.command_timeout_periods;
+                    safety.explain(
+                        f,
+                        format!("no fresh valid torque command for {periods} periods ({why})"),
+                    );
+                    cause_pending = None;
+                }
+            }
+        }
         if s.stop_reason != "completed" {
             // A stalled lockstep run or a missing first command ends the run (safe state).
             break;
@@ -658,6 +710,7 @@ pub fn run_driver<D: Driver>(
         }
     }
     s.process = meter.finish(s.cycles, sensor_tx.sent());
+    s.has_truth = reading.has_truth;
 
     // Tell estimator and controller the run is over.
     let last = s.cycles;

@@ -133,7 +133,12 @@ impl<T: Copy + Send + 'static> CsvLog<T> {
                                 file.write_all(line.as_bytes()).map_err(|e| (written, e))?;
                                 written += 1;
                             }
-                            Err(TryRecvError::Empty) => break,
+                            Err(TryRecvError::Empty) => {
+                                // Flush each batch: if this process is killed, its file
+                                // still has everything up to the last batch.
+                                file.flush().map_err(|e| (written, e))?;
+                                break;
+                            }
                             Err(TryRecvError::Disconnected) => {
                                 file.flush().map_err(|e| (written, e))?;
                                 return Ok(written);

@@ -17,6 +17,9 @@ use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::port::{LoanError, ReceiveError};
 use iceoryx2::prelude::{Node, PortFactory};
+use iceoryx2_bb_posix::file_descriptor_set::{
+    FileDescriptorSet, FileDescriptorSetWaitError, FileEvent,
+};
 
 use crate::args::{WaitConfig, WaitStrategy};
 use crate::stop::stop_requested;
@@ -98,6 +101,9 @@ pub enum RecvError {
     /// Waiting on the wake-up event failed.
     #[error("waiting for the wake-up event failed: {0:?}")]
     Wait(ListenerWaitError),
+    /// Waiting on the wake-up event's file descriptor failed.
+    #[error("waiting for the wake-up event failed: {0:?}")]
+    Select(FileDescriptorSetWaitError),
 }
 
 /// Publisher of `T` plus the notifier of its wake-up service.
@@ -181,16 +187,38 @@ impl<T: Contract> SampleTx<T> {
 
 /// Waits for something a poll function produces, following a [`WaitStrategy`], sleeping on
 /// an iceoryx2 listener when the strategy blocks.
-#[derive(Debug)]
 pub struct Waiter {
     config: WaitConfig,
     listener: Listener<Ipc>,
+    /// The listener's file descriptor, waited on with `select`: its timeout is exact to
+    /// microseconds, whereas the listener's own `timed_wait` (a socket receive timeout) is
+    /// rounded up to the kernel tick — 4 to 12 ms here for a 1 ms timeout, which turned every
+    /// missed command into a multi-period stall of the driver.
+    wake_fd: FileDescriptorSet,
+}
+
+impl std::fmt::Debug for Waiter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Waiter")
+            .field("config", &self.config)
+            .finish()
+    }
 }
 
 impl Waiter {
     /// A waiter on `listener` (the wake-up listener of what `poll` reads).
     pub fn new(listener: Listener<Ipc>, config: WaitConfig) -> Self {
-        Self { config, listener }
+        let wake_fd = FileDescriptorSet::new();
+        if let Ok(guard) = wake_fd.add(&listener) {
+            // The guard would remove the descriptor when dropped; the set must keep it for
+            // the listener's whole life (both live in this struct, which closes neither).
+            std::mem::forget(guard);
+        }
+        Self {
+            config,
+            listener,
+            wake_fd,
+        }
     }
 
     /// The strategy in use.
@@ -288,7 +316,12 @@ impl Waiter {
                 return Ok(None);
             }
             let slice = deadline.map_or(STOP_POLL, |d| (d - now).min(STOP_POLL));
-            match self.listener.timed_wait(|_| {}, slice) {
+            match self.wake_fd.timed_wait(slice, FileEvent::Read, |_| {}) {
+                Ok(_) | Err(FileDescriptorSetWaitError::Interrupt) => {}
+                Err(e) => return Err(RecvError::Select(e)),
+            }
+            // Consume the notifications (non-blocking) so the descriptor is quiet again.
+            match self.listener.try_wait(|_| {}) {
                 Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
                 Err(e) => return Err(RecvError::Wait(e)),
             }

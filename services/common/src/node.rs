@@ -112,7 +112,7 @@ pub fn remove_stale_nodes(config: &Config) -> Result<StaleCleanup, NodeListFailu
         let who = describe(view.details());
         match view.try_remove_stale_resources() {
             Ok(()) => {
-                tracing::warn!(node = %who, "removed stale shared memory of dead node {who} from a crashed run");
+                tracing::warn!(node = %who, "removed stale shared memory of dead node {who}");
                 report.removed.push(who);
             }
             // Someone else is on it or was faster: not ours to report.

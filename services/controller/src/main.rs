@@ -47,6 +47,34 @@ struct Args {
     /// operator decision, never the default.
     #[arg(long)]
     rearm: bool,
+    /// Test hook: replace the torque of joint 1 at these cycles, `KIND@CYCLE` with KIND
+    /// `nan`, `inf` or `big` (1e9 N m), comma-separated, to exercise the driver's refusal.
+    #[arg(long, hide = true, value_delimiter = ',')]
+    inject_invalid_for_test: Vec<String>,
+}
+
+/// Parses `--inject-invalid-for-test` entries.
+fn parse_injections(items: &[String]) -> Result<Vec<(u64, f64)>> {
+    items
+        .iter()
+        .map(|it| {
+            let (kind, cycle) = it
+                .split_once('@')
+                .with_context(|| format!("{it:?}: expected KIND@CYCLE"))?;
+            let v = match kind {
+                "nan" => f64::NAN,
+                "inf" => f64::INFINITY,
+                "big" => 1e9,
+                _ => bail!("{it:?}: KIND must be nan, inf or big"),
+            };
+            Ok((
+                cycle
+                    .parse()
+                    .with_context(|| format!("{it:?}: bad cycle"))?,
+                v,
+            ))
+        })
+        .collect()
 }
 
 #[derive(Debug, Serialize)]
@@ -95,6 +123,7 @@ fn run(args: Args) -> Result<()> {
         ),
         None => None,
     };
+    let injections = parse_injections(&args.inject_invalid_for_test)?;
     let mut ctl = Controller::new(&d, compensation);
     let mut compute = LatencyRecorder::new()?;
     let (mut cycles, mut lost) = (0u64, 0u64);
@@ -134,7 +163,11 @@ fn run(args: Args) -> Result<()> {
                 let mut f_hat = [0.0; 2 * MAX_LINKS];
                 f_hat[..n].copy_from_slice(&e.f_hat_link_nm[..n]);
                 f_hat[n..2 * n].copy_from_slice(&e.f_hat_motor_nm[..n]);
-                let c = ctl.step(&x_tilde[..4 * n], &f_hat[..2 * n]);
+                let mut c = *ctl.step(&x_tilde[..4 * n], &f_hat[..2 * n]);
+                if let Some(&(_, v)) = injections.iter().find(|(at, _)| *at == k) {
+                    warn!(seq = k, value = v, "test hook: sending an invalid torque");
+                    c.u[0] = v;
+                }
                 let t_done = monotonic_ns();
                 let invalid = c.invalid_input;
                 let rearm = args.rearm && e.header.has(StateEstimate::FLAG_DRIVER_SAFE);

@@ -540,6 +540,13 @@ fn merge(
         }
         summary.deadline_misses = p["deadline_misses"].as_u64();
         summary.deadline_misses_host = p["deadline_misses_host"].as_u64();
+        if p["has_truth"] == false {
+            // A hardware driver does not know the disturbance: no estimation error to report.
+            summary.ndo_rms_error.fill(f64::NAN);
+            summary
+                .warnings
+                .push("the driver reports no true disturbance: ndo_rms_error is null".into());
+        }
         processes.insert("plant".to_owned(), p["process"].clone());
         if let Some(m) = p["driver_counters"].as_object().filter(|m| !m.is_empty()) {
             summary.driver_counters = Some(

@@ -1,0 +1,523 @@
+//! [`UdpArm`]: a [`Driver`] of the driver SDK that bridges the arm's wire contract to a robot
+//! controller speaking the FJR1 datagram protocol ([`crate::protocol`]).
+//!
+//! Per SDK tick k: [`read_sensors`](Driver::read_sensors) blocks until the robot's next
+//! valid STATE (the robot keeps the time: [`Clock::Hardware`]) and remembers its seq r;
+//! [`write_torques`](Driver::write_torques) answers with TORQUE r. Everything that is not the
+//! next valid STATE is refused and counted, never handed to the SDK: undecodable datagrams
+//! (by [`RejectClass`]), STATEs with the seq already read (duplicates) or an older one
+//! (stale); a seq jump counts the datagrams lost in between. When the bridge fell behind and
+//! several STATEs are queued, the newest is used and the others counted as skipped.
+//!
+//! The per-tick path allocates nothing: fixed stack buffers, one non-blocking connected
+//! socket, `ppoll` for the wait.
+
+use std::io::{self, ErrorKind};
+use std::net::{SocketAddr, UdpSocket};
+use std::os::fd::AsFd;
+use std::time::{Duration, Instant};
+
+use arm_driver::{Clock, Driver, DriverError, SafeAction, SensorReading};
+use tracing::{info, warn};
+
+use crate::net::wait_for;
+use crate::protocol::{flags, Datagram, DecodeError, Kind, RejectClass, MAX_DATAGRAM};
+
+/// How to reach the robot.
+#[derive(Debug, Clone)]
+pub struct BridgeConfig {
+    /// The robot controller's address.
+    pub robot_addr: SocketAddr,
+    /// Links of the scenario (the robot must have as many).
+    pub n_links: usize,
+    /// Loop rate of the scenario \[Hz\] (the robot must stream at it).
+    pub rate_hz: f64,
+    /// The SDK runs in lockstep (the robot must too).
+    pub lockstep: bool,
+    /// Longest wait for the next STATE before [`DriverError::Timeout`].
+    pub read_timeout: Duration,
+    /// HELLO attempts before giving up.
+    pub hello_attempts: u32,
+    /// Wait for a HELLO_ACK per attempt.
+    pub hello_timeout: Duration,
+}
+
+/// Why the session with the robot could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeConnectError {
+    /// The local socket could not be set up.
+    #[error("setting up the UDP socket to {addr}: {source}")]
+    Socket {
+        /// Robot address.
+        addr: SocketAddr,
+        /// The OS error.
+        source: io::Error,
+    },
+    /// No HELLO_ACK came back.
+    #[error(
+        "the robot at {addr} did not answer HELLO ({attempts} attempts, {timeout_ms} ms each{refused}); \
+         is the robot controller (e.g. arm-robot-emu) running there?"
+    )]
+    NoAnswer {
+        /// Robot address.
+        addr: SocketAddr,
+        /// Attempts made.
+        attempts: u32,
+        /// Wait per attempt \[ms\].
+        timeout_ms: u64,
+        /// ", connection refused" when the host said nothing listens on the port.
+        refused: &'static str,
+    },
+    /// The robot refused the session although links, rate and mode match (it serves
+    /// another bridge).
+    #[error("the robot at {addr} refused the session (it has one open with another bridge; see its log)")]
+    Refused {
+        /// Robot address.
+        addr: SocketAddr,
+    },
+    /// The robot has another number of links.
+    #[error("the robot at {addr} has {robot_links} links, the scenario {links}")]
+    WrongLinks {
+        /// Robot address.
+        addr: SocketAddr,
+        /// The robot's n_links.
+        robot_links: u16,
+        /// The scenario's.
+        links: usize,
+    },
+    /// The robot streams at another rate.
+    #[error("the robot at {addr} runs at {robot_hz} Hz, the scenario at {hz} Hz")]
+    WrongRate {
+        /// Robot address.
+        addr: SocketAddr,
+        /// The robot's rate.
+        robot_hz: f64,
+        /// The scenario's.
+        hz: f64,
+    },
+    /// One side runs in lockstep, the other in realtime.
+    #[error("the robot at {addr} runs in {robot} mode, the driver in {driver} mode (give both the same --mode)")]
+    WrongMode {
+        /// Robot address.
+        addr: SocketAddr,
+        /// The robot's mode.
+        robot: &'static str,
+        /// The driver's mode.
+        driver: &'static str,
+    },
+}
+
+/// What the bridge counted; reported in `plant_summary.json` `driver_counters`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BridgeCounters {
+    /// STATEs handed to the SDK.
+    pub states_read: u64,
+    /// Valid STATEs superseded by a newer one queued behind them (the bridge fell behind).
+    pub states_skipped: u64,
+    /// Seq gaps: STATEs never received.
+    pub lost_datagrams: u64,
+    /// Undecodable: bad magic, version, kind, length or n_links.
+    pub rejected_malformed: u64,
+    /// Shorter than the layout.
+    pub rejected_truncated: u64,
+    /// CRC mismatch.
+    pub rejected_checksum: u64,
+    /// NaN/inf payload.
+    pub rejected_nonfinite: u64,
+    /// STATE with the seq of the last one read.
+    pub rejected_duplicate: u64,
+    /// STATE older than the last one read.
+    pub rejected_stale: u64,
+    /// Valid datagrams of a kind the robot should not send now (HELLO_ACK, TORQUE, HELLO).
+    pub rejected_unexpected: u64,
+    /// STATEs flagged SAFE (the robot applied zero torque over its last period).
+    pub robot_safe_states: u64,
+    /// TORQUEs sent.
+    pub torques_sent: u64,
+    /// TORQUEs flagged SAFE sent (the SDK's safe state).
+    pub safe_sent: u64,
+    /// TORQUEs the socket could not send at once (dropped).
+    pub send_dropped: u64,
+    /// HELLO attempts made.
+    pub hello_attempts: u64,
+}
+
+/// The UDP bridge: one session with one robot.
+#[derive(Debug)]
+pub struct UdpArm {
+    sock: UdpSocket,
+    addr: SocketAddr,
+    n: usize,
+    read_timeout: Duration,
+    /// Seq of the STATE read at the current tick (answered by the next TORQUE).
+    robot_seq: u64,
+    /// Highest valid STATE seq received.
+    last_seen: Option<u64>,
+    /// The SDK is in its safe state with zero torque: TORQUEs carry SAFE.
+    safe_zero: bool,
+    rx: [u8; MAX_DATAGRAM],
+    tx: [u8; MAX_DATAGRAM],
+    c: BridgeCounters,
+}
+
+/// Mode names for messages.
+fn mode_name(lockstep: bool) -> &'static str {
+    if lockstep {
+        "lockstep"
+    } else {
+        "realtime"
+    }
+}
+
+impl UdpArm {
+    /// Opens the session: connects a UDP socket to the robot and sends HELLO until a
+    /// HELLO_ACK answers (checking links, rate and mode). The robot sends STATE 0 after its
+    /// ACK; it waits in the socket for the first [`read_sensors`](Driver::read_sensors).
+    pub fn connect(cfg: &BridgeConfig) -> Result<Self, BridgeConnectError> {
+        let addr = cfg.robot_addr;
+        let sock_err = |source| BridgeConnectError::Socket { addr, source };
+        let bind: SocketAddr = if addr.is_ipv4() {
+            SocketAddr::from(([0, 0, 0, 0], 0))
+        } else {
+            SocketAddr::from(([0u16; 8], 0))
+        };
+        let sock = UdpSocket::bind(bind).map_err(sock_err)?;
+        sock.connect(addr).map_err(sock_err)?;
+        sock.set_nonblocking(true).map_err(sock_err)?;
+        let mut arm = Self {
+            sock,
+            addr,
+            n: cfg.n_links,
+            read_timeout: cfg.read_timeout,
+            robot_seq: 0,
+            last_seen: None,
+            safe_zero: false,
+            rx: [0; MAX_DATAGRAM],
+            tx: [0; MAX_DATAGRAM],
+            c: BridgeCounters::default(),
+        };
+        let ack = arm.hello(cfg)?;
+        // The robot reports its own links, rate and mode (also when it refuses): name the
+        // mismatch if there is one.
+        if ack.n() != cfg.n_links {
+            return Err(BridgeConnectError::WrongLinks {
+                addr,
+                robot_links: ack.n_links,
+                links: cfg.n_links,
+            });
+        }
+        let robot_hz = ack.payload()[0];
+        if (robot_hz - cfg.rate_hz).abs() > 1e-9 * cfg.rate_hz {
+            return Err(BridgeConnectError::WrongRate {
+                addr,
+                robot_hz,
+                hz: cfg.rate_hz,
+            });
+        }
+        if ack.has(flags::LOCKSTEP) != cfg.lockstep {
+            return Err(BridgeConnectError::WrongMode {
+                addr,
+                robot: mode_name(ack.has(flags::LOCKSTEP)),
+                driver: mode_name(cfg.lockstep),
+            });
+        }
+        if ack.has(flags::REFUSED) {
+            return Err(BridgeConnectError::Refused { addr });
+        }
+        info!(
+            robot = %addr,
+            n = cfg.n_links,
+            rate_hz = robot_hz,
+            mode = mode_name(cfg.lockstep),
+            "session with the robot open"
+        );
+        Ok(arm)
+    }
+
+    fn hello(&mut self, cfg: &BridgeConfig) -> Result<Datagram, BridgeConnectError> {
+        let addr = self.addr;
+        let mut refused = false;
+        for attempt in 0..cfg.hello_attempts {
+            self.c.hello_attempts += 1;
+            let fl = if cfg.lockstep {
+                flags::LOCKSTEP
+            } else {
+                flags::NONE
+            };
+            let mut d = Datagram::new(Kind::Hello, cfg.n_links as u16, fl, attempt as u64, 0);
+            d.payload_mut()[0] = cfg.rate_hz;
+            let len = d.encode(&mut self.tx);
+            match self.sock.send(&self.tx[..len]) {
+                Ok(_) => {}
+                Err(e) if e.kind() == ErrorKind::ConnectionRefused => refused = true,
+                Err(e) => return Err(BridgeConnectError::Socket { addr, source: e }),
+            }
+            let until = Instant::now() + cfg.hello_timeout;
+            loop {
+                match self.sock.recv(&mut self.rx) {
+                    Ok(len) => match Datagram::decode(&self.rx[..len]) {
+                        Ok(a) if a.kind == Kind::HelloAck && a.seq == attempt as u64 => {
+                            return Ok(a)
+                        }
+                        Ok(_) => {} // an ACK of an earlier attempt, or a STATE 0 after it
+                        Err(e) => self.count_reject(&e),
+                    },
+                    Err(e) if e.kind() == ErrorKind::WouldBlock => {
+                        let now = Instant::now();
+                        if now >= until {
+                            break;
+                        }
+                        wait_for(self.sock.as_fd(), until - now)
+                            .map_err(|source| BridgeConnectError::Socket { addr, source })?;
+                    }
+                    Err(e) if e.kind() == ErrorKind::ConnectionRefused => {
+                        // Nothing listens (yet): wait out the attempt, then retry.
+                        refused = true;
+                        std::thread::sleep(until.saturating_duration_since(Instant::now()));
+                        break;
+                    }
+                    Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                    Err(e) => return Err(BridgeConnectError::Socket { addr, source: e }),
+                }
+            }
+            warn!(robot = %addr, attempt = attempt + 1, "no HELLO_ACK from the robot yet");
+        }
+        Err(BridgeConnectError::NoAnswer {
+            addr,
+            attempts: cfg.hello_attempts,
+            timeout_ms: cfg.hello_timeout.as_millis() as u64,
+            refused: if refused { ", connection refused" } else { "" },
+        })
+    }
+
+    /// The counters so far.
+    pub fn counters_struct(&self) -> BridgeCounters {
+        self.c
+    }
+
+    fn count_reject(&mut self, e: &DecodeError) {
+        let c = &mut self.c;
+        let total = match e.class() {
+            RejectClass::Truncated => {
+                c.rejected_truncated += 1;
+                c.rejected_truncated
+            }
+            RejectClass::Checksum => {
+                c.rejected_checksum += 1;
+                c.rejected_checksum
+            }
+            RejectClass::NonFinite => {
+                c.rejected_nonfinite += 1;
+                c.rejected_nonfinite
+            }
+            RejectClass::Malformed => {
+                c.rejected_malformed += 1;
+                c.rejected_malformed
+            }
+        };
+        if total <= 3 || total.is_multiple_of(1000) {
+            warn!(count = total, "datagram from the robot rejected: {e}");
+        }
+    }
+
+    /// Files one received datagram: `Some` if it is a STATE newer than any seen so far.
+    fn classify(&mut self, len: usize) -> Result<Option<Datagram>, DriverError> {
+        let d = match Datagram::decode_links(&self.rx[..len], self.n) {
+            Ok(d) => d,
+            Err(e) => {
+                self.count_reject(&e);
+                return Ok(None);
+            }
+        };
+        match d.kind {
+            Kind::State => {}
+            Kind::Bye => {
+                return Err(DriverError::Fault(format!(
+                    "the robot at {} ended the session (BYE)",
+                    self.addr
+                )))
+            }
+            Kind::Hello | Kind::HelloAck | Kind::Torque => {
+                self.c.rejected_unexpected += 1;
+                return Ok(None);
+            }
+        }
+        match self.last_seen {
+            Some(last) if d.seq == last => {
+                self.c.rejected_duplicate += 1;
+                Ok(None)
+            }
+            Some(last) if d.seq < last => {
+                self.c.rejected_stale += 1;
+                Ok(None)
+            }
+            Some(last) => {
+                self.c.lost_datagrams += d.seq - last - 1;
+                self.last_seen = Some(d.seq);
+                Ok(Some(d))
+            }
+            None => {
+                self.last_seen = Some(d.seq);
+                Ok(Some(d))
+            }
+        }
+    }
+
+    fn io_fault(&self, what: &str, e: &io::Error) -> DriverError {
+        if e.kind() == ErrorKind::ConnectionRefused {
+            DriverError::Fault(format!(
+                "{what}: the robot at {} is gone (connection refused)",
+                self.addr
+            ))
+        } else {
+            DriverError::Fault(format!("{what} (robot at {}): {e}", self.addr))
+        }
+    }
+
+    fn send_torque(&mut self, torque_nm: &[f64], fl: u16) -> Result<(), DriverError> {
+        let mut d = Datagram::new(
+            Kind::Torque,
+            self.n as u16,
+            fl,
+            self.robot_seq,
+            arm_service::monotonic_ns(),
+        );
+        d.payload_mut().copy_from_slice(&torque_nm[..self.n]);
+        let len = d.encode(&mut self.tx);
+        match self.sock.send(&self.tx[..len]) {
+            Ok(_) => {
+                self.c.torques_sent += 1;
+                if fl & flags::SAFE != 0 {
+                    self.c.safe_sent += 1;
+                }
+                Ok(())
+            }
+            Err(e) if e.kind() == ErrorKind::WouldBlock => {
+                self.c.send_dropped += 1;
+                Ok(())
+            }
+            Err(e) => Err(self.io_fault("sending a torque", &e)),
+        }
+    }
+}
+
+impl Driver for UdpArm {
+    fn name(&self) -> &'static str {
+        "udp"
+    }
+
+    fn n_links(&self) -> usize {
+        self.n
+    }
+
+    fn clock(&self) -> Clock {
+        Clock::Hardware
+    }
+
+    fn read_sensors(&mut self, _k: u64, out: &mut SensorReading) -> Result<(), DriverError> {
+        let until = Instant::now() + self.read_timeout;
+        let mut newest: Option<Datagram> = None;
+        loop {
+            match self.sock.recv(&mut self.rx) {
+                Ok(len) => {
+                    if let Some(d) = self.classify(len)? {
+                        if newest.is_some() {
+                            self.c.states_skipped += 1;
+                        }
+                        newest = Some(d);
+                    }
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => {
+                    if newest.is_some() {
+                        break; // the queue is drained: use the newest STATE
+                    }
+                    let now = Instant::now();
+                    if now >= until {
+                        return Err(DriverError::Timeout(self.read_timeout));
+                    }
+                    wait_for(self.sock.as_fd(), until - now)
+                        .map_err(|e| self.io_fault("waiting for a STATE", &e))?;
+                }
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) => return Err(self.io_fault("receiving a STATE", &e)),
+            }
+        }
+        let Some(d) = newest else {
+            return Err(DriverError::Timeout(self.read_timeout));
+        };
+        let n = self.n;
+        self.robot_seq = d.seq;
+        self.c.states_read += 1;
+        if d.has(flags::SAFE) {
+            self.c.robot_safe_states += 1;
+        }
+        out.link_pos_rad[..n].copy_from_slice(d.state_block(0));
+        out.motor_pos_rad[..n].copy_from_slice(d.state_block(1));
+        out.link_vel_rad_s[..n].copy_from_slice(d.state_block(2));
+        out.motor_vel_rad_s[..n].copy_from_slice(d.state_block(3));
+        out.arm_time_s = d.time_ns as f64 * 1e-9;
+        out.has_truth = false;
+        out.f_link_nm[..n].fill(0.0);
+        out.f_motor_nm[..n].fill(0.0);
+        Ok(())
+    }
+
+    fn write_torques(&mut self, _k: u64, torque_nm: &[f64]) -> Result<(), DriverError> {
+        let fl = if self.safe_zero {
+            flags::SAFE
+        } else {
+            flags::NONE
+        };
+        self.send_torque(torque_nm, fl)
+    }
+
+    fn enter_safe_state(&mut self, action: SafeAction) -> Result<(), DriverError> {
+        match action {
+            SafeAction::ZeroTorque => {
+                // Tell the robot now, not at the end of the tick.
+                self.safe_zero = true;
+                let zeros = [0.0; arm_driver::MAX_LINKS];
+                self.send_torque(&zeros[..self.n], flags::SAFE)
+            }
+            // Holding the last torque is what the SDK writes every tick; nothing to send.
+            SafeAction::HoldLast => Ok(()),
+        }
+    }
+
+    fn leave_safe_state(&mut self) -> Result<(), DriverError> {
+        self.safe_zero = false;
+        Ok(())
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        let c = &self.c;
+        vec![
+            ("states_read", c.states_read),
+            ("states_skipped", c.states_skipped),
+            ("lost_datagrams", c.lost_datagrams),
+            ("rejected_malformed", c.rejected_malformed),
+            ("rejected_truncated", c.rejected_truncated),
+            ("rejected_checksum", c.rejected_checksum),
+            ("rejected_nonfinite", c.rejected_nonfinite),
+            ("rejected_duplicate", c.rejected_duplicate),
+            ("rejected_stale", c.rejected_stale),
+            ("rejected_unexpected", c.rejected_unexpected),
+            ("robot_safe_states", c.robot_safe_states),
+            ("torques_sent", c.torques_sent),
+            ("safe_sent", c.safe_sent),
+            ("send_dropped", c.send_dropped),
+            ("hello_attempts", c.hello_attempts),
+        ]
+    }
+
+    fn shutdown(&mut self) -> Result<(), DriverError> {
+        let d = Datagram::new(Kind::Bye, self.n as u16, flags::NONE, self.robot_seq, 0);
+        let len = d.encode(&mut self.tx);
+        match self.sock.send(&self.tx[..len]) {
+            Ok(_) => Ok(()),
+            // The robot is already gone: nothing to release.
+            Err(e) if e.kind() == ErrorKind::ConnectionRefused => Ok(()),
+            Err(e) => Err(self.io_fault("sending BYE", &e)),
+        }
+    }
+}

@@ -1,0 +1,410 @@
+//! The swap, end to end: the real estimator and controller, unchanged, run against
+//! `arm-driver-udp` bridged to `arm-robot-emu` (which injects bad STATEs) instead of the
+//! simulator process. Real processes, loopback UDP, iceoryx2 on a unique domain per test.
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use arm_control::config::Scenario;
+use arm_control::record::RunRecord;
+use common::{domain, json, read, scenario, serial, spawn_emulator, tmp, Kid};
+
+/// A running stack: emulator, estimator, controller, bridge.
+struct Stack {
+    dir: PathBuf,
+    emu: Kid,
+    est: Kid,
+    ctl: Kid,
+    drv: Kid,
+}
+
+fn start(name: &str, mode: &str, emu_extra: &[&str], drv_extra: &[&str]) -> Stack {
+    let dir = tmp(name);
+    // A watchdog of 50 periods: the test is about the protocol, and a shared 2-vCPU host
+    // stalls the loop for a few ms now and then (the simulator's runs see the same).
+    let cfg = scenario(
+        &dir,
+        &[(
+            "command_timeout_periods = 2",
+            "command_timeout_periods = 50",
+        )],
+    );
+    let cfg = cfg.to_str().unwrap().to_owned();
+    let stats = dir.join("emu.json");
+    let mut emu_args = vec![
+        "--config",
+        &cfg,
+        "--mode",
+        mode,
+        "--watchdog-periods",
+        "50",
+        "--stats",
+        stats.to_str().unwrap(),
+    ];
+    emu_args.extend_from_slice(emu_extra);
+    let (emu, addr) = spawn_emulator(&emu_args, &dir);
+    let dom = domain(name);
+    let logs = dir.to_str().unwrap().to_owned();
+    let common = [
+        "--config",
+        &cfg,
+        "--domain",
+        &dom,
+        "--log-dir",
+        &logs,
+        "--mode",
+        mode,
+    ];
+    let est = Kid::spawn("arm-estimator", &common, &dir, "estimator");
+    let ctl = Kid::spawn("arm-controller", &common, &dir, "controller");
+    let addr_s = addr.to_string();
+    let mut drv_args = common.to_vec();
+    drv_args.extend_from_slice(&["--robot-addr", &addr_s, "--cycles", "3000"]);
+    drv_args.extend_from_slice(drv_extra);
+    let drv = Kid::spawn("arm-driver-udp", &drv_args, &dir, "driver");
+    Stack {
+        dir,
+        emu,
+        est,
+        ctl,
+        drv,
+    }
+}
+
+impl Stack {
+    fn logs(&self) -> String {
+        ["driver.err", "emu.err", "estimator.err", "controller.err"]
+            .iter()
+            .map(|f| format!("--- {f}\n{}", read(&self.dir, f)))
+            .collect()
+    }
+
+    /// Waits for the bridge (exit 0), then for the others to stop on their own.
+    fn finish(&mut self) {
+        let st = self.drv.wait_for(Duration::from_secs(30));
+        assert!(st.success(), "bridge failed: {st}\n{}", self.logs());
+        for k in [&mut self.est, &mut self.ctl, &mut self.emu] {
+            let st = k.wait_for(Duration::from_secs(10));
+            assert!(st.success(), "{}: {st}", k.name);
+        }
+    }
+
+    fn summary(&self) -> serde_json::Value {
+        json(&self.dir.join("plant_summary.json"))
+    }
+
+    fn emu_stats(&self) -> serde_json::Value {
+        json(&self.dir.join("emu.json"))
+    }
+
+    /// plant.csv as (column names, rows).
+    fn plant_csv(&self) -> (Vec<String>, Vec<Vec<f64>>) {
+        arm_service::records::read_log(&self.dir.join("plant.csv")).unwrap()
+    }
+}
+
+fn col(h: &[String], name: &str) -> usize {
+    h.iter().position(|c| c == name).unwrap()
+}
+
+fn reference(dir: &Path) -> RunRecord {
+    let s = Scenario::from_file(&dir.join("scenario.toml")).unwrap();
+    arm_control::sim::simulate(&s, true).unwrap()
+}
+
+fn assert_bridge_rejected_the_injected_faults(s: &serde_json::Value) {
+    let c = &s["driver_counters"];
+    for k in [
+        "rejected_checksum",
+        "rejected_truncated",
+        "rejected_duplicate",
+        "rejected_stale",
+    ] {
+        assert!(c[k].as_u64().unwrap() > 0, "{k} = {} in {c}", c[k]);
+    }
+    assert_eq!(c["rejected_malformed"], 0, "{c}");
+    assert_eq!(c["rejected_nonfinite"], 0, "{c}");
+    assert_eq!(c["states_read"], 3000, "{c}");
+}
+
+#[test]
+fn udp_bridge_runs_the_unchanged_stack_in_realtime_rejecting_injected_faults() {
+    let _s = serial();
+    let mut st = start("rt", "realtime", &["--inject-faults"], &[]);
+    st.finish();
+    let s = st.summary();
+    assert_eq!(s["driver"], "udp");
+    assert_eq!(s["cycles"], 3000);
+    assert_eq!(s["stop_reason"], "completed");
+    assert!(s["safe_stop"].is_null(), "{}", s["safe_stop"]);
+    assert_bridge_rejected_the_injected_faults(&s);
+    let e = st.emu_stats();
+    for k in [
+        "injected_checksum",
+        "injected_truncated",
+        "injected_duplicate",
+        "injected_stale",
+    ] {
+        assert!(e[k].as_u64().unwrap() >= 10, "{k}: {e}");
+    }
+    assert_eq!(e["stop_reason"], "bye", "the bridge said BYE");
+    assert_eq!(e["hellos"], 1);
+    assert_eq!(e["safe_commands"], 0);
+    assert!(e["torques_applied"].as_u64().unwrap() > 2500, "{e}");
+
+    // The link angles follow the in-process simulation of the same scenario. The robot's
+    // clock (t) indexes the reference; the UDP path may hold a torque for a period now and
+    // then (a miss), hence the loose tolerance.
+    let (h, rows) = st.plant_csv();
+    assert_eq!(rows.len(), 3000);
+    let sim = reference(&st.dir);
+    let (t, q1, q2) = (col(&h, "t"), col(&h, "qL1"), col(&h, "qL2"));
+    let mut worst = 0.0f64;
+    for row in &rows {
+        let r = (row[t] * 1000.0).round() as usize;
+        let refq = &sim.records[r].q_l;
+        worst = worst
+            .max((row[q1] - refq[0]).abs())
+            .max((row[q2] - refq[1]).abs());
+    }
+    let last = rows.last().unwrap();
+    let r_end = (last[t] * 1000.0).round() as usize;
+    println!(
+        "realtime over UDP: worst |q_L - q_L,sim| = {worst:.2e} rad; at t = {:.3} s q_L = \
+         [{:.4}, {:.4}], simulator [{:.4}, {:.4}]; misses {}",
+        last[t],
+        last[q1],
+        last[q2],
+        sim.records[r_end].q_l[0],
+        sim.records[r_end].q_l[1],
+        s["deadline_misses"]
+    );
+    assert!(
+        worst < 0.05,
+        "worst deviation from the simulator {worst} rad"
+    );
+    // Converging toward the setpoint (0) from 1.5 rad, as the simulator does.
+    assert!(last[q1].abs() < 0.75 && last[q2].abs() < 0.75, "{last:?}");
+    std::fs::remove_dir_all(&st.dir).unwrap();
+}
+
+#[test]
+fn udp_bridge_in_lockstep_reproduces_the_in_process_simulation_bit_for_bit() {
+    let _s = serial();
+    let mut st = start("ls", "lockstep", &["--inject-faults"], &[]);
+    st.finish();
+    let s = st.summary();
+    assert_eq!(s["cycles"], 3000);
+    assert!(s["safe_stop"].is_null());
+    assert_eq!(s["deadline_misses"], 0);
+    assert_bridge_rejected_the_injected_faults(&s);
+    assert_eq!(s["driver_counters"]["lost_datagrams"], 0);
+    assert_eq!(s["driver_counters"]["states_skipped"], 0);
+    // The per-tick path allocates nothing (the few warnings about rejected datagrams do).
+    if let Some(a) = s["process"]["own_allocs_per_cycle"].as_f64() {
+        assert!(a < 0.1, "{}", s["process"]);
+    }
+    let e = st.emu_stats();
+    assert_eq!(e["torques_applied"], 3000, "{e}");
+    assert_eq!(e["misses"], 0, "{e}");
+
+    // Positions and the robot's velocities cross the wire as exact f64 bits: the run is the
+    // simulator's, although every 50th STATE is followed by a bad one.
+    let (h, rows) = st.plant_csv();
+    assert_eq!(rows.len(), 3000);
+    let sim = reference(&st.dir);
+    let cols: Vec<usize> = ["qL1", "qL2", "qa1", "qa2", "dqL1", "dqL2", "dqa1", "dqa2"]
+        .iter()
+        .map(|c| col(&h, c))
+        .collect();
+    for (k, row) in rows.iter().enumerate() {
+        let r = &sim.records[k];
+        let want = [
+            r.q_l[0], r.q_l[1], r.q_a[0], r.q_a[1], r.dq_l[0], r.dq_l[1], r.dq_a[0], r.dq_a[1],
+        ];
+        for (c, w) in cols.iter().zip(want) {
+            assert_eq!(row[*c].to_bits(), w.to_bits(), "cycle {k} {}", h[*c]);
+        }
+        assert!((row[col(&h, "t")] - r.t).abs() < 1e-12);
+    }
+    std::fs::remove_dir_all(&st.dir).unwrap();
+}
+
+#[test]
+fn launcher_swaps_the_simulator_for_the_udp_bridge_with_one_option() {
+    let _s = serial();
+    let dir = tmp("launch");
+    let stats = dir.join("emu.json");
+    // `--ndo both` is two runs, so two sessions; the robot resets to x(0) in between.
+    let (mut emu, addr) = spawn_emulator(
+        &[
+            "--mode",
+            "lockstep",
+            "--inject-faults",
+            "--sessions",
+            "2",
+            "--stats",
+            stats.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    let out = dir.join("out");
+    let o = std::process::Command::new(common::bin_dir().join("arm-launch"))
+        .args(["--driver", "udp", "--driver-addr", &addr.to_string()])
+        .args([
+            "--mode",
+            "lockstep",
+            "--cycles",
+            "3000",
+            "--ndo",
+            "both",
+            "--no-plots",
+        ])
+        .args([
+            "--domain",
+            &domain("launch"),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(emu.wait_for(Duration::from_secs(10)).success());
+    let e = json(&stats);
+    assert_eq!(
+        (e["sessions"].as_u64(), e["hellos"].as_u64()),
+        (Some(2), Some(2)),
+        "{e}"
+    );
+    assert_eq!(e["torques_applied"], 6000, "{e}");
+    let s = Scenario::paper_two_link();
+    for (run, ndo) in [("ndo_on", true), ("ndo_off", false)] {
+        let ps = json(&out.join(run).join("plant_summary.json"));
+        assert_eq!(ps["driver"], "udp", "{run}");
+        assert_bridge_rejected_the_injected_faults(&ps);
+        // The merged run.csv: the estimator's and controller's columns with the robot's
+        // positions, the same numbers as the in-process simulation.
+        let (h, rows) = arm_service::records::read_log(&out.join(run).join("run.csv")).unwrap();
+        assert_eq!(rows.len(), 3000, "{run}");
+        let sim = arm_control::sim::simulate(&s, ndo).unwrap();
+        let c: Vec<usize> = ["qL1", "qL2", "u1", "u2", "fhat_L1", "dqL1_hat"]
+            .iter()
+            .map(|n| col(&h, n))
+            .collect();
+        for (k, row) in rows.iter().enumerate() {
+            let r = &sim.records[k];
+            let want = [
+                r.q_l[0],
+                r.q_l[1],
+                r.u[0],
+                r.u[1],
+                r.fhat_l[0],
+                r.dq_l_hat[0],
+            ];
+            for (i, w) in c.iter().zip(want) {
+                assert_eq!(row[*i].to_bits(), w.to_bits(), "{run} cycle {k} {}", h[*i]);
+            }
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn killing_the_controller_puts_the_robot_in_its_safe_state_through_udp() {
+    let _s = serial();
+    let mut st = start("kill", "realtime", &[], &[]);
+    // Let ~0.5 s of the run pass, then SIGKILL the controller.
+    let csv = st.dir.join("plant.csv");
+    let t0 = Instant::now();
+    while std::fs::metadata(&csv).map_or(0, |m| m.len()) < 60_000 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(25),
+            "the run never started\n{}",
+            st.logs()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    st.ctl.signal("KILL");
+    let _ = st.ctl.wait_for(Duration::from_secs(5));
+    let code = st.drv.wait_for(Duration::from_secs(30));
+    assert!(code.success(), "bridge: {code}\n{}", st.logs());
+    let _ = st.est.wait_for(Duration::from_secs(10));
+    let _ = st.emu.wait_for(Duration::from_secs(10));
+
+    let s = st.summary();
+    let stop = &s["safe_stop"];
+    assert_eq!(stop["fault"], "controller_lost", "{stop}");
+    let cycle = stop["cycle"].as_u64().unwrap();
+    assert!(cycle > 100 && cycle < 3000, "{stop}");
+    assert!(
+        s["driver_counters"]["safe_sent"].as_u64().unwrap() >= 1,
+        "{s}"
+    );
+    let e = st.emu_stats();
+    assert!(e["safe_commands"].as_u64().unwrap() >= 1, "{e}");
+    assert!(e["safe_ticks"].as_u64().unwrap() >= 1, "{e}");
+    assert_eq!(
+        e["last_applied_torque_nm"],
+        serde_json::json!([0.0, 0.0]),
+        "{e}"
+    );
+    // From the safe stop on, plant.csv shows zero torque applied.
+    let (h, rows) = st.plant_csv();
+    let (u1, u2) = (col(&h, "u1"), col(&h, "u2"));
+    for row in &rows[cycle as usize..] {
+        assert_eq!((row[u1], row[u2]), (0.0, 0.0));
+    }
+    std::fs::remove_dir_all(&st.dir).unwrap();
+}
+
+#[test]
+fn bridge_without_a_robot_fails_fast_with_a_clear_error() {
+    // A port nothing listens on.
+    let free: SocketAddr = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap();
+    let t = Instant::now();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_arm-driver-udp"))
+        .args([
+            "--domain",
+            &domain("norobot"),
+            "--robot-addr",
+            &free.to_string(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(t.elapsed() < Duration::from_secs(10));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("did not answer HELLO (5 attempts"), "{err}");
+    assert!(err.contains("connection refused"), "{err}");
+}
+
+#[test]
+fn bridge_refuses_a_robot_in_another_mode() {
+    let _s = serial();
+    let dir = tmp("mode");
+    let (_emu, addr) = spawn_emulator(&["--mode", "lockstep"], &dir);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_arm-driver-udp"))
+        .args([
+            "--domain",
+            &domain("mode"),
+            "--robot-addr",
+            &addr.to_string(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("runs in lockstep mode, the driver in realtime mode"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
