@@ -61,6 +61,7 @@ pub use logging::{init_tracing, process_name};
 pub use meter::{LoopCost, LoopMeter};
 pub use node::{
     create_node, dead_peers, domain_config, driver_liveness, list_peers, remove_stale_nodes,
-    sleep_or_stop, DriverLiveness, NodeSetupError, OnDriverLoss, Peer, PeerState, StaleCleanup,
+    restrict_to_owner, sleep_or_stop, DriverLiveness, NodeSetupError, OnDriverLoss, Peer,
+    PeerState, StaleCleanup,
 };
 pub use stop::{request_stop, stop_requested};

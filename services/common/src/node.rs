@@ -162,7 +162,62 @@ pub fn create_node(domain: &str, name: &str) -> Result<(Node<Ipc>, StaleCleanup)
             source,
         })?;
     tracing::info!(domain, node = name, "iceoryx2 node created");
+    restrict_to_owner(domain);
     Ok((node, stale))
+}
+
+/// Where iceoryx2 0.10 keeps a domain's shared memory (`/dev/shm`) and its sockets,
+/// service and node files (`/tmp/iceoryx2`, the default root path).
+const RESOURCE_ROOTS: [&str; 2] = ["/dev/shm", "/tmp/iceoryx2"];
+
+/// Takes group/other access away from the domain's iceoryx2 files. iceoryx2 creates
+/// everything owner-only except the domain's global management segment, which it makes
+/// world-writable (`0666`) for cross-user setups; a control stack must not let another user
+/// of the machine write into it. Returns how many files were changed.
+pub fn restrict_to_owner(domain: &str) -> usize {
+    use std::os::unix::fs::PermissionsExt;
+    fn walk(dir: &std::path::Path, prefix: &str, changed: &mut usize) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let path = e.path();
+            let Ok(meta) = std::fs::symlink_metadata(&path) else {
+                continue;
+            };
+            if meta.is_dir() {
+                walk(&path, prefix, changed);
+                continue;
+            }
+            let ours = path
+                .file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with(prefix));
+            let mode = meta.permissions().mode();
+            if ours && mode & 0o077 != 0 {
+                let restricted = std::fs::Permissions::from_mode(mode & 0o700);
+                match std::fs::set_permissions(&path, restricted) {
+                    Ok(()) => *changed += 1,
+                    Err(e) => tracing::warn!(
+                        file = %path.display(),
+                        "cannot restrict iceoryx2 file to its owner: {e}"
+                    ),
+                }
+            }
+        }
+    }
+    let prefix = format!("{domain}.");
+    let mut changed = 0;
+    for root in RESOURCE_ROOTS {
+        walk(std::path::Path::new(root), &prefix, &mut changed);
+    }
+    if changed > 0 {
+        tracing::info!(
+            domain,
+            changed,
+            "restricted iceoryx2 files of the domain to their owner"
+        );
+    }
+    changed
 }
 
 /// Liveness of a peer node as iceoryx2 sees it.
