@@ -5,10 +5,11 @@
 #
 # Usage: scripts/run.sh [--config FILE] [--out DIR] [--ndo on|off|both]
 #                       [--mode realtime|lockstep] [--placement same-core|plant-alone|spread|none]
-#                       [--wait event|yield|busy|spin-block] [--in-process] [--driver PATH] ...
+#                       [--wait event|yield|busy|spin-block] [--in-process]
+#                       [--driver sim|udp|PATH] [--driver-addr HOST:PORT] ...
 # Every option is passed to arm-launch; `scripts/run.sh --help` lists them all.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh >&2
-cargo build --release --quiet -p arm-launch -p arm-plant -p arm-estimator -p arm-controller
+cargo build --release --quiet -p arm-launch -p arm-plant -p arm-estimator -p arm-controller -p arm-udp
 exec target/release/arm-launch "$@"

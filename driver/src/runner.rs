@@ -218,8 +218,8 @@ impl Safety {
 }
 
 /// Why commands went stale: a peer whose iceoryx2 node is dead, if any.
-fn stale_fault(node: &iceoryx2::prelude::Node<arm_types::Ipc>) -> (&'static str, String) {
-    let peers = list_peers(node.config()).unwrap_or_default();
+fn stale_fault(config: &iceoryx2::config::Config) -> (&'static str, String) {
+    let peers = list_peers(config).unwrap_or_default();
     let dead = |role: &str| {
         peers
             .iter()
@@ -235,7 +235,7 @@ fn stale_fault(node: &iceoryx2::prelude::Node<arm_types::Ipc>) -> (&'static str,
     let dead_est = dead("arm-estimator");
     if dead_ctl.is_some() || dead_est.is_some() {
         // Remove the dead peer's resources at once, so a restarted one finds a clean service.
-        let _ = remove_stale_nodes(node.config());
+        let _ = remove_stale_nodes(config);
     }
     if let Some(d) = dead_ctl {
         return ("controller_lost", d);
@@ -386,6 +386,21 @@ pub fn run_driver<D: Driver>(
     // Host clock: the schedule is anchored once the first command has arrived (cycle 0 waits
     // like lockstep), so start-up page faults are not deadline misses.
     let mut start = Instant::now();
+    // Finding out why commands went stale lists the domain's nodes (milliseconds): a helper
+    // thread does it on request so the loop keeps its period in the safe state.
+    let (watch_req, watch_rx) = crossbeam_channel::bounded::<()>(1);
+    let (watch_tx, watch_ans) = crossbeam_channel::bounded::<(&'static str, String)>(1);
+    let watch_cfg = node.config().clone();
+    std::thread::Builder::new()
+        .name("peer-watch".into())
+        .spawn(move || {
+            for () in watch_rx {
+                if watch_tx.send(stale_fault(&watch_cfg)).is_err() {
+                    break;
+                }
+            }
+        })
+        .context("starting the peer-watch thread")?;
     arm_service::set_realtime_priority(Some(args.common.rt_priority));
     let meter = LoopMeter::start();
 
@@ -453,7 +468,9 @@ pub fn run_driver<D: Driver>(
         let deadline = match (mode, clock) {
             (RunMode::Realtime, _) if k == 0 => t_read + stall,
             (RunMode::Realtime, Clock::Host) => start + period * (k as u32 + 1),
-            (RunMode::Realtime, Clock::Hardware) => t_read + period,
+            // The hardware's next sample ends the tick: stop waiting a little before it, so
+            // the next read is not already late (which would drift behind the hardware).
+            (RunMode::Realtime, Clock::Hardware) => t_read + period - period / 10,
             (RunMode::Lockstep, _) => t_read + stall,
         };
         let mut answer: Option<(TorqueCommand, u64)> = None;
@@ -470,11 +487,9 @@ pub fn run_driver<D: Driver>(
                 // Safe first, then find out why (listing the nodes takes milliseconds).
                 let periods = scenario.safety.command_timeout_periods;
                 let detail = format!("no fresh valid torque command for {periods} periods");
-                safety.enter(driver, "stale_command", k, last_good, detail.clone());
-                let (f, why) = stale_fault(&node);
-                safety.explain(f, format!("{detail} ({why})"));
-                // A peer killed a moment ago may still look alive: look again for a while.
-                cause_pending = (f == "stale_command").then_some(k);
+                safety.enter(driver, "stale_command", k, last_good, detail);
+                let _ = watch_req.try_send(());
+                cause_pending = Some(k);
                 continue;
             }
             if now >= deadline {
@@ -660,18 +675,23 @@ pub fn run_driver<D: Driver>(
         }
         s.cycles = k + 1;
         if let Some(k0) = cause_pending {
-            if !safety.is_safe() || k - k0 > CAUSE_RECHECK_TICKS {
-                cause_pending = None;
-            } else if (k - k0) % 10 == 0 {
-                let (f, why) = stale_fault(&node);
+            // The peer watcher's verdict; a peer killed a moment ago may still look alive,
+            // so ask again every 50 ticks for a while (each look costs the watcher ~1 ms of
+            // CPU, which an unpinned loop thread would otherwise feel).
+            if let Ok((f, why)) = watch_ans.try_recv() {
+                let periods = scenario.safety.command_timeout_periods;
+                safety.explain(
+                    f,
+                    format!("no fresh valid torque command for {periods} periods ({why})"),
+                );
                 if f != "stale_command" {
-                    let periods = scenario.safety.command_timeout_periods;
-                    safety.explain(
-                        f,
-                        format!("no fresh valid torque command for {periods} periods ({why})"),
-                    );
                     cause_pending = None;
                 }
+            }
+            if !safety.is_safe() || k - k0 > CAUSE_RECHECK_TICKS {
+                cause_pending = None;
+            } else if (k - k0) % 50 == 0 {
+                let _ = watch_req.try_send(());
             }
         }
         if s.stop_reason != "completed" {

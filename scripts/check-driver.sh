@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Driver conformance check: builds (release) and runs arm-check-driver, which runs a driver
+# process against its own estimator + controller and prints PASS/FAIL per contract clause
+# (rate and jitter, sequence, timestamps, commands applied, safe state on stale commands,
+# NaN/inf/over-limit refusal, clamping, re-arm, SIGINT/SIGTERM shutdown, contract version).
+# Exit status 0 only when every clause passes (1: a clause failed, 2: the check could not run).
+#
+# Usage: scripts/check-driver.sh [--driver sim|udp|PATH] [--json FILE] [--config FILE]
+#                                [--driver-arg ARG]... [--only CLAUSE,...] [--list] ...
+#   sim   arm-plant, the simulated arm (default)
+#   udp   arm-driver-udp bridging to the robot emulator arm-robot-emu (started per session)
+#   PATH  any executable speaking the driver contract
+# Every option is passed to arm-check-driver; `scripts/check-driver.sh --help` lists them all.
+# Relative paths are taken from the directory the script is called from.
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+
+driver=sim
+args=("$@")
+for ((i = 0; i < ${#args[@]}; i++)); do
+    case "${args[i]}" in
+        --driver) driver="${args[i + 1]:-}"; i=$((i + 1)) ;;
+        --driver=*) driver="${args[i]#--driver=}" ;;
+        --driver-arg) i=$((i + 1)) ;; # its value is the driver's, not ours
+    esac
+done
+
+(
+    cd "$root"
+    bash scripts/setup.sh >&2
+    cargo build --release --quiet -p arm-checker -p arm-plant
+    if [[ "$driver" == udp ]]; then
+        cargo build --release --quiet -p arm-udp --bin arm-driver-udp --bin arm-robot-emu
+    fi
+)
+target="${CARGO_TARGET_DIR:-target}"
+[[ "$target" == /* ]] || target="$root/$target"
+exec "$target/release/arm-check-driver" "$@"
