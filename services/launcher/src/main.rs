@@ -75,8 +75,9 @@ struct Args {
     wait: arm_service::WaitStrategy,
     /// SCHED_FIFO priority of the three loop threads (0 = ordinary scheduling). Keeps other
     /// work on the machine (a compiler, tests) from delaying the cycle. Ignored with
-    /// `--wait busy` (a spinning FIFO thread would starve its core-mates) and in lockstep
-    /// (no deadlines; a saturated FIFO ring would starve the log writers).
+    /// `--wait busy|yield` (spinning FIFO threads starve their core-mates and run into the
+    /// kernel's RT throttling: ~950 ms stalls measured) and in lockstep (no deadlines; a
+    /// saturated FIFO ring would starve the log writers).
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u8).range(0..=99))]
     rt_priority: u8,
     /// Spin window for `--wait spin-block` [µs].
@@ -278,8 +279,10 @@ fn supervise(
             "--spin-us".into(),
             args.spin_us.to_string(),
             "--rt-priority".into(),
-            if args.wait == arm_service::WaitStrategy::Busy
-                || args.mode == arm_service::RunMode::Lockstep
+            if matches!(
+                args.wait,
+                arm_service::WaitStrategy::Busy | arm_service::WaitStrategy::Yield
+            ) || args.mode == arm_service::RunMode::Lockstep
             {
                 0
             } else {

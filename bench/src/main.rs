@@ -1,0 +1,121 @@
+//! `arm-bench`: the benchmark harness (`run`) and the baseline roles it spawns.
+//!
+//! ```text
+//! arm-bench run [--cycles N] [--out FILE] ...      the whole benchmark (scripts/bench.sh)
+//! arm-bench render [--json FILE]                   recompute goals etc. of a report, rewrite .md
+//! arm-bench ring-stage --role a|b|c|pong ...       bare iceoryx2 ring / ping-pong stage
+//! arm-bench uds-stage --role a|b|c ...             Unix-domain-socket ring stage
+//! arm-bench jitter --seconds S                     host-jitter meter, one thread per core
+//! arm-bench in-process --n N --cycles C            control-cycle compute, in process
+//! arm-bench sim --cycles C                         in-process simulator throughput
+//! arm-bench alloc-probe --domain D --result F      allocations per call of cycle operations
+//! ```
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use arm_bench::{compute, harness, jitter, probe, ring, role, uds};
+use clap::{Parser, Subcommand};
+
+// Counts heap allocations (one relaxed atomic add each) so that every role can report its
+// allocations per cycle.
+#[global_allocator]
+static GLOBAL: &stats_alloc::StatsAlloc<std::alloc::System> = &stats_alloc::INSTRUMENTED_SYSTEM;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "arm-bench",
+    version,
+    about = "Benchmarks of the arm control stack"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// The whole benchmark: loop, baselines, sweeps; writes JSON + Markdown.
+    Run(harness::RunArgs),
+    /// Recompute ratios, goals and recommendation of a report and rewrite its Markdown.
+    Render(harness::RenderArgs),
+    /// One stage of the bare iceoryx2 ring or ping-pong.
+    RingStage(ring::StageArgs),
+    /// One stage of the Unix-domain-socket ring.
+    UdsStage(uds::UdsArgs),
+    /// Host-jitter meter.
+    Jitter(jitter::JitterArgs),
+    /// In-process control-cycle compute for one n.
+    InProcess(InProcessArgs),
+    /// In-process simulator throughput (paper scenario).
+    Sim(SimArgs),
+    /// Heap allocations per call of the operations a service cycle performs.
+    AllocProbe(probe::ProbeArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct InProcessArgs {
+    /// Links.
+    #[arg(long, default_value_t = 2)]
+    n: usize,
+    /// Cycles.
+    #[arg(long, default_value_t = 200_000)]
+    cycles: u64,
+    /// Pin to this core.
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// Result file (JSON); printed to stdout if omitted.
+    #[arg(long)]
+    result: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+struct SimArgs {
+    /// Cycles per simulation.
+    #[arg(long, default_value_t = 20_000)]
+    cycles: u64,
+    /// Repeat until this much time has passed [s].
+    #[arg(long, default_value_t = 1.0)]
+    min_s: f64,
+    /// Pin to this core.
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// Result file (JSON); printed to stdout if omitted.
+    #[arg(long)]
+    result: Option<PathBuf>,
+}
+
+fn emit(result: &Option<PathBuf>, v: &impl serde::Serialize) -> Result<()> {
+    match result {
+        Some(p) => role::write_json(p, v),
+        None => {
+            println!("{}", serde_json::to_string_pretty(v)?);
+            Ok(())
+        }
+    }
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if !matches!(cli.cmd, Cmd::Run(_) | Cmd::Render(_)) {
+        arm_service::init_tracing();
+    }
+    let r = match cli.cmd {
+        Cmd::Run(a) => harness::run_harness(a),
+        Cmd::Render(a) => harness::render(&a),
+        Cmd::RingStage(a) => ring::run_stage(&a),
+        Cmd::UdsStage(a) => uds::run_uds(&a),
+        Cmd::Jitter(a) => jitter::run_jitter(&a),
+        Cmd::InProcess(a) => role::pin(a.cpu)
+            .and_then(|()| compute::measure(a.n, a.cycles))
+            .and_then(|r| emit(&a.result, &r)),
+        Cmd::AllocProbe(a) => probe::run_probe(&a),
+        Cmd::Sim(a) => role::pin(a.cpu)
+            .and_then(|()| compute::simulate(a.cycles, a.min_s))
+            .and_then(|r| emit(&a.result, &r)),
+    };
+    if let Err(e) = r {
+        eprintln!("arm-bench: error: {e:#}");
+        std::process::exit(1);
+    }
+}

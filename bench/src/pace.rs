@@ -1,0 +1,107 @@
+//! The plant's tick schedule, copied so that the baseline rings are paced exactly like the
+//! real loop (`driver/src/runner.rs`, host clock): cycle 0 waits for its answer without a
+//! deadline and anchors the schedule when it ends; cycle k's answer is due at
+//! `start + (k+1) period`; after a stall of more than a period the schedule is re-anchored
+//! (an overrun) instead of firing catch-up ticks; the tick is held by sleeping until
+//! [`TICK_SPIN_MARGIN`] before it and yielding through the rest.
+
+use std::time::{Duration, Instant};
+
+/// The tail of each period spent yielding instead of sleeping (the driver's value).
+pub const TICK_SPIN_MARGIN: Duration = Duration::from_micros(50);
+
+/// Paces a loop at a fixed rate, or not at all (`rate_hz == 0`: back to back).
+#[derive(Debug, Clone)]
+pub struct Pacer {
+    period: Option<Duration>,
+    start: Instant,
+    /// Times the schedule was re-anchored after the loop fell more than a period behind.
+    pub overruns: u64,
+}
+
+impl Pacer {
+    /// A schedule at `rate_hz` (0 = unpaced).
+    pub fn new(rate_hz: f64) -> Self {
+        let period = (rate_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / rate_hz));
+        Self {
+            period,
+            start: Instant::now(),
+            overruns: 0,
+        }
+    }
+
+    /// Whether the loop is paced.
+    pub fn paced(&self) -> bool {
+        self.period.is_some()
+    }
+
+    fn tick(&self, k: u64) -> Option<Instant> {
+        let p = self.period?;
+        let ns = p.as_nanos() as u64;
+        Some(self.start + Duration::from_nanos(ns.saturating_mul(k + 1)))
+    }
+
+    /// When the answer of cycle `k` is due: `None` for cycle 0 and when unpaced (wait until
+    /// it comes, as the plant does).
+    pub fn deadline(&self, k: u64) -> Option<Instant> {
+        if k == 0 {
+            None
+        } else {
+            self.tick(k)
+        }
+    }
+
+    /// Ends cycle `k`: anchors the schedule after cycle 0, re-anchors after a stall, and
+    /// holds until the next tick.
+    pub fn end_cycle(&mut self, k: u64) {
+        let Some(period) = self.period else { return };
+        if k == 0 {
+            self.start = Instant::now();
+        }
+        let Some(next) = self.tick(k) else { return };
+        let now = Instant::now();
+        let next = if now > next + period {
+            self.overruns += 1;
+            let ns = period.as_nanos() as u64;
+            self.start = now - Duration::from_nanos(ns.saturating_mul(k + 1));
+            now
+        } else {
+            next
+        };
+        let now = Instant::now();
+        if next > now + TICK_SPIN_MARGIN {
+            std::thread::sleep(next - now - TICK_SPIN_MARGIN);
+        }
+        while Instant::now() < next {
+            std::thread::yield_now();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cycle_zero_has_no_deadline_and_ticks_are_one_period_apart() {
+        let mut p = Pacer::new(1000.0);
+        assert!(p.paced());
+        assert_eq!(p.deadline(0), None);
+        p.end_cycle(0);
+        let d1 = p.deadline(1).unwrap();
+        let d2 = p.deadline(2).unwrap();
+        assert_eq!(d2 - d1, Duration::from_millis(1));
+        p.end_cycle(1);
+        assert!(Instant::now() >= d1);
+    }
+
+    #[test]
+    fn unpaced_never_waits() {
+        let mut p = Pacer::new(0.0);
+        assert!(!p.paced());
+        assert_eq!(p.deadline(5), None);
+        let t = Instant::now();
+        p.end_cycle(5);
+        assert!(t.elapsed() < Duration::from_millis(50));
+    }
+}

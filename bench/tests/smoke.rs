@@ -1,0 +1,149 @@
+//! Smoke test of the benchmark harness: `arm-bench run` on the already-built debug binaries
+//! for a few hundred cycles (one strategy, one placement, two rates), then the JSON it wrote
+//! must parse and carry the keys the benchmark issue requires. Never asserts on latency.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+const RUN_KEYS: [&str; 14] = [
+    "name",
+    "strategy",
+    "placement",
+    "rate_hz",
+    "n_links",
+    "cycles",
+    "p50_ns",
+    "p90_ns",
+    "p99_ns",
+    "p999_ns",
+    "p9999_ns",
+    "max_ns",
+    "deadline_miss_ratio",
+    "cpu_pct",
+];
+
+const NAMES: [&str; 6] = [
+    "loop",
+    "iceoryx2_ring",
+    "iceoryx2_pingpong",
+    "uds_ring",
+    "in_process",
+    "host_jitter",
+];
+
+#[test]
+fn bench_run_writes_json_with_the_required_keys() {
+    let exe = PathBuf::from(env!("CARGO_BIN_EXE_arm-bench"));
+    let bin_dir = exe.parent().expect("bin dir");
+    for b in ["arm-launch", "arm-plant", "arm-estimator", "arm-controller"] {
+        assert!(
+            bin_dir.join(b).exists(),
+            "{} missing: build the binaries first (`cargo build --workspace --bins`, as scripts/test.sh does)",
+            bin_dir.join(b).display()
+        );
+    }
+    let dir = std::env::temp_dir().join(format!("arm-bench-smoke-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("latest.json");
+    let domain = format!("bsmk{}", std::process::id());
+    let mut child = Command::new(&exe)
+        .args([
+            "run",
+            "--cycles",
+            "300",
+            "--long-cycles",
+            "1000",
+            "--default-factor",
+            "1",
+            "--compute-cycles",
+            "3000",
+            "--strategies",
+            "event",
+            "--placements",
+            "same-core",
+            "--rates",
+            "1000,10000",
+            "--links",
+            "2",
+            "--domain",
+            &domain,
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .stdout(std::fs::File::create(dir.join("stdout.md")).unwrap())
+        .stderr(std::fs::File::create(dir.join("stderr.log")).unwrap())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t0.elapsed() > Duration::from_secs(150) {
+            let _ = child.kill();
+            panic!(
+                "arm-bench run did not finish in 150 s: {}",
+                std::fs::read_to_string(dir.join("stderr.log")).unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let stderr = std::fs::read_to_string(dir.join("stderr.log")).unwrap_or_default();
+    assert!(status.success(), "arm-bench run failed: {stderr}");
+
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap())
+        .unwrap_or_else(|e| panic!("{} is not JSON: {e}", out.display()));
+    for k in ["cpu_model", "cores", "kernel", "build_profile"] {
+        assert!(
+            !v["machine"][k].is_null(),
+            "machine.{k} missing: {}",
+            v["machine"]
+        );
+    }
+    let runs = v["runs"].as_array().expect("runs is a list");
+    for r in runs {
+        for k in RUN_KEYS {
+            assert!(r.get(k).is_some(), "run {} lacks {k}", r["name"]);
+        }
+        assert!(r["default"].is_boolean(), "run {} lacks default", r["name"]);
+    }
+    for name in NAMES {
+        let found: Vec<&Value> = runs.iter().filter(|r| r["name"] == name).collect();
+        assert!(!found.is_empty(), "no {name} entry:\n{stderr}");
+        assert!(
+            found
+                .iter()
+                .any(|r| r["p50_ns"].is_u64() && r["cycles"].as_u64() > Some(0)),
+            "{name} measured nothing: {found:?}"
+        );
+    }
+    assert!(
+        runs.iter()
+            .any(|r| r["name"] == "loop" && r["default"] == true && r["rate_hz"] == 10000.0),
+        "no default loop entry at 10 kHz"
+    );
+    let looped = runs
+        .iter()
+        .find(|r| r["name"] == "loop" && r["default"] == true)
+        .unwrap();
+    assert!(
+        looped["ratio_to"]["iceoryx2_ring"]["p50"].is_number(),
+        "loop/ring ratio missing: {looped}"
+    );
+    assert!(!v["goals"].as_array().unwrap().is_empty());
+    let md = std::fs::read_to_string(out.with_extension("md")).expect("Markdown next to the JSON");
+    assert!(
+        md.contains("## Goals") && md.contains("**default**"),
+        "{md}"
+    );
+    let printed = std::fs::read_to_string(dir.join("stdout.md")).unwrap();
+    assert!(
+        printed.contains("## Goals"),
+        "Markdown not printed on stdout"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
