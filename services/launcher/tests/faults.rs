@@ -93,9 +93,11 @@ fn kill_peer_drives_the_driver_safe(victim: &str, fault: &str, domain: &str) {
         "{victim} killed: safe at cycle {cycle}, last good {last_good}, {t_safe} ns after it"
     );
     assert!(last_good >= 700, "the loop ran before the kill: {stop}");
-    // Zero torque is in force within 2 periods of the last good command.
+    // Zero torque is in force within 2 periods of the last good command: the watchdog fires
+    // 100 µs before that, and the tick count is exact. The measured time adds the host's
+    // wake-up latency (2.1 ms seen once in CI), so it gets half a period of tolerance.
     assert!(cycle - last_good <= 2, "{stop}");
-    assert!(t_safe <= 2.0 * PERIOD_NS, "{stop}");
+    assert!(t_safe <= 2.5 * PERIOD_NS, "{stop}");
     assert!(
         stop["detail"].as_str().unwrap().contains("dead")
             || stop["detail"].as_str().unwrap().contains("left"),
