@@ -4,7 +4,10 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::{Mutex, MutexGuard, Once};
+use std::sync::Once;
+
+mod common;
+use common::{scenario_with, serial, tmp};
 use std::time::{Duration, Instant};
 
 fn bin_dir() -> PathBuf {
@@ -34,25 +37,8 @@ fn bin_dir() -> PathBuf {
     dir
 }
 
-/// System tests run one at a time: the realtime ones must not compete for the 2 cores.
-fn serial() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("arm-sys-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
 fn scenario(dir: &Path, duration_s: f64) -> PathBuf {
-    let text = arm_control::config::PAPER_TWO_LINK_TOML
-        .replace("duration_s = 20.0", &format!("duration_s = {duration_s}"));
-    let p = dir.join("scenario.toml");
-    std::fs::write(&p, text).unwrap();
-    p
+    scenario_with(dir, duration_s, &[])
 }
 
 fn launch(dir: &Path, extra: &[&str]) -> std::process::Output {
