@@ -52,6 +52,7 @@
 //! }
 //! ```
 
+pub mod phase;
 mod runner;
 
 pub use arm_control::config::{OverLimit, SafeAction, Scenario};

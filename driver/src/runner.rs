@@ -20,15 +20,12 @@ use arm_types::{
 use serde::Serialize;
 use tracing::{error, info, warn};
 
+use crate::phase::TickPhase;
 use crate::{Clock, Driver, SensorReading};
 
 /// How far past its timeout a wait may return before the difference counts as time the host
 /// did not run the process (wake-up latency on this machine class is far below this).
 const HOST_STALL_SLACK: Duration = Duration::from_micros(300);
-
-/// The tail of each period the driver spins (yielding) instead of sleeping through, so the
-/// tick starts on time despite the timer's wake-up latency.
-const TICK_SPIN_MARGIN: Duration = Duration::from_micros(50);
 
 /// How much earlier than the command timeout the watchdog wakes, so that the safe state is
 /// in force by the timeout despite the wake-up latency (~20-50 µs here).
@@ -53,6 +50,11 @@ pub struct DriverArgs {
     /// Stop after this many cycles (default: the scenario's duration).
     #[arg(long)]
     pub cycles: Option<u64>,
+    /// Host clock: the tail of each period the driver spins (yielding) instead of sleeping
+    /// through, so the tick starts on time despite the timer's wake-up latency [µs]; costs
+    /// about this much CPU per period.
+    #[arg(long, value_name = "US", default_value_t = 50)]
+    pub tick_spin_us: u64,
     /// Test hook: stamp samples with this contract version to exercise the peers' refusal.
     #[arg(long, hide = true)]
     pub contract_version_for_test: Option<u32>,
@@ -107,7 +109,8 @@ pub struct DriverSummary {
     /// Every safe-state entry, in order.
     pub safe_events: Vec<SafeStop>,
     /// Hop and loop latency [ns]: `plant_to_estimator`, `estimator_to_controller`,
-    /// `controller_to_plant`, `loop`; and `tick_late` (how late each tick started).
+    /// `controller_to_plant`, `loop`; and `tick_late` (how late each tick started: after the
+    /// host schedule, or after the hardware tick as estimated by [`TickPhase`]).
     pub latency_ns: BTreeMap<String, LatencySummary>,
     /// CPU and allocations of the loop.
     pub process: LoopCost,
@@ -394,6 +397,7 @@ pub fn run_driver<D: Driver>(
     std::thread::Builder::new()
         .name("peer-watch".into())
         .spawn(move || {
+            arm_service::pin_helper_thread();
             for () in watch_rx {
                 if watch_tx.send(stale_fault(&watch_cfg)).is_err() {
                     break;
@@ -403,6 +407,8 @@ pub fn run_driver<D: Driver>(
         .context("starting the peer-watch thread")?;
     arm_service::set_realtime_priority(Some(args.common.rt_priority));
     let meter = LoopMeter::start();
+    let mut phase = TickPhase::new(period);
+    let tick_spin = Duration::from_micros(args.tick_spin_us);
 
     for k in 0..cycles {
         let scheduled = start + period * (k as u32);
@@ -421,9 +427,16 @@ pub fn run_driver<D: Driver>(
         let t_read = Instant::now();
         let t_pub = monotonic_ns();
         first_unanswered.get_or_insert(t_read);
+        // When the tick began: on the host's schedule, or where the hardware's ticks fall
+        // (estimated; tick 0's reading waits for the first command, so the phase starts at 1).
+        let tick_start = match (mode, clock) {
+            (RunMode::Realtime, Clock::Host) => scheduled,
+            (RunMode::Realtime, Clock::Hardware) if k > 0 => phase.observe(t_read),
+            _ => t_read,
+        };
         // How late this tick started; a tick the host did not run in time excuses its miss.
-        let mut host_late = if mode == RunMode::Realtime && clock == Clock::Host && k > 0 {
-            let late = t_read.saturating_duration_since(scheduled);
+        let mut host_late = if mode == RunMode::Realtime && k > 0 {
+            let late = t_read.saturating_duration_since(tick_start);
             lat[4].record(late.as_nanos() as u64);
             late > period / 4
         } else {
@@ -469,8 +482,9 @@ pub fn run_driver<D: Driver>(
             (RunMode::Realtime, _) if k == 0 => t_read + stall,
             (RunMode::Realtime, Clock::Host) => start + period * (k as u32 + 1),
             // The hardware's next sample ends the tick: stop waiting a little before it, so
-            // the next read is not already late (which would drift behind the hardware).
-            (RunMode::Realtime, Clock::Hardware) => t_read + period - period / 10,
+            // the next read is not already late. Anchored to the hardware's tick, not to
+            // this read, so wake-up latency does not accumulate (see `phase`).
+            (RunMode::Realtime, Clock::Hardware) => tick_start + period - period / 10,
             (RunMode::Lockstep, _) => t_read + stall,
         };
         let mut answer: Option<(TorqueCommand, u64)> = None;
@@ -715,10 +729,10 @@ pub fn run_driver<D: Driver>(
                 next
             };
             // Hold the tick: sleep most of the remaining period, then yield to the tick (the
-            // margin covers the timer's wake-up latency; spinning it costs ~5 % of a core).
+            // margin covers the timer's wake-up latency, at its own length in CPU per period).
             let now = Instant::now();
-            if next > now + TICK_SPIN_MARGIN {
-                std::thread::sleep(next - now - TICK_SPIN_MARGIN);
+            if next > now + tick_spin {
+                std::thread::sleep(next - now - tick_spin);
             }
             while Instant::now() < next {
                 std::thread::yield_now();

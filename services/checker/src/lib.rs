@@ -21,6 +21,7 @@
 //!     driver: DriverKind::Sim,
 //!     bin_dir: "target/release".into(),
 //!     driver_args: vec![],
+//!     robot_args: vec![],
 //!     work_dir: std::env::temp_dir().join("check"),
 //!     tag: format!("chk{}", std::process::id()),
 //!     wait: arm_service::WaitConfig::default(),

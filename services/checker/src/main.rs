@@ -43,6 +43,12 @@ struct Args {
     #[arg(long = "driver-arg", value_name = "ARG", allow_hyphen_values = true)]
     driver_args: Vec<String>,
 
+    /// Extra argument passed to the robot emulator (`--driver udp` only; e.g.
+    /// `--robot-arg=--rt-priority --robot-arg=30` gives it a real-time clock); repeat for
+    /// several.
+    #[arg(long = "robot-arg", value_name = "ARG", allow_hyphen_values = true)]
+    robot_args: Vec<String>,
+
     /// Also write the results as JSON to this file.
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
@@ -168,6 +174,7 @@ fn run(args: Args) -> Result<bool> {
         driver: driver.clone(),
         bin_dir,
         driver_args: args.driver_args.clone(),
+        robot_args: args.robot_args.clone(),
         work_dir: work_dir.clone(),
         tag: format!("chk{}", std::process::id()),
         wait: WaitConfig {
@@ -238,6 +245,7 @@ fn run(args: Args) -> Result<bool> {
         driver: args.driver.clone(),
         driver_executable: exe.display().to_string(),
         driver_args: args.driver_args.clone(),
+        robot_args: args.robot_args.clone(),
         config: args.config.as_ref().map(|p| p.display().to_string()),
         expected_rate_hz: expect_rate_hz,
         contract_version: CONTRACT_VERSION,

@@ -56,6 +56,8 @@ pub struct Report {
     pub driver_executable: String,
     /// Extra driver arguments.
     pub driver_args: Vec<String>,
+    /// Extra robot emulator arguments (`--driver udp`).
+    pub robot_args: Vec<String>,
     /// Scenario file given (None: the built-in paper scenario).
     pub config: Option<String>,
     /// Rate the driver had to keep [Hz].

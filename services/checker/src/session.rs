@@ -75,6 +75,8 @@ pub struct Env {
     pub bin_dir: PathBuf,
     /// Extra arguments for the driver (`--driver-arg`).
     pub driver_args: Vec<String>,
+    /// Extra arguments for the robot emulator of `DriverKind::Udp` (`--robot-arg`).
+    pub robot_args: Vec<String>,
     /// Parent of the session directories.
     pub work_dir: PathBuf,
     /// Domain prefix of this run (`chk<pid>`); a session's domain is `<tag>-<session>`.
@@ -385,6 +387,7 @@ fn start_emulator(env: &Env, dir: &Path, config: &Path) -> Result<(Proc, String)
     let mut child = Command::new(&exe)
         .args(["--bind", "127.0.0.1:0", "--mode", "realtime", "--config"])
         .arg(config)
+        .args(&env.robot_args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(err_log.try_clone()?)

@@ -176,10 +176,12 @@ pub fn sessions(base: &Scenario, selected: &[&Clause], opts: &SuiteOptions) -> V
         1 + ticks(opts.rate_window_s),
         Plan::AnswerAll,
     );
+    // The silent tail is long enough (0.5 s, at least 100 ticks) that one late tick at either
+    // end moves `rate_without_commands`' mean period by well under its 1 % limit.
     add(
         "stale",
         base.clone(),
-        warm + p + 1 + warm.max(50),
+        warm + p + 1 + ticks(0.5).max(100),
         Plan::SilentAfter { last: warm },
     );
     add(

@@ -3,6 +3,7 @@
 //! ```text
 //! arm-robot-emu --bind 127.0.0.1:0 [--config FILE] [--mode realtime|lockstep]
 //!               [--watchdog-periods N] [--inject-faults] [--sessions N] [--stats FILE]
+//!               [--rt-priority N]
 //! ```
 //!
 //! Prints exactly one line on stdout, `listening 127.0.0.1:PORT`, then runs until SIGINT /
@@ -56,6 +57,11 @@ struct Args {
     /// Also write the counters to this JSON file at exit.
     #[arg(long, value_name = "FILE")]
     stats: Option<PathBuf>,
+    /// Run SCHED_FIFO at this priority (1-99; 0: ordinary scheduling), as a robot
+    /// controller's clock would. Without it the robot's ticks are as late as the host wakes
+    /// an ordinary process.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    rt_priority: u8,
 }
 
 fn run(args: &Args) -> Result<()> {
@@ -104,6 +110,7 @@ fn run(args: &Args) -> Result<()> {
         inject_faults = args.inject_faults,
         "robot emulator listening"
     );
+    arm_service::set_realtime_priority(Some(args.rt_priority));
     let stats = emu
         .run(Some(signals.as_fd()))
         .context("running the emulator")?;
