@@ -553,7 +553,11 @@ impl Harness {
         let mut run = Run::new(name, &sname, p.name(), mode);
         run.rate_hz = Some(rate);
         run.n_links = Some(n);
-        run.default = self.is_default(s, p);
+        run.default = if lockstep {
+            s == arm_service::RunMode::Lockstep.default_wait() && p.name() == self.default.1
+        } else {
+            self.is_default(s, p)
+        };
         run.wall_s = wall;
         run.timed_out = timed_out;
         run.host_steal_pct = steal_pct(steal0, read_steal());

@@ -496,7 +496,8 @@ fn goals(rep: &Report) -> Vec<Goal> {
         .iter()
         .filter(|r| r.name == names::LOCKSTEP && r.cycles_per_s.is_some())
         .collect::<Vec<_>>();
-    let ld = lock.iter().find(|r| r.is(&ds, &dp));
+    // The launcher's lockstep default is its own (`RunMode::default_wait`), flagged per run.
+    let ld = lock.iter().find(|r| r.default);
     let best = lock.iter().max_by(|a, b| {
         a.cycles_per_s
             .partial_cmp(&b.cycles_per_s)

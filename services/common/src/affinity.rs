@@ -19,8 +19,16 @@ pub enum PinError {
     },
 }
 
-/// Pins the calling thread (call it from `main` before spawning threads so they inherit it)
-/// to core `cpu`; does nothing for `None`. Logs the outcome. Returns whether it pinned.
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// The core helper threads move to (`usize::MAX`: none, they stay where the loop is).
+static HELPER_CPU: AtomicUsize = AtomicUsize::new(usize::MAX);
+
+/// Pins the calling thread to core `cpu`; does nothing for `None`. Logs the outcome. Returns
+/// whether it pinned. Helper threads spawned afterwards that call [`pin_helper_thread`] (the
+/// CSV writer, the driver's peer watch) run on another core if there is one: the profile of
+/// a lockstep run on one core showed the CSV writers taking 14 % of the loop's core while the
+/// other core idled.
 pub fn pin_to_cpu(cpu: Option<usize>) -> Result<bool, PinError> {
     let Some(cpu) = cpu else {
         tracing::info!("not pinned to a CPU");
@@ -35,12 +43,25 @@ pub fn pin_to_cpu(cpu: Option<usize>) -> Result<bool, PinError> {
         });
     };
     if core_affinity::set_for_current(core) {
-        tracing::info!(cpu, "pinned to CPU");
+        let helper = cores.iter().map(|c| c.id).find(|&id| id != cpu);
+        HELPER_CPU.store(helper.unwrap_or(usize::MAX), Ordering::Relaxed);
+        tracing::info!(cpu, helper_cpu = helper, "pinned to CPU");
         Ok(true)
     } else {
         tracing::warn!(cpu, "pinning to CPU refused by the OS");
         Err(PinError::Refused { cpu })
     }
+}
+
+/// Moves the calling helper thread off the loop's core, to the core [`pin_to_cpu`] chose
+/// (another core than the loop's); does nothing when the loop is not pinned or there is no
+/// other core. Returns the core it moved to.
+pub fn pin_helper_thread() -> Option<usize> {
+    let cpu = HELPER_CPU.load(Ordering::Relaxed);
+    if cpu == usize::MAX {
+        return None;
+    }
+    core_affinity::set_for_current(core_affinity::CoreId { id: cpu }).then_some(cpu)
 }
 
 /// Puts the calling thread under `SCHED_FIFO` at `priority` (1-99); `None` or 0 does

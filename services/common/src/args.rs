@@ -93,6 +93,18 @@ pub enum RunMode {
     Lockstep,
 }
 
+impl RunMode {
+    /// The launcher's wait strategy for this mode: `event` in realtime (the benchmark's best
+    /// latency per CPU on two cores), `yield` in lockstep (nothing to save by sleeping; its
+    /// profile spent over half of the core in event wake-ups).
+    pub fn default_wait(self) -> WaitStrategy {
+        match self {
+            RunMode::Realtime => WaitStrategy::Event,
+            RunMode::Lockstep => WaitStrategy::Yield,
+        }
+    }
+}
+
 /// A wait strategy plus its parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct WaitConfig {

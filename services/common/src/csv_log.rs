@@ -117,6 +117,7 @@ impl<T: Copy + Send + 'static> CsvLog<T> {
         let writer = std::thread::Builder::new()
             .name(thread_name)
             .spawn(move || -> WriterResult {
+                crate::affinity::pin_helper_thread();
                 let mut line = String::with_capacity(1024);
                 let mut written = 0u64;
                 // Drain in batches on a timer instead of blocking on each record: a writer

@@ -51,7 +51,7 @@ pub mod node;
 pub mod records;
 pub mod stop;
 
-pub use affinity::{pin_to_cpu, set_realtime_priority, PinError};
+pub use affinity::{pin_helper_thread, pin_to_cpu, set_realtime_priority, PinError};
 pub use args::{parse_domain, CommonArgs, RunMode, WaitConfig, WaitStrategy, MAX_DOMAIN_LEN};
 pub use clock::monotonic_ns;
 pub use csv_log::{CsvLog, CsvLogError, CsvLogStats, CsvRecord};

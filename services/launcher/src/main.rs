@@ -70,9 +70,11 @@ struct Args {
     /// Run the in-process simulator instead of three processes (the reference).
     #[arg(long)]
     in_process: bool,
-    /// How estimator, controller and plant wait for samples.
-    #[arg(long, value_enum, default_value_t = arm_service::WaitStrategy::Event)]
-    wait: arm_service::WaitStrategy,
+    /// How estimator, controller and plant wait for samples. Default: `event` in realtime
+    /// (the best latency per CPU, see the benchmark), `yield` in lockstep (no idle time to
+    /// save; 1.5-2x the cycles per second of `event`).
+    #[arg(long, value_enum)]
+    wait: Option<arm_service::WaitStrategy>,
     /// SCHED_FIFO priority of the three loop threads (0 = ordinary scheduling). Keeps other
     /// work on the machine (a compiler, tests) from delaying the cycle. Ignored with
     /// `--wait busy|yield` (spinning FIFO threads starve their core-mates and run into the
@@ -264,6 +266,7 @@ fn supervise(
             .context("locating the service binaries")?,
     };
     let cpus = placement(args);
+    let wait = args.wait.unwrap_or(args.mode.default_wait());
     let common = |cpu: Option<usize>| {
         let mut v: Vec<String> = vec![
             "--config".into(),
@@ -275,12 +278,12 @@ fn supervise(
             "--mode".into(),
             args.mode.to_possible_value_name(),
             "--wait".into(),
-            args.wait.to_possible_value_name(),
+            wait.to_possible_value_name(),
             "--spin-us".into(),
             args.spin_us.to_string(),
             "--rt-priority".into(),
             if matches!(
-                args.wait,
+                wait,
                 arm_service::WaitStrategy::Busy | arm_service::WaitStrategy::Yield
             ) || args.mode == arm_service::RunMode::Lockstep
             {
