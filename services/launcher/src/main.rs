@@ -85,9 +85,15 @@ struct Args {
     /// Spin window for `--wait spin-block` [µs].
     #[arg(long, default_value_t = 20)]
     spin_us: u64,
-    /// CPU placement preset (overridden per process by --cpu-*).
-    #[arg(long, value_enum, default_value_t = Placement::SameCore)]
-    placement: Placement,
+    /// CPU placement preset (overridden per process by --cpu-*). Default: `same-core`
+    /// (`spread` with --low-latency).
+    #[arg(long, value_enum)]
+    placement: Option<Placement>,
+    /// The benchmark's low-latency option: `--wait yield --placement spread` unless those are
+    /// given. Loop p50 ~10 µs instead of ~80 µs, but both cores spin at 100 % and deadline
+    /// misses are ~5e-4 instead of ~1e-5 (bench/results/latest.md).
+    #[arg(long)]
+    low_latency: bool,
     /// Pin the plant to this core.
     #[arg(long)]
     cpu_plant: Option<usize>,
@@ -133,9 +139,23 @@ fn main() {
     }
 }
 
+/// `--wait`, else `yield` for `--low-latency`, else the mode's default.
+fn wait_strategy(args: &Args) -> arm_service::WaitStrategy {
+    args.wait.unwrap_or(if args.low_latency {
+        arm_service::WaitStrategy::Yield
+    } else {
+        args.mode.default_wait()
+    })
+}
+
 fn placement(args: &Args) -> [Option<usize>; 3] {
     // [plant, estimator, controller]
-    let preset = match args.placement {
+    let chosen = args.placement.unwrap_or(if args.low_latency {
+        Placement::Spread
+    } else {
+        Placement::SameCore
+    });
+    let preset = match chosen {
         Placement::SameCore => [Some(0), Some(0), Some(0)],
         Placement::PlantAlone => [Some(1), Some(0), Some(0)],
         Placement::Spread => [Some(0), Some(1), Some(0)],
@@ -266,7 +286,7 @@ fn supervise(
             .context("locating the service binaries")?,
     };
     let cpus = placement(args);
-    let wait = args.wait.unwrap_or(args.mode.default_wait());
+    let wait = wait_strategy(args);
     let common = |cpu: Option<usize>| {
         let mut v: Vec<String> = vec![
             "--config".into(),
@@ -613,4 +633,38 @@ fn bail_if_empty(dir: &Path) -> Result<()> {
         "no cycles were logged in {}; plant log:\n{tail}",
         dir.display()
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arm_service::WaitStrategy;
+
+    fn parse(a: &[&str]) -> Args {
+        Args::parse_from(std::iter::once("arm-launch").chain(a.iter().copied()))
+    }
+
+    #[test]
+    fn defaults_per_mode_and_the_low_latency_shorthand() {
+        let a = parse(&[]);
+        assert_eq!(wait_strategy(&a), WaitStrategy::Event);
+        assert_eq!(placement(&a), [Some(0), Some(0), Some(0)]);
+        assert_eq!(
+            wait_strategy(&parse(&["--mode", "lockstep"])),
+            WaitStrategy::Yield
+        );
+        let ll = parse(&["--low-latency"]);
+        assert_eq!(wait_strategy(&ll), WaitStrategy::Yield);
+        assert_eq!(placement(&ll), [Some(0), Some(1), Some(0)]);
+        // Explicit options win over the shorthand.
+        let mixed = parse(&[
+            "--low-latency",
+            "--wait",
+            "event",
+            "--placement",
+            "same-core",
+        ]);
+        assert_eq!(wait_strategy(&mixed), WaitStrategy::Event);
+        assert_eq!(placement(&mixed), [Some(0), Some(0), Some(0)]);
+    }
 }
