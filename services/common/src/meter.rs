@@ -3,25 +3,28 @@
 //!
 //! Allocations are counted by `stats_alloc`'s instrumented system allocator, which each
 //! service binary installs with [`counting_allocator!`]; a binary that did not install it
-//! reports `alloc_counting: false` instead of a misleading zero.
+//! reports `alloc_counting: false` instead of a misleading zero. The installed allocator also
+//! counts, apart, the allocations made on the thread that started the [`LoopMeter`] (the loop
+//! thread): helper threads (the CSV writer, the driver's peer watch listing nodes in the safe
+//! state) allocate too, and a process-wide count blamed those on the cycle.
 
 use std::time::Instant;
 
 use nix::sys::resource::{getrusage, UsageWho};
 use serde::Serialize;
 
-/// Installs the counting global allocator (one relaxed atomic add per allocation). Put it
-/// at the top level of a service binary's `main.rs`.
+/// Installs the counting global allocator ([`arm_loop_alloc::LoopCounting`]: one relaxed
+/// atomic add per allocation, two on the loop thread). Put it at the top level of a service
+/// binary's `main.rs`.
 #[macro_export]
 macro_rules! counting_allocator {
     () => {
         #[global_allocator]
-        static GLOBAL: &$crate::meter::StatsAlloc<std::alloc::System> =
-            &$crate::meter::INSTRUMENTED_SYSTEM;
+        static GLOBAL: $crate::meter::LoopCounting = $crate::meter::LoopCounting::new();
     };
 }
 
-pub use stats_alloc::{StatsAlloc, INSTRUMENTED_SYSTEM};
+pub use arm_loop_alloc::{LoopCounting, StatsAlloc, INSTRUMENTED_SYSTEM};
 
 /// CPU and allocation cost of a loop, as written into each service's summary.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
@@ -34,13 +37,16 @@ pub struct LoopCost {
     pub wall_s: f64,
     /// Heap allocations (all threads, including the CSV writer's) during the loop.
     pub allocs_in_loop: u64,
+    /// Of those, the allocations and reallocations made on the loop thread itself.
+    #[serde(default)]
+    pub loop_thread_allocs: u64,
     /// `allocs_in_loop / cycles`.
     pub allocs_per_cycle: f64,
     /// Of `allocs_in_loop`, those inside iceoryx2's `loan` (one per sample sent, see the
     /// `counting_alloc` test): `samples_sent`.
     pub allocs_in_iceoryx2_loan: u64,
-    /// `(allocs_in_loop - allocs_in_iceoryx2_loan) / cycles`: what the stack's own code
-    /// allocates per cycle (0 is the goal).
+    /// `(loop_thread_allocs - allocs_in_iceoryx2_loan) / cycles`: what the stack's own code
+    /// allocates per cycle on the loop thread (0 is the goal).
     pub own_allocs_per_cycle: f64,
     /// Whether the counting allocator is installed (else the allocation figures are 0).
     pub alloc_counting: bool,
@@ -52,6 +58,7 @@ pub struct LoopMeter {
     t0: Instant,
     cpu0: f64,
     allocs0: u64,
+    loop_allocs0: u64,
     counting: bool,
 }
 
@@ -63,12 +70,14 @@ fn cpu_seconds() -> f64 {
 }
 
 fn allocations() -> u64 {
-    INSTRUMENTED_SYSTEM.stats().allocations as u64
+    arm_loop_alloc::process_allocations()
 }
 
 impl LoopMeter {
-    /// Starts measuring. Probes once whether the counting allocator is installed.
+    /// Starts measuring, and marks the calling thread as the loop thread. Probes once
+    /// whether the counting allocator is installed.
     pub fn start() -> Self {
+        arm_loop_alloc::mark_loop_thread();
         let before = allocations();
         let probe = std::hint::black_box(Box::new(0u64));
         drop(probe);
@@ -77,6 +86,7 @@ impl LoopMeter {
             t0: Instant::now(),
             cpu0: cpu_seconds(),
             allocs0: allocations(),
+            loop_allocs0: arm_loop_alloc::loop_thread_allocations(),
             counting,
         }
     }
@@ -91,6 +101,8 @@ impl LoopMeter {
         let wall_s = self.t0.elapsed().as_secs_f64();
         let cpu_s = (cpu_seconds() - self.cpu0).max(0.0);
         let allocs = self.allocs_so_far();
+        let loop_allocs =
+            arm_loop_alloc::loop_thread_allocations().saturating_sub(self.loop_allocs0);
         let per_cycle = |a: u64| {
             if cycles > 0 {
                 a as f64 / cycles as f64
@@ -107,9 +119,10 @@ impl LoopMeter {
             cpu_s,
             wall_s,
             allocs_in_loop: allocs,
+            loop_thread_allocs: loop_allocs,
             allocs_per_cycle: per_cycle(allocs),
             allocs_in_iceoryx2_loan: if self.counting { samples_sent } else { 0 },
-            own_allocs_per_cycle: per_cycle(allocs.saturating_sub(samples_sent)),
+            own_allocs_per_cycle: per_cycle(loop_allocs.saturating_sub(samples_sent)),
             alloc_counting: self.counting,
         }
     }

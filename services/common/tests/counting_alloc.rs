@@ -11,7 +11,32 @@ use arm_service::LoopMeter;
 #[test]
 fn allocation_counting() {
     counts_every_allocation_in_the_loop_and_none_outside();
+    a_helper_threads_allocations_are_not_the_loop_threads();
     iceoryx2_send_allocates_once_per_sample_and_nothing_else_does();
+}
+
+/// A helper thread (like the CSV writer) allocating during the loop counts in the
+/// process-wide total but not in the loop thread's own figure.
+fn a_helper_threads_allocations_are_not_the_loop_threads() {
+    let m = LoopMeter::start();
+    let helper = std::thread::spawn(|| {
+        let v: Vec<Box<u64>> = (0..500).map(Box::new).collect();
+        v.len()
+    });
+    assert_eq!(helper.join().unwrap(), 500);
+    let spawned_etc = m.allocs_so_far();
+    let own: Vec<Box<u64>> = (0..7).map(Box::new).collect();
+    let cost = m.finish(7, 0);
+    assert!(cost.allocs_in_loop >= 500 + 7, "{cost:?}");
+    // The loop thread made the 7 boxes, the Vec, and whatever `spawn` needed on its side
+    // (the thread's name, packet and stack bookkeeping: a handful, not the helper's 500).
+    assert!(
+        (8..8 + 20).contains(&cost.loop_thread_allocs),
+        "{cost:?} (process-wide before own boxes: {spawned_etc})"
+    );
+    assert_eq!(own.len(), 7);
+    let cycles = 7.0;
+    assert!((cost.own_allocs_per_cycle - cost.loop_thread_allocs as f64 / cycles).abs() < 1e-12);
 }
 
 fn counts_every_allocation_in_the_loop_and_none_outside() {
