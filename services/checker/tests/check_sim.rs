@@ -45,12 +45,7 @@ fn simulated_arm_passes_every_clause() {
     let c = check(&dir, &["--driver", "sim"]);
     let names: Vec<String> = c.clauses().into_iter().map(|(n, _)| n).collect();
     assert_eq!(names, ALL_CLAUSES, "{}", c.text());
-    let failed: Vec<String> = c
-        .clauses()
-        .into_iter()
-        .filter(|(_, pass)| !pass)
-        .map(|(n, _)| n)
-        .collect();
+    let failed = c.failed();
     assert!(failed.is_empty(), "failed: {failed:?}\n{}", c.text());
     assert_eq!(c.code(), Some(0), "{}", c.text());
     assert_eq!(c.report["all_pass"], true);

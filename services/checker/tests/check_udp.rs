@@ -36,12 +36,7 @@ fn udp_driver_against_the_robot_emulator_passes_every_clause() {
                 "--robot-arg=30",
             ],
         );
-        let failed: Vec<String> = c
-            .clauses()
-            .into_iter()
-            .filter(|(_, pass)| !pass)
-            .map(|(n, _)| n)
-            .collect();
+        let failed = c.failed();
         (c, failed)
     };
     let (mut c, mut failed) = run();

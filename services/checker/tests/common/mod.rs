@@ -42,6 +42,15 @@ impl Check {
     }
 
     /// `(name, pass)` of every clause in the report.
+    /// Names of the clauses that failed.
+    pub fn failed(&self) -> Vec<String> {
+        self.clauses()
+            .into_iter()
+            .filter(|(_, pass)| !pass)
+            .map(|(n, _)| n)
+            .collect()
+    }
+
     pub fn clauses(&self) -> Vec<(String, bool)> {
         self.report["clauses"]
             .as_array()
