@@ -74,6 +74,10 @@ pub struct SafeStop {
     /// Time from the arrival of the last good command to entering the safe state [ns]
     /// (for faults not about commands: from detecting the fault, i.e. ~0).
     pub time_to_safe_ns: u64,
+    /// Of `time_to_safe_ns`, the time the host measurably did not run the driver (its tick
+    /// read late, its waits returning late beyond the wake-up slack) [ns]. The watchdog
+    /// excuses the peers for it, so it lengthens the stop; 0 for faults not about commands.
+    pub host_stall_ns: u64,
     /// What happened, in words.
     pub detail: String,
 }
@@ -158,6 +162,8 @@ struct Safety {
     current: Option<SafeStop>,
     events: Vec<SafeStop>,
     action: SafeAction,
+    /// How far host stalls moved the pending watchdog instant (set just before a stale stop).
+    host_stall: Duration,
 }
 
 impl Safety {
@@ -179,11 +185,12 @@ impl Safety {
         }
         let now = monotonic_ns();
         let (last_cycle, t_last) = last_good.unwrap_or((0, now));
-        let time_to_safe_ns = match fault {
-            "stale_command" | "controller_lost" | "estimator_lost" | "command_stall" => {
-                now.saturating_sub(t_last)
-            }
-            _ => 0,
+        let (time_to_safe_ns, host_stall_ns) = match fault {
+            "stale_command" | "controller_lost" | "estimator_lost" | "command_stall" => (
+                now.saturating_sub(t_last),
+                self.host_stall.as_nanos() as u64,
+            ),
+            _ => (0, 0),
         };
         if let Err(e) = driver.enter_safe_state(self.action) {
             error!("the driver failed to enter its safe state: {e}");
@@ -193,6 +200,7 @@ impl Safety {
             cycle = k,
             last_good_cycle = last_cycle,
             time_to_safe_us = time_to_safe_ns / 1000,
+            host_stall_us = host_stall_ns / 1000,
             action = ?self.action,
             "{detail} → safe state"
         );
@@ -201,6 +209,7 @@ impl Safety {
             cycle: k,
             last_good_cycle: last_cycle,
             time_to_safe_ns,
+            host_stall_ns,
             detail,
         };
         self.events.push(stop.clone());
@@ -355,10 +364,16 @@ pub fn run_driver<D: Driver>(
     // a sample it has not had a full period to answer (when the host delays the driver's
     // own tick, the watchdog waits for the delayed sample's answer instead of tripping).
     let mut first_unanswered: Option<Instant> = None;
+    // The same two instants as the host should have made them: not moved for host stalls,
+    // the sample's publication at its tick's start. How far the watchdog's instant lies
+    // beyond theirs is the time the host's stalls added to a safe stop.
+    let mut alive_raw: Option<Instant> = None;
+    let mut unanswered_raw: Option<Instant> = None;
     let mut safety = Safety {
         current: None,
         events: Vec::with_capacity(8),
         action: scenario.safety.safe_action,
+        host_stall: Duration::ZERO,
     };
     let mut s = DriverSummary {
         driver: driver.name().to_owned(),
@@ -426,7 +441,6 @@ pub fn run_driver<D: Driver>(
         }
         let t_read = Instant::now();
         let t_pub = monotonic_ns();
-        first_unanswered.get_or_insert(t_read);
         // When the tick began: on the host's schedule, or where the hardware's ticks fall
         // (estimated; tick 0's reading waits for the first command, so the phase starts at 1).
         let tick_start = match (mode, clock) {
@@ -442,6 +456,10 @@ pub fn run_driver<D: Driver>(
         } else {
             false
         };
+        if first_unanswered.is_none() {
+            first_unanswered = Some(t_read);
+            unanswered_raw = Some(tick_start.min(t_read));
+        }
         let in_safe = safety.is_safe();
         let r = &reading;
         sensor_tx
@@ -501,6 +519,12 @@ pub fn run_driver<D: Driver>(
                 // Safe first, then find out why (listing the nodes takes milliseconds).
                 let periods = scenario.safety.command_timeout_periods;
                 let detail = format!("no fresh valid torque command for {periods} periods");
+                let due = alive_raw
+                    .zip(unanswered_raw)
+                    .map(|(a, p)| (a + watchdog).max(p + period));
+                safety.host_stall = due.map_or(Duration::ZERO, |d| {
+                    watch.unwrap_or(d).saturating_duration_since(d)
+                });
                 safety.enter(driver, "stale_command", k, last_good, detail);
                 let _ = watch_req.try_send(());
                 cause_pending = Some(k);
@@ -544,6 +568,8 @@ pub fn run_driver<D: Driver>(
                             if valid(&c, n, &limits, scenario.safety.over_limit) {
                                 last_alive = Some(Instant::now());
                                 first_unanswered = Some(t_read);
+                                alive_raw = last_alive;
+                                unanswered_raw = Some(tick_start.min(t_read));
                             }
                         }
                         std::cmp::Ordering::Greater => {
@@ -627,6 +653,8 @@ pub fn run_driver<D: Driver>(
                         last_good = Some((k, t_rx));
                         last_alive = Some(Instant::now());
                         first_unanswered = None;
+                        alive_raw = last_alive;
+                        unanswered_raw = None;
                     }
                 }
             }

@@ -36,14 +36,18 @@ pub struct LatencyStats {
 /// What happened when a run was brought to a safe stop.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SafeStop {
-    /// Kind of fault (e.g. "deadline_miss", "torque_limit", "process_exit").
+    /// Kind of fault, as the driver SDK names it (e.g. "stale_command", "controller_lost",
+    /// "position_limit").
     pub fault: String,
-    /// Cycle at which the fault was detected.
+    /// Cycle at which the safe state was entered.
     pub cycle: u64,
     /// Last cycle with a valid command.
     pub last_good_cycle: u64,
-    /// Time from detection to the safe action being applied [ns].
+    /// Time from the last good command to the safe action being applied [ns].
     pub time_to_safe_ns: u64,
+    /// Of `time_to_safe_ns`, the time the host measurably did not run the driver [ns].
+    #[serde(default)]
+    pub host_stall_ns: u64,
     /// Human-readable detail.
     pub detail: String,
 }
@@ -314,6 +318,7 @@ mod tests {
             cycle: 10,
             last_good_cycle: 9,
             time_to_safe_ns: 1000,
+            host_stall_ns: 0,
             detail: "controller late".into(),
         });
         write_summary(&path, &s).unwrap();

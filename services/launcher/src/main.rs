@@ -589,6 +589,7 @@ fn merge(
                 cycle: ss["cycle"].as_u64().unwrap_or(0),
                 last_good_cycle: ss["last_good_cycle"].as_u64().unwrap_or(0),
                 time_to_safe_ns: ss["time_to_safe_ns"].as_u64().unwrap_or(0),
+                host_stall_ns: ss["host_stall_ns"].as_u64().unwrap_or(0),
                 detail: ss["detail"].as_str().unwrap_or("").to_owned(),
             });
         }

@@ -89,15 +89,21 @@ fn kill_peer_drives_the_driver_safe(victim: &str, fault: &str, domain: &str) {
         stop["last_good_cycle"].as_u64().unwrap(),
     );
     let t_safe = stop["time_to_safe_ns"].as_f64().unwrap();
+    let stall = stop["host_stall_ns"].as_f64().unwrap();
     eprintln!(
-        "{victim} killed: safe at cycle {cycle}, last good {last_good}, {t_safe} ns after it"
+        "{victim} killed: safe at cycle {cycle}, last good {last_good}, {t_safe} ns after it \
+         ({stall} ns of it host stall)"
     );
     assert!(last_good >= 700, "the loop ran before the kill: {stop}");
     // Zero torque is in force within 2 periods of the last good command: the watchdog fires
-    // 100 µs before that, and the tick count is exact. The measured time adds the host's
-    // wake-up latency (2.1 ms seen once in CI), so it gets half a period of tolerance.
+    // 100 µs before that, and the tick count is exact. The measured time adds the wake-up
+    // latency (up to 2.1 ms in all) and whatever time the host did not run the driver (a VM
+    // losing its vCPU: 2.62 ms with 0.42 ms of measured stall seen once in CI). So the
+    // driver's own reaction, the time less the stall it measured, gets half a period of
+    // tolerance; a watchdog of 3 periods would still fail this.
     assert!(cycle - last_good <= 2, "{stop}");
-    assert!(t_safe <= 2.5 * PERIOD_NS, "{stop}");
+    assert!(stall <= t_safe, "{stop}");
+    assert!(t_safe - stall <= 2.5 * PERIOD_NS, "{stop}");
     assert!(
         stop["detail"].as_str().unwrap().contains("dead")
             || stop["detail"].as_str().unwrap().contains("left"),
