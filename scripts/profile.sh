@@ -37,7 +37,7 @@ trap 'rm -rf "$work"' EXIT
 # name | freq | launcher arguments | what it explains
 cases=(
     "default|3331|--mode realtime --cycles $(( (secs + 4) * 1000 ))|CPU of the launcher default (event wake, same core, SCHED_FIFO 20) at 1 kHz"
-    "low-latency|997|--mode realtime --wait yield --cycles $(( (secs + 4) * 1000 ))|the low-latency option (yield, same core) at 1 kHz: where its CPU and hand-offs go"
+    "low-latency|997|--mode realtime --low-latency --cycles $(( (secs + 4) * 1000 ))|the low-latency option (yield, spread over both cores) at 1 kHz: where its CPU and hand-offs go"
     "lockstep-default|997|--mode lockstep --cycles 400000|lockstep with its default wait (yield, same core)"
     "lockstep-event|997|--mode lockstep --wait event --cycles 200000|lockstep with event wake (the default before the profile)"
 )
@@ -74,7 +74,7 @@ for c in "${cases[@]}"; do
         echo "\`arm-launch --ndo on $largs\`"
         echo
         perf script -i "$work/$name.data" 2> /dev/null |
-            python3 "$root/scripts/profile_report.py" --title "$name" --seconds "$secs" \
+            python3 "$root/scripts/profile_report.py" --seconds "$secs" \
                 --freq "$freq" --summary "$dir/ndo_on/summary.json"
         echo
     } >> "$out.tmp"

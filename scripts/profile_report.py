@@ -8,7 +8,7 @@ below, checked against every frame of the sample), and the hottest leaf function
 Written by hand because perf's own reports group by symbol or by caller, not by the handful
 of activities (waiting, notifying, computing, logging) the benchmark goals are about.
 
-Usage: perf script -i FILE | profile_report.py --title T --seconds S --freq F [--cores N]
+Usage: perf script -i FILE | profile_report.py --seconds S --freq F [--cores N]
                                                 [--summary summary.json]
 """
 
@@ -87,7 +87,6 @@ def classify(comm, frames):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--title", required=True)
     ap.add_argument("--seconds", type=float, required=True)
     ap.add_argument("--freq", type=float, required=True)
     ap.add_argument("--cores", type=int, default=2)
@@ -113,7 +112,7 @@ def main():
         leaves[proc][frames[0] if frames else "[unknown]"] += 1
 
     pct = lambda n: 100.0 * n / per_core
-    out = [f"### {a.title}", ""]
+    out = []
     out.append(f"{total} samples over {a.seconds:g} s at {a.freq:g} Hz on {a.cores} cores; "
                f"busy {pct(total - idle):.1f} % of one core in all (idle {pct(idle):.1f} %).")
     out.append("")

@@ -22,7 +22,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use arm_service::WaitStrategy;
+use arm_service::{CpuTimes, WaitStrategy};
 use clap::ValueEnum;
 use nix::sys::resource::UsageWho;
 use nix::sys::signal::{kill, Signal};
@@ -1331,23 +1331,13 @@ fn parse_launcher_help(help: &str) -> (String, String, u8) {
     )
 }
 
-/// user+nice+system+idle+iowait+irq+softirq+steal and steal of all CPUs (/proc/stat).
-fn read_steal() -> Option<(u64, u64)> {
-    let text = std::fs::read_to_string("/proc/stat").ok()?;
-    let line = text.lines().find(|l| l.starts_with("cpu "))?;
-    let v: Vec<u64> = line
-        .split_whitespace()
-        .skip(1)
-        .take(8)
-        .filter_map(|x| x.parse().ok())
-        .collect();
-    (v.len() == 8).then(|| (v.iter().sum(), v[7]))
+/// The host's steal counters now (see [`arm_service::host`]).
+fn read_steal() -> Option<CpuTimes> {
+    CpuTimes::now()
 }
 
-fn steal_pct(a: Option<(u64, u64)>, b: Option<(u64, u64)>) -> Option<f64> {
-    let ((t0, s0), (t1, s1)) = (a?, b?);
-    let dt = t1.checked_sub(t0)?;
-    (dt > 0).then(|| 100.0 * s1.saturating_sub(s0) as f64 / dt as f64)
+fn steal_pct(a: Option<CpuTimes>, b: Option<CpuTimes>) -> Option<f64> {
+    a?.steal_pct(b?)
 }
 
 fn read_loadavg() -> String {
@@ -1432,7 +1422,8 @@ mod tests {
             Placement::from_name("plant-alone"),
             Some(Placement::PlantAlone)
         );
-        assert_eq!(steal_pct(Some((100, 5)), Some((300, 15))), Some(5.0));
-        assert_eq!(steal_pct(None, Some((1, 1))), None);
+        let t = |total, steal| Some(CpuTimes { total, steal });
+        assert_eq!(steal_pct(t(100, 5), t(300, 15)), Some(5.0));
+        assert_eq!(steal_pct(None, t(1, 1)), None);
     }
 }

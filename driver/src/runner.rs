@@ -505,6 +505,16 @@ pub fn run_driver<D: Driver>(
             (RunMode::Realtime, Clock::Hardware) => tick_start + period - period / 10,
             (RunMode::Lockstep, _) => t_read + stall,
         };
+        // Host clock: the last `tick_spin` before the next tick is polled, not slept through,
+        // so that a tick without a command (the safe state, a miss) still starts on time. A
+        // blocking wait up to the tick itself started it late by the wake-up latency: 36-55 µs
+        // at p50 and up to 0.9 ms in the safe state, failing the checker's rate clause.
+        let spin_from = match (mode, clock) {
+            (RunMode::Realtime, Clock::Host) if k > 0 => {
+                deadline.checked_sub(tick_spin).unwrap_or(deadline)
+            }
+            _ => deadline,
+        };
         let mut answer: Option<(TorqueCommand, u64)> = None;
         let mut interrupted = false;
         loop {
@@ -533,17 +543,26 @@ pub fn run_driver<D: Driver>(
             if now >= deadline {
                 break;
             }
-            let until = watch.map_or(deadline, |w| w.min(deadline));
-            let got = cmd_rx.recv(until - now);
-            // Returning well after `until` means the host did not run this process (the
-            // estimator and controller share its fate on a shared core): the peers lost that
-            // time too, so it does not count against them, and a miss is the host's.
-            let stolen = Instant::now().saturating_duration_since(until + HOST_STALL_SLACK);
-            if !stolen.is_zero() {
-                last_alive = last_alive.map(|t| t + stolen);
-                first_unanswered = first_unanswered.map(|t| t + stolen);
-                host_late |= stolen > period / 4;
-            }
+            let got = if now >= spin_from {
+                let got = cmd_rx.try_recv();
+                if matches!(got, Ok(None)) {
+                    std::thread::yield_now();
+                }
+                got
+            } else {
+                let until = watch.map_or(spin_from, |w| w.min(spin_from));
+                let got = cmd_rx.recv(until - now);
+                // Returning well after `until` means the host did not run this process (the
+                // estimator and controller share its fate on a shared core): the peers lost
+                // that time too, so it does not count against them, and a miss is the host's.
+                let stolen = Instant::now().saturating_duration_since(until + HOST_STALL_SLACK);
+                if !stolen.is_zero() {
+                    last_alive = last_alive.map(|t| t + stolen);
+                    first_unanswered = first_unanswered.map(|t| t + stolen);
+                    host_late |= stolen > period / 4;
+                }
+                got
+            };
             match got {
                 Ok(Some(c)) => {
                     let t_rx = monotonic_ns();

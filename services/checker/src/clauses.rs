@@ -262,6 +262,9 @@ fn judge_rate(r: &mut ClauseResult, ticks: &[&Seen], t: f64) {
     jitter.sort_by(f64::total_cmp);
     let p99 = quantile(&jitter, 0.99);
     let max = jitter.last().copied().unwrap_or(f64::NAN);
+    // Time by which the periods overshoot the jitter limit, in all: what a host stall must
+    // at least account for (see `suite::rate_spoiled`).
+    let over_limit: f64 = jitter.iter().map(|j| (j - 0.5 * t).max(0.0)).sum();
     let err_pct = (mean - t) / t * 100.0;
     r.pass = err_pct.abs() <= 1.0 && p99 < 0.5 * t;
     r.measured = format!(
@@ -275,7 +278,17 @@ fn judge_rate(r: &mut ClauseResult, ticks: &[&Seen], t: f64) {
     r.value("expected_period_ns", t);
     r.value("p99_jitter_ns", p99);
     r.value("max_jitter_ns", max);
+    r.value("jitter_over_limit_ns", over_limit);
     r.value("periods", jitter.len() as f64);
+}
+
+/// Notes the host's steal during the session on a rate clause.
+fn note_steal(r: &mut ClauseResult, rec: &SessionRecord) {
+    if let Some(ms) = rec.host_steal_ms.filter(|&ms| ms > 0.0) {
+        r.note(format!(
+            "the host took {ms:.0} ms of CPU time from this VM during the session (/proc/stat steal)"
+        ));
+    }
 }
 
 fn rate_limit(t: f64) -> String {
@@ -297,6 +310,7 @@ pub fn rate_and_jitter(rec: &SessionRecord, expect_rate_hz: f64) -> ClauseResult
     let mut r = r.on(rec);
     let ticks: Vec<&Seen> = rec.ticks().filter(|s| s.seq >= 1).collect();
     judge_rate(&mut r, &ticks, t);
+    note_steal(&mut r, rec);
     if (1e9 / rec.period_ns as f64 - expect_rate_hz).abs() > 1e-9 * expect_rate_hz {
         r.note(format!(
             "the scenario's rate is {:.3} Hz, expected {expect_rate_hz} Hz",
@@ -321,6 +335,7 @@ pub fn rate_without_commands(rec: &SessionRecord, expect_rate_hz: f64) -> Clause
     };
     let ticks: Vec<&Seen> = rec.ticks().filter(|s| s.seq >= k0 + 2).collect();
     judge_rate(&mut r, &ticks, t);
+    note_steal(&mut r, rec);
     r
 }
 
@@ -1267,32 +1282,11 @@ pub fn refuses_wrong_contract_version(rec: &SessionRecord) -> ClauseResult {
 mod tests {
     use super::*;
     use arm_types::{SensorSample, MAX_LINKS, NO_COMMAND_SEQ};
-    use std::path::PathBuf;
 
     const T: u64 = 1_000_000;
 
     fn record(name: &'static str) -> SessionRecord {
-        SessionRecord {
-            name,
-            domain: "d".into(),
-            dir: PathBuf::from("/nonexistent"),
-            n: 2,
-            period_ns: T,
-            timeout_periods: 2,
-            torque_limit: vec![100.0, 100.0],
-            safe_action: SafeAction::ZeroTorque,
-            cycles: 0,
-            samples: Vec::new(),
-            sent: Vec::new(),
-            signal: None,
-            exit: None,
-            error: None,
-            summary: Err("none".into()),
-            csv_rows: Err("none".into()),
-            driver_log: String::new(),
-            wall_s: 0.0,
-            retried: Vec::new(),
-        }
+        SessionRecord::for_test(name)
     }
 
     fn sample(seq: u64, t_pub: u64, applied: u64, u: f64, flags: u32) -> Seen {

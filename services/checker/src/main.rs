@@ -9,7 +9,7 @@ use anyhow::{bail, Context, Result};
 use arm_checker::report::{table, Report, SessionSummary};
 use arm_checker::session::{run_session, DriverKind, Env, ROBOT_EMU};
 use arm_checker::suite::{
-    clause, evaluate, sessions, spoiled, Clause, SuiteOptions, ATTEMPTS, CLAUSES,
+    clause, evaluate, rate_spoiled, sessions, spoiled, Clause, SuiteOptions, ATTEMPTS, CLAUSES,
 };
 use arm_control::config::Scenario;
 use arm_control::design::Design;
@@ -203,7 +203,9 @@ fn run(args: Args) -> Result<bool> {
         let name = spec.name;
         let mut retried = Vec::new();
         let mut rec = run_session(&env, &design, spec.clone());
-        while let Some(why) = spoiled(&spec, &rec) {
+        while let Some(why) =
+            spoiled(&spec, &rec).or_else(|| rate_spoiled(&rec, opts.expect_rate_hz))
+        {
             if retried.len() + 1 >= ATTEMPTS as usize || stop_requested() {
                 break;
             }

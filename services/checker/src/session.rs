@@ -226,8 +226,40 @@ pub struct SessionRecord {
     pub driver_log: String,
     /// Wall time of the session [s].
     pub wall_s: f64,
+    /// CPU time the hypervisor took from this VM during the session [ms] (/proc/stat steal,
+    /// all CPUs, ±10 ms); `None` where it cannot be read.
+    pub host_steal_ms: Option<f64>,
     /// Earlier attempts of this session that were spoiled, and why.
     pub retried: Vec<String>,
+}
+
+#[cfg(test)]
+impl SessionRecord {
+    /// An empty record of a 2-link session at 1 kHz with a 2-period timeout (unit tests).
+    pub(crate) fn for_test(name: &'static str) -> Self {
+        Self {
+            name,
+            domain: "d".into(),
+            dir: PathBuf::from("/nonexistent"),
+            n: 2,
+            period_ns: 1_000_000,
+            timeout_periods: 2,
+            torque_limit: vec![100.0, 100.0],
+            safe_action: arm_control::config::SafeAction::ZeroTorque,
+            cycles: 0,
+            samples: Vec::new(),
+            sent: Vec::new(),
+            signal: None,
+            exit: None,
+            error: None,
+            summary: Err("none".into()),
+            csv_rows: Err("none".into()),
+            driver_log: String::new(),
+            wall_s: 0.0,
+            host_steal_ms: None,
+            retried: Vec::new(),
+        }
+    }
 }
 
 impl SessionRecord {
@@ -475,6 +507,7 @@ impl Core {
 /// clauses depending on it fail with the reason.
 pub fn run_session(env: &Env, design: &Design, spec: SessionSpec) -> SessionRecord {
     let t0 = Instant::now();
+    let cpu0 = arm_service::CpuTimes::now();
     let domain = session_domain(&env.tag, spec.name);
     let dir = env.work_dir.join(spec.name);
     let s = &spec.scenario;
@@ -497,6 +530,7 @@ pub fn run_session(env: &Env, design: &Design, spec: SessionSpec) -> SessionReco
         csv_rows: Err("not read".to_owned()),
         driver_log: String::new(),
         wall_s: 0.0,
+        host_steal_ms: None,
         retried: Vec::new(),
     };
     if let Err(e) = drive(env, design, spec, &mut rec) {
@@ -516,6 +550,9 @@ pub fn run_session(env: &Env, design: &Design, spec: SessionSpec) -> SessionReco
         let _ = fs::write(dir.join("checker_commands.csv"), commands_csv(&rec));
     }
     rec.wall_s = t0.elapsed().as_secs_f64();
+    rec.host_steal_ms = cpu0
+        .zip(arm_service::CpuTimes::now())
+        .map(|(a, b)| a.steal_ms(b));
     rec
 }
 

@@ -261,6 +261,32 @@ pub fn spoiled(spec: &SessionSpec, rec: &SessionRecord) -> Option<String> {
     ))
 }
 
+/// Why a failed rate clause of this session may be the host's doing, if it may: the
+/// hypervisor took at least as much CPU time from the VM during the session (/proc/stat
+/// steal, give or take its 10 ms resolution) as the periods overshoot the jitter limit in
+/// all. A vCPU taken away for 20 ms is one 20 ms period, however good the driver. Such a
+/// session is run again (up to [`ATTEMPTS`]); its last run is judged. On bare metal steal is
+/// 0 and nothing is excused; a driver ticking at the wrong rate overshoots by far more.
+pub fn rate_spoiled(rec: &SessionRecord, expect_rate_hz: f64) -> Option<String> {
+    let r = match rec.name {
+        "nominal" => clauses::rate_and_jitter(rec, expect_rate_hz),
+        "stale" => clauses::rate_without_commands(rec, expect_rate_hz),
+        _ => return None,
+    };
+    if r.pass || rec.error.is_some() {
+        return None;
+    }
+    let steal = rec.host_steal_ms.filter(|&ms| ms > 0.0)?;
+    let over_ms = r.values.get("jitter_over_limit_ns")? / 1e6;
+    (over_ms <= steal + arm_service::host::MS_PER_TICK).then(|| {
+        format!(
+            "{} failed ({}) while the host took {steal:.0} ms of CPU time from the VM, \
+             against {over_ms:.1} ms of periods beyond the jitter limit",
+            r.name, r.measured
+        )
+    })
+}
+
 /// Judges `selected` clauses on the sessions that ran.
 pub fn evaluate(
     selected: &[&Clause],
@@ -365,25 +391,8 @@ mod tests {
         };
         let t = 1_000_000u64;
         let mut rec = SessionRecord {
-            name: "stale",
-            domain: "d".into(),
-            dir: "/nonexistent".into(),
-            n: 2,
-            period_ns: t,
-            timeout_periods: 2,
-            torque_limit: vec![2000.0; 2],
-            safe_action: arm_control::config::SafeAction::ZeroTorque,
             cycles: 200,
-            samples: Vec::new(),
-            sent: Vec::new(),
-            signal: None,
-            exit: None,
-            error: None,
-            summary: Err(String::new()),
-            csv_rows: Err(String::new()),
-            driver_log: String::new(),
-            wall_s: 0.0,
-            retried: Vec::new(),
+            ..SessionRecord::for_test("stale")
         };
         for k in 0..120u64 {
             let flags = if k >= 30 {
@@ -421,6 +430,57 @@ mod tests {
             ..spec
         };
         assert_eq!(spoiled(&nominal, &rec), None);
+    }
+
+    /// A nominal session of 500 ticks at 1 kHz published at `t_pub(k)`.
+    fn nominal_record(t_pub: impl Fn(u64) -> u64, steal_ms: Option<f64>) -> SessionRecord {
+        use crate::session::Seen;
+        let samples = (0..500u64)
+            .map(|k| Seen {
+                seq: k,
+                flags: 0,
+                contract_version: arm_types::CONTRACT_VERSION,
+                n_links: 2,
+                sim_time_s: 0.0,
+                t_publish_ns: t_pub(k),
+                t_receive_ns: t_pub(k) + 10_000,
+                applied_cmd_seq: arm_types::NO_COMMAND_SEQ,
+                applied_torque_nm: [0.0; arm_types::MAX_LINKS],
+            })
+            .collect();
+        SessionRecord {
+            cycles: 500,
+            samples,
+            host_steal_ms: steal_ms,
+            ..SessionRecord::for_test("nominal")
+        }
+    }
+
+    #[test]
+    fn a_failed_rate_is_run_again_only_when_the_hosts_steal_covers_the_overshoot() {
+        let p = 1_000_000u64;
+        // One tick 20 ms late (a vCPU taken away): the mean period is 4 % long.
+        let gap = |k: u64| k * p + if k >= 250 { 20 * p } else { 0 };
+        let rec = nominal_record(gap, Some(30.0));
+        assert!(!clauses::rate_and_jitter(&rec, 1000.0).pass);
+        let why = rate_spoiled(&rec, 1000.0).expect("30 ms of steal covers a 19.5 ms overshoot");
+        assert!(why.contains("30 ms"), "{why}");
+        // The same run without steal (bare metal) or with too little: the driver's fault.
+        assert_eq!(rate_spoiled(&nominal_record(gap, Some(0.0)), 1000.0), None);
+        assert_eq!(rate_spoiled(&nominal_record(gap, None), 1000.0), None);
+        assert_eq!(rate_spoiled(&nominal_record(gap, Some(5.0)), 1000.0), None);
+        // A driver ticking at 500 Hz overshoots by 0.5 ms every period: never the host's.
+        let slow = nominal_record(|k| 2 * k * p, Some(100.0));
+        assert!(!clauses::rate_and_jitter(&slow, 1000.0).pass);
+        assert_eq!(rate_spoiled(&slow, 1000.0), None);
+        // A passing rate is not spoiled, and other sessions are not judged on rate.
+        let good = nominal_record(|k| k * p, Some(100.0));
+        assert_eq!(rate_spoiled(&good, 1000.0), None);
+        let nan = SessionRecord {
+            name: "nan",
+            ..nominal_record(gap, Some(30.0))
+        };
+        assert_eq!(rate_spoiled(&nan, 1000.0), None);
     }
 
     #[test]

@@ -42,7 +42,17 @@ fn simulated_arm_passes_every_clause() {
     require_plant();
     let _serial = serial();
     let dir = tmp("sim-all");
-    let c = check(&dir, &["--driver", "sim"]);
+    // At SCHED_FIFO 20, as the launcher runs the plant in realtime mode: with ordinary
+    // scheduling the busy VM starts its ticks up to 0.9 ms late at p99.
+    let c = check(
+        &dir,
+        &[
+            "--driver",
+            "sim",
+            "--driver-arg=--rt-priority",
+            "--driver-arg=20",
+        ],
+    );
     let names: Vec<String> = c.clauses().into_iter().map(|(n, _)| n).collect();
     assert_eq!(names, ALL_CLAUSES, "{}", c.text());
     let failed = c.failed();

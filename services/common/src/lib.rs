@@ -44,6 +44,7 @@ pub mod args;
 pub mod clock;
 pub mod csv_log;
 pub mod endpoint;
+pub mod host;
 pub mod latency;
 pub mod logging;
 pub mod meter;
@@ -56,6 +57,7 @@ pub use args::{parse_domain, CommonArgs, RunMode, WaitConfig, WaitStrategy, MAX_
 pub use clock::monotonic_ns;
 pub use csv_log::{CsvLog, CsvLogError, CsvLogStats, CsvRecord};
 pub use endpoint::{EndpointOpenError, RecvError, SampleRx, SampleTx, SendError, Waiter};
+pub use host::CpuTimes;
 pub use latency::{LatencyRecorder, LatencySummary};
 pub use logging::{init_tracing, process_name};
 pub use meter::{LoopCost, LoopMeter};
