@@ -275,19 +275,36 @@ fn a_restarted_controller_rejoins_the_running_driver_after_an_explicit_rearm() {
     );
     again.wait(Duration::from_secs(10));
     let s = json(&d, "plant_summary.json");
-    assert_eq!(s["rearms"], 1, "{s:#}");
     assert!(s["ignored_in_safe_state"].as_u64().unwrap() > 50, "{s:#}");
     let events = s["safe_events"].as_array().unwrap();
     assert!(
         !events.is_empty() && events[0]["fault"] == "controller_lost",
         "{s:#}"
     );
+    // One re-arm ends the kill's safe state. On a busy host the rejoined controller's first
+    // commands can come late enough to trip the 2-period watchdog again (3 more episodes in
+    // 70 ticks seen once in CI, 66 host-late ticks in that run); `--rearm` then re-arms each
+    // time. So: every episode after the first is a stale command, each but possibly the last
+    // was re-armed, and there are few.
+    let rearms = s["rearms"].as_u64().unwrap();
+    let n_events = events.len() as u64;
+    assert!(rearms >= 1 && rearms <= n_events && n_events <= 10, "{s:#}");
+    assert!(
+        events[1..]
+            .iter()
+            .all(|e| e["fault"] == "stale_command" || e["fault"] == "controller_lost"),
+        "{s:#}"
+    );
     let rows = assert_plant_log_complete(&d, 4000);
-    // After the re-arm the commands are applied again, and the arm is back under control.
+    // After the last re-arm the commands are applied again, and the arm is back under control.
     let rearm_row = rows
         .iter()
-        .position(|r| r["flags"] as u32 & 16 == 16)
+        .rposition(|r| r["flags"] as u32 & 16 == 16)
         .expect("a re-arm row");
+    assert!(
+        rearm_row + 100 < rows.len(),
+        "re-armed only at row {rearm_row}"
+    );
     assert!(rows[rearm_row..]
         .iter()
         .skip(5)
