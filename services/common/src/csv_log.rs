@@ -285,6 +285,14 @@ mod tests {
             .join(name)
     }
 
+    /// Removes the file, and the test run's directory once the last test has emptied it.
+    fn remove_temp(path: &std::path::Path) {
+        let _ = std::fs::remove_file(path);
+        if let Some(dir) = path.parent() {
+            let _ = std::fs::remove_dir(dir);
+        }
+    }
+
     #[test]
     fn writes_header_then_every_record_in_order() {
         let path = temp_path("ordered.csv");
@@ -310,7 +318,7 @@ mod tests {
         assert_eq!(lines[0], "seq,value");
         assert_eq!(lines[1], "0,0");
         assert_eq!(lines[1000], "999,499.5");
-        let _ = std::fs::remove_file(&path);
+        remove_temp(&path);
     }
 
     fn slow_format(r: &Row, out: &mut String) {
@@ -332,7 +340,7 @@ mod tests {
         assert!(stats.dropped >= 100, "{stats:?}");
         let lines = std::fs::read_to_string(&path).unwrap().lines().count() as u64;
         assert_eq!(lines, 1 + stats.written);
-        let _ = std::fs::remove_file(&path);
+        remove_temp(&path);
     }
 
     #[test]
@@ -349,6 +357,6 @@ mod tests {
             log.try_log(Row { seq: 7, value: 1.0 });
         }
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "seq,value\n7,1\n");
-        let _ = std::fs::remove_file(&path);
+        remove_temp(&path);
     }
 }
