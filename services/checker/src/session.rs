@@ -233,31 +233,53 @@ pub struct SessionRecord {
     pub retried: Vec<String>,
 }
 
-#[cfg(test)]
 impl SessionRecord {
-    /// An empty record of a 2-link session at 1 kHz with a 2-period timeout (unit tests).
-    pub(crate) fn for_test(name: &'static str) -> Self {
+    /// An empty record of a session of `cycles` ticks of scenario `s`.
+    pub fn new(
+        name: &'static str,
+        domain: String,
+        dir: PathBuf,
+        s: &Scenario,
+        cycles: u64,
+    ) -> Self {
+        let capacity = cycles.min(100_000) as usize + 16;
         Self {
             name,
-            domain: "d".into(),
-            dir: PathBuf::from("/nonexistent"),
-            n: 2,
-            period_ns: 1_000_000,
-            timeout_periods: 2,
-            torque_limit: vec![100.0, 100.0],
-            safe_action: arm_control::config::SafeAction::ZeroTorque,
-            cycles: 0,
-            samples: Vec::new(),
-            sent: Vec::new(),
+            domain,
+            dir,
+            n: s.n(),
+            period_ns: (s.dt() * 1e9).round() as u64,
+            timeout_periods: u64::from(s.safety.command_timeout_periods),
+            torque_limit: s.torque_limit(),
+            safe_action: s.safety.safe_action,
+            cycles,
+            samples: Vec::with_capacity(capacity),
+            sent: Vec::with_capacity(capacity),
             signal: None,
             exit: None,
             error: None,
-            summary: Err("none".into()),
-            csv_rows: Err("none".into()),
+            summary: Err("not read".to_owned()),
+            csv_rows: Err("not read".to_owned()),
             driver_log: String::new(),
             wall_s: 0.0,
             host_steal_ms: None,
             retried: Vec::new(),
+        }
+    }
+
+    /// An empty record of the paper scenario (2 links at 1 kHz, 2-period timeout) with
+    /// ±100 N m torque limits (unit tests).
+    #[cfg(test)]
+    pub(crate) fn for_test(name: &'static str) -> Self {
+        Self {
+            torque_limit: vec![100.0, 100.0],
+            ..Self::new(
+                name,
+                "d".into(),
+                PathBuf::from("/nonexistent"),
+                &Scenario::paper_two_link(),
+                0,
+            )
         }
     }
 }
@@ -511,28 +533,7 @@ pub fn run_session(env: &Env, design: &Design, spec: SessionSpec) -> SessionReco
     let domain = session_domain(&env.tag, spec.name);
     let dir = env.work_dir.join(spec.name);
     let s = &spec.scenario;
-    let mut rec = SessionRecord {
-        name: spec.name,
-        domain: domain.clone(),
-        dir: dir.clone(),
-        n: s.n(),
-        period_ns: (s.dt() * 1e9).round() as u64,
-        timeout_periods: u64::from(s.safety.command_timeout_periods),
-        torque_limit: s.torque_limit(),
-        safe_action: s.safety.safe_action,
-        cycles: spec.cycles,
-        samples: Vec::with_capacity(spec.cycles.min(100_000) as usize + 16),
-        sent: Vec::with_capacity(spec.cycles.min(100_000) as usize + 16),
-        signal: None,
-        exit: None,
-        error: None,
-        summary: Err("not read".to_owned()),
-        csv_rows: Err("not read".to_owned()),
-        driver_log: String::new(),
-        wall_s: 0.0,
-        host_steal_ms: None,
-        retried: Vec::new(),
-    };
+    let mut rec = SessionRecord::new(spec.name, domain.clone(), dir.clone(), s, spec.cycles);
     if let Err(e) = drive(env, design, spec, &mut rec) {
         rec.error = Some(format!("{e:#}"));
     }
