@@ -230,7 +230,9 @@ pub struct SafetyConfig {
     pub torque_limit_nm: Vec<f64>,
     /// Per-link position range [rad]: |q_Li| beyond it puts the driver in its safe state.
     pub position_limit_rad: Vec<f64>,
-    /// A command older than this many loop periods counts as stale (realtime mode), >= 1.
+    /// This many of the arm's periods in a row without a fresh valid command put the driver
+    /// in its safe state (realtime mode), >= 1. Isolated late commands below it are
+    /// tolerated: the previous torque is held and a deadline miss counted.
     #[serde(default = "default_stale_periods")]
     pub command_timeout_periods: u32,
     /// Safe-state action.
@@ -241,8 +243,9 @@ pub struct SafetyConfig {
     pub over_limit: OverLimit,
 }
 
+/// Franka FCI's rule at 1 kHz: a run of 20 periods without a command stops the arm.
 fn default_stale_periods() -> u32 {
-    2
+    20
 }
 
 impl Default for SafetyConfig {

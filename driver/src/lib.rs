@@ -108,6 +108,25 @@ pub enum Clock {
     Hardware,
 }
 
+/// How the arm's time passes: what the stale-command watchdog counts.
+///
+/// The watchdog's rule is Franka FCI's: isolated late commands are tolerated (the previous
+/// torque is held, a deadline miss counted), and a run of `safety.command_timeout_periods`
+/// periods without a fresh valid command puts the arm in its safe state. The periods are the
+/// arm's: a stop is about how long the arm moved on an old command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ArmTime {
+    /// A physical arm: it moves on the wall clock whether the driver runs or not, so the
+    /// watchdog counts wall-clock periods. A driver the host paused for 30 ms has let the arm
+    /// run 30 periods on an old command, and trips at once when it runs again.
+    #[default]
+    WallClock,
+    /// An arm simulated in the driver's own process: it advances one period per tick the
+    /// driver runs and stands still while the process is stopped, so the watchdog counts the
+    /// driver's ticks. A host pause of the whole machine is then no stale command.
+    DriverTicks,
+}
+
 /// A driver's failure. Any error ends the run: the SDK enters the safe state, logs the fault
 /// in `safe_stop`, tells the peers the run is over and exits non-zero.
 #[derive(Debug, thiserror::Error)]
@@ -135,6 +154,12 @@ pub trait Driver {
     /// Who keeps time in `realtime` mode. Default: the host.
     fn clock(&self) -> Clock {
         Clock::Host
+    }
+
+    /// How the arm's time passes, for the stale-command watchdog. Default: the wall clock
+    /// (a physical arm); a simulator in the driver's process says [`ArmTime::DriverTicks`].
+    fn arm_time(&self) -> ArmTime {
+        ArmTime::WallClock
     }
 
     /// Reads tick `k`'s sensors into `out`. With [`Clock::Hardware`] this blocks until the

@@ -21,15 +21,11 @@ use serde::Serialize;
 use tracing::{error, info, warn};
 
 use crate::phase::TickPhase;
-use crate::{Clock, Driver, SensorReading};
+use crate::{ArmTime, Clock, Driver, SensorReading};
 
 /// How far past its timeout a wait may return before the difference counts as time the host
 /// did not run the process (wake-up latency on this machine class is far below this).
 const HOST_STALL_SLACK: Duration = Duration::from_micros(300);
-
-/// How much earlier than the command timeout the watchdog wakes, so that the safe state is
-/// in force by the timeout despite the wake-up latency (~20-50 µs here).
-const WATCHDOG_WAKE_MARGIN: Duration = Duration::from_micros(100);
 
 /// For how many ticks after commands went stale the driver keeps looking for a dead peer.
 const CAUSE_RECHECK_TICKS: u64 = 500;
@@ -65,7 +61,9 @@ pub struct DriverArgs {
 pub struct SafeStop {
     /// `stale_command` (no fresh valid command within the timeout), `controller_lost` /
     /// `estimator_lost` (the same, with the peer's node found dead by iceoryx2),
-    /// `position_limit`, `command_stall` (lockstep), `no_first_command`, `driver_fault`.
+    /// `controller_stopped` / `estimator_stopped` (the same, with the peer's process stopped,
+    /// e.g. by SIGSTOP or a debugger), `position_limit`, `command_stall` (lockstep),
+    /// `no_first_command`, `driver_fault`.
     pub fault: String,
     /// Tick at which the safe state was entered.
     pub cycle: u64,
@@ -74,10 +72,17 @@ pub struct SafeStop {
     /// Time from the arrival of the last good command to entering the safe state [ns]
     /// (for faults not about commands: from detecting the fault, i.e. ~0).
     pub time_to_safe_ns: u64,
-    /// Of `time_to_safe_ns`, the time the host measurably did not run the driver (its tick
-    /// read late, its waits returning late beyond the wake-up slack) [ns]. The watchdog
-    /// excuses the peers for it, so it lengthens the stop; 0 for faults not about commands.
+    /// Of `time_to_safe_ns`, the wall time the arm did not live through [ns]: for an arm that
+    /// counts its driver's ticks ([`ArmTime::DriverTicks`]), the time beyond the ticks the
+    /// driver ran (the host stopped it). 0 for a wall-clock arm and for faults not about
+    /// commands.
     pub host_stall_ns: u64,
+    /// Ticks in a row without a fresh valid command when the safe state was entered (the
+    /// watchdog's count; 0 for faults not about commands).
+    pub stale_ticks: u64,
+    /// CLOCK_MONOTONIC instant the safe state was entered [ns], to line a stop up with
+    /// traces and the other processes' stamps.
+    pub at_mono_ns: u64,
     /// What happened, in words.
     pub detail: String,
 }
@@ -124,6 +129,15 @@ pub struct DriverSummary {
     pub stale_nodes_removed: usize,
     /// Times the driver itself was descheduled past a whole period and re-anchored its clock.
     pub plant_overruns: u64,
+    /// Times a simulated arm's driver found itself not run by the host within a tick (its
+    /// wait returned, or its computation took, more than 300 µs longer than asked) and moved
+    /// the tick's deadline and its schedule by that time ([`ArmTime::DriverTicks`]).
+    pub host_stalls: u64,
+    /// The time those stalls moved the schedule by, in all [ns].
+    pub host_stall_total_ns: u64,
+    /// Commands found only when a blocking wait timed out without a wake-up
+    /// (`arm_service::Waiter::unwoken`).
+    pub commands_without_wakeup: u64,
     /// Driver-specific counters ([`Driver::counters`]).
     pub driver_counters: BTreeMap<String, u64>,
     /// Whether the driver knows the true state and disturbance (simulators): without it,
@@ -162,8 +176,10 @@ struct Safety {
     current: Option<SafeStop>,
     events: Vec<SafeStop>,
     action: SafeAction,
-    /// How far host stalls moved the pending watchdog instant (set just before a stale stop).
+    /// Wall time beyond the arm's time of the pending stale stop (set just before it).
     host_stall: Duration,
+    /// The watchdog's count of the pending stale stop (set just before it).
+    stale_ticks: u64,
 }
 
 impl Safety {
@@ -185,12 +201,13 @@ impl Safety {
         }
         let now = monotonic_ns();
         let (last_cycle, t_last) = last_good.unwrap_or((0, now));
-        let (time_to_safe_ns, host_stall_ns) = match fault {
-            "stale_command" | "controller_lost" | "estimator_lost" | "command_stall" => (
+        let (time_to_safe_ns, host_stall_ns, stale_ticks) = match fault {
+            "stale_command" | "command_stall" => (
                 now.saturating_sub(t_last),
                 self.host_stall.as_nanos() as u64,
+                self.stale_ticks,
             ),
-            _ => (0, 0),
+            _ => (0, 0, 0),
         };
         if let Err(e) = driver.enter_safe_state(self.action) {
             error!("the driver failed to enter its safe state: {e}");
@@ -201,6 +218,7 @@ impl Safety {
             last_good_cycle = last_cycle,
             time_to_safe_us = time_to_safe_ns / 1000,
             host_stall_us = host_stall_ns / 1000,
+            stale_ticks,
             action = ?self.action,
             "{detail} → safe state"
         );
@@ -210,6 +228,8 @@ impl Safety {
             last_good_cycle: last_cycle,
             time_to_safe_ns,
             host_stall_ns,
+            stale_ticks,
+            at_mono_ns: now,
             detail,
         };
         self.events.push(stop.clone());
@@ -229,7 +249,20 @@ impl Safety {
     }
 }
 
-/// Why commands went stale: a peer whose iceoryx2 node is dead, if any.
+/// Whether process `pid` is stopped (SIGSTOP, a debugger): state `T` or `t` in
+/// `/proc/<pid>/stat`. A stopped process is alive to iceoryx2, but it will not answer.
+fn process_stopped(pid: i32) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    // The state follows the command name in parentheses, which may itself contain ')'.
+    stat.rfind(')')
+        .and_then(|i| stat[i + 1..].trim_start().chars().next())
+        .is_some_and(|c| c == 'T' || c == 't')
+}
+
+/// Why commands went stale: a peer whose iceoryx2 node is dead or whose process is
+/// stopped, if any.
 fn stale_fault(config: &iceoryx2::config::Config) -> (&'static str, String) {
     let peers = list_peers(config).unwrap_or_default();
     let dead = |role: &str| {
@@ -260,6 +293,18 @@ fn stale_fault(config: &iceoryx2::config::Config) -> (&'static str, String) {
     }
     if !alive("arm-estimator") {
         return ("estimator_lost", "arm-estimator has left".to_owned());
+    }
+    let stopped = |role: &str| {
+        peers
+            .iter()
+            .find(|p| p.name.contains(role) && p.pid > 0 && process_stopped(p.pid))
+            .map(|p| format!("{} (pid {}) is stopped", p.name, p.pid))
+    };
+    if let Some(d) = stopped("arm-controller") {
+        return ("controller_stopped", d);
+    }
+    if let Some(d) = stopped("arm-estimator") {
+        return ("estimator_stopped", d);
     }
     (
         "stale_command",
@@ -335,10 +380,10 @@ pub fn run_driver<D: Driver>(
     let period = Duration::from_secs_f64(scenario.dt());
     let limits = scenario.torque_limit();
     let pos_limits = scenario.position_limit();
-    // The safe torque must be applied within `command_timeout_periods` of the last good
-    // command, wake-up latency included: fire a little early.
-    let watchdog =
-        (period * scenario.safety.command_timeout_periods).saturating_sub(WATCHDOG_WAKE_MARGIN);
+    let period_ns = period.as_nanos() as u64;
+    // The watchdog counts the arm's periods without a fresh valid command (see `ArmTime`).
+    let timeout_periods = u64::from(scenario.safety.command_timeout_periods);
+    let arm_time = driver.arm_time();
     let stall = Duration::from_secs_f64(args.stall_timeout_s);
     let mode = args.common.mode;
     let clock = driver.clock();
@@ -347,6 +392,8 @@ pub fn run_driver<D: Driver>(
         driver = driver.name(),
         ?mode,
         ?clock,
+        ?arm_time,
+        timeout_periods,
         cycles,
         rate_hz = scenario.timing.rate_hz,
         n,
@@ -356,24 +403,16 @@ pub fn run_driver<D: Driver>(
     let mut reading = SensorReading::default();
     let mut u_applied = [0.0; MAX_LINKS];
     let mut applied_seq = NO_COMMAND_SEQ;
-    // (cycle, arrival ns) of the last applied command; arrival of the last valid one (a late
-    // but valid command proves the controller alive: it feeds the watchdog, not the arm).
+    // (cycle, arrival ns) of the last applied command. Only an applied command feeds the
+    // watchdog: a controller that is always a period late proves it is alive, but the arm
+    // would hold an old torque for ever.
     let mut last_good: Option<(u64, u64)> = None;
-    let mut last_alive: Option<Instant> = None;
-    // Publish time of the oldest sample not yet answered: a controller is never blamed for
-    // a sample it has not had a full period to answer (when the host delays the driver's
-    // own tick, the watchdog waits for the delayed sample's answer instead of tripping).
-    let mut first_unanswered: Option<Instant> = None;
-    // The same two instants as the host should have made them: not moved for host stalls,
-    // the sample's publication at its tick's start. How far the watchdog's instant lies
-    // beyond theirs is the time the host's stalls added to a safe stop.
-    let mut alive_raw: Option<Instant> = None;
-    let mut unanswered_raw: Option<Instant> = None;
     let mut safety = Safety {
         current: None,
         events: Vec::with_capacity(8),
         action: scenario.safety.safe_action,
         host_stall: Duration::ZERO,
+        stale_ticks: 0,
     };
     let mut s = DriverSummary {
         driver: driver.name().to_owned(),
@@ -394,6 +433,9 @@ pub fn run_driver<D: Driver>(
         log_dropped: 0,
         stale_nodes_removed: cleanup.count(),
         plant_overruns: 0,
+        commands_without_wakeup: 0,
+        host_stalls: 0,
+        host_stall_total_ns: 0,
         driver_counters: BTreeMap::new(),
         has_truth: false,
         stop_reason: "completed".to_owned(),
@@ -426,7 +468,7 @@ pub fn run_driver<D: Driver>(
     let tick_spin = Duration::from_micros(args.tick_spin_us);
 
     for k in 0..cycles {
-        let scheduled = start + period * (k as u32);
+        let scheduled = tick_time(start, period_ns, k);
         if let Err(e) = driver.read_sensors(k, &mut reading) {
             safety.enter(
                 driver,
@@ -449,16 +491,34 @@ pub fn run_driver<D: Driver>(
             _ => t_read,
         };
         // How late this tick started; a tick the host did not run in time excuses its miss.
+        let late = t_read.saturating_duration_since(tick_start);
         let mut host_late = if mode == RunMode::Realtime && k > 0 {
-            let late = t_read.saturating_duration_since(tick_start);
             lat[4].record(late.as_nanos() as u64);
             late > period / 4
         } else {
             false
         };
-        if first_unanswered.is_none() {
-            first_unanswered = Some(t_read);
-            unanswered_raw = Some(tick_start.min(t_read));
+        // A simulated arm keeps its time in the driver's ticks: time the machine did not run
+        // this process is not the arm's, so it moves the schedule (and this tick's deadline)
+        // instead of eating the peers' period; the peers on its core lost that time too.
+        // Bounded by the re-anchoring below, which takes over past a whole period.
+        let sim_clock = mode == RunMode::Realtime
+            && clock == Clock::Host
+            && arm_time == ArmTime::DriverTicks
+            && k > 0;
+        let mut excuse = |stolen: Duration,
+                          deadline: Option<(&mut Instant, &mut Instant)>,
+                          start: &mut Instant| {
+            s.host_stalls += 1;
+            s.host_stall_total_ns += stolen.as_nanos() as u64;
+            if let Some((deadline, spin_from)) = deadline {
+                *deadline += stolen;
+                *spin_from += stolen;
+            }
+            *start += stolen;
+        };
+        if sim_clock && late > HOST_STALL_SLACK {
+            excuse(late, None, &mut start);
         }
         let in_safe = safety.is_safe();
         let r = &reading;
@@ -496,9 +556,9 @@ pub fn run_driver<D: Driver>(
         }
 
         // Wait for the command answering sample k, watching for stale commands meanwhile.
-        let deadline = match (mode, clock) {
+        let mut deadline = match (mode, clock) {
             (RunMode::Realtime, _) if k == 0 => t_read + stall,
-            (RunMode::Realtime, Clock::Host) => start + period * (k as u32 + 1),
+            (RunMode::Realtime, Clock::Host) => tick_time(start, period_ns, k + 1),
             // The hardware's next sample ends the tick: stop waiting a little before it, so
             // the next read is not already late. Anchored to the hardware's tick, not to
             // this read, so wake-up latency does not accumulate (see `phase`).
@@ -509,57 +569,47 @@ pub fn run_driver<D: Driver>(
         // so that a tick without a command (the safe state, a miss) still starts on time. A
         // blocking wait up to the tick itself started it late by the wake-up latency: 36-55 µs
         // at p50 and up to 0.9 ms in the safe state, failing the checker's rate clause.
-        let spin_from = match (mode, clock) {
+        let mut spin_from = match (mode, clock) {
             (RunMode::Realtime, Clock::Host) if k > 0 => {
                 deadline.checked_sub(tick_spin).unwrap_or(deadline)
             }
             _ => deadline,
         };
+        if sim_clock {
+            // From the tick's read to here the driver only computes (~10-30 µs).
+            let stolen = Instant::now().saturating_duration_since(t_read + HOST_STALL_SLACK);
+            if !stolen.is_zero() {
+                host_late |= stolen > period / 4;
+                excuse(stolen, Some((&mut deadline, &mut spin_from)), &mut start);
+            }
+        }
         let mut answer: Option<(TorqueCommand, u64)> = None;
         let mut interrupted = false;
         loop {
             let now = Instant::now();
-            let watch = match (mode, last_alive, first_unanswered) {
-                (RunMode::Realtime, Some(t), Some(p)) if !safety.is_safe() => {
-                    Some((t + watchdog).max(p + period))
+            let got = if now >= deadline {
+                // The last look before the tick is given up: a command that arrived while
+                // this process was not running (the host paused it, or its wake-up came
+                // late) is on time for the arm, which has not moved on yet either.
+                match cmd_rx.try_recv() {
+                    Ok(None) => break,
+                    got => got,
                 }
-                _ => None,
-            };
-            if watch.is_some_and(|w| now >= w) {
-                // Safe first, then find out why (listing the nodes takes milliseconds).
-                let periods = scenario.safety.command_timeout_periods;
-                let detail = format!("no fresh valid torque command for {periods} periods");
-                let due = alive_raw
-                    .zip(unanswered_raw)
-                    .map(|(a, p)| (a + watchdog).max(p + period));
-                safety.host_stall = due.map_or(Duration::ZERO, |d| {
-                    watch.unwrap_or(d).saturating_duration_since(d)
-                });
-                safety.enter(driver, "stale_command", k, last_good, detail);
-                let _ = watch_req.try_send(());
-                cause_pending = Some(k);
-                continue;
-            }
-            if now >= deadline {
-                break;
-            }
-            let got = if now >= spin_from {
+            } else if now >= spin_from {
                 let got = cmd_rx.try_recv();
                 if matches!(got, Ok(None)) {
                     std::thread::yield_now();
                 }
                 got
             } else {
-                let until = watch.map_or(spin_from, |w| w.min(spin_from));
-                let got = cmd_rx.recv(until - now);
-                // Returning well after `until` means the host did not run this process (the
-                // estimator and controller share its fate on a shared core): the peers lost
-                // that time too, so it does not count against them, and a miss is the host's.
-                let stolen = Instant::now().saturating_duration_since(until + HOST_STALL_SLACK);
-                if !stolen.is_zero() {
-                    last_alive = last_alive.map(|t| t + stolen);
-                    first_unanswered = first_unanswered.map(|t| t + stolen);
-                    host_late |= stolen > period / 4;
+                let got = cmd_rx.recv(spin_from - now);
+                // Returning well after `spin_from` means the host did not run this process
+                // (on a shared core the estimator and controller lost that time too): a
+                // miss on this tick is the host's.
+                let stolen = Instant::now().saturating_duration_since(spin_from + HOST_STALL_SLACK);
+                host_late |= stolen > period / 4;
+                if sim_clock && !stolen.is_zero() {
+                    excuse(stolen, Some((&mut deadline, &mut spin_from)), &mut start);
                 }
                 got
             };
@@ -584,12 +634,6 @@ pub fn run_driver<D: Driver>(
                         }
                         std::cmp::Ordering::Less => {
                             s.late_commands += 1;
-                            if valid(&c, n, &limits, scenario.safety.over_limit) {
-                                last_alive = Some(Instant::now());
-                                first_unanswered = Some(t_read);
-                                alive_raw = last_alive;
-                                unanswered_raw = Some(tick_start.min(t_read));
-                            }
                         }
                         std::cmp::Ordering::Greater => {
                             warn!(seq = c.header.seq, k, "command from the future ignored");
@@ -670,10 +714,6 @@ pub fn run_driver<D: Driver>(
                         }
                         applied_seq = k;
                         last_good = Some((k, t_rx));
-                        last_alive = Some(Instant::now());
-                        first_unanswered = None;
-                        alive_raw = last_alive;
-                        unanswered_raw = None;
                     }
                 }
             }
@@ -696,6 +736,32 @@ pub fn run_driver<D: Driver>(
                     }
                     row.flags |= PlantRow::FLAG_DEADLINE_MISS;
                 }
+            }
+        }
+        let applied = applied_seq == k && !safety.is_safe();
+        if mode == RunMode::Realtime && k > 0 && !applied && !safety.is_safe() {
+            // The watchdog: how many of the arm's periods the torque in force has been
+            // without a fresh valid command, counting this one (see `ArmTime`).
+            let (a, t_a) = last_good.unwrap_or((0, t_pub));
+            let ticks = k + 1 - a;
+            let wall_ns = monotonic_ns().saturating_sub(t_a);
+            let stale = match arm_time {
+                ArmTime::DriverTicks => ticks,
+                ArmTime::WallClock => ticks.max((wall_ns + period_ns / 2) / period_ns),
+            };
+            if stale >= timeout_periods {
+                // Safe first, then find out why (listing the nodes takes milliseconds).
+                safety.host_stall = match arm_time {
+                    ArmTime::DriverTicks => {
+                        Duration::from_nanos(wall_ns.saturating_sub(ticks * period_ns))
+                    }
+                    ArmTime::WallClock => Duration::ZERO,
+                };
+                safety.stale_ticks = stale;
+                let detail = format!("no fresh valid torque command for {stale} periods");
+                safety.enter(driver, "stale_command", k, last_good, detail);
+                let _ = watch_req.try_send(());
+                cause_pending = Some(k);
             }
         }
         if !safety.is_safe() {
@@ -740,7 +806,7 @@ pub fn run_driver<D: Driver>(
             // so ask again every 50 ticks for a while (each look costs the watcher ~1 ms of
             // CPU, which an unpinned loop thread would otherwise feel).
             if let Ok((f, why)) = watch_ans.try_recv() {
-                let periods = scenario.safety.command_timeout_periods;
+                let periods = safety.stale_ticks;
                 safety.explain(
                     f,
                     format!("no fresh valid torque command for {periods} periods ({why})"),
@@ -764,13 +830,13 @@ pub fn run_driver<D: Driver>(
             if k == 0 {
                 start = Instant::now();
             }
-            let next = start + period * (k as u32 + 1);
+            let next = tick_time(start, period_ns, k + 1);
             // If the driver itself was descheduled past the next tick (host stall), re-anchor
             // the schedule instead of firing a burst of catch-up ticks; counted as overruns.
             let now = Instant::now();
             let next = if now > next + period {
                 s.plant_overruns += 1;
-                start = now - period * (k as u32 + 1);
+                start = now - Duration::from_nanos(period_ns * (k + 1));
                 now
             } else {
                 next
@@ -791,6 +857,7 @@ pub fn run_driver<D: Driver>(
         }
     }
     s.process = meter.finish(s.cycles, sensor_tx.sent());
+    s.commands_without_wakeup = cmd_rx.unwoken();
     s.has_truth = reading.has_truth;
 
     // Tell estimator and controller the run is over.
@@ -851,6 +918,12 @@ pub fn run_driver<D: Driver>(
         }
         None => Ok(s),
     }
+}
+
+/// When tick `k` of a schedule anchored at `start` begins (u64 nanoseconds: a `Duration`
+/// times `k as u32` would wrap after 2^32 ticks).
+fn tick_time(start: Instant, period_ns: u64, k: u64) -> Instant {
+    start + Duration::from_nanos(period_ns.saturating_mul(k))
 }
 
 /// A command the arm may apply: finite, and within the torque limits unless they clamp.

@@ -195,12 +195,15 @@ pub struct Waiter {
     /// rounded up to the kernel tick — 4 to 12 ms here for a 1 ms timeout, which turned every
     /// missed command into a multi-period stall of the driver.
     wake_fd: FileDescriptorSet,
+    /// Samples found by the poll after a wait that timed out without a notification.
+    unwoken: u64,
 }
 
 impl std::fmt::Debug for Waiter {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Waiter")
             .field("config", &self.config)
+            .field("unwoken", &self.unwoken)
             .finish()
     }
 }
@@ -218,7 +221,15 @@ impl Waiter {
             config,
             listener,
             wake_fd,
+            unwoken: 0,
         }
+    }
+
+    /// Samples a blocking wait found only when it timed out, with no notification: the
+    /// signature of a lost wake-up (or of a sample sent just as the wait ended). A receiver
+    /// that blocks for long slices would have been late by up to a slice for each.
+    pub fn unwoken(&self) -> u64 {
+        self.unwoken
     }
 
     /// The strategy in use.
@@ -316,16 +327,20 @@ impl Waiter {
                 return Ok(None);
             }
             let slice = deadline.map_or(STOP_POLL, |d| (d - now).min(STOP_POLL));
-            match self.wake_fd.timed_wait(slice, FileEvent::Read, |_| {}) {
-                Ok(_) | Err(FileDescriptorSetWaitError::Interrupt) => {}
+            let woken = match self.wake_fd.timed_wait(slice, FileEvent::Read, |_| {}) {
+                Ok(ready) => ready > 0,
+                Err(FileDescriptorSetWaitError::Interrupt) => true,
                 Err(e) => return Err(RecvError::Select(e)),
-            }
+            };
             // Consume the notifications (non-blocking) so the descriptor is quiet again.
             match self.listener.try_wait(|_| {}) {
                 Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
                 Err(e) => return Err(RecvError::Wait(e)),
             }
             if let Some(r) = poll()? {
+                if !woken {
+                    self.unwoken += 1;
+                }
                 return Ok(Some(r));
             }
             if stop_requested() {
@@ -429,5 +444,10 @@ impl<T: Contract> SampleRx<T> {
     /// The wait strategy in use.
     pub fn wait_config(&self) -> WaitConfig {
         self.waiter.config()
+    }
+
+    /// Samples found only when a blocking wait timed out ([`Waiter::unwoken`]).
+    pub fn unwoken(&self) -> u64 {
+        self.waiter.unwoken()
     }
 }

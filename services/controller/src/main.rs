@@ -86,6 +86,9 @@ struct ControllerSummary {
     compute_ns: arm_service::LatencySummary,
     log_dropped: u64,
     stop_reason: String,
+    /// Samples found only when a blocking wait timed out (lost wake-ups; see
+    /// `arm_service::Waiter::unwoken`).
+    samples_without_wakeup: u64,
     rearm_requests: u64,
     process: LoopCost,
 }
@@ -264,6 +267,7 @@ fn run(args: Args) -> Result<()> {
         compute_ns: compute.summary(),
         log_dropped: dropped,
         stop_reason,
+        samples_without_wakeup: rx.unwoken(),
         rearm_requests,
         process: meter.finish(cycles, tx.sent()),
     };

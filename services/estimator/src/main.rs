@@ -42,6 +42,9 @@ struct EstimatorSummary {
     compute_ns: arm_service::LatencySummary,
     log_dropped: u64,
     stop_reason: String,
+    /// Samples found only when a blocking wait timed out (lost wake-ups; see
+    /// `arm_service::Waiter::unwoken`).
+    samples_without_wakeup: u64,
     process: LoopCost,
 }
 
@@ -200,6 +203,7 @@ fn run(args: Args) -> Result<()> {
         compute_ns: compute.summary(),
         log_dropped: dropped,
         stop_reason,
+        samples_without_wakeup: rx.unwoken(),
         process: meter.finish(cycles, tx.sent()),
     };
     if let Some(dir) = &args.common.log_dir {

@@ -8,8 +8,6 @@ use std::time::Duration;
 
 use common::{csv_rows, json, scenario_with, serial, tmp, wait_log, wait_rows, Proc};
 
-const PERIOD_NS: f64 = 1e6; // the paper scenario runs at 1 kHz
-
 /// Estimator and controller, then the driver (`arm-plant`) with `plant_extra`.
 fn start_stack(
     cfg: &std::path::Path,
@@ -61,10 +59,32 @@ fn assert_plant_log_complete(
     rows
 }
 
-fn kill_peer_drives_the_driver_safe(victim: &str, fault: &str, domain: &str) {
+/// The paper scenario's `safety.command_timeout_periods`: the watchdog's count.
+const TIMEOUT_PERIODS: u64 = 20;
+
+/// How a peer is taken out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Fault {
+    /// `kill -9`: the process is gone; iceoryx2 finds its node dead.
+    Kill,
+    /// `SIGSTOP`: the process is alive but hung.
+    Stop,
+}
+
+/// Takes `victim` out mid-run and checks that the driver is in its safe state after exactly
+/// the watchdog's count of ticks, names the fault, and loses no row. Judged by tick counts
+/// and order only: the simulated arm counts its own ticks, so a host that pauses the test
+/// does not change any of it.
+fn peer_fault_drives_the_driver_safe(victim: &str, how: Fault, fault: &str, domain: &str) {
     let _s = serial();
-    let d = tmp(&format!("kill-{victim}"));
+    let d = tmp(&format!("{how:?}-{victim}"));
     let cfg = scenario_with(&d, 20.0, &[]);
+    assert!(
+        std::fs::read_to_string(&cfg)
+            .unwrap()
+            .contains(&format!("command_timeout_periods = {TIMEOUT_PERIODS}")),
+        "the test assumes the paper scenario's watchdog"
+    );
     let (mut est, mut ctl, mut plant) = start_stack(
         &cfg,
         domain,
@@ -75,11 +95,18 @@ fn kill_peer_drives_the_driver_safe(victim: &str, fault: &str, domain: &str) {
         &[],
     );
     wait_rows(&d.join("plant.csv"), 800, Duration::from_secs(20));
-    match victim {
-        "controller" => ctl.kill9(),
-        _ => est.kill9(),
+    {
+        let v = if victim == "controller" { &mut ctl } else { &mut est };
+        match how {
+            Fault::Kill => v.kill9(),
+            Fault::Stop => v.signal(nix::sys::signal::Signal::SIGSTOP),
+        }
     }
     let st = plant.wait(Duration::from_secs(30));
+    if how == Fault::Stop {
+        let v = if victim == "controller" { &ctl } else { &est };
+        v.signal(nix::sys::signal::Signal::SIGCONT);
+    }
     assert!(st.success(), "driver: {st:?}\n{}", plant.log_text());
     let s = json(&d, "plant_summary.json");
     let stop = &s["safe_stop"];
@@ -88,49 +115,55 @@ fn kill_peer_drives_the_driver_safe(victim: &str, fault: &str, domain: &str) {
         stop["cycle"].as_u64().unwrap(),
         stop["last_good_cycle"].as_u64().unwrap(),
     );
-    let t_safe = stop["time_to_safe_ns"].as_f64().unwrap();
-    let stall = stop["host_stall_ns"].as_f64().unwrap();
     eprintln!(
-        "{victim} killed: safe at cycle {cycle}, last good {last_good}, {t_safe} ns after it \
-         ({stall} ns of it host stall)"
+        "{victim} {how:?}: safe at cycle {cycle}, last good {last_good}, {} µs after it \
+         ({} µs of it the host's)",
+        stop["time_to_safe_ns"].as_u64().unwrap() / 1000,
+        stop["host_stall_ns"].as_u64().unwrap() / 1000,
     );
-    assert!(last_good >= 700, "the loop ran before the kill: {stop}");
-    // Zero torque is in force within 2 periods of the last good command: the watchdog fires
-    // 100 µs before that, and the tick count is exact. The measured time adds the wake-up
-    // latency (up to 2.1 ms in all) and whatever time the host did not run the driver (a VM
-    // losing its vCPU: 2.62 ms with 0.42 ms of measured stall seen once in CI). So the
-    // driver's own reaction, the time less the stall it measured, gets half a period of
-    // tolerance; a watchdog of 3 periods would still fail this.
-    assert!(cycle - last_good <= 2, "{stop}");
-    assert!(stall <= t_safe, "{stop}");
-    assert!(t_safe - stall <= 2.5 * PERIOD_NS, "{stop}");
-    assert!(
-        stop["detail"].as_str().unwrap().contains("dead")
-            || stop["detail"].as_str().unwrap().contains("left"),
-        "{stop}"
-    );
+    assert!(last_good >= 700, "the loop ran before the fault: {stop}");
+    // The watchdog's count, exactly: the ticks after the last good command held its torque
+    // (deadline misses), and the tick that completed the count was already safe.
+    assert_eq!(stop["stale_ticks"], TIMEOUT_PERIODS, "{stop}");
+    assert_eq!(cycle - last_good + 1, TIMEOUT_PERIODS, "{stop}");
+    let detail = stop["detail"].as_str().unwrap();
+    match how {
+        Fault::Kill => assert!(
+            detail.contains("dead") || detail.contains("left"),
+            "{stop}"
+        ),
+        Fault::Stop => assert!(detail.contains("is stopped"), "{stop}"),
+    }
     assert!(
         plant.log_text().contains("→ safe state"),
         "the run log says what happened"
     );
+    assert_eq!(s["safe_events"].as_array().unwrap().len(), 1, "{s:#}");
 
-    // No row before the fault is lost; after it, the arm is held at zero torque.
+    // No row is lost; before the fault every command was applied or missed (no safe state),
+    // then the held torque, then zero torque to the end.
     let rows = assert_plant_log_complete(&d, 2500);
     for r in &rows[..=last_good as usize] {
         assert_eq!(r["flags"] as u32 & 2, 0, "safe flag before the fault");
+        assert!(r["cmd_seq"] == r["seq"] || r["flags"] as u32 & 1 == 1);
     }
-    for r in &rows[cycle as usize + 1..] {
+    let held = rows[last_good as usize]["u1"];
+    for r in &rows[last_good as usize + 1..cycle as usize] {
+        assert_eq!(r["flags"] as u32 & 3, 1, "a held tick is a miss, not safe: {r:?}");
+        assert_eq!((r["cmd_seq"], r["u1"]), (last_good as f64, held));
+    }
+    for r in &rows[cycle as usize..] {
         assert_eq!(r["flags"] as u32 & 2, 2, "not safe after the fault");
         assert_eq!((r["u1"], r["u2"], r["cmd_seq"]), (0.0, 0.0, -1.0));
     }
-    assert!(rows[..last_good as usize]
-        .iter()
-        .all(|r| r["cmd_seq"] == r["seq"] || r["flags"] as u32 & 1 == 1));
     // The survivors stop by themselves (the driver's final sample or a dead peer).
     for p in [&mut est, &mut ctl] {
         if p.running() {
             p.wait(Duration::from_secs(10));
         }
+    }
+    if how == Fault::Stop {
+        return;
     }
     // The dead process's node is cleaned up at the next start, and the log says so.
     let d2 = d.join("next");
@@ -164,13 +197,33 @@ fn kill_peer_drives_the_driver_safe(victim: &str, fault: &str, domain: &str) {
 }
 
 #[test]
-fn controller_sigkill_drives_the_driver_to_zero_torque_within_two_periods() {
-    kill_peer_drives_the_driver_safe("controller", "controller_lost", "flt_killctl");
+fn controller_sigkill_drives_the_driver_to_zero_torque_within_the_timeout() {
+    peer_fault_drives_the_driver_safe("controller", Fault::Kill, "controller_lost", "flt_killctl");
 }
 
 #[test]
-fn estimator_sigkill_drives_the_driver_to_zero_torque_within_two_periods() {
-    kill_peer_drives_the_driver_safe("estimator", "estimator_lost", "flt_killest");
+fn estimator_sigkill_drives_the_driver_to_zero_torque_within_the_timeout() {
+    peer_fault_drives_the_driver_safe("estimator", Fault::Kill, "estimator_lost", "flt_killest");
+}
+
+#[test]
+fn controller_sigstop_drives_the_driver_to_zero_torque_within_the_timeout() {
+    peer_fault_drives_the_driver_safe(
+        "controller",
+        Fault::Stop,
+        "controller_stopped",
+        "flt_stopctl",
+    );
+}
+
+#[test]
+fn estimator_sigstop_drives_the_driver_to_zero_torque_within_the_timeout() {
+    peer_fault_drives_the_driver_safe(
+        "estimator",
+        Fault::Stop,
+        "estimator_stopped",
+        "flt_stopest",
+    );
 }
 
 #[test]
@@ -281,11 +334,10 @@ fn a_restarted_controller_rejoins_the_running_driver_after_an_explicit_rearm() {
         !events.is_empty() && events[0]["fault"] == "controller_lost",
         "{s:#}"
     );
-    // One re-arm ends the kill's safe state. On a busy host the rejoined controller's first
-    // commands can come late enough to trip the 2-period watchdog again (3 more episodes in
-    // 70 ticks seen once in CI, 66 host-late ticks in that run); `--rearm` then re-arms each
-    // time. So: every episode after the first is a stale command, each but possibly the last
-    // was re-armed, and there are few.
+    // One re-arm ends the kill's safe state. A rejoined controller that then stalls for a
+    // whole watchdog count (its start-up page faults on a loaded machine) trips it again,
+    // rightly; `--rearm` re-arms each time. So: every episode after the first is a stale
+    // command, each but possibly the last was re-armed, and there are few.
     let rearms = s["rearms"].as_u64().unwrap();
     let n_events = events.len() as u64;
     assert!(rearms >= 1 && rearms <= n_events && n_events <= 10, "{s:#}");

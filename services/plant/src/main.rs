@@ -6,7 +6,7 @@
 use anyhow::Result;
 use arm_control::stack::Plant;
 use arm_driver::{
-    driver_main, Driver, DriverArgs, DriverError, SafeAction, Scenario, SensorReading,
+    driver_main, ArmTime, Driver, DriverArgs, DriverError, SafeAction, Scenario, SensorReading,
 };
 use clap::Parser;
 
@@ -39,6 +39,12 @@ impl Driver for SimArm {
 
     fn n_links(&self) -> usize {
         self.n
+    }
+
+    fn arm_time(&self) -> ArmTime {
+        // The arm integrates one period per tick: while the host stops this process, it
+        // stands still, and no command is stale for that.
+        ArmTime::DriverTicks
     }
 
     fn read_sensors(&mut self, _k: u64, out: &mut SensorReading) -> Result<(), DriverError> {
