@@ -6,9 +6,11 @@
 //! * [`csv`]: `run.csv`, one row per control cycle, shortest round-trip numbers so equal runs
 //!   give byte-identical files, and a reader that restores the run bit-exactly;
 //! * [`summary`]: `summary.json` (steady-state error, NDO RMS error, gains and NDO gain
-//!   bounds, and for multi-process runs latency, deadline misses, lost samples, safe stop);
+//!   bounds, and for multi-process runs latency, deadline misses, lost samples, safe stop,
+//!   the host's preflight jitter); a run that ended in the safe state or did not complete
+//!   has `completed: false` and no control result;
 //! * [`plots`]: PNG figures reproducing Fig. 4-15 of the paper (disturbances and their NDO
-//!   estimates, link angles, speeds, torques, with vs without NDO);
+//!   estimates, link angles, speeds, torques, with vs without NDO), a safe stop marked;
 //! * [`table`]: the results table, our numbers next to the paper's.
 //!
 //! ```no_run

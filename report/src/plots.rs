@@ -11,7 +11,10 @@ use std::sync::OnceLock;
 
 use arm_control::record::{CycleRecord, RunRecord};
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{register_font, FontStyle};
+
+use crate::summary::SafeStop;
 
 /// Largest number of points drawn per series (min/max decimation above it).
 pub const MAX_POINTS_PER_SERIES: usize = 4000;
@@ -196,6 +199,81 @@ pub fn decimate(
     out
 }
 
+/// Where a run entered its safe state, to mark in its time plots: the samples after it show
+/// the safe action (zero torque or hold), not the controller.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafeStopMark {
+    /// Time of the safe stop from the start of the run \[s\].
+    pub t_s: f64,
+    /// The fault, as the driver named it (e.g. "stale_command").
+    pub fault: String,
+}
+
+impl SafeStopMark {
+    /// The mark of `stop` in `run`: at the time of the record of the stop's cycle, or
+    /// cycle / rate if that record is missing.
+    pub fn new(run: &RunRecord, stop: &SafeStop) -> Self {
+        let t_s = run
+            .records
+            .iter()
+            .find(|r| r.seq == stop.cycle)
+            .map_or_else(|| stop.time_s(run.rate_hz), |r| r.t);
+        Self {
+            t_s,
+            fault: stop.fault.clone(),
+        }
+    }
+}
+
+/// Safe stops of the run with NDO compensation and of the one without (`None`: that run did
+/// not stop, or is not plotted).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SafeStops {
+    /// The NDO-on run's stop.
+    pub on: Option<SafeStopMark>,
+    /// The NDO-off run's stop.
+    pub off: Option<SafeStopMark>,
+}
+
+/// A vertical line with a label.
+struct VLine {
+    t: f64,
+    label: String,
+}
+
+/// The safe-stop lines of a figure showing the runs marked `true` in `(on, off)`, and the
+/// title's suffix. Lines name their run only when the figure shows both.
+fn stop_lines(stops: &SafeStops, shows: (bool, bool)) -> (Vec<VLine>, String) {
+    let both = shows.0 && shows.1;
+    let mut lines = Vec::new();
+    for (stop, shown, which) in [
+        (&stops.on, shows.0, "NDO on"),
+        (&stops.off, shows.1, "NDO off"),
+    ] {
+        if let (Some(m), true) = (stop, shown) {
+            let label = if both {
+                format!("safe stop: {} ({which})", m.fault)
+            } else {
+                format!("safe stop: {}", m.fault)
+            };
+            lines.push(VLine { t: m.t_s, label });
+        }
+    }
+    let suffix = match lines.len() {
+        0 => String::new(),
+        1 if both => {
+            let which = if stops.on.is_some() {
+                "NDO on"
+            } else {
+                "NDO off"
+            };
+            format!(" ({which} run ended in safe state)")
+        }
+        _ => " (ended in safe state)".to_owned(),
+    };
+    (lines, suffix)
+}
+
 /// One curve.
 struct Series {
     label: String,
@@ -347,7 +425,12 @@ fn layout(k: usize) -> ((usize, usize), (u32, u32)) {
 const X_LABEL_PX: u32 = 48;
 const Y_LABEL_PX: u32 = 80;
 
-fn draw_figure(path: &Path, title: &str, panels: &[Panel]) -> Result<(), PlotError> {
+fn draw_figure(
+    path: &Path,
+    title: &str,
+    panels: &[Panel],
+    stops: &[VLine],
+) -> Result<(), PlotError> {
     let err = |e: &dyn std::fmt::Display| PlotError::Draw {
         path: path.to_path_buf(),
         msg: e.to_string(),
@@ -356,7 +439,16 @@ fn draw_figure(path: &Path, title: &str, panels: &[Panel]) -> Result<(), PlotErr
     let root = BitMapBackend::new(path, size).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     // (`FontDesc::style` keeps the old face in plotters 0.3.7: build the bold one directly.)
-    let title_font = FontDesc::new(FontFamily::SansSerif, 26.0, FontStyle::Bold);
+    // A title with a safe-stop note can outgrow the image: shrink it until it fits.
+    let mut title_size = 26.0;
+    while title_size > 12.0 {
+        let f = FontDesc::new(FontFamily::SansSerif, title_size, FontStyle::Bold);
+        match root.estimate_text_size(title, &TextStyle::from(f)) {
+            Ok((w, _)) if w + 20 > size.0 => title_size -= 1.0,
+            _ => break,
+        }
+    }
+    let title_font = FontDesc::new(FontFamily::SansSerif, title_size, FontStyle::Bold);
     let body = root.titled(title, title_font).map_err(|e| err(&e))?;
     let areas = body.split_evenly((rows, cols));
     for (panel, area) in panels.iter().zip(&areas) {
@@ -365,7 +457,11 @@ fn draw_figure(path: &Path, title: &str, panels: &[Panel]) -> Result<(), PlotErr
             aw.saturating_sub(Y_LABEL_PX + 35),
             ah.saturating_sub(X_LABEL_PX + 50),
         );
-        let (((x0, x1), (y0, y1)), corner) = ranges_and_legend(panel, plot_px);
+        let (((mut x0, mut x1), (y0, y1)), corner) = ranges_and_legend(panel, plot_px);
+        for l in stops.iter().filter(|l| l.t.is_finite()) {
+            x0 = x0.min(l.t);
+            x1 = x1.max(l.t);
+        }
         let mut chart = ChartBuilder::on(area)
             .caption(&panel.caption, (FONT_FAMILY, 20))
             .margin(10)
@@ -407,6 +503,26 @@ fn draw_figure(path: &Path, title: &str, panels: &[Panel]) -> Result<(), PlotErr
                     PathElement::new(vec![(x, y), (x + 22, y)], st)
                 }
             });
+        }
+        for l in stops {
+            let line = [(l.t, y0), (l.t, y1)];
+            chart
+                .draw_series(LineSeries::new(line, BLACK.stroke_width(2)))
+                .map_err(|e| err(&e))?;
+            // Label beside the line's top, on the side with room for it.
+            let right_half = l.t > x0 + 0.5 * (x1 - x0);
+            let (anchor, text) = if right_half {
+                (HPos::Right, format!("{} ", l.label))
+            } else {
+                (HPos::Left, format!(" {}", l.label))
+            };
+            let style = TextStyle::from((FONT_FAMILY, 15).into_font())
+                .color(&BLACK)
+                .pos(Pos::new(anchor, VPos::Top));
+            let at = (l.t, y1 - 0.02 * (y1 - y0));
+            chart
+                .draw_series(std::iter::once(Text::new(text, at, style)))
+                .map_err(|e| err(&e))?;
         }
         chart
             .configure_series_labels()
@@ -464,6 +580,18 @@ pub fn plot_runs(
     on: Option<&RunRecord>,
     off: Option<&RunRecord>,
 ) -> Result<Vec<PathBuf>, PlotError> {
+    plot_runs_marked(out_dir, on, off, &SafeStops::default())
+}
+
+/// [`plot_runs`], with each run's safe stop (if any) marked in every figure showing that run:
+/// a vertical line at the stop, labelled "safe stop: <fault>", and "(ended in safe state)" in
+/// the title.
+pub fn plot_runs_marked(
+    out_dir: &Path,
+    on: Option<&RunRecord>,
+    off: Option<&RunRecord>,
+    stops: &SafeStops,
+) -> Result<Vec<PathBuf>, PlotError> {
     if let Some(r) = on {
         check_run(r, "NDO-on run")?;
     }
@@ -488,6 +616,9 @@ pub fn plot_runs(
         "NDO estimating, compensation off"
     };
     let mut written = Vec::new();
+    // Fig. 4-7 show the primary run only; the others every run given.
+    let (primary_stops, primary_suffix) = stop_lines(stops, (on.is_some(), on.is_none()));
+    let (all_stops, all_suffix) = stop_lines(stops, (on.is_some(), off.is_some()));
 
     // Fig. 4-7: one file per channel.
     for motor in [false, true] {
@@ -510,7 +641,7 @@ pub fn plot_runs(
                 |r| if motor { r.fhat_a[i] } else { r.fhat_l[i] },
             );
             let title = format!(
-                "{}Applied and estimated disturbance on {kind} {}",
+                "{}Applied and estimated disturbance on {kind} {}{primary_suffix}",
                 fig_no(n, first, i),
                 i + 1
             );
@@ -519,7 +650,7 @@ pub fn plot_runs(
                 y_desc: format!("f_{sym}{} [N m]", i + 1),
                 series: vec![applied, estimated],
             };
-            draw_figure(&path, &title, &[panel])?;
+            draw_figure(&path, &title, &[panel], &primary_stops)?;
             written.push(path);
         }
     }
@@ -545,11 +676,11 @@ pub fn plot_runs(
             })
             .collect();
         let title = capped_title(
-            "Fig. 8-9: link angles, with NDO (solid) and without NDO (dashed)".into(),
+            format!("Fig. 8-9: link angles, with NDO (solid) and without NDO (dashed){all_suffix}"),
             shown,
             n,
         );
-        draw_figure(&path, &title, &panels)?;
+        draw_figure(&path, &title, &panels, &all_stops)?;
         written.push(path);
     }
 
@@ -596,11 +727,13 @@ pub fn plot_runs(
             })
             .collect();
         let title = capped_title(
-            "Fig. 10-13: link and motor speeds, true (solid) and estimated (dashed)".into(),
+            format!(
+            "Fig. 10-13: link and motor speeds, true (solid) and estimated (dashed){all_suffix}"
+        ),
             shown,
             total,
         );
-        draw_figure(&path, &title, &panels)?;
+        draw_figure(&path, &title, &panels, &all_stops)?;
         written.push(path);
     }
 
@@ -625,11 +758,13 @@ pub fn plot_runs(
             })
             .collect();
         let title = capped_title(
-            "Fig. 14-15: control torques, with NDO (solid) and without NDO (dashed)".into(),
+            format!(
+            "Fig. 14-15: control torques, with NDO (solid) and without NDO (dashed){all_suffix}"
+        ),
             shown,
             n,
         );
-        draw_figure(&path, &title, &panels)?;
+        draw_figure(&path, &title, &panels, &all_stops)?;
         written.push(path);
     }
 
@@ -748,6 +883,97 @@ mod tests {
         let files = plot_runs(&dir.path().join("n9"), Some(&on), None).unwrap();
         assert_eq!(files.len(), 2 * 9 + 3);
         keep_for_inspection(&files, "n9");
+    }
+
+    fn stop_at(cycle: u64, fault: &str) -> SafeStop {
+        SafeStop {
+            fault: fault.into(),
+            cycle,
+            last_good_cycle: cycle - 3,
+            time_to_safe_ns: 2_100_000,
+            host_stall_ns: 0,
+            detail: "test".into(),
+        }
+    }
+
+    #[test]
+    fn marks_safe_stops_in_every_figure_of_a_stopped_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let on = synthetic(2, true, 4000);
+        let off = synthetic(2, false, 4000);
+        // Stopped at cycle 3000 of 4000 (t = 15 s at 200 Hz): the label sits left of the line.
+        let mark = SafeStopMark::new(&off, &stop_at(3000, "stale_command"));
+        assert_eq!(mark.t_s, 15.0);
+        let stops = SafeStops {
+            on: None,
+            off: Some(mark.clone()),
+        };
+        let files = plot_runs_marked(dir.path(), Some(&on), Some(&off), &stops).unwrap();
+        assert_eq!(files.len(), 7);
+        for f in &files {
+            check_png(f);
+        }
+        keep_for_inspection(&files, "safe_stop");
+        // Only the stopped run: every figure, including Fig. 4-7, carries the line; the stop
+        // early in the run puts the label right of it.
+        let early = SafeStops {
+            on: None,
+            off: Some(SafeStopMark::new(&off, &stop_at(400, "controller_lost"))),
+        };
+        let files = plot_runs_marked(&dir.path().join("off"), None, Some(&off), &early).unwrap();
+        assert_eq!(files.len(), 7);
+        for f in &files {
+            check_png(f);
+        }
+        // A stop at a cycle the run has no record of is placed at cycle / rate.
+        let late = SafeStopMark::new(&off, &stop_at(5000, "position_limit"));
+        assert_eq!(late.t_s, 25.0);
+        let files = plot_runs_marked(
+            &dir.path().join("late"),
+            None,
+            Some(&off),
+            &SafeStops {
+                on: None,
+                off: Some(late),
+            },
+        )
+        .unwrap();
+        assert_eq!(files.len(), 7);
+    }
+
+    #[test]
+    fn safe_stop_lines_and_titles() {
+        let m = |fault: &str| SafeStopMark {
+            t_s: 9.634,
+            fault: fault.into(),
+        };
+        let stops = SafeStops {
+            on: None,
+            off: Some(m("stale_command")),
+        };
+        // A figure of both runs names the run that stopped.
+        let (lines, suffix) = stop_lines(&stops, (true, true));
+        assert_eq!(lines.len(), 1);
+        assert_eq!(lines[0].label, "safe stop: stale_command (NDO off)");
+        assert_eq!(lines[0].t, 9.634);
+        assert_eq!(suffix, " (NDO off run ended in safe state)");
+        // A figure of the stopped run alone.
+        let (lines, suffix) = stop_lines(&stops, (false, true));
+        assert_eq!(lines[0].label, "safe stop: stale_command");
+        assert_eq!(suffix, " (ended in safe state)");
+        // A figure of the other run only: nothing to mark.
+        let (lines, suffix) = stop_lines(&stops, (true, false));
+        assert!(lines.is_empty());
+        assert_eq!(suffix, "");
+        // Both stopped.
+        let both = SafeStops {
+            on: Some(m("controller_lost")),
+            off: Some(m("stale_command")),
+        };
+        let (lines, suffix) = stop_lines(&both, (true, true));
+        assert_eq!(lines.len(), 2);
+        assert_eq!(lines[0].label, "safe stop: controller_lost (NDO on)");
+        assert_eq!(suffix, " (ended in safe state)");
     }
 
     #[test]

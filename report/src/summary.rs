@@ -52,10 +52,46 @@ pub struct SafeStop {
     pub detail: String,
 }
 
+/// The host's wake-up jitter measured before the real-time runs (the launcher's preflight,
+/// `arm_service::preflight::HostJitter`, copied field by field so that this crate needs no
+/// IPC dependency), and the steal during this run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HostFigures {
+    /// Length of the preflight window \[s\].
+    pub duration_s: f64,
+    /// Sleep period of the preflight \[ns\] (the scenario's period).
+    pub period_ns: u64,
+    /// Wake-ups measured, all cores together.
+    pub wakeups: u64,
+    /// Median lateness of a wake-up after its deadline \[ns\].
+    pub late_p50_ns: u64,
+    /// 99th percentile of the lateness \[ns\].
+    pub late_p99_ns: u64,
+    /// 99.99th percentile of the lateness \[ns\].
+    pub late_p9999_ns: u64,
+    /// Largest lateness \[ns\].
+    pub late_max_ns: u64,
+    /// Wake-ups later than one period.
+    pub late_over_period: u64,
+    /// How late each of those was \[ns\], largest first (at most 1000 kept).
+    #[serde(default)]
+    pub late_over_period_ns: Vec<u64>,
+    /// Hypervisor steal over the preflight window \[% of all CPU time\].
+    pub steal_pct: Option<f64>,
+    /// Cores measured.
+    pub cpus: Vec<usize>,
+    /// Hypervisor steal while this run ran \[% of all CPU time\] (/proc/stat before and after).
+    #[serde(default)]
+    pub steal_pct_during_run: Option<f64>,
+}
+
 /// Contents of `summary.json`.
 ///
 /// Non-finite floats are written as `null` by serde_json; reading `null` back into an `f64`
-/// field gives NaN, so a summary of a diverged run still round-trips.
+/// field gives NaN, so a summary of a diverged run still round-trips. A run that ended in the
+/// safe state or did not complete has `completed: false` and `null` steady-state and NDO
+/// errors (see [`Summary::withhold_control_result`]): figures over samples after a safe stop
+/// describe the safe action, not the controller.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     /// Scenario name (e.g. "paper_two_link").
@@ -115,9 +151,22 @@ pub struct Summary {
     /// Safe stop, if one happened (always written; `null` when nothing happened).
     #[serde(default)]
     pub safe_stop: Option<SafeStop>,
+    /// Whether the run completed cleanly: every process finished normally and the arm never
+    /// entered its safe state. Only then are `steady_state_error_rad` and `ndo_rms_error`
+    /// computed (else `null`). Summaries written before this field existed read as `true`.
+    #[serde(default = "yes")]
+    pub completed: bool,
+    /// The host's preflight jitter and the steal during this run (real-time runs with the
+    /// preflight on).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub host: Option<HostFigures>,
     /// Human-readable warnings (design and run).
     #[serde(default)]
     pub warnings: Vec<String>,
+}
+
+fn yes() -> bool {
+    true
 }
 
 fn f64_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
@@ -193,8 +242,48 @@ impl Summary {
             processes: None,
             driver_counters: None,
             safe_stop: None,
+            completed: true,
+            host: None,
             warnings: design.warnings.clone(),
         }
+    }
+
+    /// Marks the run as not completed cleanly: `completed` false, steady-state and NDO
+    /// errors `null` (they would be taken over samples after the stop), and a warning saying
+    /// why there is no control result (`why`, else the safe stop's [`SafeStop::describe`]).
+    pub fn withhold_control_result(&mut self, why: Option<&str>) {
+        self.completed = false;
+        self.steady_state_error_rad.fill(f64::NAN);
+        self.ndo_rms_error.fill(f64::NAN);
+        let reason = match (why, &self.safe_stop) {
+            (Some(w), _) => w.to_owned(),
+            (None, Some(st)) => st.describe(),
+            (None, None) => "run did not complete".to_owned(),
+        };
+        self.warnings.push(format!("{reason}: no control result"));
+    }
+}
+
+impl SafeStop {
+    /// "run ended in the safe state at cycle K (fault F, after S ms of host stall)".
+    pub fn describe(&self) -> String {
+        let stall = if self.host_stall_ns > 0 {
+            format!(
+                ", after {:.1} ms of host stall",
+                self.host_stall_ns as f64 / 1e6
+            )
+        } else {
+            ", no host stall measured".to_owned()
+        };
+        format!(
+            "run ended in the safe state at cycle {} (fault {}{stall})",
+            self.cycle, self.fault
+        )
+    }
+
+    /// Time of the safe stop from the start of the run \[s\]: cycle / rate.
+    pub fn time_s(&self, rate_hz: f64) -> f64 {
+        self.cycle as f64 / rate_hz
     }
 }
 
@@ -288,12 +377,19 @@ mod tests {
             "steady_state_error_rad",
             "ndo_rms_error",
             "safe_stop",
+            "completed",
             "warnings",
         ] {
             assert!(obj.contains_key(key), "missing {key}");
         }
         assert!(obj["safe_stop"].is_null());
-        for key in ["mode", "latency_ns", "deadline_misses", "lost_samples"] {
+        for key in [
+            "mode",
+            "latency_ns",
+            "deadline_misses",
+            "lost_samples",
+            "host",
+        ] {
             assert!(!obj.contains_key(key), "unexpected {key}");
         }
         assert_eq!(read_summary(&path).unwrap(), s);
@@ -326,6 +422,88 @@ mod tests {
         assert!(text.contains("\"p9999\": 5"));
         assert!(text.ends_with("}\n"));
         assert_eq!(read_summary(&path).unwrap(), s);
+    }
+
+    fn stale_stop() -> SafeStop {
+        SafeStop {
+            fault: "stale_command".into(),
+            cycle: 9634,
+            last_good_cycle: 9612,
+            time_to_safe_ns: 22_400_000,
+            host_stall_ns: 20_300_000,
+            detail: "no fresh valid torque command for 2 periods".into(),
+        }
+    }
+
+    #[test]
+    fn a_safe_stopped_run_has_no_control_result() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("summary.json");
+        let mut s = Summary::from_run(&run(), "x", &design());
+        assert!(s.completed);
+        s.safe_stop = Some(stale_stop());
+        s.withhold_control_result(None);
+        assert!(!s.completed);
+        assert!(s.steady_state_error_rad.iter().all(|e| e.is_nan()));
+        assert!(s.ndo_rms_error.iter().all(|e| e.is_nan()));
+        assert_eq!(
+            s.warnings.last().unwrap(),
+            "run ended in the safe state at cycle 9634 (fault stale_command, after 20.3 ms \
+             of host stall): no control result"
+        );
+        s.host = Some(HostFigures {
+            duration_s: 1.0,
+            period_ns: 1_000_000,
+            wakeups: 1000,
+            late_p50_ns: 50_000,
+            late_p99_ns: 200_000,
+            late_p9999_ns: 9_000_000,
+            late_max_ns: 21_000_000,
+            late_over_period: 1,
+            late_over_period_ns: vec![21_000_000],
+            steal_pct: Some(0.5),
+            cpus: vec![0],
+            steal_pct_during_run: None,
+        });
+        write_summary(&path, &s).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(v["completed"], false);
+        assert!(v["steady_state_error_rad"][0].is_null());
+        assert!(v["ndo_rms_error"][3].is_null());
+        assert_eq!(v["safe_stop"]["cycle"], 9634);
+        assert_eq!(v["host"]["late_max_ns"], 21_000_000);
+        assert!(v["host"]["steal_pct_during_run"].is_null());
+        let back = read_summary(&path).unwrap();
+        assert!(!back.completed);
+        assert_eq!(back.host, s.host);
+        assert!(back.steady_state_error_rad[0].is_nan());
+
+        // A process failure without a safe stop names itself; no stall, no stall figure.
+        let mut f = Summary::from_run(&run(), "x", &design());
+        f.withhold_control_result(Some("run did not complete (controller failed)"));
+        assert_eq!(
+            f.warnings.last().unwrap(),
+            "run did not complete (controller failed): no control result"
+        );
+        let mut st = stale_stop();
+        st.host_stall_ns = 0;
+        assert_eq!(
+            st.describe(),
+            "run ended in the safe state at cycle 9634 (fault stale_command, no host stall \
+             measured)"
+        );
+        assert!((st.time_s(1000.0) - 9.634).abs() < 1e-12);
+    }
+
+    #[test]
+    fn old_summaries_without_completed_read_as_completed() {
+        let s = Summary::from_run(&run(), "x", &design());
+        let mut v = serde_json::to_value(&s).unwrap();
+        v.as_object_mut().unwrap().remove("completed");
+        let back: Summary = serde_json::from_value(v).unwrap();
+        assert!(back.completed);
+        assert_eq!(back.host, None);
     }
 
     #[test]

@@ -46,6 +46,30 @@ fn num(x: f64) -> String {
     }
 }
 
+/// What the table shows instead of a control result for a run that did not complete cleanly
+/// (its figures would be taken over samples after the stop); `None` for a clean run.
+pub fn withheld(s: &Summary) -> Option<String> {
+    if s.completed {
+        return None;
+    }
+    Some(match &s.safe_stop {
+        Some(st) => format!("— (safe stop at cycle {}: {})", st.cycle, st.fault),
+        None => "— (run did not complete)".to_owned(),
+    })
+}
+
+fn ms(ns: u64) -> String {
+    format!("{:.1} ms", ns as f64 / 1e6)
+}
+
+fn us(ns: u64) -> String {
+    format!("{:.1}", ns as f64 / 1e3)
+}
+
+fn pct(p: Option<f64>) -> String {
+    p.map_or("-".into(), |p| format!("{p:.2}"))
+}
+
 fn yes_no(ok: bool) -> String {
     if ok { "yes" } else { "NO" }.into()
 }
@@ -86,13 +110,18 @@ pub fn results_table(summaries: &[Summary]) -> String {
             } else {
                 (PAPER_SS_ERROR_NO_NDO_RAD, "< 0.27")
             };
+            let withheld = withheld(s);
             for (i, e) in s.steady_state_error_rad.iter().enumerate() {
+                let (ours, ok) = match &withheld {
+                    Some(w) => (w.clone(), String::new()),
+                    None => (num(*e), yes_no(*e < limit)),
+                };
                 rows.push(row(
                     format!("steady-state error link {} [rad]", i + 1),
                     run_label(s),
-                    num(*e),
+                    ours,
                     paper,
-                    yes_no(*e < limit),
+                    ok,
                 ));
             }
         }
@@ -147,11 +176,12 @@ pub fn results_table(summaries: &[Summary]) -> String {
 
     // NDO estimation error per channel.
     for s in summaries {
+        let withheld = withheld(s);
         for (i, e) in s.ndo_rms_error.iter().enumerate() {
             rows.push(row(
                 format!("NDO RMS error {} [N m]", channel_name(i, s.n_links)),
                 run_label(s),
-                num(*e),
+                withheld.clone().unwrap_or_else(|| num(*e)),
                 "Fig. 4-7 (plot only)",
                 String::new(),
             ));
@@ -208,16 +238,44 @@ pub fn results_table(summaries: &[Summary]) -> String {
                 String::new(),
             ));
         }
+        if let Some(h) = &s.host {
+            rows.push(row(
+                "host preflight: wake-up late p50/p99/p99.99/max [us]".into(),
+                run_label(s),
+                format!(
+                    "{}/{}/{}/{}",
+                    us(h.late_p50_ns),
+                    us(h.late_p99_ns),
+                    us(h.late_p9999_ns),
+                    us(h.late_max_ns)
+                ),
+                "-",
+                String::new(),
+            ));
+            rows.push(row(
+                "host steal, preflight / this run [%]".into(),
+                run_label(s),
+                format!("{} / {}", pct(h.steal_pct), pct(h.steal_pct_during_run)),
+                "-",
+                String::new(),
+            ));
+        }
         rows.push(row(
             "safe stop".into(),
             run_label(s),
             match &s.safe_stop {
-                None => "none".into(),
+                None if s.completed => "none".into(),
+                None => "none (run did not complete)".into(),
+                // When and why, and how much of the wait the host took: a stall the host
+                // caused is not a fault of the stack.
                 Some(st) => format!(
-                    "{} at cycle {} (safe after {:.1} us)",
+                    "{} at cycle {} (t = {:.3} s): {}; safe after {}, host stall {}",
                     st.fault,
                     st.cycle,
-                    st.time_to_safe_ns as f64 / 1e3
+                    st.time_s(s.rate_hz),
+                    st.detail,
+                    ms(st.time_to_safe_ns),
+                    ms(st.host_stall_ns)
                 ),
             },
             "-",
@@ -288,6 +346,8 @@ mod tests {
             processes: None,
             driver_counters: None,
             safe_stop: None,
+            completed: true,
+            host: None,
             warnings: vec![],
         }
     }
@@ -343,5 +403,94 @@ mod tests {
         assert!(t.contains("12.0/40.5/90.0"));
         assert!(t.contains("deadline misses"));
         assert!(t.contains("| none"));
+    }
+
+    #[test]
+    fn a_safe_stopped_run_shows_no_control_result() {
+        let mut s = summary(false, [0.9, 1.1]);
+        s.mode = Some("realtime".into());
+        s.safe_stop = Some(crate::summary::SafeStop {
+            fault: "stale_command".into(),
+            cycle: 9634,
+            last_good_cycle: 9612,
+            time_to_safe_ns: 22_400_000,
+            host_stall_ns: 20_300_000,
+            detail: "no fresh valid torque command for 2 periods".into(),
+        });
+        s.withhold_control_result(None);
+        s.host = Some(crate::summary::HostFigures {
+            duration_s: 1.0,
+            period_ns: 1_000_000,
+            wakeups: 1000,
+            late_p50_ns: 52_000,
+            late_p99_ns: 180_000,
+            late_p9999_ns: 9_200_000,
+            late_max_ns: 21_000_000,
+            late_over_period: 1,
+            late_over_period_ns: vec![21_000_000],
+            steal_pct: Some(0.5),
+            cpus: vec![0],
+            steal_pct_during_run: None,
+        });
+        let clean = summary(true, [0.0123, 0.0045]);
+        let t = results_table(&[clean, s]);
+        println!("{t}");
+        let cells = |l: &str| -> Vec<String> {
+            l.split('|')
+                .map(|c| c.trim().to_owned())
+                .collect::<Vec<_>>()[1..6]
+                .to_vec()
+        };
+        let rows: Vec<Vec<String>> = t.lines().skip(2).map(cells).collect();
+        let of = |q: &str, ndo: &str| -> Vec<&Vec<String>> {
+            rows.iter()
+                .filter(|r| r[0].starts_with(q) && r[1].contains(ndo))
+                .collect()
+        };
+        let withheld = "— (safe stop at cycle 9634: stale_command)";
+        // Steady state and NDO rows of the stopped run: no number, no verdict.
+        let sse = of("steady-state error", "NDO off");
+        assert_eq!(sse.len(), 2);
+        for r in &sse {
+            assert_eq!(r[2], withheld, "{r:?}");
+            assert_eq!(r[4], "", "{r:?}");
+        }
+        let rms = of("NDO RMS error", "NDO off");
+        assert_eq!(rms.len(), 4);
+        assert!(rms.iter().all(|r| r[2] == withheld), "{rms:?}");
+        // The clean run keeps its numbers and verdicts.
+        let ok = of("steady-state error link 1", "NDO on");
+        assert_eq!((ok[0][2].as_str(), ok[0][4].as_str()), ("0.0123", "yes"));
+        // When, why and the host stall.
+        let stop = of("safe stop", "NDO off");
+        assert_eq!(
+            stop[0][2],
+            "stale_command at cycle 9634 (t = 9.634 s): no fresh valid torque command for 2 \
+             periods; safe after 22.4 ms, host stall 20.3 ms"
+        );
+        let host = of("host preflight", "NDO off");
+        assert_eq!(host[0][2], "52.0/180.0/9200.0/21000.0");
+        assert_eq!(of("host steal", "NDO off")[0][2], "0.50 / -");
+        let widths: Vec<usize> = t.lines().map(|l| l.chars().count()).collect();
+        assert!(widths.windows(2).all(|w| w[0] == w[1]));
+
+        // A run whose process failed, without a safe stop.
+        let mut f = summary(true, [0.01, 0.01]);
+        f.mode = Some("realtime".into());
+        f.withhold_control_result(Some("run did not complete"));
+        let t = results_table(&[f]);
+        let sse: Vec<Vec<String>> = t
+            .lines()
+            .filter(|l| l.contains("steady-state error"))
+            .map(cells)
+            .collect();
+        assert_eq!(sse.len(), 2);
+        for r in &sse {
+            assert_eq!(
+                (r[2].as_str(), r[4].as_str()),
+                ("— (run did not complete)", "")
+            );
+        }
+        assert!(t.contains("| none (run did not complete)"), "{t}");
     }
 }

@@ -9,7 +9,8 @@
 //! - [`SampleTx`] / [`SampleRx`]: typed endpoints on the contract's services, with the
 //!   [`WaitStrategy`] (`busy`, `yield`, `event`, `spin-block`) implemented by [`Waiter`];
 //! - [`stop_requested`] / [`sleep_or_stop`]: SIGINT/SIGTERM, latched for everyone;
-//! - [`LatencyRecorder`], [`CsvLog`], [`monotonic_ns`], [`pin_to_cpu`].
+//! - [`LatencyRecorder`], [`CsvLog`], [`monotonic_ns`], [`pin_to_cpu`];
+//! - [`preflight::measure`]: the host's wake-up jitter before a real-time run.
 //!
 //! A minimal service loop (an "echo" that answers every sensor sample with a command):
 //!
@@ -49,6 +50,7 @@ pub mod latency;
 pub mod logging;
 pub mod meter;
 pub mod node;
+pub mod preflight;
 pub mod records;
 pub mod stop;
 
@@ -66,4 +68,5 @@ pub use node::{
     restrict_to_owner, sleep_or_stop, DriverLiveness, NodeSetupError, OnDriverLoss, Peer,
     PeerState, StaleCleanup,
 };
+pub use preflight::{HostJitter, PreflightError};
 pub use stop::{request_stop, stop_requested};

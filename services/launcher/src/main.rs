@@ -5,6 +5,11 @@
 //! Supervision: if one process fails, the others are stopped and its error is shown; Ctrl-C
 //! (SIGINT) or SIGTERM is forwarded, every process flushes its log, and the results of what
 //! ran are still written.
+//!
+//! Before the first real-time run a preflight measures the host's wake-up jitter on the
+//! cores the processes use (`arm_service::preflight`) and says whether a host pause could
+//! trip the command watchdog. A run that ended in the safe state, or did not complete, gets
+//! no control result (`completed: false`, null errors) and a non-zero exit code.
 
 use std::collections::HashMap;
 use std::fs;
@@ -20,10 +25,14 @@ use arm_control::design::Design;
 use arm_control::record::{CycleRecord, RunRecord};
 use arm_control::sim::simulate_with;
 use arm_report::csv::write_run_csv;
-use arm_report::plots::plot_runs;
-use arm_report::summary::{write_summary, DesignInfo, LatencyStats, SafeStop, Summary};
+use arm_report::plots::{plot_runs_marked, SafeStopMark, SafeStops};
+use arm_report::summary::{
+    write_summary, DesignInfo, HostFigures, LatencyStats, SafeStop, Summary,
+};
 use arm_report::table::results_table;
+use arm_service::preflight::{self, HostJitter};
 use arm_service::records::read_log;
+use arm_service::CpuTimes;
 use clap::{Parser, ValueEnum};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -50,10 +59,23 @@ enum Placement {
     None,
 }
 
+/// What the exit status of `arm-launch` means (shown by `--help`).
+const EXIT_CODES: &str = "\
+Exit status:
+  0    every run completed without a safe stop
+  1    a process failed or a run did not complete, or an error before or after the runs
+  2    invalid command line
+  3    a run ended in the safe state (all processes exited normally): its summary.json has
+       completed: false and no control result
+  130  interrupted (Ctrl-C / SIGTERM); the logs of what ran are kept";
+
 /// Runs the paper's two-link scenario (or any scenario) through plant, estimator and
 /// controller processes and writes results and plots.
+///
+/// Exits 0 only when every run completed without a safe stop; 3 when a run ended in the
+/// safe state, 1 when a process failed, 130 on Ctrl-C (see `EXIT_CODES`, printed by --help).
 #[derive(Debug, Parser)]
-#[command(name = "arm-launch", version)]
+#[command(name = "arm-launch", version, after_help = EXIT_CODES)]
 struct Args {
     /// Scenario file (default: config/paper_two_link.toml, built in).
     #[arg(long)]
@@ -128,6 +150,30 @@ struct Args {
     /// Stop each run after this many cycles (default: the scenario's duration).
     #[arg(long)]
     cycles: Option<u64>,
+    /// Skip the preflight host-jitter measurement before the first real-time run.
+    #[arg(long)]
+    no_preflight: bool,
+    /// Length of the preflight host-jitter measurement [s], > 0 and <= 60.
+    #[arg(
+        long,
+        value_name = "SECONDS",
+        default_value_t = 1.0,
+        value_parser = parse_preflight_s,
+        allow_negative_numbers = true
+    )]
+    preflight_s: f64,
+}
+
+/// `--preflight-s`: a number of seconds in (0, 60].
+fn parse_preflight_s(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    if v > 0.0 && v <= 60.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be > 0 and <= 60 seconds, got {s}"))
+    }
 }
 
 fn main() {
@@ -148,6 +194,124 @@ fn wait_strategy(args: &Args) -> arm_service::WaitStrategy {
     } else {
         args.mode.default_wait()
     })
+}
+
+/// The SCHED_FIFO priority the loop threads actually get: none for spinning waits (they
+/// would starve their core-mates) and in lockstep (no deadlines).
+fn effective_rt_priority(args: &Args) -> u8 {
+    let wait = wait_strategy(args);
+    if matches!(
+        wait,
+        arm_service::WaitStrategy::Busy | arm_service::WaitStrategy::Yield
+    ) || args.mode == arm_service::RunMode::Lockstep
+    {
+        0
+    } else {
+        args.rt_priority
+    }
+}
+
+/// The cores the preflight measures for a placement: the distinct pinned cores, plus 0 and
+/// 1 (those that exist) where a process is not pinned and may run anywhere.
+fn preflight_cpus(cpus: &[Option<usize>; 3], available: &[usize]) -> Vec<usize> {
+    let mut v: Vec<usize> = cpus.iter().flatten().copied().collect();
+    if cpus.iter().any(Option::is_none) {
+        v.extend(available.iter().copied().filter(|&c| c < 2));
+    }
+    v.sort_unstable();
+    v.dedup();
+    if v.is_empty() {
+        v.push(available.first().copied().unwrap_or(0));
+    }
+    v
+}
+
+/// Whether a host pause can trip the command watchdog. The simulated arm on the core of
+/// both its peers is paused with them (its time stands still too), so it cannot; a real
+/// arm, or peers on another core (or unpinned), can.
+fn preflight_exposed(driver: &str, cpus: &[Option<usize>; 3]) -> bool {
+    let [plant, est, ctl] = *cpus;
+    driver != "sim" || plant.is_none() || plant != est || plant != ctl
+}
+
+/// How a run ended, for the exit code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum RunEnd {
+    /// Completed, no safe stop.
+    Clean,
+    /// Every process exited normally, but the arm ended in its safe state.
+    SafeStop,
+    /// Every process exited normally, but the run did not complete (the driver stopped
+    /// early or wrote no summary).
+    Incomplete,
+    /// A process failed.
+    Failed,
+    /// Ctrl-C / SIGTERM.
+    Interrupted,
+}
+
+/// The exit code of a sequence of runs: the worst outcome wins (interrupt, failure, safe
+/// stop, in that order); 0 only when every run was clean.
+fn exit_code(ends: &[RunEnd]) -> i32 {
+    // (severity, code)
+    let graded = |e: &RunEnd| match e {
+        RunEnd::Clean => (0, 0),
+        RunEnd::SafeStop => (1, 3),
+        RunEnd::Incomplete | RunEnd::Failed => (2, 1),
+        RunEnd::Interrupted => (3, 130),
+    };
+    ends.iter().map(graded).max().map_or(0, |(_, code)| code)
+}
+
+/// The preflight's figures as `summary.json` records them, with the steal during the run.
+fn host_figures(j: &HostJitter, steal_pct_during_run: Option<f64>) -> HostFigures {
+    HostFigures {
+        duration_s: j.duration_s,
+        period_ns: j.period_ns,
+        wakeups: j.wakeups,
+        late_p50_ns: j.late_p50_ns,
+        late_p99_ns: j.late_p99_ns,
+        late_p9999_ns: j.late_p9999_ns,
+        late_max_ns: j.late_max_ns,
+        late_over_period: j.late_over_period,
+        late_over_period_ns: j.late_over_period_ns.clone(),
+        steal_pct: j.steal_pct,
+        cpus: j.cpus.clone(),
+        steal_pct_during_run,
+    }
+}
+
+/// Measures the host's wake-up jitter on the processes' cores and prints the verdict.
+/// `None` when it could not measure (said on stderr; the runs go ahead).
+fn run_preflight(args: &Args, scenario: &Scenario) -> Option<HostJitter> {
+    let cpus = placement(args);
+    let available: Vec<usize> = core_affinity::get_core_ids()
+        .unwrap_or_default()
+        .iter()
+        .map(|c| c.id)
+        .collect();
+    let measured = preflight_cpus(&cpus, &available);
+    let period = Duration::from_secs_f64(scenario.dt());
+    let timeout = period * scenario.safety.command_timeout_periods;
+    match preflight::measure(
+        &measured,
+        period,
+        Duration::from_secs_f64(args.preflight_s),
+        i32::from(effective_rt_priority(args)),
+    ) {
+        Ok(j) => {
+            let exposed = preflight_exposed(&args.driver, &cpus);
+            eprintln!(
+                "arm-launch: preflight: {}",
+                preflight::verdict(&j, timeout, exposed)
+            );
+            Some(j)
+        }
+        Err(e) => {
+            eprintln!("arm-launch: preflight: not measured: {e}");
+            None
+        }
+    }
 }
 
 fn placement(args: &Args) -> [Option<usize>; 3] {
@@ -201,9 +365,19 @@ fn run(args: Args) -> Result<i32> {
         NdoSel::Off => vec![false],
         NdoSel::Both => vec![true, false],
     };
+    // Once, before the first real-time run: lockstep and in-process runs have no deadlines.
+    let jitter = if !args.in_process
+        && args.mode == arm_service::RunMode::Realtime
+        && !args.no_preflight
+        && !stop.load(Ordering::SeqCst)
+    {
+        run_preflight(&args, &scenario)
+    } else {
+        None
+    };
     let mut runs: Vec<RunRecord> = Vec::new();
     let mut summaries = Vec::new();
-    let mut exit_code = 0;
+    let mut ends: Vec<RunEnd> = Vec::new();
     for ndo in settings {
         let dir = args.out.join(if ndo { "ndo_on" } else { "ndo_off" });
         fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -221,24 +395,64 @@ fn run(args: Args) -> Result<i32> {
             ] {
                 let _ = fs::remove_file(dir.join(f));
             }
+            let before = CpuTimes::now();
             let outcome = supervise(&args, &config_path, &dir, ndo, &stop)?;
+            let steal = before
+                .zip(CpuTimes::now())
+                .and_then(|(a, b)| a.steal_pct(b));
+            let failed = if outcome.is_some() {
+                Some(if stop.load(Ordering::SeqCst) {
+                    RunEnd::Interrupted
+                } else {
+                    RunEnd::Failed
+                })
+            } else {
+                None
+            };
             if let Some(msg) = &outcome {
                 eprintln!("arm-launch: {msg}");
-                exit_code = if stop.load(Ordering::SeqCst) { 130 } else { 1 };
             }
-            let (run, mut s) = match merge(&args, &scenario, &info, &dir, ndo) {
+            let (run, mut s, driver_done) = match merge(&args, &scenario, &info, &dir, ndo) {
                 Ok(v) => v,
                 Err(e) if outcome.is_some() => {
                     eprintln!("arm-launch: no results for this run: {e:#}");
-                    return Ok(exit_code);
+                    ends.extend(failed);
+                    return Ok(exit_code(&ends));
                 }
                 Err(e) => return Err(e),
             };
-            if let Some(msg) = outcome {
-                s.warnings.push(msg);
+            s.host = jitter.as_ref().map(|j| host_figures(j, steal));
+            let end = failed.unwrap_or(if s.safe_stop.is_some() {
+                RunEnd::SafeStop
+            } else if driver_done.is_err() {
+                RunEnd::Incomplete
+            } else {
+                RunEnd::Clean
+            });
+            if let Some(msg) = &outcome {
+                s.warnings.push(msg.clone());
             }
+            // Figures over samples after a safe stop (or of a run cut short) describe the
+            // safe action or a fragment, not the controller: withhold them.
+            match end {
+                RunEnd::Clean => {}
+                RunEnd::SafeStop => s.withhold_control_result(None),
+                RunEnd::Incomplete => {
+                    let why = driver_done.err().unwrap_or_default();
+                    s.withhold_control_result(Some(&format!("run did not complete ({why})")));
+                }
+                RunEnd::Failed | RunEnd::Interrupted => {
+                    let first = outcome.as_deref().and_then(|m| m.lines().next());
+                    let why = first.unwrap_or("").trim_end_matches(':');
+                    s.withhold_control_result(Some(&format!("run did not complete ({why})")));
+                }
+            }
+            ends.push(end);
             (run, s)
         };
+        if args.in_process {
+            ends.push(RunEnd::Clean);
+        }
         write_run_csv(&dir.join("run.csv"), &run).context("writing run.csv")?;
         write_summary(&dir.join("summary.json"), &summary).context("writing summary.json")?;
         eprintln!(
@@ -249,15 +463,25 @@ fn run(args: Args) -> Result<i32> {
         );
         runs.push(run);
         summaries.push(summary);
-        if exit_code != 0 {
+        // A safe stop leaves the processes healthy: the next setting still runs.
+        if matches!(ends.last(), Some(RunEnd::Failed | RunEnd::Interrupted)) {
             break;
         }
     }
     if !args.no_plots {
         let on = runs.iter().find(|r| r.ndo);
         let off = runs.iter().find(|r| !r.ndo);
+        let mut stops = SafeStops::default();
+        for (r, s) in runs.iter().zip(&summaries) {
+            let mark = s.safe_stop.as_ref().map(|st| SafeStopMark::new(r, st));
+            if r.ndo {
+                stops.on = mark;
+            } else {
+                stops.off = mark;
+            }
+        }
         if runs.iter().any(|r| !r.records.is_empty()) {
-            match plot_runs(&args.out.join("plots"), on, off) {
+            match plot_runs_marked(&args.out.join("plots"), on, off, &stops) {
                 Ok(files) => eprintln!(
                     "arm-launch: {} plots in {}",
                     files.len(),
@@ -268,7 +492,23 @@ fn run(args: Args) -> Result<i32> {
         }
     }
     println!("{}", results_table(&summaries));
-    Ok(exit_code)
+    let code = exit_code(&ends);
+    for s in &summaries {
+        if let Some(st) = &s.safe_stop {
+            let tail = if code == 3 {
+                " — exit 3".to_owned()
+            } else {
+                String::new()
+            };
+            eprintln!(
+                "arm-launch: run ndo_{} ended in the safe state ({} at cycle {}){tail}",
+                if s.ndo { "on" } else { "off" },
+                st.fault,
+                st.cycle
+            );
+        }
+    }
+    Ok(code)
 }
 
 /// Starts the three processes and waits for them. Returns a message when the run did not
@@ -304,16 +544,7 @@ fn supervise(
             "--spin-us".into(),
             args.spin_us.to_string(),
             "--rt-priority".into(),
-            if matches!(
-                wait,
-                arm_service::WaitStrategy::Busy | arm_service::WaitStrategy::Yield
-            ) || args.mode == arm_service::RunMode::Lockstep
-            {
-                0
-            } else {
-                args.rt_priority
-            }
-            .to_string(),
+            effective_rt_priority(args).to_string(),
         ];
         if let Some(c) = cpu {
             v.push("--cpu".into());
@@ -438,14 +669,15 @@ fn col(header: &[String], name: &str) -> Result<usize> {
         .with_context(|| format!("log column {name} missing"))
 }
 
-/// Merges the three process logs into the run record, `timing.csv` and the summary.
+/// Merges the three process logs into the run record, `timing.csv` and the summary. The
+/// third value says whether the driver finished its run (`Err`: why not).
 fn merge(
     args: &Args,
     s: &Scenario,
     info: &DesignInfo,
     dir: &Path,
     ndo: bool,
-) -> Result<(RunRecord, Summary)> {
+) -> Result<(RunRecord, Summary, Result<(), String>)> {
     let n = s.n();
     let mut records: Vec<CycleRecord> = Vec::new();
     let plant_log = dir.join("plant.csv");
@@ -560,7 +792,12 @@ fn merge(
     let mut lat = std::collections::BTreeMap::new();
     let mut processes = std::collections::BTreeMap::new();
     let mut lost = 0;
+    let mut driver_done = Err("plant_summary.json missing".to_owned());
     if let Some(p) = read_json("plant_summary.json") {
+        driver_done = match p["stop_reason"].as_str() {
+            None | Some("completed") => Ok(()),
+            Some(r) => Err(format!("the driver stopped: {r}")),
+        };
         if let Some(m) = p["latency_ns"].as_object() {
             for (k, v) in m {
                 lat.insert(k.clone(), stat(v));
@@ -624,7 +861,7 @@ fn merge(
     if run.records.is_empty() {
         bail_if_empty(dir)?;
     }
-    Ok((run, summary))
+    Ok((run, summary, driver_done))
 }
 
 fn bail_if_empty(dir: &Path) -> Result<()> {
@@ -669,5 +906,103 @@ mod tests {
         ]);
         assert_eq!(wait_strategy(&mixed), WaitStrategy::Event);
         assert_eq!(placement(&mixed), [Some(0), Some(0), Some(0)]);
+    }
+
+    #[test]
+    fn exit_code_is_the_worst_run_end() {
+        use RunEnd::*;
+        assert_eq!(exit_code(&[]), 0);
+        assert_eq!(exit_code(&[Clean, Clean]), 0);
+        assert_eq!(exit_code(&[Clean, SafeStop]), 3);
+        assert_eq!(exit_code(&[SafeStop, Clean]), 3);
+        assert_eq!(exit_code(&[Incomplete, SafeStop]), 1);
+        assert_eq!(exit_code(&[SafeStop, Failed]), 1);
+        assert_eq!(exit_code(&[Failed, Interrupted]), 130);
+        assert_eq!(exit_code(&[SafeStop, Interrupted]), 130);
+    }
+
+    #[test]
+    fn preflight_cores_and_exposure_follow_the_placement() {
+        let avail = [0, 1];
+        let same = placement(&parse(&[]));
+        assert_eq!(preflight_cpus(&same, &avail), vec![0]);
+        assert!(!preflight_exposed("sim", &same));
+        assert!(preflight_exposed("udp", &same));
+        let spread = [Some(0), Some(1), Some(0)];
+        assert_eq!(preflight_cpus(&spread, &avail), vec![0, 1]);
+        assert!(preflight_exposed("sim", &spread));
+        assert!(preflight_exposed("sim", &[Some(1), Some(0), Some(0)]));
+        let none = [None, None, None];
+        assert_eq!(preflight_cpus(&none, &avail), vec![0, 1]);
+        assert_eq!(preflight_cpus(&none, &[0]), vec![0]);
+        assert!(preflight_exposed("sim", &none));
+        assert_eq!(
+            preflight_cpus(&[Some(3), None, None], &[0, 1, 2, 3]),
+            vec![0, 1, 3]
+        );
+    }
+
+    #[test]
+    fn preflight_options_and_rt_priority() {
+        let a = parse(&[]);
+        assert!(!a.no_preflight);
+        assert_eq!(a.preflight_s, 1.0);
+        assert_eq!(effective_rt_priority(&a), 20);
+        assert_eq!(parse(&["--preflight-s", "60"]).preflight_s, 60.0);
+        assert!(parse(&["--no-preflight"]).no_preflight);
+        for bad in ["0", "-1", "60.5", "nan", "x"] {
+            let e = Args::try_parse_from(["arm-launch", "--preflight-s", bad]).unwrap_err();
+            assert_eq!(e.kind(), clap::error::ErrorKind::ValueValidation, "{bad}");
+            assert!(e.to_string().contains("--preflight-s"), "{e}");
+        }
+        // Spinning waits and lockstep run ordinary, and so does their preflight.
+        assert_eq!(effective_rt_priority(&parse(&["--low-latency"])), 0);
+        assert_eq!(effective_rt_priority(&parse(&["--mode", "lockstep"])), 0);
+        let help = <Args as clap::CommandFactory>::command()
+            .render_long_help()
+            .to_string();
+        assert!(
+            help.contains("Exit status:") && help.contains("  3    a run ended in the safe state")
+        );
+    }
+
+    #[test]
+    fn host_figures_copy_the_preflight_and_the_verdict_reads_them() {
+        let j = HostJitter {
+            duration_s: 60.0,
+            period_ns: 1_000_000,
+            wakeups: 60_000,
+            late_p50_ns: 55_000,
+            late_p99_ns: 190_000,
+            late_p9999_ns: 9_200_000,
+            late_max_ns: 25_000_000,
+            late_over_period: 3,
+            late_over_period_ns: vec![25_000_000, 21_000_000, 9_200_000],
+            steal_pct: None,
+            cpus: vec![0],
+        };
+        let h = host_figures(&j, Some(0.25));
+        assert_eq!(
+            (
+                h.late_p9999_ns,
+                h.late_max_ns,
+                h.late_over_period,
+                h.cpus.clone()
+            ),
+            (9_200_000, 25_000_000, 3, vec![0])
+        );
+        assert_eq!(h.steal_pct_during_run, Some(0.25));
+        let timeout = Duration::from_millis(20);
+        assert_eq!(preflight::trips_per_hour(&j, timeout), Some(120.0));
+        assert_eq!(
+            preflight::verdict(&j, timeout, true),
+            "this host paused 9.2 ms at p99.99 (max 25 ms) in 60.0 s; a 20-period (20 ms) \
+             watchdog would trip about every 30 s"
+        );
+        let same_core = preflight::verdict(&j, timeout, false);
+        assert!(
+            same_core.contains("cannot trip the 20-period (20 ms) watchdog"),
+            "{same_core}"
+        );
     }
 }

@@ -96,7 +96,11 @@ fn peer_fault_drives_the_driver_safe(victim: &str, how: Fault, fault: &str, doma
     );
     wait_rows(&d.join("plant.csv"), 800, Duration::from_secs(20));
     {
-        let v = if victim == "controller" { &mut ctl } else { &mut est };
+        let v = if victim == "controller" {
+            &mut ctl
+        } else {
+            &mut est
+        };
         match how {
             Fault::Kill => v.kill9(),
             Fault::Stop => v.signal(nix::sys::signal::Signal::SIGSTOP),
@@ -128,10 +132,7 @@ fn peer_fault_drives_the_driver_safe(victim: &str, how: Fault, fault: &str, doma
     assert_eq!(cycle - last_good + 1, TIMEOUT_PERIODS, "{stop}");
     let detail = stop["detail"].as_str().unwrap();
     match how {
-        Fault::Kill => assert!(
-            detail.contains("dead") || detail.contains("left"),
-            "{stop}"
-        ),
+        Fault::Kill => assert!(detail.contains("dead") || detail.contains("left"), "{stop}"),
         Fault::Stop => assert!(detail.contains("is stopped"), "{stop}"),
     }
     assert!(
@@ -149,7 +150,11 @@ fn peer_fault_drives_the_driver_safe(victim: &str, how: Fault, fault: &str, doma
     }
     let held = rows[last_good as usize]["u1"];
     for r in &rows[last_good as usize + 1..cycle as usize] {
-        assert_eq!(r["flags"] as u32 & 3, 1, "a held tick is a miss, not safe: {r:?}");
+        assert_eq!(
+            r["flags"] as u32 & 3,
+            1,
+            "a held tick is a miss, not safe: {r:?}"
+        );
         assert_eq!((r["cmd_seq"], r["u1"]), (last_good as f64, held));
     }
     for r in &rows[cycle as usize..] {
@@ -218,12 +223,7 @@ fn controller_sigstop_drives_the_driver_to_zero_torque_within_the_timeout() {
 
 #[test]
 fn estimator_sigstop_drives_the_driver_to_zero_torque_within_the_timeout() {
-    peer_fault_drives_the_driver_safe(
-        "estimator",
-        Fault::Stop,
-        "estimator_stopped",
-        "flt_stopest",
-    );
+    peer_fault_drives_the_driver_safe("estimator", Fault::Stop, "estimator_stopped", "flt_stopest");
 }
 
 #[test]
