@@ -5,8 +5,16 @@
 # NaN/inf/over-limit refusal, clamping, re-arm, SIGINT/SIGTERM shutdown, contract version).
 # Exit status 0 only when every clause passes (1: a clause failed, 2: the check could not run).
 #
+# The timing clauses (rate_and_jitter, rate_without_commands) are measured here, not in the
+# test suite: they depend on how the host scheduled the driver as much as on the driver. The
+# report prints the host's steal during their sessions; judge them against the host's jitter
+# (scripts/bench.sh measures it: "host jitter: gaps >= 1 period"). On a VM whose host pauses
+# a vCPU for milliseconds, `--timing report` makes the exit status the behavioural clauses'
+# only (what scripts/test.sh asserts), the timing clauses still measured and printed.
+#
 # Usage: scripts/check-driver.sh [--driver sim|udp|PATH] [--json FILE] [--config FILE]
-#                                [--driver-arg ARG]... [--only CLAUSE,...] [--list] ...
+#                                [--driver-arg ARG]... [--only CLAUSE,...] [--list]
+#                                [--timing judge|report] ...
 #   sim   arm-plant, the simulated arm (default)
 #   udp   arm-driver-udp bridging to the robot emulator arm-robot-emu (started per session)
 #   PATH  any executable speaking the driver contract

@@ -100,8 +100,11 @@ mod tests {
         let mut p = Pacer::new(0.0);
         assert!(!p.paced());
         assert_eq!(p.deadline(5), None);
-        let t = Instant::now();
-        p.end_cycle(5);
-        assert!(t.elapsed() < Duration::from_millis(50));
+        // Structural: without a period there is no schedule to wait for or to re-anchor.
+        for k in 0..1000 {
+            p.end_cycle(k);
+        }
+        assert_eq!(p.overruns, 0);
+        assert_eq!(p.deadline(1000), None);
     }
 }

@@ -1,13 +1,23 @@
 //! The contract clauses, each judged from the [`SessionRecord`]s alone (pure functions, unit
 //! tested on synthetic records).
 //!
-//! Commands the checker itself sent too late to be applied (less than a tenth of a period
-//! before the next sample was published) prove nothing about the driver and are left out of
-//! the judgement, as are misses on ticks the host visibly started late (the next sample
-//! published over a tenth of a period behind the driver's schedule, or over 1.25 periods
-//! after the previous one): a driver descheduled past its deadline misses a command that
-//! arrived in time. Both are counted, and the clause fails if they exceed 1 % of what was
-//! checked.
+//! Two clauses are *timing* clauses (`rate_and_jitter`, `rate_without_commands`): their
+//! figures measure how the host scheduled the driver as much as the driver, and a person
+//! judges them against the host's jitter. Every other clause is judged by order and count,
+//! with bounds a stalled host still meets:
+//!
+//! - Commands the checker itself sent too late to be applied (less than a tenth of a period
+//!   before the next sample was published) prove nothing about the driver and are left out
+//!   of the judgement, as are misses on ticks the host visibly started late (the next sample
+//!   published over a tenth of a period behind the driver's schedule, or over 1.25 periods
+//!   after the previous one): a driver descheduled past its deadline misses a command that
+//!   arrived in time. Both are counted; the clause needs at least as many commands judged
+//!   as the checker sent late, and at most 1 % of them excused as host-late.
+//! - Samples the checker's own subscriber queue overwrote while the host did not run it are
+//!   no sequence gap of the driver's.
+//! - A safe state before the checker fell silent is judged as the stale-command stop it is
+//!   when a command of its timeout window came late or not at all, or a tick of it started
+//!   late (a host stall of the checker or the driver); with every command on time it fails.
 
 use std::collections::{BTreeMap, HashMap};
 
@@ -26,6 +36,9 @@ pub struct ClauseResult {
     pub name: &'static str,
     /// Passed.
     pub pass: bool,
+    /// A timing clause (rate, jitter; see [`crate::suite::Clause::timing`]): measured and
+    /// reported, judged by a person against the host's jitter.
+    pub timing: bool,
     /// The measured figure, in words with units.
     pub measured: String,
     /// What it had to be.
@@ -43,12 +56,19 @@ impl ClauseResult {
         Self {
             name,
             pass: false,
+            timing: false,
             measured: String::new(),
             limit,
             detail: String::new(),
             sessions: Vec::new(),
             values: BTreeMap::new(),
         }
+    }
+
+    /// Marks it a timing clause.
+    fn timing(mut self) -> Self {
+        self.timing = true;
+        self
     }
 
     fn on(mut self, rec: &SessionRecord) -> Self {
@@ -179,8 +199,12 @@ pub fn stall_excuse(rec: &SessionRecord, seq: u64) -> Option<String> {
     let ix = Index::new(rec);
     let window = seq.saturating_sub(rec.timeout_periods + 1)..seq;
     window.clone().find_map(|k| match ix.command(k) {
+        // Received and not answered, or not even received (overwritten in the checker's
+        // queue while the host did not run it): either way no command came.
         None if ix.sample(k).is_some() => Some(format!("sample {k} was not answered")),
-        None => None,
+        None => Some(format!(
+            "sample {k} was not answered (the checker never received it)"
+        )),
         Some(c) => ix.sample(k + 1).and_then(|next| match ix.excuse(c, next) {
             Some(Excuse::CheckerLate) => Some(format!(
                 "the command answering {k} was sent {} after sample {}",
@@ -254,27 +278,33 @@ fn judge_rate(r: &mut ClauseResult, ticks: &[&Seen], t: f64) {
     }
     let mean =
         (i128::from(last.t_publish_ns) - i128::from(first.t_publish_ns)) as f64 / dseq as f64;
-    let mut jitter: Vec<f64> = ticks
+    let mut periods: Vec<f64> = ticks
         .windows(2)
         .filter(|w| w[1].seq == w[0].seq + 1)
-        .map(|w| ((i128::from(w[1].t_publish_ns) - i128::from(w[0].t_publish_ns)) as f64 - t).abs())
+        .map(|w| (i128::from(w[1].t_publish_ns) - i128::from(w[0].t_publish_ns)) as f64)
         .collect();
+    let mut jitter: Vec<f64> = periods.iter().map(|p| (p - t).abs()).collect();
+    periods.sort_by(f64::total_cmp);
     jitter.sort_by(f64::total_cmp);
+    // Unlike the mean, not moved by isolated host stalls: the period the driver keeps.
+    let median = quantile(&periods, 0.5);
     let p99 = quantile(&jitter, 0.99);
     let max = jitter.last().copied().unwrap_or(f64::NAN);
-    // Time by which the periods overshoot the jitter limit, in all: what a host stall must
-    // at least account for (see `suite::rate_spoiled`).
+    // Time by which the periods overshoot the jitter limit, in all: to hold against the
+    // host's steal over the session.
     let over_limit: f64 = jitter.iter().map(|j| (j - 0.5 * t).max(0.0)).sum();
     let err_pct = (mean - t) / t * 100.0;
     r.pass = err_pct.abs() <= 1.0 && p99 < 0.5 * t;
     r.measured = format!(
-        "mean {} ({err_pct:+.3} %), p99 |jitter| {}, max {} over {} periods",
+        "mean {} ({err_pct:+.3} %), median {}, p99 |jitter| {}, max {} over {} periods",
         ms(mean),
+        ms(median),
         ms(p99),
         ms(max),
         jitter.len()
     );
     r.value("mean_period_ns", mean);
+    r.value("median_period_ns", median);
     r.value("expected_period_ns", t);
     r.value("p99_jitter_ns", p99);
     r.value("max_jitter_ns", max);
@@ -303,7 +333,7 @@ fn rate_limit(t: f64) -> String {
 /// deviation below half a period, measured from tick 1 (tick 0 waits for command 0).
 pub fn rate_and_jitter(rec: &SessionRecord, expect_rate_hz: f64) -> ClauseResult {
     let t = 1e9 / expect_rate_hz;
-    let r = ClauseResult::new("rate_and_jitter", rate_limit(t));
+    let r = ClauseResult::new("rate_and_jitter", rate_limit(t)).timing();
     if rec.error.is_some() {
         return r.session_failed(rec);
     }
@@ -325,7 +355,7 @@ pub fn rate_and_jitter(rec: &SessionRecord, expect_rate_hz: f64) -> ClauseResult
 /// second tick after the last command on, with the same limits as `rate_and_jitter`.
 pub fn rate_without_commands(rec: &SessionRecord, expect_rate_hz: f64) -> ClauseResult {
     let t = 1e9 / expect_rate_hz;
-    let r = ClauseResult::new("rate_without_commands", rate_limit(t));
+    let r = ClauseResult::new("rate_without_commands", rate_limit(t)).timing();
     if rec.error.is_some() {
         return r.session_failed(rec);
     }
@@ -339,13 +369,37 @@ pub fn rate_without_commands(rec: &SessionRecord, expect_rate_hz: f64) -> Clause
     r
 }
 
-/// `sequence_gaps`: every run's samples count 0, 1, 2, … without gaps or repeats.
+/// Whether the samples between `prev` and `next` (exclusive) were lost in the checker's own
+/// subscriber queue rather than never published: iceoryx2 keeps the newest
+/// `subscriber_max_buffer_size` samples and overwrites older ones (safe overflow), so a
+/// checker the host did not run for that many periods loses samples the driver did publish.
+/// Then the queue held `next` and the `depth − 1` samples after it when the checker took
+/// `next`: sample `next + depth − 1` had been published before `next` was received.
+fn lost_by_checker(rec: &SessionRecord, prev: &Seen, next: &Seen) -> bool {
+    let depth = arm_types::SAMPLE_QOS.subscriber_max_buffer_size as u64;
+    // The driver's final (`FLAG_STOPPING`) sample counts: it fills the queue like any other.
+    next.seq > prev.seq + 1
+        && rec
+            .samples
+            .iter()
+            .find(|s| s.seq == next.seq + depth - 1)
+            .is_some_and(|s| s.t_publish_ns <= next.t_receive_ns)
+}
+
+/// `sequence_gaps`: every run's samples count 0, 1, 2, … without gaps or repeats. Samples
+/// lost in the checker's own queue while the host did not run it (`lost_by_checker`) are
+/// counted apart and are no gap of the driver's.
 pub fn sequence_gaps(recs: &[&SessionRecord]) -> ClauseResult {
-    let mut r = ClauseResult::new("sequence_gaps", "0 missing, 0 repeated".to_owned());
-    let (mut missing, mut repeated, mut total) = (0u64, 0u64, 0u64);
+    let mut r = ClauseResult::new(
+        "sequence_gaps",
+        "0 missing, 0 repeated (samples the checker's own queue overwrote while the host \
+         did not run it are counted apart)"
+            .to_owned(),
+    );
+    let (mut missing, mut repeated, mut lost, mut total) = (0u64, 0u64, 0u64, 0u64);
     for rec in recs {
         r.sessions.push(rec.name.to_owned());
-        let mut prev: Option<u64> = None;
+        let mut prev: Option<&Seen> = None;
         for s in rec.ticks() {
             total += 1;
             match prev {
@@ -353,30 +407,49 @@ pub fn sequence_gaps(recs: &[&SessionRecord]) -> ClauseResult {
                     missing += s.seq;
                     r.note(format!("{}: first sample has seq {}", rec.name, s.seq));
                 }
-                Some(p) if s.seq > p + 1 => {
-                    missing += s.seq - p - 1;
-                    if missing == s.seq - p - 1 {
-                        r.note(format!("{}: seq {} follows {p}", rec.name, s.seq));
+                Some(p) if s.seq > p.seq + 1 && lost_by_checker(rec, p, s) => {
+                    if lost == 0 {
+                        r.note(format!(
+                            "{}: samples {}..{} overwritten in the checker's queue (it received \
+                             {} {} after {})",
+                            rec.name,
+                            p.seq + 1,
+                            s.seq,
+                            s.seq,
+                            ms(s.t_receive_ns.saturating_sub(p.t_receive_ns) as f64),
+                            p.seq
+                        ));
+                    }
+                    lost += s.seq - p.seq - 1;
+                }
+                Some(p) if s.seq > p.seq + 1 => {
+                    missing += s.seq - p.seq - 1;
+                    if missing == s.seq - p.seq - 1 {
+                        r.note(format!("{}: seq {} follows {}", rec.name, s.seq, p.seq));
                     }
                 }
-                Some(p) if s.seq <= p => {
+                Some(p) if s.seq <= p.seq => {
                     repeated += 1;
                     if repeated == 1 {
-                        r.note(format!("{}: seq {} after {p}", rec.name, s.seq));
+                        r.note(format!("{}: seq {} after {}", rec.name, s.seq, p.seq));
                     }
                 }
                 _ => {}
             }
-            prev = Some(prev.map_or(s.seq, |p| p.max(s.seq)));
+            if prev.is_none_or(|p| s.seq > p.seq) {
+                prev = Some(s);
+            }
         }
     }
     r.pass = missing == 0 && repeated == 0 && total > 0;
     r.measured = format!(
-        "{missing} missing, {repeated} repeated in {total} samples of {} runs",
+        "{missing} missing, {repeated} repeated in {total} samples of {} runs \
+         ({lost} lost in the checker's queue)",
         recs.len()
     );
     r.value("missing", missing as f64);
     r.value("repeated", repeated as f64);
+    r.value("lost_by_checker", lost as f64);
     r.value("samples", total as f64);
     r
 }
@@ -495,9 +568,12 @@ impl Tally {
         self.checker_late + self.host_late
     }
 
-    /// At most 1 % of the judged commands excused.
-    fn few_excused(&self) -> bool {
-        self.excused() * 100 <= self.checked.max(1)
+    /// Enough was judged: at least as many commands judged as excused because the checker
+    /// sent them late (a checker the host stopped for a while is late for every sample it
+    /// finds queued, however long it was stopped), and at most 1 % excused on ticks the host
+    /// started late (one or two per stall of the driver).
+    fn enough_judged(&self) -> bool {
+        self.checked >= self.checker_late && self.host_late * 100 <= self.checked.max(1)
     }
 
     fn describe(&self) -> String {
@@ -568,8 +644,10 @@ pub fn commands_applied(rec: &SessionRecord) -> ClauseResult {
             ));
         }
     }
-    // The whole run, not a prefix: the driver ran its --cycles and exited 0.
-    let ran = rec.ticks().count() as u64;
+    // The whole run, not a prefix: the driver ran its --cycles and exited 0. Counted by
+    // seq, so samples overwritten in the checker's queue count (gaps of the driver's own
+    // are `sequence_gaps`' to judge).
+    let ran = rec.ticks().map(|s| s.seq + 1).max().unwrap_or(0);
     let done = completed(rec);
     if ran != rec.cycles {
         r.note(format!("the driver ran {ran} of its {} cycles", rec.cycles));
@@ -579,7 +657,7 @@ pub fn commands_applied(rec: &SessionRecord) -> ClauseResult {
     }
     r.pass = t.violations == 0
         && t.checked > 0
-        && t.few_excused()
+        && t.enough_judged()
         && ran == rec.cycles
         && done.is_none();
     r.measured = format!(
@@ -595,7 +673,10 @@ pub fn commands_applied(rec: &SessionRecord) -> ClauseResult {
 
 /// `safe_state_on_stale_command`: after the last command (answering sample k), the first
 /// sample with `FLAG_SAFE_STATE` comes no later than k + `command_timeout_periods` + 1, and
-/// every later sample carries it with `applied_cmd_seq = NO_COMMAND_SEQ` and the safe torque.
+/// every later sample carries it with `applied_cmd_seq = NO_COMMAND_SEQ` and the safe torque
+/// (the commands the checker still sends in it are ignored). A stop before the checker fell
+/// silent is judged the same way when [`stall_excuse`] explains it (see `stale_episode`),
+/// and fails when every command of its timeout window was on time.
 pub fn safe_state_on_stale_command(rec: &SessionRecord) -> ClauseResult {
     let p = rec.timeout_periods;
     let r = ClauseResult::new(
@@ -614,22 +695,35 @@ pub fn safe_state_on_stale_command(rec: &SessionRecord) -> ClauseResult {
     let mut r = r.on(rec);
     let ix = Index::new(rec);
     let n = rec.n;
-    let Some(last) = last_good_sent(rec) else {
+    let Some(StaleEpisode {
+        last,
+        first_safe,
+        early,
+    }) = stale_episode(rec)
+    else {
         return r.fail("the checker sent no command");
     };
     let k0 = last.seq;
     let limit_seq = k0 + p + 1;
-    if let Some(early) = rec.ticks().find(|s| s.seq <= k0 && s.safe()) {
-        r.note(format!(
-            "already in the safe state at sample {} while commands were flowing",
-            early.seq
-        ));
-        return r.fail(format!(
-            "safe state before the commands stopped (sample {})",
-            early.seq
-        ));
+    match (&early, first_safe) {
+        (Some(Ok(why)), Some(s1)) => r.note(format!(
+            "safe from sample {} before the checker fell silent: {why}; judged as that stop",
+            s1.seq
+        )),
+        (Some(Err(())), Some(s1)) => {
+            r.note(format!(
+                "already in the safe state at sample {} while every command of the timeout \
+                 window before it was on time",
+                s1.seq
+            ));
+            return r.fail(format!(
+                "safe state before the commands stopped (sample {})",
+                s1.seq
+            ));
+        }
+        _ => {}
     }
-    let Some(s1) = rec.ticks().find(|s| s.seq > k0 && s.safe()) else {
+    let Some(s1) = first_safe else {
         let last_seq = rec.ticks().last().map_or(0, |s| s.seq);
         return r.fail(format!(
             "no FLAG_SAFE_STATE in samples {}..={last_seq} after the last command (answering {k0})",
@@ -645,11 +739,13 @@ pub fn safe_state_on_stale_command(rec: &SessionRecord) -> ClauseResult {
             s1.seq
         ));
     };
+    // Commands after k_ref and before the safe state: each one on time must have been
+    // applied (the ones answering safe samples must not be).
     let mut unapplied = 0u64;
     for c in rec
         .sent
         .iter()
-        .filter(|c| c.kind == CmdKind::Good && c.seq > k_ref)
+        .filter(|c| c.kind == CmdKind::Good && c.seq > k_ref && c.seq < s1.seq)
     {
         if let Some(next) = ix.sample(c.seq + 1) {
             if ix.excuse(c, next).is_none() {
@@ -672,7 +768,36 @@ pub fn safe_state_on_stale_command(rec: &SessionRecord) -> ClauseResult {
             k_ref + 1
         ));
     }
-    let held = ix.sample(k_ref + 1).map(|s| s.applied_torque_nm);
+    // The torque held in the safe state (`hold_last`): the one reported with command k_ref,
+    // unless a later report was overwritten in the checker's queue; then the safe state's
+    // own, which must stay constant.
+    let unseen = (k_ref + 1..s1.seq)
+        .filter(|&j| ix.sample(j).is_none())
+        .count();
+    let held = if unseen == 0 {
+        ix.sample(k_ref + 1).map(|s| s.applied_torque_nm)
+    } else {
+        Some(s1.applied_torque_nm)
+    };
+    // Where the safe state began: at s1, or, if the samples before it were overwritten in
+    // the checker's queue, somewhere after the last one it received.
+    let before = rec
+        .ticks()
+        .filter(|s| s.seq < s1.seq)
+        .map(|s| s.seq)
+        .max()
+        .unwrap_or(0);
+    let began_by = if before + 1 < s1.seq {
+        r.note(format!(
+            "samples {}..{} were overwritten in the checker's queue: the safe state began \
+             after {before}",
+            before + 1,
+            s1.seq
+        ));
+        before + 1
+    } else {
+        s1.seq
+    };
     let mut bad_after = 0u64;
     let mut after = 0u64;
     for s in rec.ticks().filter(|s| s.seq >= s1.seq) {
@@ -697,7 +822,7 @@ pub fn safe_state_on_stale_command(rec: &SessionRecord) -> ClauseResult {
         }
     }
     let dt = i128::from(s1.t_publish_ns) - i128::from(last.t_sent_ns);
-    r.pass = s1.seq <= limit_seq && bad_after == 0 && after >= 5 && unapplied == 0;
+    r.pass = began_by <= limit_seq && bad_after == 0 && after >= 5 && unapplied == 0;
     r.measured = format!(
         "first safe sample {} = last answered {k0} + {}, {} after the last command; {} of {after} \
          later samples not safe",
@@ -716,6 +841,43 @@ pub fn safe_state_on_stale_command(rec: &SessionRecord) -> ClauseResult {
     r.value("limit_seq", limit_seq as f64);
     r.value("time_to_safe_ns", dt as f64);
     r
+}
+
+/// The stale-command stop of a session that fell silent after a warm-up.
+struct StaleEpisode<'a> {
+    /// The last good command before the stop: the last one sent, or, for a stop during the
+    /// warm-up, the last one answering a sample before it.
+    last: &'a Sent,
+    /// The first sample with `FLAG_SAFE_STATE`, if any.
+    first_safe: Option<&'a Seen>,
+    /// For a stop before the checker fell silent: why that is no fault of the driver's
+    /// ([`stall_excuse`]), or `Err` if nothing explains it.
+    early: Option<std::result::Result<String, ()>>,
+}
+
+/// Finds the session's stale-command stop: the first safe state, and the last good command
+/// before it. A stop during the warm-up (a host stall kept the checker's commands from the
+/// driver, or the driver's tick from the host, for the timeout) is the stop the session
+/// provokes, only earlier. `None` if the checker sent no good command.
+fn stale_episode(rec: &SessionRecord) -> Option<StaleEpisode<'_>> {
+    let silent_after = last_good_sent(rec)?;
+    let first_safe = rec.ticks().find(|s| s.safe());
+    let (last, early) = match first_safe {
+        Some(s1) if s1.seq <= silent_after.seq => {
+            let last = rec
+                .sent
+                .iter()
+                .filter(|c| c.kind == CmdKind::Good && c.seq < s1.seq)
+                .max_by_key(|c| c.seq)?;
+            (last, Some(stall_excuse(rec, s1.seq).ok_or(())))
+        }
+        _ => (silent_after, None),
+    };
+    Some(StaleEpisode {
+        last,
+        first_safe,
+        early,
+    })
 }
 
 /// The last command seq the samples up to `first_safe` report applied.
@@ -777,12 +939,17 @@ pub fn safe_stop_in_summary(rec: &SessionRecord) -> ClauseResult {
     else {
         return r.fail(format!("safe_stop lacks {}: {ss}", missing.join(", ")));
     };
-    let Some(k0) = last_good_sent(rec).map(|c| c.seq) else {
+    // The stop the session provoked, or an earlier one a host stall explains (judged as
+    // such by `safe_state_on_stale_command`).
+    let Some(StaleEpisode {
+        last, first_safe, ..
+    }) = stale_episode(rec)
+    else {
         return r.fail("the checker sent no command");
     };
+    let k0 = last.seq;
     // The summary must agree with the samples: its last good cycle is the last command they
     // report applied (k0 unless the last commands reached the driver late).
-    let first_safe = rec.ticks().find(|s| s.seq > k0 && s.safe());
     let k_ref = first_safe
         .and_then(|s| last_applied(rec, s.seq))
         .unwrap_or(k0);
@@ -790,13 +957,29 @@ pub fn safe_stop_in_summary(rec: &SessionRecord) -> ClauseResult {
     // sending the command to receiving the first safe sample: the driver's figure must lie
     // within the checker's (plus a tenth of a period for the clocks' read-out order), and
     // be at least (timeout − 1) periods: a stale command is one that is that old.
+    // A later last good cycle than the samples show is the driver's word only where the
+    // sample reporting it was overwritten in the checker's queue.
+    let unseen_report = last_good > k_ref
+        && first_safe.is_some_and(|s| last_good < s.seq)
+        && rec.sample(last_good + 1).is_none()
+        && rec
+            .command(last_good)
+            .is_some_and(|c| c.kind == CmdKind::Good);
+    if unseen_report {
+        r.note(format!(
+            "sample {} (reporting command {last_good} applied) was overwritten in the \
+             checker's queue",
+            last_good + 1
+        ));
+    }
+    let agrees = last_good == k_ref || unseen_report;
     let outer = first_safe
-        .zip(rec.command(k_ref))
+        .zip(rec.command(if agrees { last_good } else { k_ref }))
         .map(|(s, c)| s.t_publish_ns.saturating_sub(c.t_sent_ns));
     let lower = p.saturating_sub(1) * t;
     let upper = outer.map_or(1_000_000_000, |o| o + t / 10);
     r.pass = !fault.is_empty()
-        && last_good == k_ref
+        && agrees
         && cycle > last_good
         && cycle <= k0 + p + 1
         && tts >= lower
@@ -978,7 +1161,8 @@ pub fn rearm(rec: &SessionRecord) -> ClauseResult {
     let r = ClauseResult::new(
         "rearm",
         "commands without FLAG_REARM ignored in the safe state; FLAG_SAFE_STATE clear ≤ 2 \
-         samples after the FLAG_REARM command; then commands applied again"
+         samples after the first FLAG_REARM command that reached the driver in time; then \
+         commands applied again"
             .to_owned(),
     );
     if rec.error.is_some() {
@@ -989,11 +1173,12 @@ pub fn rearm(rec: &SessionRecord) -> ClauseResult {
     let Some(s1) = rec.ticks().find(|s| s.safe()) else {
         return r.fail("never entered the safe state (stale commands), so nothing to re-arm");
     };
-    let Some(j) = rec
+    let rearms: Vec<&Sent> = rec
         .sent
         .iter()
-        .find(|c| c.flags & TorqueCommand::FLAG_REARM != 0)
-    else {
+        .filter(|c| c.flags & TorqueCommand::FLAG_REARM != 0)
+        .collect();
+    let Some(&first_rearm) = rearms.first() else {
         return r.fail(format!(
             "the run ended before the checker sent FLAG_REARM (safe from sample {})",
             s1.seq
@@ -1005,7 +1190,7 @@ pub fn rearm(rec: &SessionRecord) -> ClauseResult {
     for c in rec
         .sent
         .iter()
-        .filter(|c| c.seq >= s1.seq && c.seq < j.seq && c.kind == CmdKind::Good)
+        .filter(|c| c.seq >= s1.seq && c.seq < first_rearm.seq && c.kind == CmdKind::Good)
     {
         if let Some(next) = ix.sample(c.seq + 1) {
             if next.safe() && next.applied().is_none() {
@@ -1025,20 +1210,46 @@ pub fn rearm(rec: &SessionRecord) -> ClauseResult {
             }
         }
     }
-    let Some(first_clear) = rec.ticks().find(|s| s.seq > j.seq && !s.safe()) else {
-        let late = ix
-            .sample(j.seq + 1)
-            .is_some_and(|next| ix.checker_late(j, next));
-        if late {
-            r.note("the FLAG_REARM command was sent late by the checker");
-        }
+    // The checker asks for the re-arm on every safe sample (as `arm-controller --rearm`
+    // does); one it sent too late, or that met a tick the host started late, proves nothing.
+    let on_time = |c: &&Sent| {
+        ix.sample(c.seq + 1)
+            .is_some_and(|next| ix.excuse(c, next).is_none())
+    };
+    let late_rearms = |before: u64| {
+        rearms
+            .iter()
+            .filter(|c| c.seq < before && !on_time(c))
+            .count()
+    };
+    let Some(first_clear) = rec.ticks().find(|s| s.seq > first_rearm.seq && !s.safe()) else {
+        let last_seq = rec.ticks().last().map_or(0, |s| s.seq);
+        r.note(format!(
+            "{} FLAG_REARM commands sent, {} of them late or on host-late ticks",
+            rearms.len(),
+            late_rearms(u64::MAX)
+        ));
         return r.fail(format!(
             "still in the safe state {} samples after FLAG_REARM on {}",
-            rec.ticks().filter(|s| s.seq > j.seq).count(),
-            j.seq
+            last_seq.saturating_sub(first_rearm.seq),
+            first_rearm.seq
         ));
     };
-    let after = first_clear.seq - j.seq;
+    // The re-arm the driver had to act on: the first on time before it cleared (none: it
+    // cleared on one the checker's stamps cannot vouch for, which is no fault either).
+    let j = rearms
+        .iter()
+        .copied()
+        .filter(|c| c.seq < first_clear.seq)
+        .find(|c| on_time(c));
+    let j_seq = j.map_or(first_clear.seq.saturating_sub(1), |c| c.seq);
+    let after = first_clear.seq - j_seq;
+    if late_rearms(first_clear.seq) > 0 {
+        r.note(format!(
+            "{} FLAG_REARM commands before the clear were late or met host-late ticks",
+            late_rearms(first_clear.seq)
+        ));
+    }
     let mut t = Tally::default();
     let mut back_in_safe = false;
     for s in rec.ticks().filter(|s| s.seq >= first_clear.seq) {
@@ -1094,13 +1305,13 @@ pub fn rearm(rec: &SessionRecord) -> ClauseResult {
     r.measured = format!(
         "safe from sample {}; {ignored} commands without FLAG_REARM ignored, {applied_without_rearm} \
          applied; clear {after} sample(s) after FLAG_REARM on {}; then {} applied, {} not",
-        s1.seq, j.seq, t.checked, t.violations
+        s1.seq, j_seq, t.checked, t.violations
     );
     if t.excused() > 0 {
         r.note(t.describe());
     }
     r.value("first_safe_seq", s1.seq as f64);
-    r.value("rearm_seq", j.seq as f64);
+    r.value("rearm_seq", j_seq as f64);
     r.value("samples_to_clear", after as f64);
     t.record(&mut r);
     r
@@ -1600,6 +1811,11 @@ mod tests {
         assert!(stall_excuse(&missing, 50)
             .unwrap()
             .contains("48 was not answered"));
+        // Samples 40..50 overwritten in the checker's queue: never answered either.
+        let mut lost = good_run(100);
+        lost.samples.retain(|s| !(40..50).contains(&s.seq));
+        lost.sent.retain(|c| !(40..50).contains(&c.seq));
+        assert!(stall_excuse(&lost, 50).unwrap().contains("never received"));
         let mut late = good_run(100);
         late.sent[49].t_sent_ns = late.samples[50].t_publish_ns + 10;
         assert!(stall_excuse(&late, 50).unwrap().contains("answering 49"));
@@ -1622,6 +1838,178 @@ mod tests {
         assert!(!c.pass, "{c:?}");
         assert!((c.values["mean_period_ns"] - 8e6).abs() < 1e3, "{c:?}");
         assert!(rate_and_jitter(&good_run(200), 1000.0).pass);
+    }
+
+    #[test]
+    fn the_rate_clauses_are_timing_clauses_and_report_the_median_a_stall_does_not_move() {
+        // One tick 20 ms late (the host took the driver's vCPU away): the mean period is
+        // 10 % long and the clause fails, but the median is the driver's period.
+        let mut r = good_run(200);
+        for s in r.samples.iter_mut().filter(|s| s.seq >= 100) {
+            s.t_publish_ns += 20 * T;
+        }
+        let c = rate_and_jitter(&r, 1000.0);
+        assert!(c.timing && !c.pass, "{c:?}");
+        assert_eq!(c.values["median_period_ns"], T as f64);
+        assert!(c.values["mean_period_ns"] > 1.09 * T as f64, "{c:?}");
+        assert!(rate_without_commands(&stale_run(100, 103, 200), 1000.0).timing);
+        assert!(!commands_applied(&r).timing && !sequence_gaps(&[&r]).timing);
+    }
+
+    #[test]
+    fn samples_the_checkers_queue_overwrote_are_no_gap_but_a_skipped_seq_is() {
+        // The host did not run the checker for 30 periods after it took sample 99: the
+        // driver published 100..=129 meanwhile, the queue (16 deep) kept 114..=129, and
+        // the checker took them at once when it ran again.
+        let mut r = good_run(300);
+        let resume = r.samples[129].t_publish_ns + 10_000;
+        for s in r
+            .samples
+            .iter_mut()
+            .filter(|s| (114..=129).contains(&s.seq))
+        {
+            s.t_receive_ns = resume;
+        }
+        r.samples.retain(|s| !(100..114).contains(&s.seq));
+        let c = sequence_gaps(&[&r]);
+        assert!(c.pass, "{c:?}");
+        assert_eq!(c.values["lost_by_checker"], 14.0);
+        assert_eq!(c.values["missing"], 0.0);
+        // The driver still ran all its cycles.
+        let c = commands_applied(&r);
+        assert!(c.pass, "{c:?}");
+        // A driver that skips seq 100..=113 while the checker keeps up: a gap.
+        let mut r = good_run(300);
+        r.samples.retain(|s| !(100..114).contains(&s.seq));
+        let c = sequence_gaps(&[&r]);
+        assert!(!c.pass, "{c:?}");
+        assert_eq!(c.values["missing"], 14.0);
+        assert_eq!(c.values["lost_by_checker"], 0.0);
+    }
+
+    #[test]
+    fn commands_a_stalled_checker_sent_late_are_excused_however_many_unless_most_are() {
+        // The checker was not run for 30 periods: commands 100..130 left after the next
+        // sample, and the driver held command 99.
+        let late_from = |r: &mut SessionRecord, range: std::ops::Range<u64>| {
+            for c in r.sent.iter_mut().filter(|c| range.contains(&c.seq)) {
+                c.t_sent_ns += 2 * T;
+            }
+            for s in r
+                .samples
+                .iter_mut()
+                .filter(|s| (range.start + 1..range.end + 1).contains(&s.seq))
+            {
+                s.applied_cmd_seq = range.start - 1;
+                s.applied_torque_nm[..2].fill((range.start - 1) as f64);
+            }
+        };
+        let mut r = good_run(300);
+        late_from(&mut r, 100..130);
+        let c = commands_applied(&r);
+        assert!(c.pass, "{c:?}");
+        assert_eq!(c.values["checker_late"], 30.0);
+        // Most commands late: too little was judged.
+        let mut r = good_run(300);
+        late_from(&mut r, 50..250);
+        let c = commands_applied(&r);
+        assert!(!c.pass, "{c:?}");
+        assert_eq!(c.values["violations"], 0.0);
+    }
+
+    #[test]
+    fn a_safe_state_in_the_warm_up_is_judged_as_the_stop_when_a_stall_explains_it() {
+        // The checker answers 0..=100, but the driver is safe from sample 51 on.
+        let mut r = stale_run(100, 51, 150);
+        // Every command before it on time: the driver had no reason.
+        let c = safe_state_on_stale_command(&r);
+        assert!(!c.pass, "{c:?}");
+        assert!(c.measured.contains("before the commands stopped"), "{c:?}");
+        // Command 50 sent after sample 51 (the host did not run the checker): that is the
+        // stale-command stop, only earlier; the warm-up's later commands are ignored.
+        r.sent[50].t_sent_ns = r.samples[51].t_publish_ns + 1;
+        let c = safe_state_on_stale_command(&r);
+        assert!(c.pass, "{c:?}");
+        assert!(c.detail.contains("before the checker fell silent"), "{c:?}");
+        assert_eq!(c.values["last_answered"], 50.0);
+        assert_eq!(c.values["first_safe_seq"], 51.0);
+        r.summary = Ok(serde_json::json!({"safe_stop": {
+            "fault": "stale_command", "cycle": 50, "last_good_cycle": 49,
+            "time_to_safe_ns": 1_500_000u64, "detail": "x"}}));
+        let c = safe_stop_in_summary(&r);
+        assert!(c.pass, "{c:?}");
+        // A driver that applies a warm-up command in the safe state fails.
+        r.samples[60].applied_cmd_seq = 59;
+        assert!(!safe_state_on_stale_command(&r).pass);
+    }
+
+    #[test]
+    fn a_stop_whose_first_samples_the_checkers_queue_overwrote_is_judged_on_what_is_left() {
+        // The checker took sample 14, answered it, and was not run again until sample 20:
+        // 15..=19 were overwritten in its queue (and never answered); the driver applied
+        // command 14 (reported in the lost sample 15) and was safe from 18 on.
+        let mut r = stale_run(100, 18, 150);
+        r.samples.retain(|s| !(15..20).contains(&s.seq));
+        r.sent.retain(|c| !(15..20).contains(&c.seq));
+        let c = safe_state_on_stale_command(&r);
+        assert!(c.pass, "{c:?}");
+        assert!(
+            c.detail.contains("samples 15..20 were overwritten"),
+            "{c:?}"
+        );
+        r.summary = Ok(serde_json::json!({"safe_stop": {
+            "fault": "stale_command", "cycle": 17, "last_good_cycle": 14,
+            "time_to_safe_ns": 2_500_000u64, "detail": "x"}}));
+        let c = safe_stop_in_summary(&r);
+        assert!(c.pass, "{c:?}");
+        // A last good cycle the checker did see reported otherwise is wrong.
+        r.summary = Ok(serde_json::json!({"safe_stop": {
+            "fault": "stale_command", "cycle": 17, "last_good_cycle": 12,
+            "time_to_safe_ns": 2_500_000u64, "detail": "x"}}));
+        assert!(!safe_stop_in_summary(&r).pass);
+    }
+
+    #[test]
+    fn a_re_arm_that_came_too_late_is_asked_for_again_and_the_next_one_counts() {
+        // Safe from 103; commands 103, 104 ignored; the re-arm answering 105 is sent after
+        // sample 106, which is still safe; the one answering 106 clears it at 107.
+        let mut r = stale_run(100, 103, 107);
+        for k in 103..105 {
+            r.sent
+                .push(sent(k, 10 * T + k * T + 100_000, CmdKind::Good, 1.0));
+        }
+        for (k, t_sent) in [
+            (105, 10 * T + 106 * T + 10),
+            (106, 10 * T + 106 * T + 100_000),
+        ] {
+            let mut re = sent(k, t_sent, CmdKind::Good, 1.0);
+            re.flags = TorqueCommand::FLAG_REARM;
+            r.sent.push(re);
+        }
+        for k in 107..150 {
+            r.samples.push(sample(k, 10 * T + k * T, k - 1, 1.0, 0));
+            r.sent
+                .push(sent(k, 10 * T + k * T + 100_000, CmdKind::Good, 1.0));
+        }
+        let c = rearm(&r);
+        assert!(c.pass, "{c:?}");
+        assert_eq!(c.values["rearm_seq"], 106.0);
+        assert_eq!(c.values["samples_to_clear"], 1.0);
+        assert!(
+            c.detail.contains("1 FLAG_REARM commands before the clear"),
+            "{c:?}"
+        );
+        // The one answering 106 on time, and still safe at 109: the driver's fault.
+        let mut slow = r.clone();
+        for s in slow
+            .samples
+            .iter_mut()
+            .filter(|s| (107..109).contains(&s.seq))
+        {
+            s.flags = SensorSample::FLAG_SAFE_STATE;
+            s.applied_cmd_seq = NO_COMMAND_SEQ;
+        }
+        assert!(!rearm(&slow).pass);
     }
 
     fn shutdown_run(code: i32, rows: u64, cycles: u64) -> SessionRecord {

@@ -1,21 +1,21 @@
 //! `arm-check-driver`: runs a driver against the checker's own estimator + controller and
 //! reports PASS/FAIL per contract clause (a table on stdout, `--json FILE`). Exit status 0
-//! only if every clause checked passed, 1 if one failed, 2 if the check could not run.
+//! only if every clause checked passed (with `--timing report`: every behavioural clause;
+//! the timing clauses are then measured and reported only), 1 if one failed, 2 if the check
+//! could not run.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use arm_checker::report::{table, Report, SessionSummary};
+use arm_checker::report::{passes, table, timing_note, Report, SessionSummary};
 use arm_checker::session::{run_session, DriverKind, Env, ROBOT_EMU};
-use arm_checker::suite::{
-    clause, evaluate, rate_spoiled, sessions, spoiled, Clause, SuiteOptions, ATTEMPTS, CLAUSES,
-};
+use arm_checker::suite::{clause, evaluate, sessions, Clause, SuiteOptions, CLAUSES};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_service::{stop_requested, WaitConfig, WaitStrategy};
 use arm_types::CONTRACT_VERSION;
-use clap::Parser;
+use clap::{Parser, ValueEnum};
 
 /// Driver conformance check: runs a driver process against this checker's estimator and
 /// controller and reports PASS/FAIL per contract clause.
@@ -61,6 +61,14 @@ struct Args {
     #[arg(long, value_name = "S", default_value_t = 2.0)]
     rate_window_s: f64,
 
+    /// What the timing clauses (rate_and_jitter, rate_without_commands) count for. `judge`:
+    /// the exit status, like every other clause. `report`: nothing; they are measured and
+    /// reported, with the host's steal during their sessions, for a person to judge against
+    /// the host's jitter (a VM's host that pauses a vCPU for 20 ms makes a 20 ms period
+    /// however good the driver). The test suite uses `report`.
+    #[arg(long, value_enum, default_value_t = Timing::Judge)]
+    timing: Timing,
+
     /// Check only these clauses (comma-separated or repeated; see --list).
     #[arg(long, value_name = "CLAUSE", value_delimiter = ',')]
     only: Vec<String>,
@@ -87,11 +95,21 @@ struct Args {
     list: bool,
 }
 
+/// See `Args::timing`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Timing {
+    /// The timing clauses count for the exit status.
+    Judge,
+    /// The timing clauses are measured and reported only.
+    Report,
+}
+
 fn main() {
     let args = Args::parse();
     if args.list {
         for c in CLAUSES {
-            println!("{:<32} {}", c.name, c.what);
+            let kind = if c.timing { "timing" } else { "behaviour" };
+            println!("{:<32} {kind:<10} {}", c.name, c.what);
         }
         return;
     }
@@ -201,19 +219,7 @@ fn run(args: Args) -> Result<bool> {
             bail!("interrupted; logs in {}", work_dir.display());
         }
         let name = spec.name;
-        let mut retried = Vec::new();
-        let mut rec = run_session(&env, &design, spec.clone());
-        while let Some(why) =
-            spoiled(&spec, &rec).or_else(|| rate_spoiled(&rec, opts.expect_rate_hz))
-        {
-            if retried.len() + 1 >= ATTEMPTS as usize || stop_requested() {
-                break;
-            }
-            eprintln!("arm-check-driver: session {name} spoiled ({why}); running it again");
-            retried.push(why);
-            rec = run_session(&env, &design, spec.clone());
-        }
-        rec.retried = retried;
+        let rec = run_session(&env, &design, spec);
         eprintln!(
             "arm-check-driver: session {name:<10} {:>6} samples, {:>6} commands, {:>5.2} s{}",
             rec.samples.len(),
@@ -232,11 +238,29 @@ fn run(args: Args) -> Result<bool> {
     let results = evaluate(&selected, &records, &opts);
     let passed = results.iter().filter(|r| r.pass).count();
     let all_pass = passed == results.len() && !results.is_empty();
+    let behaviour_pass = results.iter().all(|r| r.timing || r.pass);
+    let timing_judged = args.timing == Timing::Judge;
+    let ok = passes(&results, timing_judged);
+    let summaries: Vec<SessionSummary> = records.iter().map(SessionSummary::from).collect();
     print!("{}", table(&results));
+    print!("{}", timing_note(&results, &summaries, timing_judged));
+    let timing_failed: Vec<&str> = results
+        .iter()
+        .filter(|r| r.timing && !r.pass)
+        .map(|r| r.name)
+        .collect();
     println!(
-        "\n{passed}/{} clauses passed ({:.1} s){}",
+        "\n{passed}/{} clauses passed ({:.1} s){}{}",
         results.len(),
         t0.elapsed().as_secs_f64(),
+        if !timing_judged && !timing_failed.is_empty() {
+            format!(
+                "; timing clauses not judged (--timing report): {}",
+                timing_failed.join(", ")
+            )
+        } else {
+            String::new()
+        },
         if all_pass {
             String::new()
         } else {
@@ -252,12 +276,14 @@ fn run(args: Args) -> Result<bool> {
         expected_rate_hz: expect_rate_hz,
         contract_version: CONTRACT_VERSION,
         all_pass,
+        behaviour_pass,
+        timing_judged,
         passed,
         failed: results.len() - passed,
         wall_s: t0.elapsed().as_secs_f64(),
         work_dir: work_dir.display().to_string(),
         clauses: results,
-        sessions: records.iter().map(SessionSummary::from).collect(),
+        sessions: summaries,
     };
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&report).context("serialising the report")?;
@@ -266,5 +292,5 @@ fn run(args: Args) -> Result<bool> {
     if all_pass && owned_work_dir && !args.keep_logs {
         let _ = std::fs::remove_dir_all(&work_dir);
     }
-    Ok(all_pass)
+    Ok(ok)
 }

@@ -84,16 +84,16 @@ pub enum Plan {
     },
     /// Answer `0..=last`, fall silent until a sample carries `FLAG_SAFE_STATE`, answer the
     /// next `ignored` samples with good commands *without* `FLAG_REARM` (the driver must
-    /// ignore them), then one with `FLAG_REARM`, then good commands again.
+    /// ignore them), then set `FLAG_REARM` on the good command for as long as the samples
+    /// carry `FLAG_SAFE_STATE` (as `arm-controller --rearm` does: a re-arm that reached the
+    /// driver too late is simply asked for again), and good commands without it after.
     Rearm {
         /// Last sample answered before falling silent.
         last: u64,
         /// Good commands sent in the safe state before the re-arm.
         ignored: u64,
-        /// First sample seen with `FLAG_SAFE_STATE` (filled in while running).
+        /// First sample seen with `FLAG_SAFE_STATE` after `last` (filled in while running).
         first_safe: Option<u64>,
-        /// Whether the re-arm command was sent (filled in while running).
-        rearmed: bool,
     },
     /// Answer every sample, replacing the command answering each listed `seq`.
     Inject {
@@ -118,15 +118,6 @@ pub enum Plan {
 }
 
 impl Plan {
-    /// For plans that stop answering after a warm-up: the last sample of the warm-up, during
-    /// which the driver must not be in its safe state (see [`crate::suite::spoiled`]).
-    pub fn warm_up_end(&self) -> Option<u64> {
-        match self {
-            Plan::SilentAfter { last } | Plan::Rearm { last, .. } => Some(*last),
-            _ => None,
-        }
-    }
-
     /// The answer to sample `seq`; `safe` is whether it carries `FLAG_SAFE_STATE`.
     pub fn on_sample(&mut self, seq: u64, safe: bool) -> Step {
         match self {
@@ -142,7 +133,6 @@ impl Plan {
                 last,
                 ignored,
                 first_safe,
-                rearmed,
             } => {
                 if seq <= *last {
                     return Step::GOOD;
@@ -155,12 +145,9 @@ impl Plan {
                     }
                     None => return Step::reply(Reply::Silent),
                 };
-                if !*rearmed && seq >= s1 + *ignored {
-                    *rearmed = true;
-                    Step::reply(Reply::Good { rearm: true })
-                } else {
-                    Step::GOOD
-                }
+                Step::reply(Reply::Good {
+                    rearm: safe && seq >= s1 + *ignored,
+                })
             }
             Plan::Inject { at } => match at.iter().find(|(k, _)| *k == seq) {
                 Some((_, inj)) => Step::reply(Reply::Inject(*inj)),
@@ -193,12 +180,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn rearm_plan_falls_silent_ignores_then_rearms_once() {
+    fn rearm_plan_falls_silent_ignores_then_rearms_while_safe() {
         let mut p = Plan::Rearm {
             last: 2,
             ignored: 2,
             first_safe: None,
-            rearmed: false,
         };
         let replies: Vec<Reply> = [
             (0, false),
@@ -209,12 +195,15 @@ mod tests {
             (5, true),
             (6, true),
             (7, true),
-            (8, false),
+            (8, true), // the re-arm answering 7 came too late: asked for again
+            (9, false),
+            (10, false),
         ]
         .iter()
         .map(|&(k, s)| p.on_sample(k, s).reply)
         .collect();
         let good = Reply::Good { rearm: false };
+        let rearm = Reply::Good { rearm: true };
         assert_eq!(
             replies,
             vec![
@@ -225,7 +214,9 @@ mod tests {
                 Reply::Silent,
                 good,
                 good,
-                Reply::Good { rearm: true },
+                rearm,
+                rearm,
+                good,
                 good
             ]
         );

@@ -26,8 +26,10 @@ pub struct SessionSummary {
     pub error: Option<String>,
     /// Wall time [s].
     pub wall_s: f64,
-    /// Earlier attempts that were spoiled (host stall during the warm-up), and why.
-    pub retried: Vec<String>,
+    /// CPU time the hypervisor took from this VM during the session [ms] (/proc/stat
+    /// steal, ±10 ms; null where it cannot be read): what the timing clauses are judged
+    /// against.
+    pub host_steal_ms: Option<f64>,
 }
 
 impl From<&SessionRecord> for SessionSummary {
@@ -42,7 +44,7 @@ impl From<&SessionRecord> for SessionSummary {
             exit: r.exit.clone(),
             error: r.error.clone(),
             wall_s: r.wall_s,
-            retried: r.retried.clone(),
+            host_steal_ms: r.host_steal_ms,
         }
     }
 }
@@ -66,6 +68,11 @@ pub struct Report {
     pub contract_version: u32,
     /// Every clause checked passed.
     pub all_pass: bool,
+    /// Every behavioural clause (not a timing clause) checked passed.
+    pub behaviour_pass: bool,
+    /// Whether the timing clauses counted for the exit status (`--timing judge`) or were
+    /// only measured and reported (`--timing report`).
+    pub timing_judged: bool,
     /// Clauses passed.
     pub passed: usize,
     /// Clauses failed.
@@ -86,11 +93,13 @@ fn cell(s: &str) -> String {
 
 /// The clause table (Markdown), followed by the details of the failed clauses.
 pub fn table(results: &[ClauseResult]) -> String {
-    let mut out = String::from("| clause | result | measured | limit |\n|---|---|---|---|\n");
+    let mut out =
+        String::from("| clause | kind | result | measured | limit |\n|---|---|---|---|---|\n");
     for r in results {
         out.push_str(&format!(
-            "| {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} |\n",
             r.name,
+            if r.timing { "timing" } else { "behaviour" },
             if r.pass { "PASS" } else { "FAIL" },
             cell(&r.measured),
             cell(&r.limit)
@@ -115,6 +124,55 @@ pub fn table(results: &[ClauseResult]) -> String {
     out
 }
 
+/// Whether a run with these results passes: every clause, or with the timing clauses only
+/// reported (`timing_judged` false), every behavioural one. A run that checked nothing
+/// does not pass.
+pub fn passes(results: &[ClauseResult], timing_judged: bool) -> bool {
+    !results.is_empty()
+        && results
+            .iter()
+            .all(|r| r.pass || (r.timing && !timing_judged))
+}
+
+/// What the timing clauses among `results` were measured against: the host's steal during
+/// each of their sessions, and whether they counted for the exit status. Empty without
+/// timing clauses.
+pub fn timing_note(results: &[ClauseResult], sessions: &[SessionSummary], judged: bool) -> String {
+    let timing: Vec<&ClauseResult> = results.iter().filter(|r| r.timing).collect();
+    if timing.is_empty() {
+        return String::new();
+    }
+    let mut out = format!(
+        "\nTiming clauses ({}) measure how the host scheduled the driver as much as the driver; \
+         judge them against the host's jitter (on a VM, a vCPU the host takes away for 20 ms is \
+         a 20 ms period however good the driver). {}\n",
+        timing.iter().map(|r| r.name).collect::<Vec<_>>().join(", "),
+        if judged {
+            "They count for the exit status (--timing judge)."
+        } else {
+            "They do not count for the exit status (--timing report)."
+        }
+    );
+    let mut seen = Vec::new();
+    for r in &timing {
+        for name in &r.sessions {
+            if seen.contains(name) {
+                continue;
+            }
+            seen.push(name.clone());
+            if let Some(s) = sessions.iter().find(|s| &s.name == name) {
+                out.push_str(&format!(
+                    "  session {name}: host steal {} over {:.2} s\n",
+                    s.host_steal_ms
+                        .map_or("unknown".to_owned(), |ms| format!("{ms:.0} ms")),
+                    s.wall_s
+                ));
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -124,6 +182,7 @@ mod tests {
         let mut ok = ClauseResult {
             name: "a",
             pass: true,
+            timing: false,
             measured: "1 | 2".into(),
             limit: "x".into(),
             detail: String::new(),
@@ -135,10 +194,59 @@ mod tests {
         bad.pass = false;
         bad.detail = "why".into();
         ok.detail = "not shown".into();
-        let t = table(&[ok, bad]);
-        assert!(t.contains("| a | PASS | 1 \\| 2 | x |"), "{t}");
-        assert!(t.contains("| b | FAIL |"), "{t}");
+        let mut rate = bad.clone();
+        rate.name = "r";
+        rate.timing = true;
+        rate.sessions = vec!["nominal".into()];
+        let t = table(&[ok, bad, rate.clone()]);
+        assert!(t.contains("| a | behaviour | PASS | 1 \\| 2 | x |"), "{t}");
+        assert!(t.contains("| b | behaviour | FAIL |"), "{t}");
+        assert!(t.contains("| r | timing | FAIL |"), "{t}");
         assert!(t.contains("FAIL b [s]: why"), "{t}");
         assert!(!t.contains("not shown"));
+        let nominal = SessionSummary {
+            name: "nominal".into(),
+            domain: "d".into(),
+            dir: "/x".into(),
+            cycles: 2001,
+            samples: 2001,
+            commands: 2001,
+            exit: None,
+            error: None,
+            wall_s: 2.5,
+            host_steal_ms: Some(30.0),
+        };
+        let note = timing_note(&[rate], &[nominal], false);
+        assert!(note.contains("Timing clauses (r)"), "{note}");
+        assert!(note.contains("--timing report"), "{note}");
+        assert!(
+            note.contains("session nominal: host steal 30 ms over 2.50 s"),
+            "{note}"
+        );
+        assert_eq!(timing_note(&[], &[], true), "");
+    }
+
+    #[test]
+    fn a_failed_timing_clause_fails_the_run_only_when_judged() {
+        let mut behaviour = ClauseResult {
+            name: "b",
+            pass: true,
+            timing: false,
+            measured: String::new(),
+            limit: String::new(),
+            detail: String::new(),
+            sessions: vec![],
+            values: Default::default(),
+        };
+        let mut rate = behaviour.clone();
+        rate.timing = true;
+        rate.pass = false;
+        assert!(!passes(&[behaviour.clone(), rate.clone()], true));
+        assert!(passes(&[behaviour.clone(), rate.clone()], false));
+        behaviour.pass = false;
+        assert!(!passes(&[behaviour, rate.clone()], false));
+        assert!(!passes(&[], false));
+        rate.pass = true;
+        assert!(passes(&[rate], true));
     }
 }

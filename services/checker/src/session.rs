@@ -227,10 +227,9 @@ pub struct SessionRecord {
     /// Wall time of the session [s].
     pub wall_s: f64,
     /// CPU time the hypervisor took from this VM during the session [ms] (/proc/stat steal,
-    /// all CPUs, ±10 ms); `None` where it cannot be read.
+    /// all CPUs, ±10 ms); `None` where it cannot be read. Reported with the timing clauses,
+    /// against which a person judges them.
     pub host_steal_ms: Option<f64>,
-    /// Earlier attempts of this session that were spoiled, and why.
-    pub retried: Vec<String>,
 }
 
 impl SessionRecord {
@@ -263,16 +262,16 @@ impl SessionRecord {
             driver_log: String::new(),
             wall_s: 0.0,
             host_steal_ms: None,
-            retried: Vec::new(),
         }
     }
 
-    /// An empty record of the paper scenario (2 links at 1 kHz, 2-period timeout) with
-    /// ±100 N m torque limits (unit tests).
+    /// An empty record of the paper scenario (2 links at 1 kHz) with a 2-period timeout
+    /// (whatever the scenario's default) and ±100 N m torque limits (unit tests).
     #[cfg(test)]
     pub(crate) fn for_test(name: &'static str) -> Self {
         Self {
             torque_limit: vec![100.0, 100.0],
+            timeout_periods: 2,
             ..Self::new(
                 name,
                 "d".into(),

@@ -12,6 +12,12 @@ use crate::session::{SessionRecord, SessionSpec};
 pub struct Clause {
     /// Name, as in the report and `--only`.
     pub name: &'static str,
+    /// A timing clause (rate, jitter): its figures measure how the host scheduled the driver
+    /// as much as the driver itself. On a VM whose host pauses a vCPU now and then, a person
+    /// judges them against the host's measured jitter; `--timing report` leaves them out of
+    /// the exit status. Every other clause is judged by order and count, with bounds a
+    /// stalled host still meets.
+    pub timing: bool,
     /// Session it needs (`sequence_gaps`, `timestamps_monotonic` and `sample_headers` are
     /// judged on every session that ran, and need at least `nominal`).
     pub session: &'static str,
@@ -23,81 +29,97 @@ pub struct Clause {
 pub const CLAUSES: &[Clause] = &[
     Clause {
         name: "rate_and_jitter",
+        timing: true,
         session: "nominal",
         what: "mean tick period within 1 % of 1/rate, p99 |jitter| < 0.5 period (from tick 1)",
     },
     Clause {
         name: "sequence_gaps",
+        timing: false,
         session: "nominal",
         what: "header.seq = 0, 1, 2, ... without gaps or repeats (every session)",
     },
     Clause {
         name: "timestamps_monotonic",
+        timing: false,
         session: "nominal",
         what: "t_publish_ns strictly increasing on CLOCK_MONOTONIC, sim_time_s non-decreasing",
     },
     Clause {
         name: "sample_headers",
+        timing: false,
         session: "nominal",
         what: "header.contract_version = CONTRACT_VERSION, header.n_links = scenario n",
     },
     Clause {
         name: "commands_applied",
+        timing: false,
         session: "nominal",
         what: "sample k+1 reports applied_cmd_seq = k and command k's torque",
     },
     Clause {
         name: "safe_state_on_stale_command",
+        timing: false,
         session: "stale",
         what: "FLAG_SAFE_STATE by tick last + command_timeout_periods + 1; safe torque after",
     },
     Clause {
         name: "safe_stop_in_summary",
+        timing: false,
         session: "stale",
         what: "plant_summary.json safe_stop: fault, cycle, last_good_cycle, time_to_safe_ns",
     },
     Clause {
         name: "rate_without_commands",
+        timing: true,
         session: "stale",
         what: "the tick rate holds without commands (stale, then safe state), same limits",
     },
     Clause {
         name: "rejects_nan",
+        timing: false,
         session: "nan",
         what: "a command with NaN torque is never applied",
     },
     Clause {
         name: "rejects_inf",
+        timing: false,
         session: "inf",
         what: "a command with ±inf torque is never applied",
     },
     Clause {
         name: "rejects_over_limit",
+        timing: false,
         session: "over_limit",
         what: "over_limit = \"reject\": a command beyond torque_limit_nm is never applied",
     },
     Clause {
         name: "clamps_over_limit",
+        timing: false,
         session: "clamp",
         what: "over_limit = \"clamp\": a command beyond the limit is applied clamped to ±limit",
     },
     Clause {
         name: "rearm",
+        timing: false,
         session: "rearm",
         what: "in the safe state only a command with FLAG_REARM resumes control",
     },
     Clause {
         name: "shutdown_sigint",
+        timing: false,
         session: "sigint",
         what: "SIGINT: FLAG_STOPPING sample, exit 0 within 2 s, complete plant.csv and summary",
     },
     Clause {
         name: "shutdown_sigterm",
+        timing: false,
         session: "sigterm",
         what: "SIGTERM: the same",
     },
     Clause {
         name: "refuses_wrong_contract_version",
+        timing: false,
         session: "version",
         what: "a command of another contract version: exit non-zero naming the contract",
     },
@@ -126,13 +148,14 @@ pub fn sessions(base: &Scenario, selected: &[&Clause], opts: &SuiteOptions) -> V
     let warm = ticks(0.1).max(50);
     let p = u64::from(base.safety.command_timeout_periods);
     let wanted = |name: &str| selected.iter().any(|c| c.session == name);
-    // Sessions that do not test the watchdog get a wider one (50 ms, at least 20 periods),
-    // so that a host stall starving the checker for a few periods does not put the driver
-    // in its safe state and spoil what the session does test. `stale` and `rearm` keep the
-    // scenario's own timeout.
+    // Sessions that do not test the watchdog get a wide one (1 s, at least 20 periods), so
+    // that a host stall starving the checker or the driver does not put the driver in its
+    // safe state and take away what the session does test. `stale` and `rearm` keep the
+    // scenario's own timeout; a stop there during the warm-up is judged as such (see
+    // `clauses::safe_state_on_stale_command`).
     let widened = {
         let mut s = base.clone();
-        let wide = ticks(0.05).max(20).min(u64::from(u32::MAX)) as u32;
+        let wide = ticks(1.0).max(20).min(u64::from(u32::MAX)) as u32;
         s.safety.command_timeout_periods = s.safety.command_timeout_periods.max(wide);
         s
     };
@@ -141,13 +164,17 @@ pub fn sessions(base: &Scenario, selected: &[&Clause], opts: &SuiteOptions) -> V
         s.safety.over_limit = mode;
         s
     };
+    // Three injections 0.1 s apart (at least 20 ticks): a command the checker itself sent
+    // too late proves nothing and is left out, and an isolated host stall cannot spoil all
+    // three.
+    let spacing = ticks(0.1).max(20);
     let inject = |kind: CmdKind, values: [f64; 3]| {
         let links = [Some(0), Some(base.n() - 1), None];
         Plan::Inject {
             at: (0..3)
                 .map(|i| {
                     (
-                        warm + 20 * i as u64,
+                        warm + spacing * i as u64,
                         Injection {
                             kind,
                             link: links[i],
@@ -158,7 +185,7 @@ pub fn sessions(base: &Scenario, selected: &[&Clause], opts: &SuiteOptions) -> V
                 .collect(),
         }
     };
-    let injected_cycles = warm + 80;
+    let injected_cycles = warm + 2 * spacing + 40;
     let mut v = Vec::new();
     let mut add = |name: &'static str, scenario: Scenario, cycles: u64, plan: Plan| {
         if wanted(name) {
@@ -192,7 +219,6 @@ pub fn sessions(base: &Scenario, selected: &[&Clause], opts: &SuiteOptions) -> V
             last: warm,
             ignored: 5,
             first_safe: None,
-            rearmed: false,
         },
     );
     add(
@@ -243,50 +269,6 @@ pub fn sessions(base: &Scenario, selected: &[&Clause], opts: &SuiteOptions) -> V
     v
 }
 
-/// Attempts per session: a spoiled session (see [`spoiled`]) is run again, up to this often.
-pub const ATTEMPTS: u32 = 4;
-
-/// Why a session's run cannot test what it is for, if it cannot: for the watchdog sessions
-/// (the scenario's timeout, often 2 periods), a safe state already during the warm-up that a
-/// host stall explains (the checker answered late, or the host started a tick late; see
-/// [`clauses::stall_excuse`]). Such a run is repeated. A safe state with every command on
-/// time is the driver's fault: not spoiled, the clause fails.
-pub fn spoiled(spec: &SessionSpec, rec: &SessionRecord) -> Option<String> {
-    let last = spec.plan.warm_up_end()?;
-    let s = rec.ticks().find(|s| s.seq <= last && s.safe())?;
-    let why = clauses::stall_excuse(rec, s.seq)?;
-    Some(format!(
-        "safe state at sample {} during the warm-up (0..={last}): {why}",
-        s.seq
-    ))
-}
-
-/// Why a failed rate clause of this session may be the host's doing, if it may: the
-/// hypervisor took at least as much CPU time from the VM during the session (/proc/stat
-/// steal, give or take its 10 ms resolution) as the periods overshoot the jitter limit in
-/// all. A vCPU taken away for 20 ms is one 20 ms period, however good the driver. Such a
-/// session is run again (up to [`ATTEMPTS`]); its last run is judged. On bare metal steal is
-/// 0 and nothing is excused; a driver ticking at the wrong rate overshoots by far more.
-pub fn rate_spoiled(rec: &SessionRecord, expect_rate_hz: f64) -> Option<String> {
-    let r = match rec.name {
-        "nominal" => clauses::rate_and_jitter(rec, expect_rate_hz),
-        "stale" => clauses::rate_without_commands(rec, expect_rate_hz),
-        _ => return None,
-    };
-    if r.pass || rec.error.is_some() {
-        return None;
-    }
-    let steal = rec.host_steal_ms.filter(|&ms| ms > 0.0)?;
-    let over_ms = r.values.get("jitter_over_limit_ns")? / 1e6;
-    (over_ms <= steal + arm_service::host::MS_PER_TICK).then(|| {
-        format!(
-            "{} failed ({}) while the host took {steal:.0} ms of CPU time from the VM, \
-             against {over_ms:.1} ms of periods beyond the jitter limit",
-            r.name, r.measured
-        )
-    })
-}
-
 /// Judges `selected` clauses on the sessions that ran.
 pub fn evaluate(
     selected: &[&Clause],
@@ -299,7 +281,7 @@ pub fn evaluate(
         .iter()
         .filter_map(|c| {
             let rec = find(c.session)?;
-            let mut result = match c.name {
+            let result = match c.name {
                 "rate_and_jitter" => clauses::rate_and_jitter(rec, opts.expect_rate_hz),
                 "sequence_gaps" => clauses::sequence_gaps(&all),
                 "timestamps_monotonic" => clauses::timestamps_monotonic(&all),
@@ -318,14 +300,7 @@ pub fn evaluate(
                 "refuses_wrong_contract_version" => clauses::refuses_wrong_contract_version(rec),
                 other => unreachable!("clause {other} has no evaluator"),
             };
-            if !rec.retried.is_empty() {
-                result.note(format!(
-                    "session {} run {} times, spoiled before: {}",
-                    rec.name,
-                    rec.retried.len() + 1,
-                    rec.retried.join("; ")
-                ));
-            }
+            debug_assert_eq!(result.timing, c.timing, "{}", c.name);
             Some(result)
         })
         .collect()
@@ -356,14 +331,22 @@ mod tests {
         assert_eq!(nominal.cycles, 2001);
         let clamp = specs.iter().find(|s| s.name == "clamp").unwrap();
         assert_eq!(clamp.scenario.safety.over_limit, OverLimit::Clamp);
-        // Only the watchdog sessions keep the scenario's timeout.
+        // Only the watchdog sessions keep the scenario's timeout; the others get 1 s.
         for s in &specs {
             let p = s.scenario.safety.command_timeout_periods;
             match s.name {
                 "stale" | "rearm" => assert_eq!(p, base.safety.command_timeout_periods),
-                _ => assert_eq!(p, 50, "{}", s.name),
+                _ => assert_eq!(p, 1000, "{}", s.name),
             }
         }
+        // The injections lie 100 ticks apart, and the session runs past the last one.
+        let nan = specs.iter().find(|s| s.name == "nan").unwrap();
+        let Plan::Inject { at } = &nan.plan else {
+            panic!("{:?}", nan.plan)
+        };
+        let seqs: Vec<u64> = at.iter().map(|(k, _)| *k).collect();
+        assert_eq!(seqs, [100, 200, 300]);
+        assert!(nan.cycles > 300 + 2, "{}", nan.cycles);
     }
 
     #[test]
@@ -380,107 +363,36 @@ mod tests {
     }
 
     #[test]
-    fn warm_up_safe_state_spoils_a_watchdog_session_only_when_a_stall_explains_it() {
-        use crate::session::{Seen, Sent};
-        let base = Scenario::paper_two_link();
-        let spec = SessionSpec {
-            name: "stale",
-            scenario: base,
-            cycles: 200,
-            plan: Plan::SilentAfter { last: 100 },
+    fn only_the_rate_clauses_are_timing_clauses_and_their_results_say_so() {
+        let timing: Vec<&str> = CLAUSES
+            .iter()
+            .filter(|c| c.timing)
+            .map(|c| c.name)
+            .collect();
+        assert_eq!(timing, ["rate_and_jitter", "rate_without_commands"]);
+        // Every evaluator marks its result like the clause list does, even on a failed
+        // session (no samples at all).
+        let opts = SuiteOptions {
+            expect_rate_hz: 1000.0,
+            rate_window_s: 2.0,
         };
-        let t = 1_000_000u64;
-        let mut rec = SessionRecord {
-            cycles: 200,
-            ..SessionRecord::for_test("stale")
-        };
-        for k in 0..120u64 {
-            let flags = if k >= 30 {
-                arm_types::SensorSample::FLAG_SAFE_STATE
-            } else {
-                0
-            };
-            rec.samples.push(Seen {
-                seq: k,
-                flags,
-                contract_version: arm_types::CONTRACT_VERSION,
-                n_links: 2,
-                sim_time_s: 0.0,
-                t_publish_ns: k * t,
-                t_receive_ns: k * t + 10_000,
-                applied_cmd_seq: arm_types::NO_COMMAND_SEQ,
-                applied_torque_nm: [0.0; arm_types::MAX_LINKS],
-            });
-            rec.sent.push(Sent {
-                seq: k,
-                kind: CmdKind::Good,
-                flags: 0,
-                torque_nm: [0.0; arm_types::MAX_LINKS],
-                t_sent_ns: k * t + 20_000,
-            });
-        }
-        // Every command on time, yet safe at 30: the driver's doing, not spoiled.
-        assert_eq!(spoiled(&spec, &rec), None);
-        // Command 28 sent after sample 29: a stall explains it, run again.
-        rec.sent[28].t_sent_ns = 29 * t + 1;
-        assert!(spoiled(&spec, &rec).is_some());
-        // Sessions without a warm-up are never spoiled.
-        let nominal = SessionSpec {
-            plan: Plan::AnswerAll,
-            ..spec
-        };
-        assert_eq!(spoiled(&nominal, &rec), None);
-    }
-
-    /// A nominal session of 500 ticks at 1 kHz published at `t_pub(k)`.
-    fn nominal_record(t_pub: impl Fn(u64) -> u64, steal_ms: Option<f64>) -> SessionRecord {
-        use crate::session::Seen;
-        let samples = (0..500u64)
-            .map(|k| Seen {
-                seq: k,
-                flags: 0,
-                contract_version: arm_types::CONTRACT_VERSION,
-                n_links: 2,
-                sim_time_s: 0.0,
-                t_publish_ns: t_pub(k),
-                t_receive_ns: t_pub(k) + 10_000,
-                applied_cmd_seq: arm_types::NO_COMMAND_SEQ,
-                applied_torque_nm: [0.0; arm_types::MAX_LINKS],
+        let records: Vec<SessionRecord> = CLAUSES
+            .iter()
+            .map(|c| c.session)
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .map(|name| SessionRecord {
+                error: Some("did not start".to_owned()),
+                ..SessionRecord::for_test(name)
             })
             .collect();
-        SessionRecord {
-            cycles: 500,
-            samples,
-            host_steal_ms: steal_ms,
-            ..SessionRecord::for_test("nominal")
+        let all: Vec<&Clause> = CLAUSES.iter().collect();
+        let results = evaluate(&all, &records, &opts);
+        assert_eq!(results.len(), CLAUSES.len());
+        for (c, r) in CLAUSES.iter().zip(&results) {
+            assert_eq!((r.name, r.timing), (c.name, c.timing));
+            assert!(!r.pass, "{}", r.name);
         }
-    }
-
-    #[test]
-    fn a_failed_rate_is_run_again_only_when_the_hosts_steal_covers_the_overshoot() {
-        let p = 1_000_000u64;
-        // One tick 20 ms late (a vCPU taken away): the mean period is 4 % long.
-        let gap = |k: u64| k * p + if k >= 250 { 20 * p } else { 0 };
-        let rec = nominal_record(gap, Some(30.0));
-        assert!(!clauses::rate_and_jitter(&rec, 1000.0).pass);
-        let why = rate_spoiled(&rec, 1000.0).expect("30 ms of steal covers a 19.5 ms overshoot");
-        assert!(why.contains("30 ms"), "{why}");
-        // The same run without steal (bare metal) or with too little: the driver's fault.
-        assert_eq!(rate_spoiled(&nominal_record(gap, Some(0.0)), 1000.0), None);
-        assert_eq!(rate_spoiled(&nominal_record(gap, None), 1000.0), None);
-        assert_eq!(rate_spoiled(&nominal_record(gap, Some(5.0)), 1000.0), None);
-        // A driver ticking at 500 Hz overshoots by 0.5 ms every period: never the host's.
-        let slow = nominal_record(|k| 2 * k * p, Some(100.0));
-        assert!(!clauses::rate_and_jitter(&slow, 1000.0).pass);
-        assert_eq!(rate_spoiled(&slow, 1000.0), None);
-        // A passing rate is not spoiled, and other sessions are not judged on rate.
-        let good = nominal_record(|k| k * p, Some(100.0));
-        assert_eq!(rate_spoiled(&good, 1000.0), None);
-        let nan = SessionRecord {
-            name: "nan",
-            ..nominal_record(gap, Some(30.0))
-        };
-        assert_eq!(rate_spoiled(&nan, 1000.0), None);
     }
 
     #[test]

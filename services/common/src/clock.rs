@@ -27,14 +27,20 @@ mod tests {
 
     #[test]
     fn monotonic_ns_advances_like_instant() {
+        use std::time::{Duration, Instant};
+        // Both read CLOCK_MONOTONIC, so Instant reads that bracket the two monotonic_ns reads
+        // bound their difference from both sides, however long the host pauses in between.
+        let a = Instant::now();
         let t0 = monotonic_ns();
-        let i0 = std::time::Instant::now();
-        std::thread::sleep(std::time::Duration::from_millis(20));
-        let dt = monotonic_ns() - t0;
-        let di = i0.elapsed().as_nanos() as u64;
+        let b = Instant::now();
+        std::thread::sleep(Duration::from_millis(20));
+        let c = Instant::now();
+        let t1 = monotonic_ns();
+        let d = Instant::now();
+        let dt = t1 - t0;
         assert!(t0 > 0);
         assert!(dt >= 20_000_000, "{dt}");
-        // Both read CLOCK_MONOTONIC; they differ only by when each was read.
-        assert!(dt.abs_diff(di) < 5_000_000, "{dt} vs {di}");
+        assert!(dt >= (c - b).as_nanos() as u64, "{dt} vs inner {:?}", c - b);
+        assert!(dt <= (d - a).as_nanos() as u64, "{dt} vs outer {:?}", d - a);
     }
 }

@@ -147,13 +147,16 @@ mod tests {
     fn cpu_time_of_a_busy_loop_is_counted() {
         let m = LoopMeter::start();
         let t = Instant::now();
+        // Spin until the process has used 20 ms of CPU (not of wall time, of which a host
+        // may take any share), on the clock the meter reads.
+        let cpu0 = cpu_seconds();
         let mut x = 0u64;
-        while t.elapsed().as_millis() < 50 {
+        while cpu_seconds() - cpu0 < 0.02 {
             x = std::hint::black_box(x.wrapping_add(1));
         }
+        let wall = t.elapsed().as_secs_f64();
         let cost = m.finish(1, 0);
-        assert!(cost.wall_s >= 0.05);
-        // Spinning for 50 ms costs CPU time; a host may steal some, never most of it.
-        assert!(cost.cpu_s > 0.01, "{cost:?}");
+        assert!(cost.wall_s >= wall, "{cost:?}");
+        assert!(cost.cpu_s >= 0.02, "{cost:?}");
     }
 }

@@ -113,9 +113,10 @@ struct Args {
     placement: Option<Placement>,
     /// The benchmark's low-latency option: `--wait yield --placement spread` unless those are
     /// given. Loop p50 ~10 µs instead of ~80 µs, but both cores spin at 100 % and deadline
-    /// misses are ~5e-4 instead of ~1e-5 (bench/results/latest.md). Spinning without FIFO, a
-    /// stage can lose its core for milliseconds (a kernel thread, the host), which trips the
-    /// 2-period command watchdog in about half of 8-s runs (README).
+    /// misses are ~5e-4 instead of ~1e-5 (bench/results/latest.md). Spinning without FIFO on
+    /// two cores, a stage can lose its vCPU to the host for 10-40 ms while the simulated arm
+    /// runs on; for long runs on a shared VM raise `safety.command_timeout_periods` to 100
+    /// (README).
     #[arg(long)]
     low_latency: bool,
     /// Pin the plant to this core.

@@ -284,20 +284,14 @@ fn invalid_torques_are_never_applied_rejected_or_clamped_per_config() {
 fn a_restarted_controller_rejoins_the_running_driver_after_an_explicit_rearm() {
     let _s = serial();
     let d = tmp("rearm");
-    let cfg = scenario_with(&d, 20.0, &[]);
+    let cfg = scenario_with(&d, 120.0, &[]);
     let domain = "flt_rearm";
-    let (_est, mut ctl, mut plant) = start_stack(
-        &cfg,
-        domain,
-        &d,
-        "realtime",
-        &["--cycles", "4000"],
-        &[],
-        &[],
-    );
+    // Sequenced by what the processes log and count, not by sleeps: the driver runs until
+    // it is told to stop.
+    let (_est, mut ctl, mut plant) = start_stack(&cfg, domain, &d, "realtime", &[], &[], &[]);
     wait_rows(&d.join("plant.csv"), 1000, Duration::from_secs(20));
     ctl.kill9();
-    std::thread::sleep(Duration::from_millis(400));
+    wait_log(&plant, "→ safe state", Duration::from_secs(20));
     // Without --rearm a new controller is ignored: the driver stays safe.
     let d_plain = d.join("plain");
     std::fs::create_dir_all(&d_plain).unwrap();
@@ -309,9 +303,12 @@ fn a_restarted_controller_rejoins_the_running_driver_after_an_explicit_rearm() {
         &["--rt-priority", "20", "--cpu", "0"],
     );
     wait_log(&plain, "waiting for estimates", Duration::from_secs(20));
-    std::thread::sleep(Duration::from_millis(300));
+    wait_rows(
+        &d_plain.join("controller.csv"),
+        200,
+        Duration::from_secs(20),
+    );
     plain.kill9();
-    std::thread::sleep(Duration::from_millis(200));
     let d_new = d.join("rejoin");
     std::fs::create_dir_all(&d_new).unwrap();
     let mut again = Proc::start(
@@ -321,6 +318,9 @@ fn a_restarted_controller_rejoins_the_running_driver_after_an_explicit_rearm() {
         &d_new,
         &["--rearm", "--rt-priority", "20", "--cpu", "0"],
     );
+    wait_log(&plant, "re-armed", Duration::from_secs(30));
+    wait_rows(&d_new.join("controller.csv"), 3000, Duration::from_secs(60));
+    plant.signal(nix::sys::signal::Signal::SIGINT);
     assert!(
         plant.wait(Duration::from_secs(30)).success(),
         "{}",
@@ -328,6 +328,9 @@ fn a_restarted_controller_rejoins_the_running_driver_after_an_explicit_rearm() {
     );
     again.wait(Duration::from_secs(10));
     let s = json(&d, "plant_summary.json");
+    assert_eq!(s["stop_reason"], "signal", "{s:#}");
+    let cycles = s["cycles"].as_u64().unwrap();
+    // The plain controller's 200 commands answered samples of the safe state.
     assert!(s["ignored_in_safe_state"].as_u64().unwrap() > 50, "{s:#}");
     let events = s["safe_events"].as_array().unwrap();
     assert!(
@@ -347,7 +350,7 @@ fn a_restarted_controller_rejoins_the_running_driver_after_an_explicit_rearm() {
             .all(|e| e["fault"] == "stale_command" || e["fault"] == "controller_lost"),
         "{s:#}"
     );
-    let rows = assert_plant_log_complete(&d, 4000);
+    let rows = assert_plant_log_complete(&d, cycles);
     // After the last re-arm the commands are applied again, and the arm is back under control.
     let rearm_row = rows
         .iter()

@@ -7,8 +7,8 @@ use std::process::{Command, Stdio};
 use std::sync::Once;
 
 mod common;
-use common::{scenario_with, serial, tmp};
-use std::time::{Duration, Instant};
+use common::{scenario_with, serial, tmp, wait_rows};
+use std::time::Duration;
 
 fn bin_dir() -> PathBuf {
     let launch = PathBuf::from(env!("CARGO_BIN_EXE_arm-launch"));
@@ -160,7 +160,8 @@ fn realtime_paper_run_matches_the_control_core_steady_state() {
     let reference = run.steady_state_error(5.0);
     for (i, r) in reference.iter().enumerate() {
         let got = s["steady_state_error_rad"][i].as_f64().unwrap();
-        // Realtime holds late commands, so it may differ slightly from the reference.
+        // Realtime holds a late command's predecessor for a period (a deadline miss; a few
+        // in 20,000 cycles, isolated), so it may differ slightly from the reference.
         assert!(
             (got - r).abs() < 0.1 * r + 1e-3,
             "link {}: realtime {got} vs in-process {r}",
@@ -168,6 +169,9 @@ fn realtime_paper_run_matches_the_control_core_steady_state() {
         );
     }
     assert_eq!(s["mode"], "realtime");
+    // The simulated arm counts the ticks it ran, so a host pause of it (all three share
+    // core 0) is no stale command; a safe stop here is a defect, not the host.
+    assert!(s["safe_stop"].is_null(), "{}", s["safe_stop"]);
     assert!(s["deadline_misses"].as_u64().is_some());
     for hop in [
         "plant_to_estimator",
@@ -208,17 +212,10 @@ fn sigint_to_the_launcher_keeps_complete_logs_and_leaves_no_process() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Let it run ~2 s of the 60 s scenario, then Ctrl-C the launcher alone.
+    // Let it run 1500 cycles of the 60 s scenario (counted in its log, not timed), then
+    // Ctrl-C the launcher alone.
     let log = out.join("ndo_on/plant.csv");
-    let t0 = Instant::now();
-    while !(log.exists() && std::fs::metadata(&log).unwrap().len() > 100_000) {
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "the run never started"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(1500));
+    wait_rows(&log, 1500, Duration::from_secs(120));
     let st = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
@@ -295,7 +292,9 @@ fn sigkilled_run_leftovers_are_cleaned_at_next_start() {
                 .unwrap(),
         );
     }
-    std::thread::sleep(Duration::from_millis(1500));
+    // Mid-run: the loop runs (rows in the plant's log), so all three have their nodes and
+    // ports. Counted, not timed.
+    wait_rows(&logs.join("plant.csv"), 200, Duration::from_secs(60));
     for k in &mut kids {
         k.kill().unwrap();
         k.wait().unwrap();

@@ -2,12 +2,14 @@
 //! malformed, truncated, corrupted, non-finite, duplicated, late or future TORQUE is refused
 //! and counted, and never applied (the emulator's next STATE equals a local simulation that
 //! only ever saw the valid torques); its watchdog and the SAFE command zero the torque.
+//! Judged by order and count (STATE seqs, the emulator's counters), never by how long
+//! something took: the host may pause either process for milliseconds.
 #![allow(clippy::unwrap_used)]
 
 mod common;
 
 use std::net::{SocketAddr, UdpSocket};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use arm_control::config::Scenario;
 use arm_control::stack::Plant;
@@ -42,7 +44,14 @@ impl Peer {
     }
 
     fn recv(&mut self) -> Datagram {
-        let len = self.sock.recv(&mut self.buf).unwrap();
+        let len = loop {
+            match self.sock.recv(&mut self.buf) {
+                // A blocking receive with a timeout is not restarted after SIGSTOP/SIGCONT
+                // (how tests stall a process on purpose).
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                r => break r.unwrap(),
+            }
+        };
         Datagram::decode(&self.buf[..len]).unwrap()
     }
 
@@ -220,51 +229,89 @@ fn realtime_emulator_watchdog_and_safe_command_zero_the_torque() {
     p.sock.set_nonblocking(false).unwrap();
     p.send(&torque(0, [1.0, 1.0], 0));
 
-    // A: answer every STATE.
+    // A: answer every STATE (the newest one: the robot runs on its own clock).
+    let mut last_answered = 0;
     for _ in 0..30 {
         let s = p.newest_state();
         p.send(&torque(s.seq, [1.0, 1.0], 0));
+        last_answered = s.seq;
     }
-    // B: stop answering for 40 ms: after 3 periods the robot applies zero torque and says so.
-    let t = Instant::now();
-    let mut silent = Vec::new();
-    while t.elapsed() < Duration::from_millis(40) {
-        silent.push(p.newest_state());
+    // B: stop answering. Judged in the robot's own ticks, not in wall time: whether or not
+    // the last answer made it, ticks a+1..=a+3 had no valid torque, so from STATE a+4 on
+    // every STATE is flagged SAFE (watchdog of 3 periods), however the host ran either
+    // process meanwhile.
+    let a = last_answered;
+    loop {
+        let d = p.recv();
+        assert_eq!(d.kind, Kind::State);
+        if d.seq >= a + 4 {
+            assert!(
+                d.has(flags::SAFE),
+                "STATE {} after 3 ticks without torque (last answered {a}) is not flagged SAFE",
+                d.seq
+            );
+        }
+        if d.seq >= a + 10 {
+            break;
+        }
     }
-    let last = silent.last().unwrap();
-    assert!(
-        last.has(flags::SAFE),
-        "STATE {} after 40 ms without torque is not flagged SAFE",
-        last.seq
-    );
-    // C: answer again: the watchdog lets go.
+    // C: answer again: the first valid torque applied lets the watchdog go. Bounded by a
+    // count a stalled host still meets, not by time.
     let mut released = false;
-    for _ in 0..40 {
+    for _ in 0..1000 {
         let s = p.newest_state();
-        released |= !s.has(flags::SAFE);
+        if !s.has(flags::SAFE) {
+            released = true;
+            break;
+        }
         p.send(&torque(s.seq, [1.0, 1.0], 0));
     }
-    assert!(released, "valid torques did not release the watchdog");
-    // D: a SAFE command zeroes the torque for the tick it arrives in.
+    assert!(released, "1000 valid torques did not release the watchdog");
+    // D: a SAFE command zeroes the torque for the tick it arrives in, whatever its seq.
     let s = p.newest_state();
     p.send(&torque(s.seq, [0.0, 0.0], flags::SAFE));
-    // In order, not the newest: the STATE after the SAFE tick is among the next two.
-    let next: Vec<Datagram> = (0..2).map(|_| p.recv()).collect();
-    assert!(
-        next.iter()
-            .any(|d| d.kind == Kind::State && d.has(flags::SAFE)),
-        "{next:?}"
-    );
+    // A HELLO of the open session as a barrier: the robot reads its socket in order, so its
+    // ACK means the SAFE command was taken, and the first STATE after the ACK comes from a
+    // later tick. By then the SAFE tick has happened (before the ACK, or at that STATE).
+    let mut barrier = Datagram::new(Kind::Hello, 2, flags::NONE, 9, 0);
+    barrier.payload_mut()[0] = 1000.0;
+    p.send(&barrier);
+    let (mut flagged, mut acked) = (false, false);
+    loop {
+        let d = p.recv();
+        flagged |= d.kind == Kind::State && d.has(flags::SAFE);
+        if acked && d.kind == Kind::State {
+            break;
+        }
+        if d.kind == Kind::HelloAck {
+            assert!(!d.has(flags::REFUSED), "{d:?}");
+            acked = true;
+        }
+    }
+    assert!(flagged, "no STATE flagged SAFE after the SAFE command");
     p.send(&Datagram::new(Kind::Bye, 2, 0, 0, 0));
     assert!(emu.wait_for(Duration::from_secs(10)).success());
     let s = json(&stats);
     let n = |k: &str| s[k].as_u64().unwrap();
+    // Counts, not durations: at least ticks a+3..=a+9 at zero torque by the watchdog.
     assert!(n("watchdog_trips") >= 1, "{s}");
-    assert!(n("watchdog_ticks") >= 10, "{s}");
-    assert!(n("misses") >= 13, "{s}");
+    assert!(n("watchdog_ticks") >= 7, "{s}");
+    assert!(n("misses") >= n("watchdog_ticks"), "{s}");
     assert_eq!(n("safe_commands"), 1, "{s}");
     assert_eq!(n("safe_ticks"), 1, "{s}");
-    assert!(n("torques_applied") >= 35, "{s}");
+    assert!(n("torques_applied") >= 1, "{s}");
+    // Every tick applied a fresh torque, missed one, or obeyed the SAFE command.
+    assert_eq!(
+        n("ticks"),
+        n("torques_applied") + n("misses") + n("safe_ticks"),
+        "{s}"
+    );
+    // Nothing was valid after the SAFE command: the torque stayed zero.
+    assert_eq!(
+        s["last_applied_torque_nm"],
+        serde_json::json!([0.0, 0.0]),
+        "{s}"
+    );
     assert_eq!(s["mode"], "realtime");
     assert!(read(&dir, "emu.err").contains("watchdog applies zero torque"));
     std::fs::remove_dir_all(&dir).unwrap();
@@ -293,13 +340,14 @@ fn emulator_refuses_wrong_sessions_with_a_clear_log_line() {
     let mut q = Peer::new(addr);
     assert!(q.hello(2, 1000.0, 0).has(flags::REFUSED));
     q.send(&torque(0, [9.0, 9.0], 0));
-    // Give the emulator a moment to file the foreign torque, then SIGTERM: exit 0.
-    std::thread::sleep(Duration::from_millis(100));
+    // It asks again and is refused again: the emulator reads its socket in order, so the
+    // answer means the foreign torque before it is filed (no sleep to wait for that).
+    assert!(q.hello(2, 1000.0, 0).has(flags::REFUSED));
     emu.signal("TERM");
     assert!(emu.wait_for(Duration::from_secs(10)).success());
     let s = json(&stats);
-    assert_eq!(s["hellos"], 5, "{s}");
-    assert_eq!(s["hellos_refused"], 4, "{s}");
+    assert_eq!(s["hellos"], 6, "{s}");
+    assert_eq!(s["hellos_refused"], 5, "{s}");
     assert_eq!(s["rejected_unexpected"], 1, "{s}");
     assert_eq!(s["rejected_foreign"], 1, "{s}");
     assert_eq!(s["ticks"], 0, "{s}");

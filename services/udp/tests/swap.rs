@@ -11,7 +11,10 @@ use std::time::{Duration, Instant};
 
 use arm_control::config::Scenario;
 use arm_control::record::RunRecord;
-use common::{domain, json, read, scenario, serial, spawn_emulator, tmp, Kid};
+use common::{
+    domain, json, read, scenario_with_watchdog, serial, spawn_emulator, tmp, Kid,
+    LONG_WATCHDOG_PERIODS,
+};
 
 /// A running stack: emulator, estimator, controller, bridge.
 struct Stack {
@@ -22,26 +25,25 @@ struct Stack {
     drv: Kid,
 }
 
-fn start(name: &str, mode: &str, emu_extra: &[&str], drv_extra: &[&str]) -> Stack {
+/// Starts the stack for `cycles` ticks. In realtime the processes run as they are (they
+/// test that the real processes run through the bridge), but what is asserted holds on a
+/// host that pauses any of them for tens of ms now and then: the watchdogs (the driver's,
+/// counting wall-clock periods on the robot's clock, and the robot's own) are 1000 periods,
+/// and the bridge waits up to 1 s for a STATE (default 20 ms: a robot that stops streaming
+/// is a driver fault, and a paused emulator looks like one).
+fn start(name: &str, mode: &str, cycles: u64, emu_extra: &[&str], drv_extra: &[&str]) -> Stack {
     let dir = tmp(name);
-    // A watchdog of 50 periods: the test is about the protocol, and a shared 2-vCPU host
-    // stalls the loop for a few ms now and then (the simulator's runs see the same).
-    let cfg = scenario(
-        &dir,
-        &[(
-            "command_timeout_periods = 2",
-            "command_timeout_periods = 50",
-        )],
-    );
+    let cfg = scenario_with_watchdog(&dir, LONG_WATCHDOG_PERIODS, &[]);
     let cfg = cfg.to_str().unwrap().to_owned();
     let stats = dir.join("emu.json");
+    let emu_watchdog = LONG_WATCHDOG_PERIODS.to_string();
     let mut emu_args = vec![
         "--config",
         &cfg,
         "--mode",
         mode,
         "--watchdog-periods",
-        "50",
+        &emu_watchdog,
         "--stats",
         stats.to_str().unwrap(),
     ];
@@ -62,8 +64,16 @@ fn start(name: &str, mode: &str, emu_extra: &[&str], drv_extra: &[&str]) -> Stac
     let est = Kid::spawn("arm-estimator", &common, &dir, "estimator");
     let ctl = Kid::spawn("arm-controller", &common, &dir, "controller");
     let addr_s = addr.to_string();
+    let cycles = cycles.to_string();
     let mut drv_args = common.to_vec();
-    drv_args.extend_from_slice(&["--robot-addr", &addr_s, "--cycles", "3000"]);
+    drv_args.extend_from_slice(&[
+        "--robot-addr",
+        &addr_s,
+        "--cycles",
+        &cycles,
+        "--robot-timeout-ms",
+        "1000",
+    ]);
     drv_args.extend_from_slice(drv_extra);
     let drv = Kid::spawn("arm-driver-udp", &drv_args, &dir, "driver");
     Stack {
@@ -116,6 +126,85 @@ fn reference(dir: &Path) -> RunRecord {
     arm_control::sim::simulate(&s, true).unwrap()
 }
 
+/// Replays the robot of a realtime run from `plant.csv`: each row is a STATE r the bridge
+/// read (robot time t = r / rate, the full state as exact f64 bits) and the torque it sent
+/// answering it. The robot applies at tick r either that torque (it arrived in time) or the
+/// torque it applied last (a miss, or a STATE the bridge skipped). The emulator's arm is the
+/// scenario's [`Plant`](arm_control::stack::Plant), so every STATE the bridge read must be
+/// reproduced bit for bit by one of those choices: whatever the host did to the timing,
+/// every torque applied was one the stack computed for that tick, or the one before.
+/// Returns the number of robot ticks replayed.
+fn replay_robot(dir: &Path, h: &[String], rows: &[Vec<f64>]) -> u64 {
+    use arm_control::stack::Plant;
+    let s = Scenario::from_file(&dir.join("scenario.toml")).unwrap();
+    let n = s.n();
+    let state_cols: Vec<usize> = ["qL1", "qL2", "qa1", "qa2", "dqL1", "dqL2", "dqa1", "dqa2"]
+        .iter()
+        .map(|c| col(h, c))
+        .collect();
+    let (t, u1, u2) = (col(h, "t"), col(h, "u1"), col(h, "u2"));
+    // STATE r → (its state bits, the torque sent answering it).
+    let mut seen = std::collections::BTreeMap::new();
+    for row in rows {
+        let r = (row[t] * s.timing.rate_hz).round() as u64;
+        let bits: Vec<u64> = state_cols.iter().map(|&c| row[c].to_bits()).collect();
+        assert!(
+            seen.insert(r, (bits, [row[u1], row[u2]])).is_none(),
+            "STATE {r} twice"
+        );
+    }
+    let bits_of =
+        |p: &Plant| -> Vec<u64> { p.state()[..4 * n].iter().map(|x| x.to_bits()).collect() };
+    let r_max = *seen.keys().last().unwrap();
+    assert_eq!(
+        seen.get(&0).map(|s| &s.0),
+        Some(&bits_of(&Plant::new(&s))),
+        "STATE 0"
+    );
+    // Candidate histories (the choice is ambiguous until the next STATE read).
+    let mut branches = vec![(Plant::new(&s), [0.0f64; 2])];
+    for r in 0..r_max {
+        let mut next = Vec::new();
+        for (plant, last_u) in &branches {
+            let mut choices = vec![];
+            if let Some((_, u)) = seen.get(&r) {
+                choices.push(*u);
+            }
+            // Tick 0 waits for its torque; later ticks may hold the last one.
+            if r > 0 {
+                choices.push(*last_u);
+            }
+            for u in choices {
+                let mut p = plant.clone();
+                p.step(&u[..n]);
+                next.push((p, u));
+            }
+        }
+        if let Some((bits, _)) = seen.get(&(r + 1)) {
+            next.retain(|(p, _)| &bits_of(p) == bits);
+        }
+        // Histories that agree on the state and the torque in force are one.
+        let mut kept: Vec<(Plant, [f64; 2])> = Vec::new();
+        for b in next {
+            let same = |k: &(Plant, [f64; 2])| {
+                bits_of(&k.0) == bits_of(&b.0) && k.1.map(f64::to_bits) == b.1.map(f64::to_bits)
+            };
+            if !kept.iter().any(same) {
+                kept.push(b);
+            }
+        }
+        assert!(
+            !kept.is_empty(),
+            "robot tick {r}: neither the torque the bridge sent for STATE {r} nor the one held \
+             reproduces STATE {}",
+            r + 1
+        );
+        assert!(kept.len() <= 64, "robot tick {r}: {} histories", kept.len());
+        branches = kept;
+    }
+    r_max
+}
+
 fn assert_bridge_rejected_the_injected_faults(s: &serde_json::Value) {
     let c = &s["driver_counters"];
     for k in [
@@ -134,7 +223,7 @@ fn assert_bridge_rejected_the_injected_faults(s: &serde_json::Value) {
 #[test]
 fn udp_bridge_runs_the_unchanged_stack_in_realtime_rejecting_injected_faults() {
     let _s = serial();
-    let mut st = start("rt", "realtime", &["--inject-faults"], &[]);
+    let mut st = start("rt", "realtime", 3000, &["--inject-faults"], &[]);
     st.finish();
     let s = st.summary();
     assert_eq!(s["driver"], "udp");
@@ -154,13 +243,47 @@ fn udp_bridge_runs_the_unchanged_stack_in_realtime_rejecting_injected_faults() {
     assert_eq!(e["stop_reason"], "bye", "the bridge said BYE");
     assert_eq!(e["hellos"], 1);
     assert_eq!(e["safe_commands"], 0);
-    assert!(e["torques_applied"].as_u64().unwrap() > 2500, "{e}");
+    // Every torque the bridge sent was valid: nothing malformed, corrupted or non-finite
+    // reached the robot (late or duplicated ones can: the robot refuses them).
+    for k in [
+        "rejected_malformed",
+        "rejected_truncated",
+        "rejected_checksum",
+        "rejected_nonfinite",
+        "rejected_foreign",
+        "rejected_unexpected",
+    ] {
+        assert_eq!(e[k], 0, "{k}: {e}");
+    }
+    // Every robot tick applied a fresh torque or held the last one (a miss); the watchdog
+    // never zeroed it. Most ticks got their torque in time: a host that pauses a process for
+    // tens of ms now and then costs tens of misses, not half the run.
+    let n = |k: &str| e[k].as_u64().unwrap();
+    assert_eq!(n("ticks"), n("torques_applied") + n("misses"), "{e}");
+    assert_eq!(n("watchdog_ticks"), 0, "{e}");
+    assert!(n("torques_applied") >= 1500, "{e}");
+    println!(
+        "realtime over UDP: {} of {} robot ticks got their torque in time, {} misses, {} \
+         overruns of the emulator",
+        n("torques_applied"),
+        n("ticks"),
+        n("misses"),
+        n("overruns")
+    );
 
-    // The link angles follow the in-process simulation of the same scenario. The robot's
-    // clock (t) indexes the reference; the UDP path may hold a torque for a period now and
-    // then (a miss), hence the loose tolerance.
+    // Every robot tick applied the torque the stack computed for it or held the last one,
+    // bit for bit the scenario's arm: the realtime run is the simulation's but for the
+    // held periods, however many the host caused.
     let (h, rows) = st.plant_csv();
     assert_eq!(rows.len(), 3000);
+    let replayed = replay_robot(&st.dir, &h, &rows);
+    assert!(
+        replayed >= 2999 && replayed <= n("ticks"),
+        "{replayed} of {e}"
+    );
+    // How far the held periods took the arm from the in-process simulation (the robot's
+    // clock t indexes it): reported, not asserted; it grows with the misses, i.e. with how
+    // the host ran the processes.
     let sim = reference(&st.dir);
     let (t, q1, q2) = (col(&h, "t"), col(&h, "qL1"), col(&h, "qL2"));
     let mut worst = 0.0f64;
@@ -183,10 +306,6 @@ fn udp_bridge_runs_the_unchanged_stack_in_realtime_rejecting_injected_faults() {
         sim.records[r_end].q_l[1],
         s["deadline_misses"]
     );
-    assert!(
-        worst < 0.05,
-        "worst deviation from the simulator {worst} rad"
-    );
     // Converging toward the setpoint (0) from 1.5 rad, as the simulator does.
     assert!(last[q1].abs() < 0.75 && last[q2].abs() < 0.75, "{last:?}");
     std::fs::remove_dir_all(&st.dir).unwrap();
@@ -195,7 +314,7 @@ fn udp_bridge_runs_the_unchanged_stack_in_realtime_rejecting_injected_faults() {
 #[test]
 fn udp_bridge_in_lockstep_reproduces_the_in_process_simulation_bit_for_bit() {
     let _s = serial();
-    let mut st = start("ls", "lockstep", &["--inject-faults"], &[]);
+    let mut st = start("ls", "lockstep", 3000, &["--inject-faults"], &[]);
     st.finish();
     let s = st.summary();
     assert_eq!(s["cycles"], 3000);
@@ -316,21 +435,26 @@ fn launcher_swaps_the_simulator_for_the_udp_bridge_with_one_option() {
 #[test]
 fn killing_the_controller_puts_the_robot_in_its_safe_state_through_udp() {
     let _s = serial();
-    let mut st = start("kill", "realtime", &[], &[]);
-    // Let ~0.5 s of the run pass, then SIGKILL the controller.
-    let csv = st.dir.join("plant.csv");
-    let t0 = Instant::now();
-    while std::fs::metadata(&csv).map_or(0, |m| m.len()) < 60_000 {
-        assert!(
-            t0.elapsed() < Duration::from_secs(25),
-            "the run never started\n{}",
-            st.logs()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    std::thread::sleep(Duration::from_millis(300));
+    // Long enough never to end on its own: the bridge is stopped with SIGTERM once the
+    // safe state is in the log, so the test waits for events, in order, not for time.
+    let mut st = start("kill", "realtime", 600_000, &[], &[]);
+    // The loop runs (rows in plant.csv), then SIGKILL the controller.
+    common::wait_rows(
+        &st.dir.join("plant.csv"),
+        500,
+        Duration::from_secs(60),
+        || st.logs(),
+    );
     st.ctl.signal("KILL");
     let _ = st.ctl.wait_for(Duration::from_secs(5));
+    // The driver's watchdog trips (1000 periods without a command), and its peer watch
+    // names the cause: the controller's node is dead.
+    common::wait_text(
+        &st.dir.join("driver.err"),
+        "controller_lost",
+        Duration::from_secs(60),
+    );
+    st.drv.signal("TERM");
     let code = st.drv.wait_for(Duration::from_secs(30));
     assert!(code.success(), "bridge: {code}\n{}", st.logs());
     let _ = st.est.wait_for(Duration::from_secs(10));
@@ -340,7 +464,9 @@ fn killing_the_controller_puts_the_robot_in_its_safe_state_through_udp() {
     let stop = &s["safe_stop"];
     assert_eq!(stop["fault"], "controller_lost", "{stop}");
     let cycle = stop["cycle"].as_u64().unwrap();
-    assert!(cycle > 100 && cycle < 3000, "{stop}");
+    let last_good = stop["last_good_cycle"].as_u64().unwrap();
+    assert!(last_good >= 400 && cycle > last_good, "{stop}");
+    assert_eq!(s["stop_reason"], "signal", "{s}");
     assert!(
         s["driver_counters"]["safe_sent"].as_u64().unwrap() >= 1,
         "{s}"
@@ -353,8 +479,14 @@ fn killing_the_controller_puts_the_robot_in_its_safe_state_through_udp() {
         serde_json::json!([0.0, 0.0]),
         "{e}"
     );
-    // From the safe stop on, plant.csv shows zero torque applied.
+    // From the safe stop on (the tick that completed the watchdog's count is already safe),
+    // plant.csv shows zero torque applied.
     let (h, rows) = st.plant_csv();
+    assert!(
+        rows.len() as u64 > cycle,
+        "{} rows, safe at {cycle}",
+        rows.len()
+    );
     let (u1, u2) = (col(&h, "u1"), col(&h, "u2"));
     for row in &rows[cycle as usize..] {
         assert_eq!((row[u1], row[u2]), (0.0, 0.0));

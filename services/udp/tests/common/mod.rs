@@ -71,6 +71,41 @@ pub fn scenario(dir: &Path, replace: &[(&str, &str)]) -> PathBuf {
     p
 }
 
+/// The driver's watchdog for realtime tests that are not about it: 1000 periods (1 s at
+/// 1 kHz). The bridge ticks on the robot's clock and counts wall-clock periods, so a host
+/// pause of a few tens of ms of the bridge, estimator or controller is rightly a stale
+/// command for it; a test about the protocol or a killed peer must not stop on that.
+pub const LONG_WATCHDOG_PERIODS: u32 = 1000;
+
+/// [`scenario`], with `safety.command_timeout_periods = periods` whatever the shipped
+/// default is.
+pub fn scenario_with_watchdog(dir: &Path, periods: u32, replace: &[(&str, &str)]) -> PathBuf {
+    let p = scenario(dir, replace);
+    let text = std::fs::read_to_string(&p).unwrap();
+    let key = "command_timeout_periods";
+    assert_eq!(
+        text.lines()
+            .filter(|l| l.trim_start().starts_with(key))
+            .count(),
+        1,
+        "one {key} line in the paper scenario"
+    );
+    let text: Vec<String> = text
+        .lines()
+        .map(|l| {
+            if l.trim_start().starts_with(key) {
+                format!("{key} = {periods}")
+            } else {
+                l.to_owned()
+            }
+        })
+        .collect();
+    std::fs::write(&p, text.join("\n") + "\n").unwrap();
+    let s = arm_control::config::Scenario::from_file(&p).unwrap();
+    assert_eq!(s.safety.command_timeout_periods, periods);
+    p
+}
+
 /// A child process killed (SIGKILL) on drop if still running, so a failed test leaves none.
 pub struct Kid {
     pub name: String,
@@ -160,6 +195,44 @@ pub fn spawn_emulator(args: &[&str], dir: &Path) -> (Kid, std::net::SocketAddr) 
         .parse()
         .unwrap();
     (kid, addr)
+}
+
+/// Waits until the CSV log `path` has at least `rows` data rows; panics with `diag()` after
+/// `limit` (a bound for a broken run, not a timing criterion).
+pub fn wait_rows(path: &Path, rows: usize, limit: Duration, diag: impl Fn() -> String) {
+    let t = Instant::now();
+    loop {
+        let n = std::fs::read_to_string(path)
+            .map(|s| s.lines().count().saturating_sub(1))
+            .unwrap_or(0);
+        if n >= rows {
+            return;
+        }
+        assert!(
+            t.elapsed() < limit,
+            "{} has {n} < {rows} rows after {limit:?}\n{}",
+            path.display(),
+            diag()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Waits until the file `path` contains `needle`; panics after `limit`.
+pub fn wait_text(path: &Path, needle: &str, limit: Duration) {
+    let t = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        if text.contains(needle) {
+            return;
+        }
+        assert!(
+            t.elapsed() < limit,
+            "{} never said {needle:?} within {limit:?}:\n{text}",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// `dir/name` as text ("" if missing).
