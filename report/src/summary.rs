@@ -85,6 +85,27 @@ pub struct HostFigures {
     pub steal_pct_during_run: Option<f64>,
 }
 
+#[cfg(test)]
+impl HostFigures {
+    /// A preflight of 1 s at 1 kHz that saw one 21 ms pause: the tests' fixture.
+    pub(crate) fn example() -> Self {
+        Self {
+            duration_s: 1.0,
+            period_ns: 1_000_000,
+            wakeups: 1000,
+            late_p50_ns: 52_000,
+            late_p99_ns: 180_000,
+            late_p9999_ns: 9_200_000,
+            late_max_ns: 21_000_000,
+            late_over_period: 1,
+            late_over_period_ns: vec![21_000_000],
+            steal_pct: Some(0.5),
+            cpus: vec![0],
+            steal_pct_during_run: None,
+        }
+    }
+}
+
 /// Contents of `summary.json`.
 ///
 /// Non-finite floats are written as `null` by serde_json; reading `null` back into an `f64`
@@ -451,20 +472,7 @@ mod tests {
             "run ended in the safe state at cycle 9634 (fault stale_command, after 20.3 ms \
              of host stall): no control result"
         );
-        s.host = Some(HostFigures {
-            duration_s: 1.0,
-            period_ns: 1_000_000,
-            wakeups: 1000,
-            late_p50_ns: 50_000,
-            late_p99_ns: 200_000,
-            late_p9999_ns: 9_000_000,
-            late_max_ns: 21_000_000,
-            late_over_period: 1,
-            late_over_period_ns: vec![21_000_000],
-            steal_pct: Some(0.5),
-            cpus: vec![0],
-            steal_pct_during_run: None,
-        });
+        s.host = Some(HostFigures::example());
         write_summary(&path, &s).unwrap();
         let v: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();

@@ -418,20 +418,7 @@ mod tests {
             detail: "no fresh valid torque command for 2 periods".into(),
         });
         s.withhold_control_result(None);
-        s.host = Some(crate::summary::HostFigures {
-            duration_s: 1.0,
-            period_ns: 1_000_000,
-            wakeups: 1000,
-            late_p50_ns: 52_000,
-            late_p99_ns: 180_000,
-            late_p9999_ns: 9_200_000,
-            late_max_ns: 21_000_000,
-            late_over_period: 1,
-            late_over_period_ns: vec![21_000_000],
-            steal_pct: Some(0.5),
-            cpus: vec![0],
-            steal_pct_during_run: None,
-        });
+        s.host = Some(crate::summary::HostFigures::example());
         let clean = summary(true, [0.0123, 0.0045]);
         let t = results_table(&[clean, s]);
         println!("{t}");
