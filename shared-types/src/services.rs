@@ -13,7 +13,7 @@
 //! - an event service (`arm/sensor/wake`, ...) on which the publisher notifies after each
 //!   send, so a subscriber can sleep in the kernel instead of spinning.
 //!
-//! A peer built against another contract version uses another type name (`@v2`) and gets
+//! A peer built against another contract version uses another type name (`@v3`) and gets
 //! [`ServiceOpenError::ContractMismatch`] at open, whose text says so.
 
 use core::fmt::Debug;
@@ -149,19 +149,19 @@ impl_contract!(
     SensorSample,
     SENSOR_SERVICE,
     SENSOR_WAKE_SERVICE,
-    "arm::SensorSample@v1"
+    "arm::SensorSample@v2"
 );
 impl_contract!(
     StateEstimate,
     ESTIMATE_SERVICE,
     ESTIMATE_WAKE_SERVICE,
-    "arm::StateEstimate@v1"
+    "arm::StateEstimate@v2"
 );
 impl_contract!(
     TorqueCommand,
     COMMAND_SERVICE,
     COMMAND_WAKE_SERVICE,
-    "arm::TorqueCommand@v1"
+    "arm::TorqueCommand@v2"
 );
 
 /// Failure to open (or create) one of the contract's services.
@@ -176,7 +176,7 @@ pub enum ServiceOpenError {
     ContractMismatch {
         /// Service name.
         service: &'static str,
-        /// The type name this process expects, e.g. `arm::SensorSample@v1`.
+        /// The type name this process expects, e.g. `arm::SensorSample@v2`.
         expected: &'static str,
     },
     /// The service exists with a QoS this process does not accept, i.e. it was created by a
@@ -487,11 +487,11 @@ mod tests {
         }
     }
 
-    /// What a peer built against contract v2 would send on `arm/sensor`.
+    /// What a peer built against the next contract version would send on `arm/sensor`.
     #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-    #[type_name("arm::SensorSample@v2")]
+    #[type_name("arm::SensorSample@v3")]
     #[repr(C)]
-    struct SensorSampleV2 {
+    struct SensorSampleNext {
         header: SampleHeader,
         sim_time_s: f64,
         extra_field: f64,
@@ -534,31 +534,31 @@ mod tests {
     }
 
     #[test]
-    fn v2_peer_opening_a_v1_service_is_refused_with_a_contract_version_message() {
+    fn next_version_peer_opening_this_service_is_refused_with_a_contract_version_message() {
         let node = isolated_node();
-        let _v1 = sensor_service(&node).unwrap();
+        let _ours = sensor_service(&node).unwrap();
 
-        let err = open_sample_service_named::<SensorSampleV2>(
+        let err = open_sample_service_named::<SensorSampleNext>(
             &node,
             SENSOR_SERVICE,
-            "arm::SensorSample@v2",
+            "arm::SensorSample@v3",
         )
         .map(|_| ())
         .unwrap_err();
         assert!(err.is_contract_mismatch(), "{err:?}");
         let text = err.to_string();
         assert!(text.contains("contract version"), "{text}");
-        assert!(text.contains("expected arm::SensorSample@v2"), "{text}");
+        assert!(text.contains("expected arm::SensorSample@v3"), "{text}");
         assert!(text.contains(SENSOR_SERVICE), "{text}");
     }
 
     #[test]
-    fn v1_process_opening_a_v2_service_is_refused_with_a_contract_version_message() {
+    fn process_opening_a_next_version_service_is_refused_with_a_contract_version_message() {
         let node = isolated_node();
-        let _v2 = open_sample_service_named::<SensorSampleV2>(
+        let _next = open_sample_service_named::<SensorSampleNext>(
             &node,
             SENSOR_SERVICE,
-            "arm::SensorSample@v2",
+            "arm::SensorSample@v3",
         )
         .unwrap();
 
@@ -567,7 +567,7 @@ mod tests {
         let text = err.to_string();
         assert!(
             text.contains(
-                "peer speaks a different contract version (expected arm::SensorSample@v1)"
+                "peer speaks a different contract version (expected arm::SensorSample@v2)"
             ),
             "{text}"
         );
@@ -577,20 +577,20 @@ mod tests {
     fn same_size_type_with_another_version_name_is_still_refused() {
         // Only the type name differs: proves the check is on the name, not just the layout.
         #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-        #[type_name("arm::TorqueCommand@v2")]
+        #[type_name("arm::TorqueCommand@v3")]
         #[repr(C)]
-        struct SameLayoutV2(TorqueCommand);
+        struct SameLayoutNext(TorqueCommand);
         assert_eq!(
-            core::mem::size_of::<SameLayoutV2>(),
+            core::mem::size_of::<SameLayoutNext>(),
             core::mem::size_of::<TorqueCommand>()
         );
 
         let node = isolated_node();
         let _v1 = command_service(&node).unwrap();
-        let err = open_sample_service_named::<SameLayoutV2>(
+        let err = open_sample_service_named::<SameLayoutNext>(
             &node,
             COMMAND_SERVICE,
-            "arm::TorqueCommand@v2",
+            "arm::TorqueCommand@v3",
         )
         .map(|_| ())
         .unwrap_err();

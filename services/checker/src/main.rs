@@ -83,7 +83,7 @@ struct Args {
     keep_logs: bool,
 
     /// How the checker waits for sensor samples.
-    #[arg(long, value_enum, default_value_t = WaitStrategy::Event)]
+    #[arg(long, value_enum, default_value_t = WaitStrategy::Futex)]
     wait: WaitStrategy,
 
     /// How long a driver may take to publish its first sample [s].

@@ -418,18 +418,10 @@ pub fn write_scenario(path: &Path, scenario: &Scenario) -> Result<()> {
     fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
-/// Deletes the domain's iceoryx2 node counter (`/dev/shm/<domain>.*global_mgmt`), which
-/// iceoryx2 0.10 keeps for a domain's lifetime; without this every run leaves one per session.
+/// Deletes what the domain keeps for its lifetime (iceoryx2's node counter, the doorbells);
+/// without this every run leaves them behind.
 fn remove_domain_counter(domain: &str) {
-    let prefix = format!("{domain}.");
-    if let Ok(entries) = fs::read_dir("/dev/shm") {
-        for e in entries.flatten() {
-            let name = e.file_name().to_string_lossy().into_owned();
-            if name.starts_with(&prefix) && name.ends_with(".global_mgmt") {
-                let _ = fs::remove_file(e.path());
-            }
-        }
-    }
+    arm_service::remove_domain_leftovers(domain);
 }
 
 /// Starts `arm-robot-emu --bind 127.0.0.1:0` and returns it with the address from its first

@@ -124,14 +124,16 @@ fn driver_ticking_at_another_rate_fails_rate_and_jitter_only() {
 fn driver_stamping_another_contract_version_fails_sample_headers_only() {
     require_plant();
     let _serial = serial();
-    let dir = tmp("sim-v2");
-    // A "driver" that is arm-plant with its test hook stamping contract v2 on every sample.
-    let script = dir.join("v2-driver.sh");
+    let dir = tmp("sim-vnext");
+    // A "driver" that is arm-plant with its test hook stamping the next contract version on
+    // every sample.
+    let script = dir.join("vnext-driver.sh");
     std::fs::write(
         &script,
         format!(
-            "#!/bin/sh\nexec '{}' --contract-version-for-test 2 \"$@\"\n",
-            bin_dir().join("arm-plant").display()
+            "#!/bin/sh\nexec '{}' --contract-version-for-test {} \"$@\"\n",
+            bin_dir().join("arm-plant").display(),
+            arm_types::CONTRACT_VERSION + 1
         ),
     )
     .unwrap();

@@ -39,10 +39,11 @@ pub struct CommonArgs {
     pub rt_priority: u8,
 
     /// How to wait for the next input sample.
-    #[arg(long, value_enum, default_value_t = WaitStrategy::Event)]
+    #[arg(long, value_enum, default_value_t = WaitStrategy::Futex)]
     pub wait: WaitStrategy,
 
-    /// For `--wait spin-block`: microseconds to spin on receive before blocking on the event.
+    /// For `--wait spin-block`: microseconds to spin on receive before blocking on the
+    /// doorbell.
     #[arg(long, value_name = "N", default_value_t = 20)]
     pub spin_us: u64,
 
@@ -66,8 +67,9 @@ impl CommonArgs {
     }
 }
 
-/// How a receiver waits for the next sample. See `latency-floor.md` for measured costs: on 2
-/// vCPUs, three spinning processes starve each other, so `event` is the default.
+/// How a receiver waits for the next sample. See `docs/wake-path.md` for measured costs: on 2
+/// vCPUs, three spinning processes starve each other, and the futex doorbell is the fastest
+/// blocking wake, so `futex` is the default.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum WaitStrategy {
@@ -75,10 +77,14 @@ pub enum WaitStrategy {
     Busy,
     /// `receive()`, then `std::thread::yield_now()`. Best median when stages share a core.
     Yield,
-    /// Block on the iceoryx2 event the publisher notifies after each send. ~0% CPU when idle.
+    /// Block on the service's doorbell, a futex in shared memory the publisher rings after
+    /// each send. ~0% CPU when idle; the fastest blocking wake.
     #[default]
+    Futex,
+    /// Block on the iceoryx2 event the publisher notifies after each send (a Unix datagram
+    /// socket). ~0% CPU when idle; about 3× the futex's wake-up cost per hop.
     Event,
-    /// Spin for `--spin-us`, then block on the event.
+    /// Spin for `--spin-us`, then block on the doorbell.
     SpinBlock,
 }
 
@@ -94,12 +100,12 @@ pub enum RunMode {
 }
 
 impl RunMode {
-    /// The launcher's wait strategy for this mode: `event` in realtime (the benchmark's best
+    /// The launcher's wait strategy for this mode: `futex` in realtime (the benchmark's best
     /// latency per CPU on two cores), `yield` in lockstep (nothing to save by sleeping; its
     /// profile spent over half of the core in event wake-ups).
     pub fn default_wait(self) -> WaitStrategy {
         match self {
-            RunMode::Realtime => WaitStrategy::Event,
+            RunMode::Realtime => WaitStrategy::Futex,
             RunMode::Lockstep => WaitStrategy::Yield,
         }
     }
@@ -126,7 +132,7 @@ impl WaitConfig {
 
 impl Default for WaitConfig {
     fn default() -> Self {
-        Self::new(WaitStrategy::Event)
+        Self::new(WaitStrategy::Futex)
     }
 }
 
@@ -167,7 +173,7 @@ mod tests {
     fn defaults_are_event_wait_realtime_and_domain_arm() {
         let a = Args::parse_from(["x"]).common;
         assert_eq!(a.domain, "arm");
-        assert_eq!(a.wait, WaitStrategy::Event);
+        assert_eq!(a.wait, WaitStrategy::Futex);
         assert_eq!(a.spin_us, 20);
         assert_eq!(a.mode, RunMode::Realtime);
         assert_eq!(a.cpu, None);

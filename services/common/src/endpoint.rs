@@ -1,22 +1,26 @@
-//! Typed endpoints on the contract's services: [`SampleTx`] (publisher + wake-up notifier)
-//! and [`SampleRx`] (subscriber + wake-up listener + a [`Waiter`]).
+//! Typed endpoints on the contract's services: [`SampleTx`] (publisher + wake-ups) and
+//! [`SampleRx`] (subscriber + a [`Waiter`]).
 //!
-//! A sample service carries the data; its wake-up event service lets a receiver sleep in the
-//! kernel instead of spinning. The sender always notifies after sending, so each receiver may
-//! pick its own [`WaitStrategy`] without the sender knowing.
+//! A sample service carries the data zero-copy; the wake-up lets a receiver sleep in the
+//! kernel instead of spinning. After each send the sender rings the service's doorbell (a
+//! futex in shared memory, [`arm_doorbell`]) and notifies its iceoryx2 event service, so each
+//! receiver may pick its own [`WaitStrategy`] without the sender knowing. The doorbell is the
+//! default: on this machine class it wakes a stage on the same core in about a third of the
+//! time of iceoryx2's socket-based event (`docs/wake-path.md`), with an exact timeout.
 //!
 //! Neither `send_with` nor `recv` allocates: iceoryx2 loans the sample from pre-allocated
-//! shared memory and the event wait only touches pre-opened sockets.
+//! shared memory and the waits only touch pre-opened futexes and sockets.
 
 use std::time::{Duration, Instant};
 
+use arm_doorbell::{Doorbell, DoorbellError, Wake};
 use arm_types::{open_sample_service, open_wake_service, Contract, Ipc, ServiceOpenError};
 use iceoryx2::port::listener::{Listener, ListenerCreateError, ListenerWaitError};
 use iceoryx2::port::notifier::{Notifier, NotifierCreateError, NotifierNotifyError};
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::port::{LoanError, ReceiveError};
-use iceoryx2::prelude::{Node, PortFactory};
+use iceoryx2::prelude::{Node, PortFactory, SemanticString};
 use iceoryx2_bb_posix::file_descriptor_set::{
     FileDescriptorSet, FileDescriptorSetWaitError, FileEvent,
 };
@@ -70,6 +74,31 @@ pub enum EndpointOpenError {
         /// iceoryx2's error.
         source: ListenerCreateError,
     },
+    /// The service's doorbell could not be opened.
+    #[error("{service}: {source}")]
+    Doorbell {
+        /// Service name.
+        service: &'static str,
+        /// The doorbell's error.
+        source: DoorbellError,
+    },
+}
+
+/// Suffix of doorbell segments in `/dev/shm`.
+pub const DOORBELL_SUFFIX: &str = ".bell";
+
+/// The doorbell segment of `service` in `node`'s domain: `<domain>.<service>.bell`, with the
+/// service's `/` as `_` (so the domain's other files and owner-only rule cover it).
+pub fn doorbell_name(node: &Node<Ipc>, service: &str) -> String {
+    let prefix = String::from_utf8_lossy(node.config().global.prefix.as_bytes()).into_owned();
+    format!("{prefix}{}{DOORBELL_SUFFIX}", service.replace('/', "_"))
+}
+
+fn open_doorbell<T: Contract>(node: &Node<Ipc>) -> Result<Doorbell, EndpointOpenError> {
+    Doorbell::open(&doorbell_name(node, T::SERVICE)).map_err(|source| EndpointOpenError::Doorbell {
+        service: T::SERVICE,
+        source,
+    })
 }
 
 /// Failure to send a sample.
@@ -110,6 +139,7 @@ pub enum RecvError {
 #[derive(Debug)]
 pub struct SampleTx<T: Contract> {
     publisher: Publisher<Ipc, T, ()>,
+    bell: Doorbell,
     notifier: Notifier<Ipc>,
     service: arm_types::SampleService<T>,
     sent: u64,
@@ -117,9 +147,11 @@ pub struct SampleTx<T: Contract> {
 }
 
 impl<T: Contract> SampleTx<T> {
-    /// Opens `T`'s services (creating them if needed) and creates the publisher and notifier.
+    /// Opens `T`'s services and doorbell (creating them if needed) and creates the publisher
+    /// and notifier.
     pub fn open(node: &Node<Ipc>) -> Result<Self, EndpointOpenError> {
         let service = open_sample_service::<T>(node)?;
+        let bell = open_doorbell::<T>(node)?;
         let wake = open_wake_service::<T>(node)?;
         let publisher = service.publisher_builder().create().map_err(|source| {
             EndpointOpenError::Publisher {
@@ -136,6 +168,7 @@ impl<T: Contract> SampleTx<T> {
                 })?;
         Ok(Self {
             publisher,
+            bell,
             notifier,
             service,
             sent: 0,
@@ -144,7 +177,7 @@ impl<T: Contract> SampleTx<T> {
     }
 
     /// Loans a sample, initialises it to `T::default()`, lets `f` fill it in place, sends it
-    /// and wakes the listeners. No heap allocation.
+    /// and wakes the receivers (doorbell first: it is the default wait). No heap allocation.
     pub fn send_with(&mut self, f: impl FnOnce(&mut T)) -> Result<(), SendError> {
         let sample = match self.publisher.loan_uninit() {
             Ok(s) => s,
@@ -160,7 +193,12 @@ impl<T: Contract> SampleTx<T> {
             return Err(SendError::Send(e));
         }
         self.sent += 1;
-        self.notifier.notify().map_err(SendError::Notify)?;
+        self.bell.ring();
+        // iceoryx2's notify costs a lock and a walk of the listener slots even without
+        // listeners; the doorbell knows whether any receiver waits on the event.
+        if self.bell.has_other_waiters() {
+            self.notifier.notify().map_err(SendError::Notify)?;
+        }
         Ok(())
     }
 
@@ -186,41 +224,70 @@ impl<T: Contract> SampleTx<T> {
 }
 
 /// Waits for something a poll function produces, following a [`WaitStrategy`], sleeping on
-/// an iceoryx2 listener when the strategy blocks.
+/// the doorbell (or on an iceoryx2 listener for [`WaitStrategy::Event`]) when it blocks.
 pub struct Waiter {
     config: WaitConfig,
-    listener: Listener<Ipc>,
-    /// The listener's file descriptor, waited on with `select`: its timeout is exact to
-    /// microseconds, whereas the listener's own `timed_wait` (a socket receive timeout) is
-    /// rounded up to the kernel tick — 4 to 12 ms here for a 1 ms timeout, which turned every
-    /// missed command into a multi-period stall of the driver.
-    wake_fd: FileDescriptorSet,
-    /// Samples found by the poll after a wait that timed out without a notification.
+    bell: Doorbell,
+    /// iceoryx2's event, only for [`WaitStrategy::Event`] (a listener that exists makes every
+    /// send cost a datagram, so the other strategies do not create one).
+    event: Option<EventWait>,
+    /// Samples found by the poll after a wait that timed out without a wake-up.
     unwoken: u64,
 }
 
-impl std::fmt::Debug for Waiter {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Waiter")
-            .field("config", &self.config)
-            .field("unwoken", &self.unwoken)
-            .finish()
-    }
+/// An iceoryx2 listener and its descriptor, waited on with `select`: its timeout is exact to
+/// microseconds, whereas the listener's own `timed_wait` (a socket receive timeout) is
+/// rounded up to the kernel tick: 4 to 12 ms here for a 1 ms timeout.
+struct EventWait {
+    listener: Listener<Ipc>,
+    wake_fd: FileDescriptorSet,
 }
 
-impl Waiter {
-    /// A waiter on `listener` (the wake-up listener of what `poll` reads).
-    pub fn new(listener: Listener<Ipc>, config: WaitConfig) -> Self {
+impl EventWait {
+    fn new(listener: Listener<Ipc>) -> Self {
         let wake_fd = FileDescriptorSet::new();
         if let Ok(guard) = wake_fd.add(&listener) {
             // The guard would remove the descriptor when dropped; the set must keep it for
             // the listener's whole life (both live in this struct, which closes neither).
             std::mem::forget(guard);
         }
+        Self { listener, wake_fd }
+    }
+
+    /// Sleeps until a notification or `slice`; `Ok(true)` if woken by one.
+    fn wait(&self, slice: Duration) -> Result<bool, RecvError> {
+        let woken = match self.wake_fd.timed_wait(slice, FileEvent::Read, |_| {}) {
+            Ok(ready) => ready > 0,
+            Err(FileDescriptorSetWaitError::Interrupt) => true,
+            Err(e) => return Err(RecvError::Select(e)),
+        };
+        // Consume the notifications (non-blocking) so the descriptor is quiet again.
+        match self.listener.try_wait(|_| {}) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(woken),
+            Err(e) => Err(RecvError::Wait(e)),
+        }
+    }
+}
+
+impl std::fmt::Debug for Waiter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Waiter")
+            .field("config", &self.config)
+            .field("event", &self.event.is_some())
+            .field("unwoken", &self.unwoken)
+            .finish()
+    }
+}
+
+impl Waiter {
+    /// A waiter on `bell` (the doorbell of what `poll` reads); `listener` (that service's
+    /// iceoryx2 event listener) is needed for [`WaitStrategy::Event`] only. Without it, an
+    /// `event` waiter falls back to the doorbell.
+    pub fn new(bell: Doorbell, listener: Option<Listener<Ipc>>, config: WaitConfig) -> Self {
         Self {
             config,
-            listener,
-            wake_fd,
+            bell,
+            event: listener.map(EventWait::new),
             unwoken: 0,
         }
     }
@@ -237,6 +304,32 @@ impl Waiter {
         self.config
     }
 
+    /// A mark for [`wait_since`](Self::wait_since): the doorbell's counter now.
+    pub fn mark(&self) -> WakeMark {
+        WakeMark(self.bell.seen())
+    }
+
+    /// Like [`wait_for`](Self::wait_for), but for something sent after `mark` was taken (the
+    /// answer to a sample published after it): a blocking strategy then sleeps at once,
+    /// without polling first, since anything sent after the mark also rang after it. What
+    /// was already queued at the mark is found only at the next ring or at the timeout.
+    pub fn wait_since<R>(
+        &mut self,
+        mark: WakeMark,
+        timeout: Duration,
+        mut poll: impl FnMut() -> Result<Option<R>, RecvError>,
+    ) -> Result<Option<R>, RecvError> {
+        if self.config.strategy != WaitStrategy::Futex {
+            return self.wait_for(timeout, poll);
+        }
+        if stop_requested() {
+            return Err(RecvError::Stop);
+        }
+        let deadline = Instant::now().checked_add(timeout);
+        let expired = |now: Instant| deadline.is_some_and(|d| now >= d);
+        self.block(&mut poll, deadline, &expired, Some(mark.0))
+    }
+
     /// Calls `poll` until it yields `Some`, waiting in between according to the strategy,
     /// but never longer than `timeout` in total (`Ok(None)` then). Returns
     /// [`RecvError::Stop`] once a stop is requested. `poll` is called at least once, even
@@ -246,6 +339,8 @@ impl Waiter {
         timeout: Duration,
         mut poll: impl FnMut() -> Result<Option<R>, RecvError>,
     ) -> Result<Option<R>, RecvError> {
+        // Read before the first poll, so a futex wait right after it needs no second poll.
+        let seen = self.bell.seen();
         if let Some(r) = poll()? {
             return Ok(Some(r));
         }
@@ -262,7 +357,8 @@ impl Waiter {
                 let yield_cpu = self.config.strategy == WaitStrategy::Yield;
                 self.spin(&mut poll, deadline, None, yield_cpu)
             }
-            WaitStrategy::Event => self.block(&mut poll, deadline, &expired),
+            WaitStrategy::Futex => self.block(&mut poll, deadline, &expired, Some(seen)),
+            WaitStrategy::Event => self.block(&mut poll, deadline, &expired, None),
             WaitStrategy::SpinBlock => {
                 let spin_end = start.checked_add(self.config.spin);
                 if let Some(r) = self.spin(&mut poll, deadline, spin_end, false)? {
@@ -271,7 +367,7 @@ impl Waiter {
                 if expired(Instant::now()) {
                     return Ok(None);
                 }
-                self.block(&mut poll, deadline, &expired)
+                self.block(&mut poll, deadline, &expired, None)
             }
         }
     }
@@ -312,43 +408,53 @@ impl Waiter {
         }
     }
 
-    /// Blocks on the listener between polls.
+    /// Blocks on the doorbell (or the iceoryx2 event) between polls. `polled`: the doorbell
+    /// counter read before a poll that has just found nothing (the first poll is skipped).
     fn block<R>(
         &mut self,
         poll: &mut impl FnMut() -> Result<Option<R>, RecvError>,
         deadline: Option<Instant>,
         expired: &impl Fn(Instant) -> bool,
+        mut polled: Option<u32>,
     ) -> Result<Option<R>, RecvError> {
+        let mut woken = true;
         loop {
-            // A notification that arrives between the poll and this wait stays pending in the
-            // listener, so the wait returns at once: no lost wake-up.
+            // The doorbell is read before the poll: a ring after the read makes the wait
+            // below return at once, one before it is seen by the poll. An iceoryx2
+            // notification that arrives between the poll and the wait stays pending in the
+            // listener. Either way: no lost wake-up.
+            let seen = match polled.take() {
+                Some(seen) => seen,
+                None => {
+                    let seen = self.bell.seen();
+                    if let Some(r) = poll()? {
+                        if !woken {
+                            self.unwoken += 1;
+                        }
+                        return Ok(Some(r));
+                    }
+                    seen
+                }
+            };
+            if stop_requested() {
+                return Err(RecvError::Stop);
+            }
             let now = Instant::now();
             if expired(now) {
                 return Ok(None);
             }
             let slice = deadline.map_or(STOP_POLL, |d| (d - now).min(STOP_POLL));
-            let woken = match self.wake_fd.timed_wait(slice, FileEvent::Read, |_| {}) {
-                Ok(ready) => ready > 0,
-                Err(FileDescriptorSetWaitError::Interrupt) => true,
-                Err(e) => return Err(RecvError::Select(e)),
+            woken = match (&self.event, self.config.strategy) {
+                (Some(event), WaitStrategy::Event) => event.wait(slice)?,
+                _ => self.bell.wait(seen, slice) != Wake::TimedOut,
             };
-            // Consume the notifications (non-blocking) so the descriptor is quiet again.
-            match self.listener.try_wait(|_| {}) {
-                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(RecvError::Wait(e)),
-            }
-            if let Some(r) = poll()? {
-                if !woken {
-                    self.unwoken += 1;
-                }
-                return Ok(Some(r));
-            }
-            if stop_requested() {
-                return Err(RecvError::Stop);
-            }
         }
     }
 }
+
+/// A receiver's doorbell counter at some moment ([`SampleRx::mark`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WakeMark(u32);
 
 /// Subscriber of `T` plus the wake-up listener and the wait strategy.
 #[derive(Debug)]
@@ -360,7 +466,8 @@ pub struct SampleRx<T: Contract> {
 }
 
 impl<T: Contract> SampleRx<T> {
-    /// Opens `T`'s services (creating them if needed) and creates the subscriber and listener.
+    /// Opens `T`'s services and doorbell (creating them if needed) and creates the subscriber
+    /// (and, for [`WaitStrategy::Event`], the listener).
     ///
     /// The subscriber only sees samples sent after this returns (history 0); a sender that
     /// must not lose the first sample waits for [`SampleTx::subscriber_count`].
@@ -373,16 +480,22 @@ impl<T: Contract> SampleRx<T> {
                 source,
             }
         })?;
-        let listener =
-            wake.listener_builder()
-                .create()
-                .map_err(|source| EndpointOpenError::Listener {
+        let listener = match wait.strategy {
+            WaitStrategy::Event => Some(wake.listener_builder().create().map_err(|source| {
+                EndpointOpenError::Listener {
                     service: T::WAKE_SERVICE,
                     source,
-                })?;
+                }
+            })?),
+            _ => None,
+        };
+        let mut bell = open_doorbell::<T>(node)?;
+        if listener.is_some() {
+            bell.register_other_waiter();
+        }
         Ok(Self {
             subscriber,
-            waiter: Waiter::new(listener, wait),
+            waiter: Waiter::new(bell, listener, wait),
             service,
             received: 0,
         })
@@ -394,6 +507,34 @@ impl<T: Contract> SampleRx<T> {
     pub fn recv(&mut self, timeout: Duration) -> Result<Option<T>, RecvError> {
         let subscriber = &self.subscriber;
         let got = self.waiter.wait_for(timeout, || {
+            subscriber
+                .receive()
+                .map(|s| s.map(|s| *s.payload()))
+                .map_err(RecvError::Receive)
+        })?;
+        if got.is_some() {
+            self.received += 1;
+        }
+        Ok(got)
+    }
+
+    /// The doorbell's counter now, for [`recv_since`](Self::recv_since). Take it *before*
+    /// publishing what the sample to wait for answers.
+    pub fn mark(&self) -> WakeMark {
+        self.waiter.mark()
+    }
+
+    /// [`recv`](Self::recv) for a sample sent after `mark`: with `--wait futex` it sleeps at
+    /// once instead of first polling a queue that cannot hold it yet (one iceoryx2 receive
+    /// less on the driver's path from publishing to its command). A sample that was
+    /// already queued at the mark is returned only at the next ring or at the timeout.
+    pub fn recv_since(
+        &mut self,
+        mark: WakeMark,
+        timeout: Duration,
+    ) -> Result<Option<T>, RecvError> {
+        let subscriber = &self.subscriber;
+        let got = self.waiter.wait_since(mark, timeout, || {
             subscriber
                 .receive()
                 .map(|s| s.map(|s| *s.payload()))

@@ -58,15 +58,18 @@ pub use affinity::{pin_helper_thread, pin_to_cpu, set_realtime_priority, PinErro
 pub use args::{parse_domain, CommonArgs, RunMode, WaitConfig, WaitStrategy, MAX_DOMAIN_LEN};
 pub use clock::monotonic_ns;
 pub use csv_log::{CsvLog, CsvLogError, CsvLogStats, CsvRecord};
-pub use endpoint::{EndpointOpenError, RecvError, SampleRx, SampleTx, SendError, Waiter};
+pub use endpoint::{
+    doorbell_name, EndpointOpenError, RecvError, SampleRx, SampleTx, SendError, Waiter, WakeMark,
+    DOORBELL_SUFFIX,
+};
 pub use host::CpuTimes;
 pub use latency::{LatencyRecorder, LatencySummary};
 pub use logging::{init_tracing, process_name};
 pub use meter::{LoopCost, LoopMeter};
 pub use node::{
-    create_node, dead_peers, domain_config, driver_liveness, list_peers, remove_stale_nodes,
-    restrict_to_owner, sleep_or_stop, DriverLiveness, NodeSetupError, OnDriverLoss, Peer,
-    PeerState, StaleCleanup,
+    create_node, dead_peers, domain_config, driver_liveness, list_peers, remove_domain_leftovers,
+    remove_stale_nodes, restrict_to_owner, sleep_or_stop, DriverLiveness, NodeSetupError,
+    OnDriverLoss, Peer, PeerState, StaleCleanup,
 };
 pub use preflight::{HostJitter, PreflightError};
 pub use stop::{request_stop, stop_requested};

@@ -220,6 +220,26 @@ pub fn restrict_to_owner(domain: &str) -> usize {
     changed
 }
 
+/// Removes the files a domain keeps for its whole lifetime: iceoryx2's node counter
+/// (`/dev/shm/<domain>.*global_mgmt`, which iceoryx2 0.10 never removes) and the services'
+/// doorbells (`/dev/shm/<domain>.*.bell`, which no service removes, see `arm_doorbell`).
+/// Only for when no process of the domain runs: a receiver still waiting on a removed
+/// doorbell would not hear a sender that creates a new one. Returns how many were removed.
+pub fn remove_domain_leftovers(domain: &str) -> usize {
+    let prefix = format!("{domain}{DOMAIN_SEPARATOR}");
+    let mut removed = 0;
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let kept = name.ends_with(".global_mgmt") || name.ends_with(crate::DOORBELL_SUFFIX);
+            if name.starts_with(&prefix) && kept && std::fs::remove_file(e.path()).is_ok() {
+                removed += 1;
+            }
+        }
+    }
+    removed
+}
+
 /// Liveness of a peer node as iceoryx2 sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PeerState {

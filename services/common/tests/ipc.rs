@@ -31,6 +31,7 @@ fn strategy_name(s: WaitStrategy) -> &'static str {
     match s {
         WaitStrategy::Busy => "busy",
         WaitStrategy::Yield => "yield",
+        WaitStrategy::Futex => "futex",
         WaitStrategy::Event => "event",
         WaitStrategy::SpinBlock => "spin-block",
     }
@@ -41,7 +42,8 @@ fn parse_strategy(s: &str) -> WaitStrategy {
         "busy" => WaitStrategy::Busy,
         "yield" => WaitStrategy::Yield,
         "spin-block" => WaitStrategy::SpinBlock,
-        _ => WaitStrategy::Event,
+        "event" => WaitStrategy::Event,
+        _ => WaitStrategy::Futex,
     }
 }
 
@@ -236,6 +238,13 @@ fn echo_round_trips(test: &str, wait: WaitStrategy) {
 }
 
 #[test]
+fn echo_child_answers_100_samples_in_order_with_futex_wait() {
+    echo_round_trips("echo-futex", WaitStrategy::Futex);
+}
+
+/// The sender notifies iceoryx2's event only while some receiver waits on it (counted in
+/// the doorbell): a child that waits on the event must still be woken for every sample.
+#[test]
 fn echo_child_answers_100_samples_in_order_with_event_wait() {
     echo_round_trips("echo-event", WaitStrategy::Event);
 }
@@ -324,13 +333,20 @@ fn create_node_after_sigkilled_peer_removes_its_stale_resources_and_services_reo
     );
 
     drop((tx, rx, _cmd_rx, node));
-    // Everything is gone except the domain's node counter, which iceoryx2 keeps on purpose
-    // (see `TestDomain`).
+    // Everything is gone except what the domain keeps for its lifetime (see `TestDomain`):
+    // the node counter and the doorbells of the two services used here.
     let remaining = domain_files(domain);
+    let kept =
+        |f: &String| f.ends_with(".global_mgmt") || f.ends_with(arm_service::DOORBELL_SUFFIX);
     assert!(
-        remaining.iter().all(|f| f.ends_with(".global_mgmt")) && remaining.len() <= 1,
+        remaining.iter().all(kept) && remaining.len() <= 3,
         "still on disk: {remaining:#?}"
     );
+    assert_eq!(
+        arm_service::remove_domain_leftovers(domain),
+        remaining.len()
+    );
+    assert!(domain_files(domain).is_empty());
 }
 
 fn sigint_ends_blocked_recv(test: &str, wait: WaitStrategy) {

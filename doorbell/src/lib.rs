@@ -1,0 +1,464 @@
+//! A doorbell: one futex word in a named POSIX shared-memory segment, rung by a sender after
+//! each sample and waited on by receivers, in any process.
+//!
+//! iceoryx2 carries the samples (zero-copy, dead-node detection, the contract checks); this
+//! crate only wakes the receiver. It exists because iceoryx2 0.10's events are slower or
+//! coarser than the floor of a blocking wake on this machine class (`docs/wake-path.md`):
+//! the default event is a Unix datagram socket (a `sendto`, then `select` + two `recvfrom`
+//! to drain it), whose own timed wait is rounded up to the kernel tick; the semaphore event
+//! is a futex underneath, but its timed wait polls with `nanosleep`. A futex wake is one
+//! `FUTEX_WAKE` on the sender's side and one `FUTEX_WAIT` with an exact (hrtimer) timeout on
+//! the receiver's. No crate offers a cross-process futex in named shared memory, so the
+//! protocol (about twenty lines) is written here on `linux-futex` (the syscall) and
+//! iceoryx2's `SharedMemory` (the segment).
+//!
+//! # Protocol (no lost wake-ups)
+//! The word is a ring counter. A receiver reads it ([`Doorbell::seen`]) *before* it polls
+//! for data; if the poll finds nothing it waits for the word to differ from what it read
+//! ([`Doorbell::wait`]). A sender publishes first, then increments the word and wakes every
+//! waiter ([`Doorbell::ring`]). If the ring came after the receiver's read, the kernel sees
+//! the changed word at `FUTEX_WAIT` and returns at once; if it came before, the poll that
+//! follows the read sees the data (the publish happens before the increment, the read of
+//! the increment before the poll). Either way the receiver does not sleep on a sample.
+//!
+//! # Lifetime
+//! The segment is never removed by the processes that use it: a receiver that outlives a
+//! sender (a driver restarted under a running estimator) must find the same word when the
+//! new sender opens it. A segment left by a crashed run is reused as it is (its content is
+//! only a counter); [`remove`] is for whoever knows the domain is idle (the launcher, after
+//! its run).
+
+use std::ptr::NonNull;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use iceoryx2_bb_container::semantic_string::SemanticString;
+use iceoryx2_bb_posix::access_mode::AccessMode;
+use iceoryx2_bb_posix::permission::Permission;
+use iceoryx2_bb_posix::shared_memory::{
+    CreationMode, SharedMemory, SharedMemoryBuilder, SharedMemoryCreationError,
+};
+use iceoryx2_bb_system_types::file_name::FileName;
+use linux_futex::{Futex, Shared, TimedWaitError};
+
+/// Marks a segment as a doorbell of this layout ("ARMB").
+const MAGIC: u32 = 0x4152_4d42;
+/// Layout version, stored next to the magic: a segment of another layout is refused.
+const LAYOUT: u32 = 1;
+/// The futex word sits on its own cache line, away from the header.
+const WORD_OFFSET: usize = 64;
+/// Receivers that wait on the sender's *other* wake-up (an iceoryx2 event), on the futex
+/// word's cache line, which the sender has just touched.
+const OTHERS_OFFSET: usize = 68;
+/// Receivers inside `FUTEX_WAIT` right now: a ring with none skips the `FUTEX_WAKE` syscall
+/// (spinning receivers, lockstep runs).
+const SLEEPERS_OFFSET: usize = 72;
+/// Size of the segment.
+const SIZE: usize = 128;
+/// How long to wait for a segment another process is creating (it is created, then sized).
+const OPEN_RETRY: Duration = Duration::from_millis(1);
+/// Attempts at opening a segment that is still being created.
+const OPEN_ATTEMPTS: u32 = 200;
+
+/// Failure to open a doorbell.
+#[derive(Debug, thiserror::Error)]
+pub enum DoorbellError {
+    /// The name is not a valid shared-memory name.
+    #[error("invalid doorbell name {0:?}")]
+    InvalidName(String),
+    /// The segment could not be created or opened.
+    #[error("doorbell {name:?}: cannot create or open /dev/shm/{name}: {source:?}")]
+    Open {
+        /// Segment name.
+        name: String,
+        /// iceoryx2's error.
+        source: SharedMemoryCreationError,
+    },
+    /// A segment of that name exists but is not a doorbell of this layout.
+    #[error("doorbell {name:?}: /dev/shm/{name} is not a doorbell of layout {LAYOUT} (magic {magic:#x}, layout {layout}); stop the domain's processes and remove it")]
+    Foreign {
+        /// Segment name.
+        name: String,
+        /// Magic found.
+        magic: u32,
+        /// Layout found.
+        layout: u32,
+    },
+}
+
+/// The futex word at `offset` of `shm`. Dereferencing it is sound while `shm` lives: the
+/// mapping is page-aligned and `offset` a multiple of 4 inside it, so the pointer is aligned
+/// for `Futex` (a `repr(transparent)` `AtomicU32`) and in bounds; the memory is only ever
+/// accessed atomically (here and in every other process), so shared references are sound.
+fn word_at(shm: &SharedMemory, offset: usize) -> NonNull<Futex<Shared>> {
+    assert!(offset.is_multiple_of(4) && offset + 4 <= shm.size().min(SIZE));
+    // SAFETY: `offset + 4 <= size` (asserted), so the result stays inside the mapping.
+    unsafe { shm.base_address().add(offset) }.cast()
+}
+
+/// How a [`Doorbell::wait`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// The bell was rung (during the wait, or between [`Doorbell::seen`] and the wait).
+    Rung,
+    /// The timeout passed without a ring.
+    TimedOut,
+    /// A signal interrupted the wait.
+    Interrupted,
+}
+
+/// A futex word in shared memory (see the module docs for the protocol).
+#[derive(Debug)]
+pub struct Doorbell {
+    /// The futex word, resolved once: `SharedMemory::base_address` is not free, and the
+    /// word is touched on every send and wait.
+    word: NonNull<Futex<Shared>>,
+    shm: SharedMemory,
+    /// Registered with [`register_other_waiter`](Self::register_other_waiter).
+    other_waiter: bool,
+}
+
+impl Doorbell {
+    /// Opens the doorbell `name` (a file name under `/dev/shm`), creating it owner-only if it
+    /// does not exist. Several processes may do this at the same time.
+    pub fn open(name: &str) -> Result<Self, DoorbellError> {
+        let file =
+            FileName::new(name.as_bytes()).map_err(|_| DoorbellError::InvalidName(name.into()))?;
+        let mut attempt = 0;
+        let shm = loop {
+            let res = SharedMemoryBuilder::new(&file)
+                .creation_mode(CreationMode::OpenOrCreate)
+                .size(SIZE)
+                .permission(Permission::OWNER_READ_WRITE)
+                .zero_memory(true)
+                .has_ownership(false)
+                .create();
+            match res {
+                Ok(shm) => break shm,
+                // Another process created it and has not sized it yet.
+                Err(SharedMemoryCreationError::SizeDoesNotFit) if attempt < OPEN_ATTEMPTS => {
+                    attempt += 1;
+                    std::thread::sleep(OPEN_RETRY);
+                }
+                Err(source) => {
+                    return Err(DoorbellError::Open {
+                        name: name.into(),
+                        source,
+                    })
+                }
+            }
+        };
+        let word = word_at(&shm, WORD_OFFSET);
+        let bell = Self {
+            word,
+            shm,
+            other_waiter: false,
+        };
+        bell.claim(name)?;
+        Ok(bell)
+    }
+
+    /// Writes the header into a new (zeroed) segment, or checks an existing one's.
+    fn claim(&self, name: &str) -> Result<(), DoorbellError> {
+        let magic = self.header(0);
+        let layout = self.header(1);
+        // A zero layout is a new segment (or one whose creator is about to write it).
+        let _ = layout.compare_exchange(0, LAYOUT, Ordering::AcqRel, Ordering::Acquire);
+        let _ = magic.compare_exchange(0, MAGIC, Ordering::AcqRel, Ordering::Acquire);
+        let (m, l) = (
+            magic.load(Ordering::Acquire),
+            layout.load(Ordering::Acquire),
+        );
+        if m != MAGIC || l != LAYOUT {
+            return Err(DoorbellError::Foreign {
+                name: name.into(),
+                magic: m,
+                layout: l,
+            });
+        }
+        Ok(())
+    }
+
+    fn header(&self, index: usize) -> &std::sync::atomic::AtomicU32 {
+        &self.futex_at(4 * index).value
+    }
+
+    fn futex_at(&self, offset: usize) -> &Futex<Shared> {
+        let ptr = word_at(&self.shm, offset);
+        // SAFETY: see `word_at`; the borrow cannot outlive `self.shm`.
+        unsafe { ptr.as_ref() }
+    }
+
+    fn futex(&self) -> &Futex<Shared> {
+        // SAFETY: `word` points into `self.shm` (see `word_at`), which lives as long as
+        // `self`; the borrow cannot outlive `self`.
+        unsafe { self.word.as_ref() }
+    }
+
+    /// The ring counter, to pass to [`wait`](Self::wait). Read it *before* polling for data.
+    pub fn seen(&self) -> u32 {
+        self.futex().value.load(Ordering::SeqCst)
+    }
+
+    /// Rings: increments the counter and wakes every waiter. Call it *after* publishing.
+    /// Returns how many waiters the kernel woke. Without sleeping waiters no syscall is made:
+    /// a waiter counts itself before it sleeps, and the kernel's check of the word then sees
+    /// this increment (both sides are sequentially consistent: either the ring sees the
+    /// count, or the waiter's `FUTEX_WAIT` sees the new word and returns at once).
+    pub fn ring(&self) -> i32 {
+        let f = self.futex();
+        f.value.fetch_add(1, Ordering::SeqCst);
+        if self.futex_at(SLEEPERS_OFFSET).value.load(Ordering::SeqCst) == 0 {
+            return 0;
+        }
+        f.wake(i32::MAX)
+    }
+
+    /// Counts this receiver as one that waits on the sender's *other* wake-up instead of
+    /// this doorbell, until this `Doorbell` is dropped, so that senders skip that wake-up
+    /// while nobody uses it. A process that dies registered leaves the count high: senders
+    /// then keep sending the other wake-up, which costs time but loses nothing.
+    pub fn register_other_waiter(&mut self) {
+        if !self.other_waiter {
+            self.futex_at(OTHERS_OFFSET)
+                .value
+                .fetch_add(1, Ordering::SeqCst);
+            self.other_waiter = true;
+        }
+    }
+
+    /// Whether any receiver waits on the sender's other wake-up
+    /// ([`register_other_waiter`](Self::register_other_waiter)).
+    pub fn has_other_waiters(&self) -> bool {
+        self.futex_at(OTHERS_OFFSET).value.load(Ordering::SeqCst) > 0
+    }
+
+    /// Sleeps until the counter differs from `seen` (returns at once if it already does), or
+    /// `timeout` passes. The timeout is a kernel high-resolution timer: exact to the timer
+    /// slack (50 µs for ordinary threads, 0 for real-time ones), not rounded to the tick.
+    pub fn wait(&self, seen: u32, timeout: Duration) -> Wake {
+        // A process that dies in here leaves the count high: rings then always make the
+        // syscall, which costs time but loses nothing.
+        let sleepers = &self.futex_at(SLEEPERS_OFFSET).value;
+        sleepers.fetch_add(1, Ordering::SeqCst);
+        let r = self.futex().wait_for(seen, timeout);
+        let _ = sleepers.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| n.checked_sub(1));
+        match r {
+            Ok(()) | Err(TimedWaitError::WrongValue) => Wake::Rung,
+            Err(TimedWaitError::TimedOut) => Wake::TimedOut,
+            Err(TimedWaitError::Interrupted) => Wake::Interrupted,
+        }
+    }
+}
+
+impl Drop for Doorbell {
+    fn drop(&mut self) {
+        if self.other_waiter {
+            let _ = self.futex_at(OTHERS_OFFSET).value.fetch_update(
+                Ordering::SeqCst,
+                Ordering::SeqCst,
+                |n| n.checked_sub(1),
+            );
+        }
+    }
+}
+
+/// Removes the doorbell `name`. Only safe when no process of its domain runs: a receiver
+/// still waiting on the old segment would never hear a sender that opens a new one.
+/// `Ok(false)` if it did not exist.
+pub fn remove(name: &str) -> Result<bool, DoorbellError> {
+    let file =
+        FileName::new(name.as_bytes()).map_err(|_| DoorbellError::InvalidName(name.into()))?;
+    SharedMemory::remove(&file).map_err(|e| DoorbellError::Open {
+        name: name.into(),
+        source: e.into(),
+    })
+}
+
+/// Opens `name` read-only to tell whether it exists (for tests and cleanup reports).
+pub fn exists(name: &str) -> bool {
+    FileName::new(name.as_bytes()).is_ok_and(|file| {
+        SharedMemoryBuilder::new(&file)
+            .open_existing(AccessMode::Read)
+            .is_ok()
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate iceoryx2_bb_loggers;
+
+    use super::*;
+    use std::sync::atomic::{AtomicBool, AtomicU64};
+    use std::sync::Arc;
+    use std::time::Instant;
+
+    fn unique(tag: &str) -> String {
+        format!("arm-doorbell-test.{tag}.{}", std::process::id())
+    }
+
+    struct Cleanup(String);
+    impl Drop for Cleanup {
+        fn drop(&mut self) {
+            let _ = remove(&self.0);
+        }
+    }
+
+    #[test]
+    fn two_mappings_share_the_word() {
+        let name = unique("share");
+        let _c = Cleanup(name.clone());
+        let a = Doorbell::open(&name).expect("create");
+        let b = Doorbell::open(&name).expect("open");
+        let before = b.seen();
+        a.ring();
+        a.ring();
+        assert_eq!(b.seen(), before.wrapping_add(2));
+        // The counter moved past `before`, so waiting on it returns at once.
+        assert_eq!(b.wait(before, Duration::from_secs(10)), Wake::Rung);
+    }
+
+    #[test]
+    fn wait_times_out_without_a_ring() {
+        let name = unique("timeout");
+        let _c = Cleanup(name.clone());
+        let bell = Doorbell::open(&name).expect("open");
+        let start = Instant::now();
+        assert_eq!(
+            bell.wait(bell.seen(), Duration::from_millis(5)),
+            Wake::TimedOut
+        );
+        // Lower bound only: the kernel never returns early; how late it is is the host's.
+        assert!(start.elapsed() >= Duration::from_millis(5));
+    }
+
+    #[test]
+    fn a_ring_wakes_a_sleeping_waiter_in_another_mapping() {
+        let name = unique("wake");
+        let _c = Cleanup(name.clone());
+        let tx = Doorbell::open(&name).expect("tx");
+        // Each thread maps the segment itself, as each process does (and a mapping is not
+        // `Send`).
+        let n = name.clone();
+        let waiter = std::thread::spawn(move || {
+            let rx = Doorbell::open(&n).expect("rx");
+            rx.wait(rx.seen(), Duration::from_secs(60))
+        });
+        // Ring until the waiter is gone: a ring before it sleeps also ends the wait (the
+        // word changed), so this never depends on timing.
+        while !waiter.is_finished() {
+            tx.ring();
+            std::thread::yield_now();
+        }
+        assert_eq!(waiter.join().expect("join"), Wake::Rung);
+    }
+
+    /// The protocol under contention: a sender publishes a counter then rings, a receiver in
+    /// another mapping reads `seen`, polls, and waits with a long timeout. A lost wake-up
+    /// would leave the receiver asleep for the whole timeout, which the test detects by
+    /// counting waits that timed out with data pending.
+    #[test]
+    fn no_wake_up_is_lost_under_contention() {
+        const N: u64 = 20_000;
+        let name = unique("race");
+        let _c = Cleanup(name.clone());
+        let tx = Doorbell::open(&name).expect("tx");
+        let data = Arc::new(AtomicU64::new(0));
+        let done = Arc::new(AtomicBool::new(false));
+        let (d, f, n) = (data.clone(), done.clone(), name.clone());
+        let receiver = std::thread::spawn(move || {
+            let rx = Doorbell::open(&n).expect("rx");
+            let mut got = 0;
+            let mut timeouts = 0u64;
+            while got < N {
+                let seen = rx.seen();
+                let now = d.load(Ordering::SeqCst);
+                if now > got {
+                    got = now;
+                    continue;
+                }
+                if rx.wait(seen, Duration::from_secs(10)) == Wake::TimedOut {
+                    timeouts += 1;
+                }
+            }
+            f.store(true, Ordering::SeqCst);
+            timeouts
+        });
+        for i in 1..=N {
+            data.store(i, Ordering::SeqCst);
+            tx.ring();
+            if i % 64 == 0 {
+                std::thread::yield_now();
+            }
+        }
+        let timeouts = receiver.join().expect("join");
+        assert!(done.load(Ordering::SeqCst));
+        assert_eq!(timeouts, 0, "a wait slept through a ring");
+    }
+
+    #[test]
+    fn a_foreign_segment_is_refused_and_remove_reports_existence() {
+        let name = unique("foreign");
+        let _c = Cleanup(name.clone());
+        let bell = Doorbell::open(&name).expect("open");
+        bell.header(1).store(LAYOUT + 1, Ordering::SeqCst);
+        match Doorbell::open(&name) {
+            Err(DoorbellError::Foreign { layout, .. }) => assert_eq!(layout, LAYOUT + 1),
+            other => panic!("expected Foreign, got {other:?}"),
+        }
+        drop(bell);
+        assert!(exists(&name));
+        assert!(remove(&name).expect("remove"));
+        assert!(!exists(&name));
+        assert!(!remove(&name).expect("remove again"));
+    }
+
+    #[test]
+    fn other_waiters_are_counted_across_mappings() {
+        let name = unique("others");
+        let _c = Cleanup(name.clone());
+        let tx = Doorbell::open(&name).expect("tx");
+        let rx = Doorbell::open(&name).expect("rx");
+        assert!(!tx.has_other_waiters());
+        let mut a = Doorbell::open(&name).expect("a");
+        let mut b = Doorbell::open(&name).expect("b");
+        a.register_other_waiter();
+        a.register_other_waiter(); // counted once per doorbell
+        b.register_other_waiter();
+        assert!(tx.has_other_waiters());
+        drop(a);
+        assert!(tx.has_other_waiters());
+        drop(b);
+        assert!(!tx.has_other_waiters());
+        drop(rx);
+    }
+
+    #[test]
+    fn a_ring_without_sleepers_makes_no_syscall_and_one_with_a_sleeper_wakes_it() {
+        let name = unique("sleepers");
+        let _c = Cleanup(name.clone());
+        let tx = Doorbell::open(&name).expect("tx");
+        assert_eq!(tx.ring(), 0);
+        let n = name.clone();
+        let waiter = std::thread::spawn(move || {
+            let rx = Doorbell::open(&n).expect("rx");
+            rx.wait(rx.seen(), Duration::from_secs(60))
+        });
+        // Ring until the waiter is gone; at least one ring either woke it or changed the
+        // word before it slept (never timing-dependent).
+        while !waiter.is_finished() {
+            tx.ring();
+            std::thread::yield_now();
+        }
+        assert_eq!(waiter.join().expect("join"), Wake::Rung);
+        assert_eq!(tx.futex_at(SLEEPERS_OFFSET).value.load(Ordering::SeqCst), 0);
+    }
+
+    #[test]
+    fn invalid_names_are_errors() {
+        assert!(matches!(
+            Doorbell::open("a/b"),
+            Err(DoorbellError::InvalidName(_))
+        ));
+    }
+}
