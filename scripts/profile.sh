@@ -36,7 +36,7 @@ trap 'rm -rf "$work"' EXIT
 
 # name | freq | launcher arguments | what it explains
 cases=(
-    "default|3331|--mode realtime --cycles $(( (secs + 4) * 1000 ))|CPU of the launcher default (event wake, same core, SCHED_FIFO 20) at 1 kHz"
+    "default|3331|--mode realtime --cycles $(( (secs + 4) * 1000 ))|CPU of the launcher default (futex wake, same core, SCHED_FIFO 20-22) at 1 kHz"
     "low-latency|997|--mode realtime --low-latency --cycles $(( (secs + 4) * 1000 ))|the low-latency option (yield, spread over both cores) at 1 kHz: where its CPU and hand-offs go"
     "lockstep-default|997|--mode lockstep --cycles 400000|lockstep with its default wait (yield, same core)"
     "lockstep-event|997|--mode lockstep --wait event --cycles 200000|lockstep with event wake (the default before the profile)"

@@ -5,7 +5,7 @@
 #
 # Usage: scripts/run.sh [--config FILE] [--out DIR] [--ndo on|off|both]
 #                       [--mode realtime|lockstep] [--placement same-core|plant-alone|spread|none]
-#                       [--wait event|yield|busy|spin-block] [--in-process]
+#                       [--wait futex|event|yield|busy|spin-block] [--in-process]
 #                       [--driver sim|udp|PATH] [--driver-addr HOST:PORT] ...
 # Every option is passed to arm-launch; `scripts/run.sh --help` lists them all.
 set -euo pipefail

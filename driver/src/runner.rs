@@ -522,6 +522,9 @@ pub fn run_driver<D: Driver>(
         }
         let in_safe = safety.is_safe();
         let r = &reading;
+        // Command k is sent after sample k, so it rings after this mark: the first wait
+        // below sleeps at once instead of polling an empty queue first.
+        let mut mark = Some(cmd_rx.mark());
         sensor_tx
             .send_with(|smp| {
                 smp.header = SampleHeader::new(n as u32, k);
@@ -602,7 +605,10 @@ pub fn run_driver<D: Driver>(
                 }
                 got
             } else {
-                let got = cmd_rx.recv(spin_from - now);
+                let got = match mark.take() {
+                    Some(m) => cmd_rx.recv_since(m, spin_from - now),
+                    None => cmd_rx.recv(spin_from - now),
+                };
                 // Returning well after `spin_from` means the host did not run this process
                 // (on a shared core the estimator and controller lost that time too): a
                 // miss on this tick is the host's.

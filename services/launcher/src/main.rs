@@ -49,7 +49,7 @@ enum NdoSel {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Placement {
     /// All three on core 0: hand-offs are context switches, no cross-core wake-ups
-    /// (the best event-wake figures in the latency floor).
+    /// (the best blocking-wake figures in the latency floor).
     SameCore,
     /// Plant alone on core 1, estimator and controller on core 0.
     PlantAlone,
@@ -92,17 +92,20 @@ struct Args {
     /// Run the in-process simulator instead of three processes (the reference).
     #[arg(long)]
     in_process: bool,
-    /// How estimator, controller and plant wait for samples. Default: `event` in realtime
-    /// (the best latency per CPU, see the benchmark), `yield` in lockstep (no idle time to
-    /// save; 1.5-2x the cycles per second of `event`).
+    /// How estimator, controller and plant wait for samples. Default: `futex` in realtime
+    /// (the fastest blocking wake, see docs/wake-path.md), `yield` in lockstep (no idle
+    /// time to save; 1.5-2x the cycles per second of a blocking wake).
     #[arg(long, value_enum)]
     wait: Option<arm_service::WaitStrategy>,
-    /// SCHED_FIFO priority of the three loop threads (0 = ordinary scheduling). Keeps other
-    /// work on the machine (a compiler, tests) from delaying the cycle. Ignored with
+    /// SCHED_FIFO priority of the loop threads (0 = ordinary scheduling): the estimator runs
+    /// at N, the controller at N+1, the driver at N+2. Keeps other work on the machine (a
+    /// compiler, tests) from delaying the cycle; the steps make each hand-off preempt the
+    /// sender, so a stage's logging runs after the driver holds its command, and a runaway
+    /// estimator or controller cannot starve the driver's watchdog. Ignored with
     /// `--wait busy|yield` (spinning FIFO threads starve their core-mates and run into the
     /// kernel's RT throttling: ~950 ms stalls measured) and in lockstep (no deadlines; a
     /// saturated FIFO ring would starve the log writers).
-    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u8).range(0..=99))]
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u8).range(0..=97))]
     rt_priority: u8,
     /// Spin window for `--wait spin-block` [µs].
     #[arg(long, default_value_t = 20)]
@@ -212,6 +215,46 @@ fn effective_rt_priority(args: &Args) -> u8 {
     }
 }
 
+/// Removes the doorbells and node counter of `domain` once none of its processes runs
+/// (another client, e.g. a recorder, may still be attached: then they stay).
+fn remove_idle_domain_leftovers(domain: &str) {
+    let Ok(config) = arm_service::domain_config(domain) else {
+        return;
+    };
+    let idle = arm_service::list_peers(&config).is_ok_and(|peers| {
+        peers
+            .iter()
+            .all(|p| p.state != arm_service::PeerState::Alive)
+    });
+    if idle {
+        arm_service::remove_domain_leftovers(domain);
+    }
+}
+
+/// A loop process, for its priority step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    Estimator,
+    Controller,
+    Driver,
+}
+
+/// The SCHED_FIFO priority of `role` on base priority `base` (0: ordinary scheduling for
+/// all). Downstream runs higher: plant → estimator wakes a lower priority, estimator →
+/// controller → driver each wake a higher one, which on one core runs at once. The driver
+/// on top keeps its watchdog running whatever the other two do.
+fn stage_priority(base: u8, role: Role) -> u8 {
+    if base == 0 {
+        return 0;
+    }
+    let step = match role {
+        Role::Estimator => 0,
+        Role::Controller => 1,
+        Role::Driver => 2,
+    };
+    base.saturating_add(step).min(99)
+}
+
 /// The cores the preflight measures for a placement: the distinct pinned cores, plus 0 and
 /// 1 (those that exist) where a process is not pinned and may run anywhere.
 fn preflight_cpus(cpus: &[Option<usize>; 3], available: &[usize]) -> Vec<usize> {
@@ -298,7 +341,7 @@ fn run_preflight(args: &Args, scenario: &Scenario) -> Option<HostJitter> {
         &measured,
         period,
         Duration::from_secs_f64(args.preflight_s),
-        i32::from(effective_rt_priority(args)),
+        i32::from(stage_priority(effective_rt_priority(args), Role::Driver)),
     ) {
         Ok(j) => {
             let exposed = preflight_exposed(&args.driver, &cpus);
@@ -398,6 +441,7 @@ fn run(args: Args) -> Result<i32> {
             }
             let before = CpuTimes::now();
             let outcome = supervise(&args, &config_path, &dir, ndo, &stop)?;
+            remove_idle_domain_leftovers(&args.domain);
             let steal = before
                 .zip(CpuTimes::now())
                 .and_then(|(a, b)| a.steal_pct(b));
@@ -530,7 +574,7 @@ fn supervise(
     };
     let cpus = placement(args);
     let wait = wait_strategy(args);
-    let common = |cpu: Option<usize>| {
+    let common = |cpu: Option<usize>, role: Role| {
         let mut v: Vec<String> = vec![
             "--config".into(),
             config.display().to_string(),
@@ -545,7 +589,7 @@ fn supervise(
             "--spin-us".into(),
             args.spin_us.to_string(),
             "--rt-priority".into(),
-            effective_rt_priority(args).to_string(),
+            stage_priority(effective_rt_priority(args), role).to_string(),
         ];
         if let Some(c) = cpu {
             v.push("--cpu".into());
@@ -565,16 +609,16 @@ fn supervise(
         Ok((name.to_owned(), child))
     };
     let mut children: Vec<(String, Child)> = Vec::new();
-    let est_args = common(cpus[1]);
+    let est_args = common(cpus[1], Role::Estimator);
     children.push(spawn("estimator", bin_dir.join("arm-estimator"), est_args)?);
-    let mut ctl_args = common(cpus[2]);
+    let mut ctl_args = common(cpus[2], Role::Controller);
     ctl_args.extend(["--ndo".into(), if ndo { "on" } else { "off" }.into()]);
     children.push(spawn(
         "controller",
         bin_dir.join("arm-controller"),
         ctl_args,
     )?);
-    let mut plant_args = common(cpus[0]);
+    let mut plant_args = common(cpus[0], Role::Driver);
     if let Some(c) = args.cycles {
         plant_args.extend(["--cycles".into(), c.to_string()]);
     }
@@ -888,7 +932,7 @@ mod tests {
     #[test]
     fn defaults_per_mode_and_the_low_latency_shorthand() {
         let a = parse(&[]);
-        assert_eq!(wait_strategy(&a), WaitStrategy::Event);
+        assert_eq!(wait_strategy(&a), WaitStrategy::Futex);
         assert_eq!(placement(&a), [Some(0), Some(0), Some(0)]);
         assert_eq!(
             wait_strategy(&parse(&["--mode", "lockstep"])),
@@ -941,6 +985,17 @@ mod tests {
             preflight_cpus(&[Some(3), None, None], &[0, 1, 2, 3]),
             vec![0, 1, 3]
         );
+    }
+
+    #[test]
+    fn downstream_stages_run_one_priority_step_higher_and_zero_stays_ordinary() {
+        assert_eq!(stage_priority(20, Role::Estimator), 20);
+        assert_eq!(stage_priority(20, Role::Controller), 21);
+        assert_eq!(stage_priority(20, Role::Driver), 22);
+        assert_eq!(stage_priority(0, Role::Driver), 0);
+        assert_eq!(stage_priority(97, Role::Driver), 99);
+        // The base is capped so that the driver's step still fits.
+        assert!(Args::try_parse_from(["arm-launch", "--rt-priority", "98"]).is_err());
     }
 
     #[test]
