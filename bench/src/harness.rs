@@ -15,7 +15,15 @@
 //!    on one core and on two;
 //! 7. the default configuration for n ≠ 2 (scaling);
 //! 8. lockstep through the three processes for each strategy but busy (two spinners always
-//!    share a core) on one and two cores, and the in-process simulator.
+//!    share a core) on one and two cores, and the in-process simulator;
+//! 9. the wake-path floor ([`crate::floor`], `harness/floor.rs`): every wake variant at
+//!    1 kHz (N cycles) and unpaced, three processes on core 0, and its syscalls per hop under
+//!    `strace` (skipped with `--no-floor`; `--only-floor` runs only it and the default loop
+//!    at 1 kHz on core 0).
+//!
+//! Ring and UDS stages get the launcher's SCHED_FIFO steps in paced runs: A (plant's seat)
+//! base + 2, C (controller's) base + 1, B (estimator's) base, so that each hand-off on one
+//! core preempts the sender as in the loop; unpaced runs use ordinary scheduling.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -36,6 +44,8 @@ use crate::report;
 use crate::role::RoleResult;
 use crate::run::{names, Machine, Report, Run};
 use crate::stats::Stats;
+
+mod floor;
 
 /// Where the three processes (or ring stages A, B, C) run; the launcher's presets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -88,7 +98,7 @@ impl Placement {
     }
 }
 
-/// `busy`, `yield`, `event` or `spin-block`.
+/// `futex`, `busy`, `yield`, `event` or `spin-block`.
 pub fn strategy_name(s: WaitStrategy) -> String {
     s.to_possible_value()
         .map(|v| v.get_name().to_owned())
@@ -127,7 +137,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
     /// Wait strategies to sweep.
-    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [WaitStrategy::Event, WaitStrategy::Yield, WaitStrategy::Busy, WaitStrategy::SpinBlock])]
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [WaitStrategy::Futex, WaitStrategy::Event, WaitStrategy::Yield, WaitStrategy::Busy, WaitStrategy::SpinBlock])]
     pub strategies: Vec<WaitStrategy>,
     /// Placements to sweep.
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = [Placement::SameCore, Placement::PlantAlone, Placement::Spread])]
@@ -144,6 +154,14 @@ pub struct RunArgs {
     /// Keep every run's folder (logs, CSVs) under the work folder.
     #[arg(long)]
     pub keep_work: bool,
+    /// Skip the wake-path floor (step 9).
+    #[arg(long, conflicts_with = "only_floor")]
+    pub no_floor: bool,
+    /// Run only the wake path: host jitter, the default loop and the UDS ring on core 0 at
+    /// 1 kHz (--default-factor × --cycles each), the low-latency loop and the UDS ring in
+    /// its placement, and the wake-path floor.
+    #[arg(long)]
+    pub only_floor: bool,
 }
 
 /// The harness state.
@@ -293,6 +311,16 @@ fn settings(h: &Harness) -> serde_json::Map<String, Value> {
         "links": a.links,
         "spin_us": a.spin_us,
         "domain": a.domain,
+        "wake_floor": if a.no_floor { json!(null) } else { json!({
+            "variants": crate::floor::Variant::ALL.iter().map(|v| v.name()).collect::<Vec<_>>(),
+            "rate_hz": floor::RATE_HZ,
+            "cycles": a.cycles,
+            "unpaced": "same cycles, at most 3 s, ordinary scheduling",
+            "placement": "all three processes on core 0",
+            "rt_priority": "paced: SCHED_FIFO A base+2, C base+1, B base (base = the launcher's --rt-priority)",
+            "syscalls": "strace -f -c, unpaced, (calls(3000) − calls(1000)) / (3 × 2000)",
+        }) },
+        "only_floor": a.only_floor,
         "scenario": "paper_two_link for n = 2, arm_bench::compute::scenario(n) otherwise; NDO on; [safety] command_timeout_periods raised to 1 s of periods so a host stall does not latch the safe state for the rest of a long run",
         "loop_latency": "sensor sample k published by the plant → torque command k received by the plant (held for the next period)",
         "deadline_miss": "realtime: the command answering sample k had not arrived by tick k+1 (plant holds the last command)",
@@ -312,9 +340,11 @@ impl Harness {
         self.args.rates.iter().copied().fold(f64::MIN, f64::max)
     }
 
-    /// The SCHED_FIFO priority the launcher gives a realtime run of `s` (none for busy).
+    /// The SCHED_FIFO base priority the launcher gives a realtime run of `s` (none for busy
+    /// and yield: spinning FIFO threads starve their core-mates, so the launcher ignores
+    /// `--rt-priority` for them).
     fn rt_for(&self, s: WaitStrategy) -> u8 {
-        if s == WaitStrategy::Busy {
+        if matches!(s, WaitStrategy::Busy | WaitStrategy::Yield) {
             0
         } else {
             self.rt_priority
@@ -336,6 +366,28 @@ impl Harness {
     fn plan(&mut self) -> Result<()> {
         let n_cycles = self.args.cycles;
         let rate0 = self.rate0();
+        if self.args.only_floor {
+            // The wake path alone, like for like in one run: the host's jitter; the default
+            // loop and the UDS ring on core 0 at 1 kHz, both --default-factor × --cycles; the
+            // low-latency loop and the UDS ring in its placement; then the floor.
+            self.jitter((n_cycles as f64 / 1000.0).max(0.5))?;
+            let (s, _) = self
+                .default_config()
+                .unwrap_or((WaitStrategy::Futex, Placement::SameCore));
+            let long = self.args.default_factor.max(1) * n_cycles;
+            self.closed_loop(s, Placement::SameCore, floor::RATE_HZ, 2, long, false)?;
+            self.uds(Placement::SameCore, floor::RATE_HZ, long)?;
+            self.closed_loop(
+                WaitStrategy::Yield,
+                Placement::Spread,
+                floor::RATE_HZ,
+                2,
+                n_cycles,
+                false,
+            )?;
+            self.uds(Placement::Spread, floor::RATE_HZ, n_cycles)?;
+            return self.wake_floor();
+        }
         // 0. where allocations come from.
         self.alloc_probe()?;
         // 1. host jitter.
@@ -417,6 +469,10 @@ impl Harness {
             }
         }
         self.sim(lockstep_cycles)?;
+        // 9. the wake-path floor.
+        if !self.args.no_floor {
+            self.wake_floor()?;
+        }
         Ok(())
     }
 
@@ -627,37 +683,74 @@ impl Harness {
         self.push(run, &dir, ok)
     }
 
+    /// Arguments of one `ring-stage` role (`a`, `b`, `c` or `pong`) writing its result into
+    /// `dir`; the head's rate and cycles are added by the caller.
+    fn ring_stage_args(
+        &self,
+        s: WaitStrategy,
+        role: &str,
+        cpu: usize,
+        rt: u8,
+        dir: &Path,
+    ) -> Vec<String> {
+        [
+            "ring-stage",
+            "--rt-priority",
+            &rt.to_string(),
+            "--role",
+            role,
+            "--domain",
+            &self.args.domain,
+            "--cpu",
+            &cpu.to_string(),
+            "--wait",
+            &strategy_name(s),
+            "--spin-us",
+            &self.args.spin_us.to_string(),
+            "--result",
+            &dir.join(format!("{role}.json")).display().to_string(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    }
+
+    /// Arguments of one `uds-stage` role (`a`, `b` or `c`) with its sockets and result in
+    /// `dir`.
+    fn uds_stage_args(role: &str, cpu: usize, rt: u8, dir: &Path) -> Vec<String> {
+        [
+            "uds-stage",
+            "--rt-priority",
+            &rt.to_string(),
+            "--role",
+            role,
+            "--dir",
+            &dir.display().to_string(),
+            "--cpu",
+            &cpu.to_string(),
+            "--result",
+            &dir.join(format!("{role}.json")).display().to_string(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    }
+
     /// The bare iceoryx2 ring of the same configuration.
     fn ring(&mut self, s: WaitStrategy, p: Placement, rate: f64, cycles: u64) -> Result<()> {
         let dir = self.next_dir("ring")?;
         let cores = p.cores();
         let sname = strategy_name(s);
-        let rt = self.rt_for(s).to_string();
-        let base = |role: &str, cpu: usize| -> Vec<String> {
-            [
-                "ring-stage",
-                "--rt-priority",
-                &rt,
-                "--role",
-                role,
-                "--domain",
-                &self.args.domain,
-                "--cpu",
-                &cpu.to_string(),
-                "--wait",
-                &sname,
-                "--spin-us",
-                &self.args.spin_us.to_string(),
-                "--result",
-                &dir.join(format!("{role}.json")).display().to_string(),
-            ]
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
-        };
-        let b = self.spawn_self(&base("b", cores[1]), &dir.join("b.log"))?;
-        let c = self.spawn_self(&base("c", cores[2]), &dir.join("c.log"))?;
-        let mut a_args = base("a", cores[0]);
+        let rt = |role: &str| stage_rt(self.rt_for(s), role);
+        let b = self.spawn_self(
+            &self.ring_stage_args(s, "b", cores[1], rt("b"), &dir),
+            &dir.join("b.log"),
+        )?;
+        let c = self.spawn_self(
+            &self.ring_stage_args(s, "c", cores[2], rt("c"), &dir),
+            &dir.join("c.log"),
+        )?;
+        let mut a_args = self.ring_stage_args(s, "a", cores[0], rt("a"), &dir);
         a_args.extend([
             "--rate-hz".into(),
             rate.to_string(),
@@ -669,7 +762,7 @@ impl Harness {
         let mut run = Run::new(names::ICEORYX2_RING, &sname, p.name(), "realtime");
         run.rate_hz = Some(rate);
         run.extra
-            .insert("rt_priority".into(), json!(self.rt_for(s)));
+            .insert("rt_priority".into(), stage_rt_json(self.rt_for(s)));
         if s == WaitStrategy::SpinBlock {
             run.extra.insert("spin_us".into(), json!(self.args.spin_us));
         }
@@ -683,26 +776,7 @@ impl Harness {
         let [ping_cpu, pong_cpu] = p.pair();
         let sname = strategy_name(s);
         let max_s = 10.0f64.min(cycles as f64 / 1000.0).max(1.0);
-        let base = |role: &str, cpu: usize| -> Vec<String> {
-            [
-                "ring-stage",
-                "--role",
-                role,
-                "--domain",
-                &self.args.domain,
-                "--cpu",
-                &cpu.to_string(),
-                "--wait",
-                &sname,
-                "--spin-us",
-                &self.args.spin_us.to_string(),
-                "--result",
-                &dir.join(format!("{role}.json")).display().to_string(),
-            ]
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
-        };
+        let base = |role: &str, cpu: usize| self.ring_stage_args(s, role, cpu, 0, &dir);
         let pong = self.spawn_self(&base("pong", pong_cpu), &dir.join("pong.log"))?;
         let mut a_args = base("a", ping_cpu);
         a_args.extend([
@@ -739,25 +813,8 @@ impl Harness {
     fn uds(&mut self, p: Placement, rate: f64, cycles: u64) -> Result<()> {
         let dir = self.next_dir("uds")?;
         let cores = p.cores();
-        let rt = self.rt_priority.to_string();
-        let base = |role: &str, cpu: usize| -> Vec<String> {
-            [
-                "uds-stage",
-                "--rt-priority",
-                &rt,
-                "--role",
-                role,
-                "--dir",
-                &dir.display().to_string(),
-                "--cpu",
-                &cpu.to_string(),
-                "--result",
-                &dir.join(format!("{role}.json")).display().to_string(),
-            ]
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
-        };
+        let rt = |role: &str| stage_rt(self.rt_priority, role);
+        let base = |role: &str, cpu: usize| Self::uds_stage_args(role, cpu, rt(role), &dir);
         let c = self.spawn_self(&base("c", cores[2]), &dir.join("c.log"))?;
         let b = self.spawn_self(&base("b", cores[1]), &dir.join("b.log"))?;
         let mut a_args = base("a", cores[0]);
@@ -771,7 +828,7 @@ impl Harness {
         let mut run = Run::new(names::UDS_RING, "blocking", p.name(), "realtime");
         run.rate_hz = Some(rate);
         run.extra
-            .insert("rt_priority".into(), json!(self.rt_priority));
+            .insert("rt_priority".into(), stage_rt_json(self.rt_priority));
         let timeout = Duration::from_secs_f64(2.0 * cycles as f64 / rate + 60.0);
         let ok = self.collect_roles(&mut run, &dir, vec![a, b, c], &["a", "b", "c"], timeout)?;
         self.push(run, &dir, ok)
@@ -786,9 +843,21 @@ impl Harness {
         roles: &[&str],
         timeout: Duration,
     ) -> Result<bool> {
+        self.collect_roles_with(run, dir, children, roles, WaitLimits::new(timeout))
+    }
+
+    /// [`collect_roles`](Self::collect_roles) with other limits.
+    fn collect_roles_with(
+        &self,
+        run: &mut Run,
+        dir: &Path,
+        children: Vec<Child>,
+        roles: &[&str],
+        limits: WaitLimits,
+    ) -> Result<bool> {
         let steal0 = read_steal();
         let t = Instant::now();
-        let (timed_out, status) = wait_all(children, timeout)?;
+        let (timed_out, status) = wait_children(children, limits)?;
         run.wall_s = t.elapsed().as_secs_f64();
         run.timed_out = timed_out;
         run.host_steal_pct = steal_pct(steal0, read_steal());
@@ -833,6 +902,14 @@ impl Harness {
                         .then(|| (r.deadline_misses + r.after_deadline) as f64 / r.cycles as f64);
                 }
                 run.extra.insert("stop_reason".into(), json!(r.stop_reason));
+                if r.corrupt > 0 {
+                    ok = false;
+                    run.extra.insert("corrupt_answers".into(), json!(r.corrupt));
+                    run.warnings.push(format!(
+                        "{} answers did not come back as they were sent",
+                        r.corrupt
+                    ));
+                }
             }
         }
         run.cpu_pct = Some(cpu);
@@ -1215,6 +1292,31 @@ fn answers_after_period(timing: &Path, period_ns: f64) -> Option<u64> {
     Some(late)
 }
 
+/// The SCHED_FIFO priority of ring/UDS stage `role` on base priority `base`, stepped like the
+/// launcher's: A (plant's seat) base + 2, C (controller's) base + 1, B (estimator's) base;
+/// 0 (ordinary scheduling) for all when `base` is 0.
+fn stage_rt(base: u8, role: &str) -> u8 {
+    if base == 0 {
+        return 0;
+    }
+    let step = match role {
+        "a" => 2,
+        "c" => 1,
+        _ => 0,
+    };
+    base.saturating_add(step).min(99)
+}
+
+/// The `rt_priority` of a ring entry: the base and each stage's.
+fn stage_rt_json(base: u8) -> Value {
+    json!({
+        "base": base,
+        "a": stage_rt(base, "a"),
+        "b": stage_rt(base, "b"),
+        "c": stage_rt(base, "c"),
+    })
+}
+
 fn spawn(exe: &Path, args: &[String], log: &Path) -> Result<Child> {
     let f = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
     Command::new(exe)
@@ -1226,13 +1328,42 @@ fn spawn(exe: &Path, args: &[String], log: &Path) -> Result<Child> {
         .with_context(|| format!("starting {}", exe.display()))
 }
 
+/// How [`wait_children`] gives up on children.
+#[derive(Debug, Clone, Copy)]
+struct WaitLimits {
+    /// SIGINT to all after this long.
+    timeout: Duration,
+    /// SIGINT to the rest this long after the first child (a ring's head) ended.
+    after_head: Option<Duration>,
+    /// SIGKILL (to the children and their children) this long after the SIGINT.
+    kill_after: Duration,
+}
+
+impl WaitLimits {
+    fn new(timeout: Duration) -> Self {
+        Self {
+            timeout,
+            after_head: None,
+            kill_after: Duration::from_secs(30),
+        }
+    }
+}
+
 /// Waits for all `children`; after `timeout` sends SIGINT, 30 s later SIGKILL. A child that
 /// fails makes the others get SIGINT too. Returns whether the timeout hit, and the statuses.
-fn wait_all(mut children: Vec<Child>, timeout: Duration) -> Result<(bool, Vec<ExitStatus>)> {
+fn wait_all(children: Vec<Child>, timeout: Duration) -> Result<(bool, Vec<ExitStatus>)> {
+    wait_children(children, WaitLimits::new(timeout))
+}
+
+/// [`wait_all`] with other limits. Whether the head-grace or the timeout hit counts as
+/// timed out.
+fn wait_children(mut children: Vec<Child>, limits: WaitLimits) -> Result<(bool, Vec<ExitStatus>)> {
     let t0 = Instant::now();
     let mut status: Vec<Option<ExitStatus>> = vec![None; children.len()];
     let mut signalled: Option<Instant> = None;
+    let mut head_done: Option<Instant> = None;
     let mut timed_out = false;
+    let mut killed = false;
     loop {
         for (i, c) in children.iter_mut().enumerate() {
             if status[i].is_none() {
@@ -1242,8 +1373,15 @@ fn wait_all(mut children: Vec<Child>, timeout: Duration) -> Result<(bool, Vec<Ex
         if status.iter().all(Option::is_some) {
             break;
         }
+        if head_done.is_none() && status.first().is_some_and(Option::is_some) {
+            head_done = Some(Instant::now());
+        }
         let failed = status.iter().flatten().any(|s| !s.success());
-        if signalled.is_none() && (failed || t0.elapsed() > timeout) {
+        let head_late = limits
+            .after_head
+            .zip(head_done)
+            .is_some_and(|(g, d)| d.elapsed() > g);
+        if signalled.is_none() && (failed || head_late || t0.elapsed() > limits.timeout) {
             timed_out = !failed;
             for (i, c) in children.iter().enumerate() {
                 if status[i].is_none() {
@@ -1252,16 +1390,46 @@ fn wait_all(mut children: Vec<Child>, timeout: Duration) -> Result<(bool, Vec<Ex
             }
             signalled = Some(Instant::now());
         }
-        if signalled.is_some_and(|s| s.elapsed() > Duration::from_secs(30)) {
+        if !killed && signalled.is_some_and(|s| s.elapsed() > limits.kill_after) {
             for (i, c) in children.iter_mut().enumerate() {
                 if status[i].is_none() {
+                    // A wrapper (strace) would leave its tracee running: kill that first.
+                    for d in descendants(c.id()) {
+                        let _ = kill(Pid::from_raw(d as i32), Signal::SIGKILL);
+                    }
                     let _ = c.kill();
                 }
             }
+            killed = true;
         }
         std::thread::sleep(Duration::from_millis(20));
     }
     Ok((timed_out, status.into_iter().flatten().collect()))
+}
+
+/// The processes `pid` started that still run (and theirs), from
+/// `/proc/<pid>/task/*/children`.
+fn descendants(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    let mut todo = vec![pid];
+    while let Some(p) = todo.pop() {
+        let Ok(tasks) = std::fs::read_dir(format!("/proc/{p}/task")) else {
+            continue;
+        };
+        for t in tasks.flatten() {
+            let text = std::fs::read_to_string(t.path().join("children")).unwrap_or_default();
+            for c in text
+                .split_whitespace()
+                .filter_map(|c| c.parse::<u32>().ok())
+            {
+                if !out.contains(&c) {
+                    out.push(c);
+                    todo.push(c);
+                }
+            }
+        }
+    }
+    out
 }
 
 fn status_text(status: &[ExitStatus]) -> String {
@@ -1273,9 +1441,36 @@ fn status_text(status: &[ExitStatus]) -> String {
 }
 
 fn log_tail(path: &Path, lines: usize) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let text = strip_ansi(&std::fs::read_to_string(path).unwrap_or_default());
     let v: Vec<&str> = text.lines().collect();
     v[v.len().saturating_sub(lines)..].join(" | ")
+}
+
+/// The last `arm-bench: error:` line of a role's log, without the prefix.
+fn log_error(path: &Path) -> Option<String> {
+    let text = strip_ansi(&std::fs::read_to_string(path).ok()?);
+    text.lines().rev().find_map(|l| {
+        l.split_once("arm-bench: error: ")
+            .map(|(_, e)| e.trim().to_owned())
+    })
+}
+
+/// `text` without the terminal colour sequences (`ESC [ … m`) of the roles' tracing output.
+fn strip_ansi(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars().peekable();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' && chars.peek() == Some(&'[') {
+            for d in chars.by_ref() {
+                if d.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
 }
 
 fn remove_csvs(dir: &Path) {
@@ -1325,7 +1520,7 @@ fn parse_launcher_help(help: &str) -> (String, String, u8) {
             .unwrap_or_else(|| fallback.to_owned())
     };
     (
-        find("wait", "event"),
+        find("wait", "futex"),
         find("placement", "same-core"),
         find("rt-priority", "0").parse().unwrap_or(0),
     )
@@ -1405,7 +1600,22 @@ mod tests {
         );
         assert_eq!(
             parse_launcher_help(""),
-            ("event".into(), "same-core".into(), 0)
+            ("futex".into(), "same-core".into(), 0)
+        );
+    }
+
+    #[test]
+    fn stages_step_like_the_launcher_and_logs_lose_their_colours() {
+        assert_eq!(
+            ["a", "b", "c"].map(|r| stage_rt(20, r)),
+            [22, 20, 21],
+            "plant seat highest, then controller, then estimator"
+        );
+        assert_eq!(["a", "b", "c"].map(|r| stage_rt(0, r)), [0, 0, 0]);
+        assert_eq!(stage_rt(98, "a"), 99);
+        assert_eq!(
+            strip_ansi("\u{1b}[2mtime\u{1b}[0m \u{1b}[32m INFO\u{1b}[0m x"),
+            "time  INFO x"
         );
     }
 

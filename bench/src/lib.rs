@@ -9,8 +9,11 @@
 //! throughput against the in-process simulator, and writes `bench/results/latest.json` plus
 //! a Markdown rendering with the goals of the benchmark issue.
 //!
-//! The baselines are subcommands of the same binary (`ring-stage`, `uds-stage`, `jitter`,
-//! `in-process`, `sim`, `alloc-probe`), each spawned as its own process by the harness.
+//! The baselines are subcommands of the same binary (`ring-stage`, `uds-stage`,
+//! `floor-stage`, `jitter`, `in-process`, `sim`, `alloc-probe`), each spawned as its own
+//! process by the harness. The wake-path floor ([`floor`]) compares, in the same run, what
+//! waking the next process costs with a futex, an eventfd, a Unix socket and iceoryx2's
+//! events, three processes on one core, with syscalls per hop counted under `strace`.
 //!
 //! The in-process measurement is a library function:
 //!
@@ -23,6 +26,7 @@
 //! ```
 
 pub mod compute;
+pub mod floor;
 pub mod harness;
 pub mod jitter;
 pub mod meter;
@@ -33,4 +37,5 @@ pub mod ring;
 pub mod role;
 pub mod run;
 pub mod stats;
+pub mod strace;
 pub mod uds;

@@ -5,6 +5,8 @@
 //! arm-bench render [--json FILE]                   recompute goals etc. of a report, rewrite .md
 //! arm-bench ring-stage --role a|b|c|pong ...       bare iceoryx2 ring / ping-pong stage
 //! arm-bench uds-stage --role a|b|c ...             Unix-domain-socket ring stage
+//! arm-bench floor-stage --variant V --role a|b|c   wake-path floor ring stage (futex,
+//!                                                  eventfd, iceoryx2 listener waits)
 //! arm-bench jitter --seconds S                     host-jitter meter, one thread per core
 //! arm-bench in-process --n N --cycles C            control-cycle compute, in process
 //! arm-bench sim --cycles C                         in-process simulator throughput
@@ -14,7 +16,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use arm_bench::{compute, harness, jitter, probe, ring, role, uds};
+use arm_bench::{compute, floor, harness, jitter, probe, ring, role, uds};
 use clap::{Parser, Subcommand};
 
 // Counts heap allocations (one relaxed atomic add each) so that every role can report its
@@ -43,6 +45,8 @@ enum Cmd {
     RingStage(ring::StageArgs),
     /// One stage of the Unix-domain-socket ring.
     UdsStage(uds::UdsArgs),
+    /// One stage of the wake-path floor ring (one wake variant).
+    FloorStage(floor::FloorArgs),
     /// Host-jitter meter.
     Jitter(jitter::JitterArgs),
     /// In-process control-cycle compute for one n.
@@ -105,6 +109,7 @@ fn main() {
         Cmd::Render(a) => harness::render(&a),
         Cmd::RingStage(a) => ring::run_stage(&a),
         Cmd::UdsStage(a) => uds::run_uds(&a),
+        Cmd::FloorStage(a) => floor::run_floor(&a),
         Cmd::Jitter(a) => jitter::run_jitter(&a),
         Cmd::InProcess(a) => role::pin(a.cpu)
             .and_then(|()| compute::measure(a.n, a.cycles))

@@ -4,6 +4,10 @@ use std::fmt::Write as _;
 
 use crate::run::{names, Goal, Ratio, Recommendation, Report, Run};
 
+mod floor;
+
+pub use floor::VS_FUTEX;
+
 fn us(ns: Option<u64>) -> String {
     ns.map_or("–".into(), |v| format!("{:.1}", v as f64 / 1000.0))
 }
@@ -132,6 +136,7 @@ pub fn finish(rep: &mut Report) {
             }
         }
     }
+    floor::ratios(rep);
     rep.recommendation = recommend(rep);
     rep.goals = goals(rep);
 }
@@ -713,6 +718,8 @@ pub fn markdown(rep: &Report) -> String {
             j.extra.get("stolen_pct").map_or("–".into(), |v| v.to_string())
         );
     }
+
+    floor::section(rep, &mut s);
 
     // Ratios.
     let _ = writeln!(s, "\n## Loop / baseline ratios at {}\n", rate_s(rate0));

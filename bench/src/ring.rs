@@ -266,6 +266,7 @@ fn head(args: &StageArgs, node: &iceoryx2::prelude::Node<arm_types::Ipc>) -> Res
         overruns: pacer.overruns,
         late,
         after_deadline: after,
+        corrupt: 0,
         cost,
         stop_reason,
     })

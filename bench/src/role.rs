@@ -31,10 +31,18 @@ pub struct RoleResult {
     /// as the plant's does, and the answer was taken).
     #[serde(default)]
     pub after_deadline: u64,
+    /// Answers that did not come back as they were sent (the wake-path floor checks its
+    /// payload; other rings do not).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub corrupt: u64,
     /// CPU and allocations of this process over its loop.
     pub cost: Cost,
     /// Why the loop ended.
     pub stop_reason: String,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 /// Writes `v` as pretty JSON to `path`.

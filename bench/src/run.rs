@@ -25,6 +25,9 @@ pub mod names {
     pub const LOCKSTEP: &str = "lockstep";
     /// The in-process simulator (throughput reference of lockstep).
     pub const IN_PROCESS_SIM: &str = "in_process_sim";
+    /// The wake-path floor: one ring of three processes on core 0 per wake variant
+    /// (`strategy` = variant, see `arm_bench::floor`), at 1 kHz and unpaced.
+    pub const WAKE_FLOOR: &str = "wake_floor";
 }
 
 /// Ratio of the loop's figures to a baseline's (loop / baseline).
@@ -49,8 +52,8 @@ pub struct Ratio {
 pub struct Run {
     /// Kind of entry, see [`names`].
     pub name: String,
-    /// Wait strategy (`busy`, `yield`, `event`, `spin-block`; `blocking` for sockets;
-    /// `none` where nothing waits).
+    /// Wait strategy (`futex`, `busy`, `yield`, `event`, `spin-block`; `blocking` for
+    /// sockets; the wake variant for `wake_floor`; `none` where nothing waits).
     pub strategy: String,
     /// Core placement (`same-core`, `plant-alone`, `spread`, or the cores used).
     pub placement: String,

@@ -69,6 +69,9 @@ pub struct UdsArgs {
     /// Head: cycles to run.
     #[arg(long, default_value_t = 1000)]
     pub cycles: u64,
+    /// Head: stop after this many seconds even if not all cycles ran (0 = no limit).
+    #[arg(long, default_value_t = 0.0)]
+    pub max_s: f64,
     /// Where to write this process's result (JSON).
     #[arg(long)]
     pub result: PathBuf,
@@ -215,7 +218,12 @@ fn head(args: &UdsArgs) -> Result<RoleResult> {
     let (mut misses, mut late, mut done, mut after) = (0u64, 0u64, 0u64, 0u64);
     let mut stop_reason = "all cycles ran".to_owned();
     let meter = Meter::start();
+    let t_clock = Instant::now();
     'cycles: for k in 0..args.cycles {
+        if args.max_s > 0.0 && t_clock.elapsed().as_secs_f64() > args.max_s {
+            stop_reason = format!("time limit {} s", args.max_s);
+            break;
+        }
         let t_pub = monotonic_ns();
         put(&mut out, word::SEQ, k);
         put(&mut out, word::T_SENSOR_PUB, t_pub);
@@ -294,6 +302,7 @@ fn head(args: &UdsArgs) -> Result<RoleResult> {
         overruns: pacer.overruns,
         late,
         after_deadline: after,
+        corrupt: 0,
         cost,
         stop_reason,
     })

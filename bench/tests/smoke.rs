@@ -69,6 +69,9 @@ fn bench_run_writes_json_with_the_required_keys() {
             "1000,10000",
             "--links",
             "2",
+            // The wake-path floor has its own test (tests/floor.rs); here it would add a
+            // minute of strace runs.
+            "--no-floor",
             "--domain",
             &domain,
             "--out",
