@@ -505,13 +505,26 @@ impl<T: Contract> SampleRx<T> {
     /// `Ok(None)` on timeout, [`RecvError::Stop`] after SIGINT/SIGTERM. Copies the sample
     /// out (about 1 KiB) and releases the shared-memory slot at once.
     pub fn recv(&mut self, timeout: Duration) -> Result<Option<T>, RecvError> {
+        self.recv_with(None, timeout)
+    }
+
+    /// The receive of [`recv`](Self::recv) (no mark) and [`recv_since`](Self::recv_since).
+    fn recv_with(
+        &mut self,
+        mark: Option<WakeMark>,
+        timeout: Duration,
+    ) -> Result<Option<T>, RecvError> {
         let subscriber = &self.subscriber;
-        let got = self.waiter.wait_for(timeout, || {
+        let poll = || {
             subscriber
                 .receive()
                 .map(|s| s.map(|s| *s.payload()))
                 .map_err(RecvError::Receive)
-        })?;
+        };
+        let got = match mark {
+            Some(m) => self.waiter.wait_since(m, timeout, poll)?,
+            None => self.waiter.wait_for(timeout, poll)?,
+        };
         if got.is_some() {
             self.received += 1;
         }
@@ -533,17 +546,7 @@ impl<T: Contract> SampleRx<T> {
         mark: WakeMark,
         timeout: Duration,
     ) -> Result<Option<T>, RecvError> {
-        let subscriber = &self.subscriber;
-        let got = self.waiter.wait_since(mark, timeout, || {
-            subscriber
-                .receive()
-                .map(|s| s.map(|s| *s.payload()))
-                .map_err(RecvError::Receive)
-        })?;
-        if got.is_some() {
-            self.received += 1;
-        }
-        Ok(got)
+        self.recv_with(Some(mark), timeout)
     }
 
     /// Next sample if one is queued; never waits.
