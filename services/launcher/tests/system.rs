@@ -62,6 +62,26 @@ fn processes_of_domain(domain: &str) -> Vec<String> {
         .collect()
 }
 
+/// SHA-256 of the paper scenario's lockstep `run.csv`, recorded from the build before the
+/// service-skeleton restructuring: a refactor of the loop must not change one byte. A change
+/// of the maths or the CSV format that is meant to change the numbers updates these values
+/// (and says so in its commit).
+fn golden_run_csv_sha256(run: &str) -> &'static str {
+    match run {
+        "ndo_on" => "5093a5a9b0158395f072428d71c2846dc705ab87eb9d5726ad74bcb7e0e119b2",
+        "ndo_off" => "1c9f33dcfeb292e9d98bde7ad79a7e21dbc75d8c17296e54fa43c4354041cb9c",
+        other => panic!("no recorded run.csv for {other}"),
+    }
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
 #[test]
 fn lockstep_run_is_byte_identical_to_in_process_simulation_and_repeatable() {
     let _serial = serial();
@@ -113,6 +133,11 @@ fn lockstep_run_is_byte_identical_to_in_process_simulation_and_repeatable() {
         assert!(
             fa == fr,
             "{run}: lockstep differs from the in-process simulator"
+        );
+        assert_eq!(
+            sha256_hex(&fa),
+            golden_run_csv_sha256(run),
+            "{run}: run.csv is not byte-identical to the recorded paper run"
         );
         // The summary's steady-state errors are the control core's.
         let s: serde_json::Value =
