@@ -16,5 +16,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh >&2
-cargo build --release --quiet -p arm-launch -p arm-plant -p arm-estimator -p arm-controller -p arm-bench
+cargo build --release --quiet -p arm-launch -p arm-plant -p arm-estimator -p arm-controller -p bench
 exec target/release/arm-bench run "$@"

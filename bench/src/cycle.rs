@@ -1,11 +1,11 @@
 //! Cost of one control cycle (state observer + NDO + LQR with compensation), in process, for
 //! n = 2, 4, 7 and 16 links, timed per cycle with hdrhistogram. The plant is stepped too (so
 //! the estimator sees realistic inputs) but is not timed. The measurement itself is
-//! [`arm_bench::compute::measure`], which `arm-bench run` also reports as `in_process`.
+//! [`bench::compute::measure`], which `arm-bench run` also reports as `in_process`.
 //!
 //! `cargo run --release -p arm-bench --bin arm-bench-cycle [-- CYCLES]`
 
-use arm_bench::compute::measure;
+use bench::compute::measure;
 
 fn main() -> anyhow::Result<()> {
     let cycles: u64 = std::env::args()

@@ -321,7 +321,7 @@ fn settings(h: &Harness) -> serde_json::Map<String, Value> {
             "syscalls": "strace -f -c, unpaced, (calls(3000) − calls(1000)) / (3 × 2000)",
         }) },
         "only_floor": a.only_floor,
-        "scenario": "paper_two_link for n = 2, arm_bench::compute::scenario(n) otherwise; NDO on; [safety] command_timeout_periods raised to 1 s of periods so a host stall does not latch the safe state for the rest of a long run",
+        "scenario": "paper_two_link for n = 2, bench::compute::scenario(n) otherwise; NDO on; [safety] command_timeout_periods raised to 1 s of periods so a host stall does not latch the safe state for the rest of a long run",
         "loop_latency": "sensor sample k published by the plant → torque command k received by the plant (held for the next period)",
         "deadline_miss": "realtime: the command answering sample k had not arrived by tick k+1 (plant holds the last command)",
     });

@@ -19,7 +19,7 @@
 //!
 //! ```no_run
 //! # fn main() -> anyhow::Result<()> {
-//! let r = arm_bench::compute::measure(2, 20_000)?;
+//! let r = bench::compute::measure(2, 20_000)?;
 //! println!("n = 2: p50 {} ns, p99 {} ns", r.stats.p50_ns, r.stats.p99_ns);
 //! # Ok(())
 //! # }

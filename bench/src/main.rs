@@ -16,7 +16,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use arm_bench::{compute, floor, harness, jitter, probe, ring, role, uds};
+use bench::{compute, floor, harness, jitter, probe, ring, role, uds};
 use clap::{Parser, Subcommand};
 
 // Counts heap allocations (one relaxed atomic add each) so that every role can report its

@@ -1,5 +1,5 @@
 //! The plant's tick schedule, copied so that the baseline rings are paced exactly like the
-//! real loop (`driver/src/runner.rs`, host clock): cycle 0 waits for its answer without a
+//! real loop (`crates/arm-driver/src/runner.rs`, host clock): cycle 0 waits for its answer without a
 //! deadline and anchors the schedule when it ends; cycle k's answer is due at
 //! `start + (k+1) period`; after a stall of more than a period the schedule is re-anchored
 //! (an overrun) instead of firing catch-up ticks; the tick is held by sleeping until

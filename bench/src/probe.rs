@@ -9,8 +9,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use arm_service::{create_node, monotonic_ns, stop_requested, SampleRx, SampleTx, WaitConfig};
-use arm_types::{open_sample_service, open_wake_service, SensorSample, TorqueCommand};
 use serde::{Deserialize, Serialize};
+use shared_types::{open_sample_service, open_wake_service, SensorSample, TorqueCommand};
 use stats_alloc::INSTRUMENTED_SYSTEM;
 
 use crate::role::write_json;

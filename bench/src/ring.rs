@@ -16,7 +16,7 @@ use arm_service::{
     create_node, monotonic_ns, LatencyRecorder, RecvError, SampleRx, SampleTx, WaitConfig,
     WaitStrategy,
 };
-use arm_types::{Contract, SampleHeader, SensorSample, StateEstimate, TorqueCommand};
+use shared_types::{Contract, SampleHeader, SensorSample, StateEstimate, TorqueCommand};
 
 use crate::meter::Meter;
 use crate::pace::Pacer;
@@ -155,7 +155,7 @@ pub fn run_stage(args: &StageArgs) -> Result<()> {
 }
 
 /// The head: the plant's publish / wait-for-answer / hold-the-tick cycle, forwarding only.
-fn head(args: &StageArgs, node: &iceoryx2::prelude::Node<arm_types::Ipc>) -> Result<RoleResult> {
+fn head(args: &StageArgs, node: &iceoryx2::prelude::Node<shared_types::Ipc>) -> Result<RoleResult> {
     let mut tx = SampleTx::<SensorSample>::open(node).context("opening arm/sensor")?;
     let mut rx =
         SampleRx::<TorqueCommand>::open(node, args.wait_config()).context("opening arm/command")?;
@@ -276,7 +276,7 @@ fn head(args: &StageArgs, node: &iceoryx2::prelude::Node<arm_types::Ipc>) -> Res
 /// (`is_stop`) is passed on with [`RING_STOP`] and ends the stage.
 fn forward<I: Contract, O: Contract>(
     args: &StageArgs,
-    node: &iceoryx2::prelude::Node<arm_types::Ipc>,
+    node: &iceoryx2::prelude::Node<shared_types::Ipc>,
     role: &str,
     is_stop: impl Fn(&I) -> bool,
     mut fill: impl FnMut(&I, u64, &mut O),

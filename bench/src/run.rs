@@ -26,7 +26,7 @@ pub mod names {
     /// The in-process simulator (throughput reference of lockstep).
     pub const IN_PROCESS_SIM: &str = "in_process_sim";
     /// The wake-path floor: one ring of three processes on core 0 per wake variant
-    /// (`strategy` = variant, see `arm_bench::floor`), at 1 kHz and unpaced.
+    /// (`strategy` = variant, see `bench::floor`), at 1 kHz and unpaced.
     pub const WAKE_FLOOR: &str = "wake_floor";
 }
 

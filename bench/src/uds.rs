@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use arm_service::{monotonic_ns, LatencyRecorder};
-use arm_types::{SensorSample, StateEstimate, TorqueCommand};
+use shared_types::{SensorSample, StateEstimate, TorqueCommand};
 
 use crate::meter::Meter;
 use crate::pace::Pacer;

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use arm_bench::floor::{inheritable_eventfds, remove_shm, Variant};
-use arm_bench::role::RoleResult;
+use bench::floor::{inheritable_eventfds, remove_shm, Variant};
+use bench::role::RoleResult;
 
 const CYCLES: u64 = 300;
 

@@ -1,4 +1,4 @@
-//! `arm-types`: the wire contract between the processes of the arm control stack, and
+//! `shared-types`: the wire contract between the processes of the arm control stack, and
 //! nothing else.
 //!
 //! - [`samples`]: the `#[repr(C)]` payloads (`SensorSample`, `StateEstimate`,
@@ -7,7 +7,7 @@
 //!   a name or sets a QoS by hand, plus [`check_header`].
 //!
 //! ```
-//! use arm_types::{check_header, SensorSample, SampleHeader, MAX_LINKS};
+//! use shared_types::{check_header, SensorSample, SampleHeader, MAX_LINKS};
 //!
 //! let mut s = SensorSample::default();
 //! s.header = SampleHeader::new(2, 0);
@@ -24,7 +24,7 @@
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! use iceoryx2::prelude::*;
 //! let node = NodeBuilder::new().create::<ipc::Service>()?;
-//! let sensor = arm_types::sensor_service(&node)?;
+//! let sensor = shared_types::sensor_service(&node)?;
 //! let publisher = sensor.publisher_builder().create()?;
 //! # Ok(())
 //! # }

@@ -180,7 +180,7 @@ pub enum ServiceOpenError {
         expected: &'static str,
     },
     /// The service exists with a QoS this process does not accept, i.e. it was created by a
-    /// process that did not use `arm_types::services` (or another version of it).
+    /// process that did not use `shared_types::services` (or another version of it).
     #[error(
         "{service}: existing service has an incompatible QoS ({reason}); it was created by a \
          process built from another version; stop it or use another --domain"

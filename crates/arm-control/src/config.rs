@@ -1,0 +1,662 @@
+//! Scenario configuration: one TOML file describes the arm (nominal and actual), timing, the
+//! LQR / observer / NDO designs, the disturbances and the safety limits.
+//!
+//! [`Scenario::from_toml_str`] parses with `deny_unknown_fields` and then runs
+//! [`Scenario::validate`] once; every error names the field, the value and what is allowed.
+//! Units are SI and appear in the field names (`_kg`, `_m`, `_nm_rad`, ...).
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+use crate::disturbance::{DisturbanceTerm, Profile};
+use crate::MAX_LINKS;
+
+/// Why a scenario was rejected.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {message}")]
+    Io {
+        /// Path given by the user.
+        path: String,
+        /// OS error text.
+        message: String,
+    },
+    /// TOML syntax error, wrong type or unknown key (serde's message names the key).
+    #[error("invalid config: {0}")]
+    Parse(String),
+    /// A number outside its allowed range.
+    #[error("{field} = {value} is out of range: {allowed}")]
+    OutOfRange {
+        /// Dotted path of the field, with index, e.g. `arm.link_mass_kg[1]`.
+        field: String,
+        /// The offending value.
+        value: f64,
+        /// Human-readable allowed range.
+        allowed: &'static str,
+    },
+    /// A per-link array whose length does not match `arm.n_links`.
+    #[error("{field} has {len} entries but arm.n_links = {n} needs {expected}")]
+    LengthMismatch {
+        /// Field path.
+        field: String,
+        /// Length found.
+        len: usize,
+        /// `n_links`.
+        n: usize,
+        /// Length expected.
+        expected: usize,
+    },
+    /// A weight matrix that is not (semi)definite as required.
+    #[error("{field} must be {required}; its smallest eigenvalue is {min_eigenvalue}")]
+    NotDefinite {
+        /// Field path.
+        field: String,
+        /// "positive definite" or "positive semidefinite".
+        required: &'static str,
+        /// Smallest eigenvalue found.
+        min_eigenvalue: f64,
+    },
+}
+
+fn default_substeps() -> u32 {
+    4
+}
+
+/// Physical parameters of an n-link planar flexible-joint arm, eq. (1)-(2), Table 1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmParams {
+    /// Number of links n, 1..=16.
+    pub n_links: usize,
+    /// Link masses m_i [kg], > 0.
+    pub link_mass_kg: Vec<f64>,
+    /// Link lengths L_i [m], > 0.
+    pub link_length_m: Vec<f64>,
+    /// Distance from joint i to the centre of mass of link i, L_ci [m], in [0, L_i].
+    pub link_com_m: Vec<f64>,
+    /// Link inertia about its centre of mass I_i [kg m^2], >= 0.
+    pub link_inertia_kgm2: Vec<f64>,
+    /// Payload mass at the tip m_p [kg], >= 0.
+    #[serde(default)]
+    pub payload_mass_kg: f64,
+    /// Gravity g [m/s^2], >= 0, acting along -y of the arm plane (0 = horizontal arm).
+    #[serde(default)]
+    pub gravity_m_s2: f64,
+    /// Joint stiffness k_i [N m/rad], > 0.
+    pub joint_stiffness_nm_rad: Vec<f64>,
+    /// Motor rotor inertia J_mi [kg m^2], > 0.
+    pub motor_inertia_kgm2: Vec<f64>,
+    /// Gear ratio N_i, > 0. The motor-side inertia seen by the joint is J_i = N_i^2 J_mi.
+    pub gear_ratio: Vec<f64>,
+}
+
+/// Optional overrides of the *actual* arm the simulated plant integrates (model mismatch).
+/// Every field left out equals the nominal value.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmOverrides {
+    /// Actual link masses [kg].
+    pub link_mass_kg: Option<Vec<f64>>,
+    /// Actual link lengths [m].
+    pub link_length_m: Option<Vec<f64>>,
+    /// Actual centre-of-mass distances [m].
+    pub link_com_m: Option<Vec<f64>>,
+    /// Actual link inertias [kg m^2].
+    pub link_inertia_kgm2: Option<Vec<f64>>,
+    /// Actual payload [kg].
+    pub payload_mass_kg: Option<f64>,
+    /// Actual gravity [m/s^2].
+    pub gravity_m_s2: Option<f64>,
+    /// Actual joint stiffness [N m/rad].
+    pub joint_stiffness_nm_rad: Option<Vec<f64>>,
+    /// Actual motor inertia [kg m^2].
+    pub motor_inertia_kgm2: Option<Vec<f64>>,
+    /// Actual gear ratios.
+    pub gear_ratio: Option<Vec<f64>>,
+}
+
+/// Loop timing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Timing {
+    /// Control loop rate [Hz], 1..=100000. Default scenario: 1000.
+    pub rate_hz: f64,
+    /// Simulated duration [s], > 0.
+    pub duration_s: f64,
+    /// RK4 substeps of the plant per control period, 1..=1000 (default 4).
+    #[serde(default = "default_substeps")]
+    pub rk4_substeps: u32,
+}
+
+/// Which Riccati problem the LQR gain comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum LqrDesign {
+    /// Continuous-time CARE, as the paper did with MATLAB's `lqr` (default).
+    #[default]
+    Continuous,
+    /// Discrete-time DARE of the ZOH-discretised model at the loop rate.
+    Discrete,
+}
+
+/// LQR weights, eq. (46)-(47). `u` here is the motor torque tau (u = N tau), see [`crate::lqr`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LqrConfig {
+    /// Diagonal of Q (4n entries, state order of eq. (41)), >= 0.
+    pub q_diag: Vec<f64>,
+    /// Diagonal of R (n entries), > 0.
+    pub r_diag: Vec<f64>,
+    /// Continuous (default) or discrete design.
+    #[serde(default)]
+    pub design: LqrDesign,
+    /// Link angles of the operating point the model is linearised about and the arm is
+    /// regulated to [rad] (n entries; default all zero).
+    #[serde(default)]
+    pub setpoint_rad: Option<Vec<f64>>,
+}
+
+/// Optimal state observer weights, eq. (51).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObserverConfig {
+    /// Diagonal of the process weight W (4n entries), >= 0.
+    pub w_diag: Vec<f64>,
+    /// Diagonal of the measurement weight V (2n entries), > 0.
+    pub v_diag: Vec<f64>,
+}
+
+/// NDO settings, eq. (17)-(22) and (30)-(36).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NdoConfig {
+    /// Observer gain c of eq. (20), > 0.
+    pub c: f64,
+    /// Bound on every link speed |dq_Li| [rad/s] assumed by the gain bound (Assumption 1), > 0.
+    /// One value for all links or n values.
+    pub max_joint_speed_rad_s: Vec<f64>,
+    /// Accept c below the numerically tight bound (the observer may then diverge).
+    #[serde(default)]
+    pub allow_gain_below_bound: bool,
+    /// Compensation u = u_c - f_hat1 - f_hat2 (eq. 19) on or off; overridden by `--ndo`.
+    #[serde(default = "default_true")]
+    pub compensation: bool,
+}
+
+fn default_true() -> bool {
+    true
+}
+
+/// Disturbance profiles per channel, in N m; each channel is a sum of terms.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DisturbanceConfig {
+    /// One list of terms per link (f_dis,1), n lists or none.
+    #[serde(default)]
+    pub link: Vec<Vec<DisturbanceTerm>>,
+    /// One list of terms per motor (f_dis,2), n lists or none.
+    #[serde(default)]
+    pub motor: Vec<Vec<DisturbanceTerm>>,
+}
+
+/// What the plant or driver does when it enters its safe state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SafeAction {
+    /// Apply zero motor torque (default).
+    #[default]
+    ZeroTorque,
+    /// Hold the last good torque command.
+    HoldLast,
+}
+
+/// What to do with a torque command that is beyond the per-joint limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum OverLimit {
+    /// Reject the command (the previous one stays applied) and count it (default).
+    #[default]
+    Reject,
+    /// Clamp each joint to its limit and count it.
+    Clamp,
+}
+
+/// Safety limits enforced by the plant / driver.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Per-joint torque limit |u_i| [N m] (eq. 1 units), > 0; one value or n values.
+    pub torque_limit_nm: Vec<f64>,
+    /// Per-link position range [rad]: |q_Li| beyond it puts the driver in its safe state.
+    pub position_limit_rad: Vec<f64>,
+    /// This many of the arm's periods in a row without a fresh valid command put the driver
+    /// in its safe state (realtime mode), >= 1. Isolated late commands below it are
+    /// tolerated: the previous torque is held and a deadline miss counted.
+    #[serde(default = "default_stale_periods")]
+    pub command_timeout_periods: u32,
+    /// Safe-state action.
+    #[serde(default)]
+    pub safe_action: SafeAction,
+    /// Over-limit handling.
+    #[serde(default)]
+    pub over_limit: OverLimit,
+}
+
+/// Franka FCI's rule at 1 kHz: a run of 20 periods without a command stops the arm.
+fn default_stale_periods() -> u32 {
+    20
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            torque_limit_nm: vec![1.0e4],
+            position_limit_rad: vec![10.0],
+            command_timeout_periods: default_stale_periods(),
+            safe_action: SafeAction::ZeroTorque,
+            over_limit: OverLimit::Reject,
+        }
+    }
+}
+
+/// A complete scenario (see `config/paper_two_link.toml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Scenario name, copied into `summary.json`.
+    pub name: String,
+    /// Nominal arm: what estimator and controller believe.
+    pub arm: ArmParams,
+    /// Actual arm the simulated plant integrates (defaults to nominal).
+    #[serde(default)]
+    pub plant: ArmOverrides,
+    /// Loop timing.
+    pub timing: Timing,
+    /// Initial true state x(0), 4n entries in the order of eq. (41).
+    pub x0: Vec<f64>,
+    /// Initial observer state x_hat(0), 4n entries.
+    pub x_hat0: Vec<f64>,
+    /// LQR design.
+    pub lqr: LqrConfig,
+    /// State observer design.
+    pub observer: ObserverConfig,
+    /// NDO.
+    pub ndo: NdoConfig,
+    /// Disturbances applied to the plant.
+    #[serde(default)]
+    pub disturbance: DisturbanceConfig,
+    /// Safety limits of plant and driver.
+    #[serde(default)]
+    pub safety: SafetyConfig,
+}
+
+fn check_len(field: &str, len: usize, n: usize, expected: usize) -> Result<(), ConfigError> {
+    if len != expected {
+        return Err(ConfigError::LengthMismatch {
+            field: field.to_string(),
+            len,
+            n,
+            expected,
+        });
+    }
+    Ok(())
+}
+
+fn check_each(
+    field: &str,
+    v: &[f64],
+    ok: impl Fn(f64) -> bool,
+    allowed: &'static str,
+) -> Result<(), ConfigError> {
+    for (i, &x) in v.iter().enumerate() {
+        if !x.is_finite() || !ok(x) {
+            return Err(ConfigError::OutOfRange {
+                field: format!("{field}[{i}]"),
+                value: x,
+                allowed,
+            });
+        }
+    }
+    Ok(())
+}
+
+fn check_scalar(
+    field: &str,
+    x: f64,
+    ok: impl Fn(f64) -> bool,
+    allowed: &'static str,
+) -> Result<(), ConfigError> {
+    if !x.is_finite() || !ok(x) {
+        return Err(ConfigError::OutOfRange {
+            field: field.to_string(),
+            value: x,
+            allowed,
+        });
+    }
+    Ok(())
+}
+
+/// Checks one arm description (nominal or actual).
+fn validate_arm(prefix: &str, a: &ArmParams) -> Result<(), ConfigError> {
+    let n = a.n_links;
+    if !(1..=MAX_LINKS).contains(&n) {
+        return Err(ConfigError::OutOfRange {
+            field: format!("{prefix}.n_links"),
+            value: n as f64,
+            allowed: "1..=16",
+        });
+    }
+    let per_link: [(&str, &Vec<f64>); 7] = [
+        ("link_mass_kg", &a.link_mass_kg),
+        ("link_length_m", &a.link_length_m),
+        ("link_com_m", &a.link_com_m),
+        ("link_inertia_kgm2", &a.link_inertia_kgm2),
+        ("joint_stiffness_nm_rad", &a.joint_stiffness_nm_rad),
+        ("motor_inertia_kgm2", &a.motor_inertia_kgm2),
+        ("gear_ratio", &a.gear_ratio),
+    ];
+    for (name, v) in per_link {
+        check_len(&format!("{prefix}.{name}"), v.len(), n, n)?;
+    }
+    let pos = |x: f64| x > 0.0;
+    let nonneg = |x: f64| x >= 0.0;
+    check_each(
+        &format!("{prefix}.link_mass_kg"),
+        &a.link_mass_kg,
+        pos,
+        "> 0",
+    )?;
+    check_each(
+        &format!("{prefix}.link_length_m"),
+        &a.link_length_m,
+        pos,
+        "> 0",
+    )?;
+    check_each(
+        &format!("{prefix}.link_inertia_kgm2"),
+        &a.link_inertia_kgm2,
+        nonneg,
+        ">= 0",
+    )?;
+    check_each(
+        &format!("{prefix}.joint_stiffness_nm_rad"),
+        &a.joint_stiffness_nm_rad,
+        pos,
+        "> 0",
+    )?;
+    check_each(
+        &format!("{prefix}.motor_inertia_kgm2"),
+        &a.motor_inertia_kgm2,
+        pos,
+        "> 0",
+    )?;
+    check_each(&format!("{prefix}.gear_ratio"), &a.gear_ratio, pos, "> 0")?;
+    for i in 0..n {
+        let (lc, l) = (a.link_com_m[i], a.link_length_m[i]);
+        if !lc.is_finite() || lc < 0.0 || lc > l {
+            return Err(ConfigError::OutOfRange {
+                field: format!("{prefix}.link_com_m[{i}]"),
+                value: lc,
+                allowed: "0 <= L_ci <= L_i (link_length_m)",
+            });
+        }
+    }
+    check_scalar(
+        &format!("{prefix}.payload_mass_kg"),
+        a.payload_mass_kg,
+        nonneg,
+        ">= 0",
+    )?;
+    check_scalar(
+        &format!("{prefix}.gravity_m_s2"),
+        a.gravity_m_s2,
+        nonneg,
+        ">= 0",
+    )?;
+    Ok(())
+}
+
+fn expand_per_link(field: &str, v: &[f64], n: usize) -> Result<Vec<f64>, ConfigError> {
+    match v.len() {
+        1 => Ok(vec![v[0]; n]),
+        l if l == n => Ok(v.to_vec()),
+        l => Err(ConfigError::LengthMismatch {
+            field: field.to_string(),
+            len: l,
+            n,
+            expected: n,
+        }),
+    }
+}
+
+impl Scenario {
+    /// Reads, parses and validates a scenario file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::from_toml_str(&text)
+    }
+
+    /// The scenario of `path`, or the shipped paper scenario when no path is given (what every
+    /// service binary does with its optional `--config`).
+    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        match path {
+            Some(p) => Self::from_file(p),
+            None => Ok(Self::paper_two_link()),
+        }
+    }
+
+    /// Parses and validates a scenario from TOML text.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// The paper's section 5 scenario, shipped as `config/paper_two_link.toml`.
+    pub fn paper_two_link() -> Self {
+        #[allow(clippy::expect_used)]
+        Self::from_toml_str(PAPER_TWO_LINK_TOML).expect("shipped paper scenario is valid")
+    }
+
+    /// Number of links n.
+    pub fn n(&self) -> usize {
+        self.arm.n_links
+    }
+
+    /// Loop period [s].
+    pub fn dt(&self) -> f64 {
+        1.0 / self.timing.rate_hz
+    }
+
+    /// Number of control cycles in the run.
+    pub fn cycles(&self) -> u64 {
+        (self.timing.duration_s * self.timing.rate_hz).round() as u64
+    }
+
+    /// The actual arm: nominal with the `[plant]` overrides applied.
+    pub fn actual_arm(&self) -> ArmParams {
+        let o = &self.plant;
+        let a = &self.arm;
+        ArmParams {
+            n_links: a.n_links,
+            link_mass_kg: o
+                .link_mass_kg
+                .clone()
+                .unwrap_or_else(|| a.link_mass_kg.clone()),
+            link_length_m: o
+                .link_length_m
+                .clone()
+                .unwrap_or_else(|| a.link_length_m.clone()),
+            link_com_m: o.link_com_m.clone().unwrap_or_else(|| a.link_com_m.clone()),
+            link_inertia_kgm2: o
+                .link_inertia_kgm2
+                .clone()
+                .unwrap_or_else(|| a.link_inertia_kgm2.clone()),
+            payload_mass_kg: o.payload_mass_kg.unwrap_or(a.payload_mass_kg),
+            gravity_m_s2: o.gravity_m_s2.unwrap_or(a.gravity_m_s2),
+            joint_stiffness_nm_rad: o
+                .joint_stiffness_nm_rad
+                .clone()
+                .unwrap_or_else(|| a.joint_stiffness_nm_rad.clone()),
+            motor_inertia_kgm2: o
+                .motor_inertia_kgm2
+                .clone()
+                .unwrap_or_else(|| a.motor_inertia_kgm2.clone()),
+            gear_ratio: o.gear_ratio.clone().unwrap_or_else(|| a.gear_ratio.clone()),
+        }
+    }
+
+    /// Per-link speed bounds [rad/s] for the NDO gain bound (n entries).
+    pub fn max_joint_speed(&self) -> Vec<f64> {
+        // validate() guarantees the length is 1 or n.
+        expand_per_link(
+            "ndo.max_joint_speed_rad_s",
+            &self.ndo.max_joint_speed_rad_s,
+            self.n(),
+        )
+        .unwrap_or_else(|_| vec![1.0; self.n()])
+    }
+
+    /// Per-joint torque limits [N m] (n entries).
+    pub fn torque_limit(&self) -> Vec<f64> {
+        expand_per_link(
+            "safety.torque_limit_nm",
+            &self.safety.torque_limit_nm,
+            self.n(),
+        )
+        .unwrap_or_else(|_| vec![f64::INFINITY; self.n()])
+    }
+
+    /// Per-link position limits [rad] (n entries).
+    pub fn position_limit(&self) -> Vec<f64> {
+        expand_per_link(
+            "safety.position_limit_rad",
+            &self.safety.position_limit_rad,
+            self.n(),
+        )
+        .unwrap_or_else(|_| vec![f64::INFINITY; self.n()])
+    }
+
+    /// Setpoint link angles [rad] (n entries).
+    pub fn setpoint(&self) -> Vec<f64> {
+        self.lqr
+            .setpoint_rad
+            .clone()
+            .unwrap_or_else(|| vec![0.0; self.n()])
+    }
+
+    /// The disturbance profile of the plant.
+    pub fn profile(&self) -> Profile {
+        Profile::new(self.n(), &self.disturbance.link, &self.disturbance.motor)
+    }
+
+    /// Checks every value once; the error names the field, the value and the allowed range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        validate_arm("arm", &self.arm)?;
+        let n = self.n();
+        validate_arm("plant", &self.actual_arm())?;
+        let t = &self.timing;
+        check_scalar(
+            "timing.rate_hz",
+            t.rate_hz,
+            |x| (1.0..=100_000.0).contains(&x),
+            "1 ..= 100000",
+        )?;
+        check_scalar(
+            "timing.duration_s",
+            t.duration_s,
+            |x| x > 0.0 && x <= 1.0e6,
+            "0 < duration <= 1e6",
+        )?;
+        if !(1..=1000).contains(&t.rk4_substeps) {
+            return Err(ConfigError::OutOfRange {
+                field: "timing.rk4_substeps".into(),
+                value: t.rk4_substeps as f64,
+                allowed: "1 ..= 1000",
+            });
+        }
+        check_len("x0", self.x0.len(), n, 4 * n)?;
+        check_len("x_hat0", self.x_hat0.len(), n, 4 * n)?;
+        check_each("x0", &self.x0, |_| true, "finite")?;
+        check_each("x_hat0", &self.x_hat0, |_| true, "finite")?;
+        check_len("lqr.q_diag", self.lqr.q_diag.len(), n, 4 * n)?;
+        check_len("lqr.r_diag", self.lqr.r_diag.len(), n, n)?;
+        check_each(
+            "lqr.q_diag",
+            &self.lqr.q_diag,
+            |x| x >= 0.0,
+            ">= 0 (Q positive semidefinite)",
+        )?;
+        for (i, &r) in self.lqr.r_diag.iter().enumerate() {
+            if !r.is_finite() || r <= 0.0 {
+                return Err(ConfigError::NotDefinite {
+                    field: format!("lqr.r_diag (entry {i} = {r})"),
+                    required: "positive definite",
+                    min_eigenvalue: r,
+                });
+            }
+        }
+        if let Some(sp) = &self.lqr.setpoint_rad {
+            check_len("lqr.setpoint_rad", sp.len(), n, n)?;
+            check_each("lqr.setpoint_rad", sp, |_| true, "finite")?;
+        }
+        check_len("observer.w_diag", self.observer.w_diag.len(), n, 4 * n)?;
+        check_len("observer.v_diag", self.observer.v_diag.len(), n, 2 * n)?;
+        check_each(
+            "observer.w_diag",
+            &self.observer.w_diag,
+            |x| x >= 0.0,
+            ">= 0 (W positive semidefinite)",
+        )?;
+        for (i, &v) in self.observer.v_diag.iter().enumerate() {
+            if !v.is_finite() || v <= 0.0 {
+                return Err(ConfigError::NotDefinite {
+                    field: format!("observer.v_diag (entry {i} = {v})"),
+                    required: "positive definite",
+                    min_eigenvalue: v,
+                });
+            }
+        }
+        check_scalar("ndo.c", self.ndo.c, |x| x > 0.0, "> 0")?;
+        let speeds = expand_per_link(
+            "ndo.max_joint_speed_rad_s",
+            &self.ndo.max_joint_speed_rad_s,
+            n,
+        )?;
+        check_each("ndo.max_joint_speed_rad_s", &speeds, |x| x > 0.0, "> 0")?;
+        let d = &self.disturbance;
+        if !d.link.is_empty() {
+            check_len("disturbance.link", d.link.len(), n, n)?;
+        }
+        if !d.motor.is_empty() {
+            check_len("disturbance.motor", d.motor.len(), n, n)?;
+        }
+        for (side, lists) in [("link", &d.link), ("motor", &d.motor)] {
+            for (i, terms) in lists.iter().enumerate() {
+                for (j, term) in terms.iter().enumerate() {
+                    term.validate(&format!("disturbance.{side}[{i}][{j}]"))?;
+                }
+            }
+        }
+        let s = &self.safety;
+        let tl = expand_per_link("safety.torque_limit_nm", &s.torque_limit_nm, n)?;
+        check_each("safety.torque_limit_nm", &tl, |x| x > 0.0, "> 0")?;
+        let pl = expand_per_link("safety.position_limit_rad", &s.position_limit_rad, n)?;
+        check_each("safety.position_limit_rad", &pl, |x| x > 0.0, "> 0")?;
+        if s.command_timeout_periods < 1 {
+            return Err(ConfigError::OutOfRange {
+                field: "safety.command_timeout_periods".into(),
+                value: 0.0,
+                allowed: ">= 1",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The text of `config/paper_two_link.toml`, embedded so tests and defaults use the same file.
+pub const PAPER_TWO_LINK_TOML: &str = include_str!("../../../config/paper_two_link.toml");
