@@ -21,7 +21,7 @@ fn shipped_paper_scenario_parses_and_validates() {
     assert_eq!(s.ndo.c, 10.0);
     let on_disk = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../config/paper_two_link.toml"
+        "/../../config/paper_two_link.toml"
     ))
     .unwrap();
     assert_eq!(on_disk, PAPER_TWO_LINK_TOML);
