@@ -24,9 +24,9 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-/// Largest number of links (joints) a sample can carry. Arrays are always this long so the
-/// layout does not depend on the arm.
-pub const MAX_LINKS: usize = 16;
+/// Largest number of links (joints) a sample can carry (defined once, in `arm-schema`).
+/// Arrays are always this long so the layout does not depend on the arm.
+pub use arm_schema::MAX_LINKS;
 
 /// Version of this wire contract. It is written into every [`SampleHeader`] and spelled into
 /// every type name (`@v2`); both must change together.

@@ -41,7 +41,7 @@ pub mod record;
 pub mod sim;
 pub mod stack;
 
-/// Largest number of links any part of the stack supports (wire samples are sized for it).
-pub const MAX_LINKS: usize = 16;
+/// Largest number of links any part of the stack supports (defined once, in `arm-schema`).
+pub use arm_schema::MAX_LINKS;
 /// Largest state dimension, 4 * MAX_LINKS.
 pub const MAX_STATES: usize = 4 * MAX_LINKS;

@@ -15,26 +15,7 @@ pub struct LatencyRecorder {
     saturated: u64,
 }
 
-/// Percentiles of a [`LatencyRecorder`], in nanoseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-pub struct LatencySummary {
-    /// Median \[ns\].
-    pub p50_ns: u64,
-    /// 90th percentile \[ns\].
-    pub p90_ns: u64,
-    /// 99th percentile \[ns\].
-    pub p99_ns: u64,
-    /// 99.9th percentile \[ns\].
-    pub p999_ns: u64,
-    /// 99.99th percentile \[ns\].
-    pub p9999_ns: u64,
-    /// Exact maximum recorded \[ns\] (not bucketed, not clamped).
-    pub max_ns: u64,
-    /// Number of values recorded.
-    pub count: u64,
-    /// Values above the histogram's range (10 s), counted in its top bucket.
-    pub saturated: u64,
-}
+pub use arm_schema::LatencySummary;
 
 impl LatencyRecorder {
     /// Smallest distinguishable value \[ns\].

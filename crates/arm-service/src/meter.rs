@@ -11,7 +11,6 @@
 use std::time::Instant;
 
 use nix::sys::resource::{getrusage, UsageWho};
-use serde::Serialize;
 
 /// Installs the counting global allocator ([`arm_loop_alloc::LoopCounting`]: one relaxed
 /// atomic add per allocation, two on the loop thread). Put it at the top level of a service
@@ -26,31 +25,7 @@ macro_rules! counting_allocator {
 
 pub use arm_loop_alloc::{LoopCounting, StatsAlloc, INSTRUMENTED_SYSTEM};
 
-/// CPU and allocation cost of a loop, as written into each service's summary.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
-pub struct LoopCost {
-    /// CPU time (user + system, all threads of the process) over wall time, in % of one core.
-    pub cpu_pct: f64,
-    /// CPU time over the loop [s].
-    pub cpu_s: f64,
-    /// Wall time of the loop [s].
-    pub wall_s: f64,
-    /// Heap allocations (all threads, including the CSV writer's) during the loop.
-    pub allocs_in_loop: u64,
-    /// Of those, the allocations and reallocations made on the loop thread itself.
-    #[serde(default)]
-    pub loop_thread_allocs: u64,
-    /// `allocs_in_loop / cycles`.
-    pub allocs_per_cycle: f64,
-    /// Of `allocs_in_loop`, those inside iceoryx2's `loan` (one per sample sent, see the
-    /// `counting_alloc` test): `samples_sent`.
-    pub allocs_in_iceoryx2_loan: u64,
-    /// `(loop_thread_allocs - allocs_in_iceoryx2_loan) / cycles`: what the stack's own code
-    /// allocates per cycle on the loop thread (0 is the goal).
-    pub own_allocs_per_cycle: f64,
-    /// Whether the counting allocator is installed (else the allocation figures are 0).
-    pub alloc_counting: bool,
-}
+pub use arm_schema::LoopCost;
 
 /// Started after set-up, finished after the loop.
 #[derive(Debug)]

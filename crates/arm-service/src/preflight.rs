@@ -10,7 +10,6 @@
 use std::time::{Duration, Instant};
 
 use hdrhistogram::Histogram;
-use serde::{Deserialize, Serialize};
 
 use crate::host::CpuTimes;
 use crate::PinError;
@@ -23,34 +22,7 @@ pub const MAX_STALLS_KEPT: usize = 1000;
 /// land in its top bucket, the exact maximum is kept beside it.
 const HIGHEST_NS: u64 = 60_000_000_000;
 
-/// What the host did to wake-ups during a preflight window.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct HostJitter {
-    /// Length of the measured window \[s\].
-    pub duration_s: f64,
-    /// Sleep period \[ns\].
-    pub period_ns: u64,
-    /// Wake-ups measured, all cores together.
-    pub wakeups: u64,
-    /// Median lateness of a wake-up after its deadline \[ns\].
-    pub late_p50_ns: u64,
-    /// 99th percentile of the lateness \[ns\].
-    pub late_p99_ns: u64,
-    /// 99.99th percentile of the lateness \[ns\].
-    pub late_p9999_ns: u64,
-    /// Exact largest lateness \[ns\].
-    pub late_max_ns: u64,
-    /// Wake-ups later than one period (the deadlines a loop would have missed).
-    pub late_over_period: u64,
-    /// How late each of those was \[ns\], largest first, at most [`MAX_STALLS_KEPT`]: what
-    /// [`trips_per_hour`] counts against a watchdog timeout.
-    #[serde(default)]
-    pub late_over_period_ns: Vec<u64>,
-    /// Hypervisor steal over the window, % of all CPU time (/proc/stat); `None` off Linux.
-    pub steal_pct: Option<f64>,
-    /// Cores measured, one thread each.
-    pub cpus: Vec<usize>,
-}
+pub use arm_schema::HostJitter;
 
 /// Why the preflight could not measure.
 #[derive(Debug, thiserror::Error)]

@@ -1,0 +1,22 @@
+//! `arm-schema`: the data shapes that cross crate and process boundaries without being wire
+//! samples. Math (`arm-control`), the wire contract (`shared-types`), the driver SDK, the
+//! services, the report and the benchmarks all depend on this crate, and it depends on
+//! nothing but serde, so a hardware driver reads its config and a reader of a summary file
+//! gets one typed definition instead of a `serde_json::Value`.
+//!
+//! - [`MAX_LINKS`]: the largest arm the stack supports (sample arrays are sized by it).
+//! - [`config`]: the scenario sections a driver needs (safety limits and actions).
+//! - [`summary`]: the per-process summary JSON files, their faults, stop reasons and roles.
+
+pub mod config;
+pub mod summary;
+
+/// Largest number of links n the stack supports: the fixed-size arrays of the wire samples
+/// and the loop's stack buffers are sized by it, and scenarios with more links are refused.
+pub const MAX_LINKS: usize = 16;
+
+pub use config::{OverLimit, SafeAction, SafetyConfig};
+pub use summary::{
+    DriverSummary, Fault, HostJitter, LatencySummary, LoopCost, Role, SafeStop, StageSummary,
+    StopReason,
+};

@@ -1,0 +1,418 @@
+//! The summary files each process writes at the end of a run (`estimator_summary.json`,
+//! `controller_summary.json`, `plant_summary.json`), typed once here and read back with the
+//! same types by the launcher, the benchmarks and the driver checker: a renamed field is a
+//! compile error or a parse error, never a silent 0. Faults, stop reasons and roles are
+//! enums; their JSON spelling is `snake_case`.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The three roles of a run. Node names are `arm-estimator`, `arm-controller` and
+/// `arm-driver-<name>` (every driver, the simulated plant included).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// The state observer and NDO (`arm-estimator`).
+    Estimator,
+    /// LQR plus NDO compensation (`arm-controller`).
+    Controller,
+    /// The arm: the simulated plant or a hardware driver (`arm-driver-*`).
+    Driver,
+}
+
+impl Role {
+    /// Prefix of this role's iceoryx2 node name.
+    pub const fn node_prefix(self) -> &'static str {
+        match self {
+            Role::Estimator => "arm-estimator",
+            Role::Controller => "arm-controller",
+            Role::Driver => "arm-driver",
+        }
+    }
+
+    /// The role of a node of this stack by its name (`None` for a foreign node).
+    pub fn of_node(name: &str) -> Option<Role> {
+        [Role::Driver, Role::Estimator, Role::Controller]
+            .into_iter()
+            .find(|r| {
+                let p = r.node_prefix();
+                name == p
+                    || name
+                        .strip_prefix(p)
+                        .is_some_and(|rest| rest.starts_with('-'))
+            })
+    }
+
+    /// Lower-case name as in file names (`estimator`, `controller`, `driver`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Role::Estimator => "estimator",
+            Role::Controller => "controller",
+            Role::Driver => "driver",
+        }
+    }
+}
+
+/// Why a driver entered its safe state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Fault {
+    /// No fresh valid command within `command_timeout_periods` (peers looked healthy).
+    StaleCommand,
+    /// The same, with the controller's node found dead (or gone) by iceoryx2.
+    ControllerLost,
+    /// The same, with the estimator's node found dead (or gone).
+    EstimatorLost,
+    /// The same, with the controller's process stopped (SIGSTOP, a debugger).
+    ControllerStopped,
+    /// The same, with the estimator's process stopped.
+    EstimatorStopped,
+    /// A link left its position range.
+    PositionLimit,
+    /// Lockstep: no command for the stall timeout.
+    CommandStall,
+    /// No first command within the stall timeout.
+    NoFirstCommand,
+    /// The driver's own `read`/`write` failed, or a peer broke the contract.
+    DriverFault,
+}
+
+impl Fault {
+    /// Whether the fault is about commands not arriving (its `time_to_safe_ns` counts from
+    /// the last good command).
+    pub const fn is_stale(self) -> bool {
+        matches!(
+            self,
+            Fault::StaleCommand
+                | Fault::ControllerLost
+                | Fault::EstimatorLost
+                | Fault::ControllerStopped
+                | Fault::EstimatorStopped
+                | Fault::CommandStall
+        )
+    }
+
+    /// The JSON spelling (`stale_command`, ...).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Fault::StaleCommand => "stale_command",
+            Fault::ControllerLost => "controller_lost",
+            Fault::EstimatorLost => "estimator_lost",
+            Fault::ControllerStopped => "controller_stopped",
+            Fault::EstimatorStopped => "estimator_stopped",
+            Fault::PositionLimit => "position_limit",
+            Fault::CommandStall => "command_stall",
+            Fault::NoFirstCommand => "no_first_command",
+            Fault::DriverFault => "driver_fault",
+        }
+    }
+}
+
+impl std::fmt::Display for Fault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Why a process's loop ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// Driver: every cycle of the scenario ran.
+    Completed,
+    /// SIGINT/SIGTERM.
+    Signal,
+    /// Driver, lockstep: no command for the stall timeout.
+    CommandStall,
+    /// Driver: no first command within the stall timeout.
+    NoFirstCommand,
+    /// Driver: its own `read`/`write` failed, or a peer broke the contract.
+    DriverFault,
+    /// Estimator / controller: the driver published its final (`FLAG_STOPPING`) sample.
+    DriverFinished,
+    /// Estimator / controller: the driver's node died or vanished without a final sample
+    /// (`--on-driver-loss stop`).
+    DriverLost,
+    /// Estimator / controller: an input sample broke the contract (wrong n or version).
+    ContractViolation,
+    /// Estimator / controller: a receive failed (the iceoryx2 connection broke).
+    ReceiveFailed,
+}
+
+impl StopReason {
+    /// The JSON spelling (`completed`, ...).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            StopReason::Completed => "completed",
+            StopReason::Signal => "signal",
+            StopReason::CommandStall => "command_stall",
+            StopReason::NoFirstCommand => "no_first_command",
+            StopReason::DriverFault => "driver_fault",
+            StopReason::DriverFinished => "driver_finished",
+            StopReason::DriverLost => "driver_lost",
+            StopReason::ContractViolation => "contract_violation",
+            StopReason::ReceiveFailed => "receive_failed",
+        }
+    }
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Percentiles of one latency histogram (`arm_service::LatencyRecorder`), in nanoseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct LatencySummary {
+    /// Median \[ns\].
+    pub p50_ns: u64,
+    /// 90th percentile \[ns\].
+    pub p90_ns: u64,
+    /// 99th percentile \[ns\].
+    pub p99_ns: u64,
+    /// 99.9th percentile \[ns\].
+    pub p999_ns: u64,
+    /// 99.99th percentile \[ns\].
+    pub p9999_ns: u64,
+    /// Exact maximum recorded \[ns\] (not bucketed, not clamped).
+    pub max_ns: u64,
+    /// Number of values recorded.
+    pub count: u64,
+    /// Values above the histogram's range (10 s), counted in its top bucket.
+    pub saturated: u64,
+}
+
+/// CPU and allocation cost of a loop, as written into each service's summary.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LoopCost {
+    /// CPU time (user + system, all threads of the process) over wall time, in % of one core.
+    pub cpu_pct: f64,
+    /// CPU time over the loop [s].
+    pub cpu_s: f64,
+    /// Wall time of the loop [s].
+    pub wall_s: f64,
+    /// Heap allocations (all threads, including the CSV writer's) during the loop.
+    pub allocs_in_loop: u64,
+    /// Of those, the allocations and reallocations made on the loop thread itself.
+    #[serde(default)]
+    pub loop_thread_allocs: u64,
+    /// `allocs_in_loop / cycles`.
+    pub allocs_per_cycle: f64,
+    /// Of `allocs_in_loop`, those inside iceoryx2's `loan` (one per sample sent, see the
+    /// `counting_alloc` test): `samples_sent`.
+    pub allocs_in_iceoryx2_loan: u64,
+    /// `(loop_thread_allocs - allocs_in_iceoryx2_loan) / cycles`: what the stack's own code
+    /// allocates per cycle on the loop thread (0 is the goal).
+    pub own_allocs_per_cycle: f64,
+    /// Whether the counting allocator is installed (else the allocation figures are 0).
+    pub alloc_counting: bool,
+}
+
+/// What the host did to wake-ups during a preflight window.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HostJitter {
+    /// Length of the measured window \[s\].
+    pub duration_s: f64,
+    /// Sleep period \[ns\].
+    pub period_ns: u64,
+    /// Wake-ups measured, all cores together.
+    pub wakeups: u64,
+    /// Median lateness of a wake-up after its deadline \[ns\].
+    pub late_p50_ns: u64,
+    /// 99th percentile of the lateness \[ns\].
+    pub late_p99_ns: u64,
+    /// 99.99th percentile of the lateness \[ns\].
+    pub late_p9999_ns: u64,
+    /// Exact largest lateness \[ns\].
+    pub late_max_ns: u64,
+    /// Wake-ups later than one period (the deadlines a loop would have missed).
+    pub late_over_period: u64,
+    /// How late each of those was \[ns\], largest first, at most `arm_service::preflight::MAX_STALLS_KEPT`:
+    /// what `arm_service::preflight::trips_per_hour` counts against a watchdog timeout.
+    #[serde(default)]
+    pub late_over_period_ns: Vec<u64>,
+    /// Hypervisor steal over the window, % of all CPU time (/proc/stat); `None` off Linux.
+    pub steal_pct: Option<f64>,
+    /// Cores measured, one thread each.
+    pub cpus: Vec<usize>,
+}
+
+/// How the arm came to its safe state.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SafeStop {
+    /// What caused it.
+    pub fault: Fault,
+    /// Tick at which the safe state was entered.
+    pub cycle: u64,
+    /// Tick whose command was the last one applied (0 if none was).
+    pub last_good_cycle: u64,
+    /// Time from the arrival of the last good command to entering the safe state \[ns\]
+    /// (for faults not about commands: from detecting the fault, i.e. ~0).
+    pub time_to_safe_ns: u64,
+    /// Of `time_to_safe_ns`, the wall time the arm did not live through \[ns\]: for an arm
+    /// that counts its driver's ticks, the time beyond the ticks the driver ran (the host
+    /// stopped it). 0 for a wall-clock arm and for faults not about commands.
+    #[serde(default)]
+    pub host_stall_ns: u64,
+    /// Ticks in a row without a fresh valid command when the safe state was entered (the
+    /// watchdog's count; 0 for faults not about commands).
+    #[serde(default)]
+    pub stale_ticks: u64,
+    /// CLOCK_MONOTONIC instant the safe state was entered \[ns\], to line a stop up with
+    /// traces and the other processes' stamps.
+    #[serde(default)]
+    pub at_mono_ns: u64,
+    /// What happened, in words.
+    pub detail: String,
+}
+
+/// Contents of `estimator_summary.json` and `controller_summary.json`: what every stage
+/// between the driver's samples and its commands reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageSummary {
+    /// Which stage wrote it.
+    pub role: Role,
+    /// Input samples processed (one output each).
+    pub cycles: u64,
+    /// Input samples missed (gaps in the sequence numbers).
+    pub lost_samples: u64,
+    /// Input samples refused for a malformed header (counted and skipped).
+    #[serde(default)]
+    pub refused_inputs: u64,
+    /// Outputs not sent because iceoryx2 could not loan or send a sample (counted and
+    /// skipped; the loop went on).
+    #[serde(default)]
+    pub send_failures: u64,
+    /// Inputs the maths flagged invalid (non-finite values).
+    pub invalid_inputs: u64,
+    /// Compute time of `step` per cycle.
+    pub compute_ns: LatencySummary,
+    /// Rows the CSV log had to drop.
+    pub log_dropped: u64,
+    /// Why the loop ended.
+    pub stop_reason: StopReason,
+    /// The same, in words (e.g. which driver died).
+    #[serde(default)]
+    pub stop_detail: String,
+    /// Samples found only when a blocking wait timed out (lost wake-ups; see
+    /// `arm_service::Waiter::unwoken`).
+    pub samples_without_wakeup: u64,
+    /// Stage-specific counters (the controller's `rearm_requests`, `compensation`, ...).
+    #[serde(default)]
+    pub counters: BTreeMap<String, u64>,
+    /// CPU and allocations of the loop.
+    pub process: LoopCost,
+}
+
+/// Contents of `plant_summary.json` (every driver writes this file under this name).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DriverSummary {
+    /// The driver's `Driver::name`.
+    pub driver: String,
+    /// Contract version spoken.
+    pub contract_version: u32,
+    /// Completed ticks.
+    pub cycles: u64,
+    /// Ticks whose command had not arrived by the deadline (previous torque held).
+    pub deadline_misses: u64,
+    /// Of those, ticks that started late because the host did not run the driver in time
+    /// (its tick began more than a quarter period late): misses the host caused.
+    pub deadline_misses_host: u64,
+    /// Commands that arrived after their deadline (not applied).
+    pub late_commands: u64,
+    /// Ticks without an applied answer (misses, rejections, safe state).
+    pub lost_commands: u64,
+    /// Commands refused (NaN/inf, or beyond a torque limit with `over_limit = "reject"`).
+    pub rejected_commands: u64,
+    /// Commands clamped to the torque limit (`over_limit = "clamp"`).
+    pub clamped_commands: u64,
+    /// Valid commands ignored because the arm was in its safe state without a re-arm.
+    pub ignored_in_safe_state: u64,
+    /// Times a re-arm command left the safe state.
+    pub rearms: u64,
+    /// Sensor samples not published because iceoryx2 could not loan or send one (counted;
+    /// the loop went on and the watchdog decides).
+    #[serde(default)]
+    pub send_failures: u64,
+    /// The first safe stop of the run (null if none).
+    pub safe_stop: Option<SafeStop>,
+    /// Every safe-state entry, in order.
+    pub safe_events: Vec<SafeStop>,
+    /// Hop and loop latency: `plant_to_estimator`, `estimator_to_controller`,
+    /// `controller_to_plant`, `loop`; and `tick_late` (how late each tick started).
+    pub latency_ns: BTreeMap<String, LatencySummary>,
+    /// CPU and allocations of the loop.
+    pub process: LoopCost,
+    /// Rows the CSV log had to drop.
+    pub log_dropped: u64,
+    /// Stale iceoryx2 nodes of crashed runs removed at start.
+    pub stale_nodes_removed: usize,
+    /// Times the driver itself was descheduled past a whole period and re-anchored its clock.
+    pub plant_overruns: u64,
+    /// Times a simulated arm's driver found itself not run by the host within a tick and
+    /// moved the tick's deadline and its schedule by that time.
+    pub host_stalls: u64,
+    /// The time those stalls moved the schedule by, in all \[ns\].
+    pub host_stall_total_ns: u64,
+    /// Commands found only when a blocking wait timed out without a wake-up.
+    pub commands_without_wakeup: u64,
+    /// Driver-specific counters (`Driver::counters`).
+    pub driver_counters: BTreeMap<String, u64>,
+    /// Whether the driver knows the true state and disturbance (simulators): without it,
+    /// disturbance-estimation errors cannot be computed.
+    pub has_truth: bool,
+    /// Why the loop ended (`completed`, `signal`, `command_stall`, `no_first_command`,
+    /// `driver_fault`).
+    pub stop_reason: StopReason,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn roles_are_found_by_node_name_not_by_substring() {
+        assert_eq!(Role::of_node("arm-estimator"), Some(Role::Estimator));
+        assert_eq!(Role::of_node("arm-controller"), Some(Role::Controller));
+        assert_eq!(Role::of_node("arm-driver-sim"), Some(Role::Driver));
+        assert_eq!(Role::of_node("arm-driver-udp"), Some(Role::Driver));
+        assert_eq!(Role::of_node("arm-estimatorx"), None);
+        assert_eq!(Role::of_node("my-arm-controller"), None);
+        assert_eq!(Role::of_node("arm-check-driver"), None);
+    }
+
+    #[test]
+    fn faults_and_stop_reasons_keep_their_json_spelling() {
+        for f in [
+            Fault::StaleCommand,
+            Fault::ControllerLost,
+            Fault::EstimatorLost,
+            Fault::ControllerStopped,
+            Fault::EstimatorStopped,
+            Fault::PositionLimit,
+            Fault::CommandStall,
+            Fault::NoFirstCommand,
+            Fault::DriverFault,
+        ] {
+            let json = serde_json::to_string(&f).unwrap_or_default();
+            assert_eq!(json, format!("\"{}\"", f.as_str()));
+            assert_eq!(serde_json::from_str::<Fault>(&json).ok(), Some(f));
+        }
+        for r in [
+            StopReason::Completed,
+            StopReason::Signal,
+            StopReason::CommandStall,
+            StopReason::NoFirstCommand,
+            StopReason::DriverFault,
+            StopReason::DriverFinished,
+            StopReason::DriverLost,
+            StopReason::ContractViolation,
+            StopReason::ReceiveFailed,
+        ] {
+            let json = serde_json::to_string(&r).unwrap_or_default();
+            assert_eq!(json, format!("\"{}\"", r.as_str()));
+        }
+        assert!(serde_json::from_str::<Fault>("\"stale\"").is_err());
+    }
+}
