@@ -55,6 +55,10 @@ pub struct CommonArgs {
     /// command answering each sample before the next tick (deterministic, as fast as possible).
     #[arg(long, value_enum, default_value_t = RunMode::Realtime)]
     pub mode: RunMode,
+    /// Test hook: these send attempts of the process's publisher (0-based, comma-separated)
+    /// fail as if iceoryx2 could not loan a sample (`SampleTx::fail_sends_for_test`).
+    #[arg(long, hide = true, value_delimiter = ',', value_name = "N,M")]
+    pub fail_sends_for_test: Vec<u64>,
 }
 
 impl CommonArgs {

@@ -115,6 +115,9 @@ pub enum SendError {
     /// see it only at their next timeout.
     #[error("sample sent, but the wake-up notification failed: {0:?}")]
     Notify(NotifierNotifyError),
+    /// A failure injected by [`SampleTx::fail_sends_for_test`] (no sample was loaned).
+    #[error("send failure injected for a test")]
+    Injected,
 }
 
 /// Failure or end of a receive.
@@ -144,6 +147,9 @@ pub struct SampleTx<T: Contract> {
     service: shared_types::SampleService<T>,
     sent: u64,
     failed: u64,
+    attempts: u64,
+    /// Send attempts (0-based, ascending) that fail with [`SendError::Injected`].
+    inject: Vec<u64>,
 }
 
 impl<T: Contract> SampleTx<T> {
@@ -173,12 +179,31 @@ impl<T: Contract> SampleTx<T> {
             service,
             sent: 0,
             failed: 0,
+            attempts: 0,
+            inject: Vec::new(),
         })
+    }
+
+    /// Test hook: the send attempts numbered in `attempts` (0-based) fail with
+    /// [`SendError::Injected`] instead of loaning a sample, so that tests can check that a
+    /// process counts a failed send and goes on. Set once at start-up (it allocates).
+    pub fn fail_sends_for_test(&mut self, mut attempts: Vec<u64>) {
+        attempts.sort_unstable();
+        attempts.dedup();
+        attempts.reverse(); // popped from the back, smallest first
+        self.inject = attempts;
     }
 
     /// Loans a sample, initialises it to `T::default()`, lets `f` fill it in place, sends it
     /// and wakes the receivers (doorbell first: it is the default wait). No heap allocation.
     pub fn send_with(&mut self, f: impl FnOnce(&mut T)) -> Result<(), SendError> {
+        let attempt = self.attempts;
+        self.attempts += 1;
+        if self.inject.last() == Some(&attempt) {
+            self.inject.pop();
+            self.failed += 1;
+            return Err(SendError::Injected);
+        }
         let sample = match self.publisher.loan_uninit() {
             Ok(s) => s,
             Err(e) => {
@@ -217,7 +242,7 @@ impl<T: Contract> SampleTx<T> {
         self.sent
     }
 
-    /// Sends that failed (loan or delivery) so far.
+    /// Sends that failed (loan, delivery or injected) so far.
     pub fn failed(&self) -> u64 {
         self.failed
     }
