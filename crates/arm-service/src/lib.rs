@@ -47,6 +47,7 @@ pub mod csv_log;
 pub mod endpoint;
 pub mod host;
 pub mod latency;
+pub mod launch;
 pub mod logging;
 pub mod meter;
 pub mod node;
@@ -64,6 +65,7 @@ pub use endpoint::{
 };
 pub use host::CpuTimes;
 pub use latency::{LatencyRecorder, LatencySummary};
+pub use launch::Placement;
 pub use logging::{init_tracing, process_name};
 pub use meter::{LoopCost, LoopMeter};
 pub use node::{
