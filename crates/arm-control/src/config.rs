@@ -8,8 +8,10 @@
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+// The range checks are the driver SDK's too: one definition, one set of messages.
+use arm_schema::config::{check_each, check_scalar, expand_per_link};
+
 use crate::disturbance::{DisturbanceTerm, Profile};
-use crate::MAX_LINKS;
 
 /// Why a scenario was rejected.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -200,7 +202,35 @@ pub struct DisturbanceConfig {
     pub motor: Vec<Vec<DisturbanceTerm>>,
 }
 
-pub use arm_schema::config::{OverLimit, SafeAction, SafetyConfig};
+pub use arm_schema::config::{OverLimit, SafeAction, SafetyConfig, PAPER_TWO_LINK_TOML};
+
+impl From<arm_schema::config::FieldError> for ConfigError {
+    fn from(e: arm_schema::config::FieldError) -> Self {
+        use arm_schema::config::FieldError;
+        match e {
+            FieldError::OutOfRange {
+                field,
+                value,
+                allowed,
+            } => ConfigError::OutOfRange {
+                field,
+                value,
+                allowed,
+            },
+            FieldError::LengthMismatch {
+                field,
+                len,
+                n,
+                expected,
+            } => ConfigError::LengthMismatch {
+                field,
+                len,
+                n,
+                expected,
+            },
+        }
+    }
+}
 
 /// A complete scenario (see `config/paper_two_link.toml`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -245,50 +275,10 @@ fn check_len(field: &str, len: usize, n: usize, expected: usize) -> Result<(), C
     Ok(())
 }
 
-fn check_each(
-    field: &str,
-    v: &[f64],
-    ok: impl Fn(f64) -> bool,
-    allowed: &'static str,
-) -> Result<(), ConfigError> {
-    for (i, &x) in v.iter().enumerate() {
-        if !x.is_finite() || !ok(x) {
-            return Err(ConfigError::OutOfRange {
-                field: format!("{field}[{i}]"),
-                value: x,
-                allowed,
-            });
-        }
-    }
-    Ok(())
-}
-
-fn check_scalar(
-    field: &str,
-    x: f64,
-    ok: impl Fn(f64) -> bool,
-    allowed: &'static str,
-) -> Result<(), ConfigError> {
-    if !x.is_finite() || !ok(x) {
-        return Err(ConfigError::OutOfRange {
-            field: field.to_string(),
-            value: x,
-            allowed,
-        });
-    }
-    Ok(())
-}
-
 /// Checks one arm description (nominal or actual).
 fn validate_arm(prefix: &str, a: &ArmParams) -> Result<(), ConfigError> {
     let n = a.n_links;
-    if !(1..=MAX_LINKS).contains(&n) {
-        return Err(ConfigError::OutOfRange {
-            field: format!("{prefix}.n_links"),
-            value: n as f64,
-            allowed: "1..=16",
-        });
-    }
+    arm_schema::config::check_n_links(&format!("{prefix}.n_links"), n)?;
     let per_link: [(&str, &Vec<f64>); 7] = [
         ("link_mass_kg", &a.link_mass_kg),
         ("link_length_m", &a.link_length_m),
@@ -357,19 +347,6 @@ fn validate_arm(prefix: &str, a: &ArmParams) -> Result<(), ConfigError> {
         ">= 0",
     )?;
     Ok(())
-}
-
-fn expand_per_link(field: &str, v: &[f64], n: usize) -> Result<Vec<f64>, ConfigError> {
-    match v.len() {
-        1 => Ok(vec![v[0]; n]),
-        l if l == n => Ok(v.to_vec()),
-        l => Err(ConfigError::LengthMismatch {
-            field: field.to_string(),
-            len: l,
-            n,
-            expected: n,
-        }),
-    }
 }
 
 impl Scenario {
@@ -502,18 +479,8 @@ impl Scenario {
         let n = self.n();
         validate_arm("plant", &self.actual_arm())?;
         let t = &self.timing;
-        check_scalar(
-            "timing.rate_hz",
-            t.rate_hz,
-            |x| (1.0..=100_000.0).contains(&x),
-            "1 ..= 100000",
-        )?;
-        check_scalar(
-            "timing.duration_s",
-            t.duration_s,
-            |x| x > 0.0 && x <= 1.0e6,
-            "0 < duration <= 1e6",
-        )?;
+        // Shared with the driver SDK, like the safety section below.
+        arm_schema::config::check_timing(t.rate_hz, t.duration_s)?;
         if !(1..=1000).contains(&t.rk4_substeps) {
             return Err(ConfigError::OutOfRange {
                 field: "timing.rk4_substeps".into(),
@@ -584,21 +551,8 @@ impl Scenario {
                 }
             }
         }
-        let s = &self.safety;
-        let tl = expand_per_link("safety.torque_limit_nm", &s.torque_limit_nm, n)?;
-        check_each("safety.torque_limit_nm", &tl, |x| x > 0.0, "> 0")?;
-        let pl = expand_per_link("safety.position_limit_rad", &s.position_limit_rad, n)?;
-        check_each("safety.position_limit_rad", &pl, |x| x > 0.0, "> 0")?;
-        if s.command_timeout_periods < 1 {
-            return Err(ConfigError::OutOfRange {
-                field: "safety.command_timeout_periods".into(),
-                value: 0.0,
-                allowed: ">= 1",
-            });
-        }
+        // The driver SDK checks this section with the same code (`arm_driver::DriverConfig`).
+        self.safety.validate(n)?;
         Ok(())
     }
 }
-
-/// The text of `config/paper_two_link.toml`, embedded so tests and defaults use the same file.
-pub const PAPER_TWO_LINK_TOML: &str = include_str!("../../../config/paper_two_link.toml");

@@ -11,7 +11,13 @@
 //! - the stale-command watchdog and the safe state (zero torque or hold), re-arm on a
 //!   command flagged [`TorqueCommand::FLAG_REARM`];
 //! - the per-cycle CSV log (off the loop thread), latency histograms, CPU and allocation
-//!   cost, and `plant_summary.json` with what happened (`safe_stop`).
+//!   cost, and `plant_summary.json` ([`DriverSummary`]) with what happened (`safe_stop`);
+//! - whichever way the loop ends (its last tick, a signal, a driver error, a panic): the safe
+//!   state unless the run finished cleanly, the final `FLAG_STOPPING` sample and
+//!   [`Driver::shutdown`].
+//!
+//! A driver reads only the [`DriverConfig`] sections of the scenario file (`[arm] n_links`,
+//! `[timing]`, `[safety]`); it does not depend on the math crate.
 //!
 //! The simulated arm (`arm-plant`) is one implementation; `arm-driver-udp` (a UDP bridge
 //! to a robot controller) is another.
@@ -48,36 +54,47 @@
 //! }
 //!
 //! fn main() {
-//!     driver_main::<Args, _>(|_args, scenario| Ok(MyArm { n: scenario.n() }));
+//!     driver_main::<Args, _>(|_args, config| Ok(MyArm { n: config.n() }));
 //! }
 //! ```
 
+mod clock;
+mod config;
+mod gate;
+mod guard;
+mod peers;
 pub mod phase;
 mod runner;
+mod safety;
+mod summary;
+mod tick;
+mod watchdog;
 
-pub use arm_control::config::{OverLimit, SafeAction, Scenario};
-pub use runner::{driver_main, run_driver, DriverArgs, DriverSummary, SafeStop};
+pub use arm_schema::config::{OverLimit, SafeAction, SafetyConfig, PAPER_TWO_LINK_TOML};
+pub use arm_schema::{DriverSummary, Fault, Role, SafeStop, StopReason};
+pub use config::{DriverConfig, DriverConfigError};
+pub use runner::{driver_main, run_driver, DriverArgs};
 pub use shared_types::{SensorSample, TorqueCommand, MAX_LINKS};
 
 /// What the driver reads from the arm each tick. Slices beyond `n_links` are ignored.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorReading {
-    /// Link (joint output) positions q [rad].
+    /// Link (joint output) positions q \[rad\].
     pub link_pos_rad: [f64; MAX_LINKS],
-    /// Motor positions θ, reflected to the link side [rad].
+    /// Motor positions θ, reflected to the link side \[rad\].
     pub motor_pos_rad: [f64; MAX_LINKS],
     /// Link velocities [rad/s] (0 if the hardware does not report them).
     pub link_vel_rad_s: [f64; MAX_LINKS],
     /// Motor velocities [rad/s] (0 if the hardware does not report them).
     pub motor_vel_rad_s: [f64; MAX_LINKS],
-    /// The arm's own clock at the reading [s] (simulation time, or the hardware's stamp).
+    /// The arm's own clock at the reading \[s\] (simulation time, or the hardware's stamp).
     pub arm_time_s: f64,
     /// The true state and disturbances are known (simulators only): the velocities are exact
     /// and `f_*_nm` hold the applied disturbance.
     pub has_truth: bool,
-    /// Applied link disturbance [N m] (when `has_truth`).
+    /// Applied link disturbance \[N m\] (when `has_truth`).
     pub f_link_nm: [f64; MAX_LINKS],
-    /// Applied motor disturbance [N m] (when `has_truth`).
+    /// Applied motor disturbance \[N m\] (when `has_truth`).
     pub f_motor_nm: [f64; MAX_LINKS],
 }
 
@@ -134,9 +151,38 @@ pub enum DriverError {
     /// The hardware did not deliver a reading in time.
     #[error("no sensor reading within {0:?}")]
     Timeout(std::time::Duration),
-    /// Anything else (I/O, protocol, hardware fault), with a description.
-    #[error("{0}")]
-    Fault(String),
+    /// Anything else (I/O, protocol, hardware fault): what the driver was doing, and the
+    /// error underneath if there is one (kept as the [`source`](std::error::Error::source),
+    /// so `{:#}` of the run's error shows the whole chain).
+    #[error("{context}")]
+    Fault {
+        /// What failed, in words (e.g. "receiving a STATE (robot at 127.0.0.1:4000)").
+        context: String,
+        /// Why, if another error says so.
+        #[source]
+        source: Option<Box<dyn std::error::Error + Send + Sync>>,
+    },
+}
+
+impl DriverError {
+    /// A fault caused by `source` while doing `context`.
+    pub fn fault(
+        context: impl Into<String>,
+        source: impl Into<Box<dyn std::error::Error + Send + Sync>>,
+    ) -> Self {
+        DriverError::Fault {
+            context: context.into(),
+            source: Some(source.into()),
+        }
+    }
+
+    /// A fault with no error underneath (the hardware said so).
+    pub fn message(context: impl Into<String>) -> Self {
+        DriverError::Fault {
+            context: context.into(),
+            source: None,
+        }
+    }
 }
 
 /// One arm. The SDK calls, each tick k: [`read_sensors`](Driver::read_sensors) once, then
@@ -144,8 +190,7 @@ pub enum DriverError {
 /// tick: the fresh command's (validated: finite, within limits), the held previous one when
 /// the command is late, or the safe torque.
 pub trait Driver {
-    /// Short name for logs and the node name (`arm-driver-<name>`; the simulator's node is
-    /// `arm-plant`).
+    /// Short name for logs and the node name (`arm-driver-<name>`; the simulator is `sim`).
     fn name(&self) -> &'static str;
 
     /// Number of links.
@@ -171,7 +216,9 @@ pub trait Driver {
 
     /// Called once when the SDK enters the safe state, as soon as it decides to (it does not
     /// wait for the tick); the SDK writes the safe torque from then on (zeros for
-    /// `ZeroTorque`, the last applied torque for `HoldLast`).
+    /// `ZeroTorque`, the last applied torque for `HoldLast`). Also called, before
+    /// [`shutdown`](Driver::shutdown), when the loop ends any other way than cleanly (a
+    /// driver or receive error, a panic) and the arm is not in its safe state yet.
     fn enter_safe_state(&mut self, action: SafeAction) -> Result<(), DriverError>;
 
     /// Called once when a re-arm command takes the arm out of the safe state.
@@ -185,7 +232,8 @@ pub trait Driver {
         Vec::new()
     }
 
-    /// Called once after the last tick (also after a fault): release the hardware.
+    /// Called once after the last tick, whichever way the loop ended (completed, a signal, a
+    /// fault, a panic), after the final sample: release the hardware.
     fn shutdown(&mut self) -> Result<(), DriverError> {
         Ok(())
     }

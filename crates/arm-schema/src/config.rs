@@ -1,6 +1,8 @@
 //! The scenario sections a driver reads: its safety limits and what it does at a fault. They
 //! live here, not in the math crate, so that a hardware driver parses its config without
-//! pulling in the model and the linear algebra.
+//! pulling in the model and the linear algebra. The checks of those sections are here too,
+//! so the math crate's `Scenario::validate` and the driver SDK's `DriverConfig` refuse the same
+//! values with the same messages.
 
 use serde::{Deserialize, Serialize};
 
@@ -30,9 +32,9 @@ pub enum OverLimit {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SafetyConfig {
-    /// Per-joint torque limit |u_i| [N m] (eq. 1 units), > 0; one value or n values.
+    /// Per-joint torque limit |u_i| \[N m\] (eq. 1 units), > 0; one value or n values.
     pub torque_limit_nm: Vec<f64>,
-    /// Per-link position range [rad]: |q_Li| beyond it puts the driver in its safe state.
+    /// Per-link position range \[rad\]: |q_Li| beyond it puts the driver in its safe state.
     pub position_limit_rad: Vec<f64>,
     /// This many of the arm's periods in a row without a fresh valid command put the driver
     /// in its safe state (realtime mode), >= 1. Isolated late commands below it are
@@ -61,5 +63,234 @@ impl Default for SafetyConfig {
             safe_action: SafeAction::ZeroTorque,
             over_limit: OverLimit::Reject,
         }
+    }
+}
+
+/// The text of `config/paper_two_link.toml`, the shipped default scenario: every process
+/// without `--config` runs it (the math crate parses all of it, a driver its own sections).
+pub const PAPER_TWO_LINK_TOML: &str = include_str!("../../../config/paper_two_link.toml");
+
+/// A config value that is not allowed, naming the field. `arm-control` maps it to its own
+/// `ConfigError` variants of the same names and messages.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FieldError {
+    /// A number outside its allowed range.
+    OutOfRange {
+        /// Dotted path of the field, with index, e.g. `safety.torque_limit_nm[1]`.
+        field: String,
+        /// The offending value.
+        value: f64,
+        /// Human-readable allowed range.
+        allowed: &'static str,
+    },
+    /// A per-link array whose length does not match `arm.n_links`.
+    LengthMismatch {
+        /// Field path.
+        field: String,
+        /// Length found.
+        len: usize,
+        /// `n_links`.
+        n: usize,
+        /// Length expected.
+        expected: usize,
+    },
+}
+
+impl std::fmt::Display for FieldError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FieldError::OutOfRange {
+                field,
+                value,
+                allowed,
+            } => write!(f, "{field} = {value} is out of range: {allowed}"),
+            FieldError::LengthMismatch {
+                field,
+                len,
+                n,
+                expected,
+            } => write!(
+                f,
+                "{field} has {len} entries but arm.n_links = {n} needs {expected}"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for FieldError {}
+
+/// Checks that every entry of `v` is finite and passes `ok`; the error names `field[i]`.
+pub fn check_each(
+    field: &str,
+    v: &[f64],
+    ok: impl Fn(f64) -> bool,
+    allowed: &'static str,
+) -> Result<(), FieldError> {
+    match v.iter().position(|&x| !x.is_finite() || !ok(x)) {
+        Some(i) => Err(FieldError::OutOfRange {
+            field: format!("{field}[{i}]"),
+            value: v[i],
+            allowed,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Checks that `x` is finite and passes `ok`.
+pub fn check_scalar(
+    field: &str,
+    x: f64,
+    ok: impl Fn(f64) -> bool,
+    allowed: &'static str,
+) -> Result<(), FieldError> {
+    if !x.is_finite() || !ok(x) {
+        return Err(FieldError::OutOfRange {
+            field: field.to_owned(),
+            value: x,
+            allowed,
+        });
+    }
+    Ok(())
+}
+
+/// One value for every link, or n values: the n per-link values.
+pub fn expand_per_link(field: &str, v: &[f64], n: usize) -> Result<Vec<f64>, FieldError> {
+    match v.len() {
+        1 => Ok(vec![v[0]; n]),
+        l if l == n => Ok(v.to_vec()),
+        l => Err(FieldError::LengthMismatch {
+            field: field.to_owned(),
+            len: l,
+            n,
+            expected: n,
+        }),
+    }
+}
+
+/// `arm.n_links` (or `plant.n_links`): 1..=[`MAX_LINKS`](crate::MAX_LINKS).
+pub fn check_n_links(field: &str, n: usize) -> Result<(), FieldError> {
+    if !(1..=crate::MAX_LINKS).contains(&n) {
+        return Err(FieldError::OutOfRange {
+            field: field.to_owned(),
+            value: n as f64,
+            allowed: "1..=16",
+        });
+    }
+    Ok(())
+}
+
+/// `timing.rate_hz` (1 ..= 100000) and `timing.duration_s` (0 < duration <= 1e6).
+pub fn check_timing(rate_hz: f64, duration_s: f64) -> Result<(), FieldError> {
+    check_scalar(
+        "timing.rate_hz",
+        rate_hz,
+        |x| (1.0..=100_000.0).contains(&x),
+        "1 ..= 100000",
+    )?;
+    check_scalar(
+        "timing.duration_s",
+        duration_s,
+        |x| x > 0.0 && x <= 1.0e6,
+        "0 < duration <= 1e6",
+    )
+}
+
+/// The per-link limits of a valid `[safety]` section for n links.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafetyLimits {
+    /// Per-joint torque limits \[N m\] (n entries, > 0).
+    pub torque_limit_nm: Vec<f64>,
+    /// Per-link position limits \[rad\] (n entries, > 0).
+    pub position_limit_rad: Vec<f64>,
+}
+
+impl SafetyConfig {
+    /// Checks the section for an arm of `n` links (one limit for all links or n, each
+    /// finite and > 0; `command_timeout_periods >= 1`) and expands the limits per link.
+    pub fn validate(&self, n: usize) -> Result<SafetyLimits, FieldError> {
+        let tl = expand_per_link("safety.torque_limit_nm", &self.torque_limit_nm, n)?;
+        check_each("safety.torque_limit_nm", &tl, |x| x > 0.0, "> 0")?;
+        let pl = expand_per_link("safety.position_limit_rad", &self.position_limit_rad, n)?;
+        check_each("safety.position_limit_rad", &pl, |x| x > 0.0, "> 0")?;
+        if self.command_timeout_periods < 1 {
+            return Err(FieldError::OutOfRange {
+                field: "safety.command_timeout_periods".into(),
+                value: 0.0,
+                allowed: ">= 1",
+            });
+        }
+        Ok(SafetyLimits {
+            torque_limit_nm: tl,
+            position_limit_rad: pl,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn limits_expand_per_link_and_are_checked() {
+        let s = SafetyConfig {
+            torque_limit_nm: vec![5.0],
+            position_limit_rad: vec![1.0, 2.0],
+            ..SafetyConfig::default()
+        };
+        let l = s.validate(2).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(l.torque_limit_nm, [5.0, 5.0]);
+        assert_eq!(l.position_limit_rad, [1.0, 2.0]);
+        let e = s.validate(3).err().map(|e| e.to_string());
+        assert_eq!(
+            e.as_deref(),
+            Some("safety.position_limit_rad has 2 entries but arm.n_links = 3 needs 3")
+        );
+        let bad = SafetyConfig {
+            torque_limit_nm: vec![5.0, -1.0],
+            ..s.clone()
+        };
+        let e = bad.validate(2).err().map(|e| e.to_string());
+        assert_eq!(
+            e.as_deref(),
+            Some("safety.torque_limit_nm[1] = -1 is out of range: > 0")
+        );
+        let nan = SafetyConfig {
+            position_limit_rad: vec![f64::NAN],
+            ..s.clone()
+        };
+        assert!(matches!(
+            nan.validate(2),
+            Err(FieldError::OutOfRange { ref field, .. }) if field == "safety.position_limit_rad[0]"
+        ));
+        let zero = SafetyConfig {
+            command_timeout_periods: 0,
+            ..s
+        };
+        let e = zero.validate(2).err().map(|e| e.to_string());
+        assert_eq!(
+            e.as_deref(),
+            Some("safety.command_timeout_periods = 0 is out of range: >= 1")
+        );
+    }
+
+    #[test]
+    fn timing_and_links_are_checked() {
+        assert!(check_timing(1000.0, 20.0).is_ok());
+        let e = check_timing(0.5, 20.0).err().map(|e| e.to_string());
+        assert_eq!(
+            e.as_deref(),
+            Some("timing.rate_hz = 0.5 is out of range: 1 ..= 100000")
+        );
+        let e = check_timing(1000.0, 0.0).err().map(|e| e.to_string());
+        assert_eq!(
+            e.as_deref(),
+            Some("timing.duration_s = 0 is out of range: 0 < duration <= 1e6")
+        );
+        assert!(check_n_links("arm.n_links", crate::MAX_LINKS).is_ok());
+        let e = check_n_links("arm.n_links", 0).err().map(|e| e.to_string());
+        assert_eq!(
+            e.as_deref(),
+            Some("arm.n_links = 0 is out of range: 1..=16")
+        );
     }
 }

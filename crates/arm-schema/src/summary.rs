@@ -133,7 +133,11 @@ pub enum StopReason {
     /// Estimator / controller: the driver's node died or vanished without a final sample
     /// (`--on-driver-loss stop`).
     DriverLost,
-    /// Estimator / controller: an input sample broke the contract (wrong n or version).
+    /// Controller: the stage feeding it (the estimator) left after sending samples; it stops
+    /// after the driver's final sample or the driver's loss, so the controller follows it.
+    UpstreamFinished,
+    /// Estimator / controller: its input samples kept breaking the contract (wrong n or
+    /// version) for the peer timeout, with none accepted in between.
     ContractViolation,
     /// Estimator / controller: a receive failed (the iceoryx2 connection broke).
     ReceiveFailed,
@@ -150,6 +154,7 @@ impl StopReason {
             StopReason::DriverFault => "driver_fault",
             StopReason::DriverFinished => "driver_finished",
             StopReason::DriverLost => "driver_lost",
+            StopReason::UpstreamFinished => "upstream_finished",
             StopReason::ContractViolation => "contract_violation",
             StopReason::ReceiveFailed => "receive_failed",
         }
@@ -407,6 +412,7 @@ mod tests {
             StopReason::DriverFault,
             StopReason::DriverFinished,
             StopReason::DriverLost,
+            StopReason::UpstreamFinished,
             StopReason::ContractViolation,
             StopReason::ReceiveFailed,
         ] {

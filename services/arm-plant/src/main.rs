@@ -3,10 +3,11 @@
 //! watchdog, limits, safe state, logging — is `arm-driver`'s, exactly as for a hardware
 //! driver, so the simulator exercises the same path a real arm does.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
+use arm_control::config::Scenario;
 use arm_control::stack::Plant;
 use arm_driver::{
-    driver_main, ArmTime, Driver, DriverArgs, DriverError, SafeAction, Scenario, SensorReading,
+    driver_main, ArmTime, Driver, DriverArgs, DriverConfig, DriverError, SafeAction, SensorReading,
 };
 use clap::Parser;
 
@@ -75,10 +76,14 @@ impl Driver for SimArm {
 }
 
 fn main() {
-    driver_main::<Args, _>(|_args, scenario: &Scenario| -> Result<SimArm> {
+    driver_main::<Args, _>(|args: &Args, config: &DriverConfig| -> Result<SimArm> {
+        // The SDK read the driver's sections; the simulator needs the whole scenario (the
+        // actual arm and the disturbances), validated as every other process does.
+        let scenario =
+            Scenario::load(args.driver.common.config.as_deref()).context("loading the scenario")?;
         Ok(SimArm {
-            plant: Plant::new(scenario),
-            n: scenario.n(),
+            plant: Plant::new(&scenario),
+            n: config.n(),
         })
     });
 }

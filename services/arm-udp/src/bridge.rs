@@ -297,24 +297,14 @@ impl UdpArm {
 
     fn count_reject(&mut self, e: &DecodeError) {
         let c = &mut self.c;
-        let total = match e.class() {
-            RejectClass::Truncated => {
-                c.rejected_truncated += 1;
-                c.rejected_truncated
-            }
-            RejectClass::Checksum => {
-                c.rejected_checksum += 1;
-                c.rejected_checksum
-            }
-            RejectClass::NonFinite => {
-                c.rejected_nonfinite += 1;
-                c.rejected_nonfinite
-            }
-            RejectClass::Malformed => {
-                c.rejected_malformed += 1;
-                c.rejected_malformed
-            }
+        let counter = match e.class() {
+            RejectClass::Truncated => &mut c.rejected_truncated,
+            RejectClass::Checksum => &mut c.rejected_checksum,
+            RejectClass::NonFinite => &mut c.rejected_nonfinite,
+            RejectClass::Malformed => &mut c.rejected_malformed,
         };
+        *counter += 1;
+        let total = *counter;
         if total <= 3 || total.is_multiple_of(1000) {
             warn!(count = total, "datagram from the robot rejected: {e}");
         }
@@ -332,7 +322,7 @@ impl UdpArm {
         match d.kind {
             Kind::State => {}
             Kind::Bye => {
-                return Err(DriverError::Fault(format!(
+                return Err(DriverError::message(format!(
                     "the robot at {} ended the session (BYE)",
                     self.addr
                 )))
@@ -363,15 +353,14 @@ impl UdpArm {
         }
     }
 
-    fn io_fault(&self, what: &str, e: &io::Error) -> DriverError {
-        if e.kind() == ErrorKind::ConnectionRefused {
-            DriverError::Fault(format!(
-                "{what}: the robot at {} is gone (connection refused)",
-                self.addr
-            ))
+    /// A socket error as a driver fault, keeping the OS error as its source.
+    fn io_fault(&self, what: &str, e: io::Error) -> DriverError {
+        let context = if e.kind() == ErrorKind::ConnectionRefused {
+            format!("{what}: the robot at {} is gone", self.addr)
         } else {
-            DriverError::Fault(format!("{what} (robot at {}): {e}", self.addr))
-        }
+            format!("{what} (robot at {})", self.addr)
+        };
+        DriverError::fault(context, e)
     }
 
     fn send_torque(&mut self, torque_nm: &[f64], fl: u16) -> Result<(), DriverError> {
@@ -396,7 +385,7 @@ impl UdpArm {
                 self.c.send_dropped += 1;
                 Ok(())
             }
-            Err(e) => Err(self.io_fault("sending a torque", &e)),
+            Err(e) => Err(self.io_fault("sending a torque", e)),
         }
     }
 }
@@ -436,10 +425,10 @@ impl Driver for UdpArm {
                         return Err(DriverError::Timeout(self.read_timeout));
                     }
                     wait_for(self.sock.as_fd(), until - now)
-                        .map_err(|e| self.io_fault("waiting for a STATE", &e))?;
+                        .map_err(|e| self.io_fault("waiting for a STATE", e))?;
                 }
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}
-                Err(e) => return Err(self.io_fault("receiving a STATE", &e)),
+                Err(e) => return Err(self.io_fault("receiving a STATE", e)),
             }
         }
         let Some(d) = newest else {
@@ -517,7 +506,7 @@ impl Driver for UdpArm {
             Ok(_) => Ok(()),
             // The robot is already gone: nothing to release.
             Err(e) if e.kind() == ErrorKind::ConnectionRefused => Ok(()),
-            Err(e) => Err(self.io_fault("sending BYE", &e)),
+            Err(e) => Err(self.io_fault("sending BYE", e)),
         }
     }
 }

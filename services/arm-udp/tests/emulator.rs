@@ -200,6 +200,51 @@ fn lockstep_emulator_rejects_and_counts_bad_torques_and_never_applies_them() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Judged in the robot's own ticks, not in wall time: whether or not the answer to STATE `a`
+/// made it, ticks a+1..=a+3 had no valid torque, so from STATE a+4 on every STATE is flagged
+/// SAFE (watchdog of 3 periods), however the host ran either process meanwhile.
+fn assert_the_watchdog_trips_after_3_silent_ticks(p: &mut Peer, a: u64) {
+    loop {
+        let d = p.recv();
+        assert_eq!(d.kind, Kind::State);
+        if d.seq >= a + 4 {
+            assert!(
+                d.has(flags::SAFE),
+                "STATE {} after 3 ticks without torque (last answered {a}) is not flagged SAFE",
+                d.seq
+            );
+        }
+        if d.seq >= a + 10 {
+            break;
+        }
+    }
+}
+
+/// Sends a SAFE command, then a HELLO of the open session as a barrier: the robot reads its
+/// socket in order, so its ACK means the SAFE command was taken, and the first STATE after
+/// the ACK comes from a later tick. By then the SAFE tick has happened (before the ACK, or at
+/// that STATE), so some STATE up to it is flagged SAFE.
+fn assert_a_safe_command_is_obeyed(p: &mut Peer) {
+    let s = p.newest_state();
+    p.send(&torque(s.seq, [0.0, 0.0], flags::SAFE));
+    let mut barrier = Datagram::new(Kind::Hello, 2, flags::NONE, 9, 0);
+    barrier.payload_mut()[0] = 1000.0;
+    p.send(&barrier);
+    let (mut flagged, mut acked) = (false, false);
+    loop {
+        let d = p.recv();
+        flagged |= d.kind == Kind::State && d.has(flags::SAFE);
+        if acked && d.kind == Kind::State {
+            break;
+        }
+        if d.kind == Kind::HelloAck {
+            assert!(!d.has(flags::REFUSED), "{d:?}");
+            acked = true;
+        }
+    }
+    assert!(flagged, "no STATE flagged SAFE after the SAFE command");
+}
+
 #[test]
 fn realtime_emulator_watchdog_and_safe_command_zero_the_torque() {
     let _s = serial();
@@ -236,25 +281,8 @@ fn realtime_emulator_watchdog_and_safe_command_zero_the_torque() {
         p.send(&torque(s.seq, [1.0, 1.0], 0));
         last_answered = s.seq;
     }
-    // B: stop answering. Judged in the robot's own ticks, not in wall time: whether or not
-    // the last answer made it, ticks a+1..=a+3 had no valid torque, so from STATE a+4 on
-    // every STATE is flagged SAFE (watchdog of 3 periods), however the host ran either
-    // process meanwhile.
-    let a = last_answered;
-    loop {
-        let d = p.recv();
-        assert_eq!(d.kind, Kind::State);
-        if d.seq >= a + 4 {
-            assert!(
-                d.has(flags::SAFE),
-                "STATE {} after 3 ticks without torque (last answered {a}) is not flagged SAFE",
-                d.seq
-            );
-        }
-        if d.seq >= a + 10 {
-            break;
-        }
-    }
+    // B: stop answering.
+    assert_the_watchdog_trips_after_3_silent_ticks(&mut p, last_answered);
     // C: answer again: the first valid torque applied lets the watchdog go. Bounded by a
     // count a stalled host still meets, not by time.
     let mut released = false;
@@ -268,27 +296,7 @@ fn realtime_emulator_watchdog_and_safe_command_zero_the_torque() {
     }
     assert!(released, "1000 valid torques did not release the watchdog");
     // D: a SAFE command zeroes the torque for the tick it arrives in, whatever its seq.
-    let s = p.newest_state();
-    p.send(&torque(s.seq, [0.0, 0.0], flags::SAFE));
-    // A HELLO of the open session as a barrier: the robot reads its socket in order, so its
-    // ACK means the SAFE command was taken, and the first STATE after the ACK comes from a
-    // later tick. By then the SAFE tick has happened (before the ACK, or at that STATE).
-    let mut barrier = Datagram::new(Kind::Hello, 2, flags::NONE, 9, 0);
-    barrier.payload_mut()[0] = 1000.0;
-    p.send(&barrier);
-    let (mut flagged, mut acked) = (false, false);
-    loop {
-        let d = p.recv();
-        flagged |= d.kind == Kind::State && d.has(flags::SAFE);
-        if acked && d.kind == Kind::State {
-            break;
-        }
-        if d.kind == Kind::HelloAck {
-            assert!(!d.has(flags::REFUSED), "{d:?}");
-            acked = true;
-        }
-    }
-    assert!(flagged, "no STATE flagged SAFE after the SAFE command");
+    assert_a_safe_command_is_obeyed(&mut p);
     p.send(&Datagram::new(Kind::Bye, 2, 0, 0, 0));
     assert!(emu.wait_for(Duration::from_secs(10)).success());
     let s = json(&stats);

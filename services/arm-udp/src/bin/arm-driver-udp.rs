@@ -9,7 +9,7 @@ use std::net::{SocketAddr, ToSocketAddrs};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use arm_driver::{driver_main, DriverArgs, Scenario};
+use arm_driver::{driver_main, DriverArgs, DriverConfig};
 use arm_service::RunMode;
 use arm_udp::bridge::{BridgeConfig, UdpArm};
 use clap::Parser;
@@ -46,10 +46,10 @@ fn resolve(addr: &str) -> Result<SocketAddr> {
 }
 
 fn main() {
-    driver_main::<Args, _>(|args: &Args, scenario: &Scenario| -> Result<UdpArm> {
+    driver_main::<Args, _>(|args: &Args, config: &DriverConfig| -> Result<UdpArm> {
         let d = &args.driver;
         let lockstep = d.common.mode == RunMode::Lockstep;
-        let period = scenario.dt();
+        let period = config.dt();
         let mut timeout = match args.robot_timeout_ms {
             Some(ms) if ms.is_finite() && ms > 0.0 => Duration::from_secs_f64(ms * 1e-3),
             Some(ms) => anyhow::bail!("--robot-timeout-ms must be > 0, got {ms}"),
@@ -61,8 +61,8 @@ fn main() {
         let robot_addr = resolve(&args.robot_addr)?;
         let cfg = BridgeConfig {
             robot_addr,
-            n_links: scenario.n(),
-            rate_hz: scenario.timing.rate_hz,
+            n_links: config.n(),
+            rate_hz: config.rate_hz(),
             lockstep,
             read_timeout: timeout,
             hello_attempts: 5,

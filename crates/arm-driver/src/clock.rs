@@ -1,0 +1,159 @@
+//! [`TickClock`]: the host-clock schedule of a `realtime` run with [`Clock::Host`]: when tick
+//! k begins, holding the loop to it, and the two ways the schedule moves:
+//!
+//! - re-anchoring, when the driver itself was descheduled past a whole period (an overrun):
+//!   the next tick starts now instead of a burst of catch-up ticks;
+//! - excusing a host stall of an arm simulated in the driver's process
+//!   ([`ArmTime::DriverTicks`]): time the machine did not run the driver is not the arm's,
+//!   so the schedule moves by it.
+//!
+//! Tick times are computed in integer nanoseconds (u128), so no tick count is truncated.
+//!
+//! [`Clock::Host`]: crate::Clock::Host
+//! [`ArmTime::DriverTicks`]: crate::ArmTime::DriverTicks
+
+use std::time::{Duration, Instant};
+
+const NANOS_PER_SEC: u128 = 1_000_000_000;
+
+/// `k` periods of `period_ns`, exact for every k (saturating beyond `u64::MAX` seconds).
+pub fn periods(period_ns: u64, k: u64) -> Duration {
+    let ns = u128::from(period_ns) * u128::from(k);
+    let secs = u64::try_from(ns / NANOS_PER_SEC).unwrap_or(u64::MAX);
+    Duration::new(secs, (ns % NANOS_PER_SEC) as u32)
+}
+
+/// The host schedule: tick k at `start + k · period`.
+#[derive(Debug, Clone)]
+pub struct TickClock {
+    start: Instant,
+    period: Duration,
+    period_ns: u64,
+    /// The tail of each period spent yielding instead of sleeping.
+    spin: Duration,
+    /// Times the schedule was re-anchored after an overrun.
+    pub overruns: u64,
+    /// Host stalls excused (the schedule moved by them).
+    pub stalls: u64,
+    /// Their total [ns].
+    pub stall_total_ns: u64,
+}
+
+impl TickClock {
+    /// A schedule of `period`, anchored now (re-anchored by [`start_at`](Self::start_at)).
+    pub fn new(period: Duration, spin: Duration) -> Self {
+        Self {
+            start: Instant::now(),
+            period,
+            period_ns: period.as_nanos() as u64,
+            spin,
+            overruns: 0,
+            stalls: 0,
+            stall_total_ns: 0,
+        }
+    }
+
+    /// The period.
+    pub fn period(&self) -> Duration {
+        self.period
+    }
+
+    /// The period [ns].
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
+    /// The tail of each period the loop yields through instead of sleeping.
+    pub fn spin(&self) -> Duration {
+        self.spin
+    }
+
+    /// When tick `k` begins.
+    pub fn at(&self, k: u64) -> Instant {
+        self.start + periods(self.period_ns, k)
+    }
+
+    /// Anchors tick 0 at `t0`. The loop does this once command 0 has arrived (tick 0 waits
+    /// like lockstep), so start-up page faults are not deadline misses.
+    pub fn start_at(&mut self, t0: Instant) {
+        self.start = t0;
+    }
+
+    /// Moves the schedule by `stolen`, host time the simulated arm did not live through.
+    pub fn excuse(&mut self, stolen: Duration) {
+        self.stalls += 1;
+        self.stall_total_ns += stolen.as_nanos() as u64;
+        self.start += stolen;
+    }
+
+    /// When tick `k + 1` begins, seen at `now` after tick k: on the schedule, or `now` if the
+    /// driver was descheduled past it by more than a period (the schedule is re-anchored
+    /// there and an overrun counted).
+    pub fn next_after(&mut self, k: u64, now: Instant) -> Instant {
+        let next = self.at(k + 1);
+        if now > next + self.period {
+            self.overruns += 1;
+            self.start = now
+                .checked_sub(periods(self.period_ns, k + 1))
+                .unwrap_or(self.start);
+            now
+        } else {
+            next
+        }
+    }
+
+    /// Holds the loop until tick `k + 1`: sleeps most of the remaining period, then yields
+    /// to the tick (the margin covers the timer's wake-up latency, at its own length in CPU
+    /// per period).
+    pub fn wait_for_next(&mut self, k: u64) {
+        let next = self.next_after(k, Instant::now());
+        let now = Instant::now();
+        if next > now + self.spin {
+            std::thread::sleep(next - now - self.spin);
+        }
+        while Instant::now() < next {
+            std::thread::yield_now();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tick_times_do_not_truncate_the_tick_count() {
+        // Past 2^32 ticks, `period * (k as u32)` would have wrapped to a few ticks.
+        let k = u64::from(u32::MAX) + 7;
+        assert_eq!(periods(1_000_000, k), Duration::from_millis(k));
+        assert_eq!(periods(1_000, k), Duration::from_micros(k));
+        assert_eq!(periods(333_333, 3), Duration::from_nanos(999_999));
+        assert_eq!(periods(u64::MAX, u64::MAX).as_secs(), u64::MAX);
+        let c = TickClock::new(Duration::from_micros(10), Duration::ZERO);
+        let t0 = Instant::now();
+        let mut c = TickClock { start: t0, ..c };
+        assert_eq!(c.at(k) - t0, Duration::from_micros(10 * k));
+        c.excuse(Duration::from_micros(3));
+        assert_eq!(c.at(k) - t0, Duration::from_micros(10 * k + 3));
+        assert_eq!((c.stalls, c.stall_total_ns), (1, 3000));
+    }
+
+    #[test]
+    fn an_overrun_re_anchors_the_schedule_instead_of_catching_up() {
+        let p = Duration::from_millis(1);
+        let t0 = Instant::now();
+        let mut c = TickClock {
+            start: t0,
+            ..TickClock::new(p, Duration::ZERO)
+        };
+        // On time, or less than a period late: the schedule holds.
+        assert_eq!(c.next_after(4, t0 + p * 4), t0 + p * 5);
+        assert_eq!(c.next_after(4, t0 + p * 6), t0 + p * 5);
+        assert_eq!(c.overruns, 0);
+        // Descheduled 3 periods past tick 5: tick 5 starts now, and tick 6 a period later.
+        let now = t0 + p * 8;
+        assert_eq!(c.next_after(4, now), now);
+        assert_eq!(c.overruns, 1);
+        assert_eq!(c.at(6), now + p);
+    }
+}

@@ -1,0 +1,145 @@
+//! A sensor sample iceoryx2 could not loan or send is counted and the loop goes on: a
+//! realtime run of the paper scenario through the real binaries (plant, estimator,
+//! controller), where the plant's send attempts 100 and 101 fail (`--fail-sends-for-test`).
+//! The watchdog tolerates the two missing answers (deadline misses), so the run completes
+//! without a safe stop.
+//!
+//! The estimator and controller binaries are built with `cargo build --workspace --bins`.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use arm_driver::{DriverSummary, StopReason, PAPER_TWO_LINK_TOML};
+use arm_service::records::PlantRow;
+
+/// One service process, killed on drop if still running.
+struct Proc {
+    name: &'static str,
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    fn start(name: &'static str, dir: &Path, domain: &str, extra: &[&str]) -> Self {
+        let plant = PathBuf::from(env!("CARGO_BIN_EXE_arm-plant"));
+        let exe = plant.parent().unwrap().join(name);
+        assert!(
+            exe.exists(),
+            "{name} not built: run `cargo build --workspace --bins` first"
+        );
+        let log = dir.join(format!("{name}.log"));
+        let out = std::fs::File::create(&log).unwrap();
+        let child = Command::new(exe)
+            .args(["--config", dir.join("scenario.toml").to_str().unwrap()])
+            .args(["--domain", domain, "--log-dir", dir.to_str().unwrap()])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(out.try_clone().unwrap())
+            .stderr(out)
+            .spawn()
+            .unwrap();
+        Self { name, child, log }
+    }
+
+    fn wait(&mut self, timeout: Duration) -> ExitStatus {
+        let t = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait().unwrap() {
+                return st;
+            }
+            assert!(
+                t.elapsed() < timeout,
+                "{} did not exit within {timeout:?}:\n{}",
+                self.name,
+                std::fs::read_to_string(&self.log).unwrap_or_default()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Removes the domain's lifetime files when the test ends (declared first: dropped last).
+struct Domain(String);
+
+impl Drop for Domain {
+    fn drop(&mut self) {
+        arm_service::remove_domain_leftovers(&self.0);
+    }
+}
+
+/// `plant.csv` as (seq, cmd_seq, flags) per row.
+fn plant_rows(dir: &Path) -> Vec<(u64, i64, u32)> {
+    let text = std::fs::read_to_string(dir.join("plant.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (seq, cmd, flags) = (col("seq"), col("cmd_seq"), col("flags"));
+    lines
+        .map(|l| {
+            let v: Vec<&str> = l.split(',').collect();
+            (
+                v[seq].parse().unwrap(),
+                v[cmd].parse().unwrap(),
+                v[flags].parse().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn failed_sensor_sends_are_counted_and_the_run_goes_on() {
+    let domain = Domain(format!("plant-sendfail-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("arm-plant-sendfail-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let scenario = PAPER_TWO_LINK_TOML.replace("duration_s = 20.0", "duration_s = 1.0");
+    std::fs::write(dir.join("scenario.toml"), scenario).unwrap();
+
+    let mut est = Proc::start("arm-estimator", &dir, &domain.0, &[]);
+    let mut ctl = Proc::start("arm-controller", &dir, &domain.0, &[]);
+    let mut plant = Proc::start(
+        "arm-plant",
+        &dir,
+        &domain.0,
+        &["--fail-sends-for-test", "100,101"],
+    );
+    let st = plant.wait(Duration::from_secs(120));
+    let log = std::fs::read_to_string(&plant.log).unwrap_or_default();
+    assert!(st.success(), "arm-plant: {st:?}\n{log}");
+    assert!(est.wait(Duration::from_secs(10)).success());
+    assert!(ctl.wait(Duration::from_secs(10)).success());
+
+    let text = std::fs::read_to_string(dir.join("plant_summary.json")).unwrap();
+    let s: DriverSummary = serde_json::from_str(&text).unwrap();
+    assert_eq!(s.send_failures, 2, "{text}");
+    assert_eq!(s.stop_reason, StopReason::Completed);
+    assert_eq!(s.cycles, 1000);
+    assert!(s.safe_stop.is_none(), "{:?}", s.safe_stop);
+    assert!(s.deadline_misses >= 2, "samples 100 and 101 had no answer");
+    // Ticks 100 and 101 ran (logged, torque held from an earlier command, a deadline miss);
+    // the ones after them were answered again.
+    let rows = plant_rows(&dir);
+    assert_eq!(rows.len(), 1000);
+    for (seq, cmd, flags) in &rows[100..=101] {
+        assert!(*cmd < 100, "tick {seq} applied command {cmd}");
+        assert_ne!(flags & PlantRow::FLAG_DEADLINE_MISS, 0, "tick {seq}");
+    }
+    let answered_after = rows[102..]
+        .iter()
+        .filter(|(seq, cmd, _)| *cmd == *seq as i64);
+    assert!(
+        answered_after.count() > 800,
+        "the loop went on being answered"
+    );
+    assert!(log.contains("send failure injected"), "{log}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
