@@ -10,7 +10,9 @@
 //!   [`WaitStrategy`] (`busy`, `yield`, `event`, `spin-block`) implemented by [`Waiter`];
 //! - [`stop_requested`] / [`sleep_or_stop`]: SIGINT/SIGTERM, latched for everyone;
 //! - [`LatencyRecorder`], [`CsvLog`], [`monotonic_ns`], [`pin_to_cpu`];
-//! - [`preflight::measure`]: the host's wake-up jitter before a real-time run.
+//! - [`preflight::measure`]: the host's wake-up jitter before a real-time run;
+//! - [`Stage`] / [`stage_main`]: the whole process of a stage (estimator, controller) around
+//!   its per-sample step: header check, sequence, send, log, peer watch, summary.
 //!
 //! A minimal service loop (an "echo" that answers every sensor sample with a command):
 //!
@@ -53,6 +55,7 @@ pub mod meter;
 pub mod node;
 pub mod preflight;
 pub mod records;
+pub mod stage;
 pub mod stop;
 
 pub use affinity::{pin_helper_thread, pin_to_cpu, set_realtime_priority, PinError};
@@ -74,4 +77,8 @@ pub use node::{
     OnDriverLoss, Peer, PeerState, StaleCleanup,
 };
 pub use preflight::{HostJitter, PreflightError};
+pub use records::StageRow;
+pub use stage::{
+    stage_main, Stage, StageError, StageOptions, StageOutcome, StageOutput, StageRunner,
+};
 pub use stop::{request_stop, stop_requested};

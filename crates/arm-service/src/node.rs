@@ -11,6 +11,7 @@
 
 use std::time::Duration;
 
+use arm_schema::Role;
 use iceoryx2::config::Config;
 use iceoryx2::node::{NodeCleanupFailure, NodeCreationFailure, NodeListFailure, NodeView};
 use iceoryx2::prelude::{
@@ -330,7 +331,8 @@ fn describe(details: &Option<iceoryx2::node::NodeDetails>) -> String {
     }
 }
 
-/// What dead-node detection says about the driver (node names `arm-driver-*`).
+/// What dead-node detection says about the driver (a node whose name makes it
+/// [`Role::Driver`]: `arm-driver` or `arm-driver-<name>`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum DriverLiveness {
     /// A driver node is alive.
@@ -344,7 +346,11 @@ pub enum DriverLiveness {
 /// Liveness of the domain's driver, from iceoryx2's node registry.
 pub fn driver_liveness(config: &Config) -> DriverLiveness {
     let peers = list_peers(config).unwrap_or_default();
-    let drivers = || peers.iter().filter(|p| p.name.starts_with("arm-driver"));
+    let drivers = || {
+        peers
+            .iter()
+            .filter(|p| Role::of_node(&p.name) == Some(Role::Driver))
+    };
     if drivers().any(|p| p.state == PeerState::Alive) {
         return DriverLiveness::Alive;
     }

@@ -13,6 +13,22 @@ use std::path::Path;
 
 use shared_types::MAX_LINKS;
 
+/// Appends `,{p}{i}` for each prefix p, links i = 1..=n.
+fn push_columns(h: &mut String, prefixes: &[&str], n: usize) {
+    for p in prefixes {
+        for i in 1..=n {
+            let _ = write!(h, ",{p}{i}");
+        }
+    }
+}
+
+/// Appends `,{v}` for each value, in Rust's shortest round-trip form.
+fn push_values<'a>(out: &mut String, values: impl Iterator<Item = &'a f64>) {
+    for v in values {
+        let _ = write!(out, ",{v}");
+    }
+}
+
 /// Plant row for cycle k: the true state at t_k and what was applied over [t_k, t_k+1).
 #[derive(Debug, Clone, Copy)]
 pub struct PlantRow {
@@ -69,17 +85,7 @@ impl PlantRow {
     /// Header line for n links.
     pub fn header(n: usize) -> String {
         let mut h = String::from("seq,t");
-        for p in ["qL", "qa", "dqL", "dqa"] {
-            for i in 1..=n {
-                let _ = write!(h, ",{p}{i}");
-            }
-        }
-        for p in ["f_L", "f_a", "u"] {
-            let count = n;
-            for i in 1..=count {
-                let _ = write!(h, ",{p}{i}");
-            }
-        }
+        push_columns(&mut h, &["qL", "qa", "dqL", "dqa", "f_L", "f_a", "u"], n);
         h.push_str(",cmd_seq,flags,lat_pe_ns,lat_ec_ns,lat_cp_ns,loop_ns,ctl_compute_ns");
         h
     }
@@ -88,12 +94,10 @@ impl PlantRow {
     pub fn format(r: &Self, out: &mut String) {
         let n = r.n as usize;
         let _ = write!(out, "{},{}", r.seq, r.t);
-        for v in &r.x[..4 * n] {
-            let _ = write!(out, ",{v}");
-        }
-        for v in r.f[..2 * n].iter().chain(&r.u[..n]) {
-            let _ = write!(out, ",{v}");
-        }
+        push_values(
+            out,
+            r.x[..4 * n].iter().chain(&r.f[..2 * n]).chain(&r.u[..n]),
+        );
         let cmd = if r.cmd_seq == u64::MAX {
             -1i64
         } else {
@@ -105,6 +109,18 @@ impl PlantRow {
         }
         let _ = write!(out, ",{}", r.ctl_compute_ns);
     }
+}
+
+/// A stage's per-cycle log row ([`EstimatorRow`], [`ControllerRow`]): what
+/// [`crate::stage`] needs to log it without knowing its columns.
+pub trait StageRow: Copy + Send + 'static {
+    /// Header line for n links.
+    fn header(n: usize) -> String;
+    /// Appends the row (no newline).
+    fn format(r: &Self, out: &mut String);
+    /// Sets the compute time of the step, which the stage loop measures around
+    /// [`crate::stage::Stage::step`] (the step itself returns the row with 0).
+    fn set_compute_ns(&mut self, ns: u64);
 }
 
 /// Estimator row for cycle k.
@@ -128,11 +144,7 @@ impl EstimatorRow {
     /// Header line for n links.
     pub fn header(n: usize) -> String {
         let mut h = String::from("seq");
-        for p in ["dqL_hat", "dqa_hat", "fhat_L", "fhat_a"] {
-            for i in 1..=n {
-                let _ = write!(h, ",{p}{i}");
-            }
-        }
+        push_columns(&mut h, &["dqL_hat", "dqa_hat", "fhat_L", "fhat_a"], n);
         h.push_str(",compute_ns,invalid");
         h
     }
@@ -141,10 +153,20 @@ impl EstimatorRow {
     pub fn format(r: &Self, out: &mut String) {
         let n = r.n as usize;
         let _ = write!(out, "{}", r.seq);
-        for v in r.dq_hat[..2 * n].iter().chain(&r.f_hat[..2 * n]) {
-            let _ = write!(out, ",{v}");
-        }
+        push_values(out, r.dq_hat[..2 * n].iter().chain(&r.f_hat[..2 * n]));
         let _ = write!(out, ",{},{}", r.compute_ns, r.invalid);
+    }
+}
+
+impl StageRow for EstimatorRow {
+    fn header(n: usize) -> String {
+        EstimatorRow::header(n)
+    }
+    fn format(r: &Self, out: &mut String) {
+        EstimatorRow::format(r, out)
+    }
+    fn set_compute_ns(&mut self, ns: u64) {
+        self.compute_ns = ns;
     }
 }
 
@@ -167,11 +189,7 @@ impl ControllerRow {
     /// Header line for n links.
     pub fn header(n: usize) -> String {
         let mut h = String::from("seq");
-        for p in ["u", "u_c"] {
-            for i in 1..=n {
-                let _ = write!(h, ",{p}{i}");
-            }
-        }
+        push_columns(&mut h, &["u", "u_c"], n);
         h.push_str(",compute_ns");
         h
     }
@@ -180,10 +198,20 @@ impl ControllerRow {
     pub fn format(r: &Self, out: &mut String) {
         let n = r.n as usize;
         let _ = write!(out, "{}", r.seq);
-        for v in r.u[..n].iter().chain(&r.u_c[..n]) {
-            let _ = write!(out, ",{v}");
-        }
+        push_values(out, r.u[..n].iter().chain(&r.u_c[..n]));
         let _ = write!(out, ",{}", r.compute_ns);
+    }
+}
+
+impl StageRow for ControllerRow {
+    fn header(n: usize) -> String {
+        ControllerRow::header(n)
+    }
+    fn format(r: &Self, out: &mut String) {
+        ControllerRow::format(r, out)
+    }
+    fn set_compute_ns(&mut self, ns: u64) {
+        self.compute_ns = ns;
     }
 }
 
