@@ -157,7 +157,7 @@ def summary_lines(path):
     out.append("| loop | plant→estimator | estimator→controller | controller→plant "
                "| estimator compute | controller compute | cycles/s | CPU % (plant / est / ctl) |")
     out.append("|---|---|---|---|---|---|---|---|")
-    f = lambda k: (f"{lat[k]['p50'] / 1e3:.1f} / {lat[k]['p99'] / 1e3:.1f}" if k in lat else "–")
+    f = lambda k: (f"{lat[k]['p50_ns'] / 1e3:.1f} / {lat[k]['p99_ns'] / 1e3:.1f}" if k in lat else "–")
     procs = d.get("processes", {})
     cps = "–"
     wall = procs.get("plant", {}).get("wall_s")

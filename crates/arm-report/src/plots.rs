@@ -14,7 +14,9 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{register_font, FontStyle};
 
-use crate::summary::SafeStop;
+use arm_schema::Fault;
+
+use crate::summary::{safe_stop_time_s, SafeStop};
 
 /// Largest number of points drawn per series (min/max decimation above it).
 pub const MAX_POINTS_PER_SERIES: usize = 4000;
@@ -205,8 +207,8 @@ pub fn decimate(
 pub struct SafeStopMark {
     /// Time of the safe stop from the start of the run \[s\].
     pub t_s: f64,
-    /// The fault, as the driver named it (e.g. "stale_command").
-    pub fault: String,
+    /// The fault the driver named (drawn as its JSON spelling, e.g. `stale_command`).
+    pub fault: Fault,
 }
 
 impl SafeStopMark {
@@ -217,10 +219,10 @@ impl SafeStopMark {
             .records
             .iter()
             .find(|r| r.seq == stop.cycle)
-            .map_or_else(|| stop.time_s(run.rate_hz), |r| r.t);
+            .map_or_else(|| safe_stop_time_s(stop, run.rate_hz), |r| r.t);
         Self {
             t_s,
-            fault: stop.fault.clone(),
+            fault: stop.fault,
         }
     }
 }
@@ -609,84 +611,134 @@ pub fn plot_runs_marked(
         path: out_dir.to_path_buf(),
         source,
     })?;
-    let n = primary.n;
-    let tag = if on.is_some() {
-        "with NDO compensation"
-    } else {
-        "NDO estimating, compensation off"
+    let figs = Figures {
+        out_dir,
+        on,
+        off,
+        n: primary.n,
+        stops: stop_lines(stops, (on.is_some(), off.is_some())),
     };
-    let mut written = Vec::new();
     // Fig. 4-7 show the primary run only; the others every run given.
-    let (primary_stops, primary_suffix) = stop_lines(stops, (on.is_some(), on.is_none()));
-    let (all_stops, all_suffix) = stop_lines(stops, (on.is_some(), off.is_some()));
+    let mut written =
+        figs.disturbances(primary, stop_lines(stops, (on.is_some(), on.is_none())))?;
+    written.push(figs.on_off(
+        "fig08-09_link_angles.png",
+        "Fig. 8-9: link angles, with NDO (solid) and without NDO (dashed)",
+        (8, "angular position of link", "q_L", "rad"),
+        |c, i| c.q_l[i],
+    )?);
+    written.push(figs.velocities()?);
+    written.push(figs.on_off(
+        "fig14-15_torques.png",
+        "Fig. 14-15: control torques, with NDO (solid) and without NDO (dashed)",
+        (14, "control input of motor", "u_", "N m"),
+        |c, i| c.u[i],
+    )?);
+    Ok(written)
+}
 
-    // Fig. 4-7: one file per channel.
-    for motor in [false, true] {
-        for i in 0..n {
-            let (kind, first) = if motor { ("motor", 6) } else { ("link", 4) };
-            let path = out_dir.join(format!("fig04-07_disturbance_{kind}{}.png", i + 1));
-            let sym = if motor { "a" } else { "L" };
-            let applied = series(
-                format!("applied f_{sym}{}", i + 1),
-                BLUE_,
-                false,
-                primary,
-                |r| if motor { r.f_a[i] } else { r.f_l[i] },
-            );
-            let estimated = series(
-                format!("estimated fhat_{sym}{} (NDO)", i + 1),
-                RED_,
-                true,
-                primary,
-                |r| if motor { r.fhat_a[i] } else { r.fhat_l[i] },
-            );
-            let title = format!(
-                "{}Applied and estimated disturbance on {kind} {}{primary_suffix}",
-                fig_no(n, first, i),
-                i + 1
-            );
-            let panel = Panel {
-                caption: tag.to_string(),
-                y_desc: format!("f_{sym}{} [N m]", i + 1),
-                series: vec![applied, estimated],
-            };
-            draw_figure(&path, &title, &[panel], &primary_stops)?;
-            written.push(path);
+/// What every figure of one [`plot_runs_marked`] call shares.
+struct Figures<'a> {
+    out_dir: &'a Path,
+    on: Option<&'a RunRecord>,
+    off: Option<&'a RunRecord>,
+    /// Links.
+    n: usize,
+    /// The safe-stop lines of a figure of every run given, and its title's suffix.
+    stops: (Vec<VLine>, String),
+}
+
+impl Figures<'_> {
+    /// Fig. 4-7, one file per channel: applied vs NDO-estimated disturbance of `primary`,
+    /// with its safe-stop lines `stops`.
+    fn disturbances(
+        &self,
+        primary: &RunRecord,
+        (stops, suffix): (Vec<VLine>, String),
+    ) -> Result<Vec<PathBuf>, PlotError> {
+        let tag = if self.on.is_some() {
+            "with NDO compensation"
+        } else {
+            "NDO estimating, compensation off"
+        };
+        let mut written = Vec::new();
+        for motor in [false, true] {
+            for i in 0..self.n {
+                let (kind, first) = if motor { ("motor", 6) } else { ("link", 4) };
+                let path = self
+                    .out_dir
+                    .join(format!("fig04-07_disturbance_{kind}{}.png", i + 1));
+                let sym = if motor { "a" } else { "L" };
+                let applied = series(
+                    format!("applied f_{sym}{}", i + 1),
+                    BLUE_,
+                    false,
+                    primary,
+                    |r| if motor { r.f_a[i] } else { r.f_l[i] },
+                );
+                let estimated = series(
+                    format!("estimated fhat_{sym}{} (NDO)", i + 1),
+                    RED_,
+                    true,
+                    primary,
+                    |r| if motor { r.fhat_a[i] } else { r.fhat_l[i] },
+                );
+                let title = format!(
+                    "{}Applied and estimated disturbance on {kind} {}{suffix}",
+                    fig_no(self.n, first, i),
+                    i + 1
+                );
+                let panel = Panel {
+                    caption: tag.to_string(),
+                    y_desc: format!("f_{sym}{} [N m]", i + 1),
+                    series: vec![applied, estimated],
+                };
+                draw_figure(&path, &title, &[panel], &stops)?;
+                written.push(path);
+            }
         }
+        Ok(written)
     }
 
-    // Fig. 8-9: link angles, with NDO solid, without dashed.
-    {
-        let path = out_dir.join("fig08-09_link_angles.png");
-        let shown = n.min(MAX_SUBPLOTS);
+    /// A figure `file` of one per-link quantity `value(record, i)`, a subplot per link, the
+    /// run with NDO solid and the one without dashed. `(first, caption, symbol, unit)`: the
+    /// paper's figure number of link 1, the subplot caption before the link number, the
+    /// y axis symbol before the link number, its unit.
+    fn on_off(
+        &self,
+        file: &str,
+        title: &str,
+        (first, caption, symbol, unit): (usize, &str, &str, &str),
+        value: impl Fn(&CycleRecord, usize) -> f64 + Copy,
+    ) -> Result<PathBuf, PlotError> {
+        let path = self.out_dir.join(file);
+        let shown = self.n.min(MAX_SUBPLOTS);
         let panels: Vec<Panel> = (0..shown)
             .map(|i| {
                 let mut s = Vec::new();
-                if let Some(r) = on {
-                    s.push(series("with NDO", BLUE_, false, r, |c| c.q_l[i]));
+                if let Some(r) = self.on {
+                    s.push(series("with NDO", BLUE_, false, r, |c| value(c, i)));
                 }
-                if let Some(r) = off {
-                    s.push(series("without NDO", ORANGE_, true, r, |c| c.q_l[i]));
+                if let Some(r) = self.off {
+                    s.push(series("without NDO", ORANGE_, true, r, |c| value(c, i)));
                 }
                 Panel {
-                    caption: format!("{}angular position of link {}", fig_no(n, 8, i), i + 1),
-                    y_desc: format!("q_L{} [rad]", i + 1),
+                    caption: format!("{}{caption} {}", fig_no(self.n, first, i), i + 1),
+                    y_desc: format!("{symbol}{} [{unit}]", i + 1),
                     series: s,
                 }
             })
             .collect();
-        let title = capped_title(
-            format!("Fig. 8-9: link angles, with NDO (solid) and without NDO (dashed){all_suffix}"),
-            shown,
-            n,
-        );
-        draw_figure(&path, &title, &panels, &all_stops)?;
-        written.push(path);
+        let (stops, suffix) = &self.stops;
+        let title = capped_title(format!("{title}{suffix}"), shown, self.n);
+        draw_figure(&path, &title, &panels, stops)?;
+        Ok(path)
     }
 
-    // Fig. 10-13: true and estimated speeds, links then motors.
-    {
-        let path = out_dir.join("fig10-13_velocities.png");
+    /// Fig. 10-13: true and estimated speeds, links then motors.
+    fn velocities(&self) -> Result<PathBuf, PlotError> {
+        let n = self.n;
+        let path = self.out_dir.join("fig10-13_velocities.png");
         let total = 2 * n;
         let shown = total.min(MAX_SUBPLOTS);
         let panels: Vec<Panel> = (0..shown)
@@ -702,11 +754,11 @@ pub fn plot_runs_marked(
                     }
                 };
                 let mut s = Vec::new();
-                if let Some(r) = on {
+                if let Some(r) = self.on {
                     s.push(series("true, with NDO", BLUE_, false, r, truth));
                     s.push(series("estimated, with NDO", GREEN_, true, r, est));
                 }
-                if let Some(r) = off {
+                if let Some(r) = self.off {
                     s.push(series("true, without NDO", ORANGE_, false, r, truth));
                     s.push(series("estimated, without NDO", PURPLE_, true, r, est));
                 }
@@ -726,49 +778,17 @@ pub fn plot_runs_marked(
                 }
             })
             .collect();
+        let (stops, suffix) = &self.stops;
         let title = capped_title(
             format!(
-            "Fig. 10-13: link and motor speeds, true (solid) and estimated (dashed){all_suffix}"
-        ),
+                "Fig. 10-13: link and motor speeds, true (solid) and estimated (dashed){suffix}"
+            ),
             shown,
             total,
         );
-        draw_figure(&path, &title, &panels, &all_stops)?;
-        written.push(path);
+        draw_figure(&path, &title, &panels, stops)?;
+        Ok(path)
     }
-
-    // Fig. 14-15: control torques.
-    {
-        let path = out_dir.join("fig14-15_torques.png");
-        let shown = n.min(MAX_SUBPLOTS);
-        let panels: Vec<Panel> = (0..shown)
-            .map(|i| {
-                let mut s = Vec::new();
-                if let Some(r) = on {
-                    s.push(series("with NDO", BLUE_, false, r, |c| c.u[i]));
-                }
-                if let Some(r) = off {
-                    s.push(series("without NDO", ORANGE_, true, r, |c| c.u[i]));
-                }
-                Panel {
-                    caption: format!("{}control input of motor {}", fig_no(n, 14, i), i + 1),
-                    y_desc: format!("u_{} [N m]", i + 1),
-                    series: s,
-                }
-            })
-            .collect();
-        let title = capped_title(
-            format!(
-            "Fig. 14-15: control torques, with NDO (solid) and without NDO (dashed){all_suffix}"
-        ),
-            shown,
-            n,
-        );
-        draw_figure(&path, &title, &panels, &all_stops)?;
-        written.push(path);
-    }
-
-    Ok(written)
 }
 
 #[cfg(test)]
@@ -885,13 +905,15 @@ mod tests {
         keep_for_inspection(&files, "n9");
     }
 
-    fn stop_at(cycle: u64, fault: &str) -> SafeStop {
+    fn stop_at(cycle: u64, fault: Fault) -> SafeStop {
         SafeStop {
-            fault: fault.into(),
+            fault,
             cycle,
             last_good_cycle: cycle - 3,
             time_to_safe_ns: 2_100_000,
             host_stall_ns: 0,
+            stale_ticks: 3,
+            at_mono_ns: 0,
             detail: "test".into(),
         }
     }
@@ -902,7 +924,7 @@ mod tests {
         let on = synthetic(2, true, 4000);
         let off = synthetic(2, false, 4000);
         // Stopped at cycle 3000 of 4000 (t = 15 s at 200 Hz): the label sits left of the line.
-        let mark = SafeStopMark::new(&off, &stop_at(3000, "stale_command"));
+        let mark = SafeStopMark::new(&off, &stop_at(3000, Fault::StaleCommand));
         assert_eq!(mark.t_s, 15.0);
         let stops = SafeStops {
             on: None,
@@ -918,7 +940,10 @@ mod tests {
         // early in the run puts the label right of it.
         let early = SafeStops {
             on: None,
-            off: Some(SafeStopMark::new(&off, &stop_at(400, "controller_lost"))),
+            off: Some(SafeStopMark::new(
+                &off,
+                &stop_at(400, Fault::ControllerLost),
+            )),
         };
         let files = plot_runs_marked(&dir.path().join("off"), None, Some(&off), &early).unwrap();
         assert_eq!(files.len(), 7);
@@ -926,7 +951,7 @@ mod tests {
             check_png(f);
         }
         // A stop at a cycle the run has no record of is placed at cycle / rate.
-        let late = SafeStopMark::new(&off, &stop_at(5000, "position_limit"));
+        let late = SafeStopMark::new(&off, &stop_at(5000, Fault::PositionLimit));
         assert_eq!(late.t_s, 25.0);
         let files = plot_runs_marked(
             &dir.path().join("late"),
@@ -943,13 +968,10 @@ mod tests {
 
     #[test]
     fn safe_stop_lines_and_titles() {
-        let m = |fault: &str| SafeStopMark {
-            t_s: 9.634,
-            fault: fault.into(),
-        };
+        let m = |fault: Fault| SafeStopMark { t_s: 9.634, fault };
         let stops = SafeStops {
             on: None,
-            off: Some(m("stale_command")),
+            off: Some(m(Fault::StaleCommand)),
         };
         // A figure of both runs names the run that stopped.
         let (lines, suffix) = stop_lines(&stops, (true, true));
@@ -967,8 +989,8 @@ mod tests {
         assert_eq!(suffix, "");
         // Both stopped.
         let both = SafeStops {
-            on: Some(m("controller_lost")),
-            off: Some(m("stale_command")),
+            on: Some(m(Fault::ControllerLost)),
+            off: Some(m(Fault::StaleCommand)),
         };
         let (lines, suffix) = stop_lines(&both, (true, true));
         assert_eq!(lines.len(), 2);

@@ -9,100 +9,79 @@ use std::path::Path;
 use arm_control::record::RunRecord;
 use serde::{Deserialize, Deserializer, Serialize};
 
+/// The shared summary types `summary.json` is made of, re-exported so that its readers (the
+/// benchmarks) need this crate only.
+pub use arm_schema::{HostJitter, LatencySummary, LoopCost, SafeStop};
+
 /// Window at the end of a run over which the steady-state error is taken [s].
 pub const STEADY_STATE_WINDOW_S: f64 = 5.0;
 /// Window at the end of a run over which the NDO RMS error is taken [s].
 pub const NDO_RMS_WINDOW_S: f64 = 10.0;
 
-/// Latency percentiles of one measured path [ns].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub struct LatencyStats {
-    /// Median.
-    pub p50: u64,
-    /// 90th percentile.
-    pub p90: u64,
-    /// 99th percentile.
-    pub p99: u64,
-    /// 99.9th percentile.
-    pub p999: u64,
-    /// 99.99th percentile.
-    pub p9999: u64,
-    /// Largest sample.
-    pub max: u64,
-    /// Number of samples.
-    pub count: u64,
-}
-
-/// What happened when a run was brought to a safe stop.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct SafeStop {
-    /// Kind of fault, as the driver SDK names it (e.g. "stale_command", "controller_lost",
-    /// "position_limit").
-    pub fault: String,
-    /// Cycle at which the safe state was entered.
-    pub cycle: u64,
-    /// Last cycle with a valid command.
-    pub last_good_cycle: u64,
-    /// Time from the last good command to the safe action being applied [ns].
-    pub time_to_safe_ns: u64,
-    /// Of `time_to_safe_ns`, the time the host measurably did not run the driver [ns].
-    #[serde(default)]
-    pub host_stall_ns: u64,
-    /// Human-readable detail.
-    pub detail: String,
-}
-
-/// The host's wake-up jitter measured before the real-time runs (the launcher's preflight,
-/// `arm_service::preflight::HostJitter`, copied field by field so that this crate needs no
-/// IPC dependency), and the steal during this run.
+/// The host's figures of one run: the preflight's wake-up jitter (the launcher's
+/// `arm_service::preflight::measure`, written flat into `summary.json`'s `host` object) and
+/// the steal while this run ran.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct HostFigures {
-    /// Length of the preflight window \[s\].
-    pub duration_s: f64,
-    /// Sleep period of the preflight \[ns\] (the scenario's period).
-    pub period_ns: u64,
-    /// Wake-ups measured, all cores together.
-    pub wakeups: u64,
-    /// Median lateness of a wake-up after its deadline \[ns\].
-    pub late_p50_ns: u64,
-    /// 99th percentile of the lateness \[ns\].
-    pub late_p99_ns: u64,
-    /// 99.99th percentile of the lateness \[ns\].
-    pub late_p9999_ns: u64,
-    /// Largest lateness \[ns\].
-    pub late_max_ns: u64,
-    /// Wake-ups later than one period.
-    pub late_over_period: u64,
-    /// How late each of those was \[ns\], largest first (at most 1000 kept).
-    #[serde(default)]
-    pub late_over_period_ns: Vec<u64>,
-    /// Hypervisor steal over the preflight window \[% of all CPU time\].
-    pub steal_pct: Option<f64>,
-    /// Cores measured.
-    pub cpus: Vec<usize>,
+pub struct Host {
+    /// The preflight's measurement, its fields at the top level of `host`.
+    #[serde(flatten)]
+    pub preflight: HostJitter,
     /// Hypervisor steal while this run ran \[% of all CPU time\] (/proc/stat before and after).
     #[serde(default)]
     pub steal_pct_during_run: Option<f64>,
 }
 
 #[cfg(test)]
-impl HostFigures {
+impl Host {
     /// A preflight of 1 s at 1 kHz that saw one 21 ms pause: the tests' fixture.
     pub(crate) fn example() -> Self {
         Self {
-            duration_s: 1.0,
-            period_ns: 1_000_000,
-            wakeups: 1000,
-            late_p50_ns: 52_000,
-            late_p99_ns: 180_000,
-            late_p9999_ns: 9_200_000,
-            late_max_ns: 21_000_000,
-            late_over_period: 1,
-            late_over_period_ns: vec![21_000_000],
-            steal_pct: Some(0.5),
-            cpus: vec![0],
+            preflight: HostJitter {
+                duration_s: 1.0,
+                period_ns: 1_000_000,
+                wakeups: 1000,
+                late_p50_ns: 52_000,
+                late_p99_ns: 180_000,
+                late_p9999_ns: 9_200_000,
+                late_max_ns: 21_000_000,
+                late_over_period: 1,
+                late_over_period_ns: vec![21_000_000],
+                steal_pct: Some(0.5),
+                cpus: vec![0],
+            },
             steal_pct_during_run: None,
         }
+    }
+}
+
+/// A stale-command stop at cycle 9634 after 20.3 ms of host stall: the tests' fixture.
+#[cfg(test)]
+pub(crate) fn example_stale_stop() -> SafeStop {
+    SafeStop {
+        fault: arm_schema::Fault::StaleCommand,
+        cycle: 9634,
+        last_good_cycle: 9612,
+        time_to_safe_ns: 22_400_000,
+        host_stall_ns: 20_300_000,
+        stale_ticks: 2,
+        at_mono_ns: 0,
+        detail: "no fresh valid torque command for 2 periods".into(),
+    }
+}
+
+/// A loop of 2 s that used 12.5 % of a core and allocated 3 times: the tests' fixture.
+#[cfg(test)]
+pub(crate) fn example_loop_cost() -> LoopCost {
+    LoopCost {
+        cpu_pct: 12.5,
+        cpu_s: 0.25,
+        wall_s: 2.0,
+        allocs_in_loop: 3,
+        loop_thread_allocs: 2,
+        allocs_per_cycle: 0.0015,
+        allocs_in_iceoryx2_loan: 2,
+        own_allocs_per_cycle: 0.0,
+        alloc_counting: true,
     }
 }
 
@@ -148,9 +127,10 @@ pub struct Summary {
     /// Execution mode of a multi-process run (absent for the in-process simulator).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mode: Option<String>,
-    /// Latency statistics per measured path [ns].
+    /// Latency percentiles per measured path: the driver's hops, `loop` and `tick_late`,
+    /// and `estimator_compute` / `controller_compute`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub latency_ns: Option<BTreeMap<String, LatencyStats>>,
+    pub latency_ns: Option<BTreeMap<String, LatencySummary>>,
     /// Number of cycles whose deadline was missed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub deadline_misses: Option<u64>,
@@ -162,10 +142,9 @@ pub struct Summary {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lost_samples: Option<u64>,
     /// Per process (`plant`, `estimator`, `controller`): CPU use and heap allocations of its
-    /// loop (`cpu_pct`, `cpu_s`, `wall_s`, `allocs_in_loop`, `allocs_per_cycle`,
-    /// `alloc_counting`), as each process measured it.
+    /// loop, as each process measured it (the `process` of its summary file).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub processes: Option<BTreeMap<String, serde_json::Value>>,
+    pub processes: Option<BTreeMap<String, LoopCost>>,
     /// Driver-specific counters (e.g. rejected datagrams of the UDP bridge).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub driver_counters: Option<BTreeMap<String, u64>>,
@@ -180,7 +159,7 @@ pub struct Summary {
     /// The host's preflight jitter and the steal during this run (real-time runs with the
     /// preflight on).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub host: Option<HostFigures>,
+    pub host: Option<Host>,
     /// Human-readable warnings (design and run).
     #[serde(default)]
     pub warnings: Vec<String>,
@@ -271,41 +250,39 @@ impl Summary {
 
     /// Marks the run as not completed cleanly: `completed` false, steady-state and NDO
     /// errors `null` (they would be taken over samples after the stop), and a warning saying
-    /// why there is no control result (`why`, else the safe stop's [`SafeStop::describe`]).
+    /// why there is no control result (`why`, else the safe stop's [`describe_safe_stop`]).
     pub fn withhold_control_result(&mut self, why: Option<&str>) {
         self.completed = false;
         self.steady_state_error_rad.fill(f64::NAN);
         self.ndo_rms_error.fill(f64::NAN);
         let reason = match (why, &self.safe_stop) {
             (Some(w), _) => w.to_owned(),
-            (None, Some(st)) => st.describe(),
+            (None, Some(st)) => describe_safe_stop(st),
             (None, None) => "run did not complete".to_owned(),
         };
         self.warnings.push(format!("{reason}: no control result"));
     }
 }
 
-impl SafeStop {
-    /// "run ended in the safe state at cycle K (fault F, after S ms of host stall)".
-    pub fn describe(&self) -> String {
-        let stall = if self.host_stall_ns > 0 {
-            format!(
-                ", after {:.1} ms of host stall",
-                self.host_stall_ns as f64 / 1e6
-            )
-        } else {
-            ", no host stall measured".to_owned()
-        };
+/// "run ended in the safe state at cycle K (fault F, after S ms of host stall)".
+pub fn describe_safe_stop(st: &SafeStop) -> String {
+    let stall = if st.host_stall_ns > 0 {
         format!(
-            "run ended in the safe state at cycle {} (fault {}{stall})",
-            self.cycle, self.fault
+            ", after {:.1} ms of host stall",
+            st.host_stall_ns as f64 / 1e6
         )
-    }
+    } else {
+        ", no host stall measured".to_owned()
+    };
+    format!(
+        "run ended in the safe state at cycle {} (fault {}{stall})",
+        st.cycle, st.fault
+    )
+}
 
-    /// Time of the safe stop from the start of the run \[s\]: cycle / rate.
-    pub fn time_s(&self, rate_hz: f64) -> f64 {
-        self.cycle as f64 / rate_hz
-    }
+/// Time of the safe stop from the start of the run \[s\]: cycle / rate.
+pub fn safe_stop_time_s(st: &SafeStop, rate_hz: f64) -> f64 {
+    st.cycle as f64 / rate_hz
 }
 
 /// Writes `summary` to `path` as pretty-printed JSON (with a final newline).
@@ -326,6 +303,7 @@ pub fn read_summary(path: &Path) -> io::Result<Summary> {
 mod tests {
     use super::*;
     use arm_control::record::CycleRecord;
+    use arm_schema::Fault;
 
     fn run() -> RunRecord {
         let records = (0..2000)
@@ -418,42 +396,89 @@ mod tests {
         s.mode = Some("multi_process".into());
         s.latency_ns = Some(BTreeMap::from([(
             "sensor_to_command".to_string(),
-            LatencyStats {
-                p50: 1,
-                p90: 2,
-                p99: 3,
-                p999: 4,
-                p9999: 5,
-                max: 6,
+            LatencySummary {
+                p50_ns: 1,
+                p90_ns: 2,
+                p99_ns: 3,
+                p999_ns: 4,
+                p9999_ns: 5,
+                max_ns: 6,
                 count: 7,
+                saturated: 0,
             },
         )]));
         s.deadline_misses = Some(0);
         s.lost_samples = Some(1);
         s.safe_stop = Some(SafeStop {
-            fault: "deadline_miss".into(),
+            fault: Fault::CommandStall,
             cycle: 10,
             last_good_cycle: 9,
             time_to_safe_ns: 1000,
             host_stall_ns: 0,
+            stale_ticks: 0,
+            at_mono_ns: 0,
             detail: "controller late".into(),
         });
         write_summary(&path, &s).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
-        assert!(text.contains("\"p9999\": 5"));
+        assert!(text.contains("\"p9999_ns\": 5"));
+        assert!(text.contains("\"fault\": \"command_stall\""));
         assert!(text.ends_with("}\n"));
         assert_eq!(read_summary(&path).unwrap(), s);
     }
 
-    fn stale_stop() -> SafeStop {
-        SafeStop {
-            fault: "stale_command".into(),
-            cycle: 9634,
-            last_good_cycle: 9612,
-            time_to_safe_ns: 22_400_000,
-            host_stall_ns: 20_300_000,
-            detail: "no fresh valid torque command for 2 periods".into(),
-        }
+    /// `host` keeps the preflight's fields at its top level (flattened) next to the run's
+    /// steal; `latency_ns` and `processes` are the schema's types, key for key.
+    #[test]
+    fn host_latency_and_processes_keys() {
+        let mut s = Summary::from_run(&run(), "x", &design());
+        s.host = Some(Host {
+            steal_pct_during_run: Some(0.25),
+            ..Host::example()
+        });
+        s.latency_ns = Some(BTreeMap::from([("loop".into(), LatencySummary::default())]));
+        let cost = example_loop_cost();
+        s.processes = Some(BTreeMap::from([("plant".into(), cost)]));
+        let v = serde_json::to_value(&s).unwrap();
+        let keys = |v: &serde_json::Value| -> Vec<String> {
+            let mut k: Vec<String> = v.as_object().unwrap().keys().cloned().collect();
+            k.sort();
+            k
+        };
+        assert_eq!(
+            keys(&v["host"]),
+            [
+                "cpus",
+                "duration_s",
+                "late_max_ns",
+                "late_over_period",
+                "late_over_period_ns",
+                "late_p50_ns",
+                "late_p9999_ns",
+                "late_p99_ns",
+                "period_ns",
+                "steal_pct",
+                "steal_pct_during_run",
+                "wakeups"
+            ]
+        );
+        assert_eq!(v["host"]["steal_pct_during_run"], 0.25);
+        assert_eq!(
+            keys(&v["latency_ns"]["loop"]),
+            [
+                "count",
+                "max_ns",
+                "p50_ns",
+                "p90_ns",
+                "p9999_ns",
+                "p999_ns",
+                "p99_ns",
+                "saturated"
+            ]
+        );
+        assert_eq!(v["processes"]["plant"]["cpu_pct"], 12.5);
+        let back: Summary = serde_json::from_value(v).unwrap();
+        assert_eq!(back, s);
     }
 
     #[test]
@@ -462,7 +487,7 @@ mod tests {
         let path = dir.path().join("summary.json");
         let mut s = Summary::from_run(&run(), "x", &design());
         assert!(s.completed);
-        s.safe_stop = Some(stale_stop());
+        s.safe_stop = Some(example_stale_stop());
         s.withhold_control_result(None);
         assert!(!s.completed);
         assert!(s.steady_state_error_rad.iter().all(|e| e.is_nan()));
@@ -472,7 +497,7 @@ mod tests {
             "run ended in the safe state at cycle 9634 (fault stale_command, after 20.3 ms \
              of host stall): no control result"
         );
-        s.host = Some(HostFigures::example());
+        s.host = Some(Host::example());
         write_summary(&path, &s).unwrap();
         let v: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
@@ -494,14 +519,14 @@ mod tests {
             f.warnings.last().unwrap(),
             "run did not complete (controller failed): no control result"
         );
-        let mut st = stale_stop();
+        let mut st = example_stale_stop();
         st.host_stall_ns = 0;
         assert_eq!(
-            st.describe(),
+            describe_safe_stop(&st),
             "run ended in the safe state at cycle 9634 (fault stale_command, no host stall \
              measured)"
         );
-        assert!((st.time_s(1000.0) - 9.634).abs() < 1e-12);
+        assert!((safe_stop_time_s(&st, 1000.0) - 9.634).abs() < 1e-12);
     }
 
     #[test]

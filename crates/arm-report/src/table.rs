@@ -1,6 +1,6 @@
 //! The results table: our numbers next to the ones the paper reports in section 5.
 
-use crate::summary::Summary;
+use crate::summary::{safe_stop_time_s, Summary};
 
 /// Paper, section 5: steady-state link error with NDO is below this [rad].
 pub const PAPER_SS_ERROR_NDO_RAD: f64 = 0.02;
@@ -93,16 +93,28 @@ fn channel_name(i: usize, n: usize) -> String {
     }
 }
 
+/// One row of the table.
+fn row(q: String, run: String, ours: String, paper: &str, ok: String) -> Row {
+    [q, run, ours, paper.to_string(), ok]
+}
+
 /// Builds the results table printed by the main job: one row per reported quantity and run,
 /// with our value, the paper's and whether they agree. Design rows (gain bounds, c, LQR gain)
 /// are printed once per scenario.
 pub fn results_table(summaries: &[Summary]) -> String {
     let mut rows: Vec<Row> = Vec::new();
-    let row = |q: String, run: String, ours: String, paper: &str, ok: String| -> Row {
-        [q, run, ours, paper.to_string(), ok]
-    };
+    steady_state_rows(summaries, &mut rows);
+    design_rows(summaries, &mut rows);
+    ndo_error_rows(summaries, &mut rows);
+    for s in summaries.iter().filter(|s| s.mode.is_some()) {
+        loop_rows(s, &mut rows);
+        host_and_stop_rows(s, &mut rows);
+    }
+    render(&rows)
+}
 
-    // Steady-state errors: NDO runs first, then the others (as the paper lists them).
+/// Steady-state errors: NDO runs first, then the others (as the paper lists them).
+fn steady_state_rows(summaries: &[Summary], rows: &mut Vec<Row>) {
     for want_ndo in [true, false] {
         for s in summaries.iter().filter(|s| s.ndo == want_ndo) {
             let (limit, paper) = if s.ndo {
@@ -126,8 +138,10 @@ pub fn results_table(summaries: &[Summary]) -> String {
             }
         }
     }
+}
 
-    // Design quantities, once per scenario.
+/// Design quantities, once per scenario.
+fn design_rows(summaries: &[Summary], rows: &mut Vec<Row>) {
     let mut seen: Vec<&str> = Vec::new();
     for s in summaries {
         if seen.contains(&s.scenario.as_str()) {
@@ -173,8 +187,10 @@ pub fn results_table(summaries: &[Summary]) -> String {
             }
         }
     }
+}
 
-    // NDO estimation error per channel.
+/// NDO estimation error per channel.
+fn ndo_error_rows(summaries: &[Summary], rows: &mut Vec<Row>) {
     for s in summaries {
         let withheld = withheld(s);
         for (i, e) in s.ndo_rms_error.iter().enumerate() {
@@ -187,103 +203,78 @@ pub fn results_table(summaries: &[Summary]) -> String {
             ));
         }
     }
+}
 
-    // Multi-process runs.
-    for s in summaries.iter().filter(|s| s.mode.is_some()) {
-        if let Some(m) = s.deadline_misses {
-            let host = s.deadline_misses_host.map_or(String::new(), |h| {
-                format!(" ({h} on ticks the host started late)")
-            });
-            rows.push(row(
-                "deadline misses".into(),
-                run_label(s),
-                format!("{m}{host}"),
-                "-",
-                String::new(),
-            ));
-        }
-        for (name, p) in s.processes.iter().flatten() {
-            let (Some(cpu), Some(allocs)) = (p["cpu_pct"].as_f64(), p["allocs_in_loop"].as_u64())
-            else {
-                continue;
-            };
-            rows.push(row(
-                format!("{name}: CPU [% of a core] / heap allocations in the loop"),
-                run_label(s),
-                format!("{cpu:.1} / {allocs}"),
-                "-",
-                String::new(),
-            ));
-        }
-        if let Some(m) = s.lost_samples {
-            rows.push(row(
-                "lost samples".into(),
-                run_label(s),
-                m.to_string(),
-                "-",
-                String::new(),
-            ));
-        }
-        for (path, l) in s.latency_ns.iter().flatten() {
-            rows.push(row(
-                format!("latency {path} p50/p99/max [us]"),
-                run_label(s),
-                format!(
-                    "{:.1}/{:.1}/{:.1}",
-                    l.p50 as f64 / 1e3,
-                    l.p99 as f64 / 1e3,
-                    l.max as f64 / 1e3
-                ),
-                "-",
-                String::new(),
-            ));
-        }
-        if let Some(h) = &s.host {
-            rows.push(row(
-                "host preflight: wake-up late p50/p99/p99.99/max [us]".into(),
-                run_label(s),
-                format!(
-                    "{}/{}/{}/{}",
-                    us(h.late_p50_ns),
-                    us(h.late_p99_ns),
-                    us(h.late_p9999_ns),
-                    us(h.late_max_ns)
-                ),
-                "-",
-                String::new(),
-            ));
-            rows.push(row(
-                "host steal, preflight / this run [%]".into(),
-                run_label(s),
-                format!("{} / {}", pct(h.steal_pct), pct(h.steal_pct_during_run)),
-                "-",
-                String::new(),
-            ));
-        }
-        rows.push(row(
-            "safe stop".into(),
-            run_label(s),
-            match &s.safe_stop {
-                None if s.completed => "none".into(),
-                None => "none (run did not complete)".into(),
-                // When and why, and how much of the wait the host took: a stall the host
-                // caused is not a fault of the stack.
-                Some(st) => format!(
-                    "{} at cycle {} (t = {:.3} s): {}; safe after {}, host stall {}",
-                    st.fault,
-                    st.cycle,
-                    st.time_s(s.rate_hz),
-                    st.detail,
-                    ms(st.time_to_safe_ns),
-                    ms(st.host_stall_ns)
-                ),
-            },
-            "-",
-            String::new(),
-        ));
+/// A multi-process run's loop: deadline misses, CPU and allocations per process, lost
+/// samples, latency per path.
+fn loop_rows(s: &Summary, rows: &mut Vec<Row>) {
+    let mut add =
+        |q: String, ours: String| rows.push(row(q, run_label(s), ours, "-", String::new()));
+    if let Some(m) = s.deadline_misses {
+        let host = s.deadline_misses_host.map_or(String::new(), |h| {
+            format!(" ({h} on ticks the host started late)")
+        });
+        add("deadline misses".into(), format!("{m}{host}"));
     }
+    for (name, p) in s.processes.iter().flatten() {
+        add(
+            format!("{name}: CPU [% of a core] / heap allocations in the loop"),
+            format!("{:.1} / {}", p.cpu_pct, p.allocs_in_loop),
+        );
+    }
+    if let Some(m) = s.lost_samples {
+        add("lost samples".into(), m.to_string());
+    }
+    for (path, l) in s.latency_ns.iter().flatten() {
+        add(
+            format!("latency {path} p50/p99/max [us]"),
+            format!(
+                "{:.1}/{:.1}/{:.1}",
+                l.p50_ns as f64 / 1e3,
+                l.p99_ns as f64 / 1e3,
+                l.max_ns as f64 / 1e3
+            ),
+        );
+    }
+}
 
-    render(&rows)
+/// A multi-process run's host figures and its safe stop.
+fn host_and_stop_rows(s: &Summary, rows: &mut Vec<Row>) {
+    let mut add =
+        |q: String, ours: String| rows.push(row(q, run_label(s), ours, "-", String::new()));
+    if let Some(host) = &s.host {
+        let h = &host.preflight;
+        add(
+            "host preflight: wake-up late p50/p99/p99.99/max [us]".into(),
+            format!(
+                "{}/{}/{}/{}",
+                us(h.late_p50_ns),
+                us(h.late_p99_ns),
+                us(h.late_p9999_ns),
+                us(h.late_max_ns)
+            ),
+        );
+        add(
+            "host steal, preflight / this run [%]".into(),
+            format!("{} / {}", pct(h.steal_pct), pct(host.steal_pct_during_run)),
+        );
+    }
+    let stop = match &s.safe_stop {
+        None if s.completed => "none".into(),
+        None => "none (run did not complete)".into(),
+        // When and why, and how much of the wait the host took: a stall the host caused is
+        // not a fault of the stack.
+        Some(st) => format!(
+            "{} at cycle {} (t = {:.3} s): {}; safe after {}, host stall {}",
+            st.fault,
+            st.cycle,
+            safe_stop_time_s(st, s.rate_hz),
+            st.detail,
+            ms(st.time_to_safe_ns),
+            ms(st.host_stall_ns)
+        ),
+    };
+    add("safe stop".into(), stop);
 }
 
 fn render(rows: &[Row]) -> String {
@@ -320,14 +311,16 @@ fn render(rows: &[Row]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::summary::DesignInfo;
 
     fn summary(ndo: bool, sse: [f64; 2]) -> Summary {
-        Summary {
-            scenario: "paper_two_link".into(),
-            ndo,
+        let run = arm_control::record::RunRecord {
+            n: 2,
             rate_hz: 1000.0,
-            cycles: 20000,
-            n_links: 2,
+            ndo,
+            records: Vec::new(),
+        };
+        let design = DesignInfo {
             lqr_gain: vec![
                 vec![-16.71, 45.6, 22.8, -47.2, 5.4, 2.2, 5.6, -2.5],
                 vec![5.8, -6.9, -5.1, 9.6, 2.6, 0.7, -0.5, 2.93],
@@ -336,19 +329,13 @@ mod tests {
             ndo_c: 10.0,
             ndo_c_bound_paper: 4.0,
             ndo_c_bound_tight: 2.5,
+            warnings: vec![],
+        };
+        Summary {
+            cycles: 20000,
             steady_state_error_rad: sse.to_vec(),
             ndo_rms_error: vec![0.125, 0.25, 0.5, 1.5],
-            mode: None,
-            latency_ns: None,
-            deadline_misses: None,
-            lost_samples: None,
-            deadline_misses_host: None,
-            processes: None,
-            driver_counters: None,
-            safe_stop: None,
-            completed: true,
-            host: None,
-            warnings: vec![],
+            ..Summary::from_run(&run, "paper_two_link", &design)
         }
     }
 
@@ -390,17 +377,20 @@ mod tests {
         s.latency_ns = Some(
             [(
                 "loop".to_string(),
-                crate::summary::LatencyStats {
-                    p50: 12_000,
-                    p99: 40_500,
-                    max: 90_000,
+                crate::summary::LatencySummary {
+                    p50_ns: 12_000,
+                    p99_ns: 40_500,
+                    max_ns: 90_000,
                     ..Default::default()
                 },
             )]
             .into(),
         );
+        s.processes = Some([("plant".to_string(), crate::summary::example_loop_cost())].into());
         let t = results_table(&[s]);
         assert!(t.contains("12.0/40.5/90.0"));
+        assert!(t.contains("plant: CPU [% of a core] / heap allocations in the loop"));
+        assert!(t.contains("12.5 / 3"));
         assert!(t.contains("deadline misses"));
         assert!(t.contains("| none"));
     }
@@ -409,16 +399,9 @@ mod tests {
     fn a_safe_stopped_run_shows_no_control_result() {
         let mut s = summary(false, [0.9, 1.1]);
         s.mode = Some("realtime".into());
-        s.safe_stop = Some(crate::summary::SafeStop {
-            fault: "stale_command".into(),
-            cycle: 9634,
-            last_good_cycle: 9612,
-            time_to_safe_ns: 22_400_000,
-            host_stall_ns: 20_300_000,
-            detail: "no fresh valid torque command for 2 periods".into(),
-        });
+        s.safe_stop = Some(crate::summary::example_stale_stop());
         s.withhold_control_result(None);
-        s.host = Some(crate::summary::HostFigures::example());
+        s.host = Some(crate::summary::Host::example());
         let clean = summary(true, [0.0123, 0.0045]);
         let t = results_table(&[clean, s]);
         println!("{t}");

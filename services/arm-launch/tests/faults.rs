@@ -4,53 +4,21 @@
 
 mod common;
 
+use std::collections::HashMap;
+use std::path::Path;
 use std::time::Duration;
 
-use common::{csv_rows, json, scenario_with, serial, tmp, wait_log, wait_rows, Proc};
+use arm_schema::{Fault, Role, SafeStop, StopReason};
+use common::{
+    csv_rows, driver_summary, scenario_with, serial, stage_summary, start_stack, tmp, wait_log,
+    wait_rows, Proc,
+};
+use nix::sys::signal::Signal;
 
-/// Estimator and controller, then the driver (`arm-plant`) with `plant_extra`.
-fn start_stack(
-    cfg: &std::path::Path,
-    domain: &str,
-    dir: &std::path::Path,
-    mode: &str,
-    plant_extra: &[&str],
-    ctl_extra: &[&str],
-    est_extra: &[&str],
-) -> (Proc, Proc, Proc) {
-    let rt = if mode == "realtime" { "20" } else { "0" };
-    // Same core, as the launcher places them: a host stall then hits all three alike and
-    // the driver does not blame the controller for it.
-    let common = ["--mode", mode, "--rt-priority", rt, "--cpu", "0"];
-    let est = Proc::start(
-        "arm-estimator",
-        cfg,
-        domain,
-        dir,
-        &[&common[..], est_extra].concat(),
-    );
-    let ctl = Proc::start(
-        "arm-controller",
-        cfg,
-        domain,
-        dir,
-        &[&common[..], ctl_extra].concat(),
-    );
-    let plant = Proc::start(
-        "arm-plant",
-        cfg,
-        domain,
-        dir,
-        &[&common[..], plant_extra].concat(),
-    );
-    (est, ctl, plant)
-}
+type Row = HashMap<String, f64>;
 
 /// Rows of plant.csv are complete: one per cycle, in order, none lost before the fault.
-fn assert_plant_log_complete(
-    dir: &std::path::Path,
-    cycles: u64,
-) -> Vec<std::collections::HashMap<String, f64>> {
+fn assert_plant_log_complete(dir: &Path, cycles: u64) -> Vec<Row> {
     let rows = csv_rows(&dir.join("plant.csv"));
     assert_eq!(rows.len() as u64, cycles, "plant.csv rows vs cycles");
     for (k, r) in rows.iter().enumerate() {
@@ -59,12 +27,17 @@ fn assert_plant_log_complete(
     rows
 }
 
+/// The bits of a plant.csv row's `flags` column.
+fn flags(r: &Row) -> u32 {
+    r["flags"] as u32
+}
+
 /// The paper scenario's `safety.command_timeout_periods`: the watchdog's count.
 const TIMEOUT_PERIODS: u64 = 20;
 
 /// How a peer is taken out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Fault {
+enum Takeout {
     /// `kill -9`: the process is gone; iceoryx2 finds its node dead.
     Kill,
     /// `SIGSTOP`: the process is alive but hung.
@@ -75,9 +48,9 @@ enum Fault {
 /// the watchdog's count of ticks, names the fault, and loses no row. Judged by tick counts
 /// and order only: the simulated arm counts its own ticks, so a host that pauses the test
 /// does not change any of it.
-fn peer_fault_drives_the_driver_safe(victim: &str, how: Fault, fault: &str, domain: &str) {
+fn peer_fault_drives_the_driver_safe(victim: Role, how: Takeout, fault: Fault, domain: &str) {
     let _s = serial();
-    let d = tmp(&format!("{how:?}-{victim}"));
+    let d = tmp(&format!("{how:?}-{}", victim.as_str()));
     let cfg = scenario_with(&d, 20.0, &[]);
     assert!(
         std::fs::read_to_string(&cfg)
@@ -90,111 +63,108 @@ fn peer_fault_drives_the_driver_safe(victim: &str, how: Fault, fault: &str, doma
         domain,
         &d,
         "realtime",
+        &[],
+        &[],
         &["--cycles", "2500"],
-        &[],
-        &[],
     );
     wait_rows(&d.join("plant.csv"), 800, Duration::from_secs(20));
-    {
-        let v = if victim == "controller" {
-            &mut ctl
-        } else {
-            &mut est
-        };
-        match how {
-            Fault::Kill => v.kill9(),
-            Fault::Stop => v.signal(nix::sys::signal::Signal::SIGSTOP),
-        }
+    let v = if victim == Role::Controller {
+        &mut ctl
+    } else {
+        &mut est
+    };
+    match how {
+        Takeout::Kill => v.kill9(),
+        Takeout::Stop => v.signal(Signal::SIGSTOP),
     }
     let st = plant.wait(Duration::from_secs(30));
-    if how == Fault::Stop {
-        let v = if victim == "controller" { &ctl } else { &est };
-        v.signal(nix::sys::signal::Signal::SIGCONT);
+    if how == Takeout::Stop {
+        v.signal(Signal::SIGCONT);
     }
     assert!(st.success(), "driver: {st:?}\n{}", plant.log_text());
-    let s = json(&d, "plant_summary.json");
-    let stop = &s["safe_stop"];
-    assert_eq!(stop["fault"], fault, "{s:#}");
-    let (cycle, last_good) = (
-        stop["cycle"].as_u64().unwrap(),
-        stop["last_good_cycle"].as_u64().unwrap(),
-    );
+    let s = driver_summary(&d);
+    let stop = s
+        .safe_stop
+        .clone()
+        .unwrap_or_else(|| panic!("no safe stop: {s:#?}"));
+    assert_eq!(stop.fault, fault, "{s:#?}");
     eprintln!(
-        "{victim} {how:?}: safe at cycle {cycle}, last good {last_good}, {} µs after it \
-         ({} µs of it the host's)",
-        stop["time_to_safe_ns"].as_u64().unwrap() / 1000,
-        stop["host_stall_ns"].as_u64().unwrap() / 1000,
+        "{victim:?} {how:?}: safe at cycle {}, last good {}, {} µs after it ({} µs of it the \
+         host's)",
+        stop.cycle,
+        stop.last_good_cycle,
+        stop.time_to_safe_ns / 1000,
+        stop.host_stall_ns / 1000,
     );
-    assert!(last_good >= 700, "the loop ran before the fault: {stop}");
-    // The watchdog's count, exactly: the ticks after the last good command held its torque
-    // (deadline misses), and the tick that completed the count was already safe.
-    assert_eq!(stop["stale_ticks"], TIMEOUT_PERIODS, "{stop}");
-    assert_eq!(cycle - last_good + 1, TIMEOUT_PERIODS, "{stop}");
-    let detail = stop["detail"].as_str().unwrap();
+    assert_safe_after_the_watchdogs_count(&stop);
     match how {
-        Fault::Kill => assert!(detail.contains("dead") || detail.contains("left"), "{stop}"),
-        Fault::Stop => assert!(detail.contains("is stopped"), "{stop}"),
+        Takeout::Kill => assert!(
+            stop.detail.contains("dead") || stop.detail.contains("left"),
+            "{stop:?}"
+        ),
+        Takeout::Stop => assert!(stop.detail.contains("is stopped"), "{stop:?}"),
     }
     assert!(
         plant.log_text().contains("→ safe state"),
         "the run log says what happened"
     );
-    assert_eq!(s["safe_events"].as_array().unwrap().len(), 1, "{s:#}");
-
-    // No row is lost; before the fault every command was applied or missed (no safe state),
-    // then the held torque, then zero torque to the end.
-    let rows = assert_plant_log_complete(&d, 2500);
-    for r in &rows[..=last_good as usize] {
-        assert_eq!(r["flags"] as u32 & 2, 0, "safe flag before the fault");
-        assert!(r["cmd_seq"] == r["seq"] || r["flags"] as u32 & 1 == 1);
-    }
-    let held = rows[last_good as usize]["u1"];
-    for r in &rows[last_good as usize + 1..cycle as usize] {
-        assert_eq!(
-            r["flags"] as u32 & 3,
-            1,
-            "a held tick is a miss, not safe: {r:?}"
-        );
-        assert_eq!((r["cmd_seq"], r["u1"]), (last_good as f64, held));
-    }
-    for r in &rows[cycle as usize..] {
-        assert_eq!(r["flags"] as u32 & 2, 2, "not safe after the fault");
-        assert_eq!((r["u1"], r["u2"], r["cmd_seq"]), (0.0, 0.0, -1.0));
-    }
+    assert_eq!(s.safe_events.len(), 1, "{s:#?}");
+    assert_rows_held_then_safe(&assert_plant_log_complete(&d, 2500), &stop);
     // The survivors stop by themselves (the driver's final sample or a dead peer).
     for p in [&mut est, &mut ctl] {
         if p.running() {
             p.wait(Duration::from_secs(10));
         }
     }
-    if how == Fault::Stop {
-        return;
+    if how == Takeout::Kill {
+        let earlier = format!("{}{}{}", plant.log_text(), est.log_text(), ctl.log_text());
+        next_start_runs_and_logs_the_cleanup(&cfg, domain, &d, &earlier);
     }
-    // The dead process's node is cleaned up at the next start, and the log says so.
+}
+
+/// The loop ran before the fault, and the safe state came after exactly the watchdog's
+/// count: the ticks after the last good command held its torque (deadline misses), and the
+/// tick that completed the count was already safe.
+fn assert_safe_after_the_watchdogs_count(stop: &SafeStop) {
+    assert!(
+        stop.last_good_cycle >= 700,
+        "the loop ran before the fault: {stop:?}"
+    );
+    assert_eq!(stop.stale_ticks, TIMEOUT_PERIODS, "{stop:?}");
+    assert_eq!(
+        stop.cycle - stop.last_good_cycle + 1,
+        TIMEOUT_PERIODS,
+        "{stop:?}"
+    );
+}
+
+/// Before the fault every command was applied or missed (no safe state), then the held
+/// torque, then zero torque to the end.
+fn assert_rows_held_then_safe(rows: &[Row], stop: &SafeStop) {
+    let (cycle, last_good) = (stop.cycle as usize, stop.last_good_cycle as usize);
+    for r in &rows[..=last_good] {
+        assert_eq!(flags(r) & 2, 0, "safe flag before the fault");
+        assert!(r["cmd_seq"] == r["seq"] || flags(r) & 1 == 1);
+    }
+    let held = rows[last_good]["u1"];
+    for r in &rows[last_good + 1..cycle] {
+        assert_eq!(flags(r) & 3, 1, "a held tick is a miss, not safe: {r:?}");
+        assert_eq!((r["cmd_seq"], r["u1"]), (last_good as f64, held));
+    }
+    for r in &rows[cycle..] {
+        assert_eq!(flags(r) & 2, 2, "not safe after the fault");
+        assert_eq!((r["u1"], r["u2"], r["cmd_seq"]), (0.0, 0.0, -1.0));
+    }
+}
+
+/// The dead process's node is cleaned up at the next start (or already was, by the driver
+/// that found it dead: `earlier` are the first run's logs), and the log says so.
+fn next_start_runs_and_logs_the_cleanup(cfg: &Path, domain: &str, d: &Path, earlier: &str) {
     let d2 = d.join("next");
     std::fs::create_dir_all(&d2).unwrap();
-    let (_e, _c, mut p2) = start_stack(
-        &cfg,
-        domain,
-        &d2,
-        "lockstep",
-        &["--cycles", "200"],
-        &[],
-        &[],
-    );
-    assert!(
-        p2.wait(Duration::from_secs(30)).success(),
-        "{}",
-        p2.log_text()
-    );
-    // (the driver already removed the dead peer's node when it found it dead)
-    let logs = format!(
-        "{}{}{}{}",
-        plant.log_text(),
-        _e.log_text(),
-        _c.log_text(),
-        p2.log_text()
-    );
+    let (e, c, mut p2) = start_stack(cfg, domain, &d2, "lockstep", &[], &[], &["--cycles", "200"]);
+    p2.wait_ok(Duration::from_secs(30));
+    let logs = format!("{earlier}{}{}{}", e.log_text(), c.log_text(), p2.log_text());
     assert!(
         logs.contains("removed stale"),
         "no stale-cleanup line:\n{logs}"
@@ -203,27 +173,52 @@ fn peer_fault_drives_the_driver_safe(victim: &str, how: Fault, fault: &str, doma
 
 #[test]
 fn controller_sigkill_drives_the_driver_to_zero_torque_within_the_timeout() {
-    peer_fault_drives_the_driver_safe("controller", Fault::Kill, "controller_lost", "flt_killctl");
+    peer_fault_drives_the_driver_safe(
+        Role::Controller,
+        Takeout::Kill,
+        Fault::ControllerLost,
+        "flt_killctl",
+    );
 }
 
 #[test]
 fn estimator_sigkill_drives_the_driver_to_zero_torque_within_the_timeout() {
-    peer_fault_drives_the_driver_safe("estimator", Fault::Kill, "estimator_lost", "flt_killest");
+    peer_fault_drives_the_driver_safe(
+        Role::Estimator,
+        Takeout::Kill,
+        Fault::EstimatorLost,
+        "flt_killest",
+    );
 }
 
 #[test]
 fn controller_sigstop_drives_the_driver_to_zero_torque_within_the_timeout() {
     peer_fault_drives_the_driver_safe(
-        "controller",
-        Fault::Stop,
-        "controller_stopped",
+        Role::Controller,
+        Takeout::Stop,
+        Fault::ControllerStopped,
         "flt_stopctl",
     );
 }
 
 #[test]
 fn estimator_sigstop_drives_the_driver_to_zero_torque_within_the_timeout() {
-    peer_fault_drives_the_driver_safe("estimator", Fault::Stop, "estimator_stopped", "flt_stopest");
+    peer_fault_drives_the_driver_safe(
+        Role::Estimator,
+        Takeout::Stop,
+        Fault::EstimatorStopped,
+        "flt_stopest",
+    );
+}
+
+/// Runs the stack in lockstep to the end of the scenario `cfg` (in `dir`, on `domain`, the
+/// controller with `ctl_extra`) and returns the driver's log text.
+fn run_lockstep_to_the_end(cfg: &Path, domain: &str, dir: &Path, ctl_extra: &[&str]) -> String {
+    let (mut e, mut c, mut p) = start_stack(cfg, domain, dir, "lockstep", &[], ctl_extra, &[]);
+    p.wait_ok(Duration::from_secs(30));
+    e.wait(Duration::from_secs(10));
+    c.wait(Duration::from_secs(10));
+    p.log_text()
 }
 
 #[test]
@@ -239,45 +234,63 @@ fn invalid_torques_are_never_applied_rejected_or_clamped_per_config() {
                 &format!("over_limit = \"{policy}\""),
             )],
         );
-        let (mut e, mut c, mut p) = start_stack(
-            &cfg,
-            &format!("flt_inv_{policy}"),
-            &d,
-            "lockstep",
-            &[],
-            &["--inject-invalid-for-test", "nan@100,inf@200,big@300"],
-            &[],
-        );
-        assert!(
-            p.wait(Duration::from_secs(30)).success(),
-            "{}",
-            p.log_text()
-        );
-        e.wait(Duration::from_secs(10));
-        c.wait(Duration::from_secs(10));
-        let s = json(&d, "plant_summary.json");
-        assert_eq!(s["rejected_commands"], expect_rejected, "{s:#}");
-        assert_eq!(s["clamped_commands"], expect_clamped, "{s:#}");
-        assert!(s["safe_stop"].is_null());
+        let inject = ["--inject-invalid-for-test", "nan@100,inf@200,big@300"];
+        let log = run_lockstep_to_the_end(&cfg, &format!("flt_inv_{policy}"), &d, &inject);
+        let s = driver_summary(&d);
+        assert_eq!(s.rejected_commands, expect_rejected, "{s:#?}");
+        assert_eq!(s.clamped_commands, expect_clamped, "{s:#?}");
+        assert!(s.safe_stop.is_none());
         let rows = assert_plant_log_complete(&d, 1000);
         assert!(rows
             .iter()
             .all(|r| r["u1"].is_finite() && r["u1"].abs() <= 2000.0));
         for k in [100usize, 200] {
             // Rejected: the previous command's torque is held, flagged, not applied.
-            assert_eq!(rows[k]["flags"] as u32 & 4, 4, "row {k}");
+            assert_eq!(flags(&rows[k]) & 4, 4, "row {k}");
             assert_eq!(rows[k]["cmd_seq"], (k - 1) as f64, "row {k}");
             assert_eq!(rows[k]["u1"], rows[k - 1]["u1"], "row {k}");
         }
         let big = &rows[300];
-        assert_eq!(big["flags"] as u32 & 4, 4);
+        assert_eq!(flags(big) & 4, 4);
         if policy == "reject" {
             assert_eq!(big["cmd_seq"], 299.0);
         } else {
             assert_eq!((big["cmd_seq"], big["u1"]), (300.0, 2000.0));
         }
-        assert!(p.log_text().contains("torque command rejected"));
+        assert!(log.contains("torque command rejected"));
     }
+}
+
+/// After the last re-arm (flag 16) of `rows` the commands are applied again, and the arm is
+/// back under control.
+fn assert_under_control_after_the_last_rearm(rows: &[Row]) {
+    let rearm_row = rows
+        .iter()
+        .rposition(|r| flags(r) & 16 == 16)
+        .expect("a re-arm row");
+    assert!(
+        rearm_row + 100 < rows.len(),
+        "re-armed only at row {rearm_row}"
+    );
+    assert!(rows[rearm_row..].iter().skip(5).all(|r| flags(r) & 2 == 0));
+    let applied = rows[rearm_row..]
+        .iter()
+        .filter(|r| r["cmd_seq"] == r["seq"])
+        .count();
+    assert!(applied as f64 > 0.95 * (rows.len() - rearm_row) as f64);
+    let last = rows.last().unwrap();
+    assert!(
+        last["qL1"].abs() < 1.0 && last["qL2"].abs() < 1.5,
+        "{last:?}"
+    );
+}
+
+/// A controller in its own log folder `dir/sub`, on core 0 at SCHED_FIFO 20, with `extra`.
+fn start_controller(cfg: &Path, domain: &str, dir: &Path, sub: &str, extra: &[&str]) -> Proc {
+    let d = dir.join(sub);
+    std::fs::create_dir_all(&d).unwrap();
+    let args = [extra, &["--rt-priority", "20", "--cpu", "0"]].concat();
+    Proc::start("arm-controller", cfg, domain, &d, &args)
 }
 
 #[test]
@@ -293,87 +306,49 @@ fn a_restarted_controller_rejoins_the_running_driver_after_an_explicit_rearm() {
     ctl.kill9();
     wait_log(&plant, "→ safe state", Duration::from_secs(20));
     // Without --rearm a new controller is ignored: the driver stays safe.
-    let d_plain = d.join("plain");
-    std::fs::create_dir_all(&d_plain).unwrap();
-    let mut plain = Proc::start(
-        "arm-controller",
-        &cfg,
-        domain,
-        &d_plain,
-        &["--rt-priority", "20", "--cpu", "0"],
-    );
+    let mut plain = start_controller(&cfg, domain, &d, "plain", &[]);
     wait_log(&plain, "waiting for estimates", Duration::from_secs(20));
     wait_rows(
-        &d_plain.join("controller.csv"),
+        &d.join("plain/controller.csv"),
         200,
         Duration::from_secs(20),
     );
     plain.kill9();
-    let d_new = d.join("rejoin");
-    std::fs::create_dir_all(&d_new).unwrap();
-    let mut again = Proc::start(
-        "arm-controller",
-        &cfg,
-        domain,
-        &d_new,
-        &["--rearm", "--rt-priority", "20", "--cpu", "0"],
-    );
+    let mut again = start_controller(&cfg, domain, &d, "rejoin", &["--rearm"]);
     wait_log(&plant, "re-armed", Duration::from_secs(30));
-    wait_rows(&d_new.join("controller.csv"), 3000, Duration::from_secs(60));
-    plant.signal(nix::sys::signal::Signal::SIGINT);
-    assert!(
-        plant.wait(Duration::from_secs(30)).success(),
-        "{}",
-        plant.log_text()
+    wait_rows(
+        &d.join("rejoin/controller.csv"),
+        3000,
+        Duration::from_secs(60),
     );
+    plant.signal(Signal::SIGINT);
+    plant.wait_ok(Duration::from_secs(30));
     again.wait(Duration::from_secs(10));
-    let s = json(&d, "plant_summary.json");
-    assert_eq!(s["stop_reason"], "signal", "{s:#}");
-    let cycles = s["cycles"].as_u64().unwrap();
+    let s = driver_summary(&d);
+    assert_eq!(s.stop_reason, StopReason::Signal, "{s:#?}");
     // The plain controller's 200 commands answered samples of the safe state.
-    assert!(s["ignored_in_safe_state"].as_u64().unwrap() > 50, "{s:#}");
-    let events = s["safe_events"].as_array().unwrap();
+    assert!(s.ignored_in_safe_state > 50, "{s:#?}");
+    let events = &s.safe_events;
     assert!(
-        !events.is_empty() && events[0]["fault"] == "controller_lost",
-        "{s:#}"
+        !events.is_empty() && events[0].fault == Fault::ControllerLost,
+        "{s:#?}"
     );
     // One re-arm ends the kill's safe state. A rejoined controller that then stalls for a
     // whole watchdog count (its start-up page faults on a loaded machine) trips it again,
     // rightly; `--rearm` re-arms each time. So: every episode after the first is a stale
     // command, each but possibly the last was re-armed, and there are few.
-    let rearms = s["rearms"].as_u64().unwrap();
     let n_events = events.len() as u64;
-    assert!(rearms >= 1 && rearms <= n_events && n_events <= 10, "{s:#}");
+    assert!(
+        s.rearms >= 1 && s.rearms <= n_events && n_events <= 10,
+        "{s:#?}"
+    );
     assert!(
         events[1..]
             .iter()
-            .all(|e| e["fault"] == "stale_command" || e["fault"] == "controller_lost"),
-        "{s:#}"
+            .all(|e| matches!(e.fault, Fault::StaleCommand | Fault::ControllerLost)),
+        "{s:#?}"
     );
-    let rows = assert_plant_log_complete(&d, cycles);
-    // After the last re-arm the commands are applied again, and the arm is back under control.
-    let rearm_row = rows
-        .iter()
-        .rposition(|r| r["flags"] as u32 & 16 == 16)
-        .expect("a re-arm row");
-    assert!(
-        rearm_row + 100 < rows.len(),
-        "re-armed only at row {rearm_row}"
-    );
-    assert!(rows[rearm_row..]
-        .iter()
-        .skip(5)
-        .all(|r| r["flags"] as u32 & 2 == 0));
-    let applied = rows[rearm_row..]
-        .iter()
-        .filter(|r| r["cmd_seq"] == r["seq"])
-        .count();
-    assert!(applied as f64 > 0.95 * (rows.len() - rearm_row) as f64);
-    let last = rows.last().unwrap();
-    assert!(
-        last["qL1"].abs() < 1.0 && last["qL2"].abs() < 1.5,
-        "{last:?}"
-    );
+    assert_under_control_after_the_last_rearm(&assert_plant_log_complete(&d, s.cycles));
     assert!(again.log_text().contains("requesting a re-arm"));
     assert!(plant.log_text().contains("re-armed"));
     let cleanup = format!("{}{}", plant.log_text(), again.log_text());
@@ -393,26 +368,26 @@ fn a_killed_driver_is_detected_by_estimator_and_controller_which_stop_or_wait() 
         start_stack(&cfg, "flt_drvloss", &d, "realtime", &[], &[], &[]);
     wait_rows(&d.join("plant.csv"), 300, Duration::from_secs(20));
     plant.kill9();
-    assert!(
-        est.wait(Duration::from_secs(10)).success(),
-        "{}",
-        est.log_text()
-    );
-    assert!(
-        ctl.wait(Duration::from_secs(10)).success(),
-        "{}",
-        ctl.log_text()
-    );
-    let e = json(&d, "estimator_summary.json");
-    let reason = e["stop_reason"].as_str().unwrap();
+    est.wait_ok(Duration::from_secs(10));
+    ctl.wait_ok(Duration::from_secs(10));
+    let e = stage_summary(&d, Role::Estimator);
+    assert_eq!(e.stop_reason, StopReason::DriverLost, "{e:#?}");
     // iceoryx2's node registry says the driver's node is dead (or already cleaned up).
     assert!(
-        reason.contains("died") || reason.contains("gone"),
-        "{reason}"
+        e.stop_detail.contains("died") || e.stop_detail.contains("gone"),
+        "{e:#?}"
     );
     assert!(est.log_text().contains("stopping (--on-driver-loss stop)"));
-    let c = json(&d, "controller_summary.json");
-    assert!(!c["stop_reason"].as_str().unwrap().is_empty());
+    // The controller stops too: the driver lost, or the estimator gone before it saw that.
+    let c = stage_summary(&d, Role::Controller);
+    assert!(
+        matches!(
+            c.stop_reason,
+            StopReason::DriverLost | StopReason::UpstreamFinished
+        ),
+        "{c:#?}"
+    );
+    assert!(!c.stop_detail.is_empty(), "{c:#?}");
 
     // --on-driver-loss wait: they keep waiting, and a new driver is served from scratch.
     let d2 = d.join("wait");
@@ -423,12 +398,13 @@ fn a_killed_driver_is_detected_by_estimator_and_controller_which_stop_or_wait() 
         "flt_drvwait",
         &d2,
         "realtime",
+        &wait,
+        &wait,
         &["--cycles", "100000"],
-        &wait,
-        &wait,
     );
     wait_rows(&d2.join("plant.csv"), 300, Duration::from_secs(20));
     plant.kill9();
+    // That they keep waiting has no event to wait for: look after 2 s.
     std::thread::sleep(Duration::from_millis(2000));
     assert!(est.running() && ctl.running(), "they should wait");
     assert!(
@@ -445,18 +421,14 @@ fn a_killed_driver_is_detected_by_estimator_and_controller_which_stop_or_wait() 
         &d3,
         &["--cycles", "1500", "--cpu", "0", "--rt-priority", "20"],
     );
-    assert!(
-        plant2.wait(Duration::from_secs(30)).success(),
-        "{}",
-        plant2.log_text()
-    );
+    plant2.wait_ok(Duration::from_secs(30));
     assert!(
         plant2.log_text().contains("removed stale"),
         "the dead driver's node was cleaned up"
     );
     assert!(est.log_text().contains("estimator reset"));
-    let s = json(&d3, "plant_summary.json");
-    assert!(s["safe_stop"].is_null(), "{s:#}");
+    let s = driver_summary(&d3);
+    assert!(s.safe_stop.is_none(), "{s:#?}");
     let rows = csv_rows(&d3.join("plant.csv"));
     let last = rows.last().unwrap();
     let first = &rows[0];
@@ -464,10 +436,10 @@ fn a_killed_driver_is_detected_by_estimator_and_controller_which_stop_or_wait() 
         last["qL1"].abs() < first["qL1"].abs() - 0.2,
         "the second run is controlled: {first:?} → {last:?}"
     );
-    est.signal(nix::sys::signal::Signal::SIGINT);
-    ctl.signal(nix::sys::signal::Signal::SIGINT);
-    assert!(est.wait(Duration::from_secs(10)).success());
-    assert!(ctl.wait(Duration::from_secs(10)).success());
+    est.signal(Signal::SIGINT);
+    ctl.signal(Signal::SIGINT);
+    est.wait_ok(Duration::from_secs(10));
+    ctl.wait_ok(Duration::from_secs(10));
 }
 
 #[test]
@@ -486,19 +458,12 @@ fn leaving_the_position_limits_puts_the_driver_in_its_safe_state() {
             ),
         ],
     );
-    let (mut e, mut c, mut p) = start_stack(&cfg, "flt_poslim", &d, "lockstep", &[], &[], &[]);
-    assert!(
-        p.wait(Duration::from_secs(30)).success(),
-        "{}",
-        p.log_text()
-    );
-    e.wait(Duration::from_secs(10));
-    c.wait(Duration::from_secs(10));
-    let s = json(&d, "plant_summary.json");
-    let stop = &s["safe_stop"];
-    assert_eq!(stop["fault"], "position_limit", "{s:#}");
-    let k = stop["cycle"].as_u64().unwrap() as usize;
-    assert!(k > 10, "crossed mid-run, not at start: {stop}");
+    run_lockstep_to_the_end(&cfg, "flt_poslim", &d, &[]);
+    let s = driver_summary(&d);
+    let stop = s.safe_stop.clone().unwrap_or_else(|| panic!("{s:#?}"));
+    assert_eq!(stop.fault, Fault::PositionLimit, "{s:#?}");
+    let k = stop.cycle as usize;
+    assert!(k > 10, "crossed mid-run, not at start: {stop:?}");
     let rows = assert_plant_log_complete(&d, 5000);
     assert!(
         rows[k]["qL1"] > 1.8 && rows[k - 1]["qL1"] <= 1.8,
@@ -507,6 +472,6 @@ fn leaving_the_position_limits_puts_the_driver_in_its_safe_state() {
     );
     assert!(rows[k..]
         .iter()
-        .all(|r| r["flags"] as u32 & 2 == 2 && r["u1"] == 0.0));
-    assert!(stop["detail"].as_str().unwrap().contains("link 1"));
+        .all(|r| flags(r) & 2 == 2 && r["u1"] == 0.0));
+    assert!(stop.detail.contains("link 1"), "{stop:?}");
 }

@@ -3,51 +3,71 @@
 //! domain so they can run in parallel. No mocks of the IPC.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::sync::Once;
-
-mod common;
-use common::{scenario_with, serial, tmp, wait_rows};
+use std::process::{Command, Output, Stdio};
+use std::sync::MutexGuard;
 use std::time::Duration;
 
-fn bin_dir() -> PathBuf {
-    let launch = PathBuf::from(env!("CARGO_BIN_EXE_arm-launch"));
-    let dir = launch.parent().unwrap().to_path_buf();
-    static BUILD: Once = Once::new();
-    BUILD.call_once(|| {
-        if !dir.join("arm-plant").exists()
-            || !dir.join("arm-estimator").exists()
-            || !dir.join("arm-controller").exists()
-        {
-            let st = Command::new(env!("CARGO"))
-                .args([
-                    "build",
-                    "-p",
-                    "arm-plant",
-                    "-p",
-                    "arm-estimator",
-                    "-p",
-                    "arm-controller",
-                ])
-                .status()
-                .unwrap();
-            assert!(st.success(), "building the service binaries failed");
+use arm_report::summary::{read_summary, Summary};
+
+mod common;
+use common::{bin_dir, scenario_with, serial, tmp, wait_rows, Proc};
+
+/// One test's temp folder and paper scenario, its turn (`serial`) held while it lives.
+struct Case {
+    _serial: MutexGuard<'static, ()>,
+    dir: PathBuf,
+    cfg: PathBuf,
+}
+
+impl Case {
+    fn new(name: &str, duration_s: f64) -> Self {
+        let serial = serial();
+        let dir = tmp(name);
+        let cfg = scenario_with(&dir, duration_s, &[]);
+        Self {
+            _serial: serial,
+            dir,
+            cfg,
         }
-    });
-    dir
+    }
+
+    /// Removes the folder (a failed test leaves it for a look).
+    fn done(self) {
+        std::fs::remove_dir_all(&self.dir).unwrap();
+    }
 }
 
-fn scenario(dir: &Path, duration_s: f64) -> PathBuf {
-    scenario_with(dir, duration_s, &[])
-}
-
-fn launch(dir: &Path, extra: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_arm-launch"))
-        .arg("--bin-dir")
+/// `arm-launch --bin-dir <the services> --config <cfg> --out <out> <extra>`.
+fn launcher(cfg: &Path, out: &Path, extra: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_arm-launch"));
+    c.arg("--bin-dir")
         .arg(bin_dir())
-        .args(extra)
+        .arg("--config")
+        .arg(cfg)
+        .arg("--out")
+        .arg(out)
+        .args(extra);
+    c
+}
+
+/// Runs the launcher to its end.
+fn launch(cfg: &Path, out: &Path, extra: &[&str]) -> Output {
+    launcher(cfg, out, extra)
         .output()
-        .unwrap_or_else(|e| panic!("running arm-launch in {}: {e}", dir.display()))
+        .unwrap_or_else(|e| panic!("running arm-launch into {}: {e}", out.display()))
+}
+
+/// Runs the launcher to its end and asserts that it succeeded.
+fn launch_ok(cfg: &Path, out: &Path, extra: &[&str]) -> Output {
+    let o = launch(cfg, out, extra);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+/// `out/<run>/summary.json`, read back as the report crate writes it.
+fn summary(out: &Path, run: &str) -> Summary {
+    let p = out.join(run).join("summary.json");
+    read_summary(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
 fn processes_of_domain(domain: &str) -> Vec<String> {
@@ -84,42 +104,19 @@ fn sha256_hex(bytes: &[u8]) -> String {
 
 #[test]
 fn lockstep_run_is_byte_identical_to_in_process_simulation_and_repeatable() {
-    let _serial = serial();
-    let d = tmp("lockstep");
-    let cfg = scenario(&d, 20.0);
-    let cfgs = cfg.to_str().unwrap();
-    let a = d.join("a");
-    let b = d.join("b");
-    let r = d.join("ref");
-    for (out, mode) in [(&a, "lockstep"), (&b, "lockstep")] {
-        let o = launch(
-            &d,
-            &[
-                "--config",
-                cfgs,
-                "--out",
-                out.to_str().unwrap(),
-                "--mode",
-                mode,
-                "--domain",
-                "sys_lockstep",
-                "--no-plots",
-            ],
-        );
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    }
-    let o = launch(
-        &d,
-        &[
-            "--config",
-            cfgs,
-            "--out",
-            r.to_str().unwrap(),
-            "--in-process",
+    let c = Case::new("lockstep", 20.0);
+    let (cfg, a, b, r) = (&c.cfg, c.dir.join("a"), c.dir.join("b"), c.dir.join("ref"));
+    for out in [&a, &b] {
+        let lockstep = [
+            "--mode",
+            "lockstep",
+            "--domain",
+            "sys_lockstep",
             "--no-plots",
-        ],
-    );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        ];
+        launch_ok(cfg, out, &lockstep);
+    }
+    launch_ok(cfg, &r, &["--in-process", "--no-plots"]);
     for run in ["ndo_on", "ndo_off"] {
         let fa = std::fs::read(a.join(run).join("run.csv")).unwrap();
         let fb = std::fs::read(b.join(run).join("run.csv")).unwrap();
@@ -140,51 +137,35 @@ fn lockstep_run_is_byte_identical_to_in_process_simulation_and_repeatable() {
             "{run}: run.csv is not byte-identical to the recorded paper run"
         );
         // The summary's steady-state errors are the control core's.
-        let s: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(a.join(run).join("summary.json")).unwrap())
-                .unwrap();
-        let sref: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(r.join(run).join("summary.json")).unwrap())
-                .unwrap();
-        assert_eq!(s["steady_state_error_rad"], sref["steady_state_error_rad"]);
-        assert_eq!(s["mode"], "lockstep");
-        assert_eq!(s["lost_samples"], 0);
-        assert!(s["safe_stop"].is_null());
-        assert!(s["latency_ns"]["loop"]["count"].as_u64().unwrap() == 20_000);
+        let s = summary(&a, run);
+        let sref = summary(&r, run);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(&s.steady_state_error_rad),
+            bits(&sref.steady_state_error_rad)
+        );
+        assert_eq!(s.mode.as_deref(), Some("lockstep"));
+        assert_eq!(s.lost_samples, Some(0));
+        assert!(s.safe_stop.is_none());
+        assert_eq!(s.latency_ns.as_ref().unwrap()["loop"].count, 20_000);
     }
-    std::fs::remove_dir_all(&d).unwrap();
+    c.done();
 }
 
 #[test]
 fn realtime_paper_run_matches_the_control_core_steady_state() {
-    let _serial = serial();
-    let d = tmp("realtime");
-    let cfg = scenario(&d, 20.0);
-    let out = d.join("rt");
-    let o = launch(
-        &d,
-        &[
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--ndo",
-            "on",
-            "--domain",
-            "sys_realtime",
-        ],
-    );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let s: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("ndo_on/summary.json")).unwrap()).unwrap();
+    let c = Case::new("realtime", 20.0);
+    let out = c.dir.join("rt");
+    launch_ok(&c.cfg, &out, &["--ndo", "on", "--domain", "sys_realtime"]);
+    let s = summary(&out, "ndo_on");
     let run = arm_control::sim::simulate(
-        &arm_control::config::Scenario::from_file(&cfg).unwrap(),
+        &arm_control::config::Scenario::from_file(&c.cfg).unwrap(),
         true,
     )
     .unwrap();
     let reference = run.steady_state_error(5.0);
     for (i, r) in reference.iter().enumerate() {
-        let got = s["steady_state_error_rad"][i].as_f64().unwrap();
+        let got = s.steady_state_error_rad[i];
         // Realtime holds a late command's predecessor for a period (a deadline miss; a few
         // in 20,000 cycles, isolated), so it may differ slightly from the reference.
         assert!(
@@ -193,59 +174,49 @@ fn realtime_paper_run_matches_the_control_core_steady_state() {
             i + 1
         );
     }
-    assert_eq!(s["mode"], "realtime");
+    assert_eq!(s.mode.as_deref(), Some("realtime"));
     // The simulated arm counts the ticks it ran, so a host pause of it (all three share
     // core 0) is no stale command; a safe stop here is a defect, not the host.
-    assert!(s["safe_stop"].is_null(), "{}", s["safe_stop"]);
-    assert!(s["deadline_misses"].as_u64().is_some());
+    assert!(s.safe_stop.is_none(), "{:?}", s.safe_stop);
+    assert!(s.deadline_misses.is_some());
+    let latency = s.latency_ns.as_ref().unwrap();
     for hop in [
         "plant_to_estimator",
         "estimator_to_controller",
         "controller_to_plant",
         "loop",
     ] {
-        assert!(s["latency_ns"][hop]["p50"].as_u64().unwrap() > 0, "{hop}");
+        assert!(latency[hop].p50_ns > 0, "{hop}");
     }
     // The plots of Fig. 4-15 were written.
     let plots: Vec<_> = std::fs::read_dir(out.join("plots")).unwrap().collect();
     assert!(plots.len() >= 7);
-    std::fs::remove_dir_all(&d).unwrap();
+    c.done();
 }
 
 #[test]
 fn sigint_to_the_launcher_keeps_complete_logs_and_leaves_no_process() {
-    let _serial = serial();
-    let d = tmp("sigint");
-    let cfg = scenario(&d, 60.0);
-    let out = d.join("o");
+    let c = Case::new("sigint", 60.0);
+    let out = c.dir.join("o");
     let domain = "sys_sigint";
-    let child = Command::new(env!("CARGO_BIN_EXE_arm-launch"))
-        .arg("--bin-dir")
-        .arg(bin_dir())
-        .args([
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--ndo",
-            "on",
-            "--domain",
-            domain,
-            "--no-plots",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = launcher(
+        &c.cfg,
+        &out,
+        &["--ndo", "on", "--domain", domain, "--no-plots"],
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
     // Let it run 1500 cycles of the 60 s scenario (counted in its log, not timed), then
     // Ctrl-C the launcher alone.
     let log = out.join("ndo_on/plant.csv");
     wait_rows(&log, 1500, Duration::from_secs(120));
-    let st = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(st.success());
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
     let out_o = child.wait_with_output().unwrap();
     assert_eq!(
         out_o.status.code(),
@@ -273,56 +244,31 @@ fn sigint_to_the_launcher_keeps_complete_logs_and_leaves_no_process() {
         last.fhat_l[0].is_finite(),
         "estimator log complete up to the last cycle"
     );
-    let s: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("ndo_on/summary.json")).unwrap()).unwrap();
-    assert!(s["warnings"].to_string().contains("interrupted"));
-    std::fs::remove_dir_all(&d).unwrap();
+    let s = summary(&out, "ndo_on");
+    assert!(
+        s.warnings.iter().any(|w| w.contains("interrupted")),
+        "{:?}",
+        s.warnings
+    );
+    c.done();
 }
 
 #[test]
 fn sigkilled_run_leftovers_are_cleaned_at_next_start() {
-    let _serial = serial();
-    let d = tmp("sigkill");
-    let cfg = scenario(&d, 30.0);
+    let c = Case::new("sigkill", 30.0);
     let domain = "sys_sigkill";
-    let logs = d.join("k");
+    let logs = c.dir.join("k");
+    std::fs::create_dir_all(&logs).unwrap();
     // Start the three services by hand and SIGKILL them all mid-run.
-    let common = |extra: &[&str]| {
-        let mut v: Vec<String> = [
-            "--config",
-            cfg.to_str().unwrap(),
-            "--domain",
-            domain,
-            "--log-dir",
-            logs.to_str().unwrap(),
-        ]
+    let mut kids: Vec<Proc> = ["arm-estimator", "arm-controller", "arm-plant"]
         .iter()
-        .map(|s| s.to_string())
+        .map(|name| Proc::start(name, &c.cfg, domain, &logs, &[]))
         .collect();
-        v.extend(extra.iter().map(|s| s.to_string()));
-        v
-    };
-    let mut kids = Vec::new();
-    for (name, extra) in [
-        ("arm-estimator", vec![]),
-        ("arm-controller", vec![]),
-        ("arm-plant", vec![]),
-    ] {
-        kids.push(
-            Command::new(bin_dir().join(name))
-                .args(common(&extra))
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .spawn()
-                .unwrap(),
-        );
-    }
     // Mid-run: the loop runs (rows in the plant's log), so all three have their nodes and
     // ports. Counted, not timed.
     wait_rows(&logs.join("plant.csv"), 200, Duration::from_secs(60));
     for k in &mut kids {
-        k.kill().unwrap();
-        k.wait().unwrap();
+        k.kill9();
     }
     let leftovers = std::fs::read_dir("/dev/shm")
         .unwrap()
@@ -335,14 +281,11 @@ fn sigkilled_run_leftovers_are_cleaned_at_next_start() {
         .count();
     assert!(leftovers > 0, "SIGKILL should leave shared memory behind");
     // The next run in the same domain starts, cleans up, logs it, and completes.
-    let out = d.join("o");
-    let o = launch(
-        &d,
+    let out = c.dir.join("o");
+    launch_ok(
+        &c.cfg,
+        &out,
         &[
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
             "--ndo",
             "on",
             "--domain",
@@ -354,7 +297,6 @@ fn sigkilled_run_leftovers_are_cleaned_at_next_start() {
             "2000",
         ],
     );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let logs: String = ["estimator", "controller", "plant"]
         .iter()
         .map(|n| std::fs::read_to_string(out.join(format!("ndo_on/{n}.log"))).unwrap())
@@ -365,24 +307,19 @@ fn sigkilled_run_leftovers_are_cleaned_at_next_start() {
     );
     let run = arm_report::csv::read_run_csv(&out.join("ndo_on/run.csv")).unwrap();
     assert_eq!(run.records.len(), 2000);
-    std::fs::remove_dir_all(&d).unwrap();
+    c.done();
 }
 
 #[test]
 fn mismatched_contract_version_is_refused_with_a_clear_error() {
-    let _serial = serial();
-    let d = tmp("contract");
-    let cfg = scenario(&d, 5.0);
-    let out = d.join("o");
+    let c = Case::new("contract", 5.0);
+    let out = c.dir.join("o");
     // The plant stamps its samples with contract v99: the estimator must refuse them and the
     // launcher must stop the rest and show that error.
     let o = launch(
-        &d,
+        &c.cfg,
+        &out,
         &[
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
             "--ndo",
             "on",
             "--domain",
@@ -398,7 +335,7 @@ fn mismatched_contract_version_is_refused_with_a_clear_error() {
     assert!(err.contains("estimator failed"), "{err}");
     assert!(err.contains("contract v99"), "{err}");
     assert!(processes_of_domain("sys_contract").is_empty());
-    std::fs::remove_dir_all(&d).unwrap();
+    c.done();
 }
 
 #[test]

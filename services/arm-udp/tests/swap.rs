@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use arm_control::config::Scenario;
 use arm_control::record::RunRecord;
+use arm_driver::{DriverSummary, Fault, StopReason};
 use common::{
     domain, json, read, scenario_with_watchdog, serial, spawn_emulator, tmp, Kid,
     LONG_WATCHDOG_PERIODS,
@@ -103,8 +104,8 @@ impl Stack {
         }
     }
 
-    fn summary(&self) -> serde_json::Value {
-        json(&self.dir.join("plant_summary.json"))
+    fn summary(&self) -> DriverSummary {
+        arm_testkit::read_json(&self.dir.join("plant_summary.json"))
     }
 
     fn emu_stats(&self) -> serde_json::Value {
@@ -205,19 +206,23 @@ fn replay_robot(dir: &Path, h: &[String], rows: &[Vec<f64>]) -> u64 {
     r_max
 }
 
-fn assert_bridge_rejected_the_injected_faults(s: &serde_json::Value) {
-    let c = &s["driver_counters"];
+fn assert_bridge_rejected_the_injected_faults(s: &DriverSummary) {
+    let c = &s.driver_counters;
+    let count = |k: &str| {
+        *c.get(k)
+            .unwrap_or_else(|| panic!("no counter {k} in {c:?}"))
+    };
     for k in [
         "rejected_checksum",
         "rejected_truncated",
         "rejected_duplicate",
         "rejected_stale",
     ] {
-        assert!(c[k].as_u64().unwrap() > 0, "{k} = {} in {c}", c[k]);
+        assert!(count(k) > 0, "{k} = {} in {c:?}", count(k));
     }
-    assert_eq!(c["rejected_malformed"], 0, "{c}");
-    assert_eq!(c["rejected_nonfinite"], 0, "{c}");
-    assert_eq!(c["states_read"], 3000, "{c}");
+    assert_eq!(count("rejected_malformed"), 0, "{c:?}");
+    assert_eq!(count("rejected_nonfinite"), 0, "{c:?}");
+    assert_eq!(count("states_read"), 3000, "{c:?}");
 }
 
 #[test]
@@ -226,10 +231,10 @@ fn udp_bridge_runs_the_unchanged_stack_in_realtime_rejecting_injected_faults() {
     let mut st = start("rt", "realtime", 3000, &["--inject-faults"], &[]);
     st.finish();
     let s = st.summary();
-    assert_eq!(s["driver"], "udp");
-    assert_eq!(s["cycles"], 3000);
-    assert_eq!(s["stop_reason"], "completed");
-    assert!(s["safe_stop"].is_null(), "{}", s["safe_stop"]);
+    assert_eq!(s.driver, "udp");
+    assert_eq!(s.cycles, 3000);
+    assert_eq!(s.stop_reason, StopReason::Completed);
+    assert!(s.safe_stop.is_none(), "{:?}", s.safe_stop);
     assert_bridge_rejected_the_injected_faults(&s);
     let e = st.emu_stats();
     for k in [
@@ -304,7 +309,7 @@ fn udp_bridge_runs_the_unchanged_stack_in_realtime_rejecting_injected_faults() {
         last[q2],
         sim.records[r_end].q_l[0],
         sim.records[r_end].q_l[1],
-        s["deadline_misses"]
+        s.deadline_misses
     );
     // Converging toward the setpoint (0) from 1.5 rad, as the simulator does.
     assert!(last[q1].abs() < 0.75 && last[q2].abs() < 0.75, "{last:?}");
@@ -317,15 +322,16 @@ fn udp_bridge_in_lockstep_reproduces_the_in_process_simulation_bit_for_bit() {
     let mut st = start("ls", "lockstep", 3000, &["--inject-faults"], &[]);
     st.finish();
     let s = st.summary();
-    assert_eq!(s["cycles"], 3000);
-    assert!(s["safe_stop"].is_null());
-    assert_eq!(s["deadline_misses"], 0);
+    assert_eq!(s.cycles, 3000);
+    assert!(s.safe_stop.is_none());
+    assert_eq!(s.deadline_misses, 0);
     assert_bridge_rejected_the_injected_faults(&s);
-    assert_eq!(s["driver_counters"]["lost_datagrams"], 0);
-    assert_eq!(s["driver_counters"]["states_skipped"], 0);
+    assert_eq!(s.driver_counters.get("lost_datagrams"), Some(&0));
+    assert_eq!(s.driver_counters.get("states_skipped"), Some(&0));
     // The per-tick path allocates nothing (the few warnings about rejected datagrams do).
-    if let Some(a) = s["process"]["own_allocs_per_cycle"].as_f64() {
-        assert!(a < 0.1, "{}", s["process"]);
+    if s.process.alloc_counting {
+        let a = s.process.own_allocs_per_cycle;
+        assert!(a < 0.1, "{:?}", s.process);
     }
     let e = st.emu_stats();
     assert_eq!(e["torques_applied"], 3000, "{e}");
@@ -402,8 +408,8 @@ fn launcher_swaps_the_simulator_for_the_udp_bridge_with_one_option() {
     assert_eq!(e["torques_applied"], 6000, "{e}");
     let s = Scenario::paper_two_link();
     for (run, ndo) in [("ndo_on", true), ("ndo_off", false)] {
-        let ps = json(&out.join(run).join("plant_summary.json"));
-        assert_eq!(ps["driver"], "udp", "{run}");
+        let ps: DriverSummary = arm_testkit::read_json(&out.join(run).join("plant_summary.json"));
+        assert_eq!(ps.driver, "udp", "{run}");
         assert_bridge_rejected_the_injected_faults(&ps);
         // The merged run.csv: the estimator's and controller's columns with the robot's
         // positions, the same numbers as the in-process simulation.
@@ -461,15 +467,15 @@ fn killing_the_controller_puts_the_robot_in_its_safe_state_through_udp() {
     let _ = st.emu.wait_for(Duration::from_secs(10));
 
     let s = st.summary();
-    let stop = &s["safe_stop"];
-    assert_eq!(stop["fault"], "controller_lost", "{stop}");
-    let cycle = stop["cycle"].as_u64().unwrap();
-    let last_good = stop["last_good_cycle"].as_u64().unwrap();
-    assert!(last_good >= 400 && cycle > last_good, "{stop}");
-    assert_eq!(s["stop_reason"], "signal", "{s}");
+    let stop = s.safe_stop.as_ref().expect("a safe stop");
+    assert_eq!(stop.fault, Fault::ControllerLost, "{stop:?}");
+    let cycle = stop.cycle;
+    let last_good = stop.last_good_cycle;
+    assert!(last_good >= 400 && cycle > last_good, "{stop:?}");
+    assert_eq!(s.stop_reason, StopReason::Signal, "{s:?}");
     assert!(
-        s["driver_counters"]["safe_sent"].as_u64().unwrap() >= 1,
-        "{s}"
+        s.driver_counters.get("safe_sent").is_some_and(|&c| c >= 1),
+        "{s:?}"
     );
     let e = st.emu_stats();
     assert!(e["safe_commands"].as_u64().unwrap() >= 1, "{e}");

@@ -4,30 +4,18 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::{Mutex, MutexGuard};
+
+pub use arm_testkit::serial;
 
 /// Where cargo put `arm-check-driver` and, after `cargo build --workspace --bins`, the
 /// drivers (`arm-plant`, `arm-driver-udp`, `arm-robot-emu`).
 pub fn bin_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_arm-check-driver"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
-
-/// The checks measure real-time behaviour: run them one at a time so that two drivers do
-/// not compete for the cores.
-pub fn serial() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+    arm_testkit::bin_dir(env!("CARGO_BIN_EXE_arm-check-driver"), &[])
 }
 
 /// A fresh directory for one test.
 pub fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("arm-checker-test-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    arm_testkit::tmp("arm-checker-test", name)
 }
 
 /// The result of one `arm-check-driver` run.

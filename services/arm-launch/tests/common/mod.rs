@@ -1,53 +1,39 @@
-//! Helpers shared by the system and fault tests: the service binaries, temp folders,
-//! scenario files, processes and their logs.
+//! Helpers of the launcher's system and fault tests: the service binaries, the stack of
+//! three processes and their logs, the summary files as their `arm_schema` types. What all
+//! services' process tests share is in `arm_testkit`.
 #![allow(dead_code, clippy::unwrap_used)]
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::{Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::Duration;
 
-/// Folder of the service binaries (`scripts/test.sh` builds them before the tests).
+use arm_schema::{DriverSummary, Role, StageSummary};
+pub use arm_testkit::serial;
+
+/// The services every test here runs.
+const SERVICES: [&str; 3] = ["arm-plant", "arm-estimator", "arm-controller"];
+
+/// Folder of the service binaries (built if missing; `scripts/test.sh` builds them first).
 pub fn bin_dir() -> PathBuf {
-    let launch = PathBuf::from(env!("CARGO_BIN_EXE_arm-launch"));
-    let dir = launch.parent().unwrap().to_path_buf();
-    for b in ["arm-plant", "arm-estimator", "arm-controller"] {
-        assert!(
-            dir.join(b).exists(),
-            "{b} not built: run `cargo build --workspace --bins` first (scripts/test.sh does)"
-        );
-    }
-    dir
-}
-
-/// Tests with real-time runs take turns: they must not compete for the 2 cores.
-pub fn serial() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+    arm_testkit::bin_dir(env!("CARGO_BIN_EXE_arm-launch"), &SERVICES)
 }
 
 /// A fresh temp folder for test `name`.
 pub fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("arm-sys-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    arm_testkit::tmp("arm-sys", name)
 }
 
 /// The paper scenario with `duration_s` and text replacements applied, written to `dir`.
 pub fn scenario_with(dir: &Path, duration_s: f64, replace: &[(&str, &str)]) -> PathBuf {
-    let mut text = arm_control::config::PAPER_TWO_LINK_TOML
-        .replace("duration_s = 20.0", &format!("duration_s = {duration_s}"));
-    for (from, to) in replace {
-        assert!(text.contains(from), "scenario has no {from:?}");
-        text = text.replace(from, to);
-    }
-    let p = dir.join("scenario.toml");
-    std::fs::write(&p, text).unwrap();
-    p
+    let duration = format!("duration_s = {duration_s}");
+    let all: Vec<(&str, &str)> = std::iter::once(("duration_s = 20.0", duration.as_str()))
+        .chain(replace.iter().copied())
+        .collect();
+    arm_testkit::paper_scenario(dir, &all)
 }
 
-/// One service process with its log file.
+/// One service process with its log file; killed on drop if still running.
 pub struct Proc {
     pub name: String,
     pub child: Child,
@@ -80,11 +66,7 @@ impl Proc {
     }
 
     pub fn kill9(&mut self) {
-        nix::sys::signal::kill(
-            nix::unistd::Pid::from_raw(self.child.id() as i32),
-            nix::sys::signal::Signal::SIGKILL,
-        )
-        .unwrap();
+        self.signal(nix::sys::signal::Signal::SIGKILL);
         let _ = self.child.wait();
     }
 
@@ -93,23 +75,28 @@ impl Proc {
     }
 
     /// Waits up to `timeout` for the exit; panics (after killing it) if it does not exit.
-    pub fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
-        let t = Instant::now();
-        loop {
-            if let Some(st) = self.child.try_wait().unwrap() {
-                return st;
-            }
-            if t.elapsed() > timeout {
-                let _ = self.child.kill();
-                let _ = self.child.wait();
-                panic!(
-                    "{} did not exit within {timeout:?}:\n{}",
-                    self.name,
-                    self.log_text()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(20));
+    pub fn wait(&mut self, timeout: Duration) -> ExitStatus {
+        let mut status = None;
+        arm_testkit::poll_until(timeout, || {
+            status = self.child.try_wait().unwrap();
+            status.is_some()
+        });
+        if let Some(st) = status {
+            return st;
         }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        panic!(
+            "{} did not exit within {timeout:?}:\n{}",
+            self.name,
+            self.log_text()
+        );
+    }
+
+    /// Waits up to `timeout` for a successful exit; panics with the log otherwise.
+    pub fn wait_ok(&mut self, timeout: Duration) {
+        let st = self.wait(timeout);
+        assert!(st.success(), "{}: {st:?}\n{}", self.name, self.log_text());
     }
 
     /// Whether it is still running.
@@ -130,6 +117,31 @@ impl Drop for Proc {
     }
 }
 
+/// Estimator, controller and driver (`arm-plant`), started in that order in `mode`, each
+/// with its own extra arguments. On core 0, as the launcher places them: a host stall then
+/// hits all three alike and the driver does not blame a peer for it; SCHED_FIFO 20 in
+/// realtime.
+pub fn start_stack(
+    cfg: &Path,
+    domain: &str,
+    dir: &Path,
+    mode: &str,
+    est: &[&str],
+    ctl: &[&str],
+    plant: &[&str],
+) -> (Proc, Proc, Proc) {
+    let rt = if mode == "realtime" { "20" } else { "0" };
+    let common = ["--mode", mode, "--rt-priority", rt, "--cpu", "0"];
+    let start = |bin: &str, extra: &[&str]| {
+        Proc::start(bin, cfg, domain, dir, &[&common[..], extra].concat())
+    };
+    (
+        start("arm-estimator", est),
+        start("arm-controller", ctl),
+        start("arm-plant", plant),
+    )
+}
+
 pub fn strip_ansi(s: &str) -> String {
     let mut out = String::with_capacity(s.len());
     let mut it = s.chars();
@@ -147,15 +159,21 @@ pub fn strip_ansi(s: &str) -> String {
     out
 }
 
-/// `dir/name` parsed as JSON.
-pub fn json(dir: &Path, name: &str) -> serde_json::Value {
-    let text = std::fs::read_to_string(dir.join(name))
-        .unwrap_or_else(|e| panic!("reading {}: {e}", dir.join(name).display()));
-    serde_json::from_str(&text).unwrap()
+/// `dir/plant_summary.json`, as the launcher reads it.
+pub fn driver_summary(dir: &Path) -> DriverSummary {
+    arm_testkit::read_json(&dir.join("plant_summary.json"))
+}
+
+/// `dir/<role>_summary.json` of a stage, as the launcher reads it (and written by `role`).
+pub fn stage_summary(dir: &Path, role: Role) -> StageSummary {
+    let s: StageSummary =
+        arm_testkit::read_json(&dir.join(format!("{}_summary.json", role.as_str())));
+    assert_eq!(s.role, role);
+    s
 }
 
 /// Rows of a CSV log as maps column → value.
-pub fn csv_rows(path: &Path) -> Vec<std::collections::HashMap<String, f64>> {
+pub fn csv_rows(path: &Path) -> Vec<HashMap<String, f64>> {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -172,33 +190,14 @@ pub fn csv_rows(path: &Path) -> Vec<std::collections::HashMap<String, f64>> {
 
 /// Waits until `path` has at least `rows` data rows (or panics after `timeout`).
 pub fn wait_rows(path: &Path, rows: usize, timeout: Duration) {
-    let t = Instant::now();
-    loop {
-        let n = std::fs::read_to_string(path)
-            .map(|s| s.lines().count().saturating_sub(1))
-            .unwrap_or(0);
-        if n >= rows {
-            return;
-        }
-        assert!(
-            t.elapsed() < timeout,
-            "{} has {n} < {rows} rows",
-            path.display()
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    arm_testkit::wait_rows(path, rows, timeout, String::new);
 }
 
 /// Waits until `p`'s log contains `needle` (or panics after `timeout`).
 pub fn wait_log(p: &Proc, needle: &str, timeout: Duration) {
-    let t = Instant::now();
-    while !p.log_text().contains(needle) {
-        assert!(
-            t.elapsed() < timeout,
-            "{} never logged {needle:?}:\n{}",
-            p.name,
-            p.log_text()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    arm_testkit::wait_until(
+        timeout,
+        || p.log_text().contains(needle),
+        || format!("{} never logged {needle:?}:\n{}", p.name, p.log_text()),
+    );
 }

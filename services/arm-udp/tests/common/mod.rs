@@ -4,53 +4,23 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::{Mutex, MutexGuard, Once};
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+#[allow(unused_imports)] // not every test file uses every helper
+pub use arm_testkit::{json, serial, wait_rows, wait_text};
 
 /// `target/debug` (or wherever cargo put this package's binaries); builds estimator,
-/// controller and launcher once if they are not there (`scripts/test.sh` builds them up
-/// front).
+/// controller and launcher if they are not there (`scripts/test.sh` builds them up front).
 pub fn bin_dir() -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_BIN_EXE_arm-driver-udp"))
-        .parent()
-        .unwrap()
-        .to_path_buf();
-    static BUILD: Once = Once::new();
-    BUILD.call_once(|| {
-        if ["arm-estimator", "arm-controller", "arm-launch"]
-            .iter()
-            .any(|b| !dir.join(b).exists())
-        {
-            let st = Command::new(env!("CARGO"))
-                .args([
-                    "build",
-                    "-p",
-                    "arm-estimator",
-                    "-p",
-                    "arm-controller",
-                    "-p",
-                    "arm-launch",
-                ])
-                .status()
-                .unwrap();
-            assert!(st.success(), "building estimator and controller failed");
-        }
-    });
-    dir
-}
-
-/// The process tests of one file run one at a time (realtime loops on 2 cores).
-pub fn serial() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+    arm_testkit::bin_dir(
+        env!("CARGO_BIN_EXE_arm-driver-udp"),
+        &["arm-estimator", "arm-controller", "arm-launch"],
+    )
 }
 
 /// A fresh directory for one test.
 pub fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("arm-udp-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    arm_testkit::tmp("arm-udp", name)
 }
 
 /// The iceoryx2 domain of one test: its own, fixed (as the launcher's system tests do), so
@@ -61,14 +31,7 @@ pub fn domain(name: &str) -> String {
 
 /// The paper scenario with `replace` applied, written to `dir/scenario.toml`.
 pub fn scenario(dir: &Path, replace: &[(&str, &str)]) -> PathBuf {
-    let mut text = arm_control::config::PAPER_TWO_LINK_TOML.to_owned();
-    for (from, to) in replace {
-        assert!(text.contains(from), "{from:?} not in the paper scenario");
-        text = text.replace(from, to);
-    }
-    let p = dir.join("scenario.toml");
-    std::fs::write(&p, text).unwrap();
-    p
+    arm_testkit::paper_scenario(dir, replace)
 }
 
 /// The driver's watchdog for realtime tests that are not about it: 1000 periods (1 s at
@@ -131,18 +94,16 @@ impl Kid {
 
     /// Waits at most `limit` for the exit.
     pub fn wait_for(&mut self, limit: Duration) -> ExitStatus {
-        let t = Instant::now();
-        loop {
-            if let Some(st) = self.child.try_wait().unwrap() {
-                return st;
-            }
-            assert!(
-                t.elapsed() < limit,
-                "{} did not exit within {limit:?}",
-                self.name
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        let mut status = None;
+        arm_testkit::wait_until(
+            limit,
+            || {
+                status = self.child.try_wait().unwrap();
+                status.is_some()
+            },
+            || format!("{} did not exit", self.name),
+        );
+        status.unwrap()
     }
 
     /// Sends `sig` (e.g. "TERM", "KILL").
@@ -197,52 +158,7 @@ pub fn spawn_emulator(args: &[&str], dir: &Path) -> (Kid, std::net::SocketAddr) 
     (kid, addr)
 }
 
-/// Waits until the CSV log `path` has at least `rows` data rows; panics with `diag()` after
-/// `limit` (a bound for a broken run, not a timing criterion).
-pub fn wait_rows(path: &Path, rows: usize, limit: Duration, diag: impl Fn() -> String) {
-    let t = Instant::now();
-    loop {
-        let n = std::fs::read_to_string(path)
-            .map(|s| s.lines().count().saturating_sub(1))
-            .unwrap_or(0);
-        if n >= rows {
-            return;
-        }
-        assert!(
-            t.elapsed() < limit,
-            "{} has {n} < {rows} rows after {limit:?}\n{}",
-            path.display(),
-            diag()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-/// Waits until the file `path` contains `needle`; panics after `limit`.
-pub fn wait_text(path: &Path, needle: &str, limit: Duration) {
-    let t = Instant::now();
-    loop {
-        let text = std::fs::read_to_string(path).unwrap_or_default();
-        if text.contains(needle) {
-            return;
-        }
-        assert!(
-            t.elapsed() < limit,
-            "{} never said {needle:?} within {limit:?}:\n{text}",
-            path.display()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 /// `dir/name` as text ("" if missing).
 pub fn read(dir: &Path, name: &str) -> String {
     std::fs::read_to_string(dir.join(name)).unwrap_or_default()
-}
-
-/// `dir/name` as JSON.
-pub fn json(path: &Path) -> serde_json::Value {
-    let text =
-        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
-    serde_json::from_str(&text).unwrap()
 }

@@ -1,0 +1,246 @@
+//! The launcher's command line, and what follows from more than one option: the wait
+//! strategy, the placement and the SCHED_FIFO priority the loops actually get. The defaults
+//! are `arm_service::launch`'s, which the benchmarks read too.
+
+use std::path::PathBuf;
+
+use arm_service::launch::{default_placement, default_wait, Placement, DEFAULT_RT_PRIORITY};
+use arm_service::{RunMode, WaitStrategy};
+use clap::{Parser, ValueEnum};
+
+/// Which NDO settings to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum NdoSel {
+    On,
+    Off,
+    Both,
+}
+
+impl NdoSel {
+    /// The settings to run (NDO on?), in this order.
+    pub fn settings(self) -> &'static [bool] {
+        match self {
+            NdoSel::On => &[true],
+            NdoSel::Off => &[false],
+            NdoSel::Both => &[true, false],
+        }
+    }
+}
+
+/// What the exit status of `arm-launch` means (shown by `--help`).
+const EXIT_CODES: &str = "\
+Exit status:
+  0    every run completed without a safe stop
+  1    a process failed or a run did not complete, or an error before or after the runs
+  2    invalid command line
+  3    a run ended in the safe state (all processes exited normally): its summary.json has
+       completed: false and no control result
+  130  interrupted (Ctrl-C / SIGTERM); the logs of what ran are kept";
+
+/// Runs the paper's two-link scenario (or any scenario) through plant, estimator and
+/// controller processes and writes results and plots.
+///
+/// Exits 0 only when every run completed without a safe stop; 3 when a run ended in the
+/// safe state, 1 when a process failed, 130 on Ctrl-C (see `EXIT_CODES`, printed by --help).
+#[derive(Debug, Parser)]
+#[command(name = "arm-launch", version, after_help = EXIT_CODES)]
+pub struct Args {
+    /// Scenario file (default: config/paper_two_link.toml, built in).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long, default_value = "out")]
+    pub out: PathBuf,
+    /// NDO compensation on, off or both (two runs).
+    #[arg(long, value_enum, default_value_t = NdoSel::Both)]
+    pub ndo: NdoSel,
+    /// `realtime`: plant on the wall clock; `lockstep`: deterministic, as fast as possible.
+    #[arg(long, value_enum, default_value_t = RunMode::Realtime)]
+    pub mode: RunMode,
+    /// Run the in-process simulator instead of three processes (the reference).
+    #[arg(long)]
+    pub in_process: bool,
+    /// How estimator, controller and plant wait for samples. Default: `futex` in realtime
+    /// (the fastest blocking wake, see docs/wake-path.md), `yield` in lockstep (no idle
+    /// time to save; 1.5-2x the cycles per second of a blocking wake).
+    #[arg(long, value_enum)]
+    pub wait: Option<WaitStrategy>,
+    /// SCHED_FIFO priority of the loop threads (0 = ordinary scheduling): the estimator runs
+    /// at N, the controller at N+1, the driver at N+2. Keeps other work on the machine (a
+    /// compiler, tests) from delaying the cycle; the steps make each hand-off preempt the
+    /// sender, so a stage's logging runs after the driver holds its command, and a runaway
+    /// estimator or controller cannot starve the driver's watchdog. Ignored with
+    /// `--wait busy|yield` (spinning FIFO threads starve their core-mates and run into the
+    /// kernel's RT throttling: ~950 ms stalls measured) and in lockstep (no deadlines; a
+    /// saturated FIFO ring would starve the log writers).
+    #[arg(long, default_value_t = DEFAULT_RT_PRIORITY, value_parser = clap::value_parser!(u8).range(0..=97))]
+    pub rt_priority: u8,
+    /// Spin window for `--wait spin-block` [µs].
+    #[arg(long, default_value_t = 20)]
+    pub spin_us: u64,
+    /// CPU placement preset (overridden per process by --cpu-*). Default: `same-core`
+    /// (`spread` with --low-latency).
+    #[arg(long, value_enum)]
+    pub placement: Option<Placement>,
+    /// The benchmark's low-latency option: `--wait yield --placement spread` unless those are
+    /// given. Loop p50 ~10 µs instead of ~80 µs, but both cores spin at 100 % and deadline
+    /// misses are ~5e-4 instead of ~1e-5 (bench/results/latest.md). Spinning without FIFO on
+    /// two cores, a stage can lose its vCPU to the host for 10-40 ms while the simulated arm
+    /// runs on; for long runs on a shared VM raise `safety.command_timeout_periods` to 100
+    /// (README).
+    #[arg(long)]
+    pub low_latency: bool,
+    /// Pin the plant to this core.
+    #[arg(long)]
+    pub cpu_plant: Option<usize>,
+    /// Pin the estimator to this core.
+    #[arg(long)]
+    pub cpu_estimator: Option<usize>,
+    /// Pin the controller to this core.
+    #[arg(long)]
+    pub cpu_controller: Option<usize>,
+    /// iceoryx2 domain (resource prefix); separate runs with different domains are isolated.
+    #[arg(long, default_value = "arm")]
+    pub domain: String,
+    /// The driver on the arm's side: `sim` (the simulated arm, `arm-plant`), `udp` (the UDP
+    /// bridge `arm-driver-udp` to the robot controller at `--driver-addr`) or the path of any
+    /// executable speaking the driver contract (it gets the same arguments as `arm-plant`).
+    #[arg(long, default_value = "sim")]
+    pub driver: String,
+    /// For `--driver udp`: the robot controller's UDP address (e.g. 127.0.0.1:30200).
+    #[arg(long, value_name = "ADDR")]
+    pub driver_addr: Option<String>,
+    /// Extra argument passed to the driver (repeatable).
+    #[arg(long = "driver-arg", allow_hyphen_values = true)]
+    pub driver_args: Vec<String>,
+    /// Folder with the service binaries (default: next to this executable).
+    #[arg(long)]
+    pub bin_dir: Option<PathBuf>,
+    /// Skip the PNG plots.
+    #[arg(long)]
+    pub no_plots: bool,
+    /// Stop each run after this many cycles (default: the scenario's duration).
+    #[arg(long)]
+    pub cycles: Option<u64>,
+    /// Skip the preflight host-jitter measurement before the first real-time run.
+    #[arg(long)]
+    pub no_preflight: bool,
+    /// Length of the preflight host-jitter measurement [s], > 0 and <= 60.
+    #[arg(
+        long,
+        value_name = "SECONDS",
+        default_value_t = 1.0,
+        value_parser = parse_preflight_s,
+        allow_negative_numbers = true
+    )]
+    pub preflight_s: f64,
+}
+
+/// `--preflight-s`: a number of seconds in (0, 60].
+fn parse_preflight_s(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    if v > 0.0 && v <= 60.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be > 0 and <= 60 seconds, got {s}"))
+    }
+}
+
+impl Args {
+    /// `--wait`, else `yield` for `--low-latency`, else the mode's default.
+    pub fn wait_strategy(&self) -> WaitStrategy {
+        self.wait
+            .unwrap_or_else(|| default_wait(self.mode, self.low_latency))
+    }
+
+    /// `--placement`, else the default (`spread` with `--low-latency`, else `same-core`).
+    pub fn placement(&self) -> Placement {
+        self.placement
+            .unwrap_or(default_placement(self.low_latency))
+    }
+
+    /// The SCHED_FIFO base priority the loop threads actually get: none for spinning waits
+    /// (they would starve their core-mates) and in lockstep (no deadlines).
+    pub fn effective_rt_priority(&self) -> u8 {
+        let spinning = matches!(
+            self.wait_strategy(),
+            WaitStrategy::Busy | WaitStrategy::Yield
+        );
+        if spinning || self.mode == RunMode::Lockstep {
+            0
+        } else {
+            self.rt_priority
+        }
+    }
+}
+
+/// The command-line spelling of a value (`lockstep`, `spin-block`, ...), as the services
+/// parse it back.
+pub fn value_name<T: ValueEnum>(v: &T) -> String {
+    v.to_possible_value()
+        .map(|v| v.get_name().to_owned())
+        .unwrap_or_default()
+}
+
+#[cfg(test)]
+pub(crate) fn parse(a: &[&str]) -> Args {
+    Args::parse_from(std::iter::once("arm-launch").chain(a.iter().copied()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_per_mode_and_the_low_latency_shorthand() {
+        let a = parse(&[]);
+        assert_eq!(a.wait_strategy(), WaitStrategy::Futex);
+        assert_eq!(a.placement(), Placement::SameCore);
+        assert_eq!(a.rt_priority, DEFAULT_RT_PRIORITY);
+        assert_eq!(
+            parse(&["--mode", "lockstep"]).wait_strategy(),
+            WaitStrategy::Yield
+        );
+        let ll = parse(&["--low-latency"]);
+        assert_eq!(ll.wait_strategy(), WaitStrategy::Yield);
+        assert_eq!(ll.placement(), Placement::Spread);
+        // Explicit options win over the shorthand.
+        let mixed = parse(&[
+            "--low-latency",
+            "--wait",
+            "event",
+            "--placement",
+            "same-core",
+        ]);
+        assert_eq!(mixed.wait_strategy(), WaitStrategy::Event);
+        assert_eq!(mixed.placement(), Placement::SameCore);
+        assert_eq!(NdoSel::Both.settings(), [true, false]);
+        assert_eq!(value_name(&WaitStrategy::SpinBlock), "spin-block");
+    }
+
+    #[test]
+    fn preflight_options_and_rt_priority() {
+        let a = parse(&[]);
+        assert!(!a.no_preflight);
+        assert_eq!(a.preflight_s, 1.0);
+        assert_eq!(a.effective_rt_priority(), 20);
+        assert_eq!(parse(&["--preflight-s", "60"]).preflight_s, 60.0);
+        assert!(parse(&["--no-preflight"]).no_preflight);
+        for bad in ["0", "-1", "60.5", "nan", "x"] {
+            let e = Args::try_parse_from(["arm-launch", "--preflight-s", bad]).unwrap_err();
+            assert_eq!(e.kind(), clap::error::ErrorKind::ValueValidation, "{bad}");
+            assert!(e.to_string().contains("--preflight-s"), "{e}");
+        }
+        // Spinning waits and lockstep run ordinary, and so does their preflight.
+        assert_eq!(parse(&["--low-latency"]).effective_rt_priority(), 0);
+        assert_eq!(parse(&["--mode", "lockstep"]).effective_rt_priority(), 0);
+        let help = <Args as clap::CommandFactory>::command()
+            .render_long_help()
+            .to_string();
+        assert!(
+            help.contains("Exit status:") && help.contains("  3    a run ended in the safe state")
+        );
+    }
+}

@@ -1,0 +1,623 @@
+//! After a run: the three processes' CSV logs merged into the run record and `timing.csv`,
+//! and their summary files (`plant_summary.json` as [`DriverSummary`], the stages' as
+//! [`StageSummary`]) into the run's [`Summary`]. A missing or unreadable summary file is a
+//! warning in `summary.json` (and, for the driver's, an incomplete run), never a 0.
+
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::fs;
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use arm_control::config::Scenario;
+use arm_control::record::{CycleRecord, RunRecord};
+use arm_report::summary::{DesignInfo, Summary};
+use arm_schema::{DriverSummary, Role, StageSummary, StopReason};
+use arm_service::records::read_log;
+use arm_service::RunMode;
+use serde::de::DeserializeOwned;
+
+use crate::args::value_name;
+use crate::supervise::log_tail;
+
+/// One run, merged.
+#[derive(Debug)]
+pub struct Merged {
+    /// Every cycle the plant logged, with the estimator's answer where it gave one.
+    pub run: RunRecord,
+    /// The run's `summary.json`.
+    pub summary: Summary,
+    /// Whether the driver finished its run (`Err`: why not).
+    pub driver_done: Result<(), String>,
+}
+
+/// Merges the process logs in `dir` into the run record, `timing.csv` and the summary.
+pub fn merge(
+    mode: RunMode,
+    s: &Scenario,
+    info: &DesignInfo,
+    dir: &Path,
+    ndo: bool,
+) -> Result<Merged> {
+    let logs = Logs::read(dir)?;
+    let (records, timing) = logs.merge(s.n())?;
+    fs::write(dir.join("timing.csv"), timing).context("writing timing.csv")?;
+    let run = RunRecord {
+        n: s.n(),
+        rate_hz: s.timing.rate_hz,
+        ndo,
+        records,
+    };
+    let mut summary = Summary::from_run(&run, &s.name, info);
+    summary.mode = Some(value_name(&mode));
+    let driver_done = add_process_summaries(&mut summary, dir);
+    if run.records.is_empty() {
+        bail_if_empty(dir)?;
+    }
+    Ok(Merged {
+        run,
+        summary,
+        driver_done,
+    })
+}
+
+/// A CSV log: its header and rows.
+type Log = (Vec<String>, Vec<Vec<f64>>);
+
+/// The three per-cycle logs of one run (a stage's missing log reads as empty).
+struct Logs {
+    plant: Log,
+    estimator: Log,
+    controller: Log,
+}
+
+/// Where the plant log's column groups start.
+struct PlantCols {
+    /// `qL1`: q_L, q_a, dq_L, dq_a follow, n each.
+    state: usize,
+    /// `f_L1`: f_L then f_a.
+    f: usize,
+    /// `u1`.
+    u: usize,
+    /// `lat_pe_ns`: the four latencies.
+    lat: usize,
+    /// `flags`.
+    flags: usize,
+}
+
+impl Logs {
+    fn read(dir: &Path) -> Result<Self> {
+        let plant_log = dir.join("plant.csv");
+        let plant = if plant_log.exists() {
+            read_log(&plant_log).context("reading plant.csv")?
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        Ok(Self {
+            plant,
+            estimator: read_log(&dir.join("estimator.csv")).unwrap_or_default(),
+            controller: read_log(&dir.join("controller.csv")).unwrap_or_default(),
+        })
+    }
+
+    /// One record per plant row and the text of `timing.csv`.
+    fn merge(&self, n: usize) -> Result<(Vec<CycleRecord>, String)> {
+        let mut timing = String::from(
+            "seq,lat_pe_ns,lat_ec_ns,lat_cp_ns,loop_ns,est_compute_ns,ctl_compute_ns,flags\n",
+        );
+        let (ph, prows) = &self.plant;
+        if prows.is_empty() {
+            return Ok((Vec::new(), timing));
+        }
+        let cols = PlantCols {
+            state: col(ph, "qL1")?,
+            f: col(ph, "f_L1")?,
+            u: col(ph, "u1")?,
+            lat: col(ph, "lat_pe_ns")?,
+            flags: col(ph, "flags")?,
+        };
+        let (eh, erows) = &self.estimator;
+        let (ch, crows) = &self.controller;
+        let ecol = opt_col(eh, "dqL_hat1")?;
+        let est_compute = opt_col(eh, "compute_ns")?;
+        let ctl_compute = opt_col(ch, "compute_ns")?;
+        let est = by_seq(erows);
+        let ctl = by_seq(crows);
+        let mut records = Vec::with_capacity(prows.len());
+        for p in prows {
+            let seq = p[0] as u64;
+            let e = est.get(&seq).copied();
+            records.push(record(p, &cols, e.map(|e| &e[ecol..]), n));
+            let ec = e.map_or(-1.0, |e| e[est_compute]);
+            let cc = ctl.get(&seq).map_or(-1.0, |c| c[ctl_compute]);
+            let l = &p[cols.lat..cols.lat + 4];
+            let _ = writeln!(
+                timing,
+                "{seq},{},{},{},{},{ec},{cc},{}",
+                l[0], l[1], l[2], l[3], p[cols.flags]
+            );
+        }
+        Ok((records, timing))
+    }
+}
+
+/// The rows of a stage's log by the sequence number they answer (the last row wins).
+fn by_seq(rows: &[Vec<f64>]) -> HashMap<u64, &Vec<f64>> {
+    rows.iter().map(|r| (r[0] as u64, r)).collect()
+}
+
+/// The record of plant row `p`, with the estimator's row `est` from its `dqL_hat1` column
+/// on (`None`: the estimator never answered this sample).
+fn record(p: &[f64], c: &PlantCols, est: Option<&[f64]>, n: usize) -> CycleRecord {
+    let mut r = CycleRecord {
+        seq: p[0] as u64,
+        t: p[1],
+        ..CycleRecord::default()
+    };
+    let s = c.state;
+    r.q_l[..n].copy_from_slice(&p[s..s + n]);
+    r.q_a[..n].copy_from_slice(&p[s + n..s + 2 * n]);
+    r.dq_l[..n].copy_from_slice(&p[s + 2 * n..s + 3 * n]);
+    r.dq_a[..n].copy_from_slice(&p[s + 3 * n..s + 4 * n]);
+    r.f_l[..n].copy_from_slice(&p[c.f..c.f + n]);
+    r.f_a[..n].copy_from_slice(&p[c.f + n..c.f + 2 * n]);
+    r.u[..n].copy_from_slice(&p[c.u..c.u + n]);
+    match est {
+        Some(e) => {
+            r.dq_l_hat[..n].copy_from_slice(&e[..n]);
+            r.dq_a_hat[..n].copy_from_slice(&e[n..2 * n]);
+            r.fhat_l[..n].copy_from_slice(&e[2 * n..3 * n]);
+            r.fhat_a[..n].copy_from_slice(&e[3 * n..4 * n]);
+        }
+        None => {
+            // The estimator never answered this sample: say so with NaN, not zeros.
+            for a in [
+                &mut r.dq_l_hat,
+                &mut r.dq_a_hat,
+                &mut r.fhat_l,
+                &mut r.fhat_a,
+            ] {
+                a[..n].fill(f64::NAN);
+            }
+        }
+    }
+    r
+}
+
+fn col(header: &[String], name: &str) -> Result<usize> {
+    header
+        .iter()
+        .position(|h| h == name)
+        .with_context(|| format!("log column {name} missing"))
+}
+
+/// [`col`] of a log that may be empty (then 0: it has no rows to index).
+fn opt_col(header: &[String], name: &str) -> Result<usize> {
+    if header.is_empty() {
+        Ok(0)
+    } else {
+        col(header, name)
+    }
+}
+
+/// Reads `dir/name` as `T`: `Ok(None)` if there is no such file, `Err(why)` if it cannot be
+/// read or does not parse as `T`.
+fn read_summary_file<T: DeserializeOwned>(dir: &Path, name: &str) -> Result<Option<T>, String> {
+    let text = match fs::read_to_string(dir.join(name)) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(format!("{name} unreadable: {e}")),
+    };
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| format!("{name} does not parse: {e}"))
+}
+
+/// Adds the figures of the processes' summary files in `dir` to `summary`: latency, CPU,
+/// lost samples, deadline misses, safe stop. Returns whether the driver finished its run.
+fn add_process_summaries(summary: &mut Summary, dir: &Path) -> Result<(), String> {
+    summary.latency_ns = Some(Default::default());
+    summary.processes = Some(Default::default());
+    summary.lost_samples = Some(0);
+    let driver_done = match read_summary_file::<DriverSummary>(dir, "plant_summary.json") {
+        Ok(Some(p)) => add_driver(summary, p),
+        Ok(None) => {
+            summary
+                .warnings
+                .push("plant_summary.json missing: the plant did not finish".into());
+            Err("plant_summary.json missing".to_owned())
+        }
+        Err(why) => {
+            summary.warnings.push(format!("{why}: no driver figures"));
+            Err(why)
+        }
+    };
+    for (role, key) in [
+        (Role::Estimator, "estimator_compute"),
+        (Role::Controller, "controller_compute"),
+    ] {
+        let file = format!("{}_summary.json", role.as_str());
+        match read_summary_file::<StageSummary>(dir, &file) {
+            Ok(Some(st)) => add_stage(summary, role, key, st),
+            Ok(None) => summary
+                .warnings
+                .push(format!("{file} missing: that process did not finish")),
+            Err(why) => summary
+                .warnings
+                .push(format!("{why}: no {} figures", role.as_str())),
+        }
+    }
+    driver_done
+}
+
+/// The driver's part of the summary; `Err` when it stopped before completing its run.
+fn add_driver(summary: &mut Summary, p: DriverSummary) -> Result<(), String> {
+    summary
+        .latency_ns
+        .get_or_insert_default()
+        .extend(p.latency_ns);
+    summary.deadline_misses = Some(p.deadline_misses);
+    summary.deadline_misses_host = Some(p.deadline_misses_host);
+    if !p.has_truth {
+        // A hardware driver does not know the disturbance: no estimation error to report.
+        summary.ndo_rms_error.fill(f64::NAN);
+        summary
+            .warnings
+            .push("the driver reports no true disturbance: ndo_rms_error is null".into());
+    }
+    summary
+        .processes
+        .get_or_insert_default()
+        .insert("plant".to_owned(), p.process);
+    if !p.driver_counters.is_empty() {
+        summary.driver_counters = Some(p.driver_counters);
+    }
+    *summary.lost_samples.get_or_insert(0) += p.lost_commands;
+    summary.safe_stop = p.safe_stop;
+    match p.stop_reason {
+        StopReason::Completed => Ok(()),
+        r => Err(format!("the driver stopped: {r}")),
+    }
+}
+
+/// A stage's part of the summary: its compute time as `latency_ns[key]`, its CPU, its lost
+/// samples.
+fn add_stage(summary: &mut Summary, role: Role, key: &str, st: StageSummary) {
+    if st.role != role {
+        summary.warnings.push(format!(
+            "{}_summary.json was written by the {}",
+            role.as_str(),
+            st.role.as_str()
+        ));
+    }
+    summary
+        .latency_ns
+        .get_or_insert_default()
+        .insert(key.to_owned(), st.compute_ns);
+    summary
+        .processes
+        .get_or_insert_default()
+        .insert(role.as_str().to_owned(), st.process);
+    *summary.lost_samples.get_or_insert(0) += st.lost_samples;
+}
+
+/// An empty run is an error if the plant said why (its log's tail).
+fn bail_if_empty(dir: &Path) -> Result<()> {
+    let tail = log_tail(&dir.join("plant.log"), 6);
+    if tail.trim().is_empty() {
+        return Ok(());
+    }
+    bail!(
+        "no cycles were logged in {}; plant log:\n{tail}",
+        dir.display()
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arm_schema::{Fault, LatencySummary, LoopCost, SafeStop};
+    use arm_service::records::{ControllerRow, EstimatorRow, PlantRow};
+    use std::collections::BTreeMap;
+
+    fn cost(cpu_pct: f64) -> LoopCost {
+        LoopCost {
+            cpu_pct,
+            cpu_s: 0.5,
+            wall_s: 2.0,
+            allocs_in_loop: 4,
+            loop_thread_allocs: 3,
+            allocs_per_cycle: 1.0,
+            allocs_in_iceoryx2_loan: 3,
+            own_allocs_per_cycle: 0.0,
+            alloc_counting: true,
+        }
+    }
+
+    fn lat(p50_ns: u64) -> LatencySummary {
+        LatencySummary {
+            p50_ns,
+            max_ns: 2 * p50_ns,
+            count: 3,
+            ..Default::default()
+        }
+    }
+
+    fn driver_summary() -> DriverSummary {
+        DriverSummary {
+            driver: "sim".into(),
+            contract_version: 1,
+            cycles: 3,
+            deadline_misses: 2,
+            deadline_misses_host: 1,
+            late_commands: 0,
+            lost_commands: 5,
+            rejected_commands: 0,
+            clamped_commands: 0,
+            ignored_in_safe_state: 0,
+            rearms: 0,
+            send_failures: 0,
+            safe_stop: None,
+            safe_events: vec![],
+            latency_ns: BTreeMap::from([("loop".into(), lat(80_000))]),
+            process: cost(10.0),
+            log_dropped: 0,
+            stale_nodes_removed: 0,
+            plant_overruns: 0,
+            host_stalls: 0,
+            host_stall_total_ns: 0,
+            commands_without_wakeup: 0,
+            driver_counters: BTreeMap::new(),
+            has_truth: true,
+            stop_reason: StopReason::Completed,
+        }
+    }
+
+    fn stage_summary(role: Role, lost: u64) -> StageSummary {
+        StageSummary {
+            role,
+            cycles: 3,
+            lost_samples: lost,
+            refused_inputs: 0,
+            send_failures: 0,
+            invalid_inputs: 0,
+            compute_ns: lat(if role == Role::Estimator { 4000 } else { 6000 }),
+            log_dropped: 0,
+            stop_reason: StopReason::DriverFinished,
+            stop_detail: String::new(),
+            samples_without_wakeup: 0,
+            counters: BTreeMap::new(),
+            process: cost(if role == Role::Estimator { 20.0 } else { 30.0 }),
+        }
+    }
+
+    fn write_json<T: serde::Serialize>(dir: &Path, name: &str, v: &T) {
+        fs::write(dir.join(name), serde_json::to_string_pretty(v).unwrap()).unwrap();
+    }
+
+    /// Three plant rows (seq 0..3), the estimator answering 0 and 2, the controller all.
+    fn write_logs(dir: &Path, n: usize) {
+        let mut plant = PlantRow::header(n) + "\n";
+        for k in 0..3u64 {
+            let mut r = PlantRow::zeroed(n);
+            r.seq = k;
+            r.t = k as f64 * 1e-3;
+            for (i, x) in r.x[..4 * n].iter_mut().enumerate() {
+                *x = k as f64 + i as f64 / 10.0;
+            }
+            r.f[..2 * n].fill(0.5);
+            r.u[..n].fill(-1.25);
+            r.cmd_seq = k;
+            r.flags = if k == 1 {
+                PlantRow::FLAG_DEADLINE_MISS
+            } else {
+                0
+            };
+            r.latency_ns = [1, 2, 3, 10 + k];
+            PlantRow::format(&r, &mut plant);
+            plant.push('\n');
+        }
+        fs::write(dir.join("plant.csv"), plant).unwrap();
+        let mut est = EstimatorRow::header(n) + "\n";
+        for k in [0u64, 2] {
+            let r = EstimatorRow {
+                n: n as u32,
+                seq: k,
+                dq_hat: [0.25; 2 * arm_schema::MAX_LINKS],
+                f_hat: [0.75; 2 * arm_schema::MAX_LINKS],
+                compute_ns: 400 + k,
+                invalid: 0,
+            };
+            EstimatorRow::format(&r, &mut est);
+            est.push('\n');
+        }
+        fs::write(dir.join("estimator.csv"), est).unwrap();
+        let mut ctl = ControllerRow::header(n) + "\n";
+        for k in 0..3u64 {
+            let r = ControllerRow {
+                n: n as u32,
+                seq: k,
+                u: [-1.25; arm_schema::MAX_LINKS],
+                u_c: [-1.0; arm_schema::MAX_LINKS],
+                compute_ns: 600 + k,
+            };
+            ControllerRow::format(&r, &mut ctl);
+            ctl.push('\n');
+        }
+        fs::write(dir.join("controller.csv"), ctl).unwrap();
+    }
+
+    fn merged(dir: &Path) -> Merged {
+        let s = Scenario::paper_two_link();
+        merge(RunMode::Lockstep, &s, &DesignInfo::default(), dir, true).unwrap()
+    }
+
+    #[test]
+    fn logs_and_typed_summaries_merge_into_the_run_and_its_summary() {
+        let d = tempfile::tempdir().unwrap();
+        write_logs(d.path(), 2);
+        write_json(d.path(), "plant_summary.json", &driver_summary());
+        write_json(
+            d.path(),
+            "estimator_summary.json",
+            &stage_summary(Role::Estimator, 1),
+        );
+        write_json(
+            d.path(),
+            "controller_summary.json",
+            &stage_summary(Role::Controller, 2),
+        );
+        let m = merged(d.path());
+        assert_eq!(m.driver_done, Ok(()));
+        let recs = &m.run.records;
+        assert_eq!(recs.len(), 3);
+        assert_eq!(
+            (recs[2].seq, recs[2].t, recs[2].q_l[1], recs[2].dq_a[1]),
+            (2, 2e-3, 2.1, 2.7)
+        );
+        assert_eq!((recs[1].f_a[1], recs[1].u[0]), (0.5, -1.25));
+        assert_eq!((recs[0].dq_l_hat[0], recs[2].fhat_a[1]), (0.25, 0.75));
+        // Seq 1 was never answered by the estimator: NaN, not 0.
+        assert!(recs[1].dq_l_hat[0].is_nan() && recs[1].fhat_a[1].is_nan());
+        let timing = fs::read_to_string(d.path().join("timing.csv")).unwrap();
+        let lines: Vec<&str> = timing.lines().collect();
+        assert_eq!(
+            lines,
+            [
+                "seq,lat_pe_ns,lat_ec_ns,lat_cp_ns,loop_ns,est_compute_ns,ctl_compute_ns,flags",
+                "0,1,2,3,10,400,600,0",
+                "1,1,2,3,11,-1,601,1",
+                "2,1,2,3,12,402,602,0",
+            ]
+        );
+        let s = &m.summary;
+        assert_eq!(s.mode.as_deref(), Some("lockstep"));
+        assert_eq!(s.lost_samples, Some(5 + 1 + 2));
+        assert_eq!(
+            (s.deadline_misses, s.deadline_misses_host),
+            (Some(2), Some(1))
+        );
+        let l = s.latency_ns.as_ref().unwrap();
+        assert_eq!(l["loop"], lat(80_000));
+        assert_eq!(l["estimator_compute"].p50_ns, 4000);
+        assert_eq!(l["controller_compute"].max_ns, 12_000);
+        let p = s.processes.as_ref().unwrap();
+        assert_eq!(
+            (
+                p["plant"].cpu_pct,
+                p["estimator"].cpu_pct,
+                p["controller"].cpu_pct
+            ),
+            (10.0, 20.0, 30.0)
+        );
+        assert_eq!(s.safe_stop, None);
+        assert_eq!(s.driver_counters, None);
+        assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+    }
+
+    #[test]
+    fn a_safe_stop_counters_and_a_driver_without_truth_are_carried_over() {
+        let d = tempfile::tempdir().unwrap();
+        write_logs(d.path(), 2);
+        let stop = SafeStop {
+            fault: Fault::ControllerLost,
+            cycle: 2,
+            last_good_cycle: 1,
+            time_to_safe_ns: 2_000_000,
+            host_stall_ns: 0,
+            stale_ticks: 2,
+            at_mono_ns: 7,
+            detail: "controller died".into(),
+        };
+        let mut p = driver_summary();
+        p.safe_stop = Some(stop.clone());
+        p.safe_events = vec![stop.clone()];
+        p.has_truth = false;
+        p.driver_counters = BTreeMap::from([("bad_datagrams".into(), 4)]);
+        p.stop_reason = StopReason::CommandStall;
+        write_json(d.path(), "plant_summary.json", &p);
+        // The controller's file under the estimator's name: said, and still merged.
+        write_json(
+            d.path(),
+            "estimator_summary.json",
+            &stage_summary(Role::Controller, 0),
+        );
+        let m = merged(d.path());
+        assert_eq!(
+            m.driver_done,
+            Err("the driver stopped: command_stall".to_owned())
+        );
+        let s = &m.summary;
+        assert_eq!(s.safe_stop, Some(stop));
+        assert_eq!(
+            s.driver_counters,
+            Some(BTreeMap::from([("bad_datagrams".into(), 4)]))
+        );
+        assert!(s.ndo_rms_error.iter().all(|e| e.is_nan()));
+        let w = s.warnings.join("\n");
+        assert!(w.contains("no true disturbance"), "{w}");
+        assert!(
+            w.contains("estimator_summary.json was written by the controller"),
+            "{w}"
+        );
+        assert!(
+            w.contains("controller_summary.json missing: that process did not finish"),
+            "{w}"
+        );
+    }
+
+    #[test]
+    fn a_missing_or_unparsable_summary_is_a_warning_and_an_incomplete_run_not_a_zero() {
+        let d = tempfile::tempdir().unwrap();
+        write_logs(d.path(), 2);
+        let m = merged(d.path());
+        assert_eq!(m.driver_done, Err("plant_summary.json missing".to_owned()));
+        assert_eq!(m.summary.deadline_misses, None);
+        assert!(m.summary.warnings[0].contains("plant_summary.json missing"));
+
+        // A renamed field is a parse error naming the field, not a silent 0.
+        let mut v = serde_json::to_value(driver_summary()).unwrap();
+        let o = v.as_object_mut().unwrap();
+        let misses = o.remove("deadline_misses").unwrap();
+        o.insert("missed_deadlines".into(), misses);
+        write_json(d.path(), "plant_summary.json", &v);
+        fs::write(d.path().join("controller_summary.json"), "{\"role\": ").unwrap();
+        let m = merged(d.path());
+        let why = m.driver_done.unwrap_err();
+        assert!(
+            why.starts_with("plant_summary.json does not parse"),
+            "{why}"
+        );
+        assert!(why.contains("deadline_misses"), "{why}");
+        assert_eq!(m.summary.deadline_misses, None);
+        let w = m.summary.warnings.join("\n");
+        assert!(w.contains("no driver figures"), "{w}");
+        assert!(
+            w.contains("controller_summary.json does not parse")
+                && w.contains("no controller figures"),
+            "{w}"
+        );
+    }
+
+    #[test]
+    fn an_empty_run_is_an_error_only_when_the_plant_said_why() {
+        let d = tempfile::tempdir().unwrap();
+        let m = merged(d.path());
+        assert!(m.run.records.is_empty());
+        fs::write(d.path().join("plant.log"), "error: no robot\n").unwrap();
+        let s = Scenario::paper_two_link();
+        let e = merge(
+            RunMode::Realtime,
+            &s,
+            &DesignInfo::default(),
+            d.path(),
+            true,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("no cycles were logged") && e.contains("no robot"),
+            "{e}"
+        );
+    }
+}

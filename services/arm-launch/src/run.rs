@@ -1,0 +1,235 @@
+//! The launcher's sequence: the scenario and its design, the preflight, one run per NDO
+//! setting (three processes, or the in-process simulator), each written to
+//! `<out>/ndo_on|ndo_off/` (`run.csv`, `summary.json`), then the plots and the results table.
+
+use std::fs;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use arm_control::config::Scenario;
+use arm_control::design::Design;
+use arm_control::record::RunRecord;
+use arm_control::sim::simulate_with;
+use arm_report::csv::write_run_csv;
+use arm_report::plots::{plot_runs_marked, SafeStopMark, SafeStops};
+use arm_report::summary::{write_summary, DesignInfo, Summary};
+use arm_report::table::results_table;
+use arm_service::preflight::HostJitter;
+use arm_service::{CpuTimes, RunMode};
+
+use crate::args::Args;
+use crate::merge::{merge, Merged};
+use crate::outcome::{exit_code, run_end, withhold_unless_clean, RunEnd};
+use crate::preflight::{host_figures, run_preflight};
+use crate::supervise::{remove_idle_domain_leftovers, supervise};
+
+/// What every run of one launch shares.
+struct Launch {
+    args: Args,
+    scenario: Scenario,
+    /// The scenario file the services read.
+    config_path: PathBuf,
+    design: Design,
+    info: DesignInfo,
+    /// Set by Ctrl-C / SIGTERM.
+    stop: Arc<AtomicBool>,
+    /// The preflight's measurement (real-time runs with the preflight on).
+    jitter: Option<HostJitter>,
+}
+
+/// One NDO setting's result.
+enum Setting {
+    /// A run to write: its record, summary (boxed: it is large) and how it ended.
+    Ran(RunRecord, Box<Summary>, RunEnd),
+    /// The processes failed and left nothing to merge.
+    NoResults(RunEnd),
+}
+
+/// Runs every NDO setting of `args`; the exit code (see `EXIT_CODES`).
+pub fn run(args: Args) -> Result<i32> {
+    let launch = Launch::new(args)?;
+    let mut runs: Vec<RunRecord> = Vec::new();
+    let mut summaries = Vec::new();
+    let mut ends: Vec<RunEnd> = Vec::new();
+    for &ndo in launch.args.ndo.settings() {
+        let dir = launch.args.out.join(if ndo { "ndo_on" } else { "ndo_off" });
+        fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let (run, summary, end) = match launch.setting(&dir, ndo)? {
+            Setting::Ran(run, summary, end) => (run, *summary, end),
+            Setting::NoResults(end) => {
+                ends.push(end);
+                return Ok(exit_code(&ends));
+            }
+        };
+        ends.push(end);
+        write_run_csv(&dir.join("run.csv"), &run).context("writing run.csv")?;
+        write_summary(&dir.join("summary.json"), &summary).context("writing summary.json")?;
+        eprintln!(
+            "arm-launch: {} cycles with NDO {} → {}",
+            run.records.len(),
+            if ndo { "on" } else { "off" },
+            dir.display()
+        );
+        runs.push(run);
+        summaries.push(summary);
+        if end.stops_the_sequence() {
+            break;
+        }
+    }
+    if !launch.args.no_plots {
+        plot(&launch.args, &runs, &summaries);
+    }
+    println!("{}", results_table(&summaries));
+    let code = exit_code(&ends);
+    report_safe_stops(&summaries, code);
+    Ok(code)
+}
+
+impl Launch {
+    /// Reads the scenario (or writes the built-in one to `<out>/scenario.toml` for the
+    /// services), designs controller, observer and NDO, installs the Ctrl-C handler and runs
+    /// the preflight.
+    fn new(args: Args) -> Result<Self> {
+        let (scenario, config_path) = match &args.config {
+            Some(p) => (
+                Scenario::from_file(p).with_context(|| format!("config {}", p.display()))?,
+                p.clone(),
+            ),
+            None => {
+                let p = args.out.join("scenario.toml");
+                fs::create_dir_all(&args.out)?;
+                fs::write(&p, arm_control::config::PAPER_TWO_LINK_TOML)?;
+                (Scenario::paper_two_link(), p)
+            }
+        };
+        let design = Design::new(&scenario).context("designing controller, observer and NDO")?;
+        for w in &design.warnings {
+            eprintln!("arm-launch: warning: {w}");
+        }
+        let info = DesignInfo::from(&design);
+        let stop = Arc::new(AtomicBool::new(false));
+        {
+            let stop = stop.clone();
+            ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+                .context("installing the Ctrl-C handler")?;
+        }
+        // Once, before the first real-time run: lockstep and in-process runs have no deadlines.
+        let jitter = if !args.in_process
+            && args.mode == RunMode::Realtime
+            && !args.no_preflight
+            && !stop.load(Ordering::SeqCst)
+        {
+            run_preflight(&args, &scenario)
+        } else {
+            None
+        };
+        Ok(Self {
+            args,
+            scenario,
+            config_path,
+            design,
+            info,
+            stop,
+            jitter,
+        })
+    }
+
+    /// The run of one NDO setting, its logs in `dir`.
+    fn setting(&self, dir: &std::path::Path, ndo: bool) -> Result<Setting> {
+        if self.args.in_process {
+            let run = simulate_with(&self.scenario, &self.design, ndo);
+            let mut s = Summary::from_run(&run, &self.scenario.name, &self.info);
+            s.mode = Some("in-process".into());
+            return Ok(Setting::Ran(run, Box::new(s), RunEnd::Clean));
+        }
+        self.processes(dir, ndo)
+    }
+
+    /// Three processes for one NDO setting, supervised, then merged.
+    fn processes(&self, dir: &std::path::Path, ndo: bool) -> Result<Setting> {
+        // A previous run's logs must not be taken for this one's.
+        for f in [
+            "plant.csv",
+            "estimator.csv",
+            "controller.csv",
+            "plant_summary.json",
+        ] {
+            let _ = fs::remove_file(dir.join(f));
+        }
+        let before = CpuTimes::now();
+        let outcome = supervise(&self.args, &self.config_path, dir, ndo, &self.stop)?;
+        remove_idle_domain_leftovers(&self.args.domain);
+        let steal = before
+            .zip(CpuTimes::now())
+            .and_then(|(a, b)| a.steal_pct(b));
+        let failed = outcome.as_ref().map(|_| {
+            if self.stop.load(Ordering::SeqCst) {
+                RunEnd::Interrupted
+            } else {
+                RunEnd::Failed
+            }
+        });
+        if let Some(msg) = &outcome {
+            eprintln!("arm-launch: {msg}");
+        }
+        let merged = merge(self.args.mode, &self.scenario, &self.info, dir, ndo);
+        let Merged {
+            run,
+            summary: mut s,
+            driver_done,
+        } = match (merged, failed) {
+            (Ok(m), _) => m,
+            (Err(e), Some(end)) => {
+                eprintln!("arm-launch: no results for this run: {e:#}");
+                return Ok(Setting::NoResults(end));
+            }
+            (Err(e), None) => return Err(e),
+        };
+        s.host = self.jitter.as_ref().map(|j| host_figures(j, steal));
+        let end = run_end(failed, &s, &driver_done);
+        if let Some(msg) = &outcome {
+            s.warnings.push(msg.clone());
+        }
+        withhold_unless_clean(&mut s, end, driver_done, outcome.as_deref());
+        Ok(Setting::Ran(run, Box::new(s), end))
+    }
+}
+
+/// The paper's figures of the runs, a safe stop marked where a run had one.
+fn plot(args: &Args, runs: &[RunRecord], summaries: &[Summary]) {
+    let on = runs.iter().find(|r| r.ndo);
+    let off = runs.iter().find(|r| !r.ndo);
+    let mut stops = SafeStops::default();
+    for (r, s) in runs.iter().zip(summaries) {
+        let mark = s.safe_stop.as_ref().map(|st| SafeStopMark::new(r, st));
+        if r.ndo {
+            stops.on = mark;
+        } else {
+            stops.off = mark;
+        }
+    }
+    if runs.iter().any(|r| !r.records.is_empty()) {
+        let dir = args.out.join("plots");
+        match plot_runs_marked(&dir, on, off, &stops) {
+            Ok(files) => eprintln!("arm-launch: {} plots in {}", files.len(), dir.display()),
+            Err(e) => eprintln!("arm-launch: plots not written: {e}"),
+        }
+    }
+}
+
+/// One line per run that ended in the safe state (and the exit code 3 if that is it).
+fn report_safe_stops(summaries: &[Summary], code: i32) {
+    for s in summaries {
+        if let Some(st) = &s.safe_stop {
+            let tail = if code == 3 { " — exit 3" } else { "" };
+            eprintln!(
+                "arm-launch: run ndo_{} ended in the safe state ({} at cycle {}){tail}",
+                if s.ndo { "on" } else { "off" },
+                st.fault,
+                st.cycle
+            );
+        }
+    }
+}

@@ -1,0 +1,308 @@
+//! One run's processes: start estimator, controller and driver with their arguments, then
+//! watch them. If one fails, the others are stopped (SIGTERM) and its log's tail is the
+//! run's error; Ctrl-C / SIGTERM to the launcher is forwarded as SIGINT; whatever ignores
+//! the stop for 5 s is killed, so no process outlives the launcher.
+
+use std::collections::HashMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use arm_schema::Role;
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+
+use crate::args::{value_name, Args};
+use crate::placement::{stage_priority, Pins};
+
+/// How long a process may take to stop after SIGINT/SIGTERM before it is killed.
+const STOP_GRACE: Duration = Duration::from_secs(5);
+
+/// Starts the three processes of one run (logs in `dir`) and waits for them. Returns a
+/// message when the run did not end normally (a process failed, or the user interrupted).
+pub fn supervise(
+    args: &Args,
+    config: &Path,
+    dir: &Path,
+    ndo: bool,
+    stop: &AtomicBool,
+) -> Result<Option<String>> {
+    let bin_dir = match &args.bin_dir {
+        Some(d) => d.clone(),
+        None => std::env::current_exe()?
+            .parent()
+            .map(Path::to_path_buf)
+            .context("locating the service binaries")?,
+    };
+    let pins = Pins::of_args(args);
+    let common = |role: Role| service_args(args, config, dir, pins.of(role), role);
+    let mut children: Vec<(String, Child)> = Vec::new();
+    let est_args = common(Role::Estimator);
+    children.push(spawn(
+        dir,
+        "estimator",
+        bin_dir.join("arm-estimator"),
+        est_args,
+    )?);
+    let mut ctl_args = common(Role::Controller);
+    ctl_args.extend(["--ndo".into(), if ndo { "on" } else { "off" }.into()]);
+    children.push(spawn(
+        dir,
+        "controller",
+        bin_dir.join("arm-controller"),
+        ctl_args,
+    )?);
+    let (plant_exe, plant_args) = driver_command(args, &bin_dir, common(Role::Driver))?;
+    children.push(spawn(dir, "plant", plant_exe, plant_args)?);
+    Watch::new(children).run(dir, stop)
+}
+
+/// The arguments every service gets: config, domain, log folder, mode, wait, priority and
+/// core of its role.
+fn service_args(
+    args: &Args,
+    config: &Path,
+    dir: &Path,
+    cpu: Option<usize>,
+    role: Role,
+) -> Vec<String> {
+    let mut v: Vec<String> = vec![
+        "--config".into(),
+        config.display().to_string(),
+        "--domain".into(),
+        args.domain.clone(),
+        "--log-dir".into(),
+        dir.display().to_string(),
+        "--mode".into(),
+        value_name(&args.mode),
+        "--wait".into(),
+        value_name(&args.wait_strategy()),
+        "--spin-us".into(),
+        args.spin_us.to_string(),
+        "--rt-priority".into(),
+        stage_priority(args.effective_rt_priority(), role).to_string(),
+    ];
+    if let Some(c) = cpu {
+        v.push("--cpu".into());
+        v.push(c.to_string());
+    }
+    v
+}
+
+/// The driver's executable (`--driver`) and its arguments: `common` plus `--cycles`, the
+/// UDP bridge's robot address and the `--driver-arg`s.
+fn driver_command(
+    args: &Args,
+    bin_dir: &Path,
+    mut common: Vec<String>,
+) -> Result<(PathBuf, Vec<String>)> {
+    if let Some(c) = args.cycles {
+        common.extend(["--cycles".into(), c.to_string()]);
+    }
+    let exe = match args.driver.as_str() {
+        "sim" => bin_dir.join("arm-plant"),
+        "udp" => {
+            let addr = args
+                .driver_addr
+                .as_ref()
+                .context("--driver udp needs --driver-addr HOST:PORT (the robot controller)")?;
+            common.extend(["--robot-addr".into(), addr.clone()]);
+            bin_dir.join("arm-driver-udp")
+        }
+        path => PathBuf::from(path),
+    };
+    common.extend(args.driver_args.iter().cloned());
+    Ok((exe, common))
+}
+
+/// Starts `exe` with stdout and stderr into `dir/<name>.log`.
+fn spawn(dir: &Path, name: &str, exe: PathBuf, args: Vec<String>) -> Result<(String, Child)> {
+    let log = fs::File::create(dir.join(format!("{name}.log")))?;
+    let child = Command::new(&exe)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .with_context(|| format!("starting {} (build with scripts/run.sh)", exe.display()))?;
+    Ok((name.to_owned(), child))
+}
+
+/// The running processes of one run and what became of them.
+struct Watch {
+    children: Vec<(String, Child)>,
+    status: HashMap<String, ExitStatus>,
+    /// Why the run did not end normally (the first failure, or the interrupt).
+    failure: Option<String>,
+    /// Whether the others were told to stop.
+    forwarded: bool,
+    /// When they were told (for the kill after [`STOP_GRACE`]).
+    term_sent: Option<Instant>,
+}
+
+impl Watch {
+    fn new(children: Vec<(String, Child)>) -> Self {
+        Self {
+            children,
+            status: HashMap::new(),
+            failure: None,
+            forwarded: false,
+            term_sent: None,
+        }
+    }
+
+    /// Polls until every process has exited; the run's failure message, if any.
+    fn run(mut self, dir: &Path, stop: &AtomicBool) -> Result<Option<String>> {
+        while self.status.len() < self.children.len() {
+            if stop.load(Ordering::SeqCst) && !self.forwarded {
+                self.forwarded = true;
+                self.failure.get_or_insert_with(|| {
+                    "interrupted (SIGINT/SIGTERM): stopped all processes; logs kept".into()
+                });
+                self.signal_all(Signal::SIGINT);
+                self.term_sent = Some(Instant::now());
+            }
+            self.reap(dir)?;
+            if self.failure.is_some() && !self.forwarded {
+                self.forwarded = true;
+                self.signal_all(Signal::SIGTERM);
+            }
+            // Processes that ignore the stop for 5 s are killed, so none is left behind.
+            if self.term_sent.is_some_and(|t| t.elapsed() > STOP_GRACE) {
+                self.signal_all(Signal::SIGKILL);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Ok(self.failure)
+    }
+
+    /// Records the processes that exited; the first to fail becomes the failure.
+    fn reap(&mut self, dir: &Path) -> Result<()> {
+        for (name, child) in self.children.iter_mut() {
+            if self.status.contains_key(name) {
+                continue;
+            }
+            if let Some(st) = child.try_wait()? {
+                self.status.insert(name.clone(), st);
+                if !st.success() && self.failure.is_none() {
+                    let tail = log_tail(&dir.join(format!("{name}.log")), 6);
+                    self.failure = Some(format!("{name} failed ({st}):\n{tail}"));
+                    self.term_sent = Some(Instant::now());
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Sends `sig` to every process still running.
+    fn signal_all(&self, sig: Signal) {
+        for (name, child) in &self.children {
+            if !self.status.contains_key(name) {
+                let _ = kill(Pid::from_raw(child.id() as i32), sig);
+            }
+        }
+    }
+}
+
+/// The last `lines` lines of a log, indented, for an error message.
+pub fn log_tail(path: &Path, lines: usize) -> String {
+    let text = fs::read_to_string(path).unwrap_or_default();
+    let v: Vec<&str> = text.lines().collect();
+    v[v.len().saturating_sub(lines)..]
+        .iter()
+        .map(|l| format!("    {l}"))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Removes the doorbells and node counter of `domain` once none of its processes runs
+/// (another client, e.g. a recorder, may still be attached: then they stay).
+pub fn remove_idle_domain_leftovers(domain: &str) {
+    let Ok(config) = arm_service::domain_config(domain) else {
+        return;
+    };
+    let idle = arm_service::list_peers(&config).is_ok_and(|peers| {
+        peers
+            .iter()
+            .all(|p| p.state != arm_service::PeerState::Alive)
+    });
+    if idle {
+        arm_service::remove_domain_leftovers(domain);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::args::parse;
+
+    #[test]
+    fn each_role_gets_its_priority_step_and_core() {
+        let a = parse(&["--domain", "d", "--rt-priority", "30"]);
+        let est = service_args(
+            &a,
+            Path::new("c.toml"),
+            Path::new("o"),
+            Some(1),
+            Role::Estimator,
+        );
+        assert_eq!(
+            est.join(" "),
+            "--config c.toml --domain d --log-dir o --mode realtime --wait futex --spin-us 20 \
+             --rt-priority 30 --cpu 1"
+        );
+        let drv = service_args(&a, Path::new("c.toml"), Path::new("o"), None, Role::Driver);
+        assert!(drv.join(" ").ends_with("--rt-priority 32"), "{drv:?}");
+        let lock = parse(&["--mode", "lockstep"]);
+        let ctl = service_args(
+            &lock,
+            Path::new("c"),
+            Path::new("o"),
+            None,
+            Role::Controller,
+        );
+        assert!(
+            ctl.join(" ")
+                .contains("--mode lockstep --wait yield --spin-us 20 --rt-priority 0"),
+            "{ctl:?}"
+        );
+    }
+
+    #[test]
+    fn the_driver_is_the_plant_the_udp_bridge_or_a_path() {
+        let bin = Path::new("/b");
+        let (exe, a) = driver_command(
+            &parse(&["--cycles", "7", "--driver-arg=--x"]),
+            bin,
+            vec!["c".into()],
+        )
+        .unwrap();
+        assert_eq!(
+            (exe, a),
+            (
+                bin.join("arm-plant"),
+                vec!["c".into(), "--cycles".into(), "7".into(), "--x".into()]
+            )
+        );
+        let udp = parse(&["--driver", "udp", "--driver-addr", "127.0.0.1:9"]);
+        let (exe, a) = driver_command(&udp, bin, vec![]).unwrap();
+        assert_eq!(exe, bin.join("arm-driver-udp"));
+        assert_eq!(a, ["--robot-addr", "127.0.0.1:9"]);
+        let e = driver_command(&parse(&["--driver", "udp"]), bin, vec![]).unwrap_err();
+        assert!(e.to_string().contains("--driver-addr"), "{e}");
+        let (exe, _) = driver_command(&parse(&["--driver", "/opt/my-arm"]), bin, vec![]).unwrap();
+        assert_eq!(exe, PathBuf::from("/opt/my-arm"));
+    }
+
+    #[test]
+    fn log_tail_keeps_the_last_lines_indented() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("x.log");
+        fs::write(&p, "a\nb\nc\n").unwrap();
+        assert_eq!(log_tail(&p, 2), "    b\n    c");
+        assert_eq!(log_tail(&d.path().join("none.log"), 2), "");
+    }
+}
