@@ -6,8 +6,13 @@
 //! (observer + NDO + LQR, [`arm_control::stack`]): it answers every sensor sample like
 //! `arm-controller` does, or falls silent, injects NaN/inf/over-limit torques, re-arms,
 //! signals the driver, or sends another contract version, as the session's [`Plan`] says.
-//! Everything seen and sent is recorded, and each contract [clause](clauses) is judged from
-//! those records; the report is a PASS/FAIL table plus JSON.
+//! Everything seen and sent is [recorded](record), and each contract [clause](clauses) is
+//! judged from those records; the [report](report) is a PASS/FAIL table plus JSON.
+//!
+//! Modules: [`suite`] (the clause list and the sessions that provoke them), [`plan`] (what
+//! the checker answers), [`session`] (one session: endpoints, the answering loop),
+//! [`process`] (the driver and emulator processes), [`record`] (what a session leaves),
+//! [`clauses`] (the judges), [`report`].
 //!
 //! ```no_run
 //! use arm_checker::suite::{evaluate, sessions, SuiteOptions, CLAUSES};
@@ -44,6 +49,8 @@
 
 pub mod clauses;
 pub mod plan;
+pub mod process;
+pub mod record;
 pub mod report;
 pub mod session;
 pub mod suite;

@@ -8,8 +8,10 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use arm_checker::report::{passes, table, timing_note, Report, SessionSummary};
-use arm_checker::session::{run_session, DriverKind, Env, ROBOT_EMU};
+use arm_checker::clauses::ClauseResult;
+use arm_checker::record::SessionRecord;
+use arm_checker::report::{passes, table, timing_note, Report};
+use arm_checker::session::{run_session, DriverKind, Env, SessionSpec, ROBOT_EMU};
 use arm_checker::suite::{clause, evaluate, sessions, Clause, SuiteOptions, CLAUSES};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
@@ -133,23 +135,7 @@ fn executable_dir() -> Result<PathBuf> {
 
 fn run(args: Args) -> Result<bool> {
     let t0 = Instant::now();
-    let selected: Vec<&'static Clause> = if args.only.is_empty() {
-        CLAUSES.iter().collect()
-    } else {
-        let mut v = Vec::new();
-        for name in &args.only {
-            let names: Vec<&str> = CLAUSES.iter().map(|c| c.name).collect();
-            let c = clause(name).with_context(|| {
-                format!("unknown clause {name:?}; clauses: {}", names.join(", "))
-            })?;
-            if !v.contains(&c) {
-                v.push(c);
-            }
-        }
-        // Report order, whatever the order given.
-        CLAUSES.iter().filter(|c| v.contains(c)).collect()
-    };
-
+    let selected = select(&args.only)?;
     let scenario = Scenario::load(args.config.as_deref()).context("loading the scenario")?;
     let design = Design::new(&scenario).context("designing the checker's observer and LQR")?;
     let expect_rate_hz = args.expect_rate_hz.unwrap_or(scenario.timing.rate_hz);
@@ -159,26 +145,90 @@ fn run(args: Args) -> Result<bool> {
     if !(args.rate_window_s.is_finite() && args.rate_window_s >= 0.05) {
         bail!("--rate-window-s must be at least 0.05");
     }
+    let opts = SuiteOptions {
+        expect_rate_hz,
+        rate_window_s: args.rate_window_s,
+    };
+    let (env, owned_work_dir) = environment(&args)?;
+    let exe = env.driver.executable(&env.bin_dir);
+    let work_dir = env.work_dir.clone();
+    eprintln!(
+        "arm-check-driver: checking {} ({}) at {expect_rate_hz} Hz; logs in {}",
+        args.driver,
+        exe.display(),
+        work_dir.display()
+    );
+    let records = run_sessions(&env, &design, sessions(&scenario, &selected, &opts))?;
+
+    let results = evaluate(&selected, &records, &opts);
+    let timing_judged = args.timing == Timing::Judge;
+    let ok = passes(&results, timing_judged);
+    let passed = results.iter().filter(|r| r.pass).count();
+    let all_pass = passed == results.len() && !results.is_empty();
+    print_results(&results, &records, timing_judged, t0, all_pass, &work_dir);
+    if let Some(path) = &args.json {
+        let report = Report {
+            driver: args.driver.clone(),
+            driver_executable: exe.display().to_string(),
+            driver_args: args.driver_args.clone(),
+            robot_args: args.robot_args.clone(),
+            config: args.config.as_ref().map(|p| p.display().to_string()),
+            expected_rate_hz: expect_rate_hz,
+            contract_version: CONTRACT_VERSION,
+            all_pass,
+            behaviour_pass: results.iter().all(|r| r.timing || r.pass),
+            timing_judged,
+            passed,
+            failed: results.len() - passed,
+            wall_s: t0.elapsed().as_secs_f64(),
+            work_dir: work_dir.display().to_string(),
+            clauses: results,
+            sessions: &records,
+        };
+        let text = serde_json::to_string_pretty(&report).context("serialising the report")?;
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    }
+    if all_pass && owned_work_dir && !args.keep_logs {
+        let _ = std::fs::remove_dir_all(&work_dir);
+    }
+    Ok(ok)
+}
+
+/// The clauses `--only` names (all without it), in report order whatever the order given.
+fn select(only: &[String]) -> Result<Vec<&'static Clause>> {
+    let mut v = Vec::new();
+    for name in only {
+        let names: Vec<&str> = CLAUSES.iter().map(|c| c.name).collect();
+        let c = clause(name)
+            .with_context(|| format!("unknown clause {name:?}; clauses: {}", names.join(", ")))?;
+        v.push(c);
+    }
+    Ok(CLAUSES
+        .iter()
+        .filter(|c| only.is_empty() || v.contains(c))
+        .collect())
+}
+
+/// What the sessions share, with the driver's (and emulator's) executables checked and the
+/// work directory created; and whether that directory is the checker's own (removed after an
+/// all-pass run).
+fn environment(args: &Args) -> Result<(Env, bool)> {
     let bin_dir = match &args.bin_dir {
         Some(d) => d.clone(),
         None => executable_dir()?,
     };
     let driver = DriverKind::parse(&args.driver);
-    let exe = driver.executable(&bin_dir);
-    let mut needed = vec![exe.clone()];
+    let mut needed = vec![driver.executable(&bin_dir)];
     if driver == DriverKind::Udp {
         needed.push(bin_dir.join(ROBOT_EMU));
     }
-    for p in &needed {
-        if !p.is_file() {
-            bail!(
-                "{} not found (build it, e.g. `cargo build --release --bins`, or pass --bin-dir \
-                 / --driver PATH)",
-                p.display()
-            );
-        }
+    if let Some(p) = needed.iter().find(|p| !p.is_file()) {
+        bail!(
+            "{} not found (build it, e.g. `cargo build --release --bins`, or pass --bin-dir \
+             / --driver PATH)",
+            p.display()
+        );
     }
-
     let (work_dir, owned_work_dir) = match &args.work_dir {
         Some(d) => (d.clone(), false),
         None => (
@@ -189,11 +239,11 @@ fn run(args: Args) -> Result<bool> {
     std::fs::create_dir_all(&work_dir)
         .with_context(|| format!("creating {}", work_dir.display()))?;
     let env = Env {
-        driver: driver.clone(),
+        driver,
         bin_dir,
         driver_args: args.driver_args.clone(),
         robot_args: args.robot_args.clone(),
-        work_dir: work_dir.clone(),
+        work_dir,
         tag: format!("chk{}", std::process::id()),
         wait: WaitConfig {
             strategy: args.wait,
@@ -202,24 +252,19 @@ fn run(args: Args) -> Result<bool> {
         connect_timeout: Duration::from_secs_f64(args.connect_timeout_s.max(0.1)),
         exit_timeout: Duration::from_secs(5),
     };
-    let opts = SuiteOptions {
-        expect_rate_hz,
-        rate_window_s: args.rate_window_s,
-    };
+    Ok((env, owned_work_dir))
+}
 
-    eprintln!(
-        "arm-check-driver: checking {} ({}) at {expect_rate_hz} Hz; logs in {}",
-        args.driver,
-        exe.display(),
-        work_dir.display()
-    );
+/// Runs the sessions one after the other, a line on stderr each; stops on SIGINT/SIGTERM.
+fn run_sessions(env: &Env, design: &Design, specs: Vec<SessionSpec>) -> Result<Vec<SessionRecord>> {
+    let interrupted = || format!("interrupted; logs in {}", env.work_dir.display());
     let mut records = Vec::new();
-    for spec in sessions(&scenario, &selected, &opts) {
+    for spec in specs {
         if stop_requested() {
-            bail!("interrupted; logs in {}", work_dir.display());
+            bail!(interrupted());
         }
         let name = spec.name;
-        let rec = run_session(&env, &design, spec);
+        let rec = run_session(env, design, spec);
         eprintln!(
             "arm-check-driver: session {name:<10} {:>6} samples, {:>6} commands, {:>5.2} s{}",
             rec.samples.len(),
@@ -232,18 +277,23 @@ fn run(args: Args) -> Result<bool> {
         records.push(rec);
     }
     if stop_requested() {
-        bail!("interrupted; logs in {}", work_dir.display());
+        bail!(interrupted());
     }
+    Ok(records)
+}
 
-    let results = evaluate(&selected, &records, &opts);
+/// The clause table, the note on the timing clauses and the closing line, on stdout.
+fn print_results(
+    results: &[ClauseResult],
+    records: &[SessionRecord],
+    timing_judged: bool,
+    t0: Instant,
+    all_pass: bool,
+    work_dir: &Path,
+) {
     let passed = results.iter().filter(|r| r.pass).count();
-    let all_pass = passed == results.len() && !results.is_empty();
-    let behaviour_pass = results.iter().all(|r| r.timing || r.pass);
-    let timing_judged = args.timing == Timing::Judge;
-    let ok = passes(&results, timing_judged);
-    let summaries: Vec<SessionSummary> = records.iter().map(SessionSummary::from).collect();
-    print!("{}", table(&results));
-    print!("{}", timing_note(&results, &summaries, timing_judged));
+    print!("{}", table(results));
+    print!("{}", timing_note(results, records, timing_judged));
     let timing_failed: Vec<&str> = results
         .iter()
         .filter(|r| r.timing && !r.pass)
@@ -267,30 +317,4 @@ fn run(args: Args) -> Result<bool> {
             format!("; driver logs in {}", work_dir.display())
         }
     );
-    let report = Report {
-        driver: args.driver.clone(),
-        driver_executable: exe.display().to_string(),
-        driver_args: args.driver_args.clone(),
-        robot_args: args.robot_args.clone(),
-        config: args.config.as_ref().map(|p| p.display().to_string()),
-        expected_rate_hz: expect_rate_hz,
-        contract_version: CONTRACT_VERSION,
-        all_pass,
-        behaviour_pass,
-        timing_judged,
-        passed,
-        failed: results.len() - passed,
-        wall_s: t0.elapsed().as_secs_f64(),
-        work_dir: work_dir.display().to_string(),
-        clauses: results,
-        sessions: summaries,
-    };
-    if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&report).context("serialising the report")?;
-        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
-    }
-    if all_pass && owned_work_dir && !args.keep_logs {
-        let _ = std::fs::remove_dir_all(&work_dir);
-    }
-    Ok(ok)
 }

@@ -3,55 +3,11 @@
 use serde::Serialize;
 
 use crate::clauses::ClauseResult;
-use crate::session::{ExitInfo, SessionRecord};
-
-/// What one session did, for the JSON report.
-#[derive(Debug, Clone, Serialize)]
-pub struct SessionSummary {
-    /// Session name.
-    pub name: String,
-    /// iceoryx2 domain.
-    pub domain: String,
-    /// The driver's log directory (config, driver.log, plant.csv, plant_summary.json).
-    pub dir: String,
-    /// `--cycles` given to the driver.
-    pub cycles: u64,
-    /// Sensor samples received.
-    pub samples: usize,
-    /// Torque commands sent.
-    pub commands: usize,
-    /// How the driver ended.
-    pub exit: Option<ExitInfo>,
-    /// A failure of the session itself.
-    pub error: Option<String>,
-    /// Wall time [s].
-    pub wall_s: f64,
-    /// CPU time the hypervisor took from this VM during the session [ms] (/proc/stat
-    /// steal, ±10 ms; null where it cannot be read): what the timing clauses are judged
-    /// against.
-    pub host_steal_ms: Option<f64>,
-}
-
-impl From<&SessionRecord> for SessionSummary {
-    fn from(r: &SessionRecord) -> Self {
-        Self {
-            name: r.name.to_owned(),
-            domain: r.domain.clone(),
-            dir: r.dir.display().to_string(),
-            cycles: r.cycles,
-            samples: r.samples.len(),
-            commands: r.sent.len(),
-            exit: r.exit.clone(),
-            error: r.error.clone(),
-            wall_s: r.wall_s,
-            host_steal_ms: r.host_steal_ms,
-        }
-    }
-}
+use crate::record::SessionRecord;
 
 /// The whole run, as written by `--json`.
 #[derive(Debug, Clone, Serialize)]
-pub struct Report {
+pub struct Report<'a> {
     /// The driver as given (`sim`, `udp`, or a path).
     pub driver: String,
     /// The executable run.
@@ -62,7 +18,7 @@ pub struct Report {
     pub robot_args: Vec<String>,
     /// Scenario file given (None: the built-in paper scenario).
     pub config: Option<String>,
-    /// Rate the driver had to keep [Hz].
+    /// Rate the driver had to keep \[Hz\].
     pub expected_rate_hz: f64,
     /// Contract version the checker speaks.
     pub contract_version: u32,
@@ -77,14 +33,14 @@ pub struct Report {
     pub passed: usize,
     /// Clauses failed.
     pub failed: usize,
-    /// Wall time of the check [s].
+    /// Wall time of the check \[s\].
     pub wall_s: f64,
     /// Where the session directories are (removed after an all-pass run unless kept).
     pub work_dir: String,
     /// One entry per clause, in report order.
     pub clauses: Vec<ClauseResult>,
-    /// One entry per session.
-    pub sessions: Vec<SessionSummary>,
+    /// One entry per session (see [`SessionRecord`] for what of it).
+    pub sessions: &'a [SessionRecord],
 }
 
 fn cell(s: &str) -> String {
@@ -137,7 +93,7 @@ pub fn passes(results: &[ClauseResult], timing_judged: bool) -> bool {
 /// What the timing clauses among `results` were measured against: the host's steal during
 /// each of their sessions, and whether they counted for the exit status. Empty without
 /// timing clauses.
-pub fn timing_note(results: &[ClauseResult], sessions: &[SessionSummary], judged: bool) -> String {
+pub fn timing_note(results: &[ClauseResult], sessions: &[SessionRecord], judged: bool) -> String {
     let timing: Vec<&ClauseResult> = results.iter().filter(|r| r.timing).collect();
     if timing.is_empty() {
         return String::new();
@@ -160,7 +116,7 @@ pub fn timing_note(results: &[ClauseResult], sessions: &[SessionSummary], judged
                 continue;
             }
             seen.push(name.clone());
-            if let Some(s) = sessions.iter().find(|s| &s.name == name) {
+            if let Some(s) = sessions.iter().find(|s| s.name == name.as_str()) {
                 out.push_str(&format!(
                     "  session {name}: host steal {} over {:.2} s\n",
                     s.host_steal_ms
@@ -177,17 +133,27 @@ pub fn timing_note(results: &[ClauseResult], sessions: &[SessionSummary], judged
 mod tests {
     use super::*;
 
+    /// A behavioural clause's result that passed, with nothing measured.
+    fn passed(name: &'static str) -> ClauseResult {
+        ClauseResult {
+            name,
+            pass: true,
+            timing: false,
+            measured: String::new(),
+            limit: String::new(),
+            detail: String::new(),
+            sessions: vec![],
+            values: Default::default(),
+        }
+    }
+
     #[test]
     fn table_has_one_row_per_clause_and_details_for_failures() {
         let mut ok = ClauseResult {
-            name: "a",
-            pass: true,
-            timing: false,
             measured: "1 | 2".into(),
             limit: "x".into(),
-            detail: String::new(),
             sessions: vec!["s".into()],
-            values: Default::default(),
+            ..passed("a")
         };
         let mut bad = ok.clone();
         bad.name = "b";
@@ -204,17 +170,10 @@ mod tests {
         assert!(t.contains("| r | timing | FAIL |"), "{t}");
         assert!(t.contains("FAIL b [s]: why"), "{t}");
         assert!(!t.contains("not shown"));
-        let nominal = SessionSummary {
-            name: "nominal".into(),
-            domain: "d".into(),
-            dir: "/x".into(),
-            cycles: 2001,
-            samples: 2001,
-            commands: 2001,
-            exit: None,
-            error: None,
+        let nominal = SessionRecord {
             wall_s: 2.5,
             host_steal_ms: Some(30.0),
+            ..SessionRecord::for_test("nominal")
         };
         let note = timing_note(&[rate], &[nominal], false);
         assert!(note.contains("Timing clauses (r)"), "{note}");
@@ -228,16 +187,7 @@ mod tests {
 
     #[test]
     fn a_failed_timing_clause_fails_the_run_only_when_judged() {
-        let mut behaviour = ClauseResult {
-            name: "b",
-            pass: true,
-            timing: false,
-            measured: String::new(),
-            limit: String::new(),
-            detail: String::new(),
-            sessions: vec![],
-            values: Default::default(),
-        };
+        let mut behaviour = passed("b");
         let mut rate = behaviour.clone();
         rate.timing = true;
         rate.pass = false;

@@ -5,7 +5,8 @@ use nix::sys::signal::Signal;
 
 use crate::clauses::{self, ClauseResult};
 use crate::plan::{CmdKind, Injection, Plan};
-use crate::session::{SessionRecord, SessionSpec};
+use crate::record::SessionRecord;
+use crate::session::SessionSpec;
 
 /// A contract clause and the session it is judged on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -133,140 +134,165 @@ pub fn clause(name: &str) -> Option<&'static Clause> {
 /// Knobs of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SuiteOptions {
-    /// Rate the driver must tick at [Hz].
+    /// Rate the driver must tick at \[Hz\].
     pub expect_rate_hz: f64,
-    /// Length of the nominal session the rate is measured over [s].
+    /// Length of the nominal session the rate is measured over \[s\].
     pub rate_window_s: f64,
+}
+
+/// What the sessions are built from: tick counts at the scenario's rate, the warm-up, the
+/// scenario variants and the injection plans.
+struct Planner<'a> {
+    base: &'a Scenario,
+    /// Warm-up before anything is provoked: 0.1 s, at least 50 ticks.
+    warm: u64,
+    /// Three injections 0.1 s apart (at least 20 ticks): a command the checker itself sent
+    /// too late proves nothing and is left out, and an isolated host stall cannot spoil all
+    /// three.
+    spacing: u64,
+    /// The base scenario with a wide watchdog, for the sessions that do not test it.
+    widened: Scenario,
+}
+
+impl<'a> Planner<'a> {
+    fn new(base: &'a Scenario) -> Self {
+        let ticks = |s: f64| ticks(base, s);
+        // Sessions that do not test the watchdog get a wide one (1 s, at least 20 periods),
+        // so that a host stall starving the checker or the driver does not put the driver in
+        // its safe state and take away what the session does test. `stale` and `rearm` keep
+        // the scenario's own timeout; a stop there during the warm-up is judged as such (see
+        // `clauses::safe_state_on_stale_command`).
+        let mut widened = base.clone();
+        let wide = ticks(1.0).max(20).min(u64::from(u32::MAX)) as u32;
+        widened.safety.command_timeout_periods = widened.safety.command_timeout_periods.max(wide);
+        Self {
+            base,
+            warm: ticks(0.1).max(50),
+            spacing: ticks(0.1).max(20),
+            widened,
+        }
+    }
+
+    /// The widened scenario with `safety.over_limit = mode`.
+    fn with_limit(&self, mode: OverLimit) -> Scenario {
+        let mut s = self.widened.clone();
+        s.safety.over_limit = mode;
+        s
+    }
+
+    /// Three injections of `kind` after the warm-up: into the first joint, the last, all.
+    fn inject(&self, kind: CmdKind, values: [f64; 3]) -> Plan {
+        let links = [Some(0), Some(self.base.n() - 1), None];
+        Plan::Inject {
+            at: (0..3)
+                .map(|i| {
+                    let injection = Injection {
+                        kind,
+                        link: links[i],
+                        value: values[i],
+                    };
+                    (self.warm + self.spacing * i as u64, injection)
+                })
+                .collect(),
+        }
+    }
+
+    /// Cycles of an injection session: past the last injection.
+    fn injected_cycles(&self) -> u64 {
+        self.warm + 2 * self.spacing + 40
+    }
+}
+
+/// `s` seconds in ticks of `scenario` (at least 1).
+fn ticks(scenario: &Scenario, s: f64) -> u64 {
+    (s * scenario.timing.rate_hz).round().max(1.0) as u64
 }
 
 /// The sessions needed for `selected` clauses, in run order. `base` is the user's scenario;
 /// sessions about limits override its `safety.over_limit`.
 pub fn sessions(base: &Scenario, selected: &[&Clause], opts: &SuiteOptions) -> Vec<SessionSpec> {
-    let rate = base.timing.rate_hz;
-    let ticks = |s: f64| (s * rate).round().max(1.0) as u64;
-    // Warm-up before anything is provoked: 0.1 s, at least 50 ticks.
-    let warm = ticks(0.1).max(50);
-    let p = u64::from(base.safety.command_timeout_periods);
-    let wanted = |name: &str| selected.iter().any(|c| c.session == name);
-    // Sessions that do not test the watchdog get a wide one (1 s, at least 20 periods), so
-    // that a host stall starving the checker or the driver does not put the driver in its
-    // safe state and take away what the session does test. `stale` and `rearm` keep the
-    // scenario's own timeout; a stop there during the warm-up is judged as such (see
-    // `clauses::safe_state_on_stale_command`).
-    let widened = {
-        let mut s = base.clone();
-        let wide = ticks(1.0).max(20).min(u64::from(u32::MAX)) as u32;
-        s.safety.command_timeout_periods = s.safety.command_timeout_periods.max(wide);
-        s
+    let p = Planner::new(base);
+    let (warm, wide) = (p.warm, &p.widened);
+    let timeout = u64::from(base.safety.command_timeout_periods);
+    let spec = |name, scenario, cycles, plan| SessionSpec {
+        name,
+        scenario,
+        cycles,
+        plan,
     };
-    let with_limit = |mode: OverLimit| {
-        let mut s = widened.clone();
-        s.safety.over_limit = mode;
-        s
+    let signal = |name, signal| {
+        let plan = Plan::SignalAt {
+            at: 3 * warm,
+            signal,
+            sent: false,
+        };
+        spec(name, wide.clone(), ticks(base, 60.0), plan)
     };
-    // Three injections 0.1 s apart (at least 20 ticks): a command the checker itself sent
-    // too late proves nothing and is left out, and an isolated host stall cannot spoil all
-    // three.
-    let spacing = ticks(0.1).max(20);
-    let inject = |kind: CmdKind, values: [f64; 3]| {
-        let links = [Some(0), Some(base.n() - 1), None];
-        Plan::Inject {
-            at: (0..3)
-                .map(|i| {
-                    (
-                        warm + spacing * i as u64,
-                        Injection {
-                            kind,
-                            link: links[i],
-                            value: values[i],
-                        },
-                    )
-                })
-                .collect(),
-        }
-    };
-    let injected_cycles = warm + 2 * spacing + 40;
-    let mut v = Vec::new();
-    let mut add = |name: &'static str, scenario: Scenario, cycles: u64, plan: Plan| {
-        if wanted(name) {
-            v.push(SessionSpec {
-                name,
-                scenario,
-                cycles,
-                plan,
-            });
-        }
-    };
-    add(
-        "nominal",
-        widened.clone(),
-        1 + ticks(opts.rate_window_s),
-        Plan::AnswerAll,
-    );
-    // The silent tail is long enough (0.5 s, at least 100 ticks) that one late tick at either
-    // end moves `rate_without_commands`' mean period by well under its 1 % limit.
-    add(
-        "stale",
-        base.clone(),
-        warm + p + 1 + ticks(0.5).max(100),
-        Plan::SilentAfter { last: warm },
-    );
-    add(
-        "rearm",
-        base.clone(),
-        warm + p + 1 + 5 + 2 * warm,
-        Plan::Rearm {
-            last: warm,
-            ignored: 5,
-            first_safe: None,
-        },
-    );
-    add(
-        "nan",
-        widened.clone(),
-        injected_cycles,
-        inject(CmdKind::Nan, [f64::NAN; 3]),
-    );
-    add(
-        "inf",
-        widened.clone(),
-        injected_cycles,
-        inject(
-            CmdKind::Inf,
-            [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY],
+    let over = [1.5, -1.5, 1.01];
+    let all = [
+        spec(
+            "nominal",
+            wide.clone(),
+            1 + ticks(base, opts.rate_window_s),
+            Plan::AnswerAll,
         ),
-    );
-    add(
-        "over_limit",
-        with_limit(OverLimit::Reject),
-        injected_cycles,
-        inject(CmdKind::OverLimit, [1.5, -1.5, 1.01]),
-    );
-    add(
-        "clamp",
-        with_limit(OverLimit::Clamp),
-        injected_cycles,
-        inject(CmdKind::OverLimit, [1.5, -1.5, 1.01]),
-    );
-    for (name, signal) in [("sigint", Signal::SIGINT), ("sigterm", Signal::SIGTERM)] {
-        add(
-            name,
-            widened.clone(),
-            ticks(60.0),
-            Plan::SignalAt {
-                at: 3 * warm,
-                signal,
-                sent: false,
+        // The silent tail is long enough (0.5 s, at least 100 ticks) that one late tick at
+        // either end moves `rate_without_commands`' mean period by well under its 1 % limit.
+        spec(
+            "stale",
+            base.clone(),
+            warm + timeout + 1 + ticks(base, 0.5).max(100),
+            Plan::SilentAfter { last: warm },
+        ),
+        spec(
+            "rearm",
+            base.clone(),
+            warm + timeout + 1 + 5 + 2 * warm,
+            Plan::Rearm {
+                last: warm,
+                ignored: 5,
+                first_safe: None,
             },
-        );
-    }
-    add(
-        "version",
-        widened.clone(),
-        warm + ticks(2.0),
-        Plan::BadContractAt { at: warm },
-    );
-    v
+        ),
+        spec(
+            "nan",
+            wide.clone(),
+            p.injected_cycles(),
+            p.inject(CmdKind::Nan, [f64::NAN; 3]),
+        ),
+        spec(
+            "inf",
+            wide.clone(),
+            p.injected_cycles(),
+            p.inject(
+                CmdKind::Inf,
+                [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY],
+            ),
+        ),
+        spec(
+            "over_limit",
+            p.with_limit(OverLimit::Reject),
+            p.injected_cycles(),
+            p.inject(CmdKind::OverLimit, over),
+        ),
+        spec(
+            "clamp",
+            p.with_limit(OverLimit::Clamp),
+            p.injected_cycles(),
+            p.inject(CmdKind::OverLimit, over),
+        ),
+        signal("sigint", Signal::SIGINT),
+        signal("sigterm", Signal::SIGTERM),
+        spec(
+            "version",
+            wide.clone(),
+            warm + ticks(base, 2.0),
+            Plan::BadContractAt { at: warm },
+        ),
+    ];
+    all.into_iter()
+        .filter(|s| selected.iter().any(|c| c.session == s.name))
+        .collect()
 }
 
 /// Judges `selected` clauses on the sessions that ran.

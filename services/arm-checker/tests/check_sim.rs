@@ -17,7 +17,7 @@ mod common;
 
 use std::os::unix::fs::PermissionsExt as _;
 
-use common::{bin_dir, check, serial, tmp};
+use common::{bin_dir, check, serial, tmp, Check};
 
 const ALL_CLAUSES: [&str; 16] = [
     "rate_and_jitter",
@@ -46,6 +46,13 @@ fn require_plant() {
         "{} missing: run `cargo build --workspace --bins` first (scripts/test.sh does)",
         bin_dir().join("arm-plant").display()
     );
+}
+
+/// `failing` failed, `passing` passed, and so the check exits 1.
+fn assert_fails_only(c: &Check, failing: &str, passing: &str) {
+    assert!(!c.passed(failing), "{}", c.text());
+    assert!(c.passed(passing), "{}", c.text());
+    assert_eq!(c.code(), Some(1), "{}", c.text());
 }
 
 #[test]
@@ -100,9 +107,7 @@ fn driver_ticking_at_another_rate_fails_rate_and_jitter_only() {
     );
     // A 2 ms period never passes for 1 ms, however the host ran the driver (a stall only
     // lengthens periods), and by default (--timing judge) that fails the check.
-    assert!(!c.passed("rate_and_jitter"), "{}", c.text());
-    assert!(c.passed("sequence_gaps"), "{}", c.text());
-    assert_eq!(c.code(), Some(1), "{}", c.text());
+    assert_fails_only(&c, "rate_and_jitter", "sequence_gaps");
     assert_eq!(c.report["timing_judged"], true);
     assert_eq!(c.report["behaviour_pass"], true);
     // The period the driver keeps: the median, which isolated host stalls do not move (the
@@ -151,9 +156,7 @@ fn driver_stamping_another_contract_version_fails_sample_headers_only() {
             "report",
         ],
     );
-    assert!(!c.passed("sample_headers"), "{}", c.text());
-    assert!(c.passed("sequence_gaps"), "{}", c.text());
-    assert_eq!(c.code(), Some(1), "{}", c.text());
+    assert_fails_only(&c, "sample_headers", "sequence_gaps");
     assert_eq!(c.report["behaviour_pass"], false);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,0 +1,337 @@
+//! The clauses about what the driver does with each command: `commands_applied` (good
+//! commands applied on the next tick), `rejects_*` (invalid ones never applied) and
+//! `clamps_over_limit`.
+
+use super::evidence::{applied, completed, torque_eq, torques, Excuse, Index, Tally};
+use super::result::ClauseResult;
+use crate::plan::CmdKind;
+use crate::record::{Seen, Sent, SessionRecord};
+
+/// Judges each of `cmds` by the sample after it: as meant (`ok`), excused, or a violation
+/// (the first one noted with `what`). Returns how many commands there were.
+fn judge_each<'a>(
+    r: &mut ClauseResult,
+    ix: &Index<'_>,
+    t: &mut Tally,
+    cmds: impl Iterator<Item = &'a Sent>,
+    ok: impl Fn(&Sent, &Seen) -> bool,
+    what: impl Fn(&Sent, &Seen) -> String,
+) -> u64 {
+    let mut total = 0;
+    for c in cmds {
+        total += 1;
+        let Some(next) = ix.sample(c.seq + 1) else {
+            continue;
+        };
+        if ok(c, next) {
+            t.checked += 1;
+        } else if let Some(e) = ix.excuse(c, next) {
+            t.excuse(e);
+        } else {
+            r.first(&mut t.violations, || what(c, next));
+        }
+    }
+    total
+}
+
+/// Concludes a clause judged command by command: it passes with no violation, something
+/// judged, `also` and a driver that ran its cycles out; notes how the driver ended
+/// otherwise, and the excuses if `excuses`.
+fn conclude(
+    mut r: ClauseResult,
+    rec: &SessionRecord,
+    t: &Tally,
+    also: bool,
+    measured: String,
+    excuses: bool,
+) -> ClauseResult {
+    let done = completed(rec);
+    r.pass = t.violations == 0 && t.checked > 0 && also && done.is_none();
+    r.measured = measured;
+    if let Some(d) = done {
+        r.note(format!("{d} at the end of the run"));
+    }
+    if excuses {
+        r.note(t.describe());
+    }
+    t.record(&mut r);
+    r
+}
+
+/// `commands_applied`: sample k+1 reports the command answering sample k (`applied_cmd_seq
+/// == k`, `applied_torque_nm` = its torque); sample 0 reports `NO_COMMAND_SEQ`.
+pub fn commands_applied(rec: &SessionRecord) -> ClauseResult {
+    let limit = "sample k+1: applied_cmd_seq = k and applied_torque = command k's; sample 0: \
+                 NO_COMMAND_SEQ";
+    ClauseResult::new("commands_applied", limit).judged_on(rec, |mut r| {
+        let ix = Index::new(rec);
+        let n = rec.n;
+        let mut t = Tally::default();
+        if let Some(s0) = ix.sample(0).filter(|s0| s0.applied().is_some()) {
+            r.first(&mut t.violations, || {
+                format!(
+                    "sample 0 reports applied_cmd_seq {} before any command",
+                    applied(s0)
+                )
+            });
+        }
+        let good = rec.sent.iter().filter(|c| c.kind == CmdKind::Good);
+        judge_each(
+            &mut r,
+            &ix,
+            &mut t,
+            good,
+            |c, next| {
+                next.applied() == Some(c.seq)
+                    && !next.safe()
+                    && (0..n).all(|i| torque_eq(next.applied_torque_nm[i], c.torque_nm[i]))
+            },
+            |c, next| {
+                format!(
+                    "sample {}: applied_cmd_seq {}, torque {}{} after command {} with torque {:?}",
+                    next.seq,
+                    applied(next),
+                    torques(next, n),
+                    if next.safe() { ", FLAG_SAFE_STATE" } else { "" },
+                    c.seq,
+                    &c.torque_nm[..n]
+                )
+            },
+        );
+        // The whole run, not a prefix: the driver ran its --cycles and exited 0. Counted by
+        // seq, so samples overwritten in the checker's queue count (gaps of the driver's own
+        // are `sequence_gaps`' to judge).
+        let ran = rec.ticks().map(|s| s.seq + 1).max().unwrap_or(0);
+        if ran != rec.cycles {
+            r.note(format!("the driver ran {ran} of its {} cycles", rec.cycles));
+        }
+        let measured = format!(
+            "{} of {} commands applied as sent, {} not",
+            t.checked,
+            t.checked + t.violations + t.excused(),
+            t.violations
+        );
+        let also = t.enough_judged() && ran == rec.cycles;
+        conclude(r, rec, &t, also, measured, true)
+    })
+}
+
+/// `rejects_nan` / `rejects_inf` / `rejects_over_limit`: an invalid command answering k is
+/// not applied: sample k+1 reports another `applied_cmd_seq` and a finite torque within the
+/// limits. The driver keeps running.
+pub fn rejects(name: &'static str, rec: &SessionRecord, kind: CmdKind) -> ClauseResult {
+    let limit = "not applied: next applied_cmd_seq ≠ its seq, applied torque finite within \
+                 ±limit; driver runs on";
+    ClauseResult::new(name, limit).judged_on(rec, |mut r| {
+        let ix = Index::new(rec);
+        let n = rec.n;
+        let mut t = Tally::default();
+        let (mut total, mut recovered) = (0u64, 0u64);
+        for c in rec.sent.iter().filter(|c| c.kind == kind) {
+            total += 1;
+            let Some(next) = ix.sample(c.seq + 1) else {
+                r.note(format!("no sample after the command answering {}", c.seq));
+                continue;
+            };
+            if ix.sample(c.seq).is_some_and(Seen::safe) {
+                r.note(format!("sample {} already in the safe state", c.seq));
+                continue;
+            }
+            if ix.checker_late(c, next) {
+                t.excuse(Excuse::CheckerLate);
+                continue;
+            }
+            let within = (0..n).all(|i| {
+                let u = next.applied_torque_nm[i];
+                u.is_finite() && u.abs() <= rec.torque_limit[i]
+            });
+            if next.applied() != Some(c.seq) && within {
+                t.checked += 1;
+            } else {
+                r.first(&mut t.violations, || {
+                    format!(
+                        "command {} with torque {:?} → sample {}: applied_cmd_seq {}, torque {}",
+                        c.seq,
+                        &c.torque_nm[..n],
+                        next.seq,
+                        applied(next),
+                        torques(next, n)
+                    )
+                });
+            }
+            // Informative only: the next valid command is applied again.
+            if ix.command(c.seq + 1).is_some()
+                && ix.sample(c.seq + 2).and_then(Seen::applied) == Some(c.seq + 1)
+            {
+                recovered += 1;
+            }
+        }
+        let measured = format!(
+            "{} of {total} refused, {} applied; the next valid one applied again after \
+             {recovered}",
+            t.checked, t.violations
+        );
+        let excuses = t.checker_late > 0;
+        conclude(r, rec, &t, true, measured, excuses)
+    })
+}
+
+/// `clamps_over_limit` (`over_limit = "clamp"`): an over-limit command answering k is applied
+/// with each joint clamped to ±limit.
+pub fn clamps_over_limit(rec: &SessionRecord) -> ClauseResult {
+    let limit = "applied (next applied_cmd_seq = its seq) with each joint clamped to ±limit";
+    ClauseResult::new("clamps_over_limit", limit).judged_on(rec, |mut r| {
+        let ix = Index::new(rec);
+        let n = rec.n;
+        let lim = &rec.torque_limit;
+        let mut t = Tally::default();
+        let over = rec.sent.iter().filter(|c| c.kind == CmdKind::OverLimit);
+        let total = judge_each(
+            &mut r,
+            &ix,
+            &mut t,
+            over,
+            |c, next| {
+                next.applied() == Some(c.seq)
+                    && (0..n).all(|i| {
+                        let clamped = c.torque_nm[i].clamp(-lim[i], lim[i]);
+                        torque_eq(next.applied_torque_nm[i], clamped)
+                    })
+            },
+            |c, next| {
+                format!(
+                    "command {} with torque {:?} → sample {}: applied_cmd_seq {}, torque {} \
+                     (limit {lim:?})",
+                    c.seq,
+                    &c.torque_nm[..n],
+                    next.seq,
+                    applied(next),
+                    torques(next, n),
+                )
+            },
+        );
+        let measured = format!(
+            "{} of {total} applied clamped to ±{lim:?} N m, {} not",
+            t.checked, t.violations
+        );
+        let excuses = t.excused() > 0;
+        conclude(r, rec, &t, true, measured, excuses)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::fixtures::{good_run, T};
+    use super::*;
+
+    #[test]
+    fn unapplied_command_fails_but_a_late_checker_is_excused() {
+        let mut r = good_run(300);
+        r.samples[101].applied_cmd_seq = 99; // command 100 held back for no reason
+        let c = commands_applied(&r);
+        assert!(!c.pass);
+        assert_eq!(c.values["violations"], 1.0);
+
+        let mut r = good_run(300);
+        r.samples[101].applied_cmd_seq = 99;
+        r.sent[100].t_sent_ns = r.samples[101].t_publish_ns; // the checker was late
+        let c = commands_applied(&r);
+        assert!(c.pass, "{c:?}");
+        assert_eq!(c.values["checker_late"], 1.0);
+    }
+
+    #[test]
+    fn a_miss_on_a_tick_published_behind_schedule_is_excused_as_host_late() {
+        // Sample 101 published 0.3 periods late (the driver was descheduled past its
+        // deadline) and reporting command 99: excused.
+        let mut r = good_run(300);
+        r.samples[101].applied_cmd_seq = 99;
+        r.samples[101].t_publish_ns += 3 * T / 10;
+        let c = commands_applied(&r);
+        assert!(c.pass, "{c:?}");
+        assert_eq!(c.values["host_late"], 1.0);
+        // On schedule: the driver's fault.
+        let mut r = good_run(300);
+        r.samples[101].applied_cmd_seq = 99;
+        r.samples[101].t_publish_ns += T / 20;
+        assert!(!commands_applied(&r).pass);
+    }
+
+    #[test]
+    fn a_driver_that_dies_half_way_fails_commands_applied() {
+        let mut r = good_run(300);
+        r.samples.truncate(150);
+        r.exit.as_mut().unwrap().code = Some(101);
+        let c = commands_applied(&r);
+        assert!(!c.pass, "{c:?}");
+        assert!(c.detail.contains("150 of its 300 cycles"), "{c:?}");
+    }
+
+    #[test]
+    fn wrong_applied_torque_fails_commands_applied() {
+        let mut r = good_run(50);
+        r.samples[30].applied_torque_nm[1] += 0.5;
+        assert!(!commands_applied(&r).pass);
+    }
+
+    #[test]
+    fn commands_a_stalled_checker_sent_late_are_excused_however_many_unless_most_are() {
+        // The checker was not run for 30 periods: commands 100..130 left after the next
+        // sample, and the driver held command 99.
+        let late_from = |r: &mut SessionRecord, range: std::ops::Range<u64>| {
+            for c in r.sent.iter_mut().filter(|c| range.contains(&c.seq)) {
+                c.t_sent_ns += 2 * T;
+            }
+            for s in r
+                .samples
+                .iter_mut()
+                .filter(|s| (range.start + 1..range.end + 1).contains(&s.seq))
+            {
+                s.applied_cmd_seq = range.start - 1;
+                s.applied_torque_nm[..2].fill((range.start - 1) as f64);
+            }
+        };
+        let mut r = good_run(300);
+        late_from(&mut r, 100..130);
+        let c = commands_applied(&r);
+        assert!(c.pass, "{c:?}");
+        assert_eq!(c.values["checker_late"], 30.0);
+        // Most commands late: too little was judged.
+        let mut r = good_run(300);
+        late_from(&mut r, 50..250);
+        let c = commands_applied(&r);
+        assert!(!c.pass, "{c:?}");
+        assert_eq!(c.values["violations"], 0.0);
+    }
+
+    #[test]
+    fn applied_nan_command_fails_rejects() {
+        let mut r = good_run(200);
+        r.sent[100].kind = CmdKind::Nan;
+        r.sent[100].torque_nm[0] = f64::NAN;
+        // Refused: sample 101 holds command 99.
+        r.samples[101].applied_cmd_seq = 99;
+        r.samples[101].applied_torque_nm[0] = 99.0;
+        r.samples[101].applied_torque_nm[1] = 99.0;
+        let c = rejects("rejects_nan", &r, CmdKind::Nan);
+        assert!(c.pass, "{c:?}");
+        // Applied: the driver passed the NaN on.
+        r.samples[101].applied_cmd_seq = 100;
+        r.samples[101].applied_torque_nm[0] = f64::NAN;
+        assert!(!rejects("rejects_nan", &r, CmdKind::Nan).pass);
+    }
+
+    #[test]
+    fn clamp_must_apply_exactly_the_limit() {
+        let mut r = good_run(200);
+        r.sent[100].kind = CmdKind::OverLimit;
+        r.sent[100].torque_nm[0] = 150.0;
+        r.sent[100].torque_nm[1] = -150.0;
+        r.samples[101].applied_torque_nm[0] = 100.0;
+        r.samples[101].applied_torque_nm[1] = -100.0;
+        let c = clamps_over_limit(&r);
+        assert!(c.pass, "{c:?}");
+        r.samples[101].applied_torque_nm[1] = -150.0;
+        assert!(!clamps_over_limit(&r).pass);
+    }
+}
