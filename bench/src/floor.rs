@@ -2,8 +2,9 @@
 //! everything else held fixed. Three processes A → B → C → A (the plant's, estimator's and
 //! controller's seats), all on core 0, forward one 1 KiB `#[repr(C)]` payload ([`Payload`]:
 //! stamps + filler, copied out of and written into shared memory like a real sample). A
-//! paces like the plant ([`Pacer`], 1 kHz) or runs unpaced (next sample as soon as the
-//! answer is back) and records the round trip; each role records its CPU ([`Meter`]).
+//! paces like the plant ([`crate::pace::Pacer`], 1 kHz) or runs unpaced (next sample as
+//! soon as the answer is back) and records the round trip; each role records its CPU
+//! ([`crate::meter::Meter`]). The loops are [`crate::relay`]'s, as in the other rings.
 //!
 //! The variants ([`Variant`]) differ only in how the receiver is woken:
 //!
@@ -29,14 +30,13 @@
 //! Blocking variants (`eventfd`, `*-blocking`) wait without a deadline, also in the head: an
 //! answer that comes after its tick is taken late (counted as after-deadline), never missed.
 
-use std::collections::BTreeMap;
 use std::os::fd::{AsRawFd, OwnedFd};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use arm_doorbell::{Doorbell, Wake};
-use arm_service::{monotonic_ns, LatencyRecorder};
+use arm_service::monotonic_ns;
 use iceoryx2::node::{Node, NodeBuilder, NodeState};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
@@ -53,10 +53,12 @@ use iceoryx2_bb_posix::shared_memory::{
     CreationMode, SharedMemory, SharedMemoryBuilder, SharedMemoryCreationError,
 };
 
-use crate::meter::Meter;
-use crate::pace::Pacer;
+use crate::relay::{
+    run_forward, run_head, wait_connected, Answer, Forward, Got, Head, HeadArgs, Inbound, SeatArgs,
+    RING_HOPS,
+};
 use crate::ring::Stage;
-use crate::role::{pin, write_json, RoleResult};
+use crate::role::{write_json, RoleResult};
 
 /// Size of the forwarded payload.
 pub const PAYLOAD_BYTES: usize = 1024;
@@ -78,14 +80,8 @@ const SLOTS: usize = 4;
 /// Hops, in ring order; index into the shm segment.
 const HOPS: [&str; 3] = ["ab", "bc", "ca"];
 
-/// How long the head waits for an answer (unpaced) before calling it a stall.
-const STALL: Duration = Duration::from_secs(5);
-
 /// How long the hello may take to come around (start-up).
 const HELLO_WITHIN: Duration = Duration::from_secs(15);
-
-/// Longest single block of a forwarding stage before it looks at the stop flag again.
-const FORWARD_SLICE: Duration = Duration::from_millis(100);
 
 /// The forwarded sample: stamps, a check word and filler, 1 KiB.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
@@ -267,21 +263,10 @@ pub struct FloorArgs {
     /// iceoryx2 domain (the semaphore variants use `<domain>-sem`: another service type).
     #[arg(long, default_value = "armbench", value_parser = arm_service::parse_domain)]
     pub domain: String,
-    /// Pin to this core.
-    #[arg(long)]
-    pub cpu: Option<usize>,
-    /// SCHED_FIFO priority (0 = ordinary scheduling).
-    #[arg(long, default_value_t = 0)]
-    pub rt_priority: u8,
-    /// Head: tick rate [Hz]; 0 = back to back.
-    #[arg(long, default_value_t = 1000.0)]
-    pub rate_hz: f64,
-    /// Head: cycles to run.
-    #[arg(long, default_value_t = 1000)]
-    pub cycles: u64,
-    /// Head: stop after this many seconds even if not all cycles ran (0 = no limit).
-    #[arg(long, default_value_t = 0.0)]
-    pub max_s: f64,
+    #[command(flatten)]
+    pub seat: SeatArgs,
+    #[command(flatten)]
+    pub head: HeadArgs,
     /// Timed variants: the timeout of each `timed_wait` [µs] (the loop's period at 1 kHz).
     #[arg(long, default_value_t = 1000)]
     pub slice_us: u64,
@@ -307,15 +292,6 @@ impl FloorArgs {
             Stage::C => (1, 2),
             Stage::Pong => bail!("the wake-path floor is a ring of roles a, b and c"),
         })
-    }
-
-    fn role_name(&self) -> &'static str {
-        match self.role {
-            Stage::A => "a",
-            Stage::B => "b",
-            Stage::C => "c",
-            Stage::Pong => "pong",
-        }
     }
 }
 
@@ -361,8 +337,7 @@ trait Link {
 
 /// Runs one stage and writes its result.
 pub fn run_floor(args: &FloorArgs) -> Result<()> {
-    pin(args.cpu)?;
-    arm_service::set_realtime_priority(Some(args.rt_priority));
+    args.seat.take()?;
     // Installs the SIGINT/SIGTERM latch (iceoryx2's handler) before anything blocks.
     let _ = arm_service::stop_requested();
     let result = match args.variant {
@@ -400,31 +375,31 @@ pub fn run_floor(args: &FloorArgs) -> Result<()> {
 
 fn stage<L: Link>(args: &FloorArgs, link: &mut L) -> Result<RoleResult> {
     match args.role {
-        Stage::A => head(args, link),
-        Stage::B => forward(args, link, |p, t_rx| {
-            p.t_b_rx_ns = t_rx;
-            p.t_b_pub_ns = monotonic_ns();
-        }),
-        Stage::C => forward(args, link, |p, t_rx| {
-            p.t_c_rx_ns = t_rx;
-            p.t_c_pub_ns = monotonic_ns();
-        }),
+        Stage::A => {
+            connect(link)?;
+            run_head(&mut FloorHead(link), &args.head, RING_HOPS)
+        }
+        Stage::B => run_forward(
+            &mut FloorStage::new(link, |p, t_rx| {
+                p.t_b_rx_ns = t_rx;
+                p.t_b_pub_ns = monotonic_ns();
+            }),
+            "b",
+        ),
+        Stage::C => run_forward(
+            &mut FloorStage::new(link, |p, t_rx| {
+                p.t_c_rx_ns = t_rx;
+                p.t_c_pub_ns = monotonic_ns();
+            }),
+            "c",
+        ),
         Stage::Pong => bail!("the wake-path floor is a ring of roles a, b and c"),
     }
 }
 
 /// Waits for the ring to connect and a hello to come around it.
 fn connect<L: Link>(link: &mut L) -> Result<()> {
-    let t0 = Instant::now();
-    while !link.ready() {
-        if t0.elapsed() > Duration::from_secs(30) {
-            bail!("ring partners did not connect within 30 s");
-        }
-        if arm_service::stop_requested() {
-            bail!("stopped before the ring started");
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    wait_connected(|| link.ready())?;
     link.send(&Payload::new(HELLO))?;
     let t0 = Instant::now();
     loop {
@@ -443,159 +418,95 @@ fn connect<L: Link>(link: &mut L) -> Result<()> {
     }
 }
 
-/// The head: publish, wait for the answer, hold the tick.
-fn head<L: Link>(args: &FloorArgs, link: &mut L) -> Result<RoleResult> {
-    connect(link)?;
-    let mut lat: Vec<LatencyRecorder> = (0..4)
-        .map(|_| LatencyRecorder::new())
-        .collect::<Result<_, _>>()?;
-    let mut pacer = Pacer::new(args.rate_hz);
-    let (mut misses, mut late, mut done, mut after, mut corrupt) = (0u64, 0u64, 0u64, 0u64, 0u64);
-    let mut stop_reason = "all cycles ran".to_owned();
-    let meter = Meter::start();
-    let t0 = Instant::now();
-    'cycles: for k in 0..args.cycles {
-        if args.max_s > 0.0 && t0.elapsed().as_secs_f64() > args.max_s {
-            stop_reason = format!("time limit {} s", args.max_s);
-            break;
-        }
-        link.send(&Payload::new(k)).context("sending to b")?;
-        let deadline = pacer.deadline(k);
-        let until = deadline.unwrap_or_else(|| Instant::now() + STALL);
-        let mut answered = false;
-        while Instant::now() < until || !answered {
-            match link.recv(until)? {
-                Some(a) if a.seq == k => {
-                    let t_rx = monotonic_ns();
-                    if !a.intact() {
-                        corrupt += 1;
-                    }
-                    let l = [
-                        a.t_b_rx_ns.saturating_sub(a.t_a_pub_ns),
-                        a.t_c_rx_ns.saturating_sub(a.t_b_pub_ns),
-                        t_rx.saturating_sub(a.t_c_pub_ns),
-                        t_rx.saturating_sub(a.t_a_pub_ns),
-                    ];
-                    for (r, v) in lat.iter_mut().zip(l) {
-                        r.record(v);
-                    }
-                    answered = true;
-                    if deadline.is_some_and(|d| Instant::now() > d) {
-                        after += 1;
-                    }
-                    break;
-                }
-                Some(a) if a.seq < k => late += 1,
-                Some(_) => {}
-                None => {
-                    if arm_service::stop_requested() {
-                        stop_reason = "signal".into();
-                        break 'cycles;
-                    }
-                    if Instant::now() >= until {
-                        break;
-                    }
-                }
-            }
-        }
-        if !answered {
-            if deadline.is_some() {
-                misses += 1;
-            } else {
-                stop_reason = format!("no answer to message {k} within {STALL:?}");
-                break;
-            }
-        }
-        done = k + 1;
-        pacer.end_cycle(k);
+/// `None` from a [`Link`]: a stop request, or the time passed.
+fn nothing<T>() -> Got<T> {
+    if arm_service::stop_requested() {
+        Got::End("signal")
+    } else {
+        Got::Timeout
     }
-    let cost = meter.finish(done);
-    let mut stop = Payload::new(done);
-    stop.flags = FLAG_STOP;
-    let _ = link.send(&stop);
-    let mut hops = BTreeMap::new();
-    for (i, name) in [
-        "plant_to_estimator",
-        "estimator_to_controller",
-        "controller_to_plant",
-    ]
-    .into_iter()
-    .enumerate()
-    {
-        hops.insert(name.to_owned(), lat[i].summary().into());
-    }
-    Ok(RoleResult {
-        role: "a".into(),
-        cycles: done,
-        loop_ns: Some(lat[3].summary().into()),
-        hops,
-        deadline_misses: misses,
-        overruns: pacer.overruns,
-        late,
-        after_deadline: after,
-        corrupt,
-        cost,
-        stop_reason,
-    })
 }
 
-/// B or C: every message received is stamped (`stamp`) and passed on whole.
-fn forward<L: Link>(
-    args: &FloorArgs,
-    link: &mut L,
-    stamp: impl Fn(&mut Payload, u64),
-) -> Result<RoleResult> {
-    let t_start = Instant::now();
-    let mut last = Instant::now();
-    // Restarted at the first message; until then it covers the wait for it.
-    let mut meter = Meter::start();
-    let mut started = false;
-    let mut cycles = 0u64;
-    let stop_reason;
-    loop {
-        match link.recv(Instant::now() + FORWARD_SLICE)? {
-            Some(mut p) => {
-                let t_rx = monotonic_ns();
-                last = Instant::now();
-                if p.is_stop() || p.seq == HELLO {
-                    link.send(&p).context("passing on a hello or stop")?;
-                    if p.is_stop() {
-                        stop_reason = "head finished".to_owned();
-                        break;
-                    }
-                    continue;
-                }
-                if !started {
-                    meter = Meter::start();
-                    started = true;
-                }
-                stamp(&mut p, t_rx);
-                link.send(&p).context("forwarding a message")?;
-                cycles += 1;
-            }
-            None => {
-                if arm_service::stop_requested() {
-                    stop_reason = "signal".to_owned();
-                    break;
-                }
-                if started && last.elapsed() > Duration::from_secs(3) {
-                    stop_reason = "upstream silent for 3 s".to_owned();
-                    break;
-                }
-                if !started && t_start.elapsed() > Duration::from_secs(60) {
-                    bail!("no message within 60 s");
-                }
-            }
+/// The head on a [`Link`]: checks each answer's payload, and keeps reading past a deadline
+/// (blocking variants take a late answer late instead of missing it).
+struct FloorHead<'a, L>(&'a mut L);
+
+impl<L: Link> Head for FloorHead<'_, L> {
+    fn publish(&mut self, k: u64) -> Result<()> {
+        self.0.send(&Payload::new(k)).context("sending to b")
+    }
+
+    fn answer(&mut self, until: Instant) -> Result<Got<Answer>> {
+        let Some(a) = self.0.recv(until)? else {
+            return Ok(nothing());
+        };
+        let t_rx = monotonic_ns();
+        Ok(Got::Msg(Answer {
+            seq: a.seq,
+            lat: [
+                a.t_b_rx_ns.saturating_sub(a.t_a_pub_ns),
+                a.t_c_rx_ns.saturating_sub(a.t_b_pub_ns),
+                t_rx.saturating_sub(a.t_c_pub_ns),
+                t_rx.saturating_sub(a.t_a_pub_ns),
+            ],
+            intact: a.intact(),
+        }))
+    }
+
+    fn stop(&mut self, done: u64) {
+        let mut stop = Payload::new(done);
+        stop.flags = FLAG_STOP;
+        let _ = self.0.send(&stop);
+    }
+
+    fn reads_past_deadline(&self) -> bool {
+        true
+    }
+}
+
+/// B or C on a [`Link`]: every message received is stamped (`stamp`) and passed on whole.
+struct FloorStage<'a, L, F> {
+    link: &'a mut L,
+    msg: Payload,
+    stamp: F,
+}
+
+impl<'a, L: Link, F: Fn(&mut Payload, u64)> FloorStage<'a, L, F> {
+    fn new(link: &'a mut L, stamp: F) -> Self {
+        Self {
+            link,
+            msg: bytemuck::Zeroable::zeroed(),
+            stamp,
         }
     }
-    let cost = meter.finish(cycles);
-    Ok(RoleResult {
-        role: args.role_name().to_owned(),
-        cycles,
-        cost,
-        stop_reason,
-        ..RoleResult::default()
-    })
+}
+
+impl<L: Link, F: Fn(&mut Payload, u64)> Forward for FloorStage<'_, L, F> {
+    fn recv(&mut self, timeout: Duration) -> Result<Got<Inbound>> {
+        let Some(p) = self.link.recv(Instant::now() + timeout)? else {
+            return Ok(nothing());
+        };
+        let t_rx = monotonic_ns();
+        self.msg = p;
+        Ok(Got::Msg(if p.is_stop() {
+            Inbound::Stop
+        } else if p.seq == HELLO {
+            Inbound::Hello
+        } else {
+            Inbound::Data(t_rx)
+        }))
+    }
+
+    fn pass_on(&mut self) -> Result<()> {
+        self.link
+            .send(&self.msg)
+            .context("passing on a hello or stop")
+    }
+
+    fn forward(&mut self, t_rx: u64) -> Result<()> {
+        (self.stamp)(&mut self.msg, t_rx);
+        self.link.send(&self.msg).context("forwarding a message")
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -852,7 +763,7 @@ mod sem_service {
 }
 
 fn node_name(args: &FloorArgs) -> String {
-    format!("floor-{}", args.role_name())
+    format!("floor-{}", args.role.name())
 }
 
 /// The domain of the semaphore variants: nodes of another service type get their own, so

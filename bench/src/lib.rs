@@ -11,9 +11,11 @@
 //!
 //! The baselines are subcommands of the same binary (`ring-stage`, `uds-stage`,
 //! `floor-stage`, `jitter`, `in-process`, `sim`, `alloc-probe`), each spawned as its own
-//! process by the harness. The wake-path floor ([`floor`]) compares, in the same run, what
-//! waking the next process costs with a futex, an eventfd, a Unix socket and iceoryx2's
-//! events, three processes on one core, with syscalls per hop counted under `strace`.
+//! process by the harness; the rings share one head loop and one forwarding loop
+//! ([`relay`]) and differ only in their transport. The wake-path floor ([`floor`])
+//! compares, in the same run, what waking the next process costs with a futex, an eventfd,
+//! a Unix socket and iceoryx2's events, three processes on one core, with syscalls per hop
+//! counted under `strace`.
 //!
 //! The in-process measurement is a library function:
 //!
@@ -32,6 +34,7 @@ pub mod jitter;
 pub mod meter;
 pub mod pace;
 pub mod probe;
+pub mod relay;
 pub mod report;
 pub mod ring;
 pub mod role;

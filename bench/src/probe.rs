@@ -9,8 +9,10 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use arm_service::{create_node, monotonic_ns, stop_requested, SampleRx, SampleTx, WaitConfig};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::Node;
 use serde::{Deserialize, Serialize};
-use shared_types::{open_sample_service, open_wake_service, SensorSample, TorqueCommand};
+use shared_types::{open_sample_service, open_wake_service, Ipc, SensorSample, TorqueCommand};
 use stats_alloc::INSTRUMENTED_SYSTEM;
 
 use crate::role::write_json;
@@ -50,119 +52,8 @@ pub fn run_probe(args: &ProbeArgs) -> Result<()> {
     let (node, _) = create_node(&args.domain, "bench-probe").context("creating the node")?;
     let n = args.rounds.max(1);
     let mut out: BTreeMap<String, f64> = BTreeMap::new();
-    let mut timed: BTreeMap<String, TimedWait> = BTreeMap::new();
-    {
-        let svc = open_sample_service::<TorqueCommand>(&node)?;
-        let wake = open_wake_service::<TorqueCommand>(&node)?;
-        let publisher = svc
-            .publisher_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let subscriber = svc
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let notifier = wake
-            .notifier_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let listener = wake
-            .listener_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let e = |e: &dyn std::fmt::Debug| anyhow::anyhow!("{e:?}");
-        out.insert(
-            "iceoryx2 Publisher::loan_uninit + drop".into(),
-            per_call(n, || {
-                drop(publisher.loan_uninit().map_err(|x| e(&x))?);
-                Ok(())
-            })?,
-        );
-        out.insert(
-            "iceoryx2 loan_uninit + write_payload + send + receive".into(),
-            per_call(n, || {
-                let s = publisher.loan_uninit().map_err(|x| e(&x))?;
-                s.write_payload(TorqueCommand::default())
-                    .send()
-                    .map_err(|x| e(&x))?;
-                drop(subscriber.receive().map_err(|x| e(&x))?);
-                Ok(())
-            })?,
-        );
-        out.insert(
-            "iceoryx2 Subscriber::receive (nothing pending)".into(),
-            per_call(n, || {
-                drop(subscriber.receive().map_err(|x| e(&x))?);
-                Ok(())
-            })?,
-        );
-        out.insert(
-            "std::thread::yield_now".into(),
-            per_call(n, || {
-                std::thread::yield_now();
-                Ok(())
-            })?,
-        );
-        out.insert(
-            "iceoryx2 Notifier::notify + Listener::try_wait".into(),
-            per_call(n, || {
-                notifier.notify().map_err(|x| e(&x))?;
-                listener.try_wait(|_| {}).map_err(|x| e(&x))?;
-                Ok(())
-            })?,
-        );
-        // How long a timed wait with nothing pending really takes (the unix-datagram event
-        // backend sets SO_RCVTIMEO, which the kernel rounds up to whole jiffies).
-        listener.try_wait(|_| {}).map_err(|x| e(&x))?;
-        for us in [50u64, 100, 200, 500, 1000] {
-            let mut worst = Duration::ZERO;
-            let mut total = Duration::ZERO;
-            for _ in 0..5 {
-                let t = std::time::Instant::now();
-                listener
-                    .timed_wait(|_| {}, Duration::from_micros(us))
-                    .map_err(|x| e(&x))?;
-                let d = t.elapsed();
-                worst = worst.max(d);
-                total += d;
-            }
-            timed.insert(
-                format!("{us}"),
-                TimedWait {
-                    mean_us: total.as_secs_f64() * 1e6 / 5.0,
-                    max_us: worst.as_secs_f64() * 1e6,
-                },
-            );
-        }
-        out.insert(
-            "iceoryx2 Listener::timed_wait (50 µs, nothing pending)".into(),
-            per_call(10, || {
-                listener
-                    .timed_wait(|_| {}, Duration::from_micros(50))
-                    .map_err(|x| e(&x))?;
-                Ok(())
-            })?,
-        );
-    }
-    {
-        let mut tx = SampleTx::<SensorSample>::open(&node)?;
-        let mut rx = SampleRx::<SensorSample>::open(&node, WaitConfig::default())?;
-        out.insert(
-            "arm_service SampleTx::send_with + SampleRx::recv (sample ready)".into(),
-            per_call(n, || {
-                tx.send_with(|s| s.t_publish_ns = 1)?;
-                rx.recv(Duration::from_millis(10))?;
-                Ok(())
-            })?,
-        );
-        out.insert(
-            "arm_service SampleRx::recv (nothing ready, event wait 50 µs)".into(),
-            per_call(10, || {
-                rx.recv(Duration::from_micros(50))?;
-                Ok(())
-            })?,
-        );
-    }
+    let timed = iceoryx2_ports(&node, n, &mut out)?;
+    endpoints(&node, n, &mut out)?;
     out.insert(
         "arm_service::stop_requested".into(),
         per_call(n, || {
@@ -184,6 +75,126 @@ pub fn run_probe(args: &ProbeArgs) -> Result<()> {
             timed_wait_actual: timed,
         },
     )
+}
+
+/// An iceoryx2 error as an `anyhow` one (they are `Debug` only).
+fn ix2(e: &dyn std::fmt::Debug) -> anyhow::Error {
+    anyhow::anyhow!("{e:?}")
+}
+
+/// The bare iceoryx2 ports' operations; returns how long their listener's timed waits took.
+fn iceoryx2_ports(
+    node: &Node<Ipc>,
+    n: u64,
+    out: &mut BTreeMap<String, f64>,
+) -> Result<BTreeMap<String, TimedWait>> {
+    let svc = open_sample_service::<TorqueCommand>(node)?;
+    let wake = open_wake_service::<TorqueCommand>(node)?;
+    let publisher = svc.publisher_builder().create().map_err(|e| ix2(&e))?;
+    let subscriber = svc.subscriber_builder().create().map_err(|e| ix2(&e))?;
+    let notifier = wake.notifier_builder().create().map_err(|e| ix2(&e))?;
+    let listener = wake.listener_builder().create().map_err(|e| ix2(&e))?;
+    out.insert(
+        "iceoryx2 Publisher::loan_uninit + drop".into(),
+        per_call(n, || {
+            drop(publisher.loan_uninit().map_err(|x| ix2(&x))?);
+            Ok(())
+        })?,
+    );
+    out.insert(
+        "iceoryx2 loan_uninit + write_payload + send + receive".into(),
+        per_call(n, || {
+            let s = publisher.loan_uninit().map_err(|x| ix2(&x))?;
+            s.write_payload(TorqueCommand::default())
+                .send()
+                .map_err(|x| ix2(&x))?;
+            drop(subscriber.receive().map_err(|x| ix2(&x))?);
+            Ok(())
+        })?,
+    );
+    out.insert(
+        "iceoryx2 Subscriber::receive (nothing pending)".into(),
+        per_call(n, || {
+            drop(subscriber.receive().map_err(|x| ix2(&x))?);
+            Ok(())
+        })?,
+    );
+    out.insert(
+        "std::thread::yield_now".into(),
+        per_call(n, || {
+            std::thread::yield_now();
+            Ok(())
+        })?,
+    );
+    out.insert(
+        "iceoryx2 Notifier::notify + Listener::try_wait".into(),
+        per_call(n, || {
+            notifier.notify().map_err(|x| ix2(&x))?;
+            listener.try_wait(|_| {}).map_err(|x| ix2(&x))?;
+            Ok(())
+        })?,
+    );
+    let timed = timed_waits(&listener)?;
+    out.insert(
+        "iceoryx2 Listener::timed_wait (50 µs, nothing pending)".into(),
+        per_call(10, || {
+            listener
+                .timed_wait(|_| {}, Duration::from_micros(50))
+                .map_err(|x| ix2(&x))?;
+            Ok(())
+        })?,
+    );
+    Ok(timed)
+}
+
+/// How long a timed wait with nothing pending really takes (the unix-datagram event
+/// backend sets SO_RCVTIMEO, which the kernel rounds up to whole jiffies), five of each.
+fn timed_waits(listener: &Listener<Ipc>) -> Result<BTreeMap<String, TimedWait>> {
+    listener.try_wait(|_| {}).map_err(|x| ix2(&x))?;
+    let mut timed = BTreeMap::new();
+    for us in [50u64, 100, 200, 500, 1000] {
+        let mut worst = Duration::ZERO;
+        let mut total = Duration::ZERO;
+        for _ in 0..5 {
+            let t = std::time::Instant::now();
+            listener
+                .timed_wait(|_| {}, Duration::from_micros(us))
+                .map_err(|x| ix2(&x))?;
+            let d = t.elapsed();
+            worst = worst.max(d);
+            total += d;
+        }
+        timed.insert(
+            format!("{us}"),
+            TimedWait {
+                mean_us: total.as_secs_f64() * 1e6 / 5.0,
+                max_us: worst.as_secs_f64() * 1e6,
+            },
+        );
+    }
+    Ok(timed)
+}
+
+/// The service library's endpoints, as the services use them.
+fn endpoints(node: &Node<Ipc>, n: u64, out: &mut BTreeMap<String, f64>) -> Result<()> {
+    let mut tx = SampleTx::<SensorSample>::open(node)?;
+    let mut rx = SampleRx::<SensorSample>::open(node, WaitConfig::default())?;
+    out.insert(
+        "arm_service SampleTx::send_with + SampleRx::recv (sample ready)".into(),
+        per_call(n, || {
+            tx.send_with(|s| s.t_publish_ns = 1)?;
+            rx.recv(Duration::from_millis(10))?;
+            Ok(())
+        })?,
+    );
+    out.insert(
+        "arm_service SampleRx::recv (nothing ready, event wait 50 µs)".into(),
+        per_call(10, || {
+            rx.recv(Duration::from_micros(50))?;
+            Ok(())
+        })?,
+    );
+    Ok(())
 }
 
 /// Actual duration of `Listener::timed_wait(T)` with nothing pending.

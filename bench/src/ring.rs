@@ -3,24 +3,25 @@
 //! 336 B) and a two-process ping-pong A ⇄ pong (`SensorSample` out, `TorqueCommand` back).
 //!
 //! They use the same [`SampleTx`]/[`SampleRx`] endpoints and [`arm_service::Waiter`] wait
-//! strategies as the services and the plant's tick schedule ([`Pacer`]), and only forward
-//! the stamps: what is left of the loop's latency is the cost of computing, logging and
-//! checking in the real processes.
+//! strategies as the services and the plant's tick schedule (the shared loops of
+//! [`crate::relay`]), and only forward the stamps: what is left of the loop's latency is the
+//! cost of computing, logging and checking in the real processes.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use arm_service::{
-    create_node, monotonic_ns, LatencyRecorder, RecvError, SampleRx, SampleTx, WaitConfig,
-    WaitStrategy,
+    create_node, monotonic_ns, RecvError, SampleRx, SampleTx, WaitConfig, WaitStrategy,
 };
-use shared_types::{Contract, SampleHeader, SensorSample, StateEstimate, TorqueCommand};
+use iceoryx2::prelude::Node;
+use shared_types::{Contract, Ipc, SampleHeader, SensorSample, StateEstimate, TorqueCommand};
 
-use crate::meter::Meter;
-use crate::pace::Pacer;
-use crate::role::{pin, write_json, RoleResult};
+use crate::relay::{
+    run_forward, run_head, wait_connected, Answer, Forward, Got, Head, HeadArgs, Inbound, SeatArgs,
+    RING_HOPS,
+};
+use crate::role::write_json;
 
 /// Header flag of `StateEstimate`/`TorqueCommand` that carries the head's stop down the ring.
 pub const RING_STOP: u32 = 1 << 30;
@@ -28,8 +29,8 @@ pub const RING_STOP: u32 = 1 << 30;
 /// Links named in the headers (payload sizes do not depend on it).
 const N_LINKS: u32 = 2;
 
-/// How long the head waits for one answer before calling it a stall (cycle 0, unpaced).
-const STALL: Duration = Duration::from_secs(5);
+/// The hops of the ping-pong (A → pong, pong → A).
+const PINGPONG_HOPS: &[(&str, usize)] = &[("ping_to_pong", 0), ("pong_to_ping", 2)];
 
 /// Which part of a ring or ping-pong this process plays.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -45,6 +46,18 @@ pub enum Stage {
     Pong,
 }
 
+impl Stage {
+    /// The name `--role` takes (`a`, `b`, `c`, `pong`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::A => "a",
+            Stage::B => "b",
+            Stage::C => "c",
+            Stage::Pong => "pong",
+        }
+    }
+}
+
 /// Arguments of `arm-bench ring-stage`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct StageArgs {
@@ -54,31 +67,20 @@ pub struct StageArgs {
     /// iceoryx2 domain of this ring (all stages alike).
     #[arg(long)]
     pub domain: String,
-    /// Pin to this core.
-    #[arg(long)]
-    pub cpu: Option<usize>,
-    /// SCHED_FIFO priority of the loop (0 = ordinary scheduling), as the services take it.
-    #[arg(long, default_value_t = 0)]
-    pub rt_priority: u8,
+    #[command(flatten)]
+    pub seat: SeatArgs,
     /// Wait strategy of the receiving side.
     #[arg(long, value_enum, default_value_t = WaitStrategy::Event)]
     pub wait: WaitStrategy,
     /// Spin window of `--wait spin-block` [µs].
     #[arg(long, default_value_t = 20)]
     pub spin_us: u64,
-    /// Head: tick rate [Hz]; 0 = back to back (next sample as soon as the answer is in).
-    #[arg(long, default_value_t = 1000.0)]
-    pub rate_hz: f64,
-    /// Head: cycles to run.
-    #[arg(long, default_value_t = 1000)]
-    pub cycles: u64,
-    /// Head: stop after this many seconds even if not all cycles ran (0 = no limit).
-    #[arg(long, default_value_t = 0.0)]
-    pub max_s: f64,
+    #[command(flatten)]
+    pub head: HeadArgs,
     /// Head: the partner is a ping-pong `pong` (names the hops accordingly).
     #[arg(long)]
     pub pingpong: bool,
-    /// Where to write this process's [`RoleResult`] (JSON).
+    /// Where to write this process's `RoleResult` (JSON).
     #[arg(long)]
     pub result: PathBuf,
 }
@@ -94,243 +96,215 @@ impl StageArgs {
 
 /// Runs one stage and writes its result.
 pub fn run_stage(args: &StageArgs) -> Result<()> {
-    pin(args.cpu)?;
-    arm_service::set_realtime_priority(Some(args.rt_priority));
-    let name = match args.role {
-        Stage::A => "bench-a",
-        Stage::B => "bench-b",
-        Stage::C => "bench-c",
-        Stage::Pong => "bench-pong",
-    };
-    let (node, _) = create_node(&args.domain, name).context("creating the iceoryx2 node")?;
+    args.seat.take()?;
+    let name = format!("bench-{}", args.role.name());
+    let (node, _) = create_node(&args.domain, &name).context("creating the iceoryx2 node")?;
     let result = match args.role {
-        Stage::A => head(args, &node)?,
-        Stage::B => forward::<SensorSample, StateEstimate>(
-            args,
-            &node,
-            "b",
-            |s| s.header.has(SensorSample::FLAG_STOPPING),
-            |s, t_rx, o| {
-                o.header = SampleHeader::new(N_LINKS, s.header.seq);
-                o.sim_time_s = s.sim_time_s;
-                o.t_sensor_publish_ns = s.t_publish_ns;
-                o.t_receive_ns = t_rx;
-                o.link_pos_rad = s.link_pos_rad;
-                o.motor_pos_rad = s.motor_pos_rad;
-                o.t_publish_ns = monotonic_ns();
-            },
-        )?,
-        Stage::C => forward::<StateEstimate, TorqueCommand>(
-            args,
-            &node,
-            "c",
-            |e| e.header.has(RING_STOP),
-            |e, t_rx, o| {
-                o.header = SampleHeader::new(N_LINKS, e.header.seq);
-                o.sim_time_s = e.sim_time_s;
-                o.t_sensor_publish_ns = e.t_sensor_publish_ns;
-                o.t_est_receive_ns = e.t_receive_ns;
-                o.t_est_publish_ns = e.t_publish_ns;
-                o.t_receive_ns = t_rx;
-                o.t_publish_ns = monotonic_ns();
-            },
-        )?,
-        Stage::Pong => forward::<SensorSample, TorqueCommand>(
-            args,
-            &node,
-            "pong",
-            |s| s.header.has(SensorSample::FLAG_STOPPING),
-            |s, t_rx, o| {
-                o.header = SampleHeader::new(N_LINKS, s.header.seq);
-                o.sim_time_s = s.sim_time_s;
-                o.t_sensor_publish_ns = s.t_publish_ns;
-                o.t_est_receive_ns = t_rx;
-                o.t_est_publish_ns = t_rx;
-                o.t_receive_ns = t_rx;
-                o.t_publish_ns = monotonic_ns();
-            },
-        )?,
+        Stage::A => {
+            let hops = if args.pingpong {
+                PINGPONG_HOPS
+            } else {
+                RING_HOPS
+            };
+            run_head(&mut RingHead::open(args, &node)?, &args.head, hops)?
+        }
+        Stage::B => {
+            let mut b = RingStage::open(args, &node, sensor_stops, estimate_of)?;
+            run_forward(&mut b, "b")?
+        }
+        Stage::C => {
+            let mut c = RingStage::open(
+                args,
+                &node,
+                |e: &StateEstimate| e.header.has(RING_STOP),
+                command_of,
+            )?;
+            run_forward(&mut c, "c")?
+        }
+        Stage::Pong => {
+            let mut pong = RingStage::open(args, &node, sensor_stops, pong_of)?;
+            run_forward(&mut pong, "pong")?
+        }
     };
     write_json(&args.result, &result)
 }
 
-/// The head: the plant's publish / wait-for-answer / hold-the-tick cycle, forwarding only.
-fn head(args: &StageArgs, node: &iceoryx2::prelude::Node<shared_types::Ipc>) -> Result<RoleResult> {
-    let mut tx = SampleTx::<SensorSample>::open(node).context("opening arm/sensor")?;
-    let mut rx =
-        SampleRx::<TorqueCommand>::open(node, args.wait_config()).context("opening arm/command")?;
-    let t_connect = Instant::now();
-    while tx.subscriber_count() == 0 || rx.publisher_count() == 0 {
-        if t_connect.elapsed() > Duration::from_secs(30) {
-            bail!("ring/ping-pong partners did not connect within 30 s");
-        }
-        if arm_service::stop_requested() {
-            bail!("stopped before the ring started");
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    let pingpong = args.pingpong;
-    let mut lat: Vec<LatencyRecorder> = (0..4)
-        .map(|_| LatencyRecorder::new())
-        .collect::<Result<_, _>>()?;
-    let mut pacer = Pacer::new(args.rate_hz);
-    let (mut misses, mut late, mut done, mut after) = (0u64, 0u64, 0u64, 0u64);
-    let mut stop_reason = "all cycles ran".to_owned();
-    let meter = Meter::start();
-    let t0 = Instant::now();
-    'cycles: for k in 0..args.cycles {
-        if args.max_s > 0.0 && t0.elapsed().as_secs_f64() > args.max_s {
-            stop_reason = format!("time limit {} s", args.max_s);
-            break;
-        }
-        let t_pub = monotonic_ns();
-        tx.send_with(|s| {
-            s.header = SampleHeader::new(N_LINKS, k);
-            s.t_publish_ns = t_pub;
-        })
-        .context("publishing a sensor sample")?;
-        let until = pacer.deadline(k).unwrap_or_else(|| Instant::now() + STALL);
-        let mut answered = false;
-        loop {
-            let now = Instant::now();
-            if now >= until {
-                break;
-            }
-            match rx.recv(until - now) {
-                Ok(Some(c)) => {
-                    let t_rx = monotonic_ns();
-                    match c.header.seq.cmp(&k) {
-                        std::cmp::Ordering::Equal => {
-                            let l = [
-                                c.t_est_receive_ns.saturating_sub(c.t_sensor_publish_ns),
-                                c.t_receive_ns.saturating_sub(c.t_est_publish_ns),
-                                t_rx.saturating_sub(c.t_publish_ns),
-                                t_rx.saturating_sub(c.t_sensor_publish_ns),
-                            ];
-                            for (r, v) in lat.iter_mut().zip(l) {
-                                r.record(v);
-                            }
-                            answered = true;
-                            if pacer.deadline(k).is_some_and(|d| Instant::now() > d) {
-                                after += 1;
-                            }
-                            break;
-                        }
-                        std::cmp::Ordering::Less => late += 1,
-                        std::cmp::Ordering::Greater => {}
-                    }
-                }
-                Ok(None) => {}
-                Err(RecvError::Stop) => {
-                    stop_reason = "signal".into();
-                    break 'cycles;
-                }
-                Err(e) => return Err(e).context("receiving torque commands"),
-            }
-        }
-        if !answered {
-            if pacer.deadline(k).is_some() {
-                misses += 1;
-            } else {
-                stop_reason = format!("no answer to sample {k} within {STALL:?}");
-                break;
-            }
-        }
-        done = k + 1;
-        pacer.end_cycle(k);
-    }
-    let cost = meter.finish(done);
-    let _ = tx.send_with(|s| {
-        s.header = SampleHeader::new(N_LINKS, done);
-        s.header.set(SensorSample::FLAG_STOPPING, true);
-        s.t_publish_ns = monotonic_ns();
-    });
-    let mut hops = BTreeMap::new();
-    if pingpong {
-        hops.insert("ping_to_pong".to_owned(), lat[0].summary().into());
-        hops.insert("pong_to_ping".to_owned(), lat[2].summary().into());
-    } else {
-        hops.insert("plant_to_estimator".to_owned(), lat[0].summary().into());
-        hops.insert(
-            "estimator_to_controller".to_owned(),
-            lat[1].summary().into(),
-        );
-        hops.insert("controller_to_plant".to_owned(), lat[2].summary().into());
-    }
-    Ok(RoleResult {
-        role: "a".into(),
-        cycles: done,
-        loop_ns: Some(lat[3].summary().into()),
-        hops,
-        deadline_misses: misses,
-        overruns: pacer.overruns,
-        late,
-        after_deadline: after,
-        corrupt: 0,
-        cost,
-        stop_reason,
-    })
+/// Whether a sensor sample is the head's last.
+fn sensor_stops(s: &SensorSample) -> bool {
+    s.header.has(SensorSample::FLAG_STOPPING)
 }
 
-/// A forwarding stage: every `I` received is answered by one `O` filled by `fill`; a stop
-/// (`is_stop`) is passed on with [`RING_STOP`] and ends the stage.
-fn forward<I: Contract, O: Contract>(
-    args: &StageArgs,
-    node: &iceoryx2::prelude::Node<shared_types::Ipc>,
-    role: &str,
-    is_stop: impl Fn(&I) -> bool,
-    mut fill: impl FnMut(&I, u64, &mut O),
-) -> Result<RoleResult> {
-    // Subscribe before publishing, as the controller does, so nothing upstream is lost.
-    let mut rx = SampleRx::<I>::open(node, args.wait_config()).context("opening input")?;
-    let mut tx = SampleTx::<O>::open(node).context("opening output")?;
-    let t_start = Instant::now();
-    let mut meter: Option<Meter> = None;
-    let mut last = Instant::now();
-    let mut cycles = 0u64;
-    let stop_reason;
-    loop {
-        match rx.recv(Duration::from_millis(100)) {
-            Ok(Some(s)) => {
+/// B: the estimate answering sensor sample `s` (its stamps and positions copied along).
+fn estimate_of(s: &SensorSample, t_rx: u64, o: &mut StateEstimate) {
+    o.header = SampleHeader::new(N_LINKS, s.header.seq);
+    o.sim_time_s = s.sim_time_s;
+    o.t_sensor_publish_ns = s.t_publish_ns;
+    o.t_receive_ns = t_rx;
+    o.link_pos_rad = s.link_pos_rad;
+    o.motor_pos_rad = s.motor_pos_rad;
+    o.t_publish_ns = monotonic_ns();
+}
+
+/// C: the command answering estimate `e` (the stamps so far copied along).
+fn command_of(e: &StateEstimate, t_rx: u64, o: &mut TorqueCommand) {
+    o.header = SampleHeader::new(N_LINKS, e.header.seq);
+    o.sim_time_s = e.sim_time_s;
+    o.t_sensor_publish_ns = e.t_sensor_publish_ns;
+    o.t_est_receive_ns = e.t_receive_ns;
+    o.t_est_publish_ns = e.t_publish_ns;
+    o.t_receive_ns = t_rx;
+    o.t_publish_ns = monotonic_ns();
+}
+
+/// The pong: the command answering sensor sample `s`; it is both seats, so its receive
+/// stands for both stages' receive and the estimator's publish.
+fn pong_of(s: &SensorSample, t_rx: u64, o: &mut TorqueCommand) {
+    o.header = SampleHeader::new(N_LINKS, s.header.seq);
+    o.sim_time_s = s.sim_time_s;
+    o.t_sensor_publish_ns = s.t_publish_ns;
+    o.t_est_receive_ns = t_rx;
+    o.t_est_publish_ns = t_rx;
+    o.t_receive_ns = t_rx;
+    o.t_publish_ns = monotonic_ns();
+}
+
+/// The head's ports: the plant's publish / wait-for-answer, forwarding only.
+struct RingHead {
+    tx: SampleTx<SensorSample>,
+    rx: SampleRx<TorqueCommand>,
+}
+
+impl RingHead {
+    /// Opens the ports and waits for the partners.
+    fn open(args: &StageArgs, node: &Node<Ipc>) -> Result<Self> {
+        let tx = SampleTx::<SensorSample>::open(node).context("opening arm/sensor")?;
+        let rx = SampleRx::<TorqueCommand>::open(node, args.wait_config())
+            .context("opening arm/command")?;
+        wait_connected(|| tx.subscriber_count() > 0 && rx.publisher_count() > 0)?;
+        Ok(Self { tx, rx })
+    }
+}
+
+impl Head for RingHead {
+    fn publish(&mut self, k: u64) -> Result<()> {
+        let t_pub = monotonic_ns();
+        self.tx
+            .send_with(|s| {
+                s.header = SampleHeader::new(N_LINKS, k);
+                s.t_publish_ns = t_pub;
+            })
+            .context("publishing a sensor sample")
+    }
+
+    fn answer(&mut self, until: Instant) -> Result<Got<Answer>> {
+        match self
+            .rx
+            .recv(until.saturating_duration_since(Instant::now()))
+        {
+            Ok(Some(c)) => {
                 let t_rx = monotonic_ns();
-                last = Instant::now();
-                if meter.is_none() {
-                    meter = Some(Meter::start());
-                }
-                if is_stop(&s) {
-                    let _ = tx.send_with(|o| {
-                        *o.header_mut() = *s.header();
-                        o.header_mut().set(RING_STOP, true);
-                    });
-                    stop_reason = "head finished".to_owned();
-                    break;
-                }
-                tx.send_with(|o| fill(&s, t_rx, o))
-                    .context("forwarding a sample")?;
-                cycles += 1;
+                Ok(Got::Msg(Answer {
+                    seq: c.header.seq,
+                    lat: [
+                        c.t_est_receive_ns.saturating_sub(c.t_sensor_publish_ns),
+                        c.t_receive_ns.saturating_sub(c.t_est_publish_ns),
+                        t_rx.saturating_sub(c.t_publish_ns),
+                        t_rx.saturating_sub(c.t_sensor_publish_ns),
+                    ],
+                    intact: true,
+                }))
             }
-            Ok(None) => {
-                if meter.is_some() && last.elapsed() > Duration::from_secs(3) {
-                    stop_reason = "upstream silent for 3 s".to_owned();
-                    break;
-                }
-                if meter.is_none() && t_start.elapsed() > Duration::from_secs(60) {
-                    bail!("no sample within 60 s");
-                }
-            }
-            Err(RecvError::Stop) => {
-                stop_reason = "signal".to_owned();
-                break;
-            }
-            Err(e) => return Err(e).context("receiving"),
+            Ok(None) => Ok(Got::Timeout),
+            Err(RecvError::Stop) => Ok(Got::End("signal")),
+            Err(e) => Err(e).context("receiving torque commands"),
         }
     }
-    let cost = meter.unwrap_or_else(Meter::start).finish(cycles);
-    Ok(RoleResult {
-        role: role.to_owned(),
-        cycles,
-        cost,
-        stop_reason,
-        ..RoleResult::default()
-    })
+
+    fn stop(&mut self, done: u64) {
+        let _ = self.tx.send_with(|s| {
+            s.header = SampleHeader::new(N_LINKS, done);
+            s.header.set(SensorSample::FLAG_STOPPING, true);
+            s.t_publish_ns = monotonic_ns();
+        });
+    }
+}
+
+/// A forwarding stage's ports: every `I` received is answered by one `O` filled by `fill`;
+/// a stop (`is_stop`) is passed on with [`RING_STOP`].
+struct RingStage<I: Contract, O: Contract, S, F> {
+    rx: SampleRx<I>,
+    tx: SampleTx<O>,
+    /// The sample received last.
+    input: Option<I>,
+    is_stop: S,
+    fill: F,
+}
+
+impl<I, O, S, F> RingStage<I, O, S, F>
+where
+    I: Contract,
+    O: Contract,
+    S: Fn(&I) -> bool,
+    F: FnMut(&I, u64, &mut O),
+{
+    fn open(args: &StageArgs, node: &Node<Ipc>, is_stop: S, fill: F) -> Result<Self> {
+        // Subscribe before publishing, as the controller does, so nothing upstream is lost.
+        let rx = SampleRx::<I>::open(node, args.wait_config()).context("opening input")?;
+        let tx = SampleTx::<O>::open(node).context("opening output")?;
+        Ok(Self {
+            rx,
+            tx,
+            input: None,
+            is_stop,
+            fill,
+        })
+    }
+}
+
+impl<I, O, S, F> Forward for RingStage<I, O, S, F>
+where
+    I: Contract,
+    O: Contract,
+    S: Fn(&I) -> bool,
+    F: FnMut(&I, u64, &mut O),
+{
+    fn recv(&mut self, timeout: Duration) -> Result<Got<Inbound>> {
+        match self.rx.recv(timeout) {
+            Ok(Some(s)) => {
+                let t_rx = monotonic_ns();
+                let stop = (self.is_stop)(&s);
+                self.input = Some(s);
+                Ok(Got::Msg(if stop {
+                    Inbound::Stop
+                } else {
+                    Inbound::Data(t_rx)
+                }))
+            }
+            Ok(None) => Ok(Got::Timeout),
+            Err(RecvError::Stop) => Ok(Got::End("signal")),
+            Err(e) => Err(e).context("receiving"),
+        }
+    }
+
+    fn pass_on(&mut self) -> Result<()> {
+        if let Some(s) = &self.input {
+            let h = *s.header();
+            // Best effort: the next stage also ends when its upstream falls silent.
+            let _ = self.tx.send_with(|o| {
+                *o.header_mut() = h;
+                o.header_mut().set(RING_STOP, true);
+            });
+        }
+        Ok(())
+    }
+
+    fn forward(&mut self, t_rx: u64) -> Result<()> {
+        let Some(s) = &self.input else {
+            return Ok(());
+        };
+        let fill = &mut self.fill;
+        self.tx
+            .send_with(|o| fill(s, t_rx, o))
+            .context("forwarding a sample")
+    }
 }

@@ -229,7 +229,8 @@ pub struct Report {
     pub machine: Machine,
     /// How the benchmark was run (cycles, filters, domain).
     pub settings: serde_json::Map<String, Value>,
-    /// The launcher's default (`arm-launch --help`).
+    /// The launcher's default configuration (`strategy`, `placement`, `rt_priority`), from
+    /// [`arm_service::launch`].
     pub launcher_default: BTreeMap<String, String>,
     /// Every configuration measured.
     pub runs: Vec<Run>,

@@ -8,20 +8,20 @@
 //! socket only accepts datagrams from its own peer, and unconnected ones look the path up on
 //! every send.)
 
-use std::collections::BTreeMap;
 use std::io::{ErrorKind, Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use arm_service::{monotonic_ns, LatencyRecorder};
+use arm_service::monotonic_ns;
 use shared_types::{SensorSample, StateEstimate, TorqueCommand};
 
-use crate::meter::Meter;
-use crate::pace::Pacer;
+use crate::relay::{
+    run_forward, run_head, Answer, Forward, Got, Head, HeadArgs, Inbound, SeatArgs, RING_HOPS,
+};
 use crate::ring::Stage;
-use crate::role::{pin, write_json, RoleResult};
+use crate::role::write_json;
 
 /// `seq` of the start-up handshake message.
 const HELLO: u64 = u64::MAX - 1;
@@ -57,21 +57,10 @@ pub struct UdsArgs {
     /// Folder holding the sockets a.sock, b.sock, c.sock.
     #[arg(long)]
     pub dir: PathBuf,
-    /// Pin to this core.
-    #[arg(long)]
-    pub cpu: Option<usize>,
-    /// SCHED_FIFO priority of the loop (0 = ordinary scheduling), as the services take it.
-    #[arg(long, default_value_t = 0)]
-    pub rt_priority: u8,
-    /// Head: tick rate [Hz]; 0 = back to back.
-    #[arg(long, default_value_t = 1000.0)]
-    pub rate_hz: f64,
-    /// Head: cycles to run.
-    #[arg(long, default_value_t = 1000)]
-    pub cycles: u64,
-    /// Head: stop after this many seconds even if not all cycles ran (0 = no limit).
-    #[arg(long, default_value_t = 0.0)]
-    pub max_s: f64,
+    #[command(flatten)]
+    pub seat: SeatArgs,
+    #[command(flatten)]
+    pub head: HeadArgs,
     /// Where to write this process's result (JSON).
     #[arg(long)]
     pub result: PathBuf,
@@ -123,7 +112,7 @@ struct Framed {
 }
 
 /// What a read produced.
-enum Got {
+enum Frame {
     /// A whole message is in `buf`.
     Msg,
     /// The timeout passed first.
@@ -134,56 +123,61 @@ enum Got {
 
 impl Framed {
     /// Reads until a whole message is in, the timeout passes, or the peer closes.
-    fn read(&mut self, timeout: Duration) -> Result<Got> {
+    fn read(&mut self, timeout: Duration) -> Result<Frame> {
         if timeout.is_zero() {
-            return Ok(Got::Timeout);
+            return Ok(Frame::Timeout);
         }
         self.s.set_read_timeout(Some(timeout))?;
         while self.filled < self.buf.len() {
             match self.s.read(&mut self.buf[self.filled..]) {
-                Ok(0) => return Ok(Got::Eof),
+                Ok(0) => return Ok(Frame::Eof),
                 Ok(n) => self.filled += n,
-                Err(e) if is_timeout(&e) => return Ok(Got::Timeout),
+                Err(e) if is_timeout(&e) => return Ok(Frame::Timeout),
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}
                 Err(e) => return Err(e).context("reading from the previous stage"),
             }
         }
         self.filled = 0;
-        Ok(Got::Msg)
+        Ok(Frame::Msg)
     }
 }
 
 /// Runs one UDS stage and writes its result.
 pub fn run_uds(args: &UdsArgs) -> Result<()> {
-    pin(args.cpu)?;
-    arm_service::set_realtime_priority(Some(args.rt_priority));
+    args.seat.take()?;
     let result = match args.role {
-        Stage::A => head(args)?,
-        Stage::B => forward(
-            args,
+        Stage::A => run_head(&mut UdsHead::open(args)?, &args.head, RING_HOPS)?,
+        Stage::B => run_forward(
+            &mut UdsStage::open(
+                args,
+                "b",
+                "c",
+                size_of::<StateEstimate>(),
+                size_of::<SensorSample>(),
+                |inb, out, t_rx| {
+                    put(out, word::T_SENSOR_PUB, get(inb, word::T_SENSOR_PUB));
+                    put(out, word::T_EST_RX, t_rx);
+                    put(out, word::T_EST_PUB, monotonic_ns());
+                },
+            )?,
             "b",
-            "c",
-            size_of::<StateEstimate>(),
-            size_of::<SensorSample>(),
-            |inb, out, t_rx| {
-                put(out, word::T_SENSOR_PUB, get(inb, word::T_SENSOR_PUB));
-                put(out, word::T_EST_RX, t_rx);
-                put(out, word::T_EST_PUB, monotonic_ns());
-            },
         )?,
-        Stage::C => forward(
-            args,
+        Stage::C => run_forward(
+            &mut UdsStage::open(
+                args,
+                "c",
+                "a",
+                size_of::<TorqueCommand>(),
+                size_of::<StateEstimate>(),
+                |inb, out, t_rx| {
+                    for w in [word::T_SENSOR_PUB, word::T_EST_RX, word::T_EST_PUB] {
+                        put(out, w, get(inb, w));
+                    }
+                    put(out, word::T_CTL_RX, t_rx);
+                    put(out, word::T_CTL_PUB, monotonic_ns());
+                },
+            )?,
             "c",
-            "a",
-            size_of::<TorqueCommand>(),
-            size_of::<StateEstimate>(),
-            |inb, out, t_rx| {
-                for w in [word::T_SENSOR_PUB, word::T_EST_RX, word::T_EST_PUB] {
-                    put(out, w, get(inb, w));
-                }
-                put(out, word::T_CTL_RX, t_rx);
-                put(out, word::T_CTL_PUB, monotonic_ns());
-            },
         )?,
         Stage::Pong => bail!("the UDS ring has roles a, b and c only"),
     };
@@ -194,184 +188,132 @@ fn is_timeout(e: &std::io::Error) -> bool {
     matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut)
 }
 
-fn head(args: &UdsArgs) -> Result<RoleResult> {
-    let mut link = open(&args.dir, "a", "b", size_of::<TorqueCommand>())?;
-    let mut out = vec![0u8; size_of::<SensorSample>()];
-    // Handshake: a hello must come back around the ring before the clock starts.
-    put(&mut out, word::SEQ, HELLO);
-    link.tx.write_all(&out).context("UDS handshake")?;
-    let t0 = Instant::now();
-    loop {
-        match link.rx.read(Duration::from_millis(200))? {
-            Got::Msg if get(&link.rx.buf, word::SEQ) == HELLO => break,
-            Got::Eof => bail!("UDS ring closed during the handshake"),
-            _ if t0.elapsed() > Duration::from_secs(30) => {
-                bail!("UDS ring did not close within 30 s")
-            }
-            _ => {}
-        }
-    }
-    let mut lat: Vec<LatencyRecorder> = (0..4)
-        .map(|_| LatencyRecorder::new())
-        .collect::<Result<_, _>>()?;
-    let mut pacer = Pacer::new(args.rate_hz);
-    let (mut misses, mut late, mut done, mut after) = (0u64, 0u64, 0u64, 0u64);
-    let mut stop_reason = "all cycles ran".to_owned();
-    let meter = Meter::start();
-    let t_clock = Instant::now();
-    'cycles: for k in 0..args.cycles {
-        if args.max_s > 0.0 && t_clock.elapsed().as_secs_f64() > args.max_s {
-            stop_reason = format!("time limit {} s", args.max_s);
-            break;
-        }
-        let t_pub = monotonic_ns();
-        put(&mut out, word::SEQ, k);
-        put(&mut out, word::T_SENSOR_PUB, t_pub);
-        link.tx.write_all(&out).context("sending to b")?;
-        let until = pacer
-            .deadline(k)
-            .unwrap_or_else(|| Instant::now() + Duration::from_secs(5));
-        let mut answered = false;
-        loop {
-            let now = Instant::now();
-            if now >= until {
-                break;
-            }
-            match link.rx.read(until - now)? {
-                Got::Msg => {
-                    let t_rx = monotonic_ns();
-                    let inb = &link.rx.buf;
-                    let seq = get(inb, word::SEQ);
-                    if seq == k {
-                        let l = [
-                            get(inb, word::T_EST_RX).saturating_sub(get(inb, word::T_SENSOR_PUB)),
-                            get(inb, word::T_CTL_RX).saturating_sub(get(inb, word::T_EST_PUB)),
-                            t_rx.saturating_sub(get(inb, word::T_CTL_PUB)),
-                            t_rx.saturating_sub(get(inb, word::T_SENSOR_PUB)),
-                        ];
-                        for (r, v) in lat.iter_mut().zip(l) {
-                            r.record(v);
-                        }
-                        answered = true;
-                        if pacer.deadline(k).is_some_and(|d| Instant::now() > d) {
-                            after += 1;
-                        }
-                        break;
-                    } else if seq < k {
-                        late += 1;
-                    }
-                }
-                Got::Timeout => {}
-                Got::Eof => {
-                    stop_reason = "ring closed".into();
-                    break 'cycles;
-                }
-            }
-        }
-        if !answered {
-            if pacer.deadline(k).is_some() {
-                misses += 1;
-            } else {
-                stop_reason = format!("no answer to message {k} within 5 s");
-                break;
-            }
-        }
-        done = k + 1;
-        pacer.end_cycle(k);
-    }
-    let cost = meter.finish(done);
-    put(&mut out, word::SEQ, STOP);
-    let _ = link.tx.write_all(&out);
-    let mut hops = BTreeMap::new();
-    for (i, name) in [
-        "plant_to_estimator",
-        "estimator_to_controller",
-        "controller_to_plant",
-    ]
-    .into_iter()
-    .enumerate()
-    {
-        hops.insert(name.to_owned(), lat[i].summary().into());
-    }
-    Ok(RoleResult {
-        role: "a".into(),
-        cycles: done,
-        loop_ns: Some(lat[3].summary().into()),
-        hops,
-        deadline_misses: misses,
-        overruns: pacer.overruns,
-        late,
-        after_deadline: after,
-        corrupt: 0,
-        cost,
-        stop_reason,
-    })
+/// The head's sockets and its outgoing message.
+struct UdsHead {
+    link: Link,
+    out: Vec<u8>,
 }
 
-fn forward(
-    args: &UdsArgs,
-    me: &str,
-    next: &str,
-    out_len: usize,
-    in_len: usize,
-    fill: impl Fn(&[u8], &mut [u8], u64),
-) -> Result<RoleResult> {
-    let mut link = open(&args.dir, me, next, in_len)?;
-    let mut out = vec![0u8; out_len];
-    let t_start = Instant::now();
-    let mut last = Instant::now();
-    let mut meter: Option<Meter> = None;
-    let mut cycles = 0u64;
-    let stop_reason;
-    loop {
-        match link.rx.read(Duration::from_millis(100))? {
-            Got::Msg => {
-                let t_rx = monotonic_ns();
-                last = Instant::now();
-                let inb = &link.rx.buf;
-                let seq = get(inb, word::SEQ);
-                if seq == HELLO || seq == STOP {
-                    put(&mut out, word::SEQ, seq);
-                    let _ = link.tx.write_all(&out);
-                    if seq == STOP {
-                        stop_reason = "head finished".to_owned();
-                        break;
-                    }
-                    continue;
+impl UdsHead {
+    /// Opens the ring and sends a hello around it before the clock starts.
+    fn open(args: &UdsArgs) -> Result<Self> {
+        let mut link = open(&args.dir, "a", "b", size_of::<TorqueCommand>())?;
+        let mut out = vec![0u8; size_of::<SensorSample>()];
+        put(&mut out, word::SEQ, HELLO);
+        link.tx.write_all(&out).context("UDS handshake")?;
+        let t0 = Instant::now();
+        loop {
+            match link.rx.read(Duration::from_millis(200))? {
+                Frame::Msg if get(&link.rx.buf, word::SEQ) == HELLO => break,
+                Frame::Eof => bail!("UDS ring closed during the handshake"),
+                _ if t0.elapsed() > Duration::from_secs(30) => {
+                    bail!("UDS ring did not close within 30 s")
                 }
-                if meter.is_none() {
-                    meter = Some(Meter::start());
-                }
-                // Forward the payload bytes (as a stage copying its input would), then stamp.
-                let n = inb.len().min(out.len());
-                out[..n].copy_from_slice(&inb[..n]);
-                fill(inb, &mut out, t_rx);
-                link.tx
-                    .write_all(&out)
-                    .with_context(|| format!("sending to {next}"))?;
-                cycles += 1;
-            }
-            Got::Timeout => {
-                if meter.is_some() && last.elapsed() > Duration::from_secs(3) {
-                    stop_reason = "upstream silent for 3 s".to_owned();
-                    break;
-                }
-                if meter.is_none() && t_start.elapsed() > Duration::from_secs(60) {
-                    bail!("no message within 60 s");
-                }
-            }
-            Got::Eof => {
-                stop_reason = "upstream closed".to_owned();
-                break;
+                _ => {}
             }
         }
+        Ok(Self { link, out })
     }
-    let cost = meter.unwrap_or_else(Meter::start).finish(cycles);
-    Ok(RoleResult {
-        role: me.to_owned(),
-        cycles,
-        cost,
-        stop_reason,
-        ..RoleResult::default()
-    })
+}
+
+impl Head for UdsHead {
+    fn publish(&mut self, k: u64) -> Result<()> {
+        let t_pub = monotonic_ns();
+        put(&mut self.out, word::SEQ, k);
+        put(&mut self.out, word::T_SENSOR_PUB, t_pub);
+        self.link.tx.write_all(&self.out).context("sending to b")
+    }
+
+    fn answer(&mut self, until: Instant) -> Result<Got<Answer>> {
+        match self
+            .link
+            .rx
+            .read(until.saturating_duration_since(Instant::now()))?
+        {
+            Frame::Msg => {
+                let t_rx = monotonic_ns();
+                let inb = &self.link.rx.buf;
+                Ok(Got::Msg(Answer {
+                    seq: get(inb, word::SEQ),
+                    lat: [
+                        get(inb, word::T_EST_RX).saturating_sub(get(inb, word::T_SENSOR_PUB)),
+                        get(inb, word::T_CTL_RX).saturating_sub(get(inb, word::T_EST_PUB)),
+                        t_rx.saturating_sub(get(inb, word::T_CTL_PUB)),
+                        t_rx.saturating_sub(get(inb, word::T_SENSOR_PUB)),
+                    ],
+                    intact: true,
+                }))
+            }
+            Frame::Timeout => Ok(Got::Timeout),
+            Frame::Eof => Ok(Got::End("ring closed")),
+        }
+    }
+
+    fn stop(&mut self, _done: u64) {
+        put(&mut self.out, word::SEQ, STOP);
+        let _ = self.link.tx.write_all(&self.out);
+    }
+}
+
+/// A forwarding stage's sockets: each message is copied into `out` (as a stage copying its
+/// input would), stamped by `fill` and sent on.
+struct UdsStage<F> {
+    link: Link,
+    out: Vec<u8>,
+    next: &'static str,
+    fill: F,
+}
+
+impl<F: Fn(&[u8], &mut [u8], u64)> UdsStage<F> {
+    fn open(
+        args: &UdsArgs,
+        me: &str,
+        next: &'static str,
+        out_len: usize,
+        in_len: usize,
+        fill: F,
+    ) -> Result<Self> {
+        Ok(Self {
+            link: open(&args.dir, me, next, in_len)?,
+            out: vec![0u8; out_len],
+            next,
+            fill,
+        })
+    }
+}
+
+impl<F: Fn(&[u8], &mut [u8], u64)> Forward for UdsStage<F> {
+    fn recv(&mut self, timeout: Duration) -> Result<Got<Inbound>> {
+        Ok(match self.link.rx.read(timeout)? {
+            Frame::Msg => {
+                let t_rx = monotonic_ns();
+                match get(&self.link.rx.buf, word::SEQ) {
+                    HELLO => Got::Msg(Inbound::Hello),
+                    STOP => Got::Msg(Inbound::Stop),
+                    _ => Got::Msg(Inbound::Data(t_rx)),
+                }
+            }
+            Frame::Timeout => Got::Timeout,
+            Frame::Eof => Got::End("upstream closed"),
+        })
+    }
+
+    fn pass_on(&mut self) -> Result<()> {
+        put(&mut self.out, word::SEQ, get(&self.link.rx.buf, word::SEQ));
+        // Best effort: the next stage also ends when its upstream closes.
+        let _ = self.link.tx.write_all(&self.out);
+        Ok(())
+    }
+
+    fn forward(&mut self, t_rx: u64) -> Result<()> {
+        let inb = &self.link.rx.buf;
+        let n = inb.len().min(self.out.len());
+        self.out[..n].copy_from_slice(&inb[..n]);
+        (self.fill)(inb, &mut self.out, t_rx);
+        let next = self.next;
+        self.link
+            .tx
+            .write_all(&self.out)
+            .with_context(|| format!("sending to {next}"))
+    }
 }

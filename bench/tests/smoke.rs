@@ -97,8 +97,19 @@ fn bench_run_writes_json_with_the_required_keys() {
     };
     let stderr = std::fs::read_to_string(dir.join("stderr.log")).unwrap_or_default();
     assert!(status.success(), "arm-bench run failed: {stderr}");
+    check_report(&out, &stderr);
+    let printed = std::fs::read_to_string(dir.join("stdout.md")).unwrap();
+    assert!(
+        printed.contains("## Goals"),
+        "Markdown not printed on stdout"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
 
-    let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap())
+/// The JSON at `out` carries the machine, every entry's keys, every kind of entry with
+/// figures, the default loop at 10 kHz with its ring ratio, goals, and its Markdown.
+fn check_report(out: &std::path::Path, stderr: &str) {
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(out).expect("the report"))
         .unwrap_or_else(|e| panic!("{} is not JSON: {e}", out.display()));
     for k in ["cpu_model", "cores", "kernel", "build_profile"] {
         assert!(
@@ -132,21 +143,15 @@ fn bench_run_writes_json_with_the_required_keys() {
     let looped = runs
         .iter()
         .find(|r| r["name"] == "loop" && r["default"] == true)
-        .unwrap();
+        .expect("a default loop entry");
     assert!(
         looped["ratio_to"]["iceoryx2_ring"]["p50"].is_number(),
         "loop/ring ratio missing: {looped}"
     );
-    assert!(!v["goals"].as_array().unwrap().is_empty());
+    assert!(!v["goals"].as_array().expect("goals is a list").is_empty());
     let md = std::fs::read_to_string(out.with_extension("md")).expect("Markdown next to the JSON");
     assert!(
         md.contains("## Goals") && md.contains("**default**"),
         "{md}"
     );
-    let printed = std::fs::read_to_string(dir.join("stdout.md")).unwrap();
-    assert!(
-        printed.contains("## Goals"),
-        "Markdown not printed on stdout"
-    );
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -4,9 +4,19 @@
 //! unpaced under `strace -f -c`, [`STRACE_CYCLES`] cycles, for its syscalls per hop.
 
 use std::os::fd::AsRawFd;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
 
-use super::*;
+use anyhow::Result;
+use arm_service::WaitStrategy;
+use serde_json::{json, Value};
+
+use super::baseline::{stage_rt, stage_rt_json};
+use super::procs::{log_error, log_tail, read_json, spawn, WaitLimits};
+use super::Harness;
 use crate::floor::{inheritable_eventfds, remove_shm, Variant, PAYLOAD_BYTES};
+use crate::role::RoleResult;
+use crate::run::{names, Run};
 use crate::strace::{per_hop, top, Counts, STRACE};
 
 /// The paced rate of the floor (the loop's default rate).
@@ -41,6 +51,30 @@ impl Mode {
             None => self.max_s,
         }
     }
+}
+
+/// Every cycle went all the way round: B and C forwarded what A counted (a warning if not;
+/// the counts go into `cycles_by_role`).
+fn check_forwarded(run: &mut Run, dir: &Path, ok: bool) {
+    let counts: Vec<(&str, Option<u64>)> = ["a", "b", "c"]
+        .into_iter()
+        .map(|role| {
+            let r = read_json::<RoleResult>(&dir.join(format!("{role}.json")));
+            (role, r.ok().map(|r| r.cycles))
+        })
+        .collect();
+    let by_role: serde_json::Map<String, Value> = counts
+        .iter()
+        .map(|(role, c)| ((*role).to_owned(), json!(c)))
+        .collect();
+    if ok && counts.iter().any(|(_, c)| *c != counts[0].1) {
+        run.warnings.push(format!(
+            "the stages forwarded different numbers of messages: {}",
+            Value::Object(by_role.clone())
+        ));
+    }
+    run.extra
+        .insert("cycles_by_role".into(), Value::Object(by_role));
 }
 
 impl Harness {
@@ -87,7 +121,7 @@ impl Harness {
         mode: Mode,
     ) -> Vec<String> {
         let rt = if mode.rate.is_some() {
-            stage_rt(self.rt_priority, role)
+            stage_rt(self.default.rt_priority, role)
         } else {
             0
         };
@@ -187,7 +221,7 @@ impl Harness {
         run.extra.insert(
             "rt_priority".into(),
             if mode.rate.is_some() {
-                stage_rt_json(self.rt_priority)
+                stage_rt_json(self.default.rt_priority)
             } else {
                 json!(0)
             },
@@ -208,7 +242,7 @@ impl Harness {
             after_head: Some(HEAD_GRACE),
             kill_after: Duration::from_secs(5),
         };
-        let mut ok = self.collect_roles_with(&mut run, &dir, children, &["a", "b", "c"], limits)?;
+        let mut ok = self.collect_roles(&mut run, &dir, children, &["a", "b", "c"], limits)?;
         drop(efds);
         remove_shm(&id);
         // What a failed role said, first: the log tails in the warnings are noisy.
@@ -219,24 +253,7 @@ impl Harness {
         if !said.is_empty() {
             run.warnings.insert(0, said.join("; "));
         }
-        // Every cycle went all the way round: B and C forwarded what A counted.
-        let mut by_role = serde_json::Map::new();
-        for role in ["a", "b", "c"] {
-            let c = std::fs::read_to_string(dir.join(format!("{role}.json")))
-                .ok()
-                .and_then(|t| serde_json::from_str::<RoleResult>(&t).ok())
-                .map(|r| r.cycles);
-            by_role.insert(role.into(), json!(c));
-        }
-        let a = by_role.get("a").and_then(Value::as_u64);
-        if ok && by_role.values().any(|c| c.as_u64() != a) {
-            run.warnings.push(format!(
-                "the stages forwarded different numbers of messages: {}",
-                Value::Object(by_role.clone())
-            ));
-        }
-        run.extra
-            .insert("cycles_by_role".into(), Value::Object(by_role));
+        check_forwarded(&mut run, &dir, ok);
         if mode.rate.is_none() {
             run.deadline_misses = None;
             run.deadline_miss_ratio = None;

@@ -214,21 +214,12 @@ pub(super) fn section(rep: &Report, s: &mut String) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::stats::Stats;
 
     fn entry(name: &str, strategy: &str, rate: Option<f64>, p50_us: u64) -> Run {
         let mut r = Run::new(name, strategy, "same-core", "realtime");
         r.rate_hz = rate;
         r.n_links = (name == names::LOOP).then_some(2);
-        r.set_stats(&Stats {
-            p50_ns: p50_us * 1000,
-            p90_ns: p50_us * 1100,
-            p99_ns: p50_us * 1500,
-            p999_ns: p50_us * 2000,
-            p9999_ns: p50_us * 3000,
-            max_ns: p50_us * 4000,
-            count: 1000,
-        });
+        r.set_stats(&super::super::example_stats(p50_us));
         r.cpu_pct = Some(5.0);
         r
     }

@@ -1,0 +1,220 @@
+//! What the benchmark sweeps and what it compares against: the placements it can run the
+//! loop and the rings in, the launcher's defaults (read from [`arm_service::launch`], the
+//! definition the launcher's command line uses), and the `settings` block of the report.
+
+use arm_service::launch::{self, default_placement, default_wait, DEFAULT_RT_PRIORITY};
+use arm_service::{RunMode, WaitStrategy};
+use clap::ValueEnum;
+use serde_json::{json, Value};
+
+use super::host::available_cores;
+use super::{floor, RunArgs};
+
+/// Where the three processes (or ring stages A, B, C) run: the launcher's pinned presets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Placement {
+    /// All on core 0.
+    SameCore,
+    /// Plant (A) on core 1, estimator and controller (B, C) on core 0.
+    PlantAlone,
+    /// Plant and controller (A, C) on core 0, estimator (B) on core 1.
+    Spread,
+}
+
+impl Placement {
+    /// The launcher's preset of the same name.
+    pub fn launch(self) -> launch::Placement {
+        match self {
+            Self::SameCore => launch::Placement::SameCore,
+            Self::PlantAlone => launch::Placement::PlantAlone,
+            Self::Spread => launch::Placement::Spread,
+        }
+    }
+
+    /// The bench's placement of a launcher preset (`None` for one it does not sweep: no
+    /// pinning).
+    pub fn from_launch(p: launch::Placement) -> Option<Self> {
+        Self::value_variants()
+            .iter()
+            .copied()
+            .find(|b| b.launch() == p)
+    }
+
+    /// The name `arm-launch --placement` takes.
+    pub fn name(self) -> &'static str {
+        self.launch().as_str()
+    }
+
+    /// From a launcher name.
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::value_variants()
+            .iter()
+            .copied()
+            .find(|p| p.name() == s)
+    }
+
+    /// Cores of [plant/A, estimator/B, controller/C], clamped to the cores there are.
+    pub fn cores(self) -> [usize; 3] {
+        let c = match self {
+            Self::SameCore => [0, 0, 0],
+            Self::PlantAlone => [1, 0, 0],
+            Self::Spread => [0, 1, 0],
+        };
+        let n = available_cores();
+        c.map(|x| if x < n { x } else { 0 })
+    }
+
+    /// Cores of [ping, pong] for the two-process ping-pong.
+    pub fn pair(self) -> [usize; 2] {
+        let c = self.cores();
+        match self {
+            Self::SameCore => [c[0], c[0]],
+            Self::PlantAlone | Self::Spread => [c[0], c[1]],
+        }
+    }
+}
+
+/// `futex`, `busy`, `yield`, `event` or `spin-block`.
+pub fn strategy_name(s: WaitStrategy) -> String {
+    s.to_possible_value()
+        .map(|v| v.get_name().to_owned())
+        .unwrap_or_default()
+}
+
+/// The strategy of a [`strategy_name`].
+pub(super) fn strategy_from_name(name: &str) -> Option<WaitStrategy> {
+    WaitStrategy::value_variants()
+        .iter()
+        .copied()
+        .find(|s| strategy_name(*s) == name)
+}
+
+/// What `arm-launch` does without options: the configuration the report calls "default".
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct LauncherDefault {
+    /// `--wait` in realtime.
+    pub wait: WaitStrategy,
+    /// `--wait` in lockstep.
+    pub lockstep_wait: WaitStrategy,
+    /// `--placement`.
+    pub placement: launch::Placement,
+    /// `--rt-priority`.
+    pub rt_priority: u8,
+}
+
+impl LauncherDefault {
+    /// The launcher's defaults without `--low-latency`.
+    pub fn of_launcher() -> Self {
+        Self {
+            wait: default_wait(RunMode::Realtime, false),
+            lockstep_wait: default_wait(RunMode::Lockstep, false),
+            placement: default_placement(false),
+            rt_priority: DEFAULT_RT_PRIORITY,
+        }
+    }
+
+    /// Whether `s` + `p` is the realtime default.
+    pub fn is(&self, s: WaitStrategy, p: Placement) -> bool {
+        s == self.wait && p.launch() == self.placement
+    }
+
+    /// Whether `s` + `p` is the lockstep default.
+    pub fn is_lockstep(&self, s: WaitStrategy, p: Placement) -> bool {
+        s == self.lockstep_wait && p.launch() == self.placement
+    }
+
+    /// The realtime default as a configuration the bench runs (`None` if the launcher's
+    /// placement is not one of the bench's).
+    pub fn config(&self) -> Option<(WaitStrategy, Placement)> {
+        Some((self.wait, Placement::from_launch(self.placement)?))
+    }
+
+    /// The SCHED_FIFO base priority the launcher gives a realtime run of `s` (none for busy
+    /// and yield: spinning FIFO threads starve their core-mates, so the launcher ignores
+    /// `--rt-priority` for them).
+    pub fn rt_for(&self, s: WaitStrategy) -> u8 {
+        if matches!(s, WaitStrategy::Busy | WaitStrategy::Yield) {
+            0
+        } else {
+            self.rt_priority
+        }
+    }
+}
+
+/// The report's `settings`: how the benchmark was run, and what its entries mean.
+pub(super) fn settings(a: &RunArgs, long_cycles: u64) -> serde_json::Map<String, Value> {
+    let v = json!({
+        "cycles": a.cycles,
+        "long_cycles": long_cycles,
+        "default_factor": a.default_factor,
+        "compute_cycles": a.compute_cycles.unwrap_or(10 * a.cycles),
+        "strategies": a.strategies.iter().map(|s| strategy_name(*s)).collect::<Vec<_>>(),
+        "placements": a.placements.iter().map(|p| p.name()).collect::<Vec<_>>(),
+        "rates_hz": a.rates,
+        "links": a.links,
+        "spin_us": a.spin_us,
+        "domain": a.domain,
+        "wake_floor": if a.no_floor { json!(null) } else { json!({
+            "variants": crate::floor::Variant::ALL.iter().map(|v| v.name()).collect::<Vec<_>>(),
+            "rate_hz": floor::RATE_HZ,
+            "cycles": a.cycles,
+            "unpaced": "same cycles, at most 3 s, ordinary scheduling",
+            "placement": "all three processes on core 0",
+            "rt_priority": "paced: SCHED_FIFO A base+2, C base+1, B base (base = the launcher's --rt-priority)",
+            "syscalls": "strace -f -c, unpaced, (calls(3000) − calls(1000)) / (3 × 2000)",
+        }) },
+        "only_floor": a.only_floor,
+        "scenario": "paper_two_link for n = 2, bench::compute::scenario(n) otherwise; NDO on; [safety] command_timeout_periods raised to 1 s of periods so a host stall does not latch the safe state for the rest of a long run",
+        "loop_latency": "sensor sample k published by the plant → torque command k received by the plant (held for the next period)",
+        "deadline_miss": "realtime: the command answering sample k had not arrived by tick k+1 (plant holds the last command)",
+    });
+    match v {
+        Value::Object(m) => m,
+        _ => serde_json::Map::new(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn placements_map_like_the_launcher() {
+        let n = available_cores();
+        assert_eq!(Placement::SameCore.cores(), [0, 0, 0]);
+        if n >= 2 {
+            assert_eq!(Placement::PlantAlone.cores(), [1, 0, 0]);
+            assert_eq!(Placement::Spread.cores(), [0, 1, 0]);
+            assert_eq!(Placement::Spread.pair(), [0, 1]);
+        }
+        assert_eq!(
+            Placement::from_name("plant-alone"),
+            Some(Placement::PlantAlone)
+        );
+        for p in Placement::value_variants() {
+            let clap_name = p.to_possible_value().map(|v| v.get_name().to_owned());
+            assert_eq!(
+                clap_name.as_deref(),
+                Some(p.name()),
+                "--placements spells it too"
+            );
+            assert_eq!(Placement::from_launch(p.launch()), Some(*p));
+        }
+        assert_eq!(Placement::from_launch(launch::Placement::None), None);
+    }
+
+    #[test]
+    fn the_default_is_the_launchers() {
+        let d = LauncherDefault::of_launcher();
+        assert_eq!(d.wait, default_wait(RunMode::Realtime, false));
+        assert_eq!(d.rt_priority, DEFAULT_RT_PRIORITY);
+        let (s, p) = d
+            .config()
+            .expect("the launcher's default placement is pinned");
+        assert!(d.is(s, p));
+        assert_eq!(p.launch(), default_placement(false));
+        assert_eq!(d.rt_for(WaitStrategy::Busy), 0);
+        assert_eq!(d.rt_for(WaitStrategy::Futex), DEFAULT_RT_PRIORITY);
+        assert_eq!(strategy_from_name(&strategy_name(s)), Some(s));
+    }
+}
