@@ -189,7 +189,7 @@ pub struct LatencySummary {
 }
 
 /// CPU and allocation cost of a loop, as written into each service's summary.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct LoopCost {
     /// CPU time (user + system, all threads of the process) over wall time, in % of one core.
     pub cpu_pct: f64,
@@ -370,6 +370,40 @@ pub struct DriverSummary {
     /// Why the loop ended (`completed`, `signal`, `command_stall`, `no_first_command`,
     /// `driver_fault`).
     pub stop_reason: StopReason,
+}
+
+impl DriverSummary {
+    /// The summary of driver `driver` before its loop ran: every count 0, no safe stop,
+    /// `stop_reason: completed`. Producers and test fixtures fill in from here.
+    pub fn empty(driver: impl Into<String>, contract_version: u32) -> Self {
+        Self {
+            driver: driver.into(),
+            contract_version,
+            cycles: 0,
+            deadline_misses: 0,
+            deadline_misses_host: 0,
+            late_commands: 0,
+            lost_commands: 0,
+            rejected_commands: 0,
+            clamped_commands: 0,
+            ignored_in_safe_state: 0,
+            rearms: 0,
+            send_failures: 0,
+            safe_stop: None,
+            safe_events: Vec::new(),
+            latency_ns: BTreeMap::new(),
+            process: LoopCost::default(),
+            log_dropped: 0,
+            stale_nodes_removed: 0,
+            plant_overruns: 0,
+            host_stalls: 0,
+            host_stall_total_ns: 0,
+            commands_without_wakeup: 0,
+            driver_counters: BTreeMap::new(),
+            has_truth: false,
+            stop_reason: StopReason::Completed,
+        }
+    }
 }
 
 #[cfg(test)]

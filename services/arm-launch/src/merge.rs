@@ -345,31 +345,14 @@ mod tests {
 
     fn driver_summary() -> DriverSummary {
         DriverSummary {
-            driver: "sim".into(),
-            contract_version: 1,
             cycles: 3,
             deadline_misses: 2,
             deadline_misses_host: 1,
-            late_commands: 0,
             lost_commands: 5,
-            rejected_commands: 0,
-            clamped_commands: 0,
-            ignored_in_safe_state: 0,
-            rearms: 0,
-            send_failures: 0,
-            safe_stop: None,
-            safe_events: vec![],
             latency_ns: BTreeMap::from([("loop".into(), lat(80_000))]),
             process: cost(10.0),
-            log_dropped: 0,
-            stale_nodes_removed: 0,
-            plant_overruns: 0,
-            host_stalls: 0,
-            host_stall_total_ns: 0,
-            commands_without_wakeup: 0,
-            driver_counters: BTreeMap::new(),
             has_truth: true,
-            stop_reason: StopReason::Completed,
+            ..DriverSummary::empty("sim", 1)
         }
     }
 

@@ -1,9 +1,7 @@
 //! Synthetic session records for the clauses' unit tests: a well-behaved run, a run that
 //! falls silent and goes safe, and the summary a driver would write for them.
 
-use std::collections::BTreeMap;
-
-use arm_schema::{DriverSummary, Fault, LoopCost, SafeStop, StopReason};
+use arm_schema::{DriverSummary, Fault, SafeStop};
 use shared_types::{SensorSample, CONTRACT_VERSION, MAX_LINKS, NO_COMMAND_SEQ};
 
 use crate::plan::CmdKind;
@@ -104,40 +102,10 @@ pub fn stale_stop(cycle: u64, last_good_cycle: u64, time_to_safe_ns: u64) -> Saf
 /// The summary of a driver that ran `cycles` ticks and stopped safe with `safe_stop`.
 pub fn summary(cycles: u64, safe_stop: Option<SafeStop>) -> DriverSummary {
     DriverSummary {
-        driver: "sim".to_owned(),
-        contract_version: CONTRACT_VERSION,
         cycles,
-        deadline_misses: 0,
-        deadline_misses_host: 0,
-        late_commands: 0,
-        lost_commands: 0,
-        rejected_commands: 0,
-        clamped_commands: 0,
-        ignored_in_safe_state: 0,
-        rearms: 0,
-        send_failures: 0,
         safe_events: safe_stop.iter().cloned().collect(),
         safe_stop,
-        latency_ns: BTreeMap::new(),
-        process: LoopCost {
-            cpu_pct: 0.0,
-            cpu_s: 0.0,
-            wall_s: 0.0,
-            allocs_in_loop: 0,
-            loop_thread_allocs: 0,
-            allocs_per_cycle: 0.0,
-            allocs_in_iceoryx2_loan: 0,
-            own_allocs_per_cycle: 0.0,
-            alloc_counting: false,
-        },
-        log_dropped: 0,
-        stale_nodes_removed: 0,
-        plant_overruns: 0,
-        host_stalls: 0,
-        host_stall_total_ns: 0,
-        commands_without_wakeup: 0,
-        driver_counters: BTreeMap::new(),
         has_truth: true,
-        stop_reason: StopReason::Completed,
+        ..DriverSummary::empty("sim", CONTRACT_VERSION)
     }
 }
