@@ -14,7 +14,7 @@ use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
 use crate::meter::{Cost, Meter};
-use crate::stats::Stats;
+use crate::stats::LatencySummary;
 
 /// Cycles not timed at the start (cold caches, first page touches).
 pub const WARMUP_CYCLES: u64 = 1000;
@@ -62,7 +62,7 @@ pub struct ComputeResult {
     /// Links.
     pub n_links: usize,
     /// Timed cycles (after [`WARMUP_CYCLES`]).
-    pub stats: Stats,
+    pub stats: LatencySummary,
     /// Mean of the timed cycles \[ns\].
     pub mean_ns: f64,
     /// Cycles whose estimator input or command was invalid (expected 0).
@@ -99,7 +99,7 @@ pub fn measure(n: usize, cycles: u64) -> Result<ComputeResult> {
         plant.step(&u[..n]);
     }
     let cost = meter.finish(cycles);
-    let mut stats = Stats::from_histogram(&h);
+    let mut stats = crate::stats::from_histogram(&h);
     stats.max_ns = max;
     Ok(ComputeResult {
         n_links: n,

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::meter::{Cost, Meter};
 use crate::role::write_json;
-use crate::stats::Stats;
+use crate::stats::LatencySummary;
 
 /// Gaps at or below this are the loop's own cost (a clock read is ~25 ns) and not recorded.
 pub const GAP_FLOOR_NS: u64 = 1_000;
@@ -42,7 +42,7 @@ pub struct CoreJitter {
     /// The core.
     pub cpu: usize,
     /// Distribution of the gaps above [`GAP_FLOOR_NS`] \[ns\].
-    pub gaps: Stats,
+    pub gaps: LatencySummary,
     /// Gaps longer than each of [`THRESHOLDS_NS`] (key: threshold in ns).
     pub gaps_over_ns: BTreeMap<u64, u64>,
     /// Sum of the recorded gaps over the wall time, in %.
@@ -59,7 +59,7 @@ pub struct JitterResult {
     /// One entry per measured core.
     pub per_core: Vec<CoreJitter>,
     /// All cores' gaps together.
-    pub all: Stats,
+    pub all: LatencySummary,
     /// All cores' exceedance counts.
     pub gaps_over_ns: BTreeMap<u64, u64>,
     /// Core-seconds measured (wall time × cores).
@@ -99,7 +99,7 @@ fn spin(cpu: usize, dur: Duration) -> Result<(CoreJitter, Histogram<u64>)> {
         .iter()
         .map(|&t| (t, over_count(&h, t)))
         .collect();
-    let mut gaps = Stats::from_histogram(&h);
+    let mut gaps = crate::stats::from_histogram(&h);
     gaps.max_ns = max_gap;
     Ok((
         CoreJitter {
@@ -149,7 +149,7 @@ pub fn run_jitter(args: &JitterArgs) -> Result<()> {
         per_core.push(c);
     }
     let core_seconds = per_core.iter().map(|c| c.wall_s).sum();
-    let mut all_stats = Stats::from_histogram(&all);
+    let mut all_stats = crate::stats::from_histogram(&all);
     all_stats.max_ns = per_core.iter().map(|c| c.gaps.max_ns).max().unwrap_or(0);
     let result = JitterResult {
         all: all_stats,

@@ -202,12 +202,12 @@ pub fn run_head(
     head.stop(done);
     let hops: BTreeMap<String, _> = hops
         .iter()
-        .map(|&(name, i)| (name.to_owned(), lat[i].summary().into()))
+        .map(|&(name, i)| (name.to_owned(), lat[i].summary()))
         .collect();
     Ok(RoleResult {
         role: "a".into(),
         cycles: done,
-        loop_ns: Some(lat[3].summary().into()),
+        loop_ns: Some(lat[3].summary()),
         hops,
         deadline_misses: n.misses,
         overruns: pacer.overruns,

@@ -325,8 +325,8 @@ fn row_stats(r: &Run) -> String {
 
 /// The tests' distribution: percentiles in fixed proportions to a median of `p50_us`.
 #[cfg(test)]
-fn example_stats(p50_us: u64) -> crate::stats::Stats {
-    crate::stats::Stats {
+fn example_stats(p50_us: u64) -> crate::stats::LatencySummary {
+    crate::stats::LatencySummary {
         p50_ns: p50_us * 1000,
         p90_ns: p50_us * 1100,
         p99_ns: p50_us * 1500,
@@ -334,6 +334,7 @@ fn example_stats(p50_us: u64) -> crate::stats::Stats {
         p9999_ns: p50_us * 3000,
         max_ns: p50_us * 4000,
         count: 1000,
+        saturated: 0,
     }
 }
 

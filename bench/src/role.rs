@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::meter::Cost;
-use crate::stats::Stats;
+use crate::stats::LatencySummary;
 
 /// The outcome of one role process (ring stage, ping-pong side, UDS stage).
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -17,10 +17,10 @@ pub struct RoleResult {
     /// Cycles (samples forwarded, or round trips completed by the head).
     pub cycles: u64,
     /// Round trip (head only): sample k published → answer k received \[ns\].
-    pub loop_ns: Option<Stats>,
+    pub loop_ns: Option<LatencySummary>,
     /// Hop latencies seen by the head, named like the loop's.
     #[serde(default)]
-    pub hops: BTreeMap<String, Stats>,
+    pub hops: BTreeMap<String, LatencySummary>,
     /// Cycles whose answer missed its tick (head, paced runs).
     pub deadline_misses: u64,
     /// Schedule re-anchors after the head fell more than a period behind.

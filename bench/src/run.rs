@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::stats::Stats;
+use crate::stats::LatencySummary;
 
 /// Entry names of the closed loop and of each baseline.
 pub mod names {
@@ -99,10 +99,10 @@ pub struct Run {
     pub deadline_miss_ratio_strict: Option<f64>,
     /// Hop latencies.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub hops: BTreeMap<String, Stats>,
+    pub hops: BTreeMap<String, LatencySummary>,
     /// Compute time per cycle per process.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub compute: BTreeMap<String, Stats>,
+    pub compute: BTreeMap<String, LatencySummary>,
     /// CPU per process, % of one core.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub cpu_pct_by_process: BTreeMap<String, f64>,
@@ -147,7 +147,7 @@ impl Run {
     }
 
     /// Sets the percentiles and count from `s`.
-    pub fn set_stats(&mut self, s: &Stats) {
+    pub fn set_stats(&mut self, s: &LatencySummary) {
         self.p50_ns = Some(s.p50_ns);
         self.p90_ns = Some(s.p90_ns);
         self.p99_ns = Some(s.p99_ns);

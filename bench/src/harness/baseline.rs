@@ -334,7 +334,7 @@ mod tests {
         let mut head = RoleResult {
             role: "a".into(),
             cycles: 100,
-            loop_ns: Some(crate::stats::Stats {
+            loop_ns: Some(crate::stats::LatencySummary {
                 p50_ns: 7,
                 ..Default::default()
             }),

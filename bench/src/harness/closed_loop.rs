@@ -21,7 +21,6 @@ use super::Harness;
 use crate::compute::loop_scenario;
 use crate::meter::cpu_seconds;
 use crate::run::{names, Run};
-use crate::stats::Stats;
 
 /// One closed-loop configuration.
 #[derive(Debug, Clone, Copy)]
@@ -216,7 +215,7 @@ fn fill_from_summary(run: &mut Run, v: &Summary, lockstep: bool, wall: f64, cpu_
     if !lockstep {
         set_misses(run, v.deadline_misses, v.deadline_misses_host, v.cycles);
     }
-    let tick_late = lat.get("tick_late").map(|s| Stats::from(*s));
+    let tick_late = lat.get("tick_late").copied();
     run.extra.insert(
         "tick_late_ns".into(),
         tick_late.map_or(Value::Null, |s| json!(s)),
@@ -241,7 +240,7 @@ fn fill_from_summary(run: &mut Run, v: &Summary, lockstep: bool, wall: f64, cpu_
 /// The loop's percentiles, the hops and the two stages' compute times.
 fn fill_latency(run: &mut Run, lat: &BTreeMap<String, LatencySummary>) {
     if let Some(s) = lat.get("loop") {
-        run.set_stats(&Stats::from(*s));
+        run.set_stats(s);
     }
     for k in [
         "plant_to_estimator",
@@ -249,7 +248,7 @@ fn fill_latency(run: &mut Run, lat: &BTreeMap<String, LatencySummary>) {
         "controller_to_plant",
     ] {
         if let Some(s) = lat.get(k) {
-            run.hops.insert(k.to_owned(), Stats::from(*s));
+            run.hops.insert(k.to_owned(), *s);
         }
     }
     for (k, name) in [
@@ -257,7 +256,7 @@ fn fill_latency(run: &mut Run, lat: &BTreeMap<String, LatencySummary>) {
         ("controller_compute", "controller"),
     ] {
         if let Some(s) = lat.get(k) {
-            run.compute.insert(name.to_owned(), Stats::from(*s));
+            run.compute.insert(name.to_owned(), *s);
         }
     }
 }

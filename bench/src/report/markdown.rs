@@ -239,7 +239,7 @@ fn hops(rep: &Report, s: &mut String, rate0: Option<f64>) {
     );
     let _ = writeln!(s, "| config | plant→estimator | estimator→controller | controller→plant | estimator compute | controller compute | CPU plant / est / ctl % |");
     let _ = writeln!(s, "|---|---|---|---|---|---|---|");
-    let three = |st: Option<&crate::stats::Stats>| {
+    let three = |st: Option<&crate::stats::LatencySummary>| {
         st.map_or("–".into(), |x| {
             format!(
                 "{} / {} / {}",
@@ -302,7 +302,7 @@ fn scaling(rep: &Report, s: &mut String, rate0: Option<f64>) {
         if l.is_none() && c.is_none() {
             continue;
         }
-        let two = |st: Option<&crate::stats::Stats>| {
+        let two = |st: Option<&crate::stats::LatencySummary>| {
             st.map_or("–".into(), |x| {
                 format!("{} / {}", us(Some(x.p50_ns)), us(Some(x.p99_ns)))
             })

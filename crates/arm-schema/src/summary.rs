@@ -185,6 +185,7 @@ pub struct LatencySummary {
     /// Number of values recorded.
     pub count: u64,
     /// Values above the histogram's range (10 s), counted in its top bucket.
+    #[serde(default)]
     pub saturated: u64,
 }
 
