@@ -664,11 +664,10 @@ impl Link for ShmLink {
                     self.received += 1;
                     return Ok(Some(p));
                 }
-                let now = Instant::now();
-                if now >= until {
+                if Instant::now() >= until {
                     return Ok(None);
                 }
-                if inbox.wait(w, until - now) == Wake::Interrupted {
+                if inbox.wait_until(w, until) == Wake::Interrupted {
                     return Ok(None);
                 }
             },

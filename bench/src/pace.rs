@@ -3,18 +3,24 @@
 //! deadline and anchors the schedule when it ends; cycle k's answer is due at
 //! `start + (k+1) period`; after a stall of more than a period the schedule is re-anchored
 //! (an overrun) instead of firing catch-up ticks; the tick is held by sleeping until
-//! [`TICK_SPIN_MARGIN`] before it and yielding through the rest.
+//! [`TICK_SPIN_MARGIN`] before it and yielding through the rest, on a tick timer armed
+//! before the cycle's answer is awaited ([`Pacer::arm`], [`arm_service::TickTimer`]), as the
+//! driver does.
 
 use std::time::{Duration, Instant};
+
+use arm_service::TickTimer;
 
 /// The tail of each period spent yielding instead of sleeping (the driver's value).
 pub const TICK_SPIN_MARGIN: Duration = Duration::from_micros(50);
 
 /// Paces a loop at a fixed rate, or not at all (`rate_hz == 0`: back to back).
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Pacer {
     period: Option<Duration>,
     start: Instant,
+    /// The tick timer (`None` unpaced, or where the kernel offers none: then it sleeps).
+    timer: Option<TickTimer>,
     /// Times the schedule was re-anchored after the loop fell more than a period behind.
     pub overruns: u64,
 }
@@ -26,6 +32,7 @@ impl Pacer {
         Self {
             period,
             start: Instant::now(),
+            timer: period.and_then(|_| TickTimer::new()),
             overruns: 0,
         }
     }
@@ -39,6 +46,18 @@ impl Pacer {
         let p = self.period?;
         let ns = p.as_nanos() as u64;
         Some(self.start + Duration::from_nanos(ns.saturating_mul(k + 1)))
+    }
+
+    /// Arms the tick timer for the end of cycle `k` (cycle 0 has none: it anchors the
+    /// schedule when it ends). Call it before publishing, so that the answer's wait, which
+    /// ends later, is not the earliest kernel timer.
+    pub fn arm(&mut self, k: u64) {
+        if k == 0 {
+            return;
+        }
+        if let (Some(next), Some(t)) = (self.tick(k), &mut self.timer) {
+            t.arm(next.checked_sub(TICK_SPIN_MARGIN).unwrap_or(next));
+        }
     }
 
     /// When the answer of cycle `k` is due: `None` for cycle 0 and when unpaced (wait until
@@ -68,9 +87,13 @@ impl Pacer {
         } else {
             next
         };
+        let wake = next.checked_sub(TICK_SPIN_MARGIN).unwrap_or(next);
         let now = Instant::now();
-        if next > now + TICK_SPIN_MARGIN {
-            std::thread::sleep(next - now - TICK_SPIN_MARGIN);
+        if wake > now {
+            let slept = self.timer.as_mut().is_some_and(|t| t.sleep_until(wake));
+            if !slept {
+                std::thread::sleep(wake - now);
+            }
         }
         while Instant::now() < next {
             std::thread::yield_now();
@@ -91,8 +114,12 @@ mod tests {
         let d1 = p.deadline(1).unwrap();
         let d2 = p.deadline(2).unwrap();
         assert_eq!(d2 - d1, Duration::from_millis(1));
+        p.arm(1);
         p.end_cycle(1);
         assert!(Instant::now() >= d1);
+        // Without arming, the same hold by sleeping.
+        p.end_cycle(2);
+        assert!(Instant::now() >= d2);
     }
 
     #[test]

@@ -165,6 +165,7 @@ pub fn run_head(
             stop_reason = format!("time limit {} s", plan.max_s);
             break;
         }
+        pacer.arm(k);
         head.publish(k)?;
         let deadline = pacer.deadline(k);
         let until = deadline.unwrap_or_else(|| Instant::now() + STALL);

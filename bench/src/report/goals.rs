@@ -139,6 +139,7 @@ fn loop_goals(g: &mut Goals, rep: &Report, s: &str, p: &str, cfg: &str) {
         ),
         verdict_factor(r, 1.3, true),
     );
+    wake_goals(g, rep, l1, cfg);
     let p9999 = l1.and_then(|l| l.p9999_ns).map(|v| v as f64 / 1000.0);
     g.push(
         "1 kHz: loop p99.99 < 1 ms",
@@ -158,6 +159,52 @@ fn loop_goals(g: &mut Goals, rep: &Report, s: &str, p: &str, cfg: &str) {
                 .map_or("", |_| " (fallback: whole launch incl. start-up)")
         ),
         verdict_max(cpu, 10.0, "% of a core"),
+    );
+}
+
+/// The wake path at 1 kHz: the loop against a blocking Unix-socket ring (what a user writes
+/// without iceoryx2) in the same placement and run, and iceoryx2's ring against the futex
+/// floor (`docs/wake-path.md`).
+fn wake_goals(g: &mut Goals, rep: &Report, l1: Option<&Run>, cfg: &str) {
+    let uds = l1.and_then(|l| baseline(&rep.runs, l, names::UDS_RING));
+    let r = l1.zip(uds).and_then(|(l, u)| div(l.p50_ns, u.p50_ns));
+    g.push(
+        "1 kHz: loop p50 ≤ the blocking UDS ring's p50 (same placement, same run)",
+        cfg.to_owned(),
+        format!(
+            "{} (loop {} µs, UDS ring {} µs)",
+            r.map_or("–".into(), |r| format!("{r:.2}x")),
+            us(l1.and_then(|l| l.p50_ns)),
+            us(uds.and_then(|u| u.p50_ns))
+        ),
+        verdict_factor(r, 1.0, true),
+    );
+    let cpu = l1.and_then(|l| l.cpu_pct).zip(uds.and_then(|u| u.cpu_pct));
+    g.push(
+        "1 kHz: loop CPU within 2 points of the UDS ring's (same placement, same run)",
+        cfg.to_owned(),
+        cpu.map_or("–".into(), |(l, u)| {
+            format!("{:+.1} points (loop {l:.1} %, UDS ring {u:.1} %)", l - u)
+        }),
+        verdict_max(cpu.map(|(l, u)| l - u), 2.0, "points"),
+    );
+    let floor = |variant: &str| {
+        rep.runs.iter().rev().find(|r| {
+            r.name == names::WAKE_FLOOR && r.strategy == variant && r.same_rate(Some(1000.0))
+        })
+    };
+    let (zc, fx) = (floor("ix2-doorbell"), floor("futex"));
+    let x = zc.zip(fx).and_then(|(z, f)| div(z.p50_ns, f.p50_ns));
+    g.push(
+        "1 kHz, one core: zero-copy ring (iceoryx2 + doorbell) p50 ≤ 1.2 × the futex floor",
+        "wake-path floor".to_owned(),
+        format!(
+            "{} (iceoryx2 {} µs, futex {} µs)",
+            x.map_or("–".into(), |x| format!("{x:.2}x")),
+            us(zc.and_then(|z| z.p50_ns)),
+            us(fx.and_then(|f| f.p50_ns))
+        ),
+        verdict_factor(x, 1.2, true),
     );
 }
 

@@ -30,7 +30,7 @@
 
 use std::ptr::NonNull;
 use std::sync::atomic::Ordering;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use iceoryx2_bb_container::semantic_string::SemanticString;
 use iceoryx2_bb_posix::access_mode::AccessMode;
@@ -237,11 +237,26 @@ impl Doorbell {
     /// `timeout` passes. The timeout is a kernel high-resolution timer: exact to the timer
     /// slack (50 µs for ordinary threads, 0 for real-time ones), not rounded to the tick.
     pub fn wait(&self, seen: u32, timeout: Duration) -> Wake {
+        self.sleep(|f| f.wait_for(seen, timeout))
+    }
+
+    /// [`wait`](Self::wait) until the instant `deadline` (`FUTEX_WAIT_BITSET` with an
+    /// absolute `CLOCK_MONOTONIC` time, the clock of [`Instant`]). The kernel's timer then
+    /// expires exactly at `deadline`, not at the syscall's entry plus a timeout: a caller that
+    /// has already armed a timer for the same instant adds no earlier timer, so the kernel
+    /// neither reprograms the clock-event device when this wait starts nor when a ring ends
+    /// it (on a VM each reprogramming is a trap to the hypervisor, ~2 µs here).
+    pub fn wait_until(&self, seen: u32, deadline: Instant) -> Wake {
+        self.sleep(|f| f.wait_bitset_until(seen, u32::MAX, deadline))
+    }
+
+    /// Counts this receiver as a sleeper around `wait`, and maps its result.
+    fn sleep(&self, wait: impl FnOnce(&Futex<Shared>) -> Result<(), TimedWaitError>) -> Wake {
         // A process that dies in here leaves the count high: rings then always make the
         // syscall, which costs time but loses nothing.
         let sleepers = &self.futex_at(SLEEPERS_OFFSET).value;
         sleepers.fetch_add(1, Ordering::SeqCst);
-        let r = self.futex().wait_for(seen, timeout);
+        let r = wait(self.futex());
         let _ = sleepers.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| n.checked_sub(1));
         match r {
             Ok(()) | Err(TimedWaitError::WrongValue) => Wake::Rung,
@@ -291,7 +306,6 @@ mod tests {
     use super::*;
     use std::sync::atomic::{AtomicBool, AtomicU64};
     use std::sync::Arc;
-    use std::time::Instant;
 
     fn unique(tag: &str) -> String {
         format!("arm-doorbell-test.{tag}.{}", std::process::id())
@@ -330,6 +344,24 @@ mod tests {
         );
         // Lower bound only: the kernel never returns early; how late it is is the host's.
         assert!(start.elapsed() >= Duration::from_millis(5));
+    }
+
+    #[test]
+    fn wait_until_ends_at_its_deadline_or_at_once_when_rung() {
+        let name = unique("until");
+        let _c = Cleanup(name.clone());
+        let bell = Doorbell::open(&name).expect("open");
+        let seen = bell.seen();
+        // A deadline already past: no sleep.
+        assert_eq!(bell.wait_until(seen, Instant::now()), Wake::TimedOut);
+        let deadline = Instant::now() + Duration::from_millis(5);
+        assert_eq!(bell.wait_until(seen, deadline), Wake::TimedOut);
+        // The absolute time is the kernel's and Instant's clock: never before the deadline.
+        assert!(Instant::now() >= deadline);
+        bell.ring();
+        let far = Instant::now() + Duration::from_secs(60);
+        assert_eq!(bell.wait_until(seen, far), Wake::Rung);
+        assert!(Instant::now() < far);
     }
 
     #[test]
@@ -377,7 +409,13 @@ mod tests {
                     got = now;
                     continue;
                 }
-                if rx.wait(seen, Duration::from_secs(10)) == Wake::TimedOut {
+                // Both kinds of wait, alternately: relative and absolute timeout.
+                let wake = if got % 2 == 0 {
+                    rx.wait(seen, Duration::from_secs(10))
+                } else {
+                    rx.wait_until(seen, Instant::now() + Duration::from_secs(10))
+                };
+                if wake == Wake::TimedOut {
                     timeouts += 1;
                 }
             }

@@ -9,10 +9,20 @@
 //!
 //! Tick times are computed in integer nanoseconds (u128), so no tick count is truncated.
 //!
+//! One kernel timer per tick: the driver arms its tick timer ([`TickClock::arm`], a timerfd)
+//! for the instant it will sleep until *before* it waits for its command, and that wait ends
+//! at the same instant ([`TickClock::wait_deadline`]). The command wait's own timer is then
+//! never the earliest, so the kernel reprograms the clock-event device neither when the wait
+//! starts nor when the command cancels it; after the command the driver sleeps on the timer
+//! already armed. On a VM each reprogramming traps to the hypervisor: the two saved cost
+//! ~4 µs of the loop's latency per cycle here (`docs/wake-path.md`).
+//!
 //! [`Clock::Host`]: crate::Clock::Host
 //! [`ArmTime::DriverTicks`]: crate::ArmTime::DriverTicks
 
 use std::time::{Duration, Instant};
+
+use arm_service::TickTimer;
 
 const NANOS_PER_SEC: u128 = 1_000_000_000;
 
@@ -24,7 +34,7 @@ pub fn periods(period_ns: u64, k: u64) -> Duration {
 }
 
 /// The host schedule: tick k at `start + k · period`.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct TickClock {
     start: Instant,
     period: Duration,
@@ -37,6 +47,8 @@ pub struct TickClock {
     pub stalls: u64,
     /// Their total [ns].
     pub stall_total_ns: u64,
+    /// The tick timer; `None` where the kernel offers none (the loop then sleeps).
+    timer: Option<TickTimer>,
 }
 
 impl TickClock {
@@ -50,6 +62,7 @@ impl TickClock {
             overruns: 0,
             stalls: 0,
             stall_total_ns: 0,
+            timer: TickTimer::new(),
         }
     }
 
@@ -63,11 +76,6 @@ impl TickClock {
         self.period_ns
     }
 
-    /// The tail of each period the loop yields through instead of sleeping.
-    pub fn spin(&self) -> Duration {
-        self.spin
-    }
-
     /// When tick `k` begins.
     pub fn at(&self, k: u64) -> Instant {
         self.start + periods(self.period_ns, k)
@@ -79,11 +87,41 @@ impl TickClock {
         self.start = t0;
     }
 
-    /// Moves the schedule by `stolen`, host time the simulated arm did not live through.
+    /// Moves the schedule by `stolen`, host time the simulated arm did not live through (and
+    /// the tick timer with it).
     pub fn excuse(&mut self, stolen: Duration) {
         self.stalls += 1;
         self.stall_total_ns += stolen.as_nanos() as u64;
         self.start += stolen;
+        if let Some(t) = &mut self.timer {
+            if let Some(at) = t.armed() {
+                t.arm(at + stolen);
+            }
+        }
+    }
+
+    /// When the loop will sleep until after tick `k`, on the schedule: the spin's start
+    /// before tick `k + 1`.
+    pub fn wake_after(&self, k: u64) -> Instant {
+        let next = self.at(k + 1);
+        next.checked_sub(self.spin).unwrap_or(next)
+    }
+
+    /// Arms the tick timer for [`wake_after(k)`](Self::wake_after). Call it before waiting
+    /// for the tick's command, with [`wait_deadline`](Self::wait_deadline) as that wait's end.
+    pub fn arm(&mut self, k: u64) {
+        let at = self.wake_after(k);
+        if let Some(t) = &mut self.timer {
+            if !t.arm(at) {
+                self.timer = None;
+            }
+        }
+    }
+
+    /// The end of a wait meant to last until `at`: `at` itself, or, if the tick timer is
+    /// armed for `at`, just after it, so the wait adds no earlier kernel timer.
+    pub fn wait_deadline(&self, at: Instant) -> Instant {
+        self.timer.as_ref().map_or(at, |t| t.wait_deadline(at))
     }
 
     /// When tick `k + 1` begins, seen at `now` after tick k: on the schedule, or `now` if the
@@ -107,9 +145,14 @@ impl TickClock {
     /// per period).
     pub fn wait_for_next(&mut self, k: u64) {
         let next = self.next_after(k, Instant::now());
+        let wake = next.checked_sub(self.spin).unwrap_or(next);
         let now = Instant::now();
-        if next > now + self.spin {
-            std::thread::sleep(next - now - self.spin);
+        if wake > now {
+            // On the armed timer if the schedule still holds; a re-anchored one sleeps.
+            let slept = self.timer.as_mut().is_some_and(|t| t.sleep_until(wake));
+            if !slept {
+                std::thread::sleep(wake - now);
+            }
         }
         while Instant::now() < next {
             std::thread::yield_now();

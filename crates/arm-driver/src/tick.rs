@@ -160,6 +160,11 @@ impl<'p> Loop<'p> {
 
     /// Tick `k`; `Err` ends the loop.
     fn tick<D: Driver>(&mut self, g: &mut ExitGuard<'_, D>, k: u64) -> Result<(), End> {
+        if self.realtime() && self.set.clock == Clock::Host && k > 0 {
+            // Before the command wait, whose end is this timer's instant (`clock` docs), and
+            // before the reading, so that the sample's hop does not include the syscall.
+            self.clock.arm(k);
+        }
         let mut t = self.read(g, k)?;
         self.publish(g, &mut t);
         let stop = match self.wait_command(g, &mut t)? {
@@ -298,7 +303,7 @@ impl<'p> Loop<'p> {
         // blocking wait up to the tick itself started it late by the wake-up latency: 36-55 µs
         // at p50 and up to 0.9 ms in the safe state, failing the checker's rate clause.
         let spin_from = if self.realtime() && host && k > 0 {
-            deadline.checked_sub(self.clock.spin()).unwrap_or(deadline)
+            self.clock.wake_after(k)
         } else {
             deadline
         };
@@ -386,9 +391,11 @@ impl<'p> Loop<'p> {
             }
             return Some(got);
         }
+        // Until the tick timer's instant, not before it (`clock` docs).
+        let until = self.clock.wait_deadline(w.spin_from);
         let got = match t.mark.take() {
-            Some(m) => self.cmd_rx.recv_since(m, w.spin_from - now),
-            None => self.cmd_rx.recv(w.spin_from - now),
+            Some(m) => self.cmd_rx.recv_since_until(m, until),
+            None => self.cmd_rx.recv(until - now),
         };
         // Returning well after `spin_from` means the host did not run this process (on a
         // shared core the estimator and controller lost that time too): a miss on this tick

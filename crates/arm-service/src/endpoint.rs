@@ -342,15 +342,29 @@ impl Waiter {
         &mut self,
         mark: WakeMark,
         timeout: Duration,
+        poll: impl FnMut() -> Result<Option<R>, RecvError>,
+    ) -> Result<Option<R>, RecvError> {
+        self.wait_since_until(mark, Instant::now().checked_add(timeout), poll)
+    }
+
+    /// [`wait_since`](Self::wait_since) until the instant `deadline` (`None`: no deadline).
+    /// With `--wait futex` the doorbell's wait ends exactly there, so a caller that has armed
+    /// its own timer for that instant (the driver's tick timer) adds no earlier kernel timer.
+    pub fn wait_since_until<R>(
+        &mut self,
+        mark: WakeMark,
+        deadline: Option<Instant>,
         mut poll: impl FnMut() -> Result<Option<R>, RecvError>,
     ) -> Result<Option<R>, RecvError> {
         if self.config.strategy != WaitStrategy::Futex {
+            let timeout = deadline.map_or(Duration::MAX, |d| {
+                d.saturating_duration_since(Instant::now())
+            });
             return self.wait_for(timeout, poll);
         }
         if stop_requested() {
             return Err(RecvError::Stop);
         }
-        let deadline = Instant::now().checked_add(timeout);
         let expired = |now: Instant| deadline.is_some_and(|d| now >= d);
         self.block(&mut poll, deadline, &expired, Some(mark.0))
     }
@@ -468,10 +482,13 @@ impl Waiter {
             if expired(now) {
                 return Ok(None);
             }
-            let slice = deadline.map_or(STOP_POLL, |d| (d - now).min(STOP_POLL));
+            // The slice's end as an instant: the doorbell's timer expires at the deadline
+            // itself, not a syscall's entry later.
+            let slice_end = now + STOP_POLL;
+            let until = deadline.map_or(slice_end, |d| d.min(slice_end));
             woken = match (&self.event, self.config.strategy) {
-                (Some(event), WaitStrategy::Event) => event.wait(slice)?,
-                _ => self.bell.wait(seen, slice) != Wake::TimedOut,
+                (Some(event), WaitStrategy::Event) => event.wait(until - now)?,
+                _ => self.bell.wait_until(seen, until) != Wake::TimedOut,
             };
         }
     }
@@ -530,14 +547,15 @@ impl<T: Contract> SampleRx<T> {
     /// `Ok(None)` on timeout, [`RecvError::Stop`] after SIGINT/SIGTERM. Copies the sample
     /// out (about 1 KiB) and releases the shared-memory slot at once.
     pub fn recv(&mut self, timeout: Duration) -> Result<Option<T>, RecvError> {
-        self.recv_with(None, timeout)
+        self.recv_with(None, Instant::now().checked_add(timeout))
     }
 
-    /// The receive of [`recv`](Self::recv) (no mark) and [`recv_since`](Self::recv_since).
+    /// The receive of [`recv`](Self::recv) (no mark), [`recv_since`](Self::recv_since) and
+    /// [`recv_since_until`](Self::recv_since_until); `deadline` `None`: none.
     fn recv_with(
         &mut self,
         mark: Option<WakeMark>,
-        timeout: Duration,
+        deadline: Option<Instant>,
     ) -> Result<Option<T>, RecvError> {
         let subscriber = &self.subscriber;
         let poll = || {
@@ -547,8 +565,13 @@ impl<T: Contract> SampleRx<T> {
                 .map_err(RecvError::Receive)
         };
         let got = match mark {
-            Some(m) => self.waiter.wait_since(m, timeout, poll)?,
-            None => self.waiter.wait_for(timeout, poll)?,
+            Some(m) => self.waiter.wait_since_until(m, deadline, poll)?,
+            None => {
+                let timeout = deadline.map_or(Duration::MAX, |d| {
+                    d.saturating_duration_since(Instant::now())
+                });
+                self.waiter.wait_for(timeout, poll)?
+            }
         };
         if got.is_some() {
             self.received += 1;
@@ -571,7 +594,17 @@ impl<T: Contract> SampleRx<T> {
         mark: WakeMark,
         timeout: Duration,
     ) -> Result<Option<T>, RecvError> {
-        self.recv_with(Some(mark), timeout)
+        self.recv_with(Some(mark), Instant::now().checked_add(timeout))
+    }
+
+    /// [`recv_since`](Self::recv_since) until the instant `deadline` (see
+    /// [`Waiter::wait_since_until`]).
+    pub fn recv_since_until(
+        &mut self,
+        mark: WakeMark,
+        deadline: Instant,
+    ) -> Result<Option<T>, RecvError> {
+        self.recv_with(Some(mark), Some(deadline))
     }
 
     /// Next sample if one is queued; never waits.

@@ -57,6 +57,7 @@ pub mod preflight;
 pub mod records;
 pub mod stage;
 pub mod stop;
+pub mod tick_timer;
 
 pub use affinity::{pin_helper_thread, pin_to_cpu, set_realtime_priority, PinError};
 pub use args::{parse_domain, CommonArgs, RunMode, WaitConfig, WaitStrategy, MAX_DOMAIN_LEN};
@@ -82,3 +83,4 @@ pub use stage::{
     stage_main, Stage, StageError, StageOptions, StageOutcome, StageOutput, StageRunner,
 };
 pub use stop::{request_stop, stop_requested};
+pub use tick_timer::TickTimer;

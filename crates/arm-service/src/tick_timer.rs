@@ -1,0 +1,134 @@
+//! [`TickTimer`]: a loop's tick timer armed *before* the loop waits for its answer, so that
+//! the wait, which ends at the same instant, adds no earlier kernel timer.
+//!
+//! A timed futex wait arms a kernel high-resolution timer. When that timer is the earliest on
+//! the CPU (the wait for a command due before the next tick is), the kernel reprograms the
+//! clock-event device when the wait starts and again when a wake-up cancels it; then the
+//! loop's sleep until its tick arms a third. On a VM each reprogramming traps to the
+//! hypervisor (~2 µs here). Arming the tick's timer first makes the wait's timer a later
+//! one: neither its start nor its cancel reprograms anything, and the sleep after the answer
+//! waits on the timer already armed (`docs/wake-path.md`, measured there).
+//!
+//! A timerfd, not `clock_nanosleep`: it is armed before the sleep. No crate wraps this
+//! pattern; the timer itself is `nix`'s `TimerFd`.
+
+use std::os::fd::{AsFd, AsRawFd};
+use std::time::{Duration, Instant};
+
+use nix::sys::time::TimeSpec;
+use nix::sys::timerfd::{ClockId, Expiration, TimerFd, TimerFlags, TimerSetTimeFlags};
+
+/// How much later than the tick timer a wait meant to end with it ends: the timer's
+/// absolute time is converted from an [`Instant`] through a clock reading taken next to one
+/// (error below the reading's gap, tens of ns), and the wait must not come first.
+const ORDER_MARGIN: Duration = Duration::from_micros(2);
+
+/// The tick timer: a one-shot timerfd on `CLOCK_MONOTONIC` (the clock of [`Instant`]).
+#[derive(Debug)]
+pub struct TickTimer {
+    fd: TimerFd,
+    /// An instant and the clock's reading taken right after it: converts instants to the
+    /// timer's absolute times (never earlier than the instant, by less than `gap`).
+    epoch: (Instant, Duration),
+    /// How much later than the tick timer a wait for the same instant ends.
+    margin: Duration,
+    /// The instant the timer is armed for, until it is waited for.
+    armed: Option<Instant>,
+}
+
+impl TickTimer {
+    /// A disarmed timer; `None` if the kernel refuses a timerfd (callers then sleep).
+    pub fn new() -> Option<Self> {
+        let fd = TimerFd::new(ClockId::CLOCK_MONOTONIC, TimerFlags::TFD_CLOEXEC).ok()?;
+        // The tightest of a few pairs (a preempted reading is simply not the best).
+        let mut best: Option<(Instant, Duration, Duration)> = None;
+        for _ in 0..16 {
+            let at = Instant::now();
+            let ts = nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC).ok()?;
+            let gap = at.elapsed();
+            if best.is_none_or(|(_, _, g)| gap < g) {
+                best = Some((at, Duration::from(ts), gap));
+            }
+        }
+        let (at, ts, gap) = best?;
+        Some(Self {
+            fd,
+            epoch: (at, ts),
+            margin: ORDER_MARGIN.max(gap + Duration::from_micros(1)),
+            armed: None,
+        })
+    }
+
+    /// Arms the timer for `at` (replacing any earlier arming); `false` if the kernel refused.
+    pub fn arm(&mut self, at: Instant) -> bool {
+        let (e, ts) = self.epoch;
+        let abs = ts + at.saturating_duration_since(e);
+        let ok = self
+            .fd
+            .set(
+                Expiration::OneShot(TimeSpec::from_duration(abs)),
+                TimerSetTimeFlags::TFD_TIMER_ABSTIME,
+            )
+            .is_ok();
+        self.armed = ok.then_some(at);
+        ok
+    }
+
+    /// Sleeps until the timer armed for `at` expires (at once if it has); `false` if it is
+    /// not armed for `at`.
+    pub fn sleep_until(&mut self, at: Instant) -> bool {
+        if self.armed != Some(at) {
+            return false;
+        }
+        self.armed = None;
+        let mut expirations = [0u8; 8];
+        // EINTR (a stop signal) ends the sleep early; the loop checks for the stop next.
+        let _ = nix::unistd::read(self.fd.as_fd().as_raw_fd(), &mut expirations);
+        true
+    }
+
+    /// The instant the timer is armed for, until it is slept on.
+    pub fn armed(&self) -> Option<Instant> {
+        self.armed
+    }
+
+    /// The end of a wait meant to last until `at`: just after `at` if the timer is armed for
+    /// it (the wait must not come first), else `at`.
+    pub fn wait_deadline(&self, at: Instant) -> Instant {
+        if self.armed == Some(at) {
+            at + self.margin
+        } else {
+            at
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_timer_wakes_at_its_instant_and_a_wait_for_it_ends_after_it() {
+        let mut t = TickTimer::new().expect("timerfd");
+        let at = Instant::now() + Duration::from_millis(3);
+        assert!(!t.sleep_until(at), "not armed yet");
+        assert_eq!(t.wait_deadline(at), at);
+        assert!(t.arm(at));
+        assert_eq!(t.armed(), Some(at));
+        assert!(t.wait_deadline(at) > at);
+        // Armed for another instant: no margin for that one.
+        let other = at + Duration::from_millis(1);
+        assert_eq!(t.wait_deadline(other), other);
+        assert!(t.sleep_until(at));
+        // The kernel's absolute time is never before the instant it was converted from.
+        assert!(Instant::now() >= at);
+        assert_eq!(t.armed(), None);
+        // Re-arming replaces: only the last instant is slept on.
+        let a = Instant::now() + Duration::from_millis(50);
+        let b = Instant::now() + Duration::from_millis(2);
+        assert!(t.arm(a) && t.arm(b));
+        assert!(!t.sleep_until(a));
+        assert!(t.sleep_until(b));
+        assert!(Instant::now() >= b && Instant::now() < a);
+    }
+}
