@@ -49,14 +49,18 @@ impl Pacer {
     }
 
     /// Arms the tick timer for the end of cycle `k` (cycle 0 has none: it anchors the
-    /// schedule when it ends). Call it before publishing, so that the answer's wait, which
-    /// ends later, is not the earliest kernel timer.
+    /// schedule when it ends) unless it already is. Call it before publishing, so that the
+    /// answer's wait, which ends later, is not the earliest kernel timer.
     pub fn arm(&mut self, k: u64) {
         if k == 0 {
             return;
         }
         if let (Some(next), Some(t)) = (self.tick(k), &mut self.timer) {
-            t.arm(next.checked_sub(TICK_SPIN_MARGIN).unwrap_or(next));
+            let at = next.checked_sub(TICK_SPIN_MARGIN).unwrap_or(next);
+            // `end_cycle` armed it while spinning, unless the schedule moved.
+            if t.armed() != Some(at) {
+                t.arm(at);
+            }
         }
     }
 
@@ -95,6 +99,8 @@ impl Pacer {
                 std::thread::sleep(wake - now);
             }
         }
+        // The next cycle's timer, armed while only spinning (the driver does the same).
+        self.arm(k + 1);
         while Instant::now() < next {
             std::thread::yield_now();
         }

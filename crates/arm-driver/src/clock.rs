@@ -107,12 +107,14 @@ impl TickClock {
         next.checked_sub(self.spin).unwrap_or(next)
     }
 
-    /// Arms the tick timer for [`wake_after(k)`](Self::wake_after). Call it before waiting
-    /// for the tick's command, with [`wait_deadline`](Self::wait_deadline) as that wait's end.
+    /// Arms the tick timer for [`wake_after(k)`](Self::wake_after) unless it already is (the
+    /// previous tick's [`wait_for_next`](Self::wait_for_next) arms it while it spins, so this
+    /// is a syscall only after a re-anchored or moved schedule). Call it before waiting for
+    /// the tick's command, with [`wait_deadline`](Self::wait_deadline) as that wait's end.
     pub fn arm(&mut self, k: u64) {
         let at = self.wake_after(k);
         if let Some(t) = &mut self.timer {
-            if !t.arm(at) {
+            if t.armed() != Some(at) && !t.arm(at) {
                 self.timer = None;
             }
         }
@@ -154,6 +156,9 @@ impl TickClock {
                 std::thread::sleep(wake - now);
             }
         }
+        // The next tick's timer, armed here where the loop only spins: its syscall is then
+        // neither in the tick's start nor in a hop.
+        self.arm(k + 1);
         while Instant::now() < next {
             std::thread::yield_now();
         }
@@ -179,6 +184,33 @@ mod tests {
         c.excuse(Duration::from_micros(3));
         assert_eq!(c.at(k) - t0, Duration::from_micros(10 * k + 3));
         assert_eq!((c.stalls, c.stall_total_ns), (1, 3000));
+    }
+
+    #[test]
+    fn the_next_ticks_timer_is_armed_while_spinning_and_moves_with_the_schedule() {
+        let mut c = TickClock::new(Duration::from_millis(2), Duration::from_micros(200));
+        c.start_at(Instant::now());
+        c.wait_for_next(0);
+        assert!(Instant::now() >= c.at(1));
+        let armed = |c: &TickClock| c.timer.as_ref().and_then(TickTimer::armed);
+        // Armed for the end of tick 1, so tick 1's `arm` makes no syscall and its command
+        // wait ends just after the timer.
+        let w1 = c.wake_after(1);
+        assert_eq!(armed(&c), Some(w1));
+        c.arm(1);
+        assert_eq!(armed(&c), Some(w1));
+        assert!(c.wait_deadline(w1) > w1);
+        assert_eq!(
+            c.wait_deadline(w1 + Duration::from_micros(1)),
+            w1 + Duration::from_micros(1)
+        );
+        // An excused stall moves the schedule and the timer alike.
+        c.excuse(Duration::from_micros(300));
+        assert_eq!(armed(&c), Some(c.wake_after(1)));
+        assert_eq!(c.wake_after(1), w1 + Duration::from_micros(300));
+        c.wait_for_next(1);
+        assert!(Instant::now() >= c.at(2));
+        assert_eq!(armed(&c), Some(c.wake_after(2)));
     }
 
     #[test]

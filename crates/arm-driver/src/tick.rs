@@ -161,8 +161,8 @@ impl<'p> Loop<'p> {
     /// Tick `k`; `Err` ends the loop.
     fn tick<D: Driver>(&mut self, g: &mut ExitGuard<'_, D>, k: u64) -> Result<(), End> {
         if self.realtime() && self.set.clock == Clock::Host && k > 0 {
-            // Before the command wait, whose end is this timer's instant (`clock` docs), and
-            // before the reading, so that the sample's hop does not include the syscall.
+            // Before the command wait, whose end is this timer's instant (`clock` docs). The
+            // previous tick armed it already unless the schedule moved since.
             self.clock.arm(k);
         }
         let mut t = self.read(g, k)?;
