@@ -82,8 +82,12 @@ impl TickTimer {
         }
         self.armed = None;
         let mut expirations = [0u8; 8];
-        // EINTR (a stop signal) ends the sleep early; the loop checks for the stop next.
-        let _ = nix::unistd::read(self.fd.as_fd().as_raw_fd(), &mut expirations);
+        // A stop signal ends the sleep early (the loop checks for the stop next); any other
+        // signal sleeps on.
+        while nix::unistd::read(self.fd.as_fd().as_raw_fd(), &mut expirations)
+            == Err(nix::errno::Errno::EINTR)
+            && !crate::stop_requested()
+        {}
         true
     }
 
