@@ -2,7 +2,7 @@
 //!
 //! The control thread only pushes fixed-size `Copy` records into a bounded channel
 //! ([`CsvLog::try_log`], never blocks, never allocates); a writer thread formats and writes
-//! them in batches (every 10 ms, so it does not wake per cycle). If the writer falls behind the channel fills and records are *dropped and counted*
+//! them in batches (every 100 ms, so it does not wake per cycle). If the writer falls behind the channel fills and records are *dropped and counted*
 //! rather than delaying the loop; with the default capacity of 65 536 records that takes
 //! over a minute of a stalled disk at 1 kHz.
 
@@ -13,9 +13,12 @@ use std::thread::JoinHandle;
 
 use crossbeam_channel::{Sender, TryRecvError, TrySendError};
 
-/// How often the writer thread wakes to drain the queue (100 Hz: at 10 kHz a batch is 1000
-/// records, far below any queue capacity callers use).
-const WRITER_INTERVAL: std::time::Duration = std::time::Duration::from_millis(10);
+/// How often the writer thread wakes to drain the queue. Each wake costs a timer, two
+/// context switches and a `write`; at 10 Hz the three writers of a 1 kHz run cost a few
+/// tenths of a percent of a core less than at 100 Hz (measured per thread), and a batch at
+/// 10 kHz is 1000 records, far below any queue capacity callers use. [`CsvLog::finish`]
+/// unparks the writer, so the interval does not delay shutdown.
+const WRITER_INTERVAL: std::time::Duration = std::time::Duration::from_millis(100);
 
 /// A record type with a fixed CSV layout.
 pub trait CsvRecord: Copy + Send + 'static {
@@ -124,7 +127,7 @@ impl<T: Copy + Send + 'static> CsvLog<T> {
                 // woken per record costs the control loop a context switch every cycle
                 // when it shares the core. Ends when every sender is gone, after draining.
                 loop {
-                    std::thread::sleep(WRITER_INTERVAL);
+                    std::thread::park_timeout(WRITER_INTERVAL);
                     loop {
                         match rx.try_recv() {
                             Ok(rec) => {
@@ -210,6 +213,9 @@ impl<T: Copy + Send + 'static> CsvLog<T> {
     /// Closes the queue, lets the writer drain it, flushes and joins it.
     pub fn finish(mut self) -> Result<CsvLogStats, CsvLogError> {
         self.tx = None;
+        if let Some(w) = &self.writer {
+            w.thread().unpark();
+        }
         let Some(writer) = self.writer.take() else {
             return Err(CsvLogError::WriterPanicked {
                 path: self.path.clone(),
@@ -256,6 +262,7 @@ impl<T: Copy + Send + 'static> Drop for CsvLog<T> {
     fn drop(&mut self) {
         self.tx = None;
         if let Some(writer) = self.writer.take() {
+            writer.thread().unpark();
             let _ = writer.join();
         }
     }

@@ -2,9 +2,10 @@
 //! merged by the launcher into `run.csv` / `timing.csv`. One definition of each layout, used
 //! by the writer and the reader, so the columns cannot drift apart.
 //!
-//! Floats are written with Rust's shortest round-trip formatting, so the launcher parses back
-//! exactly the bits each process computed (what makes lockstep runs byte-identical to the
-//! in-process simulator).
+//! Floats are written in their shortest round-trip form (`ryu`, integers with `itoa`: both
+//! several times faster than `core::fmt`, and formatting is most of what the writer
+//! threads cost), so the launcher parses back exactly the bits each process computed (what
+//! makes lockstep runs byte-identical to the in-process simulator).
 //!
 //! [`CsvLog`]: crate::CsvLog
 
@@ -22,10 +23,21 @@ fn push_columns(h: &mut String, prefixes: &[&str], n: usize) {
     }
 }
 
-/// Appends `,{v}` for each value, in Rust's shortest round-trip form.
+/// Appends `,{v}` for each value, in its shortest round-trip form.
 fn push_values<'a>(out: &mut String, values: impl Iterator<Item = &'a f64>) {
+    let mut buf = ryu::Buffer::new();
+    for &v in values {
+        out.push(',');
+        out.push_str(buf.format(v));
+    }
+}
+
+/// Appends `,{v}` for each integer.
+fn push_ints<I: itoa::Integer>(out: &mut String, values: impl IntoIterator<Item = I>) {
+    let mut buf = itoa::Buffer::new();
     for v in values {
-        let _ = write!(out, ",{v}");
+        out.push(',');
+        out.push_str(buf.format(v));
     }
 }
 
@@ -93,21 +105,22 @@ impl PlantRow {
     /// Appends this row (no newline).
     pub fn format(r: &Self, out: &mut String) {
         let n = r.n as usize;
-        let _ = write!(out, "{},{}", r.seq, r.t);
+        out.push_str(itoa::Buffer::new().format(r.seq));
         push_values(
             out,
-            r.x[..4 * n].iter().chain(&r.f[..2 * n]).chain(&r.u[..n]),
+            std::iter::once(&r.t)
+                .chain(&r.x[..4 * n])
+                .chain(&r.f[..2 * n])
+                .chain(&r.u[..n]),
         );
         let cmd = if r.cmd_seq == u64::MAX {
             -1i64
         } else {
             r.cmd_seq as i64
         };
-        let _ = write!(out, ",{cmd},{}", r.flags);
-        for v in r.latency_ns {
-            let _ = write!(out, ",{v}");
-        }
-        let _ = write!(out, ",{}", r.ctl_compute_ns);
+        push_ints(out, [cmd, i64::from(r.flags)]);
+        push_ints(out, r.latency_ns);
+        push_ints(out, [r.ctl_compute_ns]);
     }
 }
 
@@ -152,9 +165,9 @@ impl EstimatorRow {
     /// Appends this row (no newline).
     pub fn format(r: &Self, out: &mut String) {
         let n = r.n as usize;
-        let _ = write!(out, "{}", r.seq);
+        out.push_str(itoa::Buffer::new().format(r.seq));
         push_values(out, r.dq_hat[..2 * n].iter().chain(&r.f_hat[..2 * n]));
-        let _ = write!(out, ",{},{}", r.compute_ns, r.invalid);
+        push_ints(out, [r.compute_ns, u64::from(r.invalid)]);
     }
 }
 
@@ -197,9 +210,9 @@ impl ControllerRow {
     /// Appends this row (no newline).
     pub fn format(r: &Self, out: &mut String) {
         let n = r.n as usize;
-        let _ = write!(out, "{}", r.seq);
+        out.push_str(itoa::Buffer::new().format(r.seq));
         push_values(out, r.u[..n].iter().chain(&r.u_c[..n]));
-        let _ = write!(out, ",{}", r.compute_ns);
+        push_ints(out, [r.compute_ns]);
     }
 }
 
@@ -276,5 +289,40 @@ mod tests {
         }
         assert_eq!(rows[0][2 + 8 + 4 + 1].to_bits(), r.u[1].to_bits());
         std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn rows_spell_integers_and_non_finite_values_the_way_the_reader_parses_them() {
+        let mut r = PlantRow::zeroed(1);
+        r.seq = 12;
+        r.t = 0.5;
+        r.x[..4].copy_from_slice(&[f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -2.0]);
+        r.flags = PlantRow::FLAG_SAFE_STATE;
+        r.latency_ns = [1, 22, 333, 4444];
+        r.ctl_compute_ns = 55;
+        let mut s = String::new();
+        PlantRow::format(&r, &mut s);
+        // cmd_seq u64::MAX (no command) is written as -1.
+        assert_eq!(
+            s,
+            "12,0.5,NaN,inf,-inf,-2.0,0.0,0.0,0.0,-1,2,1,22,333,4444,55"
+        );
+        let parsed: Vec<f64> = s.split(',').map(|v| v.parse().unwrap()).collect();
+        assert!(parsed[2].is_nan());
+        assert_eq!(parsed[3], f64::INFINITY);
+        assert_eq!(parsed[4], f64::NEG_INFINITY);
+        assert_eq!(parsed.len(), PlantRow::header(1).split(',').count());
+
+        let e = EstimatorRow {
+            n: 1,
+            seq: 3,
+            dq_hat: [0.25; 2 * MAX_LINKS],
+            f_hat: [-1e-20; 2 * MAX_LINKS],
+            compute_ns: 9,
+            invalid: 1,
+        };
+        let mut s = String::new();
+        EstimatorRow::format(&e, &mut s);
+        assert_eq!(s, "3,0.25,0.25,-1e-20,-1e-20,9,1");
     }
 }
