@@ -11,15 +11,18 @@
 //! 4. the default configuration at the other rates (`--default-factor` × N; the highest rate
 //!    gets `--long-cycles`, 1,000,000 by default), each followed by its ring (N cycles);
 //! 5. the lowest-median configuration of step 3 (the low-latency option) at the other rates;
-//! 6. the UDS ring at 1 kHz in each placement; the iceoryx2 ping-pong for each strategy,
-//!    on one core and on two;
+//! 6. the UDS ring at 1 kHz in each placement; then side by side, `--pairs` alternating
+//!    runs of the default loop and the UDS ring on core 0 (`--pair-cycles` each), which
+//!    judge the loop-vs-UDS goals; the iceoryx2 ping-pong for each strategy, on one core
+//!    and on two;
 //! 7. the default configuration for n ≠ 2 (scaling);
 //! 8. lockstep through the three processes for each strategy but busy (two spinners always
 //!    share a core) on one and two cores, and the in-process simulator;
 //! 9. the wake-path floor ([`crate::floor`], `harness/floor.rs`): every wake variant at
 //!    1 kHz (N cycles) and unpaced, three processes on core 0, and its syscalls per hop under
-//!    `strace` (skipped with `--no-floor`; `--only-floor` runs only it and the default loop
-//!    at 1 kHz on core 0).
+//!    `strace` (skipped with `--no-floor`; `--only-floor` runs only it, the host jitter, the
+//!    default loop and the UDS ring at 1 kHz on core 0, the side-by-side pairs and the
+//!    low-latency loop with its UDS ring).
 //!
 //! Ring and UDS stages get the launcher's SCHED_FIFO steps in paced runs: A (plant's seat)
 //! base + 2, C (controller's) base + 1, B (estimator's) base, so that each hand-off on one
@@ -107,6 +110,14 @@ pub struct RunArgs {
     /// its placement, and the wake-path floor.
     #[arg(long)]
     pub only_floor: bool,
+    /// Side-by-side step: this many alternating pairs of the default loop and the UDS ring
+    /// on core 0 at 1 kHz, which judge the loop-vs-UDS goals (0: skip; the goals then use
+    /// the single long runs).
+    #[arg(long, default_value_t = 5)]
+    pub pairs: u32,
+    /// Cycles of each run of the side-by-side step.
+    #[arg(long, default_value_t = 10_000)]
+    pub pair_cycles: u64,
 }
 
 /// The harness state.
@@ -122,6 +133,8 @@ struct Harness {
     default: LauncherDefault,
     long_cycles: u64,
     failures: usize,
+    /// Set while the side-by-side step runs: the pair its runs belong to.
+    pairing: Option<u32>,
 }
 
 /// Runs the benchmark and writes the report.
@@ -224,6 +237,7 @@ impl Harness {
             default,
             long_cycles,
             failures: 0,
+            pairing: None,
         };
         h.announce();
         Ok(h)
@@ -302,6 +316,7 @@ impl Harness {
         for p in self.args.placements.clone() {
             self.uds(p, self.rate0(), n_cycles)?;
         }
+        self.side_by_side()?;
         for p in self.pair_placements() {
             for s in self.args.strategies.clone() {
                 self.pingpong(s, p, n_cycles)?;
@@ -344,6 +359,7 @@ impl Harness {
         let long = self.args.default_factor.max(1) * n_cycles;
         self.loop_at(s, Placement::SameCore, floor::RATE_HZ, long)?;
         self.uds(Placement::SameCore, floor::RATE_HZ, long)?;
+        self.side_by_side()?;
         self.loop_at(
             WaitStrategy::Yield,
             Placement::Spread,
@@ -352,6 +368,28 @@ impl Harness {
         )?;
         self.uds(Placement::Spread, floor::RATE_HZ, n_cycles)?;
         self.wake_floor()
+    }
+
+    /// The default loop and the UDS ring on core 0 at 1 kHz, in `--pairs` alternating runs
+    /// of `--pair-cycles` each. This host's speed drifts over minutes (the same build's
+    /// medians move by ±30 % between runs), so two long runs one after the other compare
+    /// two different hosts; pairs interleaved like this compare like for like, and their
+    /// spread shows how far one pair can be trusted.
+    fn side_by_side(&mut self) -> Result<()> {
+        let (s, _) = self
+            .default
+            .config()
+            .unwrap_or((WaitStrategy::Futex, Placement::SameCore));
+        let cycles = self.args.pair_cycles;
+        for i in 0..self.args.pairs {
+            self.pairing = Some(i);
+            let done = self
+                .loop_at(s, Placement::SameCore, floor::RATE_HZ, cycles)
+                .and_then(|()| self.uds(Placement::SameCore, floor::RATE_HZ, cycles));
+            self.pairing = None;
+            done?;
+        }
+        Ok(())
     }
 
     /// Step 3: strategy × placement at the first rate, each followed by its ring.
@@ -456,7 +494,11 @@ impl Harness {
     }
 
     /// Adds an entry, prints its line, tidies its folder and writes the report so far.
-    fn push(&mut self, run: Run, dir: &Path, ok: bool) -> Result<()> {
+    fn push(&mut self, mut run: Run, dir: &Path, ok: bool) -> Result<()> {
+        if let Some(i) = self.pairing {
+            run.name = names::paired(&run.name).to_owned();
+            run.pair = Some(i);
+        }
         eprintln!("[{:>3}] {}", self.idx, report::one_line(&run));
         if ok && !self.args.keep_work {
             let _ = std::fs::remove_dir_all(dir);

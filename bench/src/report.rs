@@ -187,7 +187,7 @@ pub fn low_latency_pick<'a>(sweep: &[&'a Run]) -> Option<&'a Run> {
 /// of cycles the plant ran (its tick-lateness histogram has one value per tick after the
 /// first), not the rows that made it into the CSV log.
 pub fn normalize(run: &mut Run) {
-    if run.name != names::LOOP {
+    if run.name != names::LOOP && run.name != names::LOOP_PAIRED {
         return;
     }
     let ticks = run
@@ -398,5 +398,81 @@ mod tests {
         assert_eq!(goal("lockstep").met, None);
         let md = markdown(&rep);
         assert!(md.contains("## Goals") && md.contains("event **default**"));
+        // Without side-by-side pairs the long runs judge the loop-vs-UDS goal: 50 vs 30 µs.
+        assert_eq!(goal("1 kHz: loop p50 ≤ the blocking UDS").met, Some(false));
+    }
+
+    /// Three (loop, UDS ring) pairs whose loop/UDS p50 ratios are 0.9, 1.2 and 0.95 and
+    /// whose CPU differences are +1, +3 and +1.5 points.
+    fn with_pairs(mut rep: Report) -> Report {
+        for (i, (l50, u50, lcpu, ucpu)) in
+            [(27, 30, 9.0, 8.0), (36, 30, 11.0, 8.0), (19, 20, 9.5, 8.0)]
+                .into_iter()
+                .enumerate()
+        {
+            let mut l = run(names::LOOP_PAIRED, "event", "same-core", l50, lcpu);
+            l.n_links = Some(2);
+            l.default = true;
+            l.pair = Some(i as u32);
+            let mut u = run(names::UDS_PAIRED, "blocking", "same-core", u50, ucpu);
+            u.pair = Some(i as u32);
+            rep.runs.push(l);
+            rep.runs.push(u);
+        }
+        rep
+    }
+
+    #[test]
+    fn side_by_side_pairs_judge_the_uds_goals_by_their_median() {
+        let mut rep = with_pairs(report());
+        finish(&mut rep);
+        let goal = |prefix: &str| {
+            rep.goals
+                .iter()
+                .find(|g| g.goal.starts_with(prefix))
+                .unwrap()
+        };
+        let p50 = goal("1 kHz: loop p50 ≤ the blocking UDS");
+        // Median of 0.9, 1.2, 0.95; the long runs (50 vs 30 µs) are reported, not judged.
+        assert_eq!(p50.met, Some(true), "{}", p50.measured);
+        assert!(
+            p50.measured.starts_with("median 0.95x over 3"),
+            "{}",
+            p50.measured
+        );
+        assert!(p50.measured.contains("0.90x to 1.20x"), "{}", p50.measured);
+        assert!(
+            p50.measured.contains("one long run each: 1.67x"),
+            "{}",
+            p50.measured
+        );
+        let cpu = goal("1 kHz: loop CPU within 2 points");
+        assert_eq!(cpu.met, Some(true), "{}", cpu.measured);
+        assert!(
+            cpu.measured.starts_with("median +1.5 points"),
+            "{}",
+            cpu.measured
+        );
+        // The paired runs are not the default loop of the other tables and goals.
+        assert_eq!(rep.runs[0].ratio_to[names::UDS_RING].p50, Some(50.0 / 30.0));
+        let md = markdown(&rep);
+        assert!(md.contains("## Side by side"), "{md}");
+        assert!(md.contains("| 2 | 36.0 | 30.0 | 1.20 |"), "{md}");
+
+        // An even count takes the mean of the middle two: drop the third pair.
+        let mut rep = with_pairs(report());
+        rep.runs.truncate(rep.runs.len() - 2);
+        finish(&mut rep);
+        let p50 = rep
+            .goals
+            .iter()
+            .find(|g| g.goal.starts_with("1 kHz: loop p50 ≤ the blocking UDS"))
+            .unwrap();
+        assert!(
+            p50.measured.starts_with("median 1.05x over 2"),
+            "{}",
+            p50.measured
+        );
+        assert_eq!(p50.met, Some(false));
     }
 }

@@ -28,6 +28,20 @@ pub mod names {
     /// The wake-path floor: one ring of three processes on core 0 per wake variant
     /// (`strategy` = variant, see `bench::floor`), at 1 kHz and unpaced.
     pub const WAKE_FLOOR: &str = "wake_floor";
+    /// The launcher's default loop in the side-by-side step: alternating with
+    /// [`UDS_PAIRED`] (`pair` numbers the pairs).
+    pub const LOOP_PAIRED: &str = "loop_paired";
+    /// The UDS ring in the side-by-side step, after the [`LOOP_PAIRED`] run of its pair.
+    pub const UDS_PAIRED: &str = "uds_ring_paired";
+
+    /// The side-by-side name of a run kind (`LOOP`, `UDS_RING`); others keep theirs.
+    pub fn paired(name: &str) -> &str {
+        match name {
+            LOOP => LOOP_PAIRED,
+            UDS_RING => UDS_PAIRED,
+            other => other,
+        }
+    }
 }
 
 /// Ratio of the loop's figures to a baseline's (loop / baseline).
@@ -52,6 +66,9 @@ pub struct Ratio {
 pub struct Run {
     /// Kind of entry, see [`names`].
     pub name: String,
+    /// Side-by-side step: number of the (loop, UDS ring) pair this run belongs to.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pair: Option<u32>,
     /// Wait strategy (`futex`, `busy`, `yield`, `event`, `spin-block`; `blocking` for
     /// sockets; the wake variant for `wake_floor`; `none` where nothing waits).
     pub strategy: String,

@@ -167,26 +167,62 @@ fn loop_goals(g: &mut Goals, rep: &Report, s: &str, p: &str, cfg: &str) {
 /// floor (`docs/wake-path.md`).
 fn wake_goals(g: &mut Goals, rep: &Report, l1: Option<&Run>, cfg: &str) {
     let uds = l1.and_then(|l| baseline(&rep.runs, l, names::UDS_RING));
-    let r = l1.zip(uds).and_then(|(l, u)| div(l.p50_ns, u.p50_ns));
+    let long_r = l1.zip(uds).and_then(|(l, u)| div(l.p50_ns, u.p50_ns));
+    let long_cpu = l1
+        .and_then(|l| l.cpu_pct)
+        .zip(uds.and_then(|u| u.cpu_pct))
+        .map(|(l, u)| l - u);
+    let long = format!(
+        "one long run each: {} (loop {} µs, UDS ring {} µs), CPU {}",
+        long_r.map_or("–".into(), |r| format!("{r:.2}x")),
+        us(l1.and_then(|l| l.p50_ns)),
+        us(uds.and_then(|u| u.p50_ns)),
+        long_cpu.map_or("–".into(), |d| format!("{d:+.1} points"))
+    );
+    // The side-by-side pairs judge, where the run has them: the long runs one after the
+    // other also measure how the host drifted in between.
+    let pairs = side_by_side(rep);
+    let ratios: Vec<f64> = pairs
+        .iter()
+        .filter_map(|(l, u)| div(l.p50_ns, u.p50_ns))
+        .collect();
+    let diffs: Vec<f64> = pairs
+        .iter()
+        .filter_map(|(l, u)| Some(l.cpu_pct? - u.cpu_pct?))
+        .collect();
+    let (r, measured) = match median(&ratios) {
+        Some(m) => (
+            Some(m),
+            format!(
+                "median {m:.2}x over {} alternating pairs ({}); {long}",
+                ratios.len(),
+                range(&ratios, |v| format!("{v:.2}x"))
+            ),
+        ),
+        None => (long_r, long.clone()),
+    };
     g.push(
         "1 kHz: loop p50 ≤ the blocking UDS ring's p50 (same placement, same run)",
         cfg.to_owned(),
-        format!(
-            "{} (loop {} µs, UDS ring {} µs)",
-            r.map_or("–".into(), |r| format!("{r:.2}x")),
-            us(l1.and_then(|l| l.p50_ns)),
-            us(uds.and_then(|u| u.p50_ns))
-        ),
+        measured,
         verdict_factor(r, 1.0, true),
     );
-    let cpu = l1.and_then(|l| l.cpu_pct).zip(uds.and_then(|u| u.cpu_pct));
+    let (d, measured) = match median(&diffs) {
+        Some(m) => (
+            Some(m),
+            format!(
+                "median {m:+.1} points over {} alternating pairs ({}); {long}",
+                diffs.len(),
+                range(&diffs, |v| format!("{v:+.1}"))
+            ),
+        ),
+        None => (long_cpu, long),
+    };
     g.push(
         "1 kHz: loop CPU within 2 points of the UDS ring's (same placement, same run)",
         cfg.to_owned(),
-        cpu.map_or("–".into(), |(l, u)| {
-            format!("{:+.1} points (loop {l:.1} %, UDS ring {u:.1} %)", l - u)
-        }),
-        verdict_max(cpu.map(|(l, u)| l - u), 2.0, "points"),
+        measured,
+        verdict_max(d, 2.0, "points"),
     );
     let floor = |variant: &str| {
         rep.runs.iter().rev().find(|r| {
@@ -206,6 +242,45 @@ fn wake_goals(g: &mut Goals, rep: &Report, l1: Option<&Run>, cfg: &str) {
         ),
         verdict_factor(x, 1.2, true),
     );
+}
+
+/// The side-by-side step's (loop, UDS ring) pairs in order; pairs missing a run are left out.
+pub(super) fn side_by_side(rep: &Report) -> Vec<(&Run, &Run)> {
+    let of = |name: &str, i: u32| {
+        rep.runs
+            .iter()
+            .find(|r| r.name == name && r.pair == Some(i))
+    };
+    let mut idx: Vec<u32> = rep
+        .runs
+        .iter()
+        .filter(|r| r.name == names::LOOP_PAIRED)
+        .filter_map(|r| r.pair)
+        .collect();
+    idx.sort_unstable();
+    idx.dedup();
+    idx.into_iter()
+        .filter_map(|i| of(names::LOOP_PAIRED, i).zip(of(names::UDS_PAIRED, i)))
+        .collect()
+}
+
+/// The median (the mean of the middle two for an even count).
+fn median(v: &[f64]) -> Option<f64> {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(s[n / 2]),
+        _ => Some(0.5 * (s[n / 2 - 1] + s[n / 2])),
+    }
+}
+
+/// "lo-hi" of the values, each written by `f`.
+fn range(v: &[f64], f: impl Fn(f64) -> String) -> String {
+    let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    format!("{} to {}", f(lo), f(hi))
 }
 
 /// The deadline-miss ratio at `rate` under `limit`: without the host's misses, and strict.

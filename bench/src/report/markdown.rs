@@ -16,6 +16,7 @@ pub fn markdown(rep: &Report) -> String {
     sweep(rep, &mut s, rate0);
     rates(rep, &mut s);
     baselines(rep, &mut s);
+    side_by_side(rep, &mut s);
     floor::section(rep, &mut s);
     ratios(rep, &mut s, rate0);
     hops(rep, &mut s, rate0);
@@ -185,6 +186,44 @@ fn baselines(rep: &Report, s: &mut String) {
             "\nHost jitter: gaps > 100 µs: {}; stolen % per core: {}; host_jitter's miss ratio = gaps ≥ one period per period spun.",
             j.extra.get("gaps_over_100us").map_or("–".into(), |v| v.to_string()),
             j.extra.get("stolen_pct").map_or("–".into(), |v| v.to_string())
+        );
+    }
+}
+
+/// The side-by-side pairs: the default loop and the UDS ring, alternating.
+fn side_by_side(rep: &Report, s: &mut String) {
+    let pairs = super::goals::side_by_side(rep);
+    if pairs.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n## Side by side: the default loop and the UDS ring, alternating (core 0, 1 kHz)\n"
+    );
+    let _ = writeln!(
+        s,
+        "Each pair runs the loop, then the ring, {} cycles each; the loop-vs-UDS goals take the median over the pairs.\n",
+        pairs[0].0.cycles
+    );
+    let _ = writeln!(s, "| pair | loop p50 | UDS p50 | loop / UDS | loop p99.99 | UDS p99.99 | loop misses (host) | loop CPU % | UDS CPU % | CPU difference |");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    for (l, u) in pairs {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} ({}) | {} | {} | {} |",
+            l.pair.unwrap_or(0) + 1,
+            us(l.p50_ns),
+            us(u.p50_ns),
+            ratio_s(super::div(l.p50_ns, u.p50_ns)),
+            us(l.p9999_ns),
+            us(u.p9999_ns),
+            l.deadline_misses.map_or("–".into(), |m| m.to_string()),
+            l.deadline_misses_host.map_or("–".into(), |m| m.to_string()),
+            pct(l.cpu_pct),
+            pct(u.cpu_pct),
+            l.cpu_pct
+                .zip(u.cpu_pct)
+                .map_or("–".into(), |(a, b)| format!("{:+.1}", a - b))
         );
     }
 }
