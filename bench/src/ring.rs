@@ -203,6 +203,8 @@ impl Head for RingHead {
         {
             Ok(Some(c)) => {
                 let t_rx = monotonic_ns();
+                // As the driver does after its answer (`SampleTx::prepare`).
+                self.tx.prepare();
                 Ok(Got::Msg(Answer {
                     seq: c.header.seq,
                     lat: [
@@ -303,8 +305,12 @@ where
             return Ok(());
         };
         let fill = &mut self.fill;
-        self.tx
+        let sent = self
+            .tx
             .send_with(|o| fill(s, t_rx, o))
-            .context("forwarding a sample")
+            .context("forwarding a sample");
+        // As the loop's stages do after their send (`SampleTx::prepare`).
+        self.tx.prepare();
+        sent
     }
 }

@@ -183,6 +183,9 @@ impl<'p> Loop<'p> {
             // A stalled lockstep run or a missing first command ends the run (safe state).
             return Err(End::stop(reason));
         }
+        // The next sample's loan and initialisation, while the tick has time (after the
+        // answer), so that its publish is only the copy and the send.
+        g.tx.prepare();
         if self.realtime() && self.set.clock == Clock::Host {
             if k == 0 {
                 self.clock.start_at(Instant::now());

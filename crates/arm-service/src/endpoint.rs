@@ -20,6 +20,7 @@ use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::port::{LoanError, ReceiveError};
 use iceoryx2::prelude::{Node, PortFactory, SemanticString};
+use iceoryx2::sample_mut::SampleMut;
 use iceoryx2_bb_posix::file_descriptor_set::{
     FileDescriptorSet, FileDescriptorSetWaitError, FileEvent,
 };
@@ -150,6 +151,8 @@ pub struct SampleTx<T: Contract> {
     attempts: u64,
     /// Send attempts (0-based, ascending) that fail with [`SendError::Injected`].
     inject: Vec<u64>,
+    /// The next send's sample, loaned and set to `T::default()` ahead ([`Self::prepare`]).
+    next: Option<SampleMut<Ipc, T, ()>>,
 }
 
 impl<T: Contract> SampleTx<T> {
@@ -181,6 +184,7 @@ impl<T: Contract> SampleTx<T> {
             failed: 0,
             attempts: 0,
             inject: Vec::new(),
+            next: None,
         })
     }
 
@@ -194,8 +198,23 @@ impl<T: Contract> SampleTx<T> {
         self.inject = attempts;
     }
 
-    /// Loans a sample, initialises it to `T::default()`, lets `f` fill it in place, sends it
-    /// and wakes the receivers (doorbell first: it is the default wait). No heap allocation.
+    /// Loans the next send's sample now and sets it to `T::default()`, so that the send
+    /// itself skips both. On a cold cache (every cycle starts cold after the core idled) the
+    /// loan, its allocation and the 1 KiB initialisation cost microseconds, and a stage's
+    /// send is on the loop's critical path while the time after it is not. Call it where the
+    /// process has time: after the cycle's send (a stage) or after the answer (the driver).
+    /// A failed loan is left to the send, which reports it.
+    pub fn prepare(&mut self) {
+        if self.next.is_none() {
+            if let Ok(s) = self.publisher.loan_uninit() {
+                self.next = Some(s.write_payload(T::default()));
+            }
+        }
+    }
+
+    /// Takes the prepared sample (or loans one and initialises it to `T::default()`), lets
+    /// `f` fill it in place, sends it and wakes the receivers (doorbell first: it is the
+    /// default wait).
     pub fn send_with(&mut self, f: impl FnOnce(&mut T)) -> Result<(), SendError> {
         let attempt = self.attempts;
         self.attempts += 1;
@@ -204,14 +223,16 @@ impl<T: Contract> SampleTx<T> {
             self.failed += 1;
             return Err(SendError::Injected);
         }
-        let sample = match self.publisher.loan_uninit() {
-            Ok(s) => s,
-            Err(e) => {
-                self.failed += 1;
-                return Err(SendError::Loan(e));
-            }
+        let mut sample = match self.next.take() {
+            Some(s) => s,
+            None => match self.publisher.loan_uninit() {
+                Ok(s) => s.write_payload(T::default()),
+                Err(e) => {
+                    self.failed += 1;
+                    return Err(SendError::Loan(e));
+                }
+            },
         };
-        let mut sample = sample.write_payload(T::default());
         f(sample.payload_mut());
         if let Err(e) = sample.send() {
             self.failed += 1;

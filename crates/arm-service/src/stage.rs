@@ -546,6 +546,9 @@ impl<S: Stage> StageRunner<S> {
             row.set_compute_ns(compute_ns);
             log.log(row, self.lockstep);
         }
+        // The next stage ran as soon as this one rang (it has the higher priority on a
+        // shared core, or a core of its own): the next cycle's loan costs nobody here.
+        self.tx.prepare();
     }
 
     fn send_failed(&mut self, k: u64, e: SendError) {

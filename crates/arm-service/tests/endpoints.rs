@@ -117,3 +117,35 @@ fn recv_since_delivers_what_came_after_the_mark_and_what_was_already_queued() {
     assert_eq!(rx.unwoken(), 1, "found after a slice, without a ring");
     assert_eq!(rx.received(), 2);
 }
+
+/// `prepare` loans the next sample ahead: the send that takes it delivers what its closure
+/// wrote over `T::default()` (nothing of an earlier sample, although iceoryx2 recycles the
+/// memory), preparing twice is harmless, and a send without a prepared sample loans its own.
+#[test]
+fn a_prepared_sample_is_sent_from_defaults_and_only_one_is_held() {
+    let domain = TestDomain::new("ep-prepare");
+    let (node, _) = create_node(domain.name(), "prep").unwrap();
+    let mut tx = SampleTx::<SensorSample>::open(&node).unwrap();
+    let mut rx = SampleRx::<SensorSample>::open(&node, WaitConfig::default()).unwrap();
+    tx.send_with(|s| {
+        s.header.seq = 1;
+        s.link_pos_rad[0] = 0.5;
+    })
+    .unwrap();
+    tx.prepare();
+    tx.prepare();
+    tx.send_with(|s| s.header.seq = 2).unwrap();
+    tx.prepare();
+    tx.send_with(|s| s.header.seq = 3).unwrap();
+    tx.send_with(|s| s.header.seq = 4).unwrap();
+    let got: Vec<SensorSample> = (0..4)
+        .map(|_| rx.recv(Duration::from_secs(1)).unwrap().unwrap())
+        .collect();
+    let seqs: Vec<u64> = got.iter().map(|s| s.header.seq).collect();
+    assert_eq!(seqs, [1, 2, 3, 4]);
+    assert_eq!(got[0].link_pos_rad[0], 0.5);
+    for s in &got[1..] {
+        assert_eq!(s.link_pos_rad[0], 0.0, "seq {}", s.header.seq);
+    }
+    assert_eq!(tx.sent(), 4);
+}
