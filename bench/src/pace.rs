@@ -3,7 +3,8 @@
 //! deadline and anchors the schedule when it ends; cycle k's answer is due at
 //! `start + (k+1) period`; after a stall of more than a period the schedule is re-anchored
 //! (an overrun) instead of firing catch-up ticks; the tick is held by sleeping until
-//! [`TICK_SPIN_MARGIN`] before it and yielding through the rest, on a tick timer armed
+//! [`TICK_SPIN_MARGIN`] (at most a tenth of the period) before it and yielding through the
+//! rest, on a tick timer armed
 //! before the cycle's answer is awaited ([`Pacer::arm`], [`arm_service::TickTimer`]), as the
 //! driver does.
 
@@ -37,6 +38,13 @@ impl Pacer {
         }
     }
 
+    /// The spin before each tick: [`TICK_SPIN_MARGIN`], at most a tenth of the period (the
+    /// driver's `arm_driver::clock::MAX_SPIN_SHARE`).
+    fn spin(&self) -> Duration {
+        self.period
+            .map_or(Duration::ZERO, |p| TICK_SPIN_MARGIN.min(p / 10))
+    }
+
     /// Whether the loop is paced.
     pub fn paced(&self) -> bool {
         self.period.is_some()
@@ -55,8 +63,9 @@ impl Pacer {
         if k == 0 {
             return;
         }
+        let spin = self.spin();
         if let (Some(next), Some(t)) = (self.tick(k), &mut self.timer) {
-            let at = next.checked_sub(TICK_SPIN_MARGIN).unwrap_or(next);
+            let at = next.checked_sub(spin).unwrap_or(next);
             // `end_cycle` armed it while spinning, unless the schedule moved.
             if t.armed() != Some(at) {
                 t.arm(at);
@@ -91,7 +100,7 @@ impl Pacer {
         } else {
             next
         };
-        let wake = next.checked_sub(TICK_SPIN_MARGIN).unwrap_or(next);
+        let wake = next.checked_sub(self.spin()).unwrap_or(next);
         let now = Instant::now();
         if wake > now {
             let slept = self.timer.as_mut().is_some_and(|t| t.sleep_until(wake));
@@ -126,6 +135,13 @@ mod tests {
         // Without arming, the same hold by sleeping.
         p.end_cycle(2);
         assert!(Instant::now() >= d2);
+    }
+
+    #[test]
+    fn the_spin_is_the_drivers_at_most_a_tenth_of_the_period() {
+        assert_eq!(Pacer::new(1000.0).spin(), TICK_SPIN_MARGIN);
+        assert_eq!(Pacer::new(10_000.0).spin(), Duration::from_micros(10));
+        assert_eq!(Pacer::new(0.0).spin(), Duration::ZERO);
     }
 
     #[test]

@@ -33,6 +33,13 @@ pub fn periods(period_ns: u64, k: u64) -> Duration {
     Duration::new(secs, (ns % NANOS_PER_SEC) as u32)
 }
 
+/// The spin is at most this fraction (1/N) of the period. The driver spins at the highest
+/// priority on the core it shares with the estimator and controller, and `sched_yield` does
+/// not yield to lower priorities: a 50 µs spin in a 100 µs period (10 kHz) left them half of
+/// each period, and once behind they answered old samples late, tick after tick, until the
+/// watchdog stopped the arm. A tenth keeps the default 50 µs up to 2 kHz.
+pub const MAX_SPIN_SHARE: u32 = 10;
+
 /// The host schedule: tick k at `start + k · period`.
 #[derive(Debug)]
 pub struct TickClock {
@@ -52,13 +59,14 @@ pub struct TickClock {
 }
 
 impl TickClock {
-    /// A schedule of `period`, anchored now (re-anchored by [`start_at`](Self::start_at)).
+    /// A schedule of `period`, anchored now (re-anchored by [`start_at`](Self::start_at)),
+    /// spinning through the last `spin` of each period, at most [`MAX_SPIN_SHARE`] of it.
     pub fn new(period: Duration, spin: Duration) -> Self {
         Self {
             start: Instant::now(),
             period,
             period_ns: period.as_nanos() as u64,
-            spin,
+            spin: spin.min(period / MAX_SPIN_SHARE),
             overruns: 0,
             stalls: 0,
             stall_total_ns: 0,
@@ -211,6 +219,20 @@ mod tests {
         c.wait_for_next(1);
         assert!(Instant::now() >= c.at(2));
         assert_eq!(armed(&c), Some(c.wake_after(2)));
+    }
+
+    #[test]
+    fn the_spin_is_at_most_a_tenth_of_the_period() {
+        let spin = Duration::from_micros(50);
+        let wake = |rate_period: Duration| {
+            let c = TickClock::new(rate_period, spin);
+            c.at(2) - c.wake_after(1)
+        };
+        // 1 and 2 kHz keep the whole 50 µs; 5 and 10 kHz spin a tenth of their period.
+        assert_eq!(wake(Duration::from_millis(1)), spin);
+        assert_eq!(wake(Duration::from_micros(500)), spin);
+        assert_eq!(wake(Duration::from_micros(200)), Duration::from_micros(20));
+        assert_eq!(wake(Duration::from_micros(100)), Duration::from_micros(10));
     }
 
     #[test]

@@ -43,8 +43,8 @@ pub struct DriverArgs {
     #[arg(long)]
     pub cycles: Option<u64>,
     /// Host clock: the tail of each period the driver spins (yielding) instead of sleeping
-    /// through, so the tick starts on time despite the timer's wake-up latency [µs]; costs
-    /// about this much CPU per period.
+    /// through, so the tick starts on time despite the timer's wake-up latency [µs], at most
+    /// a tenth of the period; costs about this much CPU per period.
     #[arg(long, value_name = "US", default_value_t = 50)]
     pub tick_spin_us: u64,
     /// Test hook: stamp samples with this contract version to exercise the peers' refusal.
