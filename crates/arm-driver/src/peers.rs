@@ -92,6 +92,8 @@ pub struct PeerWatch {
     ans: Receiver<(Fault, String)>,
     /// (tick the commands went stale, safe-state episode) while the cause is not known.
     pending: Option<(u64, usize)>,
+    /// A look was requested and its answer has not come yet.
+    outstanding: bool,
 }
 
 impl PeerWatch {
@@ -115,6 +117,7 @@ impl PeerWatch {
             req,
             ans,
             pending: None,
+            outstanding: false,
         })
     }
 
@@ -124,22 +127,29 @@ impl PeerWatch {
         let _ = self.ans.try_recv();
         let _ = self.req.try_send(());
         self.pending = Some((k, episode));
+        self.outstanding = true;
     }
 
     /// At tick `k`: the cause of the pending episode, once the helper has an answer (the
     /// episode, its fault and why). A peer killed a moment ago may still look alive, so while
     /// the answer is `stale_command` it asks again every 50 ticks for a while; it stops
-    /// looking once the arm left the safe state (`safe` false).
+    /// looking once the arm left the safe state (`safe` false). A look still under way is
+    /// always waited for: listing a domain right after a peer died has taken a second on a
+    /// loaded machine, and the loop only polls for it.
     pub fn poll(&mut self, k: u64, safe: bool) -> Option<(usize, Fault, String)> {
         let (k0, episode) = self.pending?;
         let verdict = self.ans.try_recv().ok();
+        if verdict.is_some() {
+            self.outstanding = false;
+        }
         let found = verdict
             .as_ref()
             .is_some_and(|(f, _)| *f != Fault::StaleCommand);
-        if found || !safe || k - k0 > CAUSE_RECHECK_TICKS {
+        if found || !safe || (k - k0 > CAUSE_RECHECK_TICKS && !self.outstanding) {
             self.pending = None;
-        } else if (k - k0).is_multiple_of(CAUSE_RECHECK_EVERY) {
+        } else if k - k0 <= CAUSE_RECHECK_TICKS && (k - k0).is_multiple_of(CAUSE_RECHECK_EVERY) {
             let _ = self.req.try_send(());
+            self.outstanding = true;
         }
         verdict.map(|(f, why)| (episode, f, why))
     }
@@ -155,6 +165,61 @@ mod tests {
             pid,
             state,
         }
+    }
+
+    /// A watch whose helper is the test: requests arrive on the returned receiver, answers
+    /// are sent on the returned sender.
+    fn manual_watch() -> (PeerWatch, Receiver<()>, Sender<(Fault, String)>) {
+        let (req, req_rx) = crossbeam_channel::bounded::<()>(1);
+        let (ans_tx, ans) = crossbeam_channel::bounded::<(Fault, String)>(1);
+        let w = PeerWatch {
+            req,
+            ans,
+            pending: None,
+            outstanding: false,
+        };
+        (w, req_rx, ans_tx)
+    }
+
+    #[test]
+    fn a_slow_look_is_waited_for_past_the_recheck_window() {
+        let (mut w, req_rx, ans_tx) = manual_watch();
+        w.ask(100, 0);
+        assert!(req_rx.try_recv().is_ok());
+        // The helper takes longer than the whole recheck window to answer.
+        for k in 101..=100 + CAUSE_RECHECK_TICKS + 400 {
+            assert_eq!(w.poll(k, true), None, "tick {k}");
+        }
+        ans_tx
+            .send((Fault::EstimatorLost, "arm-estimator (pid 7) is dead".into()))
+            .unwrap();
+        let got = w.poll(100 + CAUSE_RECHECK_TICKS + 401, true);
+        assert_eq!(got.map(|g| g.1), Some(Fault::EstimatorLost));
+        assert!(w.pending.is_none());
+    }
+
+    #[test]
+    fn alive_answers_are_rechecked_within_the_window_then_given_up() {
+        let (mut w, req_rx, ans_tx) = manual_watch();
+        w.ask(0, 3);
+        let mut looks = 0;
+        for k in 1..=2 * CAUSE_RECHECK_TICKS {
+            if req_rx.try_recv().is_ok() {
+                looks += 1;
+                ans_tx
+                    .send((
+                        Fault::StaleCommand,
+                        "estimator and controller are alive".into(),
+                    ))
+                    .unwrap();
+            }
+            if let Some((episode, f, _)) = w.poll(k, true) {
+                assert_eq!((episode, f), (3, Fault::StaleCommand));
+            }
+        }
+        // The first look and one every 50 ticks up to the window's end, then no more.
+        assert_eq!(looks, 1 + CAUSE_RECHECK_TICKS / CAUSE_RECHECK_EVERY);
+        assert!(w.pending.is_none());
     }
 
     #[test]
