@@ -10,7 +10,7 @@
 
 use std::time::{Duration, Instant};
 
-use arm_service::TickTimer;
+use arm_service::{TickTimer, MAX_TICK_SPIN_SHARE};
 
 /// The tail of each period spent yielding instead of sleeping (the driver's value).
 pub const TICK_SPIN_MARGIN: Duration = Duration::from_micros(50);
@@ -38,11 +38,12 @@ impl Pacer {
         }
     }
 
-    /// The spin before each tick: [`TICK_SPIN_MARGIN`], at most a tenth of the period (the
-    /// driver's `arm_driver::clock::MAX_SPIN_SHARE`).
+    /// The spin before each tick: [`TICK_SPIN_MARGIN`], at most [`MAX_TICK_SPIN_SHARE`] of the
+    /// period, as the driver's.
     fn spin(&self) -> Duration {
-        self.period
-            .map_or(Duration::ZERO, |p| TICK_SPIN_MARGIN.min(p / 10))
+        self.period.map_or(Duration::ZERO, |p| {
+            TICK_SPIN_MARGIN.min(p / MAX_TICK_SPIN_SHARE)
+        })
     }
 
     /// Whether the loop is paced.

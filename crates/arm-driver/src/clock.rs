@@ -22,7 +22,7 @@
 
 use std::time::{Duration, Instant};
 
-use arm_service::TickTimer;
+use arm_service::{TickTimer, MAX_TICK_SPIN_SHARE};
 
 const NANOS_PER_SEC: u128 = 1_000_000_000;
 
@@ -32,13 +32,6 @@ pub fn periods(period_ns: u64, k: u64) -> Duration {
     let secs = u64::try_from(ns / NANOS_PER_SEC).unwrap_or(u64::MAX);
     Duration::new(secs, (ns % NANOS_PER_SEC) as u32)
 }
-
-/// The spin is at most this fraction (1/N) of the period. The driver spins at the highest
-/// priority on the core it shares with the estimator and controller, and `sched_yield` does
-/// not yield to lower priorities: a 50 µs spin in a 100 µs period (10 kHz) left them half of
-/// each period, and once behind they answered old samples late, tick after tick, until the
-/// watchdog stopped the arm. A tenth keeps the default 50 µs up to 2 kHz.
-pub const MAX_SPIN_SHARE: u32 = 10;
 
 /// The host schedule: tick k at `start + k · period`.
 #[derive(Debug)]
@@ -60,13 +53,13 @@ pub struct TickClock {
 
 impl TickClock {
     /// A schedule of `period`, anchored now (re-anchored by [`start_at`](Self::start_at)),
-    /// spinning through the last `spin` of each period, at most [`MAX_SPIN_SHARE`] of it.
+    /// spinning through the last `spin` of each period, at most [`MAX_TICK_SPIN_SHARE`] of it.
     pub fn new(period: Duration, spin: Duration) -> Self {
         Self {
             start: Instant::now(),
             period,
             period_ns: period.as_nanos() as u64,
-            spin: spin.min(period / MAX_SPIN_SHARE),
+            spin: spin.min(period / MAX_TICK_SPIN_SHARE),
             overruns: 0,
             stalls: 0,
             stall_total_ns: 0,

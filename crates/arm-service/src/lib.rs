@@ -83,4 +83,4 @@ pub use stage::{
     stage_main, Stage, StageError, StageOptions, StageOutcome, StageOutput, StageRunner,
 };
 pub use stop::{request_stop, stop_requested};
-pub use tick_timer::TickTimer;
+pub use tick_timer::{TickTimer, MAX_TICK_SPIN_SHARE};

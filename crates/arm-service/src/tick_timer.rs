@@ -23,6 +23,14 @@ use nix::sys::timerfd::{ClockId, Expiration, TimerFd, TimerFlags, TimerSetTimeFl
 /// (error below the reading's gap, tens of ns), and the wait must not come first.
 const ORDER_MARGIN: Duration = Duration::from_micros(2);
 
+/// A paced loop's spin before each tick (the driver's, the bench's rings') is at most this
+/// fraction (1/N) of the period. The driver spins at the highest priority on the core it
+/// shares with the estimator and controller, and `sched_yield` does not yield to lower
+/// priorities: a 50 µs spin in a 100 µs period (10 kHz) left them half of each period, and
+/// once behind they answered old samples late, tick after tick, until the watchdog stopped
+/// the arm. A tenth keeps the default 50 µs up to 2 kHz.
+pub const MAX_TICK_SPIN_SHARE: u32 = 10;
+
 /// The tick timer: a one-shot timerfd on `CLOCK_MONOTONIC` (the clock of [`Instant`]).
 #[derive(Debug)]
 pub struct TickTimer {
