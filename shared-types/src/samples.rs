@@ -8,7 +8,7 @@
 //!   a mismatched peer would be undefined behaviour on read.
 //! - Padding is explicit (`_pad`) and the layout is pinned by `const` size/offset assertions,
 //!   so a field change that moves bytes fails the build instead of corrupting a peer.
-//! - The iceoryx2 type name carries the contract version (`arm::SensorSample@v2`). A peer that
+//! - The iceoryx2 type name carries the contract version (`arm::SensorSample@v3`). A peer that
 //!   speaks another version fails when it opens the service (`IncompatibleTypes`), instead of
 //!   silently reading garbage. Bump [`CONTRACT_VERSION`] *and* every `@vN` together.
 //! - Units are in the field names (`_rad`, `_rad_s`, `_nm`, `_s`, `_ns`); the paper's symbols
@@ -29,8 +29,8 @@ use iceoryx2::prelude::ZeroCopySend;
 pub use arm_schema::MAX_LINKS;
 
 /// Version of this wire contract. It is written into every [`SampleHeader`] and spelled into
-/// every type name (`@v2`); both must change together.
-pub const CONTRACT_VERSION: u32 = 2;
+/// every type name (`@v3`); both must change together.
+pub const CONTRACT_VERSION: u32 = 3;
 
 /// Sequence number meaning "no command": used in [`SensorSample::applied_cmd_seq`] while the
 /// plant applies its safe-state torque rather than a controller's command.
@@ -93,7 +93,7 @@ impl Default for SampleHeader {
 /// Published on `arm/sensor`. It reports the state at `t_k` and the torque that was applied
 /// over `[t_{k-1}, t_k)`, so the estimator can run its prediction with the true input.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("arm::SensorSample@v2")]
+#[type_name("arm::SensorSample@v3")]
 #[repr(C)]
 pub struct SensorSample {
     /// `seq` = tick `k`; flags are `SensorSample::FLAG_*`.
@@ -139,7 +139,7 @@ impl SensorSample {
 ///
 /// Published on `arm/estimate`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("arm::StateEstimate@v2")]
+#[type_name("arm::StateEstimate@v3")]
 #[repr(C)]
 pub struct StateEstimate {
     /// `seq` = the [`SensorSample`] `seq` this answers; flags are `StateEstimate::FLAG_*`.
@@ -185,7 +185,7 @@ impl StateEstimate {
 ///
 /// Published on `arm/command`. The plant applies it over `[t_k, t_{k+1})`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("arm::TorqueCommand@v2")]
+#[type_name("arm::TorqueCommand@v3")]
 #[repr(C)]
 pub struct TorqueCommand {
     /// `seq` = the [`SensorSample`] `seq` this answers; flags are `TorqueCommand::FLAG_*`.

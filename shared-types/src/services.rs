@@ -77,22 +77,38 @@ pub struct SampleQos {
 ///
 /// - `history_size` 0: a late joiner must not act on an old tick (a restarted controller would
 ///   otherwise answer a sample the plant has long moved past).
-/// - `subscriber_max_buffer_size` 16 with safe overflow: in lockstep each stage answers before
-///   the next sample exists, so at most one sample is in flight; 16 absorbs start-up bursts and
-///   a slow logger without ever blocking the publisher (the real-time side never waits on a
-///   reader). Consumers that want latest-value semantics drain the queue.
+/// - `subscriber_max_buffer_size` 1024 with safe overflow: the largest queue a subscriber may
+///   ask for. The loop's own subscribers ask for [`STAGE_BUFFER_SIZE`]; the recorder asks for
+///   [`RECORDER_BUFFER_SIZE`], so that a second without CPU time (the host pausing its vCPU)
+///   loses nothing at 1 kHz. The publisher never blocks on a full queue: the real-time side
+///   never waits on a reader.
 /// - one publisher: exactly one process drives each signal; a second controller commanding the
 ///   same arm is a fault, and iceoryx2 refuses it at `publisher_builder().create()`.
-/// - four subscribers and eight nodes: the three services plus loggers and tools.
+/// - four subscribers and eight nodes: the loop's subscriber, the recorder and two tools.
 pub const SAMPLE_QOS: SampleQos = SampleQos {
     history_size: 0,
-    subscriber_max_buffer_size: 16,
+    subscriber_max_buffer_size: 1024,
     subscriber_max_borrowed_samples: 2,
     enable_safe_overflow: true,
     max_publishers: 1,
     max_subscribers: 4,
     max_nodes: 8,
 };
+
+/// Queue of the loop's own subscribers (estimator, controller, driver, checker). In lockstep
+/// each stage answers before the next sample exists, so at most one sample is in flight; 16
+/// absorbs start-up bursts. A stage that falls further behind drops the oldest samples
+/// instead of answering a backlog the plant has moved past.
+pub const STAGE_BUFFER_SIZE: usize = 16;
+
+/// Queue of the recorder's subscribers: one second of samples at 1 kHz.
+pub const RECORDER_BUFFER_SIZE: usize = SAMPLE_QOS.subscriber_max_buffer_size;
+
+/// Port name of a subscriber that only looks on (the recorder, a monitor) and never answers.
+/// The driver starts its loop once a subscriber *without* this name (the estimator, or a
+/// driver checker) is connected: an onlooker that subscribed first must not make it send
+/// sample 0 before the estimator can receive it. Unnamed subscribers count as the loop's.
+pub const ONLOOKER_PORT: &str = "onlooker";
 
 /// QoS of a wake-up (event) service. See [`WAKE_QOS`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -77,9 +77,10 @@ where
     }
 }
 
-/// Start-up handshake: waits for the estimator (sensor subscriber) and the controller
-/// (command publisher; it subscribes to estimates before it publishes, so nothing the
-/// estimator sends is lost). On failure the driver is shut down.
+/// Start-up handshake: waits for the estimator (a sensor subscriber that is not an onlooker
+/// such as the recorder) and the controller (command publisher; it subscribes to estimates
+/// before it publishes, so nothing the estimator sends is lost). On failure the driver is
+/// shut down.
 fn wait_for_peers(
     driver: &mut impl Driver,
     tx: &SampleTx<SensorSample>,
@@ -87,7 +88,7 @@ fn wait_for_peers(
     args: &DriverArgs,
 ) -> Result<()> {
     let t_connect = Instant::now();
-    while tx.subscriber_count() == 0 || rx.publisher_count() == 0 {
+    while tx.loop_subscriber_count() == 0 || rx.publisher_count() == 0 {
         if stop_requested() {
             info!("stopped before the loop started");
             let _ = driver.shutdown();

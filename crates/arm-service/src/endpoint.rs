@@ -19,12 +19,15 @@ use iceoryx2::port::notifier::{Notifier, NotifierCreateError, NotifierNotifyErro
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::port::{LoanError, ReceiveError};
-use iceoryx2::prelude::{Node, PortFactory, SemanticString};
+use iceoryx2::prelude::{CallbackProgression, Node, PortFactory, SemanticString};
 use iceoryx2::sample_mut::SampleMut;
 use iceoryx2_bb_posix::file_descriptor_set::{
     FileDescriptorSet, FileDescriptorSetWaitError, FileEvent,
 };
-use shared_types::{open_sample_service, open_wake_service, Contract, Ipc, ServiceOpenError};
+use shared_types::{
+    open_sample_service, open_wake_service, Contract, Ipc, ServiceOpenError, ONLOOKER_PORT,
+    STAGE_BUFFER_SIZE,
+};
 
 use crate::args::{WaitConfig, WaitStrategy};
 use crate::stop::stop_requested;
@@ -256,6 +259,19 @@ impl<T: Contract> SampleTx<T> {
     /// Subscribers currently connected to the sample service (all processes).
     pub fn subscriber_count(&self) -> usize {
         self.service.dynamic_config().number_of_subscribers()
+    }
+
+    /// Subscribers that take part in the loop: all but the onlookers (ports named
+    /// [`ONLOOKER_PORT`], e.g. the recorder).
+    pub fn loop_subscriber_count(&self) -> usize {
+        let mut n = 0;
+        self.service.dynamic_config().list_subscribers(|d| {
+            if d.subscriber_name.as_str() != ONLOOKER_PORT {
+                n += 1;
+            }
+            CallbackProgression::Continue
+        });
+        n
     }
 
     /// Samples sent so far.
@@ -537,12 +553,15 @@ impl<T: Contract> SampleRx<T> {
     pub fn open(node: &Node<Ipc>, wait: WaitConfig) -> Result<Self, EndpointOpenError> {
         let service = open_sample_service::<T>(node)?;
         let wake = open_wake_service::<T>(node)?;
-        let subscriber = service.subscriber_builder().create().map_err(|source| {
-            EndpointOpenError::Subscriber {
+        // The loop's short queue, not the service's maximum (the recorder's).
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(STAGE_BUFFER_SIZE)
+            .create()
+            .map_err(|source| EndpointOpenError::Subscriber {
                 service: T::SERVICE,
                 source,
-            }
-        })?;
+            })?;
         let listener = match wait.strategy {
             WaitStrategy::Event => Some(wake.listener_builder().create().map_err(|source| {
                 EndpointOpenError::Listener {

@@ -149,3 +149,39 @@ fn a_prepared_sample_is_sent_from_defaults_and_only_one_is_held() {
     }
     assert_eq!(tx.sent(), 4);
 }
+
+#[test]
+fn onlookers_are_not_counted_as_the_loops_subscribers_and_get_their_long_queue() {
+    use iceoryx2::port::port_name::PortName;
+    use shared_types::{open_sample_service, ONLOOKER_PORT, RECORDER_BUFFER_SIZE};
+    let domain = TestDomain::new("ep-onlooker");
+    let (node, _) = create_node(domain.name(), "mixed").unwrap();
+    let mut tx = SampleTx::<SensorSample>::open(&node).unwrap();
+    let onlooker = open_sample_service::<SensorSample>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(RECORDER_BUFFER_SIZE)
+        .name(&PortName::new(ONLOOKER_PORT).unwrap())
+        .create()
+        .unwrap();
+    assert_eq!((tx.subscriber_count(), tx.loop_subscriber_count()), (1, 0));
+    let mut rx =
+        SampleRx::<SensorSample>::open(&node, WaitConfig::new(WaitStrategy::Futex)).unwrap();
+    assert_eq!((tx.subscriber_count(), tx.loop_subscriber_count()), (2, 1));
+    // A burst longer than the loop's queue: the stage keeps the newest 16, the onlooker all.
+    let burst = 3 * shared_types::STAGE_BUFFER_SIZE as u64;
+    for seq in 0..burst {
+        tx.send_with(|s| s.header.seq = seq).unwrap();
+    }
+    let mut stage = Vec::new();
+    while let Some(s) = rx.try_recv().unwrap() {
+        stage.push(s.header.seq);
+    }
+    let first = burst - shared_types::STAGE_BUFFER_SIZE as u64;
+    assert_eq!(stage, (first..burst).collect::<Vec<_>>());
+    let mut all = Vec::new();
+    while let Some(s) = onlooker.receive().unwrap() {
+        all.push(s.header.seq);
+    }
+    assert_eq!(all, (0..burst).collect::<Vec<_>>());
+}

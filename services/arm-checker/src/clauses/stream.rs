@@ -19,12 +19,12 @@ fn on_every_session(
 
 /// Whether the samples between `prev` and `next` (exclusive) were lost in the checker's own
 /// subscriber queue rather than never published: iceoryx2 keeps the newest
-/// `subscriber_max_buffer_size` samples and overwrites older ones (safe overflow), so a
+/// `STAGE_BUFFER_SIZE` samples (the queue it asked for) and overwrites older ones (safe overflow), so a
 /// checker the host did not run for that many periods loses samples the driver did publish.
 /// Then the queue held `next` and the `depth − 1` samples after it when the checker took
 /// `next`: sample `next + depth − 1` had been published before `next` was received.
 fn lost_by_checker(rec: &SessionRecord, prev: &Seen, next: &Seen) -> bool {
-    let depth = shared_types::SAMPLE_QOS.subscriber_max_buffer_size as u64;
+    let depth = shared_types::STAGE_BUFFER_SIZE as u64;
     // The driver's final (`FLAG_STOPPING`) sample counts: it fills the queue like any other.
     next.seq > prev.seq + 1
         && rec
