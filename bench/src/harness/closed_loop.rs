@@ -112,6 +112,8 @@ impl Harness {
             "--ndo",
             "on",
             "--no-plots",
+            // The loop alone: its CPU is the launcher's children's.
+            "--no-record",
             "--cycles",
             &c.cycles.to_string(),
             "--mode",

@@ -109,9 +109,70 @@ pub fn set_realtime_priority(priority: Option<u8>) -> bool {
     }
 }
 
+/// Niceness [`raise_ordinary_priority`] asks for.
+pub const ONLOOKER_NICE: i32 = -10;
+
+/// Gives the calling thread nice [`ONLOOKER_NICE`] under ordinary scheduling: a helper that
+/// must keep up with the loop (the recorder) then outweighs the CSV writers and other
+/// ordinary processes on its core ten to one, and still never preempts a `SCHED_FIFO` stage
+/// where it shares a core with one. Refusal (no `CAP_SYS_NICE`) is logged; the thread keeps
+/// its niceness. Returns whether it was applied.
+pub fn raise_ordinary_priority() -> bool {
+    use thread_priority::{
+        set_thread_priority_and_policy, thread_native_id, NormalThreadSchedulePolicy,
+        ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+    };
+    // thread-priority maps 0..=99 onto nice 19..=-20 for normal policies; 72 is nice -10.
+    let Ok(value) = ThreadPriorityValue::try_from(72u8) else {
+        return false;
+    };
+    match set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+    ) {
+        Ok(()) => {
+            tracing::info!(nice = ONLOOKER_NICE, "ordinary scheduling, raised weight");
+            true
+        }
+        Err(e) => {
+            tracing::warn!("nice {ONLOOKER_NICE} refused ({e:?}): running at nice 0");
+            false
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The calling thread's nice value (field 19 of /proc/thread-self/stat).
+    fn own_nice() -> i32 {
+        let stat = std::fs::read_to_string("/proc/thread-self/stat").unwrap_or_default();
+        let after_comm = stat.rsplit_once(')').map_or("", |(_, rest)| rest);
+        after_comm
+            .split_whitespace()
+            .nth(16)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(i32::MIN)
+    }
+
+    #[test]
+    fn a_raised_ordinary_priority_is_nice_minus_ten_or_refused_and_unchanged() {
+        // On a thread of its own: the test harness's threads keep their niceness.
+        std::thread::spawn(|| {
+            let before = own_nice();
+            let applied = raise_ordinary_priority();
+            let after = own_nice();
+            if applied {
+                assert_eq!(after, ONLOOKER_NICE);
+            } else {
+                assert_eq!(after, before);
+            }
+        })
+        .join()
+        .unwrap();
+    }
 
     #[test]
     fn none_does_nothing_and_absurd_cpu_is_refused() {

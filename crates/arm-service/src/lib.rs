@@ -59,7 +59,9 @@ pub mod stage;
 pub mod stop;
 pub mod tick_timer;
 
-pub use affinity::{pin_helper_thread, pin_to_cpu, set_realtime_priority, PinError};
+pub use affinity::{
+    pin_helper_thread, pin_to_cpu, raise_ordinary_priority, set_realtime_priority, PinError,
+};
 pub use args::{parse_domain, CommonArgs, RunMode, WaitConfig, WaitStrategy, MAX_DOMAIN_LEN};
 pub use clock::monotonic_ns;
 pub use csv_log::{CsvLog, CsvLogError, CsvLogStats, CsvRecord};

@@ -119,6 +119,9 @@ pub struct Args {
     /// Skip the PNG plots.
     #[arg(long)]
     pub no_plots: bool,
+    /// Do not start the recorder (`arm-record`, which writes `run.mcap`).
+    #[arg(long)]
+    pub no_record: bool,
     /// Stop each run after this many cycles (default: the scenario's duration).
     #[arg(long)]
     pub cycles: Option<u64>,

@@ -59,6 +59,22 @@ impl Pins {
     pub const fn all(&self) -> [Option<usize>; 3] {
         [self.driver, self.estimator, self.controller]
     }
+
+    /// A core none of the three is pinned to, for the recorder (`None` when each core has
+    /// one of them, or nothing is pinned: then the scheduler places it, at ordinary
+    /// priority below every `SCHED_FIFO` stage).
+    pub fn spare_core(&self) -> Option<usize> {
+        let cores = core_affinity::get_core_ids().map_or(1, |c| c.len());
+        spare_of(self.all(), cores)
+    }
+}
+
+/// The lowest of `cores` cores that no entry of `pinned` is on, if any is pinned at all.
+fn spare_of(pinned: [Option<usize>; 3], cores: usize) -> Option<usize> {
+    if pinned.iter().all(Option::is_none) {
+        return None;
+    }
+    (0..cores).find(|c| !pinned.contains(&Some(*c)))
 }
 
 /// The SCHED_FIFO priority of `role` on base priority `base` (0: ordinary scheduling for
@@ -102,6 +118,15 @@ mod tests {
         // A core the machine does not have is not pinned.
         let far = Pins::of_args(&parse(&["--cpu-plant", "100000"]));
         assert_eq!(far.driver, None);
+    }
+
+    #[test]
+    fn the_recorder_gets_a_core_without_a_loop_process_if_there_is_one() {
+        assert_eq!(spare_of([Some(0), Some(0), Some(0)], 2), Some(1));
+        assert_eq!(spare_of([Some(1), Some(0), Some(0)], 2), None);
+        assert_eq!(spare_of([Some(1), Some(0), Some(0)], 4), Some(2));
+        assert_eq!(spare_of([None, None, None], 2), None);
+        assert_eq!(spare_of([Some(0), Some(0), Some(0)], 1), None);
     }
 
     #[test]

@@ -12,6 +12,7 @@ use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::record::RunRecord;
 use arm_control::sim::simulate_with;
+use arm_record::RecordCounts;
 use arm_report::csv::write_run_csv;
 use arm_report::plots::{plot_runs_marked, SafeStopMark, SafeStops};
 use arm_report::summary::{write_summary, DesignInfo, Summary};
@@ -23,7 +24,7 @@ use crate::args::Args;
 use crate::merge::{merge, Merged};
 use crate::outcome::{exit_code, run_end, withhold_unless_clean, RunEnd};
 use crate::preflight::{host_figures, run_preflight};
-use crate::supervise::{remove_idle_domain_leftovers, supervise};
+use crate::supervise::{remove_idle_domain_leftovers, supervise, RECORDING_FILE};
 
 /// What every run of one launch shares.
 struct Launch {
@@ -155,11 +156,14 @@ impl Launch {
             "estimator.csv",
             "controller.csv",
             "plant_summary.json",
+            RECORDING_FILE,
+            arm_record::COUNTS_FILE,
         ] {
             let _ = fs::remove_file(dir.join(f));
         }
         let before = CpuTimes::now();
-        let outcome = supervise(&self.args, &self.config_path, dir, ndo, &self.stop)?;
+        let ended = supervise(&self.args, &self.config_path, dir, ndo, &self.stop)?;
+        let outcome = ended.failure;
         remove_idle_domain_leftovers(&self.args.domain);
         let steal = before
             .zip(CpuTimes::now())
@@ -192,9 +196,48 @@ impl Launch {
         if let Some(msg) = &outcome {
             s.warnings.push(msg.clone());
         }
+        if !self.args.no_record {
+            if let Some(w) = recording_warning(dir, ended.recorder) {
+                eprintln!("arm-launch: {w}");
+                s.warnings.push(w);
+            }
+        }
         withhold_unless_clean(&mut s, end, driver_done, outcome.as_deref());
         Ok(Setting::Ran(run, Box::new(s), end))
     }
+}
+
+/// What the summary should say about the recording in `dir`: the recorder's trouble, or
+/// samples absent from `run.mcap` (`None`: complete).
+fn recording_warning(dir: &std::path::Path, trouble: Option<String>) -> Option<String> {
+    if let Some(t) = trouble {
+        return Some(format!("recording: {t}"));
+    }
+    let path = dir.join(arm_record::COUNTS_FILE);
+    let counts: RecordCounts = match fs::read(&path)
+        .map_err(anyhow::Error::from)
+        .and_then(|b| serde_json::from_slice(&b).map_err(anyhow::Error::from))
+    {
+        Ok(v) => v,
+        Err(e) => return Some(format!("recording: no counts in {}: {e:#}", path.display())),
+    };
+    let missing: u64 = counts.missing.iter().sum();
+    eprintln!(
+        "arm-launch: {}: {} sensor samples, {} estimates, {} commands, {} events, {missing} \
+         absent; the recorder took {:.1} % of a core",
+        dir.join(RECORDING_FILE).display(),
+        counts.sensor,
+        counts.estimate,
+        counts.command,
+        counts.events,
+        counts.cpu_pct
+    );
+    (missing > 0).then(|| {
+        format!(
+            "recording: {missing} sample(s) absent from {} (the events channel says where)",
+            dir.join(RECORDING_FILE).display()
+        )
+    })
 }
 
 /// The paper's figures of the runs, a safe stop marked where a run had one.

@@ -1,7 +1,9 @@
-//! One run's processes: start estimator, controller and driver with their arguments, then
-//! watch them. If one fails, the others are stopped (SIGTERM) and its log's tail is the
-//! run's error; Ctrl-C / SIGTERM to the launcher is forwarded as SIGINT; whatever ignores
-//! the stop for 5 s is killed, so no process outlives the launcher.
+//! One run's processes: start the recorder (unless `--no-record`), then estimator,
+//! controller and driver with their arguments, then watch them. If one of the loop's three
+//! fails, the others are stopped (SIGTERM) and its log's tail is the run's error; Ctrl-C /
+//! SIGTERM to the launcher is forwarded as SIGINT; whatever ignores the stop for 5 s is
+//! killed, so no process outlives the launcher. The recorder is an onlooker: its failure is
+//! a warning, never the loop's end, and it is stopped once the loop's processes have exited.
 
 use std::collections::HashMap;
 use std::fs;
@@ -21,15 +23,29 @@ use crate::placement::{stage_priority, Pins};
 /// How long a process may take to stop after SIGINT/SIGTERM before it is killed.
 const STOP_GRACE: Duration = Duration::from_secs(5);
 
-/// Starts the three processes of one run (logs in `dir`) and waits for them. Returns a
-/// message when the run did not end normally (a process failed, or the user interrupted).
+/// How long the recorder may take to subscribe before the run goes on without it.
+const RECORDER_READY: Duration = Duration::from_secs(10);
+
+/// The recording of a run, in its folder.
+pub const RECORDING_FILE: &str = "run.mcap";
+
+/// How one run's processes ended.
+#[derive(Debug, Default)]
+pub struct Outcome {
+    /// Why the run did not end normally (a loop process failed, or the user interrupted).
+    pub failure: Option<String>,
+    /// What went wrong with the recording (the run itself is unaffected).
+    pub recorder: Option<String>,
+}
+
+/// Starts the processes of one run (logs in `dir`) and waits for them.
 pub fn supervise(
     args: &Args,
     config: &Path,
     dir: &Path,
     ndo: bool,
     stop: &AtomicBool,
-) -> Result<Option<String>> {
+) -> Result<Outcome> {
     let bin_dir = match &args.bin_dir {
         Some(d) => d.clone(),
         None => std::env::current_exe()?
@@ -40,6 +56,14 @@ pub fn supervise(
     let pins = Pins::of_args(args);
     let common = |role: Role| service_args(args, config, dir, pins.of(role), role);
     let mut children: Vec<(String, Child)> = Vec::new();
+    let mut recorder_note = None;
+    let mut onlookers = Vec::new();
+    if !args.no_record {
+        match start_recorder(args, &bin_dir, dir, pins.spare_core()) {
+            Ok(child) => onlookers.push(child),
+            Err(e) => recorder_note = Some(format!("no recording: {e:#}")),
+        }
+    }
     let est_args = common(Role::Estimator);
     children.push(spawn(
         dir,
@@ -57,7 +81,51 @@ pub fn supervise(
     )?);
     let (plant_exe, plant_args) = driver_command(args, &bin_dir, common(Role::Driver))?;
     children.push(spawn(dir, "plant", plant_exe, plant_args)?);
-    Watch::new(children).run(dir, stop)
+    let mut outcome = Watch::new(children, onlookers).run(dir, stop)?;
+    outcome.recorder = recorder_note.or(outcome.recorder);
+    Ok(outcome)
+}
+
+/// Starts `arm-record` into `dir/run.mcap` on `cpu` and waits until it has subscribed, so
+/// that it records the driver's first sample. A recorder that exits or does not get ready
+/// is stopped and the run goes on without it.
+fn start_recorder(
+    args: &Args,
+    bin_dir: &Path,
+    dir: &Path,
+    cpu: Option<usize>,
+) -> Result<(String, Child)> {
+    let ready = dir.join("record.ready");
+    let _ = fs::remove_file(&ready);
+    let mut a: Vec<String> = vec![
+        "--domain".into(),
+        args.domain.clone(),
+        "--out".into(),
+        dir.join(RECORDING_FILE).display().to_string(),
+        "--ready-file".into(),
+        ready.display().to_string(),
+    ];
+    if let Some(c) = cpu {
+        a.extend(["--cpu".into(), c.to_string()]);
+    }
+    let (name, mut child) = spawn(dir, "recorder", bin_dir.join("arm-record"), a)?;
+    let t0 = Instant::now();
+    while !ready.exists() {
+        let exited = child.try_wait()?;
+        if exited.is_some() || t0.elapsed() > RECORDER_READY {
+            let _ = child.kill();
+            let _ = child.wait();
+            let why = exited.map_or_else(
+                || format!("not subscribed after {} s", RECORDER_READY.as_secs()),
+                |st| format!("exited ({st})"),
+            );
+            let tail = log_tail(&dir.join("recorder.log"), 4);
+            anyhow::bail!("the recorder {why}:\n{tail}");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let _ = fs::remove_file(&ready);
+    Ok((name, child))
 }
 
 /// The arguments every service gets: config, domain, log folder, mode, wait, priority and
@@ -134,6 +202,9 @@ fn spawn(dir: &Path, name: &str, exe: PathBuf, args: Vec<String>) -> Result<(Str
 /// The running processes of one run and what became of them.
 struct Watch {
     children: Vec<(String, Child)>,
+    /// Processes that only look on (the recorder): never the run's failure, stopped when
+    /// the loop's processes are done.
+    onlookers: Vec<(String, Child)>,
     status: HashMap<String, ExitStatus>,
     /// Why the run did not end normally (the first failure, or the interrupt).
     failure: Option<String>,
@@ -144,9 +215,10 @@ struct Watch {
 }
 
 impl Watch {
-    fn new(children: Vec<(String, Child)>) -> Self {
+    fn new(children: Vec<(String, Child)>, onlookers: Vec<(String, Child)>) -> Self {
         Self {
             children,
+            onlookers,
             status: HashMap::new(),
             failure: None,
             forwarded: false,
@@ -154,8 +226,8 @@ impl Watch {
         }
     }
 
-    /// Polls until every process has exited; the run's failure message, if any.
-    fn run(mut self, dir: &Path, stop: &AtomicBool) -> Result<Option<String>> {
+    /// Polls until every process has exited; how the run ended.
+    fn run(mut self, dir: &Path, stop: &AtomicBool) -> Result<Outcome> {
         while self.status.len() < self.children.len() {
             if stop.load(Ordering::SeqCst) && !self.forwarded {
                 self.forwarded = true;
@@ -176,7 +248,42 @@ impl Watch {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        Ok(self.failure)
+        let recorder = self.stop_onlookers(dir)?;
+        Ok(Outcome {
+            failure: self.failure,
+            recorder,
+        })
+    }
+
+    /// Lets the onlookers finish what they saw (SIGINT; the recorder drains its queues and
+    /// closes its file), killing any that takes longer than [`STOP_GRACE`]. What went wrong,
+    /// if anything.
+    fn stop_onlookers(&mut self, dir: &Path) -> Result<Option<String>> {
+        let mut notes = Vec::new();
+        for (name, child) in &mut self.onlookers {
+            let mut st = child.try_wait()?;
+            if st.is_none() {
+                let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGINT);
+                let t0 = Instant::now();
+                while st.is_none() && t0.elapsed() < STOP_GRACE {
+                    std::thread::sleep(Duration::from_millis(10));
+                    st = child.try_wait()?;
+                }
+            }
+            let st = match st {
+                Some(st) => st,
+                None => {
+                    let _ = child.kill();
+                    notes.push(format!("{name} did not stop within {STOP_GRACE:?}; killed"));
+                    child.wait()?
+                }
+            };
+            if !st.success() {
+                let tail = log_tail(&dir.join(format!("{name}.log")), 4);
+                notes.push(format!("{name} failed ({st}):\n{tail}"));
+            }
+        }
+        Ok((!notes.is_empty()).then(|| notes.join("\n")))
     }
 
     /// Records the processes that exited; the first to fail becomes the failure.
@@ -197,7 +304,7 @@ impl Watch {
         Ok(())
     }
 
-    /// Sends `sig` to every process still running.
+    /// Sends `sig` to every loop process still running.
     fn signal_all(&self, sig: Signal) {
         for (name, child) in &self.children {
             if !self.status.contains_key(name) {

@@ -349,7 +349,8 @@ fn sigkilled_run_leftovers_are_cleaned_at_next_start() {
         })
         .count();
     assert!(leftovers > 0, "SIGKILL should leave shared memory behind");
-    // The next run in the same domain starts, cleans up, logs it, and completes.
+    // The next run in the same domain starts, cleans up, logs it, and completes (the first
+    // of its processes to start, the recorder, does the cleaning).
     let out = c.dir.join("o");
     launch_ok(
         &c.cfg,
@@ -366,7 +367,7 @@ fn sigkilled_run_leftovers_are_cleaned_at_next_start() {
             "2000",
         ],
     );
-    let logs: String = ["estimator", "controller", "plant"]
+    let logs: String = ["recorder", "estimator", "controller", "plant"]
         .iter()
         .map(|n| std::fs::read_to_string(out.join(format!("ndo_on/{n}.log"))).unwrap())
         .collect();

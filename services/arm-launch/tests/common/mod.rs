@@ -12,7 +12,7 @@ use arm_schema::{DriverSummary, Role, StageSummary};
 pub use arm_testkit::serial;
 
 /// The services every test here runs.
-const SERVICES: [&str; 3] = ["arm-plant", "arm-estimator", "arm-controller"];
+const SERVICES: [&str; 4] = ["arm-plant", "arm-estimator", "arm-controller", "arm-record"];
 
 /// Folder of the service binaries (built if missing; `scripts/test.sh` builds them first).
 pub fn bin_dir() -> PathBuf {

@@ -1,0 +1,153 @@
+//! `arm-record`: the fourth iceoryx2 participant. Subscribes to `arm/sensor`, `arm/estimate`
+//! and `arm/command` with queues of its own ([`RECORDER_BUFFER_SIZE`]: a second of samples at
+//! 1 kHz), drains them every few milliseconds and writes `run.mcap` (see [`arm_record`]).
+//!
+//! It never slows the loop: no publisher waits for a subscriber (safe overflow), the recorder
+//! neither rings nor waits on the loop's doorbells (a second waiter would make every ring
+//! wake a process on the other core), it runs at ordinary priority on the core the launcher
+//! gives it, and JSON, zstd and the file are its own thread's work.
+
+use std::fs::{self, File};
+use std::io::BufWriter;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use arm_record::{Recorder, COUNTS_FILE};
+use arm_service::{
+    create_node, init_tracing, parse_domain, pin_to_cpu, raise_ordinary_priority, stop_requested,
+    LoopMeter,
+};
+use clap::Parser;
+use iceoryx2::port::port_name::PortName;
+use iceoryx2::port::subscriber::Subscriber;
+use shared_types::{
+    open_sample_service, Contract, Ipc, SensorSample, StateEstimate, TorqueCommand, ONLOOKER_PORT,
+    RECORDER_BUFFER_SIZE,
+};
+use tracing::{error, info, warn};
+
+/// Records the loop's samples and events into an MCAP file.
+#[derive(Debug, Parser)]
+#[command(name = "arm-record", version)]
+struct Args {
+    /// iceoryx2 domain of the run to record.
+    #[arg(long, value_name = "NAME", default_value = "arm", value_parser = parse_domain)]
+    domain: String,
+    /// The MCAP file to write (`record.json` with the counts goes next to it).
+    #[arg(long, value_name = "FILE")]
+    out: PathBuf,
+    /// Created once the subscribers exist: samples published after that are all recorded.
+    #[arg(long, value_name = "FILE")]
+    ready_file: Option<PathBuf>,
+    /// Core to run on (keep it off the loop's core).
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// How often the queues are drained [ms]; at most the queue's length in periods.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=500))]
+    poll_ms: u64,
+    /// After the driver's final sample, stop once nothing arrived for this long [ms].
+    #[arg(long, default_value_t = 300)]
+    linger_ms: u64,
+}
+
+fn main() -> ExitCode {
+    init_tracing();
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            error!("{e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn subscriber<T: Contract>(node: &iceoryx2::node::Node<Ipc>) -> Result<Subscriber<Ipc, T, ()>> {
+    open_sample_service::<T>(node)
+        .with_context(|| format!("opening {}", T::SERVICE))?
+        .subscriber_builder()
+        .buffer_size(RECORDER_BUFFER_SIZE)
+        // Not the loop's subscriber: the driver does not wait for it, nor start on it.
+        .name(&PortName::new(ONLOOKER_PORT)?)
+        .create()
+        .map_err(|e| anyhow::anyhow!("subscribing to {}: {e:?}", T::SERVICE))
+}
+
+/// Receives every queued sample of `sub` into `put`; how many there were.
+fn drain<T: Contract>(
+    sub: &Subscriber<Ipc, T, ()>,
+    mut put: impl FnMut(&T) -> Result<(), arm_record::RecordError>,
+) -> Result<u64> {
+    let mut n = 0;
+    while let Some(sample) = sub
+        .receive()
+        .map_err(|e| anyhow::anyhow!("receiving {}: {e:?}", T::SERVICE))?
+    {
+        put(&sample)?;
+        n += 1;
+    }
+    Ok(n)
+}
+
+fn run(a: &Args) -> Result<()> {
+    if let Err(e) = pin_to_cpu(a.cpu) {
+        warn!("{e}; recording unpinned");
+    }
+    // In a lockstep run the loop publishes tens of thousands of samples a second while the
+    // CSV writers share this core: at nice 0 they left the recorder too little of it, and
+    // 3 of 20 lockstep recordings lost samples.
+    raise_ordinary_priority();
+    let (node, _) = create_node(&a.domain, "arm-record").context("creating the node")?;
+    let sensor = subscriber::<SensorSample>(&node)?;
+    let estimate = subscriber::<StateEstimate>(&node)?;
+    let command = subscriber::<TorqueCommand>(&node)?;
+    let file = File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let mut rec = Recorder::new(BufWriter::with_capacity(1 << 20, file))?;
+    if let Some(r) = &a.ready_file {
+        fs::write(r, b"").with_context(|| format!("writing {}", r.display()))?;
+    }
+    info!(out = %a.out.display(), buffer = RECORDER_BUFFER_SIZE, "recording");
+    let meter = LoopMeter::start();
+    let (poll, linger) = (
+        Duration::from_millis(a.poll_ms),
+        Duration::from_millis(a.linger_ms),
+    );
+    let mut last_new = Instant::now();
+    loop {
+        let stopping = stop_requested();
+        let got = drain(&sensor, |s| rec.sensor(s))?
+            + drain(&estimate, |e| rec.estimate(e))?
+            + drain(&command, |c| rec.command(c))?;
+        if got > 0 {
+            last_new = Instant::now();
+        }
+        // Stopped (the launcher, Ctrl-C): the queues were drained once more above.
+        if stopping || (rec.counts().final_sample && last_new.elapsed() > linger) {
+            break;
+        }
+        // Sleep only when idle: a lockstep loop publishes tens of thousands of samples a
+        // second, and a recorder that slept between full drains would let its queues overflow.
+        if got == 0 {
+            std::thread::sleep(poll);
+        }
+    }
+    let mut counts = rec.finish()?;
+    counts.cpu_pct = meter.finish(0, 0).cpu_pct;
+    let path = a.out.with_file_name(COUNTS_FILE);
+    fs::write(&path, serde_json::to_vec_pretty(&counts)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    if counts.missing.iter().any(|&m| m > 0) {
+        warn!(?counts.missing, "samples absent from the recording (sensor, estimate, command)");
+    }
+    info!(
+        sensor = counts.sensor,
+        estimate = counts.estimate,
+        command = counts.command,
+        events = counts.events,
+        cpu_pct = counts.cpu_pct,
+        "recording complete"
+    );
+    Ok(())
+}

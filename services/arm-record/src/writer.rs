@@ -1,0 +1,283 @@
+//! The MCAP file of one run: four JSON channels (`/arm/sensor`, `/arm/estimate`,
+//! `/arm/command`, `/arm/events`), zstd chunks, and the counts of what was written.
+//!
+//! Every message's log time is the plant time of its tick (`sim_time_s`, in ns), so the three
+//! messages of a cycle line up on Foxglove's timeline, and a lockstep run's recording does not
+//! depend on the machine's clock; the publish time is the sender's `CLOCK_MONOTONIC` stamp.
+
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+
+use mcap::records::MessageHeader;
+use serde::{Deserialize, Serialize};
+use shared_types::{SensorSample, StateEstimate, TorqueCommand};
+
+use crate::events::{Gaps, SensorEvents};
+use crate::messages::{schema_of, CommandMsg, EstimateMsg, EventMsg, SensorMsg};
+
+/// Topics of the recording.
+pub const SENSOR_TOPIC: &str = "/arm/sensor";
+/// State estimates.
+pub const ESTIMATE_TOPIC: &str = "/arm/estimate";
+/// Torque commands.
+pub const COMMAND_TOPIC: &str = "/arm/command";
+/// Events (see [`crate::events`]).
+pub const EVENT_TOPIC: &str = "/arm/events";
+
+/// A recording's failure.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The MCAP writer failed (I/O underneath).
+    #[error("writing the MCAP file: {0}")]
+    Mcap(#[from] mcap::McapError),
+    /// A message did not serialise.
+    #[error("encoding a message: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// What a recording holds, written next to it as `record.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RecordCounts {
+    /// Messages on `/arm/sensor`.
+    pub sensor: u64,
+    /// Messages on `/arm/estimate`.
+    pub estimate: u64,
+    /// Messages on `/arm/command`.
+    pub command: u64,
+    /// Messages on `/arm/events`.
+    pub events: u64,
+    /// Samples absent between recorded ones, per channel (sensor, estimate, command).
+    pub missing: [u64; 3],
+    /// Deadline misses seen in the sensor samples.
+    pub deadline_misses: u64,
+    /// Whether the driver's final sample was recorded.
+    pub final_sample: bool,
+    /// The recorder's CPU from subscribing to the closed file [% of one core] (set by the
+    /// process, 0 in the library).
+    #[serde(default)]
+    pub cpu_pct: f64,
+}
+
+/// The MCAP writer with its channels and the event trackers.
+pub struct Recorder<W: Write + Seek> {
+    mcap: mcap::Writer<W>,
+    channels: [u16; 4],
+    buf: Vec<u8>,
+    events: Vec<EventMsg>,
+    sensor_events: SensorEvents,
+    gaps: [Gaps; 3],
+    counts: RecordCounts,
+    /// Plant time of the last sensor sample [s].
+    last_time_s: f64,
+}
+
+impl<W: Write + Seek> Recorder<W> {
+    /// A recording into `w`, zstd-compressed in the calling thread (no compression threads:
+    /// the recorder stays on the core it was given).
+    pub fn new(w: W) -> Result<Self, RecordError> {
+        let mut mcap = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_threads(0)
+            // zstd's fastest level: the recorder must keep up with a lockstep loop.
+            .compression_level(1)
+            .profile("")
+            .library(concat!("arm-record ", env!("CARGO_PKG_VERSION")))
+            .create(w)?;
+        let meta = BTreeMap::new();
+        let mut channel = |topic: &str, name: &str, schema: Vec<u8>| {
+            let id = mcap.add_schema(name, "jsonschema", &schema)?;
+            mcap.add_channel(id, topic, "json", &meta)
+        };
+        let channels = [
+            channel(SENSOR_TOPIC, "arm.SensorSample", schema_of::<SensorMsg>())?,
+            channel(
+                ESTIMATE_TOPIC,
+                "arm.StateEstimate",
+                schema_of::<EstimateMsg>(),
+            )?,
+            channel(
+                COMMAND_TOPIC,
+                "arm.TorqueCommand",
+                schema_of::<CommandMsg>(),
+            )?,
+            channel(EVENT_TOPIC, "arm.Event", schema_of::<EventMsg>())?,
+        ];
+        Ok(Self {
+            mcap,
+            channels,
+            buf: Vec::with_capacity(4096),
+            events: Vec::new(),
+            sensor_events: SensorEvents::default(),
+            gaps: [
+                Gaps::new(SENSOR_TOPIC),
+                Gaps::new(ESTIMATE_TOPIC),
+                Gaps::new(COMMAND_TOPIC),
+            ],
+            counts: RecordCounts::default(),
+            last_time_s: 0.0,
+        })
+    }
+
+    /// Records a sensor sample and the events it reveals; the driver's final sample (no
+    /// measurement, only `FLAG_STOPPING`) is an event only, at the last tick's time.
+    pub fn sensor(&mut self, s: &SensorSample) -> Result<(), RecordError> {
+        self.sensor_events.on_sample(s, &mut self.events);
+        if s.header.has(SensorSample::FLAG_STOPPING) {
+            return self.flush_events(self.last_time_s);
+        }
+        let (seq, t) = (s.header.seq, s.sim_time_s);
+        self.gaps[0].on_seq(seq, &mut self.events);
+        self.put(0, seq, t, s.t_publish_ns, &SensorMsg::of(s))?;
+        self.counts.sensor += 1;
+        self.last_time_s = t;
+        self.flush_events(t)
+    }
+
+    /// Records a state estimate.
+    pub fn estimate(&mut self, e: &StateEstimate) -> Result<(), RecordError> {
+        let (seq, t) = (e.header.seq, e.sim_time_s);
+        self.gaps[1].on_seq(seq, &mut self.events);
+        self.put(1, seq, t, e.t_publish_ns, &EstimateMsg::of(e))?;
+        self.counts.estimate += 1;
+        self.flush_events(t)
+    }
+
+    /// Records a torque command.
+    pub fn command(&mut self, c: &TorqueCommand) -> Result<(), RecordError> {
+        let (seq, t) = (c.header.seq, c.sim_time_s);
+        self.gaps[2].on_seq(seq, &mut self.events);
+        self.put(2, seq, t, c.t_publish_ns, &CommandMsg::of(c))?;
+        self.counts.command += 1;
+        self.flush_events(t)
+    }
+
+    /// What was recorded so far.
+    pub fn counts(&self) -> RecordCounts {
+        let mut c = self.counts.clone();
+        c.missing = [0, 1, 2].map(|i| self.gaps[i].missing);
+        c
+    }
+
+    /// Writes the summary and index sections; the file is complete after this.
+    pub fn finish(mut self) -> Result<RecordCounts, RecordError> {
+        self.mcap.finish()?;
+        Ok(self.counts())
+    }
+
+    fn flush_events(&mut self, sim_time_s: f64) -> Result<(), RecordError> {
+        let events = std::mem::take(&mut self.events);
+        for e in &events {
+            match e.kind.as_str() {
+                "deadline_miss" => self.counts.deadline_misses += 1,
+                "final_sample" => self.counts.final_sample = true,
+                _ => {}
+            }
+            self.put(3, e.cycle, sim_time_s, 0, e)?;
+            self.counts.events += 1;
+        }
+        self.events = events;
+        self.events.clear();
+        Ok(())
+    }
+
+    fn put<M: Serialize>(
+        &mut self,
+        ch: usize,
+        seq: u64,
+        sim_time_s: f64,
+        publish_ns: u64,
+        msg: &M,
+    ) -> Result<(), RecordError> {
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, msg)?;
+        let log_time = (sim_time_s.max(0.0) * 1e9).round() as u64;
+        let header = MessageHeader {
+            channel_id: self.channels[ch],
+            // MCAP's sequence is 32 bits; the tick wraps there (49 days at 1 kHz).
+            sequence: seq as u32,
+            log_time,
+            publish_time: if publish_ns == 0 {
+                log_time
+            } else {
+                publish_ns
+            },
+        };
+        self.mcap.write_to_known_channel(&header, &self.buf)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use shared_types::SampleHeader;
+    use std::io::Cursor;
+
+    #[test]
+    fn a_recording_reads_back_with_its_channels_schemas_and_events() {
+        let mut rec = Recorder::new(Cursor::new(Vec::new())).unwrap();
+        for k in 0..4u64 {
+            let mut s = SensorSample {
+                header: SampleHeader::new(2, k),
+                sim_time_s: k as f64 * 1e-3,
+                applied_cmd_seq: k.wrapping_sub(1),
+                ..SensorSample::default()
+            };
+            s.link_pos_rad[0] = k as f64 * 0.5;
+            rec.sensor(&s).unwrap();
+            if k != 2 {
+                let e = StateEstimate {
+                    header: SampleHeader::new(2, k),
+                    sim_time_s: s.sim_time_s,
+                    ..StateEstimate::default()
+                };
+                rec.estimate(&e).unwrap();
+            }
+        }
+        // The driver's final sample: a bare header.
+        let mut last = SensorSample {
+            header: SampleHeader::new(2, 4),
+            ..SensorSample::default()
+        };
+        last.header.set(SensorSample::FLAG_STOPPING, true);
+        rec.sensor(&last).unwrap();
+        let counts = rec.counts();
+        assert_eq!((counts.sensor, counts.estimate, counts.command), (4, 3, 0));
+        assert_eq!(counts.missing, [0, 1, 0]);
+        assert!(counts.final_sample);
+        let mut rec = rec;
+        rec.mcap.finish().unwrap();
+        let bytes = rec.mcap.into_inner().into_inner();
+        let mut topics: BTreeMap<String, Vec<(u64, serde_json::Value)>> = BTreeMap::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            assert_eq!(m.channel.message_encoding, "json");
+            let schema = m.channel.schema.as_ref().unwrap();
+            assert_eq!(schema.encoding, "jsonschema");
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            topics
+                .entry(m.channel.topic.clone())
+                .or_default()
+                .push((m.log_time, v));
+        }
+        let sensor = &topics[SENSOR_TOPIC];
+        assert_eq!(
+            sensor.len(),
+            4,
+            "the final sample is an event, not a measurement"
+        );
+        assert_eq!(sensor[3].0, 3_000_000, "log time = plant time in ns");
+        assert_eq!(sensor[3].1["link_pos_rad"][0], 1.5);
+        assert_eq!(topics[ESTIMATE_TOPIC].len(), 3);
+        let kinds: Vec<_> = topics[EVENT_TOPIC]
+            .iter()
+            .map(|(_, v)| v["kind"].as_str().unwrap().to_owned())
+            .collect();
+        assert_eq!(kinds, ["missing_samples", "final_sample"]);
+        assert_eq!(
+            topics[EVENT_TOPIC][1].0, 3_000_000,
+            "at the last tick's time"
+        );
+    }
+}
