@@ -38,7 +38,7 @@ pub const NO_COMMAND_SEQ: u64 = u64::MAX;
 
 /// Common first field of every sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("arm::SampleHeader@v2")]
+#[type_name("arm::SampleHeader@v3")]
 #[repr(C)]
 pub struct SampleHeader {
     /// Wire contract version the writer was built with; must equal [`CONTRACT_VERSION`].

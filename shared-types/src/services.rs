@@ -13,7 +13,7 @@
 //! - an event service (`arm/sensor/wake`, ...) on which the publisher notifies after each
 //!   send, so a subscriber can sleep in the kernel instead of spinning.
 //!
-//! A peer built against another contract version uses another type name (`@v3`) and gets
+//! A peer built against another contract version uses another type name (`@v4` against `@v3`) and gets
 //! [`ServiceOpenError::ContractMismatch`] at open, whose text says so.
 
 use core::fmt::Debug;
@@ -165,19 +165,19 @@ impl_contract!(
     SensorSample,
     SENSOR_SERVICE,
     SENSOR_WAKE_SERVICE,
-    "arm::SensorSample@v2"
+    "arm::SensorSample@v3"
 );
 impl_contract!(
     StateEstimate,
     ESTIMATE_SERVICE,
     ESTIMATE_WAKE_SERVICE,
-    "arm::StateEstimate@v2"
+    "arm::StateEstimate@v3"
 );
 impl_contract!(
     TorqueCommand,
     COMMAND_SERVICE,
     COMMAND_WAKE_SERVICE,
-    "arm::TorqueCommand@v2"
+    "arm::TorqueCommand@v3"
 );
 
 /// Failure to open (or create) one of the contract's services.
@@ -192,7 +192,7 @@ pub enum ServiceOpenError {
     ContractMismatch {
         /// Service name.
         service: &'static str,
-        /// The type name this process expects, e.g. `arm::SensorSample@v2`.
+        /// The type name this process expects, e.g. `arm::SensorSample@v3`.
         expected: &'static str,
     },
     /// The service exists with a QoS this process does not accept, i.e. it was created by a
@@ -505,7 +505,7 @@ mod tests {
 
     /// What a peer built against the next contract version would send on `arm/sensor`.
     #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-    #[type_name("arm::SensorSample@v3")]
+    #[type_name("arm::SensorSample@v4")]
     #[repr(C)]
     struct SensorSampleNext {
         header: SampleHeader,
@@ -557,14 +557,14 @@ mod tests {
         let err = open_sample_service_named::<SensorSampleNext>(
             &node,
             SENSOR_SERVICE,
-            "arm::SensorSample@v3",
+            "arm::SensorSample@v4",
         )
         .map(|_| ())
         .unwrap_err();
         assert!(err.is_contract_mismatch(), "{err:?}");
         let text = err.to_string();
         assert!(text.contains("contract version"), "{text}");
-        assert!(text.contains("expected arm::SensorSample@v3"), "{text}");
+        assert!(text.contains("expected arm::SensorSample@v4"), "{text}");
         assert!(text.contains(SENSOR_SERVICE), "{text}");
     }
 
@@ -574,7 +574,7 @@ mod tests {
         let _next = open_sample_service_named::<SensorSampleNext>(
             &node,
             SENSOR_SERVICE,
-            "arm::SensorSample@v3",
+            "arm::SensorSample@v4",
         )
         .unwrap();
 
@@ -583,7 +583,7 @@ mod tests {
         let text = err.to_string();
         assert!(
             text.contains(
-                "peer speaks a different contract version (expected arm::SensorSample@v2)"
+                "peer speaks a different contract version (expected arm::SensorSample@v3)"
             ),
             "{text}"
         );
@@ -593,7 +593,7 @@ mod tests {
     fn same_size_type_with_another_version_name_is_still_refused() {
         // Only the type name differs: proves the check is on the name, not just the layout.
         #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-        #[type_name("arm::TorqueCommand@v3")]
+        #[type_name("arm::TorqueCommand@v4")]
         #[repr(C)]
         struct SameLayoutNext(TorqueCommand);
         assert_eq!(
@@ -606,7 +606,7 @@ mod tests {
         let err = open_sample_service_named::<SameLayoutNext>(
             &node,
             COMMAND_SERVICE,
-            "arm::TorqueCommand@v3",
+            "arm::TorqueCommand@v4",
         )
         .map(|_| ())
         .unwrap_err();
