@@ -11,6 +11,7 @@ set -euo pipefail
 APT_PACKAGES=(
     fonts-dejavu-core   # TrueType font for the PNG plots of arm-report (plotters, ab_glyph)
     strace              # syscalls per hop in the benchmark's wake-path floor (arm-bench run)
+    tmux                # the arm-top test reads the monitor's screen from a tmux pane
 )
 
 log() { echo "setup.sh: $*"; }

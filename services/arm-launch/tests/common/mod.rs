@@ -12,7 +12,13 @@ use arm_schema::{DriverSummary, Role, StageSummary};
 pub use arm_testkit::serial;
 
 /// The services every test here runs.
-const SERVICES: [&str; 4] = ["arm-plant", "arm-estimator", "arm-controller", "arm-record"];
+const SERVICES: [&str; 5] = [
+    "arm-plant",
+    "arm-estimator",
+    "arm-controller",
+    "arm-record",
+    "arm-top",
+];
 
 /// Folder of the service binaries (built if missing; `scripts/test.sh` builds them first).
 pub fn bin_dir() -> PathBuf {

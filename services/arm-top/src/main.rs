@@ -1,0 +1,127 @@
+//! `arm-top`: a live, read-only monitor of a running loop. It attaches to the domain's three
+//! sample services as an onlooker (subscriber ports named `onlooker`, queues of its own, no
+//! doorbell: the driver neither waits for it nor starts on it, and no publisher ever waits
+//! for it), shows per second the sample rates, the hop latencies from the samples' stamps,
+//! deadline misses, absent samples, the driver's state and each process's CPU, and detaches
+//! on `q`.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use arm_service::{create_node, list_peers, parse_domain, pin_to_cpu, stop_requested, PeerState};
+use arm_top::model::Model;
+use arm_top::procs::CpuReader;
+use arm_top::view::{draw, Header};
+use clap::Parser;
+use iceoryx2::port::port_name::PortName;
+use iceoryx2::port::subscriber::Subscriber;
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyModifiers};
+use shared_types::{
+    open_sample_service, Contract, Ipc, SensorSample, StateEstimate, TorqueCommand, ONLOOKER_PORT,
+    RECORDER_BUFFER_SIZE,
+};
+
+/// Live monitor of an arm control loop.
+#[derive(Debug, Parser)]
+#[command(name = "arm-top", version)]
+struct Args {
+    /// iceoryx2 domain of the run to watch.
+    #[arg(long, value_name = "NAME", default_value = "arm", value_parser = parse_domain)]
+    domain: String,
+    /// Core to run on (default: the last core, which the default placement leaves to helpers).
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// Refresh period [ms]: the window of the rates and percentiles.
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=10_000))]
+    refresh_ms: u64,
+}
+
+fn subscriber<T: Contract>(node: &iceoryx2::node::Node<Ipc>) -> Result<Subscriber<Ipc, T, ()>> {
+    open_sample_service::<T>(node)
+        .with_context(|| format!("opening {}", T::SERVICE))?
+        .subscriber_builder()
+        .buffer_size(RECORDER_BUFFER_SIZE)
+        .name(&PortName::new(ONLOOKER_PORT)?)
+        .create()
+        .map_err(|e| anyhow::anyhow!("subscribing to {}: {e:?}", T::SERVICE))
+}
+
+fn drain<T: Contract>(sub: &Subscriber<Ipc, T, ()>, mut put: impl FnMut(&T)) -> Result<()> {
+    while let Some(s) = sub
+        .receive()
+        .map_err(|e| anyhow::anyhow!("receiving {}: {e:?}", T::SERVICE))?
+    {
+        put(&s);
+    }
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    let a = Args::parse();
+    let last_core = core_count().checked_sub(1).filter(|&c| c > 0);
+    // Pinning is a courtesy to the loop; the monitor works anywhere.
+    let _ = pin_to_cpu(a.cpu.or(last_core));
+    let (node, _) = create_node(&a.domain, "arm-top").context("creating the node")?;
+    let sensor = subscriber::<SensorSample>(&node)?;
+    let estimate = subscriber::<StateEstimate>(&node)?;
+    let command = subscriber::<TorqueCommand>(&node)?;
+    let mut terminal = ratatui::try_init().context("opening the terminal")?;
+    let result = watch(&a, &node, &sensor, &estimate, &command, &mut terminal);
+    ratatui::restore();
+    result
+}
+
+fn core_count() -> usize {
+    std::thread::available_parallelism().map_or(1, usize::from)
+}
+
+fn watch(
+    a: &Args,
+    node: &iceoryx2::node::Node<Ipc>,
+    sensor: &Subscriber<Ipc, SensorSample, ()>,
+    estimate: &Subscriber<Ipc, StateEstimate, ()>,
+    command: &Subscriber<Ipc, TorqueCommand, ()>,
+    terminal: &mut ratatui::DefaultTerminal,
+) -> Result<()> {
+    let mut model = Model::new();
+    let mut cpu = CpuReader::new();
+    let (t0, refresh) = (Instant::now(), Duration::from_millis(a.refresh_ms));
+    let mut window_start = Instant::now();
+    let me = std::process::id() as i32;
+    loop {
+        drain(sensor, |s| model.sensor(s))?;
+        drain(estimate, |e| model.estimate(e))?;
+        drain(command, |c| model.command(c))?;
+        let window = window_start.elapsed();
+        if window >= refresh {
+            window_start = Instant::now();
+            let dt = window.as_secs_f64();
+            let snap = model.roll(dt);
+            let peers: Vec<(String, i32)> = list_peers(node.config())
+                .unwrap_or_default()
+                .into_iter()
+                .filter(|p| p.state == PeerState::Alive && p.pid != me)
+                .map(|p| (p.name, p.pid))
+                .collect();
+            let procs = cpu.read(&peers, dt);
+            let header = Header {
+                domain: a.domain.clone(),
+                attached_s: t0.elapsed().as_secs_f64(),
+            };
+            terminal.draw(|f| draw(f, &header, &snap, &procs))?;
+        }
+        if stop_requested() {
+            return Ok(());
+        }
+        // The keyboard, at most 20 ms: the queues hold a second of samples.
+        if event::poll(Duration::from_millis(20))? {
+            if let Event::Key(k) = event::read()? {
+                let ctrl_c =
+                    k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+                if k.code == KeyCode::Char('q') || k.code == KeyCode::Esc || ctrl_c {
+                    return Ok(());
+                }
+            }
+        }
+    }
+}
