@@ -16,6 +16,7 @@ use std::time::{Duration, Instant};
 use arm_doorbell::{Doorbell, DoorbellError, Wake};
 use iceoryx2::port::listener::{Listener, ListenerCreateError, ListenerWaitError};
 use iceoryx2::port::notifier::{Notifier, NotifierCreateError, NotifierNotifyError};
+use iceoryx2::port::port_name::PortName;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::port::{LoanError, ReceiveError};
@@ -26,7 +27,7 @@ use iceoryx2_bb_posix::file_descriptor_set::{
 };
 use shared_types::{
     open_sample_service, open_wake_service, Contract, Ipc, ServiceOpenError, ONLOOKER_PORT,
-    STAGE_BUFFER_SIZE,
+    RECORDER_BUFFER_SIZE, STAGE_BUFFER_SIZE,
 };
 
 use crate::args::{WaitConfig, WaitStrategy};
@@ -103,6 +104,27 @@ fn open_doorbell<T: Contract>(node: &Node<Ipc>) -> Result<Doorbell, EndpointOpen
         service: T::SERVICE,
         source,
     })
+}
+
+/// A subscriber to `T`'s samples for a process that only looks on (the recorder, a monitor):
+/// a queue of [`RECORDER_BUFFER_SIZE`] samples of its own and the port name [`ONLOOKER_PORT`],
+/// so the driver does not take it for the estimator. It has no doorbell and no listener:
+/// an onlooker polls, and never makes a ring wake a second process.
+pub fn onlooker_subscriber<T: Contract>(
+    node: &Node<Ipc>,
+) -> Result<Subscriber<Ipc, T, ()>, EndpointOpenError> {
+    // A constant within iceoryx2's port-name rules (the endpoint tests open one).
+    #[allow(clippy::expect_used)]
+    let name = PortName::new(ONLOOKER_PORT).expect("ONLOOKER_PORT is a valid port name");
+    open_sample_service::<T>(node)?
+        .subscriber_builder()
+        .buffer_size(RECORDER_BUFFER_SIZE)
+        .name(&name)
+        .create()
+        .map_err(|source| EndpointOpenError::Subscriber {
+            service: T::SERVICE,
+            source,
+        })
 }
 
 /// Failure to send a sample.

@@ -152,18 +152,10 @@ fn a_prepared_sample_is_sent_from_defaults_and_only_one_is_held() {
 
 #[test]
 fn onlookers_are_not_counted_as_the_loops_subscribers_and_get_their_long_queue() {
-    use iceoryx2::port::port_name::PortName;
-    use shared_types::{open_sample_service, ONLOOKER_PORT, RECORDER_BUFFER_SIZE};
     let domain = TestDomain::new("ep-onlooker");
     let (node, _) = create_node(domain.name(), "mixed").unwrap();
     let mut tx = SampleTx::<SensorSample>::open(&node).unwrap();
-    let onlooker = open_sample_service::<SensorSample>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .buffer_size(RECORDER_BUFFER_SIZE)
-        .name(&PortName::new(ONLOOKER_PORT).unwrap())
-        .create()
-        .unwrap();
+    let onlooker = arm_service::onlooker_subscriber::<SensorSample>(&node).unwrap();
     assert_eq!((tx.subscriber_count(), tx.loop_subscriber_count()), (1, 0));
     let mut rx =
         SampleRx::<SensorSample>::open(&node, WaitConfig::new(WaitStrategy::Futex)).unwrap();

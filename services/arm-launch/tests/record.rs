@@ -12,7 +12,10 @@ use arm_report::summary::read_summary;
 use serde_json::Value;
 
 mod common;
-use common::{bin_dir, scenario_with, serial, tmp};
+use common::{bin_dir, launcher_in, scenario_with, serial, tmp};
+
+/// One realtime run, NDO on, nothing but the logs.
+const QUICK: [&str; 4] = ["--ndo", "on", "--no-plots", "--no-preflight"];
 
 /// The messages of one topic by their `seq` (events by position).
 type Topic = BTreeMap<u64, Value>;
@@ -68,21 +71,8 @@ fn a_realtime_run_records_every_cycle_on_each_channel_with_the_values_of_run_csv
     let dir = tmp("record");
     let cfg = scenario_with(&dir, 2.0, &[]);
     let out = dir.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_arm-launch"))
-        .arg("--bin-dir")
-        .arg(bin_dir())
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out)
-        .args([
-            "--ndo",
-            "on",
-            "--no-plots",
-            "--no-preflight",
-            "--domain",
-            "sys_record",
-        ])
+    let o = launcher_in(&bin_dir(), &cfg, &out, &["--domain", "sys_record"])
+        .args(QUICK)
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -155,17 +145,15 @@ fn no_record_runs_the_loop_without_a_recorder() {
     let dir = tmp("no-record");
     let cfg = scenario_with(&dir, 0.3, &[]);
     let out = dir.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_arm-launch"))
-        .arg("--bin-dir")
-        .arg(bin_dir())
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out)
-        .args(["--ndo", "on", "--no-plots", "--no-preflight", "--no-record"])
-        .args(["--domain", "sys_norecord"])
-        .output()
-        .unwrap();
+    let o = launcher_in(
+        &bin_dir(),
+        &cfg,
+        &out,
+        &["--no-record", "--domain", "sys_norecord"],
+    )
+    .args(QUICK)
+    .output()
+    .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let run = out.join("ndo_on");
     assert!(run.join("run.csv").exists());
@@ -190,21 +178,8 @@ fn a_recorder_that_cannot_start_is_a_warning_and_the_run_goes_on() {
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
     let out = dir.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_arm-launch"))
-        .arg("--bin-dir")
-        .arg(&bins)
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out)
-        .args([
-            "--ndo",
-            "on",
-            "--no-plots",
-            "--no-preflight",
-            "--domain",
-            "sys_recfail",
-        ])
+    let o = launcher_in(&bins, &cfg, &out, &["--domain", "sys_recfail"])
+        .args(QUICK)
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);

@@ -10,7 +10,7 @@ use std::time::Duration;
 use arm_report::summary::{read_summary, Summary};
 
 mod common;
-use common::{bin_dir, scenario_with, serial, tmp, wait_rows, Proc};
+use common::{bin_dir, launcher_in, scenario_with, serial, tmp, wait_rows, Proc};
 
 /// One test's temp folder and paper scenario, its turn (`serial`) held while it lives.
 struct Case {
@@ -39,15 +39,7 @@ impl Case {
 
 /// `arm-launch --bin-dir <the services> --config <cfg> --out <out> <extra>`.
 fn launcher(cfg: &Path, out: &Path, extra: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_arm-launch"));
-    c.arg("--bin-dir")
-        .arg(bin_dir())
-        .arg("--config")
-        .arg(cfg)
-        .arg("--out")
-        .arg(out)
-        .args(extra);
-    c
+    launcher_in(&bin_dir(), cfg, out, extra)
 }
 
 /// Runs the launcher to its end.

@@ -10,7 +10,7 @@ use std::time::Duration;
 use arm_report::summary::read_summary;
 
 mod common;
-use common::{bin_dir, scenario_with, serial, tmp};
+use common::{bin_dir, launcher_in, scenario_with, serial, tmp};
 
 fn tmux(args: &[&str]) -> std::process::Output {
     Command::new("tmux").args(args).output().unwrap()
@@ -45,21 +45,15 @@ fn arm_top_shows_the_running_loop_in_a_terminal_and_detaches_on_q() {
     let cfg = scenario_with(&dir, 8.0, &[]);
     let out = dir.join("out");
     let domain = "sys_top";
-    let mut run = Command::new(env!("CARGO_BIN_EXE_arm-launch"))
-        .arg("--bin-dir")
-        .arg(bin_dir())
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out)
-        .args([
-            "--ndo",
-            "on",
-            "--no-plots",
-            "--no-preflight",
-            "--domain",
-            domain,
-        ])
+    let quick = [
+        "--ndo",
+        "on",
+        "--no-plots",
+        "--no-preflight",
+        "--domain",
+        domain,
+    ];
+    let mut run = launcher_in(&bin_dir(), &cfg, &out, &quick)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()

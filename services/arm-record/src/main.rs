@@ -16,15 +16,13 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use arm_record::{Recorder, COUNTS_FILE};
 use arm_service::{
-    create_node, init_tracing, parse_domain, pin_to_cpu, raise_ordinary_priority, stop_requested,
-    LoopMeter,
+    create_node, init_tracing, onlooker_subscriber, parse_domain, pin_to_cpu,
+    raise_ordinary_priority, stop_requested, LoopMeter,
 };
 use clap::Parser;
-use iceoryx2::port::port_name::PortName;
 use iceoryx2::port::subscriber::Subscriber;
 use shared_types::{
-    open_sample_service, Contract, Ipc, SensorSample, StateEstimate, TorqueCommand, ONLOOKER_PORT,
-    RECORDER_BUFFER_SIZE,
+    Contract, Ipc, SensorSample, StateEstimate, TorqueCommand, RECORDER_BUFFER_SIZE,
 };
 use tracing::{error, info, warn};
 
@@ -65,14 +63,7 @@ fn main() -> ExitCode {
 }
 
 fn subscriber<T: Contract>(node: &iceoryx2::node::Node<Ipc>) -> Result<Subscriber<Ipc, T, ()>> {
-    open_sample_service::<T>(node)
-        .with_context(|| format!("opening {}", T::SERVICE))?
-        .subscriber_builder()
-        .buffer_size(RECORDER_BUFFER_SIZE)
-        // Not the loop's subscriber: the driver does not wait for it, nor start on it.
-        .name(&PortName::new(ONLOOKER_PORT)?)
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscribing to {}: {e:?}", T::SERVICE))
+    onlooker_subscriber::<T>(node).with_context(|| format!("subscribing to {}", T::SERVICE))
 }
 
 /// Receives every queued sample of `sub` into `put`; how many there were.

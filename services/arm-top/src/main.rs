@@ -8,18 +8,17 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use arm_service::{create_node, list_peers, parse_domain, pin_to_cpu, stop_requested, PeerState};
+use arm_service::{
+    create_node, list_peers, onlooker_subscriber, parse_domain, pin_to_cpu, stop_requested,
+    PeerState,
+};
 use arm_top::model::Model;
 use arm_top::procs::CpuReader;
 use arm_top::view::{draw, Header};
 use clap::Parser;
-use iceoryx2::port::port_name::PortName;
 use iceoryx2::port::subscriber::Subscriber;
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyModifiers};
-use shared_types::{
-    open_sample_service, Contract, Ipc, SensorSample, StateEstimate, TorqueCommand, ONLOOKER_PORT,
-    RECORDER_BUFFER_SIZE,
-};
+use shared_types::{Contract, Ipc, SensorSample, StateEstimate, TorqueCommand};
 
 /// Live monitor of an arm control loop.
 #[derive(Debug, Parser)]
@@ -37,13 +36,7 @@ struct Args {
 }
 
 fn subscriber<T: Contract>(node: &iceoryx2::node::Node<Ipc>) -> Result<Subscriber<Ipc, T, ()>> {
-    open_sample_service::<T>(node)
-        .with_context(|| format!("opening {}", T::SERVICE))?
-        .subscriber_builder()
-        .buffer_size(RECORDER_BUFFER_SIZE)
-        .name(&PortName::new(ONLOOKER_PORT)?)
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscribing to {}: {e:?}", T::SERVICE))
+    onlooker_subscriber::<T>(node).with_context(|| format!("subscribing to {}", T::SERVICE))
 }
 
 fn drain<T: Contract>(sub: &Subscriber<Ipc, T, ()>, mut put: impl FnMut(&T)) -> Result<()> {

@@ -25,6 +25,19 @@ pub fn bin_dir() -> PathBuf {
     arm_testkit::bin_dir(env!("CARGO_BIN_EXE_arm-launch"), &SERVICES)
 }
 
+/// `arm-launch --bin-dir <bins> --config <cfg> --out <out> <extra>`.
+pub fn launcher_in(bins: &Path, cfg: &Path, out: &Path, extra: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_arm-launch"));
+    c.arg("--bin-dir")
+        .arg(bins)
+        .arg("--config")
+        .arg(cfg)
+        .arg("--out")
+        .arg(out)
+        .args(extra);
+    c
+}
+
 /// A fresh temp folder for test `name`.
 pub fn tmp(name: &str) -> PathBuf {
     arm_testkit::tmp("arm-sys", name)
