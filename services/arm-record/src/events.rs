@@ -8,6 +8,17 @@ use shared_types::{SensorSample, NO_COMMAND_SEQ};
 
 use crate::messages::EventMsg;
 
+/// [`EventMsg::kind`]: the driver entered its safe state.
+pub const SAFE_STATE: &str = "safe_state";
+/// The driver applies commands again after its safe state.
+pub const REARMED: &str = "rearmed";
+/// A tick's command was not applied over the tick.
+pub const DEADLINE_MISS: &str = "deadline_miss";
+/// Samples absent between received ones on a channel.
+pub const MISSING_SAMPLES: &str = "missing_samples";
+/// The driver's last sample.
+pub const FINAL_SAMPLE: &str = "final_sample";
+
 /// The sensor stream's state between samples.
 #[derive(Debug, Default, Clone)]
 pub struct SensorEvents {
@@ -25,7 +36,7 @@ impl SensorEvents {
             let how = if safe { " (in the safe state)" } else { "" };
             out.push(event(
                 k,
-                "final_sample",
+                FINAL_SAMPLE,
                 format!("the driver stopped after {k} ticks{how}"),
             ));
             return;
@@ -39,28 +50,28 @@ impl SensorEvents {
                 };
                 out.push(event(
                     prev,
-                    "deadline_miss",
+                    DEADLINE_MISS,
                     format!("command {prev} was not applied over tick {prev}; {applied} was"),
                 ));
             }
             if safe && !was_safe {
                 out.push(event(
                     k,
-                    "safe_state",
+                    SAFE_STATE,
                     "the driver is in its safe state".into(),
                 ));
             }
             if !safe && was_safe {
                 out.push(event(
                     k,
-                    "rearmed",
+                    REARMED,
                     "the driver applies commands again".into(),
                 ));
             }
         } else if safe {
             out.push(event(
                 k,
-                "safe_state",
+                SAFE_STATE,
                 "the driver starts in its safe state".into(),
             ));
         }
@@ -96,7 +107,7 @@ impl Gaps {
                 self.missing += n;
                 out.push(event(
                     last + 1,
-                    "missing_samples",
+                    MISSING_SAMPLES,
                     format!(
                         "{n} sample(s) {}..={} absent on {}: never published, or lost in \
                          the recorder's queue",

@@ -115,7 +115,7 @@ fn run(a: &Args) -> Result<()> {
             last_new = Instant::now();
         }
         // Stopped (the launcher, Ctrl-C): the queues were drained once more above.
-        if stopping || (rec.counts().final_sample && last_new.elapsed() > linger) {
+        if stopping || (rec.saw_final_sample() && last_new.elapsed() > linger) {
             break;
         }
         // Sleep only when idle: a lockstep loop publishes tens of thousands of samples a

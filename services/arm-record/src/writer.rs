@@ -12,7 +12,7 @@ use mcap::records::MessageHeader;
 use serde::{Deserialize, Serialize};
 use shared_types::{SensorSample, StateEstimate, TorqueCommand};
 
-use crate::events::{Gaps, SensorEvents};
+use crate::events::{self, Gaps, SensorEvents};
 use crate::messages::{schema_of, CommandMsg, EstimateMsg, EventMsg, SensorMsg};
 
 /// Topics of the recording.
@@ -151,6 +151,11 @@ impl<W: Write + Seek> Recorder<W> {
         self.flush_events(t)
     }
 
+    /// Whether the driver's final sample has been seen.
+    pub fn saw_final_sample(&self) -> bool {
+        self.counts.final_sample
+    }
+
     /// What was recorded so far.
     pub fn counts(&self) -> RecordCounts {
         let mut c = self.counts.clone();
@@ -168,8 +173,8 @@ impl<W: Write + Seek> Recorder<W> {
         let events = std::mem::take(&mut self.events);
         for e in &events {
             match e.kind.as_str() {
-                "deadline_miss" => self.counts.deadline_misses += 1,
-                "final_sample" => self.counts.final_sample = true,
+                events::DEADLINE_MISS => self.counts.deadline_misses += 1,
+                events::FINAL_SAMPLE => self.counts.final_sample = true,
                 _ => {}
             }
             self.put(3, e.cycle, sim_time_s, 0, e)?;

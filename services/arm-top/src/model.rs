@@ -5,7 +5,7 @@
 //! clock of its own to the loop. The controller → driver hop ends in the driver, which
 //! publishes no stamp of it; the longest span the samples show is sensor → command.
 
-use arm_record::events::{Gaps, SensorEvents};
+use arm_record::events::{self, Gaps, SensorEvents};
 use arm_record::messages::EventMsg;
 use hdrhistogram::Histogram;
 use shared_types::{SensorSample, StateEstimate, TorqueCommand};
@@ -120,10 +120,10 @@ impl Model {
         self.events.on_sample(s, &mut self.scratch);
         for e in self.scratch.drain(..) {
             match e.kind.as_str() {
-                "deadline_miss" => self.misses += 1,
-                "safe_state" => self.driver = DriverState::Safe,
-                "rearmed" => self.driver = DriverState::Rearmed,
-                "final_sample" => self.driver = DriverState::Stopped,
+                events::DEADLINE_MISS => self.misses += 1,
+                events::SAFE_STATE => self.driver = DriverState::Safe,
+                events::REARMED => self.driver = DriverState::Rearmed,
+                events::FINAL_SAMPLE => self.driver = DriverState::Stopped,
                 _ => {}
             }
         }
