@@ -4,7 +4,9 @@
 //! - [`samples`]: the `#[repr(C)]` payloads (`SensorSample`, `StateEstimate`,
 //!   `TorqueCommand`) with their flags and pinned layout;
 //! - [`services`]: the service names, their QoS and the `open_*` helpers, so no process spells
-//!   a name or sets a QoS by hand, plus [`check_header`].
+//!   a name or sets a QoS by hand, plus [`check_header`];
+//! - [`params`]: the live-parameter services `arm/params` (request-response) and
+//!   `arm/params/changes`.
 //!
 //! ```
 //! use shared_types::{check_header, SensorSample, SampleHeader, MAX_LINKS};
@@ -31,6 +33,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod params;
 pub mod samples;
 pub mod services;
 

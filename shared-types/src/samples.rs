@@ -6,9 +6,9 @@
 //! - `#[repr(C)]`, only numbers and fixed arrays: the layout must not depend on the compiler.
 //!   Flags are `u32` bit sets rather than enums, because an invalid enum discriminant written by
 //!   a mismatched peer would be undefined behaviour on read.
-//! - Padding is explicit (`_pad`) and the layout is pinned by `const` size/offset assertions,
+//! - Padding is explicit (none left today) and the layout is pinned by `const` size/offset assertions,
 //!   so a field change that moves bytes fails the build instead of corrupting a peer.
-//! - The iceoryx2 type name carries the contract version (`arm::SensorSample@v3`). A peer that
+//! - The iceoryx2 type name carries the contract version (`arm::SensorSample@v4`). A peer that
 //!   speaks another version fails when it opens the service (`IncompatibleTypes`), instead of
 //!   silently reading garbage. Bump [`CONTRACT_VERSION`] *and* every `@vN` together.
 //! - Units are in the field names (`_rad`, `_rad_s`, `_nm`, `_s`, `_ns`); the paper's symbols
@@ -29,8 +29,8 @@ use iceoryx2::prelude::ZeroCopySend;
 pub use arm_schema::MAX_LINKS;
 
 /// Version of this wire contract. It is written into every [`SampleHeader`] and spelled into
-/// every type name (`@v3`); both must change together.
-pub const CONTRACT_VERSION: u32 = 3;
+/// every type name (`@v4`); both must change together.
+pub const CONTRACT_VERSION: u32 = 4;
 
 /// Sequence number meaning "no command": used in [`SensorSample::applied_cmd_seq`] while the
 /// plant applies its safe-state torque rather than a controller's command.
@@ -38,7 +38,7 @@ pub const NO_COMMAND_SEQ: u64 = u64::MAX;
 
 /// Common first field of every sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("arm::SampleHeader@v3")]
+#[type_name("arm::SampleHeader@v4")]
 #[repr(C)]
 pub struct SampleHeader {
     /// Wire contract version the writer was built with; must equal [`CONTRACT_VERSION`].
@@ -50,8 +50,12 @@ pub struct SampleHeader {
     pub seq: u64,
     /// Bit set of the sample type's `FLAG_*` constants; unknown bits must be ignored.
     pub flags: u32,
-    /// Explicit padding to an 8-byte boundary; always 0.
-    pub _pad: u32,
+    /// Parameter epoch the sample was computed with: 0 for the configuration the process
+    /// started with, then the number of each live parameter change (`arm/params`) in effect.
+    /// The estimator stamps its estimates and the controller its commands; the controller
+    /// switches to a change exactly at the first estimate carrying its epoch, so both stages
+    /// change at the same cycle. Sensor samples carry 0.
+    pub param_epoch: u32,
 }
 
 impl SampleHeader {
@@ -62,7 +66,7 @@ impl SampleHeader {
             n_links,
             seq,
             flags: 0,
-            _pad: 0,
+            param_epoch: 0,
         }
     }
 
@@ -93,7 +97,7 @@ impl Default for SampleHeader {
 /// Published on `arm/sensor`. It reports the state at `t_k` and the torque that was applied
 /// over `[t_{k-1}, t_k)`, so the estimator can run its prediction with the true input.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("arm::SensorSample@v3")]
+#[type_name("arm::SensorSample@v4")]
 #[repr(C)]
 pub struct SensorSample {
     /// `seq` = tick `k`; flags are `SensorSample::FLAG_*`.
@@ -139,7 +143,7 @@ impl SensorSample {
 ///
 /// Published on `arm/estimate`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("arm::StateEstimate@v3")]
+#[type_name("arm::StateEstimate@v4")]
 #[repr(C)]
 pub struct StateEstimate {
     /// `seq` = the [`SensorSample`] `seq` this answers; flags are `StateEstimate::FLAG_*`.
@@ -185,7 +189,7 @@ impl StateEstimate {
 ///
 /// Published on `arm/command`. The plant applies it over `[t_k, t_{k+1})`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("arm::TorqueCommand@v3")]
+#[type_name("arm::TorqueCommand@v4")]
 #[repr(C)]
 pub struct TorqueCommand {
     /// `seq` = the [`SensorSample`] `seq` this answers; flags are `TorqueCommand::FLAG_*`.
@@ -233,7 +237,7 @@ const _: () = {
     assert!(offset_of!(SampleHeader, n_links) == 4);
     assert!(offset_of!(SampleHeader, seq) == 8);
     assert!(offset_of!(SampleHeader, flags) == 16);
-    assert!(offset_of!(SampleHeader, _pad) == 20);
+    assert!(offset_of!(SampleHeader, param_epoch) == 20);
 
     assert!(align_of::<SensorSample>() == 8);
     assert!(offset_of!(SensorSample, sim_time_s) == 24);

@@ -13,7 +13,7 @@
 //! - an event service (`arm/sensor/wake`, ...) on which the publisher notifies after each
 //!   send, so a subscriber can sleep in the kernel instead of spinning.
 //!
-//! A peer built against another contract version uses another type name (`@v4` against `@v3`) and gets
+//! A peer built against another contract version uses another type name (`@v5` against `@v4`) and gets
 //! [`ServiceOpenError::ContractMismatch`] at open, whose text says so.
 
 use core::fmt::Debug;
@@ -143,6 +143,8 @@ pub trait Contract: ZeroCopySend + Debug + Copy + Default + Send + 'static {
     fn header(&self) -> &SampleHeader;
     /// The sample's header, mutable.
     fn header_mut(&mut self) -> &mut SampleHeader;
+    /// Plant time `t_k` of the tick it belongs to \[s\].
+    fn sim_time_s(&self) -> f64;
 }
 
 macro_rules! impl_contract {
@@ -157,6 +159,9 @@ macro_rules! impl_contract {
             fn header_mut(&mut self) -> &mut SampleHeader {
                 &mut self.header
             }
+            fn sim_time_s(&self) -> f64 {
+                self.sim_time_s
+            }
         }
     };
 }
@@ -165,19 +170,19 @@ impl_contract!(
     SensorSample,
     SENSOR_SERVICE,
     SENSOR_WAKE_SERVICE,
-    "arm::SensorSample@v3"
+    "arm::SensorSample@v4"
 );
 impl_contract!(
     StateEstimate,
     ESTIMATE_SERVICE,
     ESTIMATE_WAKE_SERVICE,
-    "arm::StateEstimate@v3"
+    "arm::StateEstimate@v4"
 );
 impl_contract!(
     TorqueCommand,
     COMMAND_SERVICE,
     COMMAND_WAKE_SERVICE,
-    "arm::TorqueCommand@v3"
+    "arm::TorqueCommand@v4"
 );
 
 /// Failure to open (or create) one of the contract's services.
@@ -192,7 +197,7 @@ pub enum ServiceOpenError {
     ContractMismatch {
         /// Service name.
         service: &'static str,
-        /// The type name this process expects, e.g. `arm::SensorSample@v3`.
+        /// The type name this process expects, e.g. `arm::SensorSample@v4`.
         expected: &'static str,
     },
     /// The service exists with a QoS this process does not accept, i.e. it was created by a
@@ -222,6 +227,14 @@ pub enum ServiceOpenError {
         service: &'static str,
         /// iceoryx2's error.
         source: EventOpenOrCreateError,
+    },
+    /// Opening or creating a live-parameter service failed.
+    #[error("{service}: cannot open or create the parameter service: {reason}")]
+    Params {
+        /// Service name.
+        service: &'static str,
+        /// iceoryx2's error.
+        reason: String,
     },
     /// The service name is not a valid iceoryx2 service name (a bug in this file).
     #[error("{service}: invalid service name: {source:?}")]
@@ -505,7 +518,7 @@ mod tests {
 
     /// What a peer built against the next contract version would send on `arm/sensor`.
     #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-    #[type_name("arm::SensorSample@v4")]
+    #[type_name("arm::SensorSample@v5")]
     #[repr(C)]
     struct SensorSampleNext {
         header: SampleHeader,
@@ -557,14 +570,14 @@ mod tests {
         let err = open_sample_service_named::<SensorSampleNext>(
             &node,
             SENSOR_SERVICE,
-            "arm::SensorSample@v4",
+            "arm::SensorSample@v5",
         )
         .map(|_| ())
         .unwrap_err();
         assert!(err.is_contract_mismatch(), "{err:?}");
         let text = err.to_string();
         assert!(text.contains("contract version"), "{text}");
-        assert!(text.contains("expected arm::SensorSample@v4"), "{text}");
+        assert!(text.contains("expected arm::SensorSample@v5"), "{text}");
         assert!(text.contains(SENSOR_SERVICE), "{text}");
     }
 
@@ -574,7 +587,7 @@ mod tests {
         let _next = open_sample_service_named::<SensorSampleNext>(
             &node,
             SENSOR_SERVICE,
-            "arm::SensorSample@v4",
+            "arm::SensorSample@v5",
         )
         .unwrap();
 
@@ -583,7 +596,7 @@ mod tests {
         let text = err.to_string();
         assert!(
             text.contains(
-                "peer speaks a different contract version (expected arm::SensorSample@v3)"
+                "peer speaks a different contract version (expected arm::SensorSample@v4)"
             ),
             "{text}"
         );
@@ -593,7 +606,7 @@ mod tests {
     fn same_size_type_with_another_version_name_is_still_refused() {
         // Only the type name differs: proves the check is on the name, not just the layout.
         #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-        #[type_name("arm::TorqueCommand@v4")]
+        #[type_name("arm::TorqueCommand@v5")]
         #[repr(C)]
         struct SameLayoutNext(TorqueCommand);
         assert_eq!(
@@ -606,7 +619,7 @@ mod tests {
         let err = open_sample_service_named::<SameLayoutNext>(
             &node,
             COMMAND_SERVICE,
-            "arm::TorqueCommand@v4",
+            "arm::TorqueCommand@v5",
         )
         .map(|_| ())
         .unwrap_err();

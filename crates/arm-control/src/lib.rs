@@ -34,6 +34,7 @@ pub mod config;
 pub mod design;
 pub mod disturbance;
 pub mod linalg;
+pub mod live;
 pub mod model;
 pub mod ndo;
 pub mod observer;

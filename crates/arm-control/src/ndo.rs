@@ -47,6 +47,23 @@ impl Ndo {
         }
     }
 
+    /// Takes over `old`'s estimate (a live change of c): f̂ = ψ + p(q̇) stays what it was at
+    /// the last update's speeds `dq` (2n), so the estimate does not jump; only its dynamics
+    /// change. Allocates nothing.
+    pub fn take_state_from(&mut self, old: &Ndo, dq: &[f64]) {
+        let n = self.model.n();
+        self.started = old.started;
+        self.psi = old.psi;
+        if self.started {
+            let (mut p_old, mut p_new) = ([0.0; 2 * MAX_LINKS], [0.0; 2 * MAX_LINKS]);
+            old.p(dq, &mut p_old);
+            self.p(dq, &mut p_new);
+            for i in 0..2 * n {
+                self.psi[i] += p_old[i] - p_new[i];
+            }
+        }
+    }
+
     /// One update with positions `q` = [q_L; q_a] (2n, measured), speeds `dq` = [q̇_L; q̇_a]
     /// (2n, from the state observer) and the torque `u` (n) applied over the last period.
     /// Writes f̂ = [f̂_1; f̂_2] (2n) into `f_hat`. The first call only initialises (f̂ = 0).
@@ -101,5 +118,38 @@ impl Ndo {
         for i in 0..2 * n {
             f_hat[i] = self.psi[i] + p[i];
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Scenario;
+
+    #[test]
+    fn a_new_gain_takes_over_the_estimate_without_a_jump() {
+        let s = Scenario::paper_two_link();
+        let model = ArmModel::new(&s.arm);
+        let mut old = Ndo::new(model.clone(), 10.0, 1e-3);
+        let (q, u) = ([0.3, -0.2, 0.31, -0.19], [1.5, -0.5]);
+        let mut dq = [0.0; 4];
+        let mut f = [0.0; 2 * MAX_LINKS];
+        for k in 0..50 {
+            dq = [0.4 + 0.01 * k as f64, -0.3, 0.5, -0.2 + 0.02 * k as f64];
+            old.step(&q, &dq, &u, &mut f);
+        }
+        let mut new = Ndo::new(model, 30.0, 1e-3);
+        new.take_state_from(&old, &dq);
+        let mut p = [0.0; 2 * MAX_LINKS];
+        new.p(&dq, &mut p);
+        for i in 0..4 {
+            let f_new = new.psi[i] + p[i];
+            assert!((f_new - f[i]).abs() < 1e-12, "{i}: {f_new} vs {}", f[i]);
+        }
+        assert!(
+            f.iter().any(|v| v.abs() > 0.1),
+            "the estimate is not trivially 0"
+        );
+        assert_ne!(new.psi, old.psi, "ψ was re-expressed for the new c");
     }
 }

@@ -87,6 +87,18 @@ impl StateObserver {
         self.dy_prev[..2 * n].copy_from_slice(&dy[..2 * n]);
     }
 
+    /// Takes over `old`'s estimate (a live change swapped in a new design): the same x̂ and
+    /// y_{k−1}, re-expressed about this design's operating point. Allocates nothing.
+    pub fn take_state_from(&mut self, old: &StateObserver) {
+        debug_assert_eq!(self.n, old.n);
+        for i in 0..4 * self.n {
+            self.dx[i] = old.dx[i] + old.x_op[i] - self.x_op[i];
+        }
+        for i in 0..2 * self.n {
+            self.dy_prev[i] = old.dy_prev[i] + old.x_op[i] - self.x_op[i];
+        }
+    }
+
     /// Current estimate x̂_k (4n entries) written into `out`.
     #[inline]
     pub fn estimate(&self, out: &mut [f64; MAX_STATES]) {

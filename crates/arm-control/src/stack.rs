@@ -203,6 +203,21 @@ impl Estimator {
         }
     }
 
+    /// Takes over `old`'s state when a live change swaps this estimator (a new design) in:
+    /// the observer's x̂, the NDO's f̂, the last good input and the counts carry on, so
+    /// nothing jumps at the switch. Allocates nothing.
+    pub fn take_state_from(&mut self, old: &Estimator) {
+        let n = self.n;
+        self.observer.take_state_from(&old.observer);
+        self.ndo
+            .take_state_from(&old.ndo, &old.last.x_tilde[2 * n..4 * n]);
+        self.started = old.started;
+        self.last = old.last;
+        self.y_good = old.y_good;
+        self.u_good = old.u_good;
+        self.invalid_inputs = old.invalid_inputs;
+    }
+
     /// One cycle with measurement `y` = [q_L; q_a] (2n) at t_k and the torque `u_prev` (n)
     /// applied over [t_{k−1}, t_k). The first call initialises (x̂ = x̂(0), f̂ = 0).
     pub fn step(&mut self, y: &[f64], u_prev: &[f64]) -> &Estimate {
@@ -296,6 +311,13 @@ impl Controller {
             },
             invalid_inputs: 0,
         }
+    }
+
+    /// Takes over `old`'s last command and counts when a live change swaps this controller (a
+    /// new gain, operating point or compensation setting) in. Allocates nothing.
+    pub fn take_state_from(&mut self, old: &Controller) {
+        self.last = old.last;
+        self.invalid_inputs = old.invalid_inputs;
     }
 
     /// One cycle on x̃ (4n) and f̂ (2n).

@@ -11,7 +11,7 @@ use serde::{Deserialize, Deserializer, Serialize};
 
 /// The shared summary types `summary.json` is made of, re-exported so that its readers (the
 /// benchmarks) need this crate only.
-pub use arm_schema::{HostJitter, LatencySummary, LoopCost, SafeStop};
+pub use arm_schema::{HostJitter, LatencySummary, LoopCost, ParamChangeRecord, SafeStop};
 
 /// Window at the end of a run over which the steady-state error is taken [s].
 pub const STEADY_STATE_WINDOW_S: f64 = 5.0;
@@ -160,6 +160,10 @@ pub struct Summary {
     /// preflight on).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub host: Option<Host>,
+    /// Live parameter changes (`arm-param set`, `--param-script`) and the cycle each took
+    /// effect at, in order; the gains and bounds above are those the run started with.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub param_changes: Vec<ParamChangeRecord>,
     /// Human-readable warnings (design and run).
     #[serde(default)]
     pub warnings: Vec<String>,
@@ -244,6 +248,7 @@ impl Summary {
             safe_stop: None,
             completed: true,
             host: None,
+            param_changes: Vec::new(),
             warnings: design.warnings.clone(),
         }
     }

@@ -17,6 +17,6 @@ pub const MAX_LINKS: usize = 16;
 
 pub use config::{OverLimit, SafeAction, SafetyConfig};
 pub use summary::{
-    DriverSummary, Fault, HostJitter, LatencySummary, LoopCost, Role, SafeStop, StageSummary,
-    StopReason,
+    DriverSummary, Fault, HostJitter, LatencySummary, LoopCost, ParamChangeRecord, Role, SafeStop,
+    StageSummary, StopReason,
 };

@@ -309,6 +309,26 @@ pub struct StageSummary {
     pub counters: BTreeMap<String, u64>,
     /// CPU and allocations of the loop.
     pub process: LoopCost,
+    /// Live parameter changes the loop applied, in order (`arm/params`).
+    #[serde(default)]
+    pub param_changes: Vec<ParamChangeRecord>,
+}
+
+/// A live parameter change as it took effect on a stage's loop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ParamChangeRecord {
+    /// Its epoch: 1 for the first change of the run, then counting.
+    pub epoch: u32,
+    /// The first cycle computed with it.
+    pub cycle: u64,
+    /// Plant time of that cycle \[s\].
+    pub sim_time_s: f64,
+    /// The parameter, e.g. `ndo.c`.
+    pub name: String,
+    /// Its new value.
+    pub value: String,
+    /// Its value before.
+    pub previous: String,
 }
 
 /// Contents of `plant_summary.json` (every driver writes this file under this name).

@@ -11,6 +11,7 @@
 //! - [`stop_requested`] / [`sleep_or_stop`]: SIGINT/SIGTERM, latched for everyone;
 //! - [`LatencyRecorder`], [`CsvLog`], [`monotonic_ns`], [`pin_to_cpu`];
 //! - [`preflight::measure`]: the host's wake-up jitter before a real-time run;
+//! - [`params`]: a stage's live parameters (`arm/params`) and their client;
 //! - [`Stage`] / [`stage_main`]: the whole process of a stage (estimator, controller) around
 //!   its per-sample step: header check, sequence, send, log, peer watch, summary.
 //!
@@ -53,6 +54,7 @@ pub mod launch;
 pub mod logging;
 pub mod meter;
 pub mod node;
+pub mod params;
 pub mod preflight;
 pub mod records;
 pub mod stage;

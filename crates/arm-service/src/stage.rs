@@ -53,6 +53,7 @@ use iceoryx2::prelude::Node;
 use shared_types::{check_header, Contract, ContractError, Ipc, StateEstimate, TorqueCommand};
 use tracing::{error, info, warn};
 
+use crate::params::{LoopSide, ParamServer, ParamServerError, ParamSet};
 use crate::records::StageRow;
 use crate::{
     create_node, driver_liveness, init_tracing, monotonic_ns, pin_to_cpu, set_realtime_priority,
@@ -130,6 +131,25 @@ pub trait Stage {
     fn counters(&self) -> BTreeMap<String, u64> {
         BTreeMap::new()
     }
+
+    /// Its live parameters (`arm/params`, see [`crate::params`]).
+    type Params: ParamSet;
+
+    /// The values it runs with now: where the chain of live changes starts.
+    fn params(&self) -> Self::Params;
+
+    /// Swaps a prepared change in, at a cycle boundary; `tuning` gets the old state back (to
+    /// be dropped off the loop). Must not allocate, and must carry the state over (the
+    /// estimate, the last command), so that nothing jumps at the switch.
+    fn retune(&mut self, tuning: &mut <Self::Params as ParamSet>::Tuning);
+
+    /// When changes take effect: `None` at their cycle (the estimator, fed by the driver);
+    /// `Some(epoch)` of the input for a stage that follows its upstream stage's changes
+    /// (the controller switches at the first estimate computed with the change).
+    fn upstream_epoch(input: &Self::Input) -> Option<u32> {
+        let _ = input;
+        None
+    }
 }
 
 /// The stage loop's own options (each binary names its peer timeout option itself).
@@ -175,6 +195,9 @@ pub enum StageError {
     /// The latency histogram could not be allocated.
     #[error("allocating the compute-time histogram: {0}")]
     Histogram(#[from] hdrhistogram::CreationError),
+    /// The live-parameter server could not start.
+    #[error(transparent)]
+    Params(#[from] ParamServerError),
 }
 
 /// How a stage's run ended.
@@ -360,6 +383,8 @@ pub struct StageRunner<S: Stage> {
     seq: Sequence,
     refusals: Refusals,
     watch: PeerWatch,
+    params: ParamServer,
+    retune: LoopSide<<S::Params as ParamSet>::Tuning>,
 }
 
 impl<S: Stage> std::fmt::Debug for StageRunner<S> {
@@ -392,6 +417,9 @@ impl<S: Stage> StageRunner<S> {
             tx.fail_sends_for_test(common.fail_sends_for_test.clone());
         }
         let n = task.n();
+        // Before the loop thread raises its priority: the server thread stays an ordinary
+        // one on this core, preempted by the loop.
+        let (params, retune) = ParamServer::spawn(&common.domain, S::ROLE, task.params())?;
         let log = match &common.log_dir {
             Some(dir) => Some(CsvLog::create(
                 dir.join(format!("{}.csv", S::ROLE.as_str())),
@@ -422,6 +450,8 @@ impl<S: Stage> StageRunner<S> {
                 waiting: false,
                 last_input: Instant::now(),
             },
+            params,
+            retune,
         })
     }
 
@@ -481,7 +511,13 @@ impl<S: Stage> StageRunner<S> {
             self.task.reset();
             self.watch.waiting = false;
         }
+        // Live changes take effect here, between two cycles.
+        while let Some(mut change) = self.retune.due(k, S::upstream_epoch(input)) {
+            self.task.retune(&mut change.tuning);
+            self.retune.applied(change, k, input.sim_time_s());
+        }
         self.cycle(input, t_rx, k);
+        self.retune.cycle_done(k);
         None
     }
 
@@ -516,11 +552,13 @@ impl<S: Stage> StageRunner<S> {
     /// Step, send, log.
     fn cycle(&mut self, input: &S::Input, t_rx: u64, k: u64) {
         let task = &mut self.task;
+        let epoch = self.retune.epoch();
         let mut row = None;
         let mut compute_ns = 0;
         let sent = self.tx.send_with(|out| {
             let t0 = monotonic_ns();
             row = Some(task.step(input, out));
+            out.header_mut().param_epoch = epoch;
             let t_done = monotonic_ns();
             compute_ns = t_done.saturating_sub(t0);
             out.stamp(t_rx, compute_ns, t_done);
@@ -625,6 +663,12 @@ impl<S: Stage> StageRunner<S> {
         let process = meter.finish(c.cycles, self.tx.sent());
         let mut counters = self.task.counters();
         counters.insert("notify_failures".to_owned(), c.notify_failures);
+        counters.insert(
+            "param_unknown_epochs".to_owned(),
+            self.retune.unknown_epochs(),
+        );
+        // After the meter: joining the thread and copying its records allocates.
+        let param_changes = self.params.finish();
         let summary = StageSummary {
             role: S::ROLE,
             cycles: c.cycles,
@@ -639,6 +683,7 @@ impl<S: Stage> StageRunner<S> {
             samples_without_wakeup: self.rx.unwoken(),
             counters,
             process,
+            param_changes,
         };
         if let Some(dir) = &self.log_dir {
             let path = dir.join(format!("{}_summary.json", S::ROLE.as_str()));

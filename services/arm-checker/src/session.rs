@@ -138,7 +138,13 @@ impl Core {
         Self {
             n: scenario.n(),
             est: EstimatorTask::new(design, scenario),
-            ctl: ControllerTask::new(design, scenario.ndo.compensation, false, Vec::new()),
+            ctl: ControllerTask::new(
+                scenario,
+                design,
+                scenario.ndo.compensation,
+                false,
+                Vec::new(),
+            ),
             estimate: StateEstimate::default(),
             command: TorqueCommand::default(),
         }

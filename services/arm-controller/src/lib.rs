@@ -10,8 +10,10 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
+use arm_control::live::{listing, LiveParam};
 use arm_control::stack::Controller;
 use arm_schema::Role;
+use arm_service::params::{ParamSet, Prepared};
 use arm_service::records::ControllerRow;
 use arm_service::Stage;
 use shared_types::{SampleHeader, StateEstimate, TorqueCommand, MAX_LINKS};
@@ -86,14 +88,68 @@ pub struct ControllerTask {
     rearm: bool,
     rearm_requests: u64,
     injections: Vec<Injection>,
+    /// What it was built from, where live changes start.
+    params: ControllerParams,
+}
+
+/// The controller's live parameters: the scenario (with the compensation setting it runs)
+/// and design.
+#[derive(Debug, Clone)]
+pub struct ControllerParams {
+    scenario: Scenario,
+    design: Design,
+}
+
+/// What the controller's loop swaps in for a live change: the controller of the new design
+/// and a fresh copy for [`Stage::reset`], built off the loop.
+#[derive(Debug)]
+pub struct ControllerTuning {
+    ctl: Controller,
+    fresh: Controller,
+}
+
+impl ParamSet for ControllerParams {
+    type Tuning = Box<ControllerTuning>;
+
+    fn listing(&self) -> String {
+        listing(&self.scenario, &self.design)
+    }
+
+    fn prepare(&self, name: &str, value: &str) -> Result<Prepared<Self>, String> {
+        let c = LiveParam::change(&self.scenario, name, value).map_err(|e| e.to_string())?;
+        let ctl = Controller::new(&c.design, c.scenario.ndo.compensation);
+        Ok(Prepared {
+            notes: String::new(),
+            tuning: Box::new(ControllerTuning {
+                fresh: ctl.clone(),
+                ctl,
+            }),
+            name: c.param.name().to_owned(),
+            previous: c.previous,
+            value: c.value,
+            next: Self {
+                scenario: c.scenario,
+                design: c.design,
+            },
+        })
+    }
 }
 
 impl ControllerTask {
-    /// The controller of design `d`. `compensation`: subtract the NDO's estimate (eq. 19).
-    /// `rearm`: flag commands `REARM` while estimates say the driver is in its safe state.
-    /// `injections`: test hook, torques to send instead at given cycles (normally empty).
-    pub fn new(d: &Design, compensation: bool, rearm: bool, injections: Vec<Injection>) -> Self {
+    /// The controller of design `d` for scenario `s`. `compensation`: subtract the NDO's
+    /// estimate (eq. 19; overrides the scenario's). `rearm`: flag commands `REARM` while
+    /// estimates say the driver is in its safe state. `injections`: test hook, torques to
+    /// send instead at given cycles (normally empty).
+    pub fn new(
+        s: &Scenario,
+        d: &Design,
+        compensation: bool,
+        rearm: bool,
+        injections: Vec<Injection>,
+    ) -> Self {
         let ctl = Controller::new(d, compensation);
+        let mut scenario = s.clone();
+        scenario.ndo.compensation = compensation;
         Self {
             n: d.n,
             fresh: ctl.clone(),
@@ -102,6 +158,10 @@ impl ControllerTask {
             rearm,
             rearm_requests: 0,
             injections,
+            params: ControllerParams {
+                scenario,
+                design: d.clone(),
+            },
         }
     }
 
@@ -114,7 +174,7 @@ impl ControllerTask {
         let injections = parse_injections(&options.inject_invalid_for_test)?;
         let rearm = options.rearm;
         info!(n = s.n(), compensation, rearm, "controller designed");
-        Ok(Self::new(&d, compensation, rearm, injections))
+        Ok(Self::new(&s, &d, compensation, rearm, injections))
     }
 
     /// Whether the NDO compensation is on.
@@ -207,6 +267,24 @@ impl Stage for ControllerTask {
             ("rearm_requests".to_owned(), self.rearm_requests),
         ])
     }
+
+    type Params = ControllerParams;
+
+    fn params(&self) -> ControllerParams {
+        self.params.clone()
+    }
+
+    fn retune(&mut self, t: &mut Box<ControllerTuning>) {
+        t.ctl.take_state_from(&self.ctl);
+        std::mem::swap(&mut self.ctl, &mut t.ctl);
+        std::mem::swap(&mut self.fresh, &mut t.fresh);
+    }
+
+    /// The controller changes with the estimator: at the first estimate computed with a
+    /// change, so both stages switch at the same cycle.
+    fn upstream_epoch(e: &StateEstimate) -> Option<u32> {
+        Some(e.header.param_epoch)
+    }
 }
 
 #[cfg(test)]
@@ -253,7 +331,13 @@ mod tests {
         let d = paper();
         let n = d.n;
         for compensation in [true, false] {
-            let mut task = ControllerTask::new(&d, compensation, false, Vec::new());
+            let mut task = ControllerTask::new(
+                &Scenario::paper_two_link(),
+                &d,
+                compensation,
+                false,
+                Vec::new(),
+            );
             let mut direct = Controller::new(&d, compensation);
             for e in estimates(n, 50) {
                 let mut o = TorqueCommand::default();
@@ -305,7 +389,8 @@ mod tests {
             e.header.set(StateEstimate::FLAG_DRIVER_SAFE, true);
         }
         for rearm in [false, true] {
-            let mut task = ControllerTask::new(&d, true, rearm, Vec::new());
+            let mut task =
+                ControllerTask::new(&Scenario::paper_two_link(), &d, true, rearm, Vec::new());
             let flags: Vec<bool> = safe
                 .iter()
                 .map(|e| {
@@ -332,8 +417,9 @@ mod tests {
                 torque_nm: 1e9
             }
         );
-        let mut task = ControllerTask::new(&d, true, false, inj);
-        let mut plain = ControllerTask::new(&d, true, false, Vec::new());
+        let mut task = ControllerTask::new(&Scenario::paper_two_link(), &d, true, false, inj);
+        let mut plain =
+            ControllerTask::new(&Scenario::paper_two_link(), &d, true, false, Vec::new());
         for e in estimates(d.n, 6) {
             let (mut a, mut b) = (TorqueCommand::default(), TorqueCommand::default());
             let row = task.step(&e, &mut a);
@@ -362,7 +448,8 @@ mod tests {
     fn an_invalid_estimate_repeats_the_last_command_and_reset_forgets_it() {
         let d = paper();
         let est = estimates(d.n, 3);
-        let mut task = ControllerTask::new(&d, true, false, Vec::new());
+        let mut task =
+            ControllerTask::new(&Scenario::paper_two_link(), &d, true, false, Vec::new());
         let mut first = TorqueCommand::default();
         task.step(&est[0], &mut first);
         let mut bad = est[1];

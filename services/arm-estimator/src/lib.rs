@@ -9,8 +9,10 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
+use arm_control::live::{listing, LiveParam};
 use arm_control::stack::Estimator;
 use arm_schema::Role;
+use arm_service::params::{ParamSet, Prepared};
 use arm_service::records::EstimatorRow;
 use arm_service::Stage;
 use shared_types::{SampleHeader, SensorSample, StateEstimate, MAX_LINKS};
@@ -25,6 +27,61 @@ pub struct EstimatorTask {
     fresh: Estimator,
     /// Invalid inputs counted by estimators before the last reset.
     invalid_before: u64,
+    /// What it was built from, where live changes start.
+    params: EstimatorParams,
+}
+
+/// The estimator's live parameters: the scenario and design it runs (every live parameter
+/// is validated on it, so `arm-param` gets the same answer from every stage).
+#[derive(Debug, Clone)]
+pub struct EstimatorParams {
+    scenario: Scenario,
+    design: Design,
+}
+
+/// What the estimator's loop swaps in for a live change: the estimator of the new design and
+/// a fresh copy of it for [`Stage::reset`], both built off the loop.
+#[derive(Debug)]
+pub struct EstimatorTuning {
+    est: Estimator,
+    fresh: Estimator,
+}
+
+/// Warnings of `new` that `old` did not have (a gain below the paper's bound, say).
+pub fn new_warnings(old: &Design, new: &Design) -> String {
+    new.warnings
+        .iter()
+        .filter(|w| !old.warnings.contains(w))
+        .cloned()
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+impl ParamSet for EstimatorParams {
+    type Tuning = Box<EstimatorTuning>;
+
+    fn listing(&self) -> String {
+        listing(&self.scenario, &self.design)
+    }
+
+    fn prepare(&self, name: &str, value: &str) -> Result<Prepared<Self>, String> {
+        let c = LiveParam::change(&self.scenario, name, value).map_err(|e| e.to_string())?;
+        let est = Estimator::new(&c.design, &c.scenario);
+        Ok(Prepared {
+            notes: new_warnings(&self.design, &c.design),
+            tuning: Box::new(EstimatorTuning {
+                fresh: est.clone(),
+                est,
+            }),
+            name: c.param.name().to_owned(),
+            previous: c.previous,
+            value: c.value,
+            next: Self {
+                scenario: c.scenario,
+                design: c.design,
+            },
+        })
+    }
 }
 
 impl EstimatorTask {
@@ -36,6 +93,10 @@ impl EstimatorTask {
             fresh: est.clone(),
             est,
             invalid_before: 0,
+            params: EstimatorParams {
+                scenario: s.clone(),
+                design: d.clone(),
+            },
         }
     }
 
@@ -112,6 +173,18 @@ impl Stage for EstimatorTask {
 
     fn invalid_inputs(&self) -> u64 {
         self.invalid_before + self.est.invalid_inputs
+    }
+
+    type Params = EstimatorParams;
+
+    fn params(&self) -> EstimatorParams {
+        self.params.clone()
+    }
+
+    fn retune(&mut self, t: &mut Box<EstimatorTuning>) {
+        t.est.take_state_from(&self.est);
+        std::mem::swap(&mut self.est, &mut t.est);
+        std::mem::swap(&mut self.fresh, &mut t.fresh);
     }
 }
 

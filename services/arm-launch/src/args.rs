@@ -125,6 +125,10 @@ pub struct Args {
     /// Stop each run after this many cycles (default: the scenario's duration).
     #[arg(long)]
     pub cycles: Option<u64>,
+    /// Live parameter changes at given cycles (TOML, `[[change]] at_cycle, name, value`),
+    /// made through `arm/params` before the driver starts; see `arm-param`.
+    #[arg(long, value_name = "FILE")]
+    pub param_script: Option<PathBuf>,
     /// Skip the preflight host-jitter measurement before the first real-time run.
     #[arg(long)]
     pub no_preflight: bool,

@@ -12,7 +12,7 @@
 //! no control result (`completed: false`, null errors) and a non-zero exit code.
 //!
 //! Modules: [`args`] (command line), [`placement`] (cores and priorities), [`preflight`],
-//! [`supervise`] (the processes of one run), [`merge`] (their logs and summaries into the
+//! [`script`] (`--param-script`), [`supervise`] (the processes of one run), [`merge`] (their logs and summaries into the
 //! run's results), [`outcome`] (how a run ended, the exit code), [`run`] (the sequence).
 
 mod args;
@@ -21,6 +21,7 @@ mod outcome;
 mod placement;
 mod preflight;
 mod run;
+mod script;
 mod supervise;
 
 use clap::Parser;

@@ -12,7 +12,7 @@ use anyhow::{bail, Context, Result};
 use arm_control::config::Scenario;
 use arm_control::record::{CycleRecord, RunRecord};
 use arm_report::summary::{DesignInfo, Summary};
-use arm_schema::{DriverSummary, Role, StageSummary, StopReason};
+use arm_schema::{DriverSummary, ParamChangeRecord, Role, StageSummary, StopReason};
 use arm_service::records::read_log;
 use arm_service::RunMode;
 use serde::de::DeserializeOwned;
@@ -51,6 +51,10 @@ pub fn merge(
     let mut summary = Summary::from_run(&run, &s.name, info);
     summary.mode = Some(value_name(&mode));
     let driver_done = add_process_summaries(&mut summary, dir);
+    if !summary.param_changes.is_empty() {
+        fs::write(dir.join(PARAMS_CSV), params_csv(&summary.param_changes))
+            .context("writing params.csv")?;
+    }
     if run.records.is_empty() {
         bail_if_empty(dir)?;
     }
@@ -232,13 +236,17 @@ fn add_process_summaries(summary: &mut Summary, dir: &Path) -> Result<(), String
             Err(why)
         }
     };
+    let mut changes = Vec::new();
     for (role, key) in [
         (Role::Estimator, "estimator_compute"),
         (Role::Controller, "controller_compute"),
     ] {
         let file = format!("{}_summary.json", role.as_str());
         match read_summary_file::<StageSummary>(dir, &file) {
-            Ok(Some(st)) => add_stage(summary, role, key, st),
+            Ok(Some(st)) => {
+                changes.push(st.param_changes.clone());
+                add_stage(summary, role, key, st);
+            }
             Ok(None) => summary
                 .warnings
                 .push(format!("{file} missing: that process did not finish")),
@@ -247,7 +255,44 @@ fn add_process_summaries(summary: &mut Summary, dir: &Path) -> Result<(), String
                 .push(format!("{why}: no {} figures", role.as_str())),
         }
     }
+    add_param_changes(summary, &changes);
     driver_done
+}
+
+/// The run's live parameter changes in `summary.json`: the estimator's (it decides the
+/// cycle), with a warning if the controller did not switch at the same cycles.
+fn add_param_changes(summary: &mut Summary, per_stage: &[Vec<ParamChangeRecord>]) {
+    let Some(first) = per_stage.first() else {
+        return;
+    };
+    summary.param_changes = first.clone();
+    let at = |v: &[ParamChangeRecord]| v.iter().map(|c| (c.epoch, c.cycle)).collect::<Vec<_>>();
+    if let Some(other) = per_stage.get(1) {
+        if at(first) != at(other) {
+            summary.warnings.push(format!(
+                "parameter changes (epoch, cycle): estimator {:?}, controller {:?}: the \
+                 stages did not switch together",
+                at(first),
+                at(other)
+            ));
+        }
+    }
+}
+
+/// The changes' file in a run's folder.
+pub const PARAMS_CSV: &str = "params.csv";
+
+/// `params.csv`: one row per change, values quoted (a setpoint has commas).
+fn params_csv(changes: &[ParamChangeRecord]) -> String {
+    let mut out = String::from("epoch,cycle,t,name,value,previous\n");
+    for c in changes {
+        let _ = writeln!(
+            out,
+            "{},{},{},{},\"{}\",\"{}\"",
+            c.epoch, c.cycle, c.sim_time_s, c.name, c.value, c.previous
+        );
+    }
+    out
 }
 
 /// The driver's part of the summary; `Err` when it stopped before completing its run.
@@ -371,6 +416,7 @@ mod tests {
             samples_without_wakeup: 0,
             counters: BTreeMap::new(),
             process: cost(if role == Role::Estimator { 20.0 } else { 30.0 }),
+            param_changes: Vec::new(),
         }
     }
 

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::record::RunRecord;
@@ -24,6 +24,7 @@ use crate::args::Args;
 use crate::merge::{merge, Merged};
 use crate::outcome::{exit_code, run_end, withhold_unless_clean, RunEnd};
 use crate::preflight::{host_figures, run_preflight};
+use crate::script::ParamScript;
 use crate::supervise::{remove_idle_domain_leftovers, supervise, RECORDING_FILE};
 
 /// What every run of one launch shares.
@@ -38,6 +39,8 @@ struct Launch {
     stop: Arc<AtomicBool>,
     /// The preflight's measurement (real-time runs with the preflight on).
     jitter: Option<HostJitter>,
+    /// `--param-script`, validated.
+    script: Option<ParamScript>,
 }
 
 /// One NDO setting's result.
@@ -110,6 +113,15 @@ impl Launch {
             eprintln!("arm-launch: warning: {w}");
         }
         let info = DesignInfo::from(&design);
+        let script = match &args.param_script {
+            Some(p) if args.in_process => bail!(
+                "--param-script {} needs the processes (it talks to them over arm/params), \
+                 not --in-process",
+                p.display()
+            ),
+            Some(p) => Some(ParamScript::load(p, &scenario)?),
+            None => None,
+        };
         let stop = Arc::new(AtomicBool::new(false));
         {
             let stop = stop.clone();
@@ -134,6 +146,7 @@ impl Launch {
             info,
             stop,
             jitter,
+            script,
         })
     }
 
@@ -158,11 +171,19 @@ impl Launch {
             "plant_summary.json",
             RECORDING_FILE,
             arm_record::COUNTS_FILE,
+            crate::merge::PARAMS_CSV,
         ] {
             let _ = fs::remove_file(dir.join(f));
         }
         let before = CpuTimes::now();
-        let ended = supervise(&self.args, &self.config_path, dir, ndo, &self.stop)?;
+        let ended = supervise(
+            &self.args,
+            &self.config_path,
+            dir,
+            ndo,
+            self.script.as_ref(),
+            &self.stop,
+        )?;
         let outcome = ended.failure;
         remove_idle_domain_leftovers(&self.args.domain);
         let steal = before

@@ -19,6 +19,7 @@ use nix::unistd::Pid;
 
 use crate::args::{value_name, Args};
 use crate::placement::{stage_priority, Pins};
+use crate::script::ParamScript;
 
 /// How long a process may take to stop after SIGINT/SIGTERM before it is killed.
 const STOP_GRACE: Duration = Duration::from_secs(5);
@@ -44,6 +45,7 @@ pub fn supervise(
     config: &Path,
     dir: &Path,
     ndo: bool,
+    script: Option<&ParamScript>,
     stop: &AtomicBool,
 ) -> Result<Outcome> {
     let bin_dir = match &args.bin_dir {
@@ -79,6 +81,17 @@ pub fn supervise(
         bin_dir.join("arm-controller"),
         ctl_args,
     )?);
+    if let Some(script) = script {
+        // Scheduled by cycle before the driver's first sample, so the run does not depend
+        // on when the changes arrive.
+        if let Err(e) = script.apply(&args.domain) {
+            let mut watch = Watch::new(children, onlookers);
+            watch.failure = Some(format!("the parameter script failed: {e:#}"));
+            let mut outcome = watch.run(dir, stop)?;
+            outcome.recorder = recorder_note.or(outcome.recorder);
+            return Ok(outcome);
+        }
+    }
     let (plant_exe, plant_args) = driver_command(args, &bin_dir, common(Role::Driver))?;
     children.push(spawn(dir, "plant", plant_exe, plant_args)?);
     let mut outcome = Watch::new(children, onlookers).run(dir, stop)?;

@@ -18,6 +18,9 @@ pub const DEADLINE_MISS: &str = "deadline_miss";
 pub const MISSING_SAMPLES: &str = "missing_samples";
 /// The driver's last sample.
 pub const FINAL_SAMPLE: &str = "final_sample";
+/// A live parameter change took effect (announced by the estimator on
+/// `arm/params/changes`).
+pub const PARAM_CHANGE: &str = "param_change";
 
 /// The sensor stream's state between samples.
 #[derive(Debug, Default, Clone)]

@@ -1,5 +1,6 @@
 //! `arm-record`: the fourth iceoryx2 participant. Subscribes to `arm/sensor`, `arm/estimate`
-//! and `arm/command` with queues of its own ([`RECORDER_BUFFER_SIZE`]: a second of samples at
+//! and `arm/command` with queues of its own (and to `arm/params/changes`, the live parameter
+//! changes as they took effect) ([`RECORDER_BUFFER_SIZE`]: a second of samples at
 //! 1 kHz), drains them every few milliseconds and writes `run.mcap` (see [`arm_record`]).
 //!
 //! It never slows the loop: no publisher waits for a subscriber (safe overflow), the recorder
@@ -21,6 +22,7 @@ use arm_service::{
 };
 use clap::Parser;
 use iceoryx2::port::subscriber::Subscriber;
+use shared_types::params::open_param_changes_service;
 use shared_types::{
     Contract, Ipc, SensorSample, StateEstimate, TorqueCommand, RECORDER_BUFFER_SIZE,
 };
@@ -94,6 +96,11 @@ fn run(a: &Args) -> Result<()> {
     let sensor = subscriber::<SensorSample>(&node)?;
     let estimate = subscriber::<StateEstimate>(&node)?;
     let command = subscriber::<TorqueCommand>(&node)?;
+    let changes = open_param_changes_service(&node)
+        .context("opening arm/params/changes")?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("subscribing to arm/params/changes: {e:?}"))?;
     let file = File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let mut rec = Recorder::new(BufWriter::with_capacity(1 << 20, file))?;
     if let Some(r) = &a.ready_file {
@@ -111,6 +118,12 @@ fn run(a: &Args) -> Result<()> {
         let got = drain(&sensor, |s| rec.sensor(s))?
             + drain(&estimate, |e| rec.estimate(e))?
             + drain(&command, |c| rec.command(c))?;
+        while let Some(c) = changes
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving arm/params/changes: {e:?}"))?
+        {
+            rec.param_change(&c)?;
+        }
         if got > 0 {
             last_new = Instant::now();
         }

@@ -86,6 +86,8 @@ pub struct EstimateMsg<'a> {
     pub invalid_input: bool,
     /// The sensor sample said the driver is in its safe state.
     pub driver_safe: bool,
+    /// Live parameter epoch it was computed with (0: the start configuration).
+    pub param_epoch: u32,
     /// Sensor publication to the estimator's receipt [us].
     pub plant_to_estimator_us: f64,
     /// The estimator's computation [us].
@@ -120,6 +122,7 @@ impl<'a> EstimateMsg<'a> {
             sim_time_s: e.sim_time_s,
             invalid_input: h.has(StateEstimate::FLAG_INVALID_INPUT),
             driver_safe: h.has(StateEstimate::FLAG_DRIVER_SAFE),
+            param_epoch: h.param_epoch,
             plant_to_estimator_us: us(e.t_receive_ns.saturating_sub(e.t_sensor_publish_ns)),
             compute_us: us(e.compute_ns),
             t_publish_ns: e.t_publish_ns,
@@ -149,6 +152,8 @@ pub struct CommandMsg<'a> {
     pub invalid_input: bool,
     /// Asks a driver in its safe state to resume.
     pub rearm: bool,
+    /// Live parameter epoch it was computed with (0: the start configuration).
+    pub param_epoch: u32,
     /// Estimate publication to the controller's receipt [us].
     pub estimator_to_controller_us: f64,
     /// The controller's computation [us].
@@ -174,6 +179,7 @@ impl<'a> CommandMsg<'a> {
             compensation_on: h.has(TorqueCommand::FLAG_COMPENSATION_ON),
             invalid_input: h.has(TorqueCommand::FLAG_INVALID_INPUT),
             rearm: h.has(TorqueCommand::FLAG_REARM),
+            param_epoch: h.param_epoch,
             estimator_to_controller_us: us(c.t_receive_ns.saturating_sub(c.t_est_publish_ns)),
             compute_us: us(c.compute_ns),
             sensor_to_command_us: us(c.t_publish_ns.saturating_sub(c.t_sensor_publish_ns)),
@@ -190,7 +196,8 @@ impl<'a> CommandMsg<'a> {
 pub struct EventMsg {
     /// The tick the event belongs to.
     pub cycle: u64,
-    /// `safe_state`, `rearmed`, `deadline_miss`, `missing_samples` or `final_sample`.
+    /// `safe_state`, `rearmed`, `deadline_miss`, `missing_samples`, `final_sample` or
+    /// `param_change`.
     pub kind: String,
     /// A sentence for the reader.
     pub detail: String,

@@ -10,6 +10,7 @@ use std::io::{Seek, Write};
 
 use mcap::records::MessageHeader;
 use serde::{Deserialize, Serialize};
+use shared_types::params::{text, ParamChange};
 use shared_types::{SensorSample, StateEstimate, TorqueCommand};
 
 use crate::events::{self, Gaps, SensorEvents};
@@ -52,6 +53,9 @@ pub struct RecordCounts {
     pub deadline_misses: u64,
     /// Whether the driver's final sample was recorded.
     pub final_sample: bool,
+    /// Live parameter changes recorded (`param_change` events).
+    #[serde(default)]
+    pub param_changes: u64,
     /// The recorder's CPU from subscribing to the closed file [% of one core] (set by the
     /// process, 0 in the library).
     #[serde(default)]
@@ -149,6 +153,24 @@ impl<W: Write + Seek> Recorder<W> {
         self.put(2, seq, t, c.t_publish_ns, &CommandMsg::of(c))?;
         self.counts.command += 1;
         self.flush_events(t)
+    }
+
+    /// Records a live parameter change as a `param_change` event at the cycle it took
+    /// effect.
+    pub fn param_change(&mut self, c: &ParamChange) -> Result<(), RecordError> {
+        let (name, value, previous) = (text(&c.name), text(&c.value), text(&c.previous));
+        let e = EventMsg {
+            cycle: c.header.seq,
+            kind: events::PARAM_CHANGE.to_owned(),
+            detail: format!(
+                "{name} = {value} (was {previous}) from cycle {}, parameter epoch {}",
+                c.header.seq, c.header.param_epoch
+            ),
+        };
+        self.put(3, e.cycle, c.sim_time_s, 0, &e)?;
+        self.counts.events += 1;
+        self.counts.param_changes += 1;
+        Ok(())
     }
 
     /// Whether the driver's final sample has been seen.

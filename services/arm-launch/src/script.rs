@@ -1,0 +1,189 @@
+//! `--param-script`: live parameter changes at given cycles, made through `arm/params` exactly
+//! as `arm-param set --at-cycle` makes them, before the driver's first sample. The same
+//! script therefore gives the same run: in lockstep, byte for byte.
+//!
+//! ```toml
+//! [[change]]
+//! at_cycle = 5000
+//! name = "ndo.c"
+//! value = 30
+//!
+//! [[change]]
+//! at_cycle = 12000
+//! name = "lqr.setpoint_rad"
+//! value = [0.2, 0.0]
+//! ```
+//!
+//! Values may be written as TOML strings (`"0.2,0"`), numbers, booleans (compensation) or
+//! arrays of numbers. The whole script is validated against the scenario when the launcher
+//! starts, change after change, with the rules `arm-param` gets.
+
+use std::path::Path;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use arm_control::config::Scenario;
+use arm_control::live::LiveParam;
+use arm_service::params::ParamClient;
+use serde::Deserialize;
+
+/// How long the stages may take to answer (they are starting up).
+const STAGES_READY: Duration = Duration::from_secs(10);
+
+/// A change script.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ParamScript {
+    /// The changes, in cycle order.
+    #[serde(default)]
+    pub change: Vec<ScriptedChange>,
+}
+
+/// One scripted change.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScriptedChange {
+    /// The cycle it takes effect at.
+    pub at_cycle: u64,
+    /// The parameter.
+    pub name: String,
+    /// Its value.
+    pub value: toml::Value,
+}
+
+impl ScriptedChange {
+    /// The value as `arm-param` takes it.
+    pub fn value_text(&self) -> Result<String> {
+        let one = |v: &toml::Value| -> Result<String> {
+            Ok(match v {
+                toml::Value::String(s) => s.clone(),
+                toml::Value::Integer(i) => i.to_string(),
+                toml::Value::Float(f) => f.to_string(),
+                toml::Value::Boolean(b) => if *b { "on" } else { "off" }.to_owned(),
+                other => bail!(
+                    "{}: value {other} is not a number, string or boolean",
+                    self.name
+                ),
+            })
+        };
+        match &self.value {
+            toml::Value::Array(items) => {
+                Ok(items.iter().map(one).collect::<Result<Vec<_>>>()?.join(","))
+            }
+            v => one(v),
+        }
+    }
+}
+
+impl ParamScript {
+    /// Reads `path` and validates every change, in order, on `s`.
+    pub fn load(path: &Path, s: &Scenario) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the parameter script {}", path.display()))?;
+        let script: Self = toml::from_str(&text)
+            .with_context(|| format!("parameter script {}", path.display()))?;
+        script
+            .validate(s)
+            .with_context(|| format!("parameter script {}", path.display()))?;
+        Ok(script)
+    }
+
+    /// Every change valid on the scenario after the ones before it, cycles not decreasing.
+    pub fn validate(&self, s: &Scenario) -> Result<()> {
+        let mut s = s.clone();
+        let mut last = 0;
+        for (i, c) in self.change.iter().enumerate() {
+            if c.at_cycle < last {
+                bail!(
+                    "change {} (at_cycle {}) comes before the one above it",
+                    i + 1,
+                    c.at_cycle
+                );
+            }
+            last = c.at_cycle;
+            let v = c.value_text()?;
+            s = LiveParam::change(&s, &c.name, &v)
+                .with_context(|| format!("change {} ({} = {v})", i + 1, c.name))?
+                .scenario;
+        }
+        Ok(())
+    }
+
+    /// Makes the changes on the stages of `domain` (started, the driver not yet).
+    pub fn apply(&self, domain: &str) -> Result<()> {
+        if self.change.is_empty() {
+            return Ok(());
+        }
+        let client = ParamClient::open(domain, "arm-launch-params", STAGES_READY)?;
+        for c in &self.change {
+            let v = c.value_text()?;
+            let out = client
+                .set(&c.name, &v, Some(c.at_cycle))
+                .with_context(|| format!("{} = {v} at cycle {}", c.name, c.at_cycle))?;
+            eprintln!(
+                "arm-launch: {} at cycle {} (epoch {})",
+                out.description, c.at_cycle, out.epoch
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn parse(t: &str) -> ParamScript {
+        toml::from_str(t).unwrap()
+    }
+
+    #[test]
+    fn values_of_every_toml_kind_become_arm_param_text() {
+        let s = parse(
+            r#"
+            [[change]]
+            at_cycle = 10
+            name = "ndo.c"
+            value = 30
+            [[change]]
+            at_cycle = 20
+            name = "ndo.compensation"
+            value = false
+            [[change]]
+            at_cycle = 20
+            name = "lqr.setpoint_rad"
+            value = [0.2, 0.0]
+            [[change]]
+            at_cycle = 30
+            name = "ndo.c"
+            value = "12.5"
+            "#,
+        );
+        let v: Vec<String> = s.change.iter().map(|c| c.value_text().unwrap()).collect();
+        assert_eq!(v, ["30", "off", "0.2,0", "12.5"]);
+        s.validate(&Scenario::paper_two_link()).unwrap();
+    }
+
+    #[test]
+    fn a_bad_change_or_order_is_refused_naming_the_change() {
+        let paper = Scenario::paper_two_link();
+        let e = parse(
+            "[[change]]\nat_cycle = 10\nname = \"ndo.c\"\nvalue = 30\n\
+             [[change]]\nat_cycle = 20\nname = \"ndo.c\"\nvalue = 3\n",
+        )
+        .validate(&paper)
+        .unwrap_err();
+        let msg = format!("{e:#}");
+        assert!(msg.contains("change 2 (ndo.c = 3)"), "{msg}");
+        assert!(msg.contains("below the tight stability bound"), "{msg}");
+        let e = parse(
+            "[[change]]\nat_cycle = 20\nname = \"ndo.c\"\nvalue = 30\n\
+             [[change]]\nat_cycle = 10\nname = \"ndo.c\"\nvalue = 40\n",
+        )
+        .validate(&paper)
+        .unwrap_err();
+        assert!(e.to_string().contains("comes before"), "{e}");
+        assert!(toml::from_str::<ParamScript>("[[change]]\nat = 1\n").is_err());
+    }
+}

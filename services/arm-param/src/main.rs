@@ -1,0 +1,113 @@
+//! `arm-param`: reads and changes the live parameters of a running loop over iceoryx2
+//! request-response (`arm/params`).
+//!
+//! ```text
+//! arm-param get
+//! arm-param set ndo.c 30
+//! arm-param set ndo.compensation off
+//! arm-param set lqr.setpoint_rad 0.2,0
+//! arm-param set ndo.c 30 --at-cycle 5000
+//! ```
+//!
+//! A change is validated by the estimator and the controller against the same rules as the
+//! config file and is refused with the reason otherwise (exit code 2). Accepted, it takes
+//! effect on both at the same cycle, which `set` prints once it happened. Exit code 1: the
+//! loop did not answer (not running on this `--domain`?).
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use arm_service::params::{ParamClient, ParamClientError};
+use arm_service::parse_domain;
+use clap::{Parser, Subcommand};
+
+/// Reads and changes the live parameters of a running arm control loop.
+#[derive(Debug, Parser)]
+#[command(name = "arm-param", version)]
+struct Args {
+    /// iceoryx2 domain of the run.
+    #[arg(long, value_name = "NAME", default_value = "arm", value_parser = parse_domain)]
+    domain: String,
+    /// How long to wait for the stages' answers [s].
+    #[arg(long, default_value_t = 3.0)]
+    timeout_s: f64,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Prints the live parameters and where each stage's loop is.
+    Get,
+    /// Sets a live parameter: `ndo.c`, `ndo.compensation` (on/off) or `lqr.setpoint_rad`
+    /// (n comma-separated link angles).
+    Set {
+        /// The parameter.
+        name: String,
+        /// Its new value.
+        value: String,
+        /// The first cycle it may take effect at (default: the next).
+        #[arg(long)]
+        at_cycle: Option<u64>,
+    },
+}
+
+fn main() -> ExitCode {
+    let a = Args::parse();
+    if !(a.timeout_s.is_finite() && a.timeout_s > 0.0 && a.timeout_s <= 600.0) {
+        eprintln!("arm-param: --timeout-s must be in (0, 600]");
+        return ExitCode::from(2);
+    }
+    let name = format!("arm-param-{}", std::process::id());
+    let run = || -> Result<(), ParamClientError> {
+        let client = ParamClient::open(&a.domain, &name, Duration::from_secs_f64(a.timeout_s))?;
+        match &a.command {
+            Command::Get => {
+                let answers = client.get()?;
+                print!("{}", answers[0].text);
+                for s in &answers {
+                    let at = s
+                        .cycle
+                        .map_or_else(|| "no cycle yet".to_owned(), |c| format!("at cycle {c}"));
+                    println!(
+                        "# {}: {at}, parameter epoch {} (since cycle {})",
+                        s.role.as_str(),
+                        s.applied_epoch,
+                        s.applied_cycle
+                    );
+                }
+            }
+            Command::Set {
+                name,
+                value,
+                at_cycle,
+            } => {
+                let out = client.set(name, value, *at_cycle)?;
+                match out.cycle {
+                    Some(c) => println!(
+                        "{}: in effect from cycle {c} (epoch {})",
+                        out.description, out.epoch
+                    ),
+                    None => println!(
+                        "{}: scheduled (epoch {}){}",
+                        out.description,
+                        out.epoch,
+                        at_cycle.map_or(String::new(), |c| format!(" for cycle {c}"))
+                    ),
+                }
+            }
+        }
+        Ok(())
+    };
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e @ ParamClientError::Refused(_)) => {
+            eprintln!("arm-param: {e}");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("arm-param: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
