@@ -12,5 +12,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh >&2
 cargo build --release --quiet -p arm-launch -p arm-plant -p arm-estimator -p arm-controller -p arm-udp \
-    -p arm-record -p arm-top
+    -p arm-record -p arm-top -p arm-param
 exec target/release/arm-launch "$@"

@@ -11,11 +11,11 @@
 //!    rules as the config file (ranges, the NDO gain bound, the number of links), designs what
 //!    it needs off the loop (a new LQR or observer), and answers with the change's epoch, or
 //!    refuses with the reason;
-//! 2. [`ParamOp::Commit`] that epoch (or [`ParamOp::Abort`] it if any stage refused): the
-//!    estimator applies it at the first sensor sample with `seq >= at_cycle` (the next one
-//!    without `at_cycle`) and stamps its estimates with the epoch
-//!    ([`crate::SampleHeader::param_epoch`]); the controller applies it at the first estimate
-//!    carrying that epoch.
+//! 2. [`ParamOp::Commit`] that epoch (or [`ParamOp::Abort`] it if any stage refused), first
+//!    to the controller, then to the estimator: the estimator applies it at the first sensor
+//!    sample with `seq >= at_cycle` (the next one without `at_cycle`) and stamps its
+//!    estimates with the epoch ([`crate::SampleHeader::param_epoch`]); the controller, which
+//!    holds the change by then, applies it at the first estimate carrying that epoch.
 //!
 //! Text travels in fixed-size, zero-padded UTF-8 byte arrays ([`put_text`], [`text`]):
 //! shared memory holds no pointers.
@@ -76,8 +76,9 @@ pub struct ParamRequest {
     pub op: u32,
     /// Change epoch, for `Commit` and `Abort`.
     pub epoch: u32,
-    /// Explicit padding; 0.
-    pub _pad: u32,
+    /// The stage addressed ([`ROLE_ESTIMATOR`], [`ROLE_CONTROLLER`]), 0 for every stage. The
+    /// others answer without acting.
+    pub role: u32,
     /// `Commit`: the first cycle the change may take effect at ([`NEXT_CYCLE`]: the next).
     pub at_cycle: u64,
     /// `Prepare`: the parameter's name, e.g. `ndo.c`.
@@ -93,7 +94,7 @@ impl ParamRequest {
             contract_version: CONTRACT_VERSION,
             op: op as u32,
             epoch: 0,
-            _pad: 0,
+            role: 0,
             at_cycle: NEXT_CYCLE,
             name: [0; PARAM_NAME_LEN],
             value: [0; PARAM_VALUE_LEN],

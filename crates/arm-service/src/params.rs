@@ -36,6 +36,11 @@ use tracing::{info, warn};
 
 use crate::node::create_node;
 
+/// Every node of the live-parameter machinery (the stages' servers, `arm-param`, the
+/// launcher's script) has a name starting with this, so that tools listing a domain's
+/// processes can leave them out (a server's node shares its stage's pid).
+pub const PARAM_NODE_PREFIX: &str = "arm-param";
+
 /// How often the server thread polls for requests and applied changes.
 pub const POLL: Duration = Duration::from_millis(2);
 
@@ -322,8 +327,11 @@ fn role_code(role: Role) -> u32 {
 impl<P: ParamSet> Thread<P> {
     fn run(mut self, domain: &str, ready: &Sender<Result<(), String>>) {
         let opened = (|| {
-            let (node, _) = create_node(domain, &format!("arm-params-{}", self.role.as_str()))
-                .map_err(|e| e.to_string())?;
+            let (node, _) = create_node(
+                domain,
+                &format!("{PARAM_NODE_PREFIX}s-{}", self.role.as_str()),
+            )
+            .map_err(|e| e.to_string())?;
             let service = open_params_service(&node).map_err(|e| e.to_string())?;
             let server = service
                 .server_builder()
@@ -441,6 +449,10 @@ impl<P: ParamSet> Thread<P> {
                     req.contract_version
                 ),
             );
+            return r;
+        }
+        if req.role != 0 && req.role != r.role {
+            // Addressed to the other stage.
             return r;
         }
         match ParamOp::from_u32(req.op) {
@@ -735,16 +747,32 @@ impl ParamClient {
         }
         let epoch = epochs[0];
         let description = answers[0].text.clone();
-        let mut commit = ParamRequest::new(ParamOp::Commit);
-        commit.epoch = epoch;
-        commit.at_cycle = at_cycle.unwrap_or(NEXT_CYCLE);
-        let answers = self.ask(commit)?;
-        if let Some(r) = answers.iter().find(|a| !a.ok) {
-            return Err(ParamClientError::Refused(format!(
-                "the {} refused to commit {name} = {value}: {}",
-                r.role.as_str(),
-                r.text
-            )));
+        // The controller first: it must hold the change before the estimator can stamp an
+        // estimate with its epoch, or it would switch a cycle late.
+        let mut answers = Vec::new();
+        for role in [ROLE_CONTROLLER, ROLE_ESTIMATOR] {
+            let mut commit = ParamRequest::new(ParamOp::Commit);
+            commit.epoch = epoch;
+            commit.role = role;
+            commit.at_cycle = at_cycle.unwrap_or(NEXT_CYCLE);
+            answers = self.ask(commit)?;
+            if let Some(r) = answers.iter().find(|a| !a.ok) {
+                if role == ROLE_ESTIMATOR {
+                    // The controller holds a change the estimator never stamps: harmless,
+                    // but say what state the stages are in.
+                    return Err(ParamClientError::Refused(format!(
+                        "the estimator refused to commit {name} = {value} (the controller \
+                         has it and waits for it): {}",
+                        r.text
+                    )));
+                }
+                self.abort(&answers);
+                return Err(ParamClientError::Refused(format!(
+                    "the {} refused to commit {name} = {value}: {}",
+                    r.role.as_str(),
+                    r.text
+                )));
+            }
         }
         let cycle = self.wait_applied(epoch, at_cycle, &answers)?;
         Ok(SetOutcome {

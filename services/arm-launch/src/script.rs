@@ -114,7 +114,7 @@ impl ParamScript {
         if self.change.is_empty() {
             return Ok(());
         }
-        let client = ParamClient::open(domain, "arm-launch-params", STAGES_READY)?;
+        let client = ParamClient::open(domain, "arm-param-launch", STAGES_READY)?;
         for c in &self.change {
             let v = c.value_text()?;
             let out = client

@@ -8,6 +8,7 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use arm_service::params::PARAM_NODE_PREFIX;
 use arm_service::{
     create_node, list_peers, onlooker_subscriber, parse_domain, pin_to_cpu, stop_requested,
     PeerState,
@@ -94,6 +95,8 @@ fn watch(
                 .unwrap_or_default()
                 .into_iter()
                 .filter(|p| p.state == PeerState::Alive && p.pid != me)
+                // A stage's parameter server is a node of the stage's process.
+                .filter(|p| !p.name.starts_with(PARAM_NODE_PREFIX))
                 .map(|p| (p.name, p.pid))
                 .collect();
             let procs = cpu.read(&peers, dt);

@@ -12,12 +12,13 @@ use arm_schema::{DriverSummary, Role, StageSummary};
 pub use arm_testkit::serial;
 
 /// The services every test here runs.
-const SERVICES: [&str; 5] = [
+const SERVICES: [&str; 6] = [
     "arm-plant",
     "arm-estimator",
     "arm-controller",
     "arm-record",
     "arm-top",
+    "arm-param",
 ];
 
 /// Folder of the service binaries (built if missing; `scripts/test.sh` builds them first).
