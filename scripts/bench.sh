@@ -17,5 +17,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh >&2
 cargo build --release --quiet -p arm-launch -p arm-plant -p arm-estimator -p arm-controller -p bench \
-    -p arm-record
+    -p arm-record -p arm-top
 exec target/release/arm-bench run "$@"

@@ -13,8 +13,9 @@
 //! 5. the lowest-median configuration of step 3 (the low-latency option) at the other rates;
 //! 6. the UDS ring at 1 kHz in each placement; then side by side, `--pairs` alternating
 //!    runs of the default loop and the UDS ring on core 0 (`--pair-cycles` each), which
-//!    judge the loop-vs-UDS goals; the iceoryx2 ping-pong for each strategy, on one core
-//!    and on two;
+//!    judge the loop-vs-UDS goals; `--pairs` alternating runs of the default loop on core 0
+//!    without and with its onlookers (the recorder and `arm-top`, which needs tmux); the
+//!    iceoryx2 ping-pong for each strategy, on one core and on two;
 //! 7. the default configuration for n ≠ 2 (scaling);
 //! 8. lockstep through the three processes for each strategy but busy (two spinners always
 //!    share a core) on one and two cores, and the in-process simulator;
@@ -291,6 +292,7 @@ impl Harness {
             n: 2,
             cycles,
             lockstep: false,
+            watched: None,
         })
     }
 
@@ -317,6 +319,7 @@ impl Harness {
             self.uds(p, self.rate0(), n_cycles)?;
         }
         self.side_by_side()?;
+        self.onlookers()?;
         for p in self.pair_placements() {
             for s in self.args.strategies.clone() {
                 self.pingpong(s, p, n_cycles)?;
@@ -332,6 +335,7 @@ impl Harness {
                     n,
                     cycles: n_cycles,
                     lockstep: false,
+                    watched: None,
                 })?;
             }
         }
@@ -388,6 +392,30 @@ impl Harness {
                 .and_then(|()| self.uds(Placement::SameCore, floor::RATE_HZ, cycles));
             self.pairing = None;
             done?;
+        }
+        Ok(())
+    }
+
+    /// The default loop on core 0 at 1 kHz without and with its onlookers (the recorder,
+    /// and `arm-top` attached in a tmux pane), in `--pairs` alternating runs of
+    /// `--pair-cycles`: what watching the loop costs it, like for like.
+    fn onlookers(&mut self) -> Result<()> {
+        let (s, _) = self
+            .default
+            .config()
+            .unwrap_or((WaitStrategy::Futex, Placement::SameCore));
+        for i in 0..self.args.pairs {
+            for watched in [false, true] {
+                self.closed_loop(LoopRun {
+                    wait: s,
+                    placement: Placement::SameCore,
+                    rate: floor::RATE_HZ,
+                    n: 2,
+                    cycles: self.args.pair_cycles,
+                    lockstep: false,
+                    watched: Some((i, watched)),
+                })?;
+            }
         }
         Ok(())
     }
@@ -463,6 +491,7 @@ impl Harness {
                     n: 2,
                     cycles,
                     lockstep: true,
+                    watched: None,
                 })?;
             }
         }

@@ -33,6 +33,12 @@ pub mod names {
     pub const LOOP_PAIRED: &str = "loop_paired";
     /// The UDS ring in the side-by-side step, after the [`LOOP_PAIRED`] run of its pair.
     pub const UDS_PAIRED: &str = "uds_ring_paired";
+    /// The onlooker step's default loop alone (no recorder, no monitor); `pair` numbers
+    /// the pairs.
+    pub const LOOP_ALONE: &str = "loop_alone";
+    /// The onlooker step's default loop with the recorder and `arm-top` attached, after the
+    /// [`LOOP_ALONE`] run of its pair.
+    pub const LOOP_WATCHED: &str = "loop_watched";
 
     /// The side-by-side name of a run kind (`LOOP`, `UDS_RING`); others keep theirs.
     pub fn paired(name: &str) -> &str {

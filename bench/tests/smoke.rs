@@ -25,13 +25,17 @@ const RUN_KEYS: [&str; 14] = [
     "cpu_pct",
 ];
 
-const NAMES: [&str; 6] = [
+const NAMES: [&str; 10] = [
     "loop",
     "iceoryx2_ring",
     "iceoryx2_pingpong",
     "uds_ring",
     "in_process",
     "host_jitter",
+    "loop_paired",
+    "uds_ring_paired",
+    "loop_alone",
+    "loop_watched",
 ];
 
 #[test]
@@ -69,6 +73,11 @@ fn bench_run_writes_json_with_the_required_keys() {
             "1000,10000",
             "--links",
             "2",
+            // One short pair of each alternating step (side by side, watched).
+            "--pairs",
+            "1",
+            "--pair-cycles",
+            "300",
             // The wake-path floor has its own test (tests/floor.rs); here it would add a
             // minute of strace runs.
             "--no-floor",
@@ -154,4 +163,14 @@ fn check_report(out: &std::path::Path, stderr: &str) {
         md.contains("## Goals") && md.contains("**default**"),
         "{md}"
     );
+    assert!(
+        md.contains("## Watched: the default loop alone and with the recorder and arm-top"),
+        "{md}"
+    );
+    let watched = runs
+        .iter()
+        .find(|r| r["name"] == "loop_watched")
+        .expect("a watched loop entry");
+    assert_eq!(watched["pair"], 0);
+    assert_eq!(watched["extra"]["recorder"], true, "{watched}");
 }

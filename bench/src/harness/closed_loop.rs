@@ -31,6 +31,8 @@ pub(super) struct LoopRun {
     pub n: usize,
     pub cycles: u64,
     pub lockstep: bool,
+    /// The onlooker step: (pair, with the recorder and `arm-top` attached).
+    pub watched: Option<(u32, bool)>,
 }
 
 impl LoopRun {
@@ -59,10 +61,38 @@ impl Harness {
         let t = Instant::now();
         let log = dir.join("launch.log");
         let child = spawn(&self.bin_dir.join("arm-launch"), &args, &log)?;
+        let monitor = match c.watched {
+            Some((_, true)) => Some(self.attach_monitor()),
+            _ => None,
+        };
         let (timed_out, status) = wait_all(vec![child], timeout)?;
+        let monitor = monitor.map(|m| m.and_then(|session| detach_monitor(&session)));
         let wall = t.elapsed().as_secs_f64();
         let cpu_children = cpu_seconds(UsageWho::RUSAGE_CHILDREN) - cpu0;
         let mut run = self.loop_entry(&c);
+        if let Some((pair, watched)) = c.watched {
+            run.name = if watched {
+                names::LOOP_WATCHED
+            } else {
+                names::LOOP_ALONE
+            }
+            .to_owned();
+            run.pair = Some(pair);
+            run.extra.insert("recorder".into(), json!(watched));
+            match monitor {
+                Some(Ok(())) => {
+                    run.extra.insert("monitor".into(), json!(true));
+                }
+                Some(Err(why)) => {
+                    run.extra.insert("monitor".into(), json!(false));
+                    run.warnings
+                        .push(format!("arm-top was not attached: {why}"));
+                }
+                None => {
+                    run.extra.insert("monitor".into(), json!(false));
+                }
+            }
+        }
         run.wall_s = wall;
         run.timed_out = timed_out;
         run.host_steal_pct = steal_pct(steal0, read_steal());
@@ -112,8 +142,6 @@ impl Harness {
             "--ndo",
             "on",
             "--no-plots",
-            // The loop alone: its CPU is the launcher's children's.
-            "--no-record",
             "--cycles",
             &c.cycles.to_string(),
             "--mode",
@@ -128,7 +156,27 @@ impl Harness {
             &self.args.domain,
         ]
         .map(String::from)
-        .to_vec())
+        .into_iter()
+        // The loop alone, except in the onlooker step's watched runs.
+        .chain((!matches!(c.watched, Some((_, true)))).then(|| "--no-record".to_owned()))
+        .collect())
+    }
+
+    /// Starts `arm-top` on the run's domain in a detached tmux session (it needs a
+    /// terminal); the session's name.
+    fn attach_monitor(&self) -> Result<String, String> {
+        let session = format!("{}-top", self.args.domain);
+        let top = self.bin_dir.join("arm-top");
+        let st = std::process::Command::new("tmux")
+            .args(["new-session", "-d", "-s", &session, "-x", "120", "-y", "45"])
+            .arg(format!("{} --domain {}", top.display(), self.args.domain))
+            .status()
+            .map_err(|e| format!("starting tmux: {e} (scripts/setup.sh installs it)"))?;
+        if st.success() {
+            Ok(session)
+        } else {
+            Err(format!("tmux new-session exited with {st}"))
+        }
     }
 
     /// The entry of `c` before its figures are in.
@@ -157,6 +205,23 @@ impl Harness {
         };
         run.extra.insert("rt_priority".into(), json!(rt));
         run
+    }
+}
+
+/// Detaches the monitor: `q` to `arm-top`, then the session goes. Err if `arm-top` was no
+/// longer running (it failed during the run).
+fn detach_monitor(session: &str) -> Result<(), String> {
+    let tmux = |args: &[&str]| std::process::Command::new("tmux").args(args).output();
+    let alive = tmux(&["list-panes", "-t", session, "-F", "#{pane_current_command}"])
+        .map(|o| String::from_utf8_lossy(&o.stdout).contains("arm-top"))
+        .unwrap_or(false);
+    let _ = tmux(&["send-keys", "-t", session, "q"]);
+    std::thread::sleep(Duration::from_millis(300));
+    let _ = tmux(&["kill-session", "-t", session]);
+    if alive {
+        Ok(())
+    } else {
+        Err("arm-top was not running at the end of the run".into())
     }
 }
 

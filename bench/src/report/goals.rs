@@ -100,6 +100,7 @@ pub(super) fn goals(rep: &Report) -> Vec<Goal> {
             miss_goals(&mut g, find_loop(rep, &s, &p, rate), rate, limit, &cfg);
         }
     }
+    onlooker_goal(&mut g, rep);
     low_latency_goals(&mut g, rep);
     lockstep_goals(&mut g, rep);
     compute_goals(&mut g, rep);
@@ -244,8 +245,41 @@ fn wake_goals(g: &mut Goals, rep: &Report, l1: Option<&Run>, cfg: &str) {
     );
 }
 
+/// The onlooker step's (loop alone, loop with the recorder and `arm-top`) pairs in order;
+/// pairs missing a run are left out.
+pub(super) fn onlooker_pairs(rep: &Report) -> Vec<(&Run, &Run)> {
+    pairs_of(rep, names::LOOP_ALONE, names::LOOP_WATCHED)
+}
+
+/// Watching the loop (the recorder and `arm-top` attached) costs its p50 at most 10 %.
+fn onlooker_goal(g: &mut Goals, rep: &Report) {
+    let pairs = onlooker_pairs(rep);
+    let ratios: Vec<f64> = pairs
+        .iter()
+        .filter_map(|(a, w)| div(w.p50_ns, a.p50_ns))
+        .collect();
+    let m = median(&ratios);
+    g.push(
+        "1 kHz: loop p50 with the recorder and arm-top attached within 10 % of the loop alone (same run)",
+        "launcher default, core 0".to_owned(),
+        m.map_or("not run".into(), |m| {
+            format!(
+                "median {m:.2}x over {} alternating pairs ({})",
+                ratios.len(),
+                range(&ratios, |v| format!("{v:.2}x"))
+            )
+        }),
+        verdict_factor(m, 1.10, true),
+    );
+}
+
 /// The side-by-side step's (loop, UDS ring) pairs in order; pairs missing a run are left out.
 pub(super) fn side_by_side(rep: &Report) -> Vec<(&Run, &Run)> {
+    pairs_of(rep, names::LOOP_PAIRED, names::UDS_PAIRED)
+}
+
+/// The (`first`, `second`) runs of each pair number, in order.
+fn pairs_of<'a>(rep: &'a Report, first: &str, second: &str) -> Vec<(&'a Run, &'a Run)> {
     let of = |name: &str, i: u32| {
         rep.runs
             .iter()
@@ -254,13 +288,13 @@ pub(super) fn side_by_side(rep: &Report) -> Vec<(&Run, &Run)> {
     let mut idx: Vec<u32> = rep
         .runs
         .iter()
-        .filter(|r| r.name == names::LOOP_PAIRED)
+        .filter(|r| r.name == first)
         .filter_map(|r| r.pair)
         .collect();
     idx.sort_unstable();
     idx.dedup();
     idx.into_iter()
-        .filter_map(|i| of(names::LOOP_PAIRED, i).zip(of(names::UDS_PAIRED, i)))
+        .filter_map(|i| of(first, i).zip(of(second, i)))
         .collect()
 }
 

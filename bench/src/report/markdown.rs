@@ -17,6 +17,7 @@ pub fn markdown(rep: &Report) -> String {
     rates(rep, &mut s);
     baselines(rep, &mut s);
     side_by_side(rep, &mut s);
+    onlookers(rep, &mut s);
     floor::section(rep, &mut s);
     ratios(rep, &mut s, rate0);
     hops(rep, &mut s, rate0);
@@ -224,6 +225,47 @@ fn side_by_side(rep: &Report, s: &mut String) {
             l.cpu_pct
                 .zip(u.cpu_pct)
                 .map_or("–".into(), |(a, b)| format!("{:+.1}", a - b))
+        );
+    }
+}
+
+/// The onlooker pairs: the default loop alone, then with the recorder and `arm-top`.
+fn onlookers(rep: &Report, s: &mut String) {
+    let pairs = super::goals::onlooker_pairs(rep);
+    if pairs.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n## Watched: the default loop alone and with the recorder and arm-top attached, alternating (core 0, 1 kHz)\n"
+    );
+    let _ = writeln!(
+        s,
+        "Each pair runs the loop alone, then with `arm-record` (core 1) and `arm-top` (in a tmux pane, core 1) attached for the whole run, {} cycles each. CPU is the loop's three processes only.\n",
+        pairs[0].0.cycles
+    );
+    let _ = writeln!(s, "| pair | alone p50 | watched p50 | watched / alone | alone p99.99 | watched p99.99 | misses alone / watched | CPU % alone | CPU % watched | arm-top attached |");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    for (a, w) in pairs {
+        let misses = |r: &Run| r.deadline_misses.map_or("–".into(), |m| m.to_string());
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} / {} | {} | {} | {} |",
+            a.pair.unwrap_or(0) + 1,
+            us(a.p50_ns),
+            us(w.p50_ns),
+            ratio_s(super::div(w.p50_ns, a.p50_ns)),
+            us(a.p9999_ns),
+            us(w.p9999_ns),
+            misses(a),
+            misses(w),
+            pct(a.cpu_pct),
+            pct(w.cpu_pct),
+            if w.extra.get("monitor").and_then(|v| v.as_bool()) == Some(true) {
+                "yes"
+            } else {
+                "no"
+            }
         );
     }
 }
