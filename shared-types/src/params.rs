@@ -22,7 +22,7 @@
 
 use iceoryx2::node::Node;
 use iceoryx2::prelude::{ServiceName, ZeroCopySend};
-use iceoryx2::service::port_factory::{publish_subscribe, request_response};
+use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
 use crate::samples::{SampleHeader, CONTRACT_VERSION};
 use crate::services::{Ipc, ServiceOpenError};
@@ -31,6 +31,9 @@ use crate::services::{Ipc, ServiceOpenError};
 pub const PARAMS_SERVICE: &str = "arm/params";
 /// Publish-subscribe service announcing each change once it took effect.
 pub const PARAM_CHANGES_SERVICE: &str = "arm/params/changes";
+/// Event service a client notifies after each request, so that the stages' parameter
+/// threads sleep until there is one instead of polling on the loop's core.
+pub const PARAMS_WAKE_SERVICE: &str = "arm/params/wake";
 
 /// Bytes of a parameter name.
 pub const PARAM_NAME_LEN: usize = 32;
@@ -225,6 +228,27 @@ pub fn open_params_service(node: &Node<Ipc>) -> Result<ParamsService, ServiceOpe
         .open_or_create()
         .map_err(|e| ServiceOpenError::Params {
             service: PARAMS_SERVICE,
+            reason: format!("{e:?}"),
+        })
+}
+
+/// Opens (or creates) `arm/params/wake`: clients notify, the stages' parameter threads
+/// listen.
+pub fn open_params_wake_service(
+    node: &Node<Ipc>,
+) -> Result<event::PortFactory<Ipc>, ServiceOpenError> {
+    node.service_builder(&name(PARAMS_WAKE_SERVICE)?)
+        .event()
+        .max_notifiers(4)
+        .max_listeners(4)
+        .max_nodes(16)
+        .disable_deadline()
+        .disable_notifier_created_event()
+        .disable_notifier_dropped_event()
+        .disable_notifier_dead_event()
+        .open_or_create()
+        .map_err(|e| ServiceOpenError::Params {
+            service: PARAMS_WAKE_SERVICE,
             reason: format!("{e:?}"),
         })
 }

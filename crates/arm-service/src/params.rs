@@ -12,8 +12,10 @@
 //!
 //! The thread never shares a lock with the loop: the channels are only ever polled
 //! (`try_recv` / `try_send`, so no waker is registered and no mutex is touched), and the
-//! status is plain atomics. It runs at normal priority on the loop's core and sleeps
-//! [`POLL`] between polls, so the real-time loop preempts it whenever a sample arrives.
+//! status is plain atomics. It runs at normal priority on the loop's core, so the real-time
+//! loop preempts it whenever a sample arrives, and it sleeps on the event service
+//! `arm/params/wake`, which a client notifies after each request, for at most [`IDLE`]:
+//! polling there every 2 ms cost each stage 0.4 points of a core.
 //! What the loop swaps in was allocated here; what it swaps out is sent back here to be
 //! dropped, so the cycle neither allocates nor frees.
 //!
@@ -28,8 +30,9 @@ use arm_schema::{ParamChangeRecord, Role};
 use crossbeam_channel::{bounded, Receiver, Sender, TryRecvError};
 use iceoryx2::prelude::Node;
 use shared_types::params::{
-    open_param_changes_service, open_params_service, put_text, status, text, ParamChange, ParamOp,
-    ParamRequest, ParamResponse, NEXT_CYCLE, ROLE_CONTROLLER, ROLE_ESTIMATOR,
+    open_param_changes_service, open_params_service, open_params_wake_service, put_text, status,
+    text, ParamChange, ParamOp, ParamRequest, ParamResponse, NEXT_CYCLE, ROLE_CONTROLLER,
+    ROLE_ESTIMATOR,
 };
 use shared_types::{Ipc, SampleHeader, CONTRACT_VERSION};
 use tracing::{info, warn};
@@ -41,8 +44,12 @@ use crate::node::create_node;
 /// processes can leave them out (a server's node shares its stage's pid).
 pub const PARAM_NODE_PREFIX: &str = "arm-param";
 
-/// How often the server thread polls for requests and applied changes.
-pub const POLL: Duration = Duration::from_millis(2);
+/// Longest sleep of the server thread: it records what the loop applied and notices its
+/// stop at least this often.
+pub const IDLE: Duration = Duration::from_millis(100);
+
+/// How often a client looks for answers.
+const CLIENT_POLL: Duration = Duration::from_micros(200);
 
 /// A prepared change nobody committed for this long is dropped (its client died).
 const PREPARED_TIMEOUT: Duration = Duration::from_secs(10);
@@ -337,6 +344,11 @@ impl<P: ParamSet> Thread<P> {
                 .server_builder()
                 .create()
                 .map_err(|e| format!("{e:?}"))?;
+            let listener = open_params_wake_service(&node)
+                .map_err(|e| e.to_string())?
+                .listener_builder()
+                .create()
+                .map_err(|e| format!("arm/params/wake listener: {e:?}"))?;
             let publisher = if self.role == Role::Estimator {
                 let changes = open_param_changes_service(&node).map_err(|e| e.to_string())?;
                 Some(
@@ -348,9 +360,9 @@ impl<P: ParamSet> Thread<P> {
             } else {
                 None
             };
-            Ok::<_, String>((node, service, server, publisher))
+            Ok::<_, String>((node, service, server, listener, publisher))
         })();
-        let (_node, _service, server, publisher) = match opened {
+        let (_node, _service, server, listener, publisher) = match opened {
             Ok(o) => {
                 let _ = ready.send(Ok(()));
                 o
@@ -378,7 +390,10 @@ impl<P: ParamSet> Thread<P> {
                     self.outstanding = None;
                 }
             }
-            std::thread::sleep(POLL);
+            if listener.timed_wait(|_| {}, IDLE).is_err() {
+                // Never seen; without the listener, fall back to polling at that pace.
+                std::thread::sleep(IDLE);
+            }
         }
     }
 
@@ -598,6 +613,7 @@ pub struct SetOutcome {
 pub struct ParamClient {
     _node: Node<Ipc>,
     client: iceoryx2::port::client::Client<Ipc, ParamRequest, (), ParamResponse, ()>,
+    wake: iceoryx2::port::notifier::Notifier<Ipc>,
     timeout: Duration,
 }
 
@@ -625,9 +641,15 @@ impl ParamClient {
             .client_builder()
             .create()
             .map_err(|e| ParamClientError::Setup(format!("arm/params client: {e:?}")))?;
+        let wake = open_params_wake_service(&node)
+            .map_err(|e| ParamClientError::Setup(e.to_string()))?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ParamClientError::Setup(format!("arm/params/wake notifier: {e:?}")))?;
         Ok(Self {
             _node: node,
             client,
+            wake,
             timeout,
         })
     }
@@ -643,6 +665,8 @@ impl ParamClient {
                 .client
                 .send_copy(req)
                 .map_err(|e| ParamClientError::Setup(format!("sending to arm/params: {e:?}")))?;
+            // A failed wake-up only delays the answer to the servers' next idle round.
+            let _ = self.wake.notify();
             let sent = Instant::now();
             answers.clear();
             loop {
@@ -660,11 +684,11 @@ impl ParamClient {
                 }
                 let resend = req.op == ParamOp::Get as u32
                     && pending.number_of_server_connections() < STAGES.len()
-                    && sent.elapsed() > POLL * 10;
+                    && sent.elapsed() > Duration::from_millis(20);
                 if resend {
                     break;
                 }
-                std::thread::sleep(Duration::from_micros(200));
+                std::thread::sleep(CLIENT_POLL);
             }
         }
     }

@@ -13,12 +13,14 @@
 //!    (`driver_finished`);
 //! 4. sequence numbers: gaps count as lost samples; a sequence that goes back, or the first
 //!    sample after the driver was lost, means a new driver: [`Stage::reset`];
-//! 5. [`Stage::step`] straight into the loaned output sample, stamped with the receive
+//! 5. a live parameter change that is due ([`crate::params`]: at its cycle, or when the
+//!    upstream stage's samples carry its epoch) is swapped in ([`Stage::retune`]);
+//! 6. [`Stage::step`] straight into the loaned output sample, stamped with the receive
 //!    time, the step's compute time and the publish time, then sent. A failed loan, send or
 //!    wake-up notify is counted (`send_failures`, the first one logged) and the loop goes on;
 //!    a step whose loan failed runs on a scratch sample, so the stage's state still follows
 //!    every input;
-//! 6. the log row, after the send so that logging never delays the hand-off: waiting for
+//! 7. the log row, after the send so that logging never delays the hand-off: waiting for
 //!    room in lockstep (no row lost), never waiting in realtime (a full queue drops and
 //!    counts).
 //!
@@ -38,8 +40,9 @@
 //! set-up (which writes no summary: no loop ran).
 //!
 //! The cycle allocates nothing: histogram, log queue and ports exist before the loop, the
-//! step writes into iceoryx2's shared memory, and stop details for the ordinary ends are
-//! static strings.
+//! step writes into iceoryx2's shared memory, stop details for the ordinary ends are
+//! static strings, and a live change arrives built (its old state leaves to be dropped on
+//! the parameter thread).
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -486,7 +489,7 @@ impl<S: Stage> StageRunner<S> {
         }
     }
 
-    /// Steps 2 to 6 of the module docs for one received sample.
+    /// Steps 2 to 7 of the module docs for one received sample.
     fn on_input(&mut self, input: &S::Input) -> Option<Exit> {
         let t_rx = monotonic_ns();
         let now = Instant::now();
