@@ -2,7 +2,9 @@
 //! commands applied on the next tick), `rejects_*` (invalid ones never applied) and
 //! `clamps_over_limit`.
 
-use super::evidence::{applied, completed, torque_eq, torques, Excuse, Index, Tally};
+use super::evidence::{
+    applied, completed, stolen_periods, torque_eq, torques, Excuse, Index, Tally,
+};
 use super::result::ClauseResult;
 use crate::plan::CmdKind;
 use crate::record::{Seen, Sent, SessionRecord};
@@ -111,7 +113,7 @@ pub fn commands_applied(rec: &SessionRecord) -> ClauseResult {
             t.checked + t.violations + t.excused(),
             t.violations
         );
-        let also = t.enough_judged() && ran == rec.cycles;
+        let also = t.enough_judged(stolen_periods(rec)) && ran == rec.cycles;
         conclude(r, rec, &t, also, measured, true)
     })
 }

@@ -199,10 +199,15 @@ impl Tally {
 
     /// Enough was judged: at least as many commands judged as excused because the checker
     /// sent them late (a checker the host stopped for a while is late for every sample it
-    /// finds queued, however long it was stopped), and at most 1 % excused on ticks the host
-    /// started late (one or two per stall of the driver).
-    pub(super) fn enough_judged(&self) -> bool {
-        self.checked >= self.checker_late && self.host_late * 100 <= self.checked.max(1)
+    /// finds queued, however long it was stopped), and excused on ticks the host started
+    /// late at most 1 % of those judged plus the periods the host demonstrably took from
+    /// the VM (`stolen_periods`, from /proc/stat steal): one or two per stall of the driver
+    /// on a quiet host, and no more than the host took on a busy one. A fresh-clone CI run
+    /// whose host stole 530 ms of a 2.2 s session excused 27 of 1996 commands, over the
+    /// plain 1 %. Commands on ticks that started on time are never excused.
+    pub(super) fn enough_judged(&self, stolen_periods: u64) -> bool {
+        self.checked >= self.checker_late
+            && self.host_late * 100 <= self.checked.max(1) + 100 * stolen_periods
     }
 
     pub(super) fn describe(&self) -> String {
@@ -223,10 +228,39 @@ impl Tally {
     }
 }
 
+/// Periods of `rec`'s rate in the CPU time the host took from the VM during its session.
+pub(super) fn stolen_periods(rec: &SessionRecord) -> u64 {
+    rec.host_steal_ms
+        .filter(|ms| ms.is_finite() && *ms > 0.0)
+        .map_or(0, |ms| (ms * 1e6 / rec.period_ns.max(1) as f64) as u64)
+}
+
 #[cfg(test)]
 mod tests {
     use super::super::fixtures::{good_run, T};
     use super::*;
+
+    #[test]
+    fn host_late_excuses_are_bounded_by_one_percent_plus_what_the_host_took() {
+        let t = Tally {
+            checked: 1969,
+            violations: 0,
+            checker_late: 4,
+            host_late: 27,
+        };
+        assert!(
+            !t.enough_judged(0),
+            "27 of 1969 is over 1 % on a quiet host"
+        );
+        assert!(!t.enough_judged(7));
+        assert!(t.enough_judged(8), "19 + 8 stolen periods");
+        let mut r = good_run(10);
+        assert_eq!(stolen_periods(&r), 0);
+        r.host_steal_ms = Some(530.0);
+        assert_eq!(stolen_periods(&r), 530 * 1_000_000 / r.period_ns);
+        r.host_steal_ms = Some(f64::NAN);
+        assert_eq!(stolen_periods(&r), 0);
+    }
 
     #[test]
     fn safe_state_with_every_command_on_time_has_no_excuse() {
