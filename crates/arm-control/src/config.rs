@@ -647,18 +647,6 @@ impl Scenario {
         validate_realism(&self.plant, n)?;
         // The driver SDK checks this section with the same code (`arm_driver::DriverConfig`).
         self.safety.validate(n)?;
-        // Regulating the arm to where the driver's safety stop trips would be a fault by
-        // design.
-        let limits = self.position_limit();
-        for (i, (q, lim)) in self.setpoint().iter().zip(&limits).enumerate() {
-            if q.abs() >= *lim {
-                return Err(ConfigError::OutOfRange {
-                    field: format!("lqr.setpoint_rad[{i}]"),
-                    value: *q,
-                    allowed: "inside safety.position_limit_rad",
-                });
-            }
-        }
         Ok(())
     }
 }

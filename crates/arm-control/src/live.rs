@@ -1,11 +1,11 @@
 //! Live parameters: the values a user may change while the loop runs (`arm-param set`), as
 //! changes of the [`Scenario`] they came from.
 //!
-//! A change is validated exactly as the config file is: the changed scenario goes through
-//! [`Scenario::validate`] (ranges, the number of links, the setpoint inside the safety
-//! limits) and a full [`Design::new`] (the NDO gain bound of eq. 30-36, a stabilising LQR and
-//! observer about the new operating point). What the loop then swaps in is built from that
-//! design, off the loop.
+//! A change is validated as the config file is: the changed scenario goes through
+//! [`Scenario::validate`] (ranges, the number of links) and a full [`Design::new`] (the NDO gain bound of eq. 30-36, a stabilising LQR and
+//! observer about the new operating point); a new setpoint must also lie inside
+//! `safety.position_limit_rad`. What the loop then swaps in is built from that design, off
+//! the loop.
 //!
 //! | name | value | who uses it |
 //! |---|---|---|
@@ -150,6 +150,21 @@ impl LiveParam {
         let param = Self::parse(name)?;
         let scenario = param.set(s, value)?;
         scenario.validate()?;
+        // A config file may regulate beyond the limits on purpose (the driver's
+        // position-limit test does); a live change that would drive a running arm into its
+        // safety stop is refused.
+        if param == Self::LqrSetpoint {
+            let limits = scenario.position_limit();
+            for (i, (q, lim)) in scenario.setpoint().iter().zip(&limits).enumerate() {
+                if q.abs() >= *lim {
+                    return Err(LiveError::Config(ConfigError::OutOfRange {
+                        field: format!("lqr.setpoint_rad[{i}]"),
+                        value: *q,
+                        allowed: "inside safety.position_limit_rad",
+                    }));
+                }
+            }
+        }
         let design = Design::new(&scenario)?;
         Ok(Change {
             param,
