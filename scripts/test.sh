@@ -9,6 +9,16 @@ if cargo tree -p arm-control -e normal | grep -q iceoryx2; then
     echo "arm-control must not depend on iceoryx2" >&2
     exit 1
 fi
+# A build on a full disk dies deep inside the linker ("No space left on device"); say so
+# before spending a quarter of an hour on it. A clean test build takes about NEED_GB.
+NEED_GB=${NEED_GB:-8}
+target_dir=${CARGO_TARGET_DIR:-target}
+mkdir -p "$target_dir"
+avail_gb=$(( $(df -Pk "$target_dir" | awk 'NR==2 {print $4}') / 1024 / 1024 ))
+if [[ ! -d "$target_dir/debug" ]] && (( avail_gb < NEED_GB )); then
+    echo "test.sh: only ${avail_gb} GB free for $target_dir; a clean test build needs about ${NEED_GB} GB" >&2
+    exit 1
+fi
 # System tests start the real binaries; build them once up front.
 cargo build --workspace --bins
 cargo test --workspace -- --test-threads=2
