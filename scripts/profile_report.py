@@ -21,15 +21,21 @@ import sys
 # (category, regex on any frame). Order matters: the first rule that matches wins, so the
 # waiting rules come before what they call (iceoryx2, the kernel).
 RULES = [
-    ("sleep until the tick (clock_nanosleep)", r"clock_nanosleep|thread::sleep|sleep_until"),
+    ("sleep until the tick (timer, clock_nanosleep)", r"clock_nanosleep|thread::sleep|sleep_until"),
+    ("arm the next tick's timer (timerfd_settime)", r"TickClock.*::arm|TickTimer.*::arm|timerfd_settime"),
     ("yield spin (sched_yield)", r"yield_now|sched_yield"),
-    ("event wait (select, drain listener)", r"Waiter::block|__select|do_select|Listener.*try_wait"),
+    ("wait for the sample (doorbell futex, event select)", r"Waiter::block|Doorbell.*wait|__select|do_select|Listener.*try_wait"),
     ("busy spin (poll loop)", r"Waiter::spin"),
-    ("notify the peer (event send)", r"Notifier.*notify|unix_dgram_sendmsg|__sys_sendto"),
-    ("control math (model, NDO, LQR, observer)", r"arm_control::"),
+    ("ring the doorbell (FUTEX_WAKE)", r"Doorbell.*ring|futex_wake"),
+    ("notify the peer (iceoryx2 event send)", r"Notifier.*notify|unix_dgram_sendmsg|__sys_sendto"),
+    ("arm simulation (RK4, disturbance)", r"arm_control::model|Rk4|arm_control::disturbance|arm_control::realism|Plant.*::step"),
+    ("control math (NDO, LQR, observer)", r"arm_control::"),
     ("latency histograms", r"hdrhistogram"),
-    ("hand a record to the CSV writer", r"CsvLog|crossbeam_channel"),
-    ("iceoryx2 loan / send / receive", r"iceoryx2"),
+    ("hand a record to the CSV writer", r"CsvLog|crossbeam_channel|crossbeam_queue"),
+    ("iceoryx2 loan ahead (prepare)", r"SampleTx.*prepare|loan_uninit"),
+    ("iceoryx2 send", r"SampleMut.*send|Publisher.*send|send_with"),
+    ("iceoryx2 receive (and release)", r"Subscriber.*receive|SampleRx|drop_in_place.*Sample"),
+    ("iceoryx2 other", r"iceoryx2"),
     ("clock reads", r"clock_gettime|Instant>::now|monotonic_ns"),
     ("loop meters (getrusage)", r"getrusage|LoopMeter"),
 ]
@@ -62,8 +68,15 @@ def parse(stream):
         yield comm, tid, frames
 
 
+# `<role>-params`, cut to the kernel's 15 characters of a thread name.
+PARAM_THREAD = re.compile(r"^(estimator|controller)-par")
+
+
 def process_of(comm):
     """Groups threads into their process by name (`csv:plant.csv` → arm-plant, ...)."""
+    m = PARAM_THREAD.match(comm)
+    if m:
+        return "arm-" + m.group(1)
     if comm.startswith("csv:"):
         stem = comm[4:].split(".")[0]
         return {"plant": "arm-plant", "estimator": "arm-estimator",
@@ -76,6 +89,8 @@ def classify(comm, frames):
         return "CSV writer thread (formats and writes rows)"
     if comm == "peer-watch":
         return "peer-watch thread"
+    if PARAM_THREAD.match(comm):
+        return "parameter thread (arm/params)"
     text = "\n".join(frames)
     for name, rx in COMPILED:
         if rx.search(text):
