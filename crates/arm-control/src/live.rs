@@ -132,13 +132,9 @@ impl LiveParam {
                 };
             }
             Self::LqrSetpoint => {
-                let q: Vec<f64> = v
-                    .split(',')
-                    .map(|x| x.trim().parse())
-                    .collect::<Result<_, _>>()
-                    .map_err(|_| {
-                        self.bad(value, format!("{} comma-separated numbers [rad]", s.n()))
-                    })?;
+                let q = parse_angles(v).ok_or_else(|| {
+                    self.bad(value, format!("{} comma-separated numbers [rad]", s.n()))
+                })?;
                 out.lqr.setpoint_rad = Some(q);
             }
         }
@@ -174,6 +170,12 @@ impl LiveParam {
             design,
         })
     }
+}
+
+/// A setpoint's text (`0.2,0`, as [`LiveParam::get`] writes it and `arm-param` takes it) as
+/// link angles; `None` if any part is not a number.
+pub fn parse_angles(text: &str) -> Option<Vec<f64>> {
+    text.split(',').map(|x| x.trim().parse().ok()).collect()
 }
 
 /// Every live parameter's value in `s`, `name = value` per line, with the gain bounds of `d`.

@@ -72,16 +72,17 @@ pub struct RunRecord {
 }
 
 impl RunRecord {
-    /// Per link: max |q_L,i| over the last `window_s` seconds [rad]; NaN when any sample in the
-    /// window is not finite (a diverged run).
-    pub fn steady_state_error(&self, window_s: f64) -> Vec<f64> {
+    /// Per link: max |q_L,i − setpoint_i| over the last `window_s` seconds [rad] (`setpoint`:
+    /// n link angles); NaN when any sample in the window is not finite (a diverged run).
+    pub fn steady_state_error(&self, window_s: f64, setpoint: &[f64]) -> Vec<f64> {
+        assert_eq!(setpoint.len(), self.n, "one setpoint per link");
         let t_end = self.records.last().map_or(0.0, |r| r.t);
         let mut out = vec![0.0f64; self.n];
         for r in self.records.iter().filter(|r| r.t >= t_end - window_s) {
-            for (o, q) in out.iter_mut().zip(&r.q_l[..self.n]) {
+            for ((o, q), sp) in out.iter_mut().zip(&r.q_l[..self.n]).zip(setpoint) {
                 // f64::max drops a NaN; a diverged run must not read as zero error.
                 *o = if q.is_finite() && !o.is_nan() {
-                    o.max(q.abs())
+                    o.max((q - sp).abs())
                 } else {
                     f64::NAN
                 };
@@ -106,5 +107,58 @@ impl RunRecord {
         sum.iter()
             .map(|s| (s / count.max(1) as f64).sqrt())
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Cycles at t = 0, 1, ..., 9 s with q_L = (0.2 + (−1)^k · a_k, −0.1): link 1 oscillates
+    /// about 0.2 with amplitude a_k = 0.01 k, link 2 sits at −0.1.
+    fn run() -> RunRecord {
+        let records = (0..10)
+            .map(|k| {
+                let mut r = CycleRecord {
+                    seq: k,
+                    t: k as f64,
+                    ..CycleRecord::default()
+                };
+                let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+                r.q_l[0] = 0.2 + sign * 0.01 * k as f64;
+                r.q_l[1] = -0.1;
+                r
+            })
+            .collect();
+        RunRecord {
+            n: 2,
+            rate_hz: 1.0,
+            ndo: true,
+            records,
+        }
+    }
+
+    #[test]
+    fn the_steady_state_error_is_taken_from_the_setpoint_over_the_window() {
+        let r = run();
+        // Window 3 s: t = 6..9, the largest amplitude is cycle 9's 0.09.
+        let e = r.steady_state_error(3.0, &[0.2, -0.1]);
+        assert!((e[0] - 0.09).abs() < 1e-12, "{e:?}");
+        assert_eq!(e[1], 0.0);
+        // About zero instead: |q_L| itself, largest at cycle 8 (0.28).
+        let e0 = r.steady_state_error(3.0, &[0.0, 0.0]);
+        assert!((e0[0] - 0.28).abs() < 1e-12, "{e0:?}");
+        assert!((e0[1] - 0.1).abs() < 1e-12, "{e0:?}");
+    }
+
+    #[test]
+    fn a_non_finite_angle_in_the_window_makes_the_error_nan() {
+        let mut r = run();
+        r.records[8].q_l[1] = f64::NAN;
+        let e = r.steady_state_error(3.0, &[0.2, -0.1]);
+        assert!(!e[0].is_nan());
+        assert!(e[1].is_nan());
+        // Outside the window it does not count.
+        assert!(!r.steady_state_error(0.5, &[0.2, -0.1])[1].is_nan());
     }
 }

@@ -22,8 +22,8 @@ fn runs() -> &'static (RunRecord, RunRecord) {
 #[test]
 fn ndo_cuts_steady_state_link_error_at_least_tenfold() {
     let (on, off) = runs();
-    let e_on = on.steady_state_error(5.0);
-    let e_off = off.steady_state_error(5.0);
+    let e_on = on.steady_state_error(5.0, &[0.0; 2]);
+    let e_off = off.steady_state_error(5.0, &[0.0; 2]);
     println!("steady-state error with NDO {e_on:?}, without {e_off:?}");
     for i in 0..2 {
         assert!(

@@ -424,7 +424,10 @@ fn the_estimator_gets_the_accepted_torque_so_saturation_does_not_wind_the_ndo_up
         "command peak {} N m",
         peak(0.0, 20.0)
     );
-    assert!(run.steady_state_error(5.0).iter().all(|e| *e < 0.05));
+    assert!(run
+        .steady_state_error(5.0, &[0.0; 2])
+        .iter()
+        .all(|e| *e < 0.05));
 }
 
 #[test]

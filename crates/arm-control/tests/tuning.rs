@@ -213,7 +213,9 @@ fn paper(obs: bool, c: f64) -> (Scenario, RunRecord) {
 }
 
 fn converged(run: &RunRecord) -> bool {
-    run.steady_state_error(5.0).iter().all(|e| *e < 0.05)
+    run.steady_state_error(5.0, &[0.0; 2])
+        .iter()
+        .all(|e| *e < 0.05)
 }
 
 #[test]
@@ -232,7 +234,7 @@ fn paper_scenario_without_the_disturbance_feed_accepts_and_converges_at_100_300_
         assert!(
             converged(&run),
             "c = {c}: {:?}",
-            run.steady_state_error(5.0)
+            run.steady_state_error(5.0, &[0.0; 2])
         );
     }
 }
@@ -258,7 +260,11 @@ fn paper_scenario_with_the_disturbance_feed_converges_inside_its_window_and_dive
     // it converges with a transient estimate error of the size of the disturbances; above it
     // the loop diverges.
     let (_, inside) = paper(true, 0.95 * upper);
-    assert!(converged(&inside), "{:?}", inside.steady_state_error(5.0));
+    assert!(
+        converged(&inside),
+        "{:?}",
+        inside.steady_state_error(5.0, &[0.0; 2])
+    );
     let e_in = error_envelope(&inside, 0.0, 1.0);
     assert!(e_in < 30.0, "|f̂ − f| over [0, 1] s: {e_in} N m");
     let (_, above) = paper(true, 1.05 * upper);
@@ -269,7 +275,7 @@ fn paper_scenario_with_the_disturbance_feed_converges_inside_its_window_and_dive
         whole.is_nan() || (whole > 100.0 * e_in && !converged(&above)),
         "c = {}: |f̂ − f| up to {whole} N m, links {:?}",
         1.05 * upper,
-        above.steady_state_error(5.0)
+        above.steady_state_error(5.0, &[0.0; 2])
     );
 }
 

@@ -117,9 +117,13 @@ pub struct Summary {
     /// Numerically tight lower bound on c.
     #[serde(deserialize_with = "f64_or_nan")]
     pub ndo_c_bound_tight: f64,
-    /// Per link: max |q_L,i| over the last [`STEADY_STATE_WINDOW_S`] [rad].
+    /// Per link: max |q_L,i − setpoint_rad_i| over the last [`STEADY_STATE_WINDOW_S`] [rad].
     #[serde(deserialize_with = "vec_f64_or_nan")]
     pub steady_state_error_rad: Vec<f64>,
+    /// The link setpoint the steady-state error is taken from [rad]: the configured one, or
+    /// the last live `lqr.setpoint_rad` change's.
+    #[serde(default)]
+    pub setpoint_rad: Vec<f64>,
     /// Per channel (links then motors): RMS of f - f_hat over the last [`NDO_RMS_WINDOW_S`]
     /// [N m].
     #[serde(deserialize_with = "vec_f64_or_nan")]
@@ -197,6 +201,8 @@ pub struct DesignInfo {
     pub ndo_c_bound_paper: f64,
     /// Tight bound on c.
     pub ndo_c_bound_tight: f64,
+    /// The link setpoint the design regulates to [rad] (n entries).
+    pub setpoint_rad: Vec<f64>,
     /// Design warnings, copied into [`Summary::warnings`].
     pub warnings: Vec<String>,
 }
@@ -216,6 +222,7 @@ impl From<&arm_control::design::Design> for DesignInfo {
             ndo_c: d.ndo_c,
             ndo_c_bound_paper: d.ndo_c_bound_paper,
             ndo_c_bound_tight: d.ndo_c_bound_tight,
+            setpoint_rad: d.x_op[..d.n].to_vec(),
             warnings: d.warnings.clone(),
         }
     }
@@ -225,6 +232,11 @@ impl Summary {
     /// Summary of an in-process run: run statistics from `run`, gains and bounds from
     /// `design`; multi-process keys empty (fill them in afterwards if needed).
     pub fn from_run(run: &RunRecord, scenario: &str, design: &DesignInfo) -> Self {
+        let setpoint = if design.setpoint_rad.len() == run.n {
+            design.setpoint_rad.clone()
+        } else {
+            vec![0.0; run.n]
+        };
         Self {
             scenario: scenario.to_string(),
             ndo: run.ndo,
@@ -236,7 +248,8 @@ impl Summary {
             ndo_c: design.ndo_c,
             ndo_c_bound_paper: design.ndo_c_bound_paper,
             ndo_c_bound_tight: design.ndo_c_bound_tight,
-            steady_state_error_rad: run.steady_state_error(STEADY_STATE_WINDOW_S),
+            steady_state_error_rad: run.steady_state_error(STEADY_STATE_WINDOW_S, &setpoint),
+            setpoint_rad: setpoint,
             ndo_rms_error: run.ndo_rms_error(NDO_RMS_WINDOW_S),
             mode: None,
             latency_ns: None,
@@ -251,6 +264,12 @@ impl Summary {
             param_changes: Vec::new(),
             warnings: design.warnings.clone(),
         }
+    }
+
+    /// Takes the steady-state error of `run` from `setpoint` instead (a live change moved it).
+    pub fn set_setpoint(&mut self, run: &RunRecord, setpoint: &[f64]) {
+        self.steady_state_error_rad = run.steady_state_error(STEADY_STATE_WINDOW_S, setpoint);
+        self.setpoint_rad = setpoint.to_vec();
     }
 
     /// Marks the run as not completed cleanly: `completed` false, steady-state and NDO
@@ -341,8 +360,25 @@ mod tests {
             ndo_c: 10.0,
             ndo_c_bound_paper: 4.0,
             ndo_c_bound_tight: 2.0,
+            setpoint_rad: vec![0.0, 0.0],
             warnings: vec!["w".into()],
         }
+    }
+
+    #[test]
+    fn the_steady_state_error_is_taken_from_the_designs_setpoint_or_a_later_one() {
+        let r = run();
+        let mut d = design();
+        d.setpoint_rad = vec![0.1, 0.0];
+        let mut s = Summary::from_run(&r, "paper_two_link", &d);
+        assert_eq!(s.setpoint_rad, [0.1, 0.0]);
+        // Link 1 is within 1e-6 of zero over the last 5 s, so 0.1 from the setpoint.
+        assert!((s.steady_state_error_rad[0] - 0.1).abs() < 1e-6, "{s:?}");
+        assert!((s.steady_state_error_rad[1] - 0.01).abs() < 1e-15);
+        s.set_setpoint(&r, &[0.0, -0.01]);
+        assert_eq!(s.setpoint_rad, [0.0, -0.01]);
+        assert!(s.steady_state_error_rad[0] < 1e-6);
+        assert_eq!(s.steady_state_error_rad[1], 0.0);
     }
 
     #[test]
@@ -379,6 +415,7 @@ mod tests {
             "ndo_c_bound_paper",
             "ndo_c_bound_tight",
             "steady_state_error_rad",
+            "setpoint_rad",
             "ndo_rms_error",
             "safe_stop",
             "completed",

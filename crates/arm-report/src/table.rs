@@ -329,6 +329,7 @@ mod tests {
             ndo_c: 10.0,
             ndo_c_bound_paper: 4.0,
             ndo_c_bound_tight: 2.5,
+            setpoint_rad: vec![0.0, 0.0],
             warnings: vec![],
         };
         Summary {

@@ -10,6 +10,7 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use arm_control::config::Scenario;
+use arm_control::live::{parse_angles, LiveParam};
 use arm_control::record::{CycleRecord, RunRecord};
 use arm_report::summary::{DesignInfo, Summary};
 use arm_schema::{DriverSummary, ParamChangeRecord, Role, StageSummary, StopReason};
@@ -51,6 +52,7 @@ pub fn merge(
     let mut summary = Summary::from_run(&run, &s.name, info);
     summary.mode = Some(value_name(&mode));
     let driver_done = add_process_summaries(&mut summary, dir);
+    follow_live_setpoint(&mut summary, &run);
     if !summary.param_changes.is_empty() {
         fs::write(dir.join(PARAMS_CSV), params_csv(&summary.param_changes))
             .context("writing params.csv")?;
@@ -279,6 +281,27 @@ fn add_param_changes(summary: &mut Summary, per_stage: &[Vec<ParamChangeRecord>]
     }
 }
 
+/// After a live `lqr.setpoint_rad` change the arm is regulated to the new setpoint, so the
+/// steady-state error is taken from the last one. (The stages accepted it, so it parses; if
+/// it did not, the configured setpoint stays, with a warning.)
+fn follow_live_setpoint(summary: &mut Summary, run: &RunRecord) {
+    let name = LiveParam::LqrSetpoint.name();
+    let Some(last) = summary.param_changes.iter().rev().find(|c| c.name == name) else {
+        return;
+    };
+    match parse_angles(&last.value).filter(|q| q.len() == run.n) {
+        Some(q) => summary.set_setpoint(run, &q),
+        None => {
+            let w = format!(
+                "{name} = {:?} (epoch {}) is not {} link angles: the steady-state error is \
+                 taken from the configured setpoint",
+                last.value, last.epoch, run.n
+            );
+            summary.warnings.push(w);
+        }
+    }
+}
+
 /// The changes' file in a run's folder.
 pub const PARAMS_CSV: &str = "params.csv";
 
@@ -479,6 +502,67 @@ mod tests {
     fn merged(dir: &Path) -> Merged {
         let s = Scenario::paper_two_link();
         merge(RunMode::Lockstep, &s, &DesignInfo::default(), dir, true).unwrap()
+    }
+
+    fn change(epoch: u32, name: &str, value: &str) -> ParamChangeRecord {
+        ParamChangeRecord {
+            epoch,
+            cycle: 10 * u64::from(epoch),
+            sim_time_s: f64::from(epoch),
+            name: name.into(),
+            value: value.into(),
+            previous: String::new(),
+        }
+    }
+
+    #[test]
+    fn the_steady_state_error_follows_the_last_live_setpoint() {
+        // The arm holds (0.2, 0.3) for the last 10 s.
+        let records = (0..100)
+            .map(|k| {
+                let mut r = CycleRecord {
+                    seq: k,
+                    t: k as f64 * 0.1,
+                    ..CycleRecord::default()
+                };
+                r.q_l[..2].copy_from_slice(&[0.2, 0.3]);
+                r
+            })
+            .collect();
+        let run = RunRecord {
+            n: 2,
+            rate_hz: 10.0,
+            ndo: true,
+            records,
+        };
+        let design = DesignInfo {
+            setpoint_rad: vec![0.0, 0.0],
+            ..DesignInfo::default()
+        };
+        let mut s = Summary::from_run(&run, "x", &design);
+        assert!((s.steady_state_error_rad[1] - 0.3).abs() < 1e-15);
+        // No setpoint change: nothing moves.
+        s.param_changes = vec![change(1, "ndo.c", "30")];
+        follow_live_setpoint(&mut s, &run);
+        assert_eq!(s.setpoint_rad, [0.0, 0.0]);
+        // The last setpoint change counts, later changes of other parameters do not.
+        s.param_changes.extend([
+            change(2, "lqr.setpoint_rad", "0.1,0"),
+            change(3, "lqr.setpoint_rad", "0.2,0.3"),
+            change(4, "ndo.compensation", "off"),
+        ]);
+        follow_live_setpoint(&mut s, &run);
+        assert_eq!(s.setpoint_rad, [0.2, 0.3]);
+        assert_eq!(s.steady_state_error_rad, [0.0, 0.0]);
+        // A value that is not one angle per link changes nothing, with a warning.
+        s.param_changes.push(change(5, "lqr.setpoint_rad", "0.2"));
+        follow_live_setpoint(&mut s, &run);
+        assert_eq!(s.setpoint_rad, [0.2, 0.3]);
+        assert!(
+            s.warnings.last().unwrap().contains("is not 2 link angles"),
+            "{:?}",
+            s.warnings
+        );
     }
 
     #[test]

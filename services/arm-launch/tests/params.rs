@@ -282,6 +282,39 @@ fn a_scripted_change_in_lockstep_gives_the_same_bytes_twice_and_acts_from_its_cy
     let last = with[with.len() - 1];
     assert!((q(last, 1) - 0.2).abs() > 0.3, "{last}");
     assert!(q(without[without.len() - 1], 1).abs() < 0.1);
+    // summary.json takes the steady-state error from the setpoint in force at the end, here
+    // the scripted one: max |q_L,i − setpoint_i| over run.csv's last 5 s.
+    let sse = |lines: &[&str], sp: [f64; 2]| -> Vec<f64> {
+        let t_end = q(lines[lines.len() - 1], 0);
+        (0..2)
+            .map(|i| {
+                lines[1..]
+                    .iter()
+                    .filter(|l| q(l, 0) >= t_end - 5.0)
+                    .map(|l| (q(l, i + 1) - sp[i]).abs())
+                    .fold(0.0, f64::max)
+            })
+            .collect()
+    };
+    assert_eq!(s.setpoint_rad, [0.2, 0.3]);
+    let want = sse(&with, [0.2, 0.3]);
+    for (got, w) in s.steady_state_error_rad.iter().zip(&want) {
+        assert!(
+            (got - w).abs() < 1e-12,
+            "{:?} against {want:?}",
+            s.steady_state_error_rad
+        );
+    }
+    let p = read_summary(&plain.join("summary.json")).unwrap();
+    assert_eq!(p.setpoint_rad, [0.0, 0.0]);
+    let want = sse(&without, [0.0, 0.0]);
+    for (got, w) in p.steady_state_error_rad.iter().zip(&want) {
+        assert!(
+            (got - w).abs() < 1e-12,
+            "{:?} against {want:?}",
+            p.steady_state_error_rad
+        );
+    }
 }
 
 #[test]

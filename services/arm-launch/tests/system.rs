@@ -219,12 +219,9 @@ fn realtime_paper_run_matches_the_control_core_steady_state() {
     let out = c.dir.join("rt");
     launch_ok(&c.cfg, &out, &["--ndo", "on", "--domain", "sys_realtime"]);
     let s = summary(&out, "ndo_on");
-    let run = arm_control::sim::simulate(
-        &arm_control::config::Scenario::from_file(&c.cfg).unwrap(),
-        true,
-    )
-    .unwrap();
-    let reference = run.steady_state_error(5.0);
+    let scenario = arm_control::config::Scenario::from_file(&c.cfg).unwrap();
+    let run = arm_control::sim::simulate(&scenario, true).unwrap();
+    let reference = run.steady_state_error(5.0, &scenario.setpoint());
     for (i, r) in reference.iter().enumerate() {
         let got = s.steady_state_error_rad[i];
         // Realtime holds a late command's predecessor for a period (a deadline miss; a few
