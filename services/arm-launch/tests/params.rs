@@ -284,37 +284,25 @@ fn a_scripted_change_in_lockstep_gives_the_same_bytes_twice_and_acts_from_its_cy
     assert!(q(without[without.len() - 1], 1).abs() < 0.1);
     // summary.json takes the steady-state error from the setpoint in force at the end, here
     // the scripted one: max |q_L,i − setpoint_i| over run.csv's last 5 s.
-    let sse = |lines: &[&str], sp: [f64; 2]| -> Vec<f64> {
+    let check_sse = |run: &Path, lines: &[&str], sp: [f64; 2]| {
+        let s = read_summary(&run.join("summary.json")).unwrap();
+        assert_eq!(s.setpoint_rad, sp);
         let t_end = q(lines[lines.len() - 1], 0);
-        (0..2)
-            .map(|i| {
-                lines[1..]
-                    .iter()
-                    .filter(|l| q(l, 0) >= t_end - 5.0)
-                    .map(|l| (q(l, i + 1) - sp[i]).abs())
-                    .fold(0.0, f64::max)
-            })
-            .collect()
+        for (i, got) in s.steady_state_error_rad.iter().enumerate() {
+            let want = lines[1..]
+                .iter()
+                .filter(|l| q(l, 0) >= t_end - 5.0)
+                .map(|l| (q(l, i + 1) - sp[i]).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                (got - want).abs() < 1e-12,
+                "link {}: {got} against {want}",
+                i + 1
+            );
+        }
     };
-    assert_eq!(s.setpoint_rad, [0.2, 0.3]);
-    let want = sse(&with, [0.2, 0.3]);
-    for (got, w) in s.steady_state_error_rad.iter().zip(&want) {
-        assert!(
-            (got - w).abs() < 1e-12,
-            "{:?} against {want:?}",
-            s.steady_state_error_rad
-        );
-    }
-    let p = read_summary(&plain.join("summary.json")).unwrap();
-    assert_eq!(p.setpoint_rad, [0.0, 0.0]);
-    let want = sse(&without, [0.0, 0.0]);
-    for (got, w) in p.steady_state_error_rad.iter().zip(&want) {
-        assert!(
-            (got - w).abs() < 1e-12,
-            "{:?} against {want:?}",
-            p.steady_state_error_rad
-        );
-    }
+    check_sse(&a, &with, [0.2, 0.3]);
+    check_sse(&plain, &without, [0.0, 0.0]);
 }
 
 #[test]
