@@ -2,10 +2,10 @@
 //! changes of the [`Scenario`] they came from.
 //!
 //! A change is validated as the config file is: the changed scenario goes through
-//! [`Scenario::validate`] (ranges, the number of links) and a full [`Design::new`] (the NDO gain bound of eq. 30-36, a stabilising LQR and
-//! observer about the new operating point); a new setpoint must also lie inside
-//! `safety.position_limit_rad`. What the loop then swaps in is built from that design, off
-//! the loop.
+//! [`Scenario::validate`] (ranges, the number of links) and a full [`Design::new`] (the NDO
+//! gain bound of eq. 30-36, a stabilising LQR and observer about the new operating point); a
+//! new setpoint must also lie inside `safety.position_limit_rad`. What the loop then swaps in
+//! is built from that design, off the loop.
 //!
 //! | name | value | who uses it |
 //! |---|---|---|

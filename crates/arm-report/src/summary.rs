@@ -237,7 +237,7 @@ impl Summary {
         } else {
             vec![0.0; run.n]
         };
-        Self {
+        let mut s = Self {
             scenario: scenario.to_string(),
             ndo: run.ndo,
             rate_hz: run.rate_hz,
@@ -248,8 +248,9 @@ impl Summary {
             ndo_c: design.ndo_c,
             ndo_c_bound_paper: design.ndo_c_bound_paper,
             ndo_c_bound_tight: design.ndo_c_bound_tight,
-            steady_state_error_rad: run.steady_state_error(STEADY_STATE_WINDOW_S, &setpoint),
-            setpoint_rad: setpoint,
+            // Both set below, from the setpoint.
+            steady_state_error_rad: Vec::new(),
+            setpoint_rad: Vec::new(),
             ndo_rms_error: run.ndo_rms_error(NDO_RMS_WINDOW_S),
             mode: None,
             latency_ns: None,
@@ -263,10 +264,12 @@ impl Summary {
             host: None,
             param_changes: Vec::new(),
             warnings: design.warnings.clone(),
-        }
+        };
+        s.set_setpoint(run, &setpoint);
+        s
     }
 
-    /// Takes the steady-state error of `run` from `setpoint` instead (a live change moved it).
+    /// Takes the steady-state error of `run` from `setpoint` (the design's, or a live change's).
     pub fn set_setpoint(&mut self, run: &RunRecord, setpoint: &[f64]) {
         self.steady_state_error_rad = run.steady_state_error(STEADY_STATE_WINDOW_S, setpoint);
         self.setpoint_rad = setpoint.to_vec();
