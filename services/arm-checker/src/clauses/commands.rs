@@ -260,6 +260,27 @@ mod tests {
     }
 
     #[test]
+    fn a_miss_after_a_tick_that_came_late_is_excused_as_host_late() {
+        // Sample 101 published 0.4 periods late (the host or the hardware stalled), answered
+        // at once, and the command not applied on tick 102: excused. Sample 102 is back on
+        // schedule, so only the answered tick shows the stall.
+        let late = |by: u64| {
+            let mut r = good_run(300);
+            r.samples[101].t_publish_ns += by;
+            r.sent[101].t_sent_ns += by;
+            r.samples[102].applied_cmd_seq = 100;
+            r
+        };
+        let c = commands_applied(&late(4 * T / 10));
+        assert!(c.pass, "{c:?}");
+        assert_eq!(c.values["host_late"], 1.0);
+        // A fifth of a period late leaves the command most of the period: the driver's fault.
+        let c = commands_applied(&late(2 * T / 10));
+        assert!(!c.pass, "{c:?}");
+        assert_eq!(c.values["violations"], 1.0);
+    }
+
+    #[test]
     fn a_driver_that_dies_half_way_fails_commands_applied() {
         let mut r = good_run(300);
         r.samples.truncate(150);

@@ -65,19 +65,21 @@ impl<'a> Index<'a> {
         Some(i128::from(this.t_publish_ns) - (anchor + i128::from(seq) * t))
     }
 
-    /// The host visibly did not run the driver in time around tick `seq + 1` (sample
-    /// `next`): it was published over a tenth of a period behind the schedule, or over 1.25
-    /// periods after sample `seq`. A driver descheduled past its deadline misses a command
-    /// that arrived in time, and then publishes late.
+    /// The host visibly did not run the driver (or the hardware) in time around tick `seq`
+    /// or `seq + 1` (sample `next`): `next` was published over a tenth of a period behind
+    /// the schedule, or over 1.25 periods after sample `seq`; or sample `seq` itself over a
+    /// quarter period behind (the driver SDK's own host-late rule for a tick). A driver
+    /// descheduled past its deadline misses a command that arrived in time, and then
+    /// publishes late; a tick that came late leaves its command that much less of the
+    /// period, since the deadline stays on the hardware's schedule.
     fn host_late(&self, seq: u64, next: &Seen) -> bool {
-        let t = self.rec.period_ns;
-        let gap = self
-            .sample(seq)
-            .is_some_and(|prev| next.t_publish_ns.saturating_sub(prev.t_publish_ns) * 4 > t * 5);
-        let behind = self
-            .tick_lateness(next.seq)
-            .is_some_and(|l| l * 10 > i128::from(t));
-        gap || behind
+        let t = i128::from(self.rec.period_ns);
+        let gap = self.sample(seq).is_some_and(|prev| {
+            i128::from(next.t_publish_ns.saturating_sub(prev.t_publish_ns)) * 4 > t * 5
+        });
+        let behind = self.tick_lateness(next.seq).is_some_and(|l| l * 10 > t);
+        let answered_late = self.tick_lateness(seq).is_some_and(|l| l * 4 > t);
+        gap || behind || answered_late
     }
 
     /// `Some(excuse)` if a failure to apply command `c` cannot be blamed on the driver.
