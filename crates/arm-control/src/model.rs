@@ -19,6 +19,12 @@ use crate::{MAX_LINKS, MAX_STATES};
 /// Fixed-capacity n x n matrix (row-major), big enough for any supported arm.
 pub type SmallMat = [[f64; MAX_LINKS]; MAX_LINKS];
 
+/// cos θ_a and sin θ_a of the absolute link angles, shared by M, b and h of one state.
+struct Trig {
+    c: [f64; MAX_LINKS],
+    s: [f64; MAX_LINKS],
+}
+
 /// Constant coefficients of one arm (nominal or actual).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ArmModel {
@@ -131,22 +137,29 @@ impl ArmModel {
 
     /// Absolute angles' cos/sin: θ_a = Σ_{i≤a} q_i.
     #[inline]
-    fn abs_trig(&self, q_l: &[f64]) -> ([f64; MAX_LINKS], [f64; MAX_LINKS]) {
-        let mut c = [0.0; MAX_LINKS];
-        let mut s = [0.0; MAX_LINKS];
+    fn abs_trig(&self, q_l: &[f64]) -> Trig {
+        let mut t = Trig {
+            c: [0.0; MAX_LINKS],
+            s: [0.0; MAX_LINKS],
+        };
         let mut theta = 0.0;
         for a in 0..self.n {
             theta += q_l[a];
             let (sa, ca) = theta.sin_cos();
-            s[a] = sa;
-            c[a] = ca;
+            t.s[a] = sa;
+            t.c[a] = ca;
         }
-        (c, s)
+        t
     }
 
     /// M̄(q_L) of eq. (4) (including its factor ½) into `out[..n][..n]`.
     pub fn mbar(&self, q_l: &[f64], out: &mut SmallMat) {
-        let (c, s) = self.abs_trig(q_l);
+        self.mbar_at(&self.abs_trig(q_l), out);
+    }
+
+    #[inline]
+    fn mbar_at(&self, t: &Trig, out: &mut SmallMat) {
+        let (c, s) = (&t.c, &t.s);
         for a in 0..self.n {
             for b in 0..self.n {
                 // cos(θa − θb) by the addition theorem: no trig per pair.
@@ -157,11 +170,17 @@ impl ArmModel {
 
     /// Inertia matrix M(q_L) = Aᵀ M̄ A, eq. (3), into `out[..n][..n]`.
     pub fn mass_matrix(&self, q_l: &[f64], out: &mut SmallMat) {
+        self.mass_matrix_at(&self.abs_trig(q_l), out);
+    }
+
+    /// [`Self::mass_matrix`] from the angles' trig, built in `out` itself: the cycle's
+    /// working set stays a few cache lines (it starts cold after the core idled).
+    #[inline]
+    fn mass_matrix_at(&self, t: &Trig, out: &mut SmallMat) {
         let n = self.n;
-        let mut mb = [[0.0; MAX_LINKS]; MAX_LINKS];
-        self.mbar(q_l, &mut mb);
+        self.mbar_at(t, out);
         // (M̄ A)_{a,k} = Σ_{b≥k} M̄_ab: suffix sums along rows.
-        for row in mb.iter_mut().take(n) {
+        for row in out.iter_mut().take(n) {
             for k in (0..n - 1).rev() {
                 row[k] += row[k + 1];
             }
@@ -170,7 +189,7 @@ impl ArmModel {
         for k in 0..n {
             let mut acc = 0.0;
             for j in (0..n).rev() {
-                acc += mb[j][k];
+                acc += out[j][k];
                 out[j][k] = acc;
             }
         }
@@ -178,8 +197,13 @@ impl ArmModel {
 
     /// Coriolis and centrifugal vector b(q_L, q̇_L) of eq. (1) into `out[..n]`.
     pub fn coriolis(&self, q_l: &[f64], dq_l: &[f64], out: &mut [f64]) {
+        self.coriolis_at(&self.abs_trig(q_l), dq_l, out);
+    }
+
+    #[inline]
+    fn coriolis_at(&self, t: &Trig, dq_l: &[f64], out: &mut [f64]) {
         let n = self.n;
-        let (c, s) = self.abs_trig(q_l);
+        let (c, s) = (&t.c, &t.s);
         let mut w2 = [0.0; MAX_LINKS];
         let mut w = 0.0;
         for b in 0..n {
@@ -200,18 +224,38 @@ impl ArmModel {
 
     /// Gravity vector h(q_L) of eq. (1) into `out[..n]`.
     pub fn gravity(&self, q_l: &[f64], out: &mut [f64]) {
-        let (c, _) = self.abs_trig(q_l);
+        self.gravity_at(&self.abs_trig(q_l), out);
+    }
+
+    #[inline]
+    fn gravity_at(&self, t: &Trig, out: &mut [f64]) {
         let mut acc = 0.0;
         for a in (0..self.n).rev() {
-            acc += self.gG[a] * c[a];
+            acc += self.gG[a] * t.c[a];
             out[a] = acc;
         }
+    }
+
+    /// M(q_L), b(q_L, q̇_L) and h(q_L) at once, the angles' trig computed once: `m[..n][..n]`,
+    /// `b[..n]`, `h[..n]`. Gives exactly what the three separate calls give.
+    pub fn dynamics(
+        &self,
+        q_l: &[f64],
+        dq_l: &[f64],
+        m: &mut SmallMat,
+        b: &mut [f64],
+        h: &mut [f64],
+    ) {
+        let t = self.abs_trig(q_l);
+        self.mass_matrix_at(&t, m);
+        self.coriolis_at(&t, dq_l, b);
+        self.gravity_at(&t, h);
     }
 
     /// ∂h/∂q_L into `out[..n][..n]`: −Σ_{a ≥ max(i,j)} g G_a sin θ_a.
     pub fn gravity_jacobian(&self, q_l: &[f64], out: &mut SmallMat) {
         let n = self.n;
-        let (_, s) = self.abs_trig(q_l);
+        let s = self.abs_trig(q_l).s;
         let mut suffix = [0.0; MAX_LINKS];
         let mut acc = 0.0;
         for a in (0..n).rev() {
@@ -228,16 +272,28 @@ impl ArmModel {
     /// State derivative ẋ = f(x, u, f_dis) in the order of eq. (41):
     /// x = [q_L; q_a; q̇_L; q̇_a] (4n), u (n, joint side), f_dis = [f_dis,1; f_dis,2] (2n).
     pub fn derivative(&self, x: &[f64], u: &[f64], f_dis: &[f64], dx: &mut [f64]) {
+        let mut m = [[0.0; MAX_LINKS]; MAX_LINKS];
+        self.derivative_in(x, u, f_dis, dx, &mut m);
+    }
+
+    /// [`Self::derivative`] with the caller's scratch `m` for the mass matrix (overwritten), so
+    /// that an integrator does not clear a fresh 16 x 16 matrix at every stage.
+    #[inline]
+    pub fn derivative_in(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        f_dis: &[f64],
+        dx: &mut [f64],
+        m: &mut SmallMat,
+    ) {
         let n = self.n;
         let (q_l, rest) = x.split_at(n);
         let (q_a, rest) = rest.split_at(n);
         let (dq_l, dq_a) = rest.split_at(n);
-        let mut m = [[0.0; MAX_LINKS]; MAX_LINKS];
-        self.mass_matrix(q_l, &mut m);
         let mut rhs = [0.0; MAX_LINKS];
         let mut h = [0.0; MAX_LINKS];
-        self.coriolis(q_l, dq_l, &mut rhs);
-        self.gravity(q_l, &mut h);
+        self.dynamics(q_l, dq_l, m, &mut rhs, &mut h);
         for i in 0..n {
             let spring = self.k[i] * (q_l[i] - q_a[i]);
             rhs[i] = f_dis[i] - rhs[i] - h[i] - spring;
@@ -245,7 +301,7 @@ impl ArmModel {
             dx[n + i] = dq_a[i];
             dx[3 * n + i] = (u[i] + f_dis[n + i] + spring) / self.J[i];
         }
-        cholesky_solve(n, &mut m, &mut rhs);
+        cholesky_solve(n, m, &mut rhs);
         dx[2 * n..3 * n].copy_from_slice(&rhs[..n]);
     }
 
@@ -369,6 +425,8 @@ pub struct Rk4 {
     n: usize,
     substeps: u32,
     h: f64,
+    /// Scratch for the mass matrix of each stage.
+    m: SmallMat,
 }
 
 impl Rk4 {
@@ -378,13 +436,15 @@ impl Rk4 {
             n,
             substeps,
             h: dt / f64::from(substeps),
+            m: [[0.0; MAX_LINKS]; MAX_LINKS],
         }
     }
 
     /// Advances `x` (4n) from time `t` over one period with torque `u` held and disturbance
-    /// `dist(t, out)` evaluated at each stage.
+    /// `dist(t, out)` of the stage time: a function of time only, evaluated once per distinct
+    /// stage time.
     pub fn step(
-        &self,
+        &mut self,
         model: &ArmModel,
         x: &mut [f64; MAX_STATES],
         t: f64,
@@ -392,9 +452,15 @@ impl Rk4 {
         mut dist: impl FnMut(f64, &mut [f64; 2 * MAX_LINKS]),
     ) {
         let n = self.n;
+        // RK4 evaluates the two middle stages at the same time, and `f` keeps the last value
+        // written, so a disturbance that depends on time only is evaluated once per time.
+        let mut f_time = f64::NAN;
         self.step_with(model, x, t, |ts, _, ua, f| {
             ua[..n].copy_from_slice(&u[..n]);
-            dist(ts, f);
+            if ts.to_bits() != f_time.to_bits() {
+                dist(ts, f);
+                f_time = ts;
+            }
         });
     }
 
@@ -403,7 +469,7 @@ impl Rk4 {
     /// acting at stage time `ts` and stage state `xs` (4n), e.g. friction, which depends on
     /// the speeds, or a torque that varies within the period.
     pub fn step_with(
-        &self,
+        &mut self,
         model: &ArmModel,
         x: &mut [f64; MAX_STATES],
         t: f64,
@@ -421,22 +487,22 @@ impl Rk4 {
         for s in 0..self.substeps {
             let ts = t + f64::from(s) * h;
             forcing(ts, &x[..ns], &mut u, &mut f);
-            model.derivative(&x[..ns], &u[..n], &f, &mut k1);
+            model.derivative_in(&x[..ns], &u[..n], &f, &mut k1, &mut self.m);
             for i in 0..ns {
                 tmp[i] = x[i] + 0.5 * h * k1[i];
             }
             forcing(ts + 0.5 * h, &tmp[..ns], &mut u, &mut f);
-            model.derivative(&tmp[..ns], &u[..n], &f, &mut k2);
+            model.derivative_in(&tmp[..ns], &u[..n], &f, &mut k2, &mut self.m);
             for i in 0..ns {
                 tmp[i] = x[i] + 0.5 * h * k2[i];
             }
             forcing(ts + 0.5 * h, &tmp[..ns], &mut u, &mut f);
-            model.derivative(&tmp[..ns], &u[..n], &f, &mut k3);
+            model.derivative_in(&tmp[..ns], &u[..n], &f, &mut k3, &mut self.m);
             for i in 0..ns {
                 tmp[i] = x[i] + h * k3[i];
             }
             forcing(ts + h, &tmp[..ns], &mut u, &mut f);
-            model.derivative(&tmp[..ns], &u[..n], &f, &mut k4);
+            model.derivative_in(&tmp[..ns], &u[..n], &f, &mut k4, &mut self.m);
             for i in 0..ns {
                 x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
             }
@@ -687,7 +753,7 @@ pub(crate) mod tests {
                 *v = rng.gen_range(-1.0..1.0);
             }
             let e0 = model.energy(&x[..4 * n]);
-            let rk = Rk4::new(n, 1e-3, 8);
+            let mut rk = Rk4::new(n, 1e-3, 8);
             let u = [0.0; MAX_LINKS];
             for k in 0..2000 {
                 rk.step(&model, &mut x, k as f64 * 1e-3, &u[..n], |_, f| f.fill(0.0));
@@ -696,6 +762,75 @@ pub(crate) mod tests {
             assert!(
                 ((e1 - e0) / e0).abs() < 1e-5,
                 "n={n}: energy drifted from {e0} to {e1}"
+            );
+        }
+    }
+
+    #[test]
+    fn dynamics_gives_bit_for_bit_the_separate_calls() {
+        let mut rng = ChaCha8Rng::seed_from_u64(29);
+        for n in 1..=MAX_LINKS {
+            let model = ArmModel::new(&random_arm(&mut rng, n));
+            let q: Vec<f64> = (0..n).map(|_| rng.gen_range(-3.0..3.0)).collect();
+            let dq: Vec<f64> = (0..n).map(|_| rng.gen_range(-3.0..3.0)).collect();
+            let (mut m1, mut b1, mut h1) = ([[0.0; MAX_LINKS]; MAX_LINKS], [0.0; 16], [0.0; 16]);
+            model.mass_matrix(&q, &mut m1);
+            model.coriolis(&q, &dq, &mut b1);
+            model.gravity(&q, &mut h1);
+            // A scratch matrix left dirty by an earlier call must not matter.
+            let mut m2 = [[f64::NAN; MAX_LINKS]; MAX_LINKS];
+            let (mut b2, mut h2) = ([0.0; 16], [0.0; 16]);
+            model.dynamics(&q, &dq, &mut m2, &mut b2, &mut h2);
+            for i in 0..n {
+                assert_eq!(m1[i][..n], m2[i][..n], "n={n} row {i}");
+            }
+            assert_eq!(b1[..n], b2[..n], "n={n}");
+            assert_eq!(h1[..n], h2[..n], "n={n}");
+        }
+    }
+
+    #[test]
+    fn rk4_evaluates_a_time_only_disturbance_once_per_stage_time_with_the_same_result() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        for n in [1usize, 2, 5] {
+            let model = ArmModel::new(&random_arm(&mut rng, n));
+            let mut x = [0.0; MAX_STATES];
+            for v in x.iter_mut().take(4 * n) {
+                *v = rng.gen_range(-0.5..0.5);
+            }
+            let u: Vec<f64> = (0..n).map(|_| rng.gen_range(-2.0..2.0)).collect();
+            let dist = |t: f64, f: &mut [f64; 2 * MAX_LINKS]| {
+                for (i, v) in f.iter_mut().enumerate().take(2 * n) {
+                    *v = (3.0 * t + i as f64).sin();
+                }
+            };
+            let substeps = 4;
+            let (mut a, mut b) = (Rk4::new(n, 1e-3, substeps), Rk4::new(n, 1e-3, substeps));
+            let (mut xa, mut xb) = (x, x);
+            let (mut calls, mut stages, mut distinct) = (0, 0, 0);
+            for k in 0..50 {
+                let mut times = Vec::new();
+                let t = f64::from(k) * 1e-3;
+                a.step(&model, &mut xa, t, &u, |ts, f| {
+                    calls += 1;
+                    dist(ts, f);
+                });
+                // Reference: the forcing evaluated at every one of the four stages.
+                b.step_with(&model, &mut xb, t, |ts, _, ua, f| {
+                    times.push(ts);
+                    ua[..n].copy_from_slice(&u);
+                    dist(ts, f);
+                });
+                stages += times.len();
+                times.dedup_by(|p, q| p.to_bits() == q.to_bits());
+                distinct += times.len();
+            }
+            assert_eq!(xa[..4 * n], xb[..4 * n], "n={n}");
+            assert_eq!(stages, 50 * 4 * substeps as usize);
+            assert_eq!(calls, distinct, "n={n}: one call per distinct stage time");
+            assert!(
+                calls <= stages * 3 / 4,
+                "n={n}: {calls} calls for {stages} stages"
             );
         }
     }

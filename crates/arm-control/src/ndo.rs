@@ -10,7 +10,7 @@
 //! dt·λ_max(L) < 2, i.e. an upper bound on c). For the link block,
 //! `ψ⁺ = r_p + M d` with `(M + dt·c·A) d = ψ − r_p` and `r_p = r − p`; the motor block is diagonal.
 
-use crate::model::{lu_solve, ArmModel};
+use crate::model::{lu_solve, ArmModel, SmallMat};
 use crate::MAX_LINKS;
 
 /// NDO state. `step` allocates nothing.
@@ -21,6 +21,10 @@ pub struct Ndo {
     dt: f64,
     psi: [f64; 2 * MAX_LINKS],
     started: bool,
+    /// Scratch for M(q_L) and the implicit step's matrix: kept, not cleared per cycle, so a
+    /// cycle touches only the n x n corner of each.
+    m: SmallMat,
+    lhs: SmallMat,
 }
 
 impl Ndo {
@@ -32,6 +36,8 @@ impl Ndo {
             dt,
             psi: [0.0; 2 * MAX_LINKS],
             started: false,
+            m: [[0.0; MAX_LINKS]; MAX_LINKS],
+            lhs: [[0.0; MAX_LINKS]; MAX_LINKS],
         }
     }
 
@@ -83,33 +89,31 @@ impl Ndo {
         let (q_l, q_a) = q.split_at(n);
         let mut bh = [0.0; MAX_LINKS];
         let mut h = [0.0; MAX_LINKS];
-        self.model.coriolis(q_l, &dq[..n], &mut bh);
-        self.model.gravity(q_l, &mut h);
+        let m = &mut self.m;
+        self.model.dynamics(q_l, &dq[..n], m, &mut bh, &mut h);
         let k = self.model.stiffness();
         let j = self.model.motor_inertia();
         let hc = self.dt * self.c;
         // Link block.
-        let mut m = [[0.0; MAX_LINKS]; MAX_LINKS];
-        self.model.mass_matrix(q_l, &mut m);
         let mut rp = [0.0; MAX_LINKS];
         let mut d = [0.0; MAX_LINKS];
         for i in 0..n {
             rp[i] = k[i] * (q_l[i] - q_a[i]) + bh[i] + h[i] - p[i];
             d[i] = self.psi[i] - rp[i];
         }
-        let mut lhs = m;
-        for (r, row) in lhs.iter_mut().enumerate().take(n) {
+        let lhs = &mut self.lhs;
+        for (r, (row, m_row)) in lhs.iter_mut().zip(m.iter()).enumerate().take(n) {
+            row[..n].copy_from_slice(&m_row[..n]);
             // + dt·c·A, A lower-triangular ones (eq. 5)
             for v in row.iter_mut().take(r + 1) {
                 *v += hc;
             }
         }
-        lu_solve(n, &mut lhs, &mut d);
+        lu_solve(n, lhs, &mut d);
         for i in 0..n {
             let md: f64 = (0..n).map(|c| m[i][c] * d[c]).sum();
             self.psi[i] = rp[i] + md;
         }
-        // Motor block: L = c J⁻¹ diagonal.
         for i in 0..n {
             let r = k[i] * (q_a[i] - q_l[i]) - u[i] - p[n + i];
             let g = hc / j[i];

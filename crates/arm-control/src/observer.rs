@@ -26,6 +26,8 @@ pub struct StateObserver {
     dx: [f64; MAX_STATES],
     /// Previous measurement deviation y_{k−1} − C x_op.
     dy_prev: [f64; 2 * MAX_LINKS],
+    /// The update's input vector (scratch: its first `cols` entries are written every step).
+    z: [f64; 11 * MAX_LINKS],
 }
 
 impl StateObserver {
@@ -45,6 +47,7 @@ impl StateObserver {
             u_op: d.u_op,
             dx,
             dy_prev: [0.0; 2 * MAX_LINKS],
+            z: [0.0; 11 * MAX_LINKS],
         }
     }
 
@@ -63,7 +66,7 @@ impl StateObserver {
         let n = self.n;
         let ns = 4 * n;
         // z = [δx̂; δu; δy_{k−1}; δy_k; f̂_{k−1}], laid out as the columns of w.
-        let mut z = [0.0; 11 * MAX_LINKS];
+        let z = &mut self.z;
         z[..ns].copy_from_slice(&self.dx[..ns]);
         for i in 0..n {
             z[ns + i] = u_prev[i] - self.u_op[i];

@@ -153,6 +153,8 @@ pub struct Estimator {
     /// Nominal model and M(q_op): the observer's disturbance input at the measured posture.
     model: ArmModel,
     m_op: crate::model::SmallMat,
+    /// Scratch for M(q) at the measured posture (kept, not cleared per cycle).
+    m_scratch: crate::model::SmallMat,
     /// Whether the observer takes f̂ (`observer.use_disturbance_estimate`).
     feeds_f_hat: bool,
     /// Number of cycles whose input was replaced by the last good one.
@@ -181,6 +183,7 @@ impl Estimator {
                 d.model.mass_matrix(&d.x_op[..d.n], &mut m);
                 m
             },
+            m_scratch: [[0.0; MAX_LINKS]; MAX_LINKS],
             feeds_f_hat: d.observer.f_cols > 0,
             invalid_inputs: 0,
         }
@@ -191,13 +194,13 @@ impl Estimator {
     /// as the equivalent torque M(q_op) M(q)⁻¹ f̂_1, which makes E f̂ exact at every posture.
     /// Without it the loop with the f̂-fed observer loses stability far from q_op (at the
     /// paper's x(0) already for c ≈ 90, against c ≈ 320 at q_op; see `tuning`).
-    fn at_op_point(&self, f: &mut [f64; 2 * MAX_LINKS]) {
+    fn at_op_point(&mut self, f: &mut [f64; 2 * MAX_LINKS]) {
         let n = self.n;
-        let mut m = [[0.0; MAX_LINKS]; MAX_LINKS];
-        self.model.mass_matrix(&self.y_good[..n], &mut m);
+        let m = &mut self.m_scratch;
+        self.model.mass_matrix(&self.y_good[..n], m);
         let mut z = [0.0; MAX_LINKS];
         z[..n].copy_from_slice(&f[..n]);
-        crate::model::cholesky_solve(n, &mut m, &mut z);
+        crate::model::cholesky_solve(n, m, &mut z);
         for i in 0..n {
             f[i] = (0..n).map(|c| self.m_op[i][c] * z[c]).sum();
         }
