@@ -3,8 +3,9 @@
 //! [`CommandGate`], let the watchdog and the position limits decide the safe state, write
 //! the torque, log the row, find out why commands went stale, hold the tick.
 //!
-//! A tick allocates nothing (warnings and safe-state entries aside): the reading, the row
-//! and the command live on the stack, the histograms and the log queue are sized at start.
+//! A tick allocates nothing (warnings and safe-state entries aside): the reading and the
+//! command live on the stack, the log row in the loop, the histograms and the log queue are
+//! sized at start.
 
 use std::time::{Duration, Instant};
 
@@ -71,6 +72,9 @@ pub struct Setup {
     pub wire_version: u32,
     pub gate: CommandGate,
     pub position_limit: [f64; MAX_LINKS],
+    /// Ring the estimator's doorbell when the spin to the next tick starts
+    /// (`DriverArgs::wake_ahead`).
+    pub wake_ahead: bool,
 }
 
 /// The tick being run.
@@ -86,7 +90,8 @@ struct Tick {
     sim_clock: bool,
     /// Commands signalled after this mark answer this tick's sample.
     mark: Option<WakeMark>,
-    row: PlantRow,
+    /// The tick itself started over a quarter period late (the row's `FLAG_HOST_LATE`).
+    started_late: bool,
 }
 
 /// When the wait for the tick's command gives up, and from when it polls instead of sleeping.
@@ -111,6 +116,9 @@ pub struct Loop<'p> {
     applied_seq: u64,
     /// What the arm took of `u_applied` ([`Driver::accepted_torque`]): reported in the sample.
     u_accepted: [f64; MAX_LINKS],
+    /// The tick's log row. Cleared after it is logged and filled from the reading once the
+    /// command is in, so that neither is between sample k's publish and command k.
+    row: PlantRow,
 }
 
 impl<'p> Loop<'p> {
@@ -124,6 +132,7 @@ impl<'p> Loop<'p> {
         lat: Latencies,
     ) -> Self {
         let phase = TickPhase::new(clock.period());
+        let set_n = set.n;
         Self {
             set,
             cmd_rx,
@@ -137,6 +146,7 @@ impl<'p> Loop<'p> {
             u_applied: [0.0; MAX_LINKS],
             applied_seq: NO_COMMAND_SEQ,
             u_accepted: [0.0; MAX_LINKS],
+            row: PlantRow::zeroed(set_n),
         }
     }
 
@@ -190,7 +200,13 @@ impl<'p> Loop<'p> {
             if k == 0 {
                 self.clock.start_at(Instant::now());
             }
-            self.clock.wait_for_next(k);
+            let wake_ahead = self.set.wake_ahead;
+            let tx = &g.tx;
+            self.clock.wait_for_next(k, || {
+                if wake_ahead {
+                    tx.wake_ahead();
+                }
+            });
         }
         if stop_requested() {
             return Err(End::stop(StopReason::Signal));
@@ -233,12 +249,12 @@ impl<'p> Loop<'p> {
             host_late,
             sim_clock,
             mark: None,
-            row: PlantRow::zeroed(self.set.n),
+            started_late: host_late,
         })
     }
 
-    /// Publishes sample k and starts its log row. A failed loan or send is counted and the
-    /// tick goes on: the watchdog decides what a missing answer means.
+    /// Publishes sample k. A failed loan or send is counted and the tick goes on: the
+    /// watchdog decides what a missing answer means.
     fn publish<D: Driver>(&mut self, g: &mut ExitGuard<'_, D>, t: &mut Tick) {
         let (n, k, r) = (self.set.n, t.k, &self.reading);
         let (u, applied_seq, wire) = (&self.u_accepted, self.applied_seq, self.set.wire_version);
@@ -273,18 +289,6 @@ impl<'p> Loop<'p> {
                     "sensor sample: {e}; going on"
                 );
             }
-        }
-        let row = &mut t.row;
-        row.seq = k;
-        row.t = r.arm_time_s;
-        row.x[..n].copy_from_slice(&r.link_pos_rad[..n]);
-        row.x[n..2 * n].copy_from_slice(&r.motor_pos_rad[..n]);
-        row.x[2 * n..3 * n].copy_from_slice(&r.link_vel_rad_s[..n]);
-        row.x[3 * n..4 * n].copy_from_slice(&r.motor_vel_rad_s[..n]);
-        row.f[..n].copy_from_slice(&r.f_link_nm[..n]);
-        row.f[n..2 * n].copy_from_slice(&r.f_motor_nm[..n]);
-        if t.host_late {
-            row.flags |= PlantRow::FLAG_HOST_LATE;
         }
     }
 
@@ -428,13 +432,13 @@ impl<'p> Loop<'p> {
         for (r, v) in self.lat.hops.iter_mut().zip(l) {
             r.record(v);
         }
-        t.row.latency_ns = l;
-        t.row.ctl_compute_ns = c.compute_ns;
+        self.row.latency_ns = l;
+        self.row.ctl_compute_ns = c.compute_ns;
         let s = &mut self.counters;
         match self.set.gate.admit(c, t.k, &mut g.safety, g.driver) {
             Admission::Rejected { finite, over_limit } => {
                 s.rejected_commands += 1;
-                t.row.flags |= PlantRow::FLAG_REJECTED;
+                self.row.flags |= PlantRow::FLAG_REJECTED;
                 if s.rejected_commands <= 5 || s.rejected_commands.is_multiple_of(1000) {
                     warn!(
                         seq = t.k,
@@ -453,12 +457,12 @@ impl<'p> Loop<'p> {
             } => {
                 if rearmed {
                     s.rearms += 1;
-                    t.row.flags |= PlantRow::FLAG_REARMED;
+                    self.row.flags |= PlantRow::FLAG_REARMED;
                 }
                 self.u_applied = torque;
                 if clamped {
                     s.clamped_commands += 1;
-                    t.row.flags |= PlantRow::FLAG_REJECTED;
+                    self.row.flags |= PlantRow::FLAG_REJECTED;
                 }
                 self.applied_seq = t.k;
                 g.watchdog.fed(t.k, t_rx);
@@ -497,7 +501,7 @@ impl<'p> Loop<'p> {
             if t.host_late {
                 self.counters.deadline_misses_host += 1;
             }
-            t.row.flags |= PlantRow::FLAG_DEADLINE_MISS;
+            self.row.flags |= PlantRow::FLAG_DEADLINE_MISS;
         }
         None
     }
@@ -528,7 +532,7 @@ impl<'p> Loop<'p> {
             }
         }
         if g.safety.is_safe() {
-            t.row.flags |= PlantRow::FLAG_SAFE_STATE;
+            self.row.flags |= PlantRow::FLAG_SAFE_STATE;
             self.applied_seq = NO_COMMAND_SEQ;
             if g.safety.action() == SafeAction::ZeroTorque {
                 self.u_applied = [0.0; MAX_LINKS];
@@ -544,11 +548,24 @@ impl<'p> Loop<'p> {
             .map_err(|e| driver_fault(g, k, "writing torques", e))?;
         g.driver
             .accepted_torque(&self.u_applied[..n], &mut self.u_accepted[..n]);
-        t.row.u[..n].copy_from_slice(&self.u_applied[..n]);
-        t.row.cmd_seq = self.applied_seq;
         if let Some(l) = self.log.as_mut() {
-            l.log(t.row, self.set.mode == RunMode::Lockstep);
+            let (r, row) = (&self.reading, &mut self.row);
+            row.seq = k;
+            row.t = r.arm_time_s;
+            row.x[..n].copy_from_slice(&r.link_pos_rad[..n]);
+            row.x[n..2 * n].copy_from_slice(&r.motor_pos_rad[..n]);
+            row.x[2 * n..3 * n].copy_from_slice(&r.link_vel_rad_s[..n]);
+            row.x[3 * n..4 * n].copy_from_slice(&r.motor_vel_rad_s[..n]);
+            row.f[..n].copy_from_slice(&r.f_link_nm[..n]);
+            row.f[n..2 * n].copy_from_slice(&r.f_motor_nm[..n]);
+            if t.started_late {
+                row.flags |= PlantRow::FLAG_HOST_LATE;
+            }
+            row.u[..n].copy_from_slice(&self.u_applied[..n]);
+            row.cmd_seq = self.applied_seq;
+            l.log(*row, self.set.mode == RunMode::Lockstep);
         }
+        self.row = PlantRow::zeroed(n);
         g.cycles = k + 1;
         Ok(())
     }
