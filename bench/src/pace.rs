@@ -85,8 +85,8 @@ impl Pacer {
     }
 
     /// Ends cycle `k`: anchors the schedule after cycle 0, re-anchors after a stall, and
-    /// holds until the next tick.
-    pub fn end_cycle(&mut self, k: u64) {
+    /// holds until the next tick; `on_wake` runs when the sleep ends, before the spin.
+    pub fn end_cycle(&mut self, k: u64, on_wake: impl FnOnce()) {
         let Some(period) = self.period else { return };
         if k == 0 {
             self.start = Instant::now();
@@ -111,6 +111,7 @@ impl Pacer {
         }
         // The next cycle's timer, armed while only spinning (the driver does the same).
         self.arm(k + 1);
+        on_wake();
         while Instant::now() < next {
             std::thread::yield_now();
         }
@@ -126,15 +127,15 @@ mod tests {
         let mut p = Pacer::new(1000.0);
         assert!(p.paced());
         assert_eq!(p.deadline(0), None);
-        p.end_cycle(0);
+        p.end_cycle(0, || {});
         let d1 = p.deadline(1).unwrap();
         let d2 = p.deadline(2).unwrap();
         assert_eq!(d2 - d1, Duration::from_millis(1));
         p.arm(1);
-        p.end_cycle(1);
+        p.end_cycle(1, || {});
         assert!(Instant::now() >= d1);
         // Without arming, the same hold by sleeping.
-        p.end_cycle(2);
+        p.end_cycle(2, || {});
         assert!(Instant::now() >= d2);
     }
 
@@ -152,7 +153,7 @@ mod tests {
         assert_eq!(p.deadline(5), None);
         // Structural: without a period there is no schedule to wait for or to re-anchor.
         for k in 0..1000 {
-            p.end_cycle(k);
+            p.end_cycle(k, || {});
         }
         assert_eq!(p.overruns, 0);
         assert_eq!(p.deadline(1000), None);

@@ -65,6 +65,9 @@ pub struct Answer {
 
 /// The head's side of a transport.
 pub trait Head {
+    /// Called when the pacer's sleep before a tick ends and its spin begins (a ring that
+    /// wakes ahead, like the launcher's plant, rings its receiver here).
+    fn wake_ahead(&mut self) {}
     /// Publishes message `k`, stamped now.
     fn publish(&mut self, k: u64) -> Result<()>;
     /// The next answer, waiting until `until` at most (blocking transports wait as long as
@@ -197,7 +200,7 @@ pub fn run_head(
             }
         }
         done = k + 1;
-        pacer.end_cycle(k);
+        pacer.end_cycle(k, || head.wake_ahead());
     }
     let cost = meter.finish(done);
     head.stop(done);

@@ -80,6 +80,10 @@ pub struct StageArgs {
     /// Head: the partner is a ping-pong `pong` (names the hops accordingly).
     #[arg(long)]
     pub pingpong: bool,
+    /// Head: ring B's doorbell when the spin to each tick starts, as the launcher's plant
+    /// does on one core (the driver's `--wake-ahead`).
+    #[arg(long)]
+    pub wake_ahead: bool,
     /// Where to write this process's `RoleResult` (JSON).
     #[arg(long)]
     pub result: PathBuf,
@@ -172,6 +176,7 @@ fn pong_of(s: &SensorSample, t_rx: u64, o: &mut TorqueCommand) {
 struct RingHead {
     tx: SampleTx<SensorSample>,
     rx: SampleRx<TorqueCommand>,
+    wake_ahead: bool,
 }
 
 impl RingHead {
@@ -181,11 +186,21 @@ impl RingHead {
         let rx = SampleRx::<TorqueCommand>::open(node, args.wait_config())
             .context("opening arm/command")?;
         wait_connected(|| tx.subscriber_count() > 0 && rx.publisher_count() > 0)?;
-        Ok(Self { tx, rx })
+        Ok(Self {
+            tx,
+            rx,
+            wake_ahead: args.wake_ahead,
+        })
     }
 }
 
 impl Head for RingHead {
+    fn wake_ahead(&mut self) {
+        if self.wake_ahead {
+            self.tx.wake_ahead();
+        }
+    }
+
     fn publish(&mut self, k: u64) -> Result<()> {
         let t_pub = monotonic_ns();
         self.tx

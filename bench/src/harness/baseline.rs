@@ -142,8 +142,15 @@ impl Harness {
         let dir = self.next_dir("ring")?;
         let base = self.default.rt_for(s);
         let head = head_args(rate, cycles);
+        // Like the launcher's plant: the head rings B ahead of each sample where B cannot
+        // run before the head blocks (one core, B at the lower SCHED_FIFO priority).
+        let wake_ahead = s == WaitStrategy::Futex && p == Placement::SameCore && base > 0;
         let children = self.spawn_ring(&dir, p.cores(), head, ["b", "c"], |role, cpu| {
-            self.ring_stage_args(s, role, cpu, stage_rt(base, role), &dir)
+            let mut a = self.ring_stage_args(s, role, cpu, stage_rt(base, role), &dir);
+            if role == "a" && wake_ahead {
+                a.push("--wake-ahead".into());
+            }
+            a
         })?;
         let mut run = Run::new(
             names::ICEORYX2_RING,
@@ -153,6 +160,9 @@ impl Harness {
         );
         if s == WaitStrategy::SpinBlock {
             run.extra.insert("spin_us".into(), json!(self.args.spin_us));
+        }
+        if wake_ahead {
+            run.extra.insert("wake_ahead".into(), json!(true));
         }
         self.push_ring(run, &dir, children, base, rate, cycles)
     }

@@ -21,6 +21,19 @@
 //! follows the read sees the data (the publish happens before the increment, the read of
 //! the increment before the poll). Either way the receiver does not sleep on a sample.
 //!
+//! # Ringing ahead
+//! A sender whose receiver cannot run before the sender blocks (on its core at a lower
+//! `SCHED_FIFO` priority) can ring once *before* its data ([`Doorbell::ring_ahead`]), where
+//! the wake-up's syscall is off the data's path, and then as usual after it. The ring after
+//! the data skips its syscall when the ring ahead woke every counted sleeper and no receiver
+//! has gone to sleep since. A receiver counts itself as a sleeper, then takes a sleep ticket
+//! (a counter that only grows), then sleeps; the ring ahead reads the tickets, then the
+//! sleepers. So a receiver that could still be asleep at the second ring either took its
+//! ticket after the ring ahead read them (the tickets differ: the ring makes its syscall),
+//! or was counted by the ring ahead, and then the kernel woke as many waiters as were
+//! counted only if it was among them. A receiver that ran early (another core) finds no
+//! data, takes a new ticket and sleeps, and the ring after the data wakes it.
+//!
 //! # Lifetime
 //! The segment is never removed by the processes that use it: a receiver that outlives a
 //! sender (a driver restarted under a running estimator) must find the same word when the
@@ -28,6 +41,7 @@
 //! only a counter); [`remove`] is for whoever knows the domain is idle (the launcher, after
 //! its run).
 
+use std::cell::Cell;
 use std::ptr::NonNull;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -53,6 +67,9 @@ const OTHERS_OFFSET: usize = 68;
 /// Receivers inside `FUTEX_WAIT` right now: a ring with none skips the `FUTEX_WAKE` syscall
 /// (spinning receivers, lockstep runs).
 const SLEEPERS_OFFSET: usize = 72;
+/// Sleeps begun so far (wrapping): what a ring ahead compares its successor against (module
+/// docs). Zero in a segment an older build made, which is as good a start as any.
+const TICKETS_OFFSET: usize = 76;
 /// Size of the segment.
 const SIZE: usize = 128;
 /// How long to wait for a segment another process is creating (it is created, then sized).
@@ -116,6 +133,12 @@ pub struct Doorbell {
     shm: SharedMemory,
     /// Registered with [`register_other_waiter`](Self::register_other_waiter).
     other_waiter: bool,
+    /// Set by a [`ring_ahead`](Self::ring_ahead) that woke every counted sleeper: the sleep
+    /// tickets it read. The next [`ring`](Self::ring) skips its syscall while they are the
+    /// same.
+    ahead: Cell<Option<u32>>,
+    /// `FUTEX_WAKE` syscalls this handle made.
+    wake_calls: Cell<u64>,
 }
 
 impl Doorbell {
@@ -153,6 +176,8 @@ impl Doorbell {
             word,
             shm,
             other_waiter: false,
+            ahead: Cell::new(None),
+            wake_calls: Cell::new(0),
         };
         bell.claim(name)?;
         Ok(bell)
@@ -205,13 +230,47 @@ impl Doorbell {
     /// a waiter counts itself before it sleeps, and the kernel's check of the word then sees
     /// this increment (both sides are sequentially consistent: either the ring sees the
     /// count, or the waiter's `FUTEX_WAIT` sees the new word and returns at once).
+    ///
+    /// After a [`ring_ahead`](Self::ring_ahead) that woke every sleeper, no syscall is made
+    /// either while no receiver has begun a sleep since (module docs).
     pub fn ring(&self) -> i32 {
         let f = self.futex();
         f.value.fetch_add(1, Ordering::SeqCst);
+        if let Some(tickets) = self.ahead.take() {
+            if self.futex_at(TICKETS_OFFSET).value.load(Ordering::SeqCst) == tickets {
+                return 0;
+            }
+        }
         if self.futex_at(SLEEPERS_OFFSET).value.load(Ordering::SeqCst) == 0 {
             return 0;
         }
-        f.wake(i32::MAX)
+        self.wake()
+    }
+
+    /// Rings *before* publishing, for a sender whose receivers cannot run before it blocks
+    /// (module docs); [`ring`](Self::ring) after publishing then skips its syscall if this
+    /// one woke every sleeper and none has gone to sleep since. Returns how many waiters the
+    /// kernel woke.
+    pub fn ring_ahead(&self) -> i32 {
+        let f = self.futex();
+        f.value.fetch_add(1, Ordering::SeqCst);
+        // Tickets first, then sleepers: the reverse of a receiver's order (module docs).
+        let tickets = self.futex_at(TICKETS_OFFSET).value.load(Ordering::SeqCst);
+        let counted = self.futex_at(SLEEPERS_OFFSET).value.load(Ordering::SeqCst);
+        let woken = if counted == 0 { 0 } else { self.wake() };
+        let all = u32::try_from(woken).is_ok_and(|w| w == counted);
+        self.ahead.set(all.then_some(tickets));
+        woken
+    }
+
+    fn wake(&self) -> i32 {
+        self.wake_calls.set(self.wake_calls.get() + 1);
+        self.futex().wake(i32::MAX)
+    }
+
+    /// `FUTEX_WAKE` syscalls this handle has made.
+    pub fn wake_calls(&self) -> u64 {
+        self.wake_calls.get()
     }
 
     /// Counts this receiver as one that waits on the sender's *other* wake-up instead of
@@ -256,6 +315,10 @@ impl Doorbell {
         // syscall, which costs time but loses nothing.
         let sleepers = &self.futex_at(SLEEPERS_OFFSET).value;
         sleepers.fetch_add(1, Ordering::SeqCst);
+        // The ticket after the count (module docs, "Ringing ahead").
+        self.futex_at(TICKETS_OFFSET)
+            .value
+            .fetch_add(1, Ordering::SeqCst);
         let r = wait(self.futex());
         let _ = sleepers.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| n.checked_sub(1));
         match r {
@@ -432,6 +495,109 @@ mod tests {
         let timeouts = receiver.join().expect("join");
         assert!(done.load(Ordering::SeqCst));
         assert_eq!(timeouts, 0, "a wait slept through a ring");
+    }
+
+    /// The same with a ring ahead of each publish: the receiver in another thread runs
+    /// whenever it likes, so it often wakes on the ring ahead, finds nothing and sleeps
+    /// again, which the ring after the data must not skip.
+    #[test]
+    fn no_wake_up_is_lost_when_ringing_ahead() {
+        const N: u64 = 20_000;
+        let name = unique("ahead-race");
+        let _c = Cleanup(name.clone());
+        let tx = Doorbell::open(&name).expect("tx");
+        let data = Arc::new(AtomicU64::new(0));
+        let (d, n) = (data.clone(), name.clone());
+        let receiver = std::thread::spawn(move || {
+            let rx = Doorbell::open(&n).expect("rx");
+            let (mut got, mut timeouts) = (0, 0u64);
+            while got < N {
+                let seen = rx.seen();
+                let now = d.load(Ordering::SeqCst);
+                if now > got {
+                    got = now;
+                    continue;
+                }
+                if rx.wait(seen, Duration::from_secs(10)) == Wake::TimedOut {
+                    timeouts += 1;
+                }
+            }
+            timeouts
+        });
+        let mut skipped = 0u64;
+        for i in 1..=N {
+            tx.ring_ahead();
+            data.store(i, Ordering::SeqCst);
+            let calls = tx.wake_calls();
+            tx.ring();
+            skipped += u64::from(tx.wake_calls() == calls);
+            if i % 64 == 0 {
+                std::thread::yield_now();
+            }
+        }
+        assert_eq!(
+            receiver.join().expect("join"),
+            0,
+            "a wait slept through a ring"
+        );
+        // Not an assertion on timing: only that the skip is reachable at all.
+        assert!(
+            skipped > 0,
+            "no ring after a ring ahead skipped its syscall"
+        );
+    }
+
+    /// A sleeper whom the ring ahead woke needs no second wake-up while it has not gone back
+    /// to sleep; once it has (a new ticket), the ring after the ring ahead wakes it.
+    #[test]
+    fn the_ring_after_a_ring_ahead_skips_only_while_nobody_went_back_to_sleep() {
+        let name = unique("ahead");
+        let _c = Cleanup(name.clone());
+        let tx = Doorbell::open(&name).expect("tx");
+        let tickets = |d: &Doorbell| d.futex_at(TICKETS_OFFSET).value.load(Ordering::SeqCst);
+        let until_ticket_after = |t: u32| {
+            while tickets(&tx) == t {
+                std::thread::yield_now();
+            }
+        };
+        // Retried until the ring ahead finds the waiter inside the kernel (it counts itself
+        // before it sleeps, so a ring can come in between): a precondition, not a timing.
+        loop {
+            let (go, gate) = std::sync::mpsc::channel::<()>();
+            let n = name.clone();
+            let before = tickets(&tx);
+            let waiter = std::thread::spawn(move || {
+                let rx = Doorbell::open(&n).expect("rx");
+                let first = rx.wait(rx.seen(), Duration::from_secs(60));
+                gate.recv().expect("gate");
+                let second = rx.wait(rx.seen(), Duration::from_secs(60));
+                (first, second)
+            });
+            until_ticket_after(before);
+            std::thread::sleep(Duration::from_millis(5));
+            if tx.ring_ahead() == 1 {
+                // Woken, held at the gate: the ring after the data makes no syscall.
+                let calls = tx.wake_calls();
+                assert_eq!(tx.ring(), 0);
+                assert_eq!(tx.wake_calls(), calls);
+                // A ring ahead, then the waiter sleeps again: the ring after must wake it.
+                tx.ring_ahead();
+                let t = tickets(&tx);
+                go.send(()).expect("go");
+                until_ticket_after(t);
+                let calls = tx.wake_calls();
+                tx.ring();
+                assert_eq!(tx.wake_calls(), calls + 1);
+                assert_eq!(waiter.join().expect("join"), (Wake::Rung, Wake::Rung));
+                return;
+            }
+            go.send(()).expect("go");
+            while !waiter.is_finished() {
+                tx.ring();
+                std::thread::yield_now();
+            }
+            waiter.join().expect("join");
+        }
     }
 
     #[test]

@@ -145,8 +145,8 @@ impl TickClock {
 
     /// Holds the loop until tick `k + 1`: sleeps most of the remaining period, then yields
     /// to the tick (the margin covers the timer's wake-up latency, at its own length in CPU
-    /// per period).
-    pub fn wait_for_next(&mut self, k: u64) {
+    /// per period). `on_wake` runs once the sleep is over, before the spin.
+    pub fn wait_for_next(&mut self, k: u64, on_wake: impl FnOnce()) {
         let next = self.next_after(k, Instant::now());
         let wake = next.checked_sub(self.spin).unwrap_or(next);
         let now = Instant::now();
@@ -160,6 +160,7 @@ impl TickClock {
         // The next tick's timer, armed here where the loop only spins: its syscall is then
         // neither in the tick's start nor in a hop.
         self.arm(k + 1);
+        on_wake();
         while Instant::now() < next {
             std::thread::yield_now();
         }
@@ -191,7 +192,7 @@ mod tests {
     fn the_next_ticks_timer_is_armed_while_spinning_and_moves_with_the_schedule() {
         let mut c = TickClock::new(Duration::from_millis(2), Duration::from_micros(200));
         c.start_at(Instant::now());
-        c.wait_for_next(0);
+        c.wait_for_next(0, || {});
         assert!(Instant::now() >= c.at(1));
         let armed = |c: &TickClock| c.timer.as_ref().and_then(TickTimer::armed);
         // Armed for the end of tick 1, so tick 1's `arm` makes no syscall and its command
@@ -209,7 +210,7 @@ mod tests {
         c.excuse(Duration::from_micros(300));
         assert_eq!(armed(&c), Some(c.wake_after(1)));
         assert_eq!(c.wake_after(1), w1 + Duration::from_micros(300));
-        c.wait_for_next(1);
+        c.wait_for_next(1, || {});
         assert!(Instant::now() >= c.at(2));
         assert_eq!(armed(&c), Some(c.wake_after(2)));
     }

@@ -47,6 +47,14 @@ pub struct DriverArgs {
     /// a tenth of the period; costs about this much CPU per period.
     #[arg(long, value_name = "US", default_value_t = 50)]
     pub tick_spin_us: u64,
+    /// Host clock: ring the estimator's doorbell when the spin to the tick starts, ahead of
+    /// the sample, so that the sample's own ring makes no syscall and the wake-up leaves the
+    /// sample's path. Right only when the estimator shares this core at a lower SCHED_FIFO
+    /// priority, so that it cannot run before the driver blocks for its command; `arm-launch`
+    /// sets it for `--placement same-core` with real-time priorities. Elsewhere it costs the
+    /// estimator a wasted wake-up per tick (and loses nothing).
+    #[arg(long)]
+    pub wake_ahead: bool,
     /// Test hook: stamp samples with this contract version to exercise the peers' refusal.
     #[arg(long, hide = true)]
     pub contract_version_for_test: Option<u32>,
@@ -137,6 +145,7 @@ fn setup(driver: &impl Driver, config: &DriverConfig, args: &DriverArgs) -> Setu
         wire_version: args.contract_version_for_test.unwrap_or(CONTRACT_VERSION),
         gate: CommandGate::new(config.torque_limit(), config.safety().over_limit),
         position_limit,
+        wake_ahead: args.wake_ahead,
     }
 }
 

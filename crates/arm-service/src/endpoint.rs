@@ -237,6 +237,15 @@ impl<T: Contract> SampleTx<T> {
         }
     }
 
+    /// Rings the doorbell ahead of the next send, so that the send's own ring, finding the
+    /// receivers woken already, makes no syscall (`arm_doorbell`, "Ringing ahead"). Only for
+    /// a sender whose receivers cannot run before it blocks: on its core at a lower
+    /// `SCHED_FIFO` priority. A receiver that does run early (another core) polls, finds
+    /// nothing and sleeps again, and the send wakes it: correct, but a wasted wake-up.
+    pub fn wake_ahead(&self) {
+        self.bell.ring_ahead();
+    }
+
     /// Takes the prepared sample (or loans one and initialises it to `T::default()`), lets
     /// `f` fill it in place, sends it and wakes the receivers (doorbell first: it is the
     /// default wait).

@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use arm_schema::Role;
+use arm_service::{RunMode, WaitStrategy};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 
@@ -92,7 +93,11 @@ pub fn supervise(
             return Ok(outcome);
         }
     }
-    let (plant_exe, plant_args) = driver_command(args, &bin_dir, common(Role::Driver))?;
+    let mut drv_args = common(Role::Driver);
+    if wake_ahead(args, &pins) {
+        drv_args.push("--wake-ahead".into());
+    }
+    let (plant_exe, plant_args) = driver_command(args, &bin_dir, drv_args)?;
     children.push(spawn(dir, "plant", plant_exe, plant_args)?);
     let mut outcome = Watch::new(children, onlookers).run(dir, stop)?;
     outcome.recorder = recorder_note.or(outcome.recorder);
@@ -171,6 +176,19 @@ fn service_args(
         v.push(c.to_string());
     }
     v
+}
+
+/// Whether the simulated plant rings the estimator's doorbell ahead of each sample (the
+/// driver's `--wake-ahead`): only where the estimator cannot run before the plant blocks for
+/// its command, that is both pinned to one core, the plant at the higher SCHED_FIFO priority,
+/// the estimator sleeping on the doorbell. Other drivers get it as a `--driver-arg`.
+fn wake_ahead(args: &Args, pins: &Pins) -> bool {
+    args.driver == "sim"
+        && args.mode == RunMode::Realtime
+        && args.wait_strategy() == WaitStrategy::Futex
+        && args.effective_rt_priority() > 0
+        && pins.driver.is_some()
+        && pins.driver == pins.estimator
 }
 
 /// The driver's executable (`--driver`) and its arguments: `common` plus `--cycles`, the
@@ -389,6 +407,28 @@ mod tests {
                 .contains("--mode lockstep --wait yield --spin-us 20 --rt-priority 0"),
             "{ctl:?}"
         );
+    }
+
+    #[test]
+    fn the_plant_wakes_ahead_only_on_the_estimators_core_above_it_and_on_the_doorbell() {
+        use arm_service::launch::Placement;
+        let same = Pins::preset(Placement::SameCore);
+        assert!(wake_ahead(&parse(&[]), &same));
+        assert!(!wake_ahead(&parse(&[]), &Pins::preset(Placement::Spread)));
+        assert!(!wake_ahead(
+            &parse(&[]),
+            &Pins::preset(Placement::PlantAlone)
+        ));
+        assert!(!wake_ahead(&parse(&[]), &Pins::preset(Placement::None)));
+        for other in [
+            &["--rt-priority", "0"][..],
+            &["--wait", "event"],
+            &["--wait", "yield"],
+            &["--mode", "lockstep"],
+            &["--driver", "udp"],
+        ] {
+            assert!(!wake_ahead(&parse(other), &same), "{other:?}");
+        }
     }
 
     #[test]
