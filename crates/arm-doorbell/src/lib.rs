@@ -367,7 +367,7 @@ mod tests {
     extern crate iceoryx2_bb_loggers;
 
     use super::*;
-    use std::sync::atomic::{AtomicBool, AtomicU64};
+    use std::sync::atomic::AtomicU64;
     use std::sync::Arc;
 
     fn unique(tag: &str) -> String {
@@ -448,26 +448,18 @@ mod tests {
         assert_eq!(waiter.join().expect("join"), Wake::Rung);
     }
 
-    /// The protocol under contention: a sender publishes a counter then rings, a receiver in
-    /// another mapping reads `seen`, polls, and waits with a long timeout. A lost wake-up
-    /// would leave the receiver asleep for the whole timeout, which the test detects by
-    /// counting waits that timed out with data pending.
-    #[test]
-    fn no_wake_up_is_lost_under_contention() {
-        const N: u64 = 20_000;
-        let name = unique("race");
-        let _c = Cleanup(name.clone());
-        let tx = Doorbell::open(&name).expect("tx");
-        let data = Arc::new(AtomicU64::new(0));
-        let done = Arc::new(AtomicBool::new(false));
-        let (d, f, n) = (data.clone(), done.clone(), name.clone());
-        let receiver = std::thread::spawn(move || {
-            let rx = Doorbell::open(&n).expect("rx");
-            let mut got = 0;
-            let mut timeouts = 0u64;
-            while got < N {
+    const RACE_ROUNDS: u64 = 20_000;
+
+    /// The receiver of the contention tests, in its own mapping of `name`: reads `seen`,
+    /// polls `data` and waits with a long timeout, until it has seen `RACE_ROUNDS`. Returns
+    /// the waits that timed out: a lost wake-up leaves a wait asleep for its whole timeout.
+    fn race_receiver(name: String, data: Arc<AtomicU64>) -> std::thread::JoinHandle<u64> {
+        std::thread::spawn(move || {
+            let rx = Doorbell::open(&name).expect("rx");
+            let (mut got, mut timeouts) = (0, 0u64);
+            while got < RACE_ROUNDS {
                 let seen = rx.seen();
-                let now = d.load(Ordering::SeqCst);
+                let now = data.load(Ordering::SeqCst);
                 if now > got {
                     got = now;
                     continue;
@@ -482,19 +474,31 @@ mod tests {
                     timeouts += 1;
                 }
             }
-            f.store(true, Ordering::SeqCst);
             timeouts
-        });
-        for i in 1..=N {
+        })
+    }
+
+    /// The protocol under contention: a sender publishes a counter then rings, against
+    /// [`race_receiver`] in another mapping.
+    #[test]
+    fn no_wake_up_is_lost_under_contention() {
+        let name = unique("race");
+        let _c = Cleanup(name.clone());
+        let tx = Doorbell::open(&name).expect("tx");
+        let data = Arc::new(AtomicU64::new(0));
+        let receiver = race_receiver(name.clone(), data.clone());
+        for i in 1..=RACE_ROUNDS {
             data.store(i, Ordering::SeqCst);
             tx.ring();
             if i % 64 == 0 {
                 std::thread::yield_now();
             }
         }
-        let timeouts = receiver.join().expect("join");
-        assert!(done.load(Ordering::SeqCst));
-        assert_eq!(timeouts, 0, "a wait slept through a ring");
+        assert_eq!(
+            receiver.join().expect("join"),
+            0,
+            "a wait slept through a ring"
+        );
     }
 
     /// The same with a ring ahead of each publish: the receiver in another thread runs
@@ -502,30 +506,13 @@ mod tests {
     /// again, which the ring after the data must not skip.
     #[test]
     fn no_wake_up_is_lost_when_ringing_ahead() {
-        const N: u64 = 20_000;
         let name = unique("ahead-race");
         let _c = Cleanup(name.clone());
         let tx = Doorbell::open(&name).expect("tx");
         let data = Arc::new(AtomicU64::new(0));
-        let (d, n) = (data.clone(), name.clone());
-        let receiver = std::thread::spawn(move || {
-            let rx = Doorbell::open(&n).expect("rx");
-            let (mut got, mut timeouts) = (0, 0u64);
-            while got < N {
-                let seen = rx.seen();
-                let now = d.load(Ordering::SeqCst);
-                if now > got {
-                    got = now;
-                    continue;
-                }
-                if rx.wait(seen, Duration::from_secs(10)) == Wake::TimedOut {
-                    timeouts += 1;
-                }
-            }
-            timeouts
-        });
+        let receiver = race_receiver(name.clone(), data.clone());
         let mut skipped = 0u64;
-        for i in 1..=N {
+        for i in 1..=RACE_ROUNDS {
             tx.ring_ahead();
             data.store(i, Ordering::SeqCst);
             let calls = tx.wake_calls();
