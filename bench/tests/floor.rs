@@ -115,7 +115,7 @@ fn ring(exe: &Path, dir: &Path, domain: &str, v: Variant) -> Result<[RoleResult;
 #[test]
 fn every_floor_stage_variant_completes_every_cycle() {
     let exe = PathBuf::from(env!("CARGO_BIN_EXE_arm-bench"));
-    let root = std::env::temp_dir().join(format!("arm-bench-floor-{}", std::process::id()));
+    let root = arm_testkit::tmp("arm-bench", "floor");
     let domain = format!("bflt{}", std::process::id());
     let mut problems = Vec::new();
     for v in Variant::ALL.into_iter().filter(|v| v.native()) {
@@ -159,5 +159,4 @@ fn every_floor_stage_variant_completes_every_cycle() {
         }
     }
     assert!(problems.is_empty(), "{}", problems.join("\n"));
-    let _ = std::fs::remove_dir_all(&root);
 }

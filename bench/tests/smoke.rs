@@ -49,9 +49,7 @@ fn bench_run_writes_json_with_the_required_keys() {
             bin_dir.join(b).display()
         );
     }
-    let dir = std::env::temp_dir().join(format!("arm-bench-smoke-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = arm_testkit::tmp("arm-bench", "smoke");
     let out = dir.join("latest.json");
     let domain = format!("bsmk{}", std::process::id());
     let mut child = Command::new(&exe)
@@ -112,7 +110,6 @@ fn bench_run_writes_json_with_the_required_keys() {
         printed.contains("## Goals"),
         "Markdown not printed on stdout"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The JSON at `out` carries the machine, every entry's keys, every kind of entry with

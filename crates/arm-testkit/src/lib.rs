@@ -57,12 +57,55 @@ pub fn serial() -> MutexGuard<'static, ()> {
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// A fresh, empty temp folder `<prefix>-<name>-<pid>`.
-pub fn tmp(prefix: &str, name: &str) -> PathBuf {
+/// A fresh, empty temp folder `<prefix>-<name>-<pid>`, removed when the returned guard drops.
+pub fn tmp(prefix: &str, name: &str) -> TmpDir {
     let d = std::env::temp_dir().join(format!("{prefix}-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    TmpDir(d)
+}
+
+/// A test's temp folder ([`tmp`]). Dropped at the end of a passing test, it removes the
+/// folder, so test runs do not fill the disk with run logs; a failing (panicking) test keeps
+/// it and says where, since its logs are the evidence. (`tempfile::TempDir` removes it in
+/// both cases and picks a random name; the name here says which test it was.)
+#[derive(Debug)]
+pub struct TmpDir(PathBuf);
+
+impl TmpDir {
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl std::ops::Deref for TmpDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TmpDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for TmpDir {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Drop for TmpDir {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("test failed: its files are kept in {}", self.0.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
 }
 
 /// The paper scenario with the text replacements `replace` applied in order (each must
@@ -148,6 +191,25 @@ pub fn json(path: &Path) -> serde_json::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_temp_folder_is_removed_after_a_passing_test_and_kept_after_a_failing_one() {
+        let d = tmp("arm-testkit", "drop");
+        let path = d.to_path_buf();
+        std::fs::write(d.join("f"), "x").unwrap();
+        drop(d);
+        assert!(!path.exists());
+
+        let failing = std::thread::spawn(|| {
+            let d = tmp("arm-testkit", "panic");
+            std::fs::write(d.join("f"), "x").unwrap();
+            panic!("a failing test");
+        });
+        assert!(failing.join().is_err());
+        let kept = std::env::temp_dir().join(format!("arm-testkit-panic-{}", std::process::id()));
+        assert!(kept.join("f").exists());
+        std::fs::remove_dir_all(kept).unwrap();
+    }
 
     #[test]
     fn scenario_edits_waits_and_json() {

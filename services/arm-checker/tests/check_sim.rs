@@ -78,7 +78,6 @@ fn simulated_arm_passes_every_behavioural_clause_and_reports_the_timing_clauses(
     c.assert_timing_reported(&TIMING_CLAUSES);
     assert_eq!(c.report["timing_judged"], false);
     assert_eq!(c.code(), Some(0), "{}", c.text());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -122,7 +121,6 @@ fn driver_ticking_at_another_rate_fails_rate_and_jitter_only() {
         values["mean_period_ns"].as_f64().unwrap() > 1.9e6,
         "{values}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -158,12 +156,10 @@ fn driver_stamping_another_contract_version_fails_sample_headers_only() {
     );
     assert_fails_only(&c, "sample_headers", "sequence_gaps");
     assert_eq!(c.report["behaviour_pass"], false);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn missing_driver_is_a_usage_error_with_exit_2() {
-    let dir = tmp("missing");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_arm-check-driver"))
         .args(["--driver", "/nonexistent/arm-driver"])
         .output()
@@ -171,5 +167,4 @@ fn missing_driver_is_a_usage_error_with_exit_2() {
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/nonexistent/arm-driver not found"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

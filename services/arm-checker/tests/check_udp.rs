@@ -42,5 +42,4 @@ fn udp_driver_against_the_robot_emulator_passes_every_behavioural_clause() {
     c.assert_timing_reported(&["rate_and_jitter", "rate_without_commands"]);
     assert_eq!(c.code(), Some(0), "{}", c.text());
     eprintln!("{}", c.text());
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -136,7 +136,6 @@ fn a_realtime_run_records_every_cycle_on_each_channel_with_the_values_of_run_csv
         "{:?}",
         summary.warnings
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -159,7 +158,6 @@ fn no_record_runs_the_loop_without_a_recorder() {
     assert!(run.join("run.csv").exists());
     assert!(!run.join("run.mcap").exists());
     assert!(!run.join("recorder.log").exists());
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -198,7 +196,6 @@ fn a_recorder_that_cannot_start_is_a_warning_and_the_run_goes_on() {
         summary.warnings
     );
     assert!(summary.safe_stop.is_none());
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -254,5 +251,4 @@ fn the_driver_does_not_start_its_loop_on_an_onlooker_alone() {
     let counts: Value =
         serde_json::from_slice(&std::fs::read(dir.join("record.json")).unwrap()).unwrap();
     assert_eq!(counts["sensor"], 0, "{counts}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }

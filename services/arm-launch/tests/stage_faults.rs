@@ -142,7 +142,6 @@ fn a_failed_send_is_counted_by_the_stage_and_the_run_goes_on() {
         .count();
     assert!(applied > 1400, "the other ticks were served: {applied}");
     assert_estimates_follow_every_sample(&cfg, &plant_rows, &est_rows);
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -177,7 +176,6 @@ fn stages_write_their_summaries_when_the_driver_vanishes() {
     assert!(c.cycles >= 300, "{c:#?}");
     assert_eq!((e.send_failures, c.send_failures), (0, 0));
     assert_eq!(c.counters.get("compensation"), Some(&1), "{c:#?}");
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -192,7 +190,6 @@ fn a_stage_stopped_by_a_signal_before_any_input_writes_its_summary() {
     let c = stage_summary(&d, Role::Controller);
     assert_eq!(c.stop_reason, StopReason::Signal, "{c:#?}");
     assert_eq!((c.cycles, c.lost_samples, c.refused_inputs), (0, 0, 0));
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -226,5 +223,4 @@ fn a_stage_refusing_every_sample_stops_failing_and_writes_its_summary() {
         p.signal(nix::sys::signal::Signal::SIGTERM);
         p.wait(Duration::from_secs(20));
     }
-    std::fs::remove_dir_all(&d).unwrap();
 }

@@ -15,7 +15,7 @@ use common::{bin_dir, launcher_in, scenario_with, serial, tmp, wait_rows, Proc};
 /// One test's temp folder and paper scenario, its turn (`serial`) held while it lives.
 struct Case {
     _serial: MutexGuard<'static, ()>,
-    dir: PathBuf,
+    dir: arm_testkit::TmpDir,
     cfg: PathBuf,
 }
 
@@ -29,11 +29,6 @@ impl Case {
             dir,
             cfg,
         }
-    }
-
-    /// Removes the folder (a failed test leaves it for a look).
-    fn done(self) {
-        std::fs::remove_dir_all(&self.dir).unwrap();
     }
 }
 
@@ -141,7 +136,6 @@ fn lockstep_run_is_byte_identical_to_in_process_simulation_and_repeatable() {
         assert!(s.safe_stop.is_none());
         assert_eq!(s.latency_ns.as_ref().unwrap()["loop"].count, 20_000);
     }
-    c.done();
 }
 
 /// A scenario shipped in `config/`.
@@ -210,7 +204,6 @@ fn realistic_arm_with_the_designed_gain_holds_the_papers_claim_in_lockstep_and_r
     let s = summary(&rt, "ndo_on");
     assert_eq!(s.mode.as_deref(), Some("realtime"));
     claim(&s, "realtime");
-    c.done();
 }
 
 #[test]
@@ -249,7 +242,6 @@ fn realtime_paper_run_matches_the_control_core_steady_state() {
     // The plots of Fig. 4-15 were written.
     let plots: Vec<_> = std::fs::read_dir(out.join("plots")).unwrap().collect();
     assert!(plots.len() >= 7);
-    c.done();
 }
 
 #[test]
@@ -308,7 +300,6 @@ fn sigint_to_the_launcher_keeps_complete_logs_and_leaves_no_process() {
         "{:?}",
         s.warnings
     );
-    c.done();
 }
 
 #[test]
@@ -366,7 +357,6 @@ fn sigkilled_run_leftovers_are_cleaned_at_next_start() {
     );
     let run = arm_report::csv::read_run_csv(&out.join("ndo_on/run.csv")).unwrap();
     assert_eq!(run.records.len(), 2000);
-    c.done();
 }
 
 #[test]
@@ -394,7 +384,6 @@ fn mismatched_contract_version_is_refused_with_a_clear_error() {
     assert!(err.contains("estimator failed"), "{err}");
     assert!(err.contains("contract v99"), "{err}");
     assert!(processes_of_domain("sys_contract").is_empty());
-    c.done();
 }
 
 #[test]
@@ -422,5 +411,4 @@ fn invalid_config_is_refused_by_every_process_with_the_field_named() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains("arm.link_mass_kg[1] = -2"), "{name}: {err}");
     }
-    std::fs::remove_dir_all(&d).unwrap();
 }

@@ -115,7 +115,6 @@ fn arm_top_shows_the_running_loop_in_a_terminal_and_detaches_on_q() {
     let s = read_summary(&out.join("ndo_on").join("summary.json")).unwrap();
     assert!(s.safe_stop.is_none() && s.completed, "{:?}", s.safe_stop);
     keep_screen(&dir);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// `ARM_TOP_SCREEN=<file>` keeps the captured screen (the README's capture comes from it).

@@ -197,7 +197,6 @@ fn lockstep_emulator_rejects_and_counts_bad_torques_and_never_applies_them() {
     let line = err.lines().rev().find(|l| l.starts_with('{')).unwrap();
     let from_stderr: serde_json::Value = serde_json::from_str(line).unwrap();
     assert_eq!(from_stderr, s);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// Judged in the robot's own ticks, not in wall time: whether or not the answer to STATE `a`
@@ -322,7 +321,6 @@ fn realtime_emulator_watchdog_and_safe_command_zero_the_torque() {
     );
     assert_eq!(s["mode"], "realtime");
     assert!(read(&dir, "emu.err").contains("watchdog applies zero torque"));
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -371,7 +369,6 @@ fn emulator_refuses_wrong_sessions_with_a_clear_log_line() {
         "{log}"
     );
     assert!(log.contains("a session with 127.0.0.1:"), "{log}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

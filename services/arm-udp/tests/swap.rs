@@ -6,7 +6,7 @@
 mod common;
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use arm_control::config::Scenario;
@@ -19,11 +19,12 @@ use common::{
 
 /// A running stack: emulator, estimator, controller, bridge.
 struct Stack {
-    dir: PathBuf,
     emu: Kid,
     est: Kid,
     ctl: Kid,
     drv: Kid,
+    /// Last: removed after the processes are gone.
+    dir: arm_testkit::TmpDir,
 }
 
 /// Starts the stack for `cycles` ticks. In realtime the processes run as they are (they
@@ -313,7 +314,6 @@ fn udp_bridge_runs_the_unchanged_stack_in_realtime_rejecting_injected_faults() {
     );
     // Converging toward the setpoint (0) from 1.5 rad, as the simulator does.
     assert!(last[q1].abs() < 0.75 && last[q2].abs() < 0.75, "{last:?}");
-    std::fs::remove_dir_all(&st.dir).unwrap();
 }
 
 #[test]
@@ -356,7 +356,6 @@ fn udp_bridge_in_lockstep_reproduces_the_in_process_simulation_bit_for_bit() {
         }
         assert!((row[col(&h, "t")] - r.t).abs() < 1e-12);
     }
-    std::fs::remove_dir_all(&st.dir).unwrap();
 }
 
 #[test]
@@ -435,7 +434,6 @@ fn launcher_swaps_the_simulator_for_the_udp_bridge_with_one_option() {
             }
         }
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -497,7 +495,6 @@ fn killing_the_controller_puts_the_robot_in_its_safe_state_through_udp() {
     for row in &rows[cycle as usize..] {
         assert_eq!((row[u1], row[u2]), (0.0, 0.0));
     }
-    std::fs::remove_dir_all(&st.dir).unwrap();
 }
 
 #[test]
@@ -544,5 +541,4 @@ fn bridge_refuses_a_robot_in_another_mode() {
         err.contains("runs in lockstep mode, the driver in realtime mode"),
         "{err}"
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }

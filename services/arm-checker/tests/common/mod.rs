@@ -14,7 +14,7 @@ pub fn bin_dir() -> PathBuf {
 }
 
 /// A fresh directory for one test.
-pub fn tmp(name: &str) -> PathBuf {
+pub fn tmp(name: &str) -> arm_testkit::TmpDir {
     arm_testkit::tmp("arm-checker-test", name)
 }
 

@@ -40,7 +40,7 @@ pub fn launcher_in(bins: &Path, cfg: &Path, out: &Path, extra: &[&str]) -> Comma
 }
 
 /// A fresh temp folder for test `name`.
-pub fn tmp(name: &str) -> PathBuf {
+pub fn tmp(name: &str) -> arm_testkit::TmpDir {
     arm_testkit::tmp("arm-sys", name)
 }
 

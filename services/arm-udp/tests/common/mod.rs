@@ -19,7 +19,7 @@ pub fn bin_dir() -> PathBuf {
 }
 
 /// A fresh directory for one test.
-pub fn tmp(name: &str) -> PathBuf {
+pub fn tmp(name: &str) -> arm_testkit::TmpDir {
     arm_testkit::tmp("arm-udp", name)
 }
 
