@@ -18,4 +18,4 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh >&2
 cargo build --release --quiet -p arm-launch -p arm-plant -p arm-estimator -p arm-controller -p bench \
     -p arm-record -p arm-top
-exec target/release/arm-bench run "$@"
+exec "${CARGO_TARGET_DIR:-target}/release/arm-bench" run "$@"

@@ -14,4 +14,4 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh >&2
 cargo build --release --quiet -p arm-design
-exec target/release/arm-design "$@"
+exec "${CARGO_TARGET_DIR:-target}/release/arm-design" "$@"

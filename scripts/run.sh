@@ -13,4 +13,5 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh >&2
 cargo build --release --quiet -p arm-launch -p arm-plant -p arm-estimator -p arm-controller -p arm-udp \
     -p arm-record -p arm-top -p arm-param
-exec target/release/arm-launch "$@"
+# Where cargo put the build: a CARGO_TARGET_DIR shared with other checkouts, or ./target.
+exec "${CARGO_TARGET_DIR:-target}/release/arm-launch" "$@"
