@@ -145,7 +145,7 @@ pub fn remove_stale_nodes(config: &Config) -> Result<StaleCleanup, NodeListFailu
 /// with its resources held.
 pub fn create_node(domain: &str, name: &str) -> Result<(Node<Ipc>, StaleCleanup), NodeSetupError> {
     let config = domain_config(domain)?;
-    let _ = stop::stop_requested();
+    stop::install();
     let stale = remove_stale_nodes(&config).map_err(|source| NodeSetupError::List {
         domain: domain.to_owned(),
         source,

@@ -90,8 +90,9 @@ impl TickTimer {
         }
         self.armed = None;
         let mut expirations = [0u8; 8];
-        // A stop signal ends the sleep early (the loop checks for the stop next); any other
-        // signal sleeps on.
+        // The stop signals' handlers restart the read (SA_RESTART, `crate::stop`), so the
+        // sleep lasts to the timer, at most a period; a signal whose handler does not restart
+        // it ends the sleep early only if it was a stop, else it sleeps on.
         while nix::unistd::read(self.fd.as_fd().as_raw_fd(), &mut expirations)
             == Err(nix::errno::Errno::EINTR)
             && !crate::stop_requested()
