@@ -164,7 +164,7 @@ pub fn write_run_csv_to<W: Write>(w: &mut W, run: &RunRecord) -> io::Result<()> 
     check_n(n)?;
     w.write_all(csv_header(n).as_bytes())?;
     w.write_all(b"\n")?;
-    let mut num = ryu::Buffer::new();
+    let mut num = zmij::Buffer::new();
     let mut int = itoa_buf::Buffer::new();
     for r in &run.records {
         w.write_all(num.format(r.t).as_bytes())?;

@@ -2,10 +2,11 @@
 //! merged by the launcher into `run.csv` / `timing.csv`. One definition of each layout, used
 //! by the writer and the reader, so the columns cannot drift apart.
 //!
-//! Floats are written in their shortest round-trip form (`ryu`, integers with `itoa`: both
-//! several times faster than `core::fmt`, and formatting is most of what the writer
-//! threads cost), so the launcher parses back exactly the bits each process computed (what
-//! makes lockstep runs byte-identical to the in-process simulator).
+//! Floats are written in their shortest round-trip form, so the launcher parses back exactly
+//! the bits each process computed (what makes lockstep runs byte-identical to the in-process
+//! simulator). Formatting is most of what the writer threads cost, so floats go through
+//! `zmij` (about 26 ns per f64 on this machine, `ryu` 57 ns, `core::fmt` several times more;
+//! the digits are ryu's, a positive exponent is written `e+21`) and integers through `itoa`.
 //!
 //! [`CsvLog`]: crate::CsvLog
 
@@ -25,7 +26,7 @@ fn push_columns(h: &mut String, prefixes: &[&str], n: usize) {
 
 /// Appends `,{v}` for each value, in its shortest round-trip form.
 fn push_values<'a>(out: &mut String, values: impl Iterator<Item = &'a f64>) {
-    let mut buf = ryu::Buffer::new();
+    let mut buf = zmij::Buffer::new();
     for &v in values {
         out.push(',');
         out.push_str(buf.format(v));
