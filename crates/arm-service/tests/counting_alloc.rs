@@ -7,7 +7,11 @@ arm_service::counting_allocator!();
 use arm_service::LoopMeter;
 
 /// The allocation counter is process-wide, so one test function runs every part in turn
-/// (parallel tests, and the harness reporting them, would count into each other).
+/// (parallel tests would count into each other). Even so the harness's main thread
+/// allocates when it first blocks waiting for this test's result (its channel's waker
+/// entry), and on a host that delays that thread this lands inside a measured window: a
+/// "nothing allocated" check counts the test thread's own allocations (the loop-thread
+/// count), never the process-wide one.
 #[test]
 fn allocation_counting() {
     counts_every_allocation_in_the_loop_and_none_outside();
@@ -53,7 +57,7 @@ fn counts_every_allocation_in_the_loop_and_none_outside() {
     assert!(cost.allocs_per_cycle >= 1.0);
     drop((before, kept));
 
-    // Work on pre-allocated memory only: nothing counted.
+    // Work on pre-allocated memory only: nothing counted on this thread.
     let mut buf = vec![0.0f64; 256];
     let m = LoopMeter::start();
     for k in 0..1000 {
@@ -62,7 +66,7 @@ fn counts_every_allocation_in_the_loop_and_none_outside() {
         }
     }
     std::hint::black_box(&buf);
-    assert_eq!(m.finish(1000, 0).allocs_in_loop, 0);
+    assert_eq!(m.finish(1000, 0).loop_thread_allocs, 0);
 }
 
 /// Where the heap is touched on the sample path. iceoryx2 0.10 allocates one `Arc` per
@@ -87,13 +91,13 @@ fn iceoryx2_send_allocates_once_per_sample_and_nothing_else_does() {
     for k in 0..100u64 {
         let m = LoopMeter::start();
         tx.send_with(|s| s.header.seq = k).unwrap();
-        in_send += m.allocs_so_far();
+        in_send += m.finish(1, 1).loop_thread_allocs;
         let m = LoopMeter::start();
         let s = rx.recv(Duration::from_millis(10)).unwrap().expect("sample");
         lat.record(s.header.seq + 1);
         assert!(rx.recv(Duration::from_micros(100)).unwrap().is_none());
         assert_eq!(rx.publisher_count(), 1);
-        in_rest += m.allocs_so_far();
+        in_rest += m.finish(1, 0).loop_thread_allocs;
     }
     assert_eq!(in_send, 100, "send_with: one allocation per sample");
     assert_eq!(in_rest, 0, "receive, wait, record: no allocation");
