@@ -7,11 +7,13 @@ use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::stack::{Controller, Estimator, Plant};
 use arm_control::MAX_LINKS;
-use stats_alloc::{Region, StatsAlloc, INSTRUMENTED_SYSTEM};
-use std::alloc::System;
+use arm_loop_alloc::{loop_thread_allocations, mark_loop_thread, LoopCounting};
 
+/// Counts per thread: another thread of the test process (the harness's main thread, when it
+/// first blocks for the result) may allocate while a window is open, on a host that delays
+/// it, so the checks count this thread's allocations and reallocations only.
 #[global_allocator]
-static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
+static GLOBAL: LoopCounting = LoopCounting::new();
 
 /// Every realism knob of the plant on (encoders, friction, actuator).
 fn realistic() -> Scenario {
@@ -57,19 +59,28 @@ fn cycles_do_not_allocate(s: Scenario) {
     };
     cycle(&mut plant, &mut est, &mut ctl);
     let mut other = Plant::new(&s);
-    let plant_only = Region::new(GLOBAL);
+    mark_loop_thread();
+    // The counter counts at all (else the checks below could not fail).
+    let probe = loop_thread_allocations();
+    drop(std::hint::black_box(Box::new(0u64)));
+    assert_eq!(loop_thread_allocations(), probe + 1);
+
+    let plant_only = loop_thread_allocations();
     for _ in 0..500 {
         other.step(&[1.0, -1.0]);
     }
-    assert_eq!(plant_only.change().allocations, 0, "Plant::step allocates");
+    assert_eq!(
+        loop_thread_allocations() - plant_only,
+        0,
+        "Plant::step allocates"
+    );
 
-    let region = Region::new(GLOBAL);
+    let before = loop_thread_allocations();
     for _ in 0..2000 {
         cycle(&mut plant, &mut est, &mut ctl);
     }
-    let stats = region.change();
-    assert_eq!(stats.allocations, 0, "{stats:?}");
-    assert_eq!(stats.reallocations, 0, "{stats:?}");
+    // Allocations and reallocations alike.
+    assert_eq!(loop_thread_allocations() - before, 0);
     // Still a sane closed loop (the test would be empty if the loop had diverged to NaN).
     assert!(plant.state()[..4 * n].iter().all(|v| v.is_finite()));
 }

@@ -33,6 +33,8 @@ fn retune_and_the_next_step_allocate_nothing() {
     }
     let cost = m.finish(2, 0);
     assert!(cost.alloc_counting);
-    assert_eq!(cost.allocs_in_loop, 0, "{cost:?}");
+    // This thread's own count: another thread of the test process (the harness's main
+    // thread) may allocate inside the window on a host that delays it.
+    assert_eq!(cost.loop_thread_allocs, 0, "{cost:?}");
     drop(tunings);
 }
