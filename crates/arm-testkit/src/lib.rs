@@ -72,13 +72,6 @@ pub fn tmp(prefix: &str, name: &str) -> TmpDir {
 #[derive(Debug)]
 pub struct TmpDir(PathBuf);
 
-impl TmpDir {
-    /// The folder.
-    pub fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
 impl std::ops::Deref for TmpDir {
     type Target = Path;
     fn deref(&self) -> &Path {
