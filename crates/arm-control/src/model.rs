@@ -346,24 +346,35 @@ impl ArmModel {
     }
 }
 
-/// Solves `m z = rhs` in place for a symmetric positive-definite n x n `m` (Cholesky; `m` is
+/// Solves `m z = rhs` in place for a symmetric positive-definite n x n `m` (`m` is
 /// overwritten by its factor, `rhs` by z). Hand-written because faer's dense routines are built
 /// for larger matrices and this runs every RK4 stage; see the benchmark in the README.
+///
+/// Square-root-free Cholesky (LDLᵀ, unit lower L below the diagonal, D's reciprocals on it):
+/// one division per row and no square root. The plain LLᵀ form put a square root and n + 1
+/// divisions per row on the stage's dependency chain, a third of the plant's simulation
+/// time per period on this machine class.
 #[inline]
 pub fn cholesky_solve(n: usize, m: &mut SmallMat, rhs: &mut [f64; MAX_LINKS]) {
+    // d[k] = D_kk; the diagonal of `m` ends up holding 1 / D_kk.
+    let mut d = [0.0; MAX_LINKS];
     for j in 0..n {
-        let mut d = m[j][j];
+        // w[k] = L_jk D_kk, so that L_ij = (m_ij − Σ_k L_ik w_k) / D_jj.
+        let mut w = [0.0; MAX_LINKS];
+        let mut djj = m[j][j];
         for k in 0..j {
-            d -= m[j][k] * m[j][k];
+            w[k] = m[j][k] * d[k];
+            djj -= m[j][k] * w[k];
         }
-        let d = d.sqrt();
-        m[j][j] = d;
+        d[j] = djj;
+        let inv = 1.0 / djj;
+        m[j][j] = inv;
         for i in j + 1..n {
             let mut v = m[i][j];
             for k in 0..j {
-                v -= m[i][k] * m[j][k];
+                v -= m[i][k] * w[k];
             }
-            m[i][j] = v / d;
+            m[i][j] = v * inv;
         }
     }
     for i in 0..n {
@@ -371,14 +382,14 @@ pub fn cholesky_solve(n: usize, m: &mut SmallMat, rhs: &mut [f64; MAX_LINKS]) {
         for k in 0..i {
             v -= m[i][k] * rhs[k];
         }
-        rhs[i] = v / m[i][i];
+        rhs[i] = v;
     }
     for i in (0..n).rev() {
-        let mut v = rhs[i];
+        let mut v = rhs[i] * m[i][i];
         for k in i + 1..n {
             v -= m[k][i] * rhs[k];
         }
-        rhs[i] = v / m[i][i];
+        rhs[i] = v;
     }
 }
 
@@ -427,6 +438,11 @@ pub struct Rk4 {
     h: f64,
     /// Scratch for the mass matrix of each stage.
     m: SmallMat,
+    /// The stages' slopes and state: kept, not cleared per period, so that a step touches
+    /// only their first 4n entries (five 64-entry arrays zeroed per period were most of
+    /// the step's stack traffic at n = 2).
+    k: [[f64; MAX_STATES]; 4],
+    tmp: [f64; MAX_STATES],
 }
 
 impl Rk4 {
@@ -437,6 +453,8 @@ impl Rk4 {
             substeps,
             h: dt / f64::from(substeps),
             m: [[0.0; MAX_LINKS]; MAX_LINKS],
+            k: [[0.0; MAX_STATES]; 4],
+            tmp: [0.0; MAX_STATES],
         }
     }
 
@@ -452,8 +470,10 @@ impl Rk4 {
         mut dist: impl FnMut(f64, &mut [f64; 2 * MAX_LINKS]),
     ) {
         let n = self.n;
-        // RK4 evaluates the two middle stages at the same time, and `f` keeps the last value
-        // written, so a disturbance that depends on time only is evaluated once per time.
+        // RK4 evaluates the two middle stages at the same time, and a substep's last stage at
+        // its successor's first (`step_with` computes both alike), and `f` keeps the last
+        // value written: a disturbance that depends on time only is evaluated once per
+        // distinct time, 2 · substeps + 1 times per period.
         let mut f_time = f64::NAN;
         self.step_with(model, x, t, |ts, _, ua, f| {
             ua[..n].copy_from_slice(&u[..n]);
@@ -479,30 +499,29 @@ impl Rk4 {
         let h = self.h;
         let mut u = [0.0; MAX_LINKS];
         let mut f = [0.0; 2 * MAX_LINKS];
-        let mut k1 = [0.0; MAX_STATES];
-        let mut k2 = [0.0; MAX_STATES];
-        let mut k3 = [0.0; MAX_STATES];
-        let mut k4 = [0.0; MAX_STATES];
-        let mut tmp = [0.0; MAX_STATES];
+        let [k1, k2, k3, k4] = &mut self.k;
+        let tmp = &mut self.tmp;
         for s in 0..self.substeps {
             let ts = t + f64::from(s) * h;
+            // The next substep's start, computed as it will compute it: the same bits.
+            let t_end = t + f64::from(s + 1) * h;
             forcing(ts, &x[..ns], &mut u, &mut f);
-            model.derivative_in(&x[..ns], &u[..n], &f, &mut k1, &mut self.m);
+            model.derivative_in(&x[..ns], &u[..n], &f, k1, &mut self.m);
             for i in 0..ns {
                 tmp[i] = x[i] + 0.5 * h * k1[i];
             }
             forcing(ts + 0.5 * h, &tmp[..ns], &mut u, &mut f);
-            model.derivative_in(&tmp[..ns], &u[..n], &f, &mut k2, &mut self.m);
+            model.derivative_in(&tmp[..ns], &u[..n], &f, k2, &mut self.m);
             for i in 0..ns {
                 tmp[i] = x[i] + 0.5 * h * k2[i];
             }
             forcing(ts + 0.5 * h, &tmp[..ns], &mut u, &mut f);
-            model.derivative_in(&tmp[..ns], &u[..n], &f, &mut k3, &mut self.m);
+            model.derivative_in(&tmp[..ns], &u[..n], &f, k3, &mut self.m);
             for i in 0..ns {
                 tmp[i] = x[i] + h * k3[i];
             }
-            forcing(ts + h, &tmp[..ns], &mut u, &mut f);
-            model.derivative_in(&tmp[..ns], &u[..n], &f, &mut k4, &mut self.m);
+            forcing(t_end, &tmp[..ns], &mut u, &mut f);
+            model.derivative_in(&tmp[..ns], &u[..n], &f, k4, &mut self.m);
             for i in 0..ns {
                 x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
             }
@@ -828,8 +847,10 @@ pub(crate) mod tests {
             assert_eq!(xa[..4 * n], xb[..4 * n], "n={n}");
             assert_eq!(stages, 50 * 4 * substeps as usize);
             assert_eq!(calls, distinct, "n={n}: one call per distinct stage time");
-            assert!(
-                calls <= stages * 3 / 4,
+            // Per period: each substep's start and middle, and the period's end.
+            assert_eq!(
+                calls,
+                50 * (2 * substeps as usize + 1),
                 "n={n}: {calls} calls for {stages} stages"
             );
         }
@@ -872,6 +893,65 @@ pub(crate) mod tests {
             lu_solve(n, &mut af, &mut rhs);
             for i in 0..n {
                 assert!((rhs[i] - z[i]).abs() < 1e-8, "n={n}");
+            }
+        }
+    }
+
+    #[test]
+    fn cholesky_solve_matches_direct_product_for_spd_and_mass_matrices() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for n in 1..=16 {
+            // B Bᵀ + n I: symmetric positive definite, moderately conditioned.
+            let mut b = [[0.0; MAX_LINKS]; MAX_LINKS];
+            for row in b.iter_mut().take(n) {
+                for v in row.iter_mut().take(n) {
+                    *v = rng.gen_range(-1.0..1.0);
+                }
+            }
+            let mut a = [[0.0; MAX_LINKS]; MAX_LINKS];
+            for i in 0..n {
+                for j in 0..n {
+                    a[i][j] = (0..n).map(|k| b[i][k] * b[j][k]).sum::<f64>()
+                        + if i == j { n as f64 } else { 0.0 };
+                }
+            }
+            let z: Vec<f64> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            let mut rhs = [0.0; MAX_LINKS];
+            for i in 0..n {
+                rhs[i] = (0..n).map(|j| a[i][j] * z[j]).sum();
+            }
+            let mut af = a;
+            cholesky_solve(n, &mut af, &mut rhs);
+            for i in 0..n {
+                assert!(
+                    (rhs[i] - z[i]).abs() < 1e-12,
+                    "n={n}: {} vs {}",
+                    rhs[i],
+                    z[i]
+                );
+            }
+        }
+        // The arm's own mass matrices, against LU with pivoting.
+        for n in 1..=7 {
+            let model = ArmModel::new(&random_arm(&mut rng, n));
+            let q: Vec<f64> = (0..n).map(|_| rng.gen_range(-3.0..3.0)).collect();
+            let mut m = [[0.0; MAX_LINKS]; MAX_LINKS];
+            model.mass_matrix(&q, &mut m);
+            let mut r = [0.0; MAX_LINKS];
+            for v in r.iter_mut().take(n) {
+                *v = rng.gen_range(-10.0..10.0);
+            }
+            let (mut m_c, mut m_lu, mut r_c, mut r_lu) = (m, m, r, r);
+            cholesky_solve(n, &mut m_c, &mut r_c);
+            lu_solve(n, &mut m_lu, &mut r_lu);
+            for i in 0..n {
+                let tol = 1e-10 * (1.0 + r_lu[i].abs());
+                assert!(
+                    (r_c[i] - r_lu[i]).abs() < tol,
+                    "n={n}: {} vs {}",
+                    r_c[i],
+                    r_lu[i]
+                );
             }
         }
     }

@@ -75,8 +75,8 @@ fn processes_of_domain(domain: &str) -> Vec<String> {
 /// (and says so in its commit).
 fn golden_run_csv_sha256(run: &str) -> &'static str {
     match run {
-        "ndo_on" => "5093a5a9b0158395f072428d71c2846dc705ab87eb9d5726ad74bcb7e0e119b2",
-        "ndo_off" => "1c9f33dcfeb292e9d98bde7ad79a7e21dbc75d8c17296e54fa43c4354041cb9c",
+        "ndo_on" => "219bbdd4a627b474cc5ba36a1c3c872d3e32c00909e32bfe9c9848ab098d23b6",
+        "ndo_off" => "47077f18c7a22aaa7255d96c073006ce9b103fd2e2718db9bf88e7c89c28e829",
         other => panic!("no recorded run.csv for {other}"),
     }
 }
