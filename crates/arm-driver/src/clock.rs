@@ -109,7 +109,7 @@ impl TickClock {
     }
 
     /// Arms the tick timer for [`wake_after(k)`](Self::wake_after) unless it already is (the
-    /// previous tick's [`wait_for_next`](Self::wait_for_next) arms it while it spins, so this
+    /// previous tick's [`sleep_to_spin`](Self::sleep_to_spin) arms it before the spin, so this
     /// is a syscall only after a re-anchored or moved schedule). Call it before waiting for
     /// the tick's command, with [`wait_deadline`](Self::wait_deadline) as that wait's end.
     pub fn arm(&mut self, k: u64) {
@@ -143,10 +143,16 @@ impl TickClock {
         }
     }
 
-    /// Holds the loop until tick `k + 1`: sleeps most of the remaining period, then yields
-    /// to the tick (the margin covers the timer's wake-up latency, at its own length in CPU
-    /// per period). `on_wake` runs once the sleep is over, before the spin.
-    pub fn wait_for_next(&mut self, k: u64, on_wake: impl FnOnce()) {
+    /// The tail of each period the loop spins through instead of sleeping.
+    pub fn spin(&self) -> Duration {
+        self.spin
+    }
+
+    /// Holds the loop until the spin before tick `k + 1`: sleeps most of the remaining
+    /// period and arms that tick's timer. Returns when tick `k + 1` begins; the loop then
+    /// yields to it ([`spin_until`](Self::spin_until): the margin covers the timer's wake-up
+    /// latency, at its own length in CPU per period, less whatever work the loop does there).
+    pub fn sleep_to_spin(&mut self, k: u64) -> Instant {
         let next = self.next_after(k, Instant::now());
         let wake = next.checked_sub(self.spin).unwrap_or(next);
         let now = Instant::now();
@@ -160,7 +166,11 @@ impl TickClock {
         // The next tick's timer, armed here where the loop only spins: its syscall is then
         // neither in the tick's start nor in a hop.
         self.arm(k + 1);
-        on_wake();
+        next
+    }
+
+    /// Yields until `next`.
+    pub fn spin_until(next: Instant) {
         while Instant::now() < next {
             std::thread::yield_now();
         }
@@ -192,7 +202,7 @@ mod tests {
     fn the_next_ticks_timer_is_armed_while_spinning_and_moves_with_the_schedule() {
         let mut c = TickClock::new(Duration::from_millis(2), Duration::from_micros(200));
         c.start_at(Instant::now());
-        c.wait_for_next(0, || {});
+        TickClock::spin_until(c.sleep_to_spin(0));
         assert!(Instant::now() >= c.at(1));
         let armed = |c: &TickClock| c.timer.as_ref().and_then(TickTimer::armed);
         // Armed for the end of tick 1, so tick 1's `arm` makes no syscall and its command
@@ -210,7 +220,7 @@ mod tests {
         c.excuse(Duration::from_micros(300));
         assert_eq!(armed(&c), Some(c.wake_after(1)));
         assert_eq!(c.wake_after(1), w1 + Duration::from_micros(300));
-        c.wait_for_next(1, || {});
+        TickClock::spin_until(c.sleep_to_spin(1));
         assert!(Instant::now() >= c.at(2));
         assert_eq!(armed(&c), Some(c.wake_after(2)));
     }

@@ -188,7 +188,8 @@ impl DriverError {
 /// One arm. The SDK calls, each tick k: [`read_sensors`](Driver::read_sensors) once, then
 /// [`write_torques`](Driver::write_torques) once with the torque to apply until the next
 /// tick: the fresh command's (validated: finite, within limits), the held previous one when
-/// the command is late, or the safe torque.
+/// the command is late, or the safe torque; then [`between_ticks`](Driver::between_ticks)
+/// once, before tick k + 1's reading.
 pub trait Driver {
     /// Short name for logs and the node name (`arm-driver-<name>`; the simulator is `sim`).
     fn name(&self) -> &'static str;
@@ -213,6 +214,18 @@ pub trait Driver {
 
     /// Applies `torque_nm` (one per joint, already validated) from now until the next call.
     fn write_torques(&mut self, k: u64, torque_nm: &[f64]) -> Result<(), DriverError>;
+
+    /// Work for the rest of tick `k`, after its torque is written and before tick k + 1's
+    /// [`read_sensors`](Driver::read_sensors): a simulated arm integrates its model over
+    /// the period here. In `realtime` on the host clock the SDK calls it at the start of
+    /// the short spin before tick k + 1, where the work takes the place of spinning and
+    /// costs no CPU of its own, when the tick's remaining work has fit there with room to
+    /// spare (otherwise, and in lockstep, right after the torque is written). Default:
+    /// nothing. A physical arm should not need it.
+    fn between_ticks(&mut self, k: u64) -> Result<(), DriverError> {
+        let _ = k;
+        Ok(())
+    }
 
     /// The torque the arm actually takes of `commanded` (the one just written), into `out`:
     /// e.g. clamped to the drive's own peak torque. The next sensor sample reports it as

@@ -1,7 +1,10 @@
 //! [`Loop`]: one tick of the driver, in the order the contract gives it: read the arm,
 //! publish sample k, wait for command k (until the deadline), pass it through the
 //! [`CommandGate`], let the watchdog and the position limits decide the safe state, write
-//! the torque, log the row, find out why commands went stale, hold the tick.
+//! the torque, find out why commands went stale, hold the tick. What is left of the tick
+//! (the driver's work between ticks, such as a simulated arm's integration, the
+//! histograms, the log row, the next sample's loan) is done in the spin before the next
+//! tick where it fits there, so that it replaces spinning instead of adding to the CPU.
 //!
 //! A tick allocates nothing (warnings and safe-state entries aside): the reading and the
 //! command live on the stack, the log row in the loop, the histograms and the log queue are
@@ -92,6 +95,10 @@ struct Tick {
     mark: Option<WakeMark>,
     /// The tick itself started over a quarter period late (the row's `FLAG_HOST_LATE`).
     started_late: bool,
+    /// How late it started [ns], where that is measured (realtime, after tick 0).
+    late_ns: Option<u64>,
+    /// The hop latencies of the command that answered it [ns].
+    hops: Option<[u64; 4]>,
 }
 
 /// When the wait for the tick's command gives up, and from when it polls instead of sleeping.
@@ -116,6 +123,8 @@ pub struct Loop<'p> {
     applied_seq: u64,
     /// What the arm took of `u_applied` ([`Driver::accepted_torque`]): reported in the sample.
     u_accepted: [f64; MAX_LINKS],
+    /// Peak duration of [`Self::settle`], decaying: whether it fits in the spin.
+    settle_cost: Duration,
     /// The tick's log row. Cleared after it is logged and filled from the reading once the
     /// command is in, so that neither is between sample k's publish and command k.
     row: PlantRow,
@@ -146,6 +155,7 @@ impl<'p> Loop<'p> {
             u_applied: [0.0; MAX_LINKS],
             applied_seq: NO_COMMAND_SEQ,
             u_accepted: [0.0; MAX_LINKS],
+            settle_cost: Duration::ZERO,
             row: PlantRow::zeroed(set_n),
         }
     }
@@ -191,22 +201,31 @@ impl<'p> Loop<'p> {
         }
         if let Some(reason) = stop {
             // A stalled lockstep run or a missing first command ends the run (safe state).
+            self.settle(g, &t)?;
             return Err(End::stop(reason));
         }
-        // The next sample's loan and initialisation, while the tick has time (after the
-        // answer), so that its publish is only the copy and the send.
-        g.tx.prepare();
         if self.realtime() && self.set.clock == Clock::Host {
             if k == 0 {
                 self.clock.start_at(Instant::now());
             }
-            let wake_ahead = self.set.wake_ahead;
-            let tx = &g.tx;
-            self.clock.wait_for_next(k, || {
-                if wake_ahead {
-                    tx.wake_ahead();
-                }
-            });
+            // The loop spins through the last `tick_spin` before the next tick (the timer's
+            // wake-up margin): the rest of this tick done there takes the spin's place
+            // instead of adding to the CPU. Only if it has fit with room to spare, so the
+            // next tick does not start late for it.
+            let in_spin = self.settle_cost * 2 < self.clock.spin();
+            if !in_spin {
+                self.settle(g, &t)?;
+            }
+            let next = self.clock.sleep_to_spin(k);
+            if self.set.wake_ahead {
+                g.tx.wake_ahead();
+            }
+            if in_spin {
+                self.settle(g, &t)?;
+            }
+            TickClock::spin_until(next);
+        } else {
+            self.settle(g, &t)?;
         }
         if stop_requested() {
             return Err(End::stop(StopReason::Signal));
@@ -229,10 +248,8 @@ impl<'p> Loop<'p> {
         };
         // How late this tick started; a tick the host did not run in time excuses its miss.
         let late = t_read.saturating_duration_since(start);
-        let host_late = rt && k > 0 && {
-            self.lat.tick_late.record(late.as_nanos() as u64);
-            late > self.period() / 4
-        };
+        let measured = rt && k > 0;
+        let host_late = measured && late > self.period() / 4;
         // A simulated arm keeps its time in the driver's ticks: time the machine did not run
         // this process is not the arm's, so it moves the schedule (and this tick's deadline)
         // instead of eating the peers' period; the peers on its core lost that time too.
@@ -250,6 +267,8 @@ impl<'p> Loop<'p> {
             sim_clock,
             mark: None,
             started_late: host_late,
+            late_ns: measured.then_some(late.as_nanos() as u64),
+            hops: None,
         })
     }
 
@@ -415,7 +434,7 @@ impl<'p> Loop<'p> {
         Some(got)
     }
 
-    /// Command k arrived in time: record its latencies and let the gate decide.
+    /// Command k arrived in time: note its latencies and let the gate decide.
     fn apply<D: Driver>(
         &mut self,
         g: &mut ExitGuard<'_, D>,
@@ -429,9 +448,8 @@ impl<'p> Loop<'p> {
             t_rx.saturating_sub(c.t_publish_ns),
             t_rx.saturating_sub(c.t_sensor_publish_ns),
         ];
-        for (r, v) in self.lat.hops.iter_mut().zip(l) {
-            r.record(v);
-        }
+        // Into the histograms after the torque is written ([`Self::settle`]).
+        t.hops = Some(l);
         self.row.latency_ns = l;
         self.row.ctl_compute_ns = c.compute_ns;
         let s = &mut self.counters;
@@ -540,7 +558,7 @@ impl<'p> Loop<'p> {
         }
     }
 
-    /// Writes the torque in force and logs the tick.
+    /// Writes the torque in force; the tick is done.
     fn write<D: Driver>(&mut self, g: &mut ExitGuard<'_, D>, t: &mut Tick) -> Result<(), End> {
         let (k, n) = (t.k, self.set.n);
         g.driver
@@ -548,6 +566,28 @@ impl<'p> Loop<'p> {
             .map_err(|e| driver_fault(g, k, "writing torques", e))?;
         g.driver
             .accepted_torque(&self.u_applied[..n], &mut self.u_accepted[..n]);
+        g.cycles = k + 1;
+        Ok(())
+    }
+
+    /// The rest of tick `k` once its torque is written: the driver's own work between ticks
+    /// (a simulated arm's integration), the histograms, the log row and the next sample's
+    /// loan. None of it is on the way from a sample to its torque; where it fits, the loop
+    /// does it in the spin before the next tick ([`Self::tick`]).
+    fn settle<D: Driver>(&mut self, g: &mut ExitGuard<'_, D>, t: &Tick) -> Result<(), End> {
+        let (k, n) = (t.k, self.set.n);
+        let t0 = Instant::now();
+        g.driver
+            .between_ticks(k)
+            .map_err(|e| driver_fault(g, k, "between ticks", e))?;
+        if let Some(late) = t.late_ns {
+            self.lat.tick_late.record(late);
+        }
+        if let Some(l) = t.hops {
+            for (r, v) in self.lat.hops.iter_mut().zip(l) {
+                r.record(v);
+            }
+        }
         if let Some(l) = self.log.as_mut() {
             let (r, row) = (&self.reading, &mut self.row);
             row.seq = k;
@@ -566,7 +606,13 @@ impl<'p> Loop<'p> {
             l.log(*row, self.set.mode == RunMode::Lockstep);
         }
         self.row = PlantRow::zeroed(n);
-        g.cycles = k + 1;
+        // The next sample's loan and initialisation, so that its publish is only the copy
+        // and the send.
+        g.tx.prepare();
+        // A peak that decays by 1/64 per tick: one host stall inside does not keep the
+        // work out of the spin for long.
+        let took = t0.elapsed();
+        self.settle_cost = took.max(self.settle_cost - self.settle_cost / 64);
         Ok(())
     }
 }

@@ -47,6 +47,9 @@ struct TestArm {
     /// Every `enter_safe_state` call.
     safe_actions: Vec<SafeAction>,
     shutdowns: u32,
+    /// Every `read_sensors` ('r'), `write_torques` ('w') and `between_ticks` ('b') call
+    /// with its tick, in order.
+    calls: Vec<(char, u64)>,
 }
 
 impl Driver for TestArm {
@@ -64,10 +67,12 @@ impl Driver for TestArm {
         }
         out.link_pos_rad[..2].fill(0.1);
         out.arm_time_s = k as f64 * 1e-3;
+        self.calls.push(('r', k));
         Ok(())
     }
 
     fn write_torques(&mut self, k: u64, torque_nm: &[f64]) -> Result<(), DriverError> {
+        self.calls.push(('w', k));
         self.last_write = Some((k, [torque_nm[0], torque_nm[1]]));
         if self.fail_write_at == Some(k) {
             return Err(DriverError::fault(
@@ -75,6 +80,11 @@ impl Driver for TestArm {
                 std::io::Error::other("CAN bus off"),
             ));
         }
+        Ok(())
+    }
+
+    fn between_ticks(&mut self, k: u64) -> Result<(), DriverError> {
+        self.calls.push(('b', k));
         Ok(())
     }
 
@@ -276,4 +286,28 @@ fn a_clean_end_leaves_the_arm_as_it_was_and_still_shuts_down() {
     assert_eq!(seen.samples, 50);
     assert!(stopping(&seen.last) && !safe(&seen.last));
     assert_eq!(seen.last.header.seq, 50);
+}
+
+#[test]
+fn each_tick_is_read_written_and_settled_once_in_order_in_both_modes() {
+    for mode in ["realtime", "lockstep"] {
+        let domain = TestDomain::new(&format!("order-{mode}"));
+        let seen = peer(&domain, true);
+        let a = args(&domain, &["--mode", mode, "--cycles", "60"]);
+        let mut arm = TestArm::default();
+        let s = run_driver(&mut arm, &config("zero_torque"), &a).unwrap();
+        assert_eq!(
+            (s.cycles, s.stop_reason),
+            (60, StopReason::Completed),
+            "{mode}"
+        );
+        seen.join().unwrap();
+        // The driver's work between ticks k and k + 1 (a simulated arm's integration) comes
+        // after tick k's torque and before tick k + 1's reading, whether the loop does it
+        // in the spin before the next tick (realtime) or at once (lockstep).
+        let want: Vec<(char, u64)> = (0..60)
+            .flat_map(|k| [('r', k), ('w', k), ('b', k)])
+            .collect();
+        assert_eq!(arm.calls, want, "{mode}");
+    }
 }

@@ -28,10 +28,24 @@ impl AsRef<DriverArgs> for Args {
 }
 
 /// The simulator: sensors are the plant's encoders (measured positions, exact speeds and the
-/// true disturbance as truth), writing a torque integrates one period through its actuator.
+/// true disturbance as truth); the torque written for a tick is integrated over its period
+/// through the actuator, between the ticks.
 struct SimArm {
     plant: Plant,
     n: usize,
+    /// The torque written for the current tick.
+    torque: [f64; arm_control::MAX_LINKS],
+    /// Whether the current tick's period is still to be integrated.
+    pending: bool,
+}
+
+impl SimArm {
+    /// Integrates the period of the torque written last, once.
+    fn advance(&mut self) {
+        if std::mem::take(&mut self.pending) {
+            self.plant.step(&self.torque[..self.n]);
+        }
+    }
 }
 
 impl Driver for SimArm {
@@ -50,6 +64,8 @@ impl Driver for SimArm {
     }
 
     fn read_sensors(&mut self, _k: u64, out: &mut SensorReading) -> Result<(), DriverError> {
+        // The SDK integrates between ticks; this only catches a caller that did not.
+        self.advance();
         let n = self.n;
         let x = self.plant.state();
         // Positions as the encoders give them (quantised, noisy); speeds stay exact.
@@ -69,7 +85,14 @@ impl Driver for SimArm {
     }
 
     fn write_torques(&mut self, _k: u64, torque_nm: &[f64]) -> Result<(), DriverError> {
-        self.plant.step(torque_nm);
+        // Integrated in `between_ticks`, where the loop has time to spare.
+        self.torque[..self.n].copy_from_slice(&torque_nm[..self.n]);
+        self.pending = true;
+        Ok(())
+    }
+
+    fn between_ticks(&mut self, _k: u64) -> Result<(), DriverError> {
+        self.advance();
         Ok(())
     }
 
@@ -92,6 +115,50 @@ fn main() {
         Ok(SimArm {
             plant: Plant::new(&scenario),
             n: config.n(),
+            torque: [0.0; arm_control::MAX_LINKS],
+            pending: false,
         })
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sim() -> SimArm {
+        let s = Scenario::paper_two_link();
+        SimArm {
+            plant: Plant::new(&s),
+            n: s.n(),
+            torque: [0.0; arm_control::MAX_LINKS],
+            pending: false,
+        }
+    }
+
+    /// Readings of ticks 0..50 with `u_k = (k, −k) / 10`, calling `between_ticks` `settles`
+    /// times per tick.
+    fn readings(settles: usize) -> Vec<SensorReading> {
+        let mut arm = sim();
+        let mut out = Vec::new();
+        for k in 0..50u64 {
+            let mut r = SensorReading::default();
+            arm.read_sensors(k, &mut r).unwrap();
+            out.push(r);
+            let u = k as f64 / 10.0;
+            arm.write_torques(k, &[u, -u]).unwrap();
+            for _ in 0..settles {
+                arm.between_ticks(k).unwrap();
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn each_period_is_integrated_once_whether_or_not_the_sdk_settles_between_ticks() {
+        let (settled, unsettled, twice) = (readings(1), readings(0), readings(2));
+        assert_eq!(settled, unsettled);
+        assert_eq!(settled, twice);
+        // And the arm moved: the readings are not all the start.
+        assert_ne!(settled[0].link_pos_rad, settled[49].link_pos_rad);
+    }
 }
