@@ -873,6 +873,15 @@ pub(crate) mod tests {
         }
     }
 
+    /// `a z` for the n x n corner of `a`.
+    fn product(n: usize, a: &SmallMat, z: &[f64]) -> [f64; MAX_LINKS] {
+        let mut out = [0.0; MAX_LINKS];
+        for (i, v) in out.iter_mut().enumerate().take(n) {
+            *v = (0..n).map(|j| a[i][j] * z[j]).sum();
+        }
+        out
+    }
+
     #[test]
     fn lu_solve_matches_direct_product() {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
@@ -885,10 +894,7 @@ pub(crate) mod tests {
                     a[i][j] = rng.gen_range(-1.0..1.0);
                 }
             }
-            let mut rhs = [0.0; MAX_LINKS];
-            for i in 0..n {
-                rhs[i] = (0..n).map(|j| a[i][j] * z[j]).sum();
-            }
+            let mut rhs = product(n, &a, &z);
             let mut af = a;
             lu_solve(n, &mut af, &mut rhs);
             for i in 0..n {
@@ -916,10 +922,7 @@ pub(crate) mod tests {
                 }
             }
             let z: Vec<f64> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
-            let mut rhs = [0.0; MAX_LINKS];
-            for i in 0..n {
-                rhs[i] = (0..n).map(|j| a[i][j] * z[j]).sum();
-            }
+            let mut rhs = product(n, &a, &z);
             let mut af = a;
             cholesky_solve(n, &mut af, &mut rhs);
             for i in 0..n {
