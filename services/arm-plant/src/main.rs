@@ -40,6 +40,16 @@ struct SimArm {
 }
 
 impl SimArm {
+    /// The scenario's actual arm at x(0), nothing written yet.
+    fn new(scenario: &Scenario) -> Self {
+        Self {
+            plant: Plant::new(scenario),
+            n: scenario.n(),
+            torque: [0.0; arm_control::MAX_LINKS],
+            pending: false,
+        }
+    }
+
     /// Integrates the period of the torque written last, once.
     fn advance(&mut self) {
         if std::mem::take(&mut self.pending) {
@@ -112,12 +122,8 @@ fn main() {
         // actual arm and the disturbances), validated as every other process does.
         let scenario =
             Scenario::load(args.driver.common.config.as_deref()).context("loading the scenario")?;
-        Ok(SimArm {
-            plant: Plant::new(&scenario),
-            n: config.n(),
-            torque: [0.0; arm_control::MAX_LINKS],
-            pending: false,
-        })
+        debug_assert_eq!(scenario.n(), config.n());
+        Ok(SimArm::new(&scenario))
     });
 }
 
@@ -126,13 +132,7 @@ mod tests {
     use super::*;
 
     fn sim() -> SimArm {
-        let s = Scenario::paper_two_link();
-        SimArm {
-            plant: Plant::new(&s),
-            n: s.n(),
-            torque: [0.0; arm_control::MAX_LINKS],
-            pending: false,
-        }
+        SimArm::new(&Scenario::paper_two_link())
     }
 
     /// Readings of ticks 0..50 with `u_k = (k, −k) / 10`, calling `between_ticks` `settles`
