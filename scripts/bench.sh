@@ -8,7 +8,7 @@
 # (.md), and prints the Markdown.
 #
 # Usage: scripts/bench.sh [--cycles N] [--out FILE] [other `arm-bench run` options]
-#   --cycles N   sweep length (default 20000: ~29 min on 2 cores; the default configuration's
+#   --cycles N   sweep length (default 20000: ~31 min on 2 cores; the default configuration's
 #                runs get 5 N, its 10 kHz run 50 N = 1,000,000 cycles)
 #   --cycles 2000 gives a quick run of ~5 minutes.
 # `target/release/arm-bench run --help` lists every option (--strategies, --placements,

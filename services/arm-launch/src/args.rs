@@ -83,11 +83,11 @@ pub struct Args {
     #[arg(long, value_enum)]
     pub placement: Option<Placement>,
     /// The benchmark's low-latency option: `--wait yield --placement spread` unless those are
-    /// given. Loop p50 ~10 µs instead of ~80 µs, but both cores spin at 100 % and deadline
-    /// misses are ~5e-4 instead of ~1e-5 (bench/results/latest.md). Spinning without FIFO on
-    /// two cores, a stage can lose its vCPU to the host for 10-40 ms while the simulated arm
-    /// runs on; for long runs on a shared VM raise `safety.command_timeout_periods` to 100
-    /// (README).
+    /// given. Loop p50 ~8 µs instead of ~40 µs, but both cores spin at 100 % and the tails
+    /// are longer (p99.99 ~3 ms against ~0.4-0.8 ms; bench/results/latest.md). Spinning
+    /// without FIFO on two cores, a stage can lose its vCPU to the host for 10-40 ms while the
+    /// simulated arm runs on; for long runs on a shared VM raise
+    /// `safety.command_timeout_periods` to 100 (README).
     #[arg(long)]
     pub low_latency: bool,
     /// Pin the plant to this core.
