@@ -47,11 +47,34 @@ pub struct SafetyConfig {
     /// Over-limit handling.
     #[serde(default)]
     pub over_limit: OverLimit,
+    /// Per-joint speed limit \[rad/s\] (link and motor side alike; motor angles are reflected
+    /// to the link side), > 0; one value or n values. A position reading that moved further
+    /// from the previous one than this allows in the time between them (plus
+    /// `sensor_jump_margin_rad`) is a sensor fault (`sensor_invalid`).
+    #[serde(default = "default_speed_limit")]
+    pub speed_limit_rad_s: Vec<f64>,
+    /// What a position reading may move beyond the speed limit's share \[rad\], >= 0: room
+    /// for encoder quantisation and noise.
+    #[serde(default = "default_jump_margin")]
+    pub sensor_jump_margin_rad: f64,
 }
 
 /// Franka FCI's rule at 1 kHz: a run of 20 periods without a command stops the arm.
 fn default_stale_periods() -> u32 {
     20
+}
+
+/// Arm joints move at a few rad/s at most; 100 rad/s (about 950 rpm at the joint) is beyond
+/// any arm's joint, so that only a sensor fault (a glitch, a lost count, a wrapped value)
+/// crosses it, while the simulated arm's fastest transients stay well inside.
+fn default_speed_limit() -> Vec<f64> {
+    vec![100.0]
+}
+
+/// Hundreds of counts of a 17-bit encoder (step 48 µrad), and more than a step of a 10-bit
+/// one (6.1 mrad): quantisation and noise never reach it.
+fn default_jump_margin() -> f64 {
+    0.01
 }
 
 impl Default for SafetyConfig {
@@ -62,6 +85,8 @@ impl Default for SafetyConfig {
             command_timeout_periods: default_stale_periods(),
             safe_action: SafeAction::ZeroTorque,
             over_limit: OverLimit::Reject,
+            speed_limit_rad_s: default_speed_limit(),
+            sensor_jump_margin_rad: default_jump_margin(),
         }
     }
 }
@@ -202,11 +227,14 @@ pub struct SafetyLimits {
     pub torque_limit_nm: Vec<f64>,
     /// Per-link position limits \[rad\] (n entries, > 0).
     pub position_limit_rad: Vec<f64>,
+    /// Per-joint speed limits \[rad/s\] (n entries, > 0).
+    pub speed_limit_rad_s: Vec<f64>,
 }
 
 impl SafetyConfig {
     /// Checks the section for an arm of `n` links (one limit for all links or n, each
-    /// finite and > 0; `command_timeout_periods >= 1`) and expands the limits per link.
+    /// finite and > 0; `command_timeout_periods >= 1`; a finite jump margin >= 0) and
+    /// expands the limits per link.
     pub fn validate(&self, n: usize) -> Result<SafetyLimits, FieldError> {
         let tl = expand_per_link("safety.torque_limit_nm", &self.torque_limit_nm, n)?;
         check_each("safety.torque_limit_nm", &tl, |x| x > 0.0, "> 0")?;
@@ -219,9 +247,18 @@ impl SafetyConfig {
                 allowed: ">= 1",
             });
         }
+        let sl = expand_per_link("safety.speed_limit_rad_s", &self.speed_limit_rad_s, n)?;
+        check_each("safety.speed_limit_rad_s", &sl, |x| x > 0.0, "> 0")?;
+        check_scalar(
+            "safety.sensor_jump_margin_rad",
+            self.sensor_jump_margin_rad,
+            |x| x >= 0.0,
+            ">= 0",
+        )?;
         Ok(SafetyLimits {
             torque_limit_nm: tl,
             position_limit_rad: pl,
+            speed_limit_rad_s: sl,
         })
     }
 }
@@ -262,6 +299,26 @@ mod tests {
             nan.validate(2),
             Err(FieldError::OutOfRange { ref field, .. }) if field == "safety.position_limit_rad[0]"
         ));
+        assert_eq!(l.speed_limit_rad_s, [100.0, 100.0]);
+        let slow = SafetyConfig {
+            speed_limit_rad_s: vec![0.0, 1.0],
+            ..s.clone()
+        };
+        let e = slow.validate(2).err().map(|e| e.to_string());
+        assert_eq!(
+            e.as_deref(),
+            Some("safety.speed_limit_rad_s[0] = 0 is out of range: > 0")
+        );
+        for bad in [-1e-3, f64::NAN, f64::INFINITY] {
+            let m = SafetyConfig {
+                sensor_jump_margin_rad: bad,
+                ..s.clone()
+            };
+            assert!(matches!(
+                m.validate(2),
+                Err(FieldError::OutOfRange { ref field, .. }) if field == "safety.sensor_jump_margin_rad"
+            ));
+        }
         let zero = SafetyConfig {
             command_timeout_periods: 0,
             ..s

@@ -75,6 +75,9 @@ pub enum Fault {
     NoFirstCommand,
     /// The driver's own `read`/`write` failed, or a peer broke the contract.
     DriverFault,
+    /// A sensor reading was non-finite (NaN, ±inf) or implausible (a position jump beyond
+    /// what `safety.speed_limit_rad_s` allows between two readings).
+    SensorInvalid,
 }
 
 impl Fault {
@@ -104,6 +107,7 @@ impl Fault {
             Fault::CommandStall => "command_stall",
             Fault::NoFirstCommand => "no_first_command",
             Fault::DriverFault => "driver_fault",
+            Fault::SensorInvalid => "sensor_invalid",
         }
     }
 }
@@ -361,6 +365,14 @@ pub struct DriverSummary {
     /// the loop went on and the watchdog decides).
     #[serde(default)]
     pub send_failures: u64,
+    /// Sensor readings found non-finite or implausible (each one, in the safe state too;
+    /// the first puts the arm in its safe state with `sensor_invalid`).
+    #[serde(default)]
+    pub invalid_readings: u64,
+    /// Commands flagged `FLAG_INVALID_INPUT` (computed from invalid state): not applied, like
+    /// no command (they do not feed the watchdog).
+    #[serde(default)]
+    pub flagged_commands: u64,
     /// The first safe stop of the run (null if none).
     pub safe_stop: Option<SafeStop>,
     /// Every safe-state entry, in order.
@@ -410,6 +422,8 @@ impl DriverSummary {
             ignored_in_safe_state: 0,
             rearms: 0,
             send_failures: 0,
+            invalid_readings: 0,
+            flagged_commands: 0,
             safe_stop: None,
             safe_events: Vec::new(),
             latency_ns: BTreeMap::new(),
@@ -454,6 +468,7 @@ mod tests {
             Fault::CommandStall,
             Fault::NoFirstCommand,
             Fault::DriverFault,
+            Fault::SensorInvalid,
         ] {
             let json = serde_json::to_string(&f).unwrap_or_default();
             assert_eq!(json, format!("\"{}\"", f.as_str()));
