@@ -61,6 +61,7 @@ pub struct DriverConfig {
     safety: SafetyConfig,
     torque_limit: Vec<f64>,
     position_limit: Vec<f64>,
+    speed_limit: Vec<f64>,
 }
 
 impl DriverConfig {
@@ -96,6 +97,7 @@ impl DriverConfig {
             safety: f.safety,
             torque_limit: limits.torque_limit_nm,
             position_limit: limits.position_limit_rad,
+            speed_limit: limits.speed_limit_rad_s,
         })
     }
 
@@ -143,6 +145,12 @@ impl DriverConfig {
     pub fn position_limit(&self) -> &[f64] {
         &self.position_limit
     }
+
+    /// Per-joint speed limits \[rad/s\] (n entries): the sensor check's bound on a position
+    /// reading's move between ticks.
+    pub fn speed_limit(&self) -> &[f64] {
+        &self.speed_limit
+    }
 }
 
 #[cfg(test)]
@@ -172,6 +180,8 @@ mod tests {
         assert_eq!(c.period(), Duration::from_millis(1));
         assert_eq!(c.torque_limit(), [2000.0, 2000.0]);
         assert_eq!(c.position_limit(), [6.3, 6.3]);
+        assert_eq!(c.speed_limit(), [100.0, 100.0]);
+        assert_eq!(c.safety().sensor_jump_margin_rad, 0.01);
         assert_eq!(c.safety().command_timeout_periods, 20);
         assert_eq!(c.safety().safe_action, SafeAction::ZeroTorque);
         assert_eq!(c.safety().over_limit, OverLimit::Reject);
@@ -206,6 +216,16 @@ mod tests {
                 "invalid config",
             ),
             ("[safety]", "[safety]\ntypo = 1", "unknown field `typo`"),
+            (
+                "[safety]",
+                "[safety]\nspeed_limit_rad_s = [1.0, -1.0]",
+                "safety.speed_limit_rad_s[1] = -1 is out of range: > 0",
+            ),
+            (
+                "[safety]",
+                "[safety]\nsensor_jump_margin_rad = -0.5",
+                "safety.sensor_jump_margin_rad = -0.5 is out of range: >= 0",
+            ),
         ];
         for (from, to, want) in cases {
             let e = parse(&PAPER_TWO_LINK_TOML.replace(from, to)).err();

@@ -1,5 +1,6 @@
 //! [`CommandGate`]: what the arm may do with a command answering the current sample. It
-//! refuses a non-finite torque, and one beyond a joint's limit with `over_limit = "reject"`;
+//! takes a command flagged [`TorqueCommand::FLAG_INVALID_INPUT`] (computed from invalid state)
+//! for no command; it refuses a non-finite torque, and one beyond a joint's limit with `over_limit = "reject"`;
 //! it clamps to the limits with `"clamp"`; in the safe state it applies only a command
 //! flagged [`TorqueCommand::FLAG_REARM`], and only once the driver has left its safe state.
 
@@ -13,6 +14,9 @@ use crate::Driver;
 /// What became of a command.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Admission {
+    /// Not applied: the controller flagged it computed from invalid state. It counts as no
+    /// command (it does not feed the watchdog), whatever its torque.
+    Flagged,
     /// Not applied: a torque is not finite, or beyond its limit with `over_limit = "reject"`.
     Rejected {
         /// Every torque is finite.
@@ -64,6 +68,9 @@ impl CommandGate {
         safety: &mut Safety,
         driver: &mut impl Driver,
     ) -> Admission {
+        if c.header.has(TorqueCommand::FLAG_INVALID_INPUT) {
+            return Admission::Flagged;
+        }
         let (n, lim) = (self.n, &self.limits[..self.n]);
         let u = &c.torque_nm[..n];
         let finite = u.iter().all(|v| v.is_finite());
@@ -195,6 +202,31 @@ mod tests {
                 ));
             }
         }
+    }
+
+    #[test]
+    fn a_command_flagged_invalid_is_never_applied_whatever_its_torque() {
+        let g = CommandGate::new(&[10.0, 10.0], OverLimit::Clamp);
+        let mut d = Arm::default();
+        let mut s = Safety::new(SafeAction::ZeroTorque);
+        let mut c = cmd([1.0, -1.0], false);
+        c.header.set(TorqueCommand::FLAG_INVALID_INPUT, true);
+        assert_eq!(g.admit(&c, 7, &mut s, &mut d), Admission::Flagged);
+        // Not a re-arm either.
+        s.enter(
+            &mut d,
+            Entry {
+                fault: Fault::SensorInvalid,
+                cycle: 3,
+                last_good: None,
+                trip: None,
+                detail: "test".into(),
+            },
+        );
+        c.header.set(TorqueCommand::FLAG_REARM, true);
+        assert_eq!(g.admit(&c, 7, &mut s, &mut d), Admission::Flagged);
+        assert!(s.is_safe());
+        assert_eq!(d.leaves, 0);
     }
 
     #[test]

@@ -7,7 +7,10 @@
 //! - the iceoryx2 services, stale shared-memory cleanup and the start-up handshake;
 //! - the timing loop (`realtime` on the host clock or on the hardware's clock, `lockstep`);
 //! - validation of every command (contract version, NaN/inf, per-joint torque limits with
-//!   reject or clamp), per-joint position limits;
+//!   reject or clamp, a command flagged invalid input is no command), per-joint position
+//!   limits;
+//! - a check of every sensor reading: a non-finite position or velocity, or a position jump
+//!   beyond `safety.speed_limit_rad_s`, is a sensor fault (`sensor_invalid`, the safe state);
 //! - the stale-command watchdog and the safe state (zero torque or hold), re-arm on a
 //!   command flagged [`TorqueCommand::FLAG_REARM`];
 //! - the per-cycle CSV log (off the loop thread), latency histograms, CPU and allocation
@@ -66,6 +69,7 @@ mod peers;
 pub mod phase;
 mod runner;
 mod safety;
+mod sensor;
 mod summary;
 mod tick;
 mod watchdog;

@@ -21,6 +21,7 @@ use crate::gate::CommandGate;
 use crate::guard::ExitGuard;
 use crate::peers::PeerWatch;
 use crate::safety::Safety;
+use crate::sensor::SensorCheck;
 use crate::summary::{self, Latencies, Record};
 use crate::tick::{End, Loop, Setup};
 use crate::watchdog::Watchdog;
@@ -145,6 +146,12 @@ fn setup(driver: &impl Driver, config: &DriverConfig, args: &DriverArgs) -> Setu
         wire_version: args.contract_version_for_test.unwrap_or(CONTRACT_VERSION),
         gate: CommandGate::new(config.torque_limit(), config.safety().over_limit),
         position_limit,
+        sensor: SensorCheck::new(
+            config.speed_limit(),
+            config.safety().sensor_jump_margin_rad,
+            config.period(),
+            driver.arm_time(),
+        ),
         wake_ahead: args.wake_ahead,
     }
 }

@@ -19,6 +19,8 @@ pub struct Counters {
     pub ignored_in_safe_state: u64,
     pub rearms: u64,
     pub send_failures: u64,
+    pub invalid_readings: u64,
+    pub flagged_commands: u64,
 }
 
 /// Names of the hop latencies in `latency_ns`, in the order of [`Latencies::hops`].
@@ -100,6 +102,8 @@ impl Record<'_> {
             ignored_in_safe_state: c.ignored_in_safe_state,
             rearms: c.rearms,
             send_failures: c.send_failures,
+            invalid_readings: c.invalid_readings,
+            flagged_commands: c.flagged_commands,
             safe_stop: self.safe_events.first().cloned(),
             safe_events: self.safe_events,
             latency_ns,

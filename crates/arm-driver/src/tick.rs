@@ -1,5 +1,5 @@
-//! [`Loop`]: one tick of the driver, in the order the contract gives it: read the arm,
-//! publish sample k, wait for command k (until the deadline), pass it through the
+//! [`Loop`]: one tick of the driver, in the order the contract gives it: read the arm
+//! (a reading that cannot be the arm's is a sensor fault, [`SensorCheck`]), publish sample k, wait for command k (until the deadline), pass it through the
 //! [`CommandGate`], let the watchdog and the position limits decide the safe state, write
 //! the torque, find out why commands went stale, hold the tick. What is left of the tick
 //! (the driver's work between ticks, such as a simulated arm's integration, the
@@ -26,6 +26,7 @@ use crate::gate::{Admission, CommandGate};
 use crate::guard::ExitGuard;
 use crate::peers::PeerWatch;
 use crate::phase::TickPhase;
+use crate::sensor::SensorCheck;
 use crate::summary::{Counters, Latencies};
 use crate::{ArmTime, Clock, Driver, DriverError, SensorReading};
 
@@ -75,6 +76,8 @@ pub struct Setup {
     pub wire_version: u32,
     pub gate: CommandGate,
     pub position_limit: [f64; MAX_LINKS],
+    /// The plausibility check of the readings (`sensor_invalid`).
+    pub sensor: SensorCheck,
     /// Ring the estimator's doorbell when the spin to the next tick starts
     /// (`DriverArgs::wake_ahead`).
     pub wake_ahead: bool,
@@ -239,6 +242,7 @@ impl<'p> Loop<'p> {
             .read_sensors(k, &mut self.reading)
             .map_err(|e| driver_fault(g, k, "reading sensors", e))?;
         let (t_read, t_pub) = (Instant::now(), monotonic_ns());
+        self.check_reading(g, k, t_read);
         let (rt, host) = (self.realtime(), self.set.clock == Clock::Host);
         // Tick 0's reading waits for the first command, so the hardware's phase starts at 1.
         let start = match (rt, host) {
@@ -270,6 +274,27 @@ impl<'p> Loop<'p> {
             late_ns: measured.then_some(late.as_nanos() as u64),
             hops: None,
         })
+    }
+
+    /// A reading that cannot be the arm's (non-finite, or a jump beyond the speed limit) is a
+    /// sensor fault: the safe state at once, before the sample goes out (it is published as
+    /// read, flagged safe, so the peers see what happened). Every such reading is counted.
+    fn check_reading<D: Driver>(&mut self, g: &mut ExitGuard<'_, D>, k: u64, at: Instant) {
+        let Some(bad) = self.set.sensor.check(k, &self.reading, at) else {
+            return;
+        };
+        let c = &mut self.counters;
+        c.invalid_readings += 1;
+        if !g.safety.is_safe() {
+            // Safety::enter logs the detail.
+            g.enter(Fault::SensorInvalid, k, None, bad.to_string());
+        } else if c.invalid_readings <= 5 || c.invalid_readings.is_multiple_of(1000) {
+            warn!(
+                seq = k,
+                invalid = c.invalid_readings,
+                "{bad}; in the safe state"
+            );
+        }
     }
 
     /// Publishes sample k. A failed loan or send is counted and the tick goes on: the
@@ -454,6 +479,18 @@ impl<'p> Loop<'p> {
         self.row.ctl_compute_ns = c.compute_ns;
         let s = &mut self.counters;
         match self.set.gate.admit(c, t.k, &mut g.safety, g.driver) {
+            Admission::Flagged => {
+                // No command: the previous torque is held and the watchdog is not fed.
+                s.flagged_commands += 1;
+                self.row.flags |= PlantRow::FLAG_REJECTED;
+                if s.flagged_commands <= 5 || s.flagged_commands.is_multiple_of(1000) {
+                    warn!(
+                        seq = t.k,
+                        flagged = s.flagged_commands,
+                        "torque command flagged invalid input by the controller: not applied"
+                    );
+                }
+            }
             Admission::Rejected { finite, over_limit } => {
                 s.rejected_commands += 1;
                 self.row.flags |= PlantRow::FLAG_REJECTED;
@@ -528,9 +565,15 @@ impl<'p> Loop<'p> {
     fn check_arm<D: Driver>(&mut self, g: &mut ExitGuard<'_, D>, t: &mut Tick) {
         let (k, n) = (t.k, self.set.n);
         let applied = self.applied_seq == k;
-        if self.realtime() && k > 0 && !applied && !g.safety.is_safe() {
+        // In lockstep every tick has its command (or the run stops), so the count is of
+        // commands that came but were not applied (flagged or rejected): ticks, not time.
+        if k > 0 && !applied && !g.safety.is_safe() {
             // Safe first, then find out why (listing the nodes takes milliseconds).
-            if let Some(trip) = g.watchdog.check(k, t.t_pub, monotonic_ns()) {
+            let trip = match self.set.mode {
+                RunMode::Realtime => g.watchdog.check(k, t.t_pub, monotonic_ns()),
+                RunMode::Lockstep => g.watchdog.check_ticks(k),
+            };
+            if let Some(trip) = trip {
                 let detail = format!(
                     "no fresh valid torque command for {} periods",
                     trip.stale_ticks
@@ -544,7 +587,8 @@ impl<'p> Loop<'p> {
         if !g.safety.is_safe() {
             let q = &self.reading.link_pos_rad;
             let lim = &self.set.position_limit;
-            if let Some(i) = (0..n).find(|&i| q[i].abs() > lim[i]) {
+            // Written so that a NaN is beyond the limit too.
+            if let Some(i) = (0..n).find(|&i| !(q[i].abs() <= lim[i])) {
                 let detail = format!("link {} at {:.4} rad beyond ±{} rad", i + 1, q[i], lim[i]);
                 g.enter(Fault::PositionLimit, k, None, detail);
             }

@@ -51,6 +51,17 @@ impl Watchdog {
         self.last_good
     }
 
+    /// [`check`](Self::check) counting ticks only, with no host stall: for lockstep, where
+    /// the arm's time is the ticks whatever the arm and the wall clock means nothing.
+    pub fn check_ticks(&self, k: u64) -> Option<Trip> {
+        let a = self.last_good.map_or(0, |(a, _)| a);
+        let stale = k + 1 - a;
+        (stale >= self.timeout_periods).then_some(Trip {
+            stale_ticks: stale,
+            host_stall_ns: 0,
+        })
+    }
+
     /// At tick `k`, which applies no fresh command: whether the arm has now gone
     /// `timeout_periods` periods without one. `t_pub_ns` is tick k's sample time (the count
     /// starts there when no command was ever applied), `now_ns` the time of the check.
@@ -120,6 +131,21 @@ mod tests {
             w.check(102, 0, 19 * P + 500_000).map(|t| t.stale_ticks),
             Some(20)
         );
+    }
+
+    #[test]
+    fn in_lockstep_only_ticks_count() {
+        let mut w = Watchdog::new(20, ArmTime::WallClock, P);
+        w.fed(100, 0);
+        assert_eq!(w.check_ticks(118), None);
+        assert_eq!(
+            w.check_ticks(119),
+            Some(Trip {
+                stale_ticks: 20,
+                host_stall_ns: 0
+            })
+        );
+        assert_eq!(Watchdog::new(3, ArmTime::WallClock, P).check_ticks(1), None);
     }
 
     #[test]
