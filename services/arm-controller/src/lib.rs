@@ -3,6 +3,11 @@
 //! and answering each with a torque command, as an [`arm_service::Stage`]. The process
 //! (`main.rs`) is this task run by [`arm_service::stage_main`]; anything else that turns
 //! estimates into commands (the driver checker) uses the same [`ControllerTask`].
+//!
+//! A command is never computed from invalid state: an estimate flagged
+//! [`StateEstimate::FLAG_INVALID_INPUT`], or one holding a non-finite value, is answered with a
+//! command flagged [`TorqueCommand::FLAG_INVALID_INPUT`] whose torques are NaN (never the last
+//! good torque held as if fresh), and counted. A driver takes it for no command.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -83,8 +88,8 @@ pub struct ControllerTask {
     ctl: Controller,
     /// The controller as built, for [`Stage::reset`].
     fresh: Controller,
-    /// Invalid inputs counted by controllers before the last reset.
-    invalid_before: u64,
+    /// Commands published flagged invalid since start (resets included).
+    invalid: u64,
     rearm: bool,
     rearm_requests: u64,
     injections: Vec<Injection>,
@@ -154,7 +159,7 @@ impl ControllerTask {
             n: d.n,
             fresh: ctl.clone(),
             ctl,
-            invalid_before: 0,
+            invalid: 0,
             rearm,
             rearm_requests: 0,
             injections,
@@ -212,11 +217,19 @@ impl Stage for ControllerTask {
         let mut f_hat = [0.0; 2 * MAX_LINKS];
         f_hat[..n].copy_from_slice(&e.f_hat_link_nm[..n]);
         f_hat[n..2 * n].copy_from_slice(&e.f_hat_motor_nm[..n]);
-        let c = self.ctl.step(&x_tilde[..4 * n], &f_hat[..2 * n]);
-        o.torque_nm[..n].copy_from_slice(&c.u[..n]);
-        o.u_c_nm[..n].copy_from_slice(&c.u_c[..n]);
-        let invalid = c.invalid_input;
-        if let Some(i) = self.injections.iter().find(|i| i.cycle == k) {
+        // A flagged estimate is not computed with at all; the maths refuses a non-finite one
+        // (and would hold its last command), and an overflow shows in the result.
+        let invalid = e.header.has(StateEstimate::FLAG_INVALID_INPUT) || {
+            let c = self.ctl.step(&x_tilde[..4 * n], &f_hat[..2 * n]);
+            o.torque_nm[..n].copy_from_slice(&c.u[..n]);
+            o.u_c_nm[..n].copy_from_slice(&c.u_c[..n]);
+            c.invalid_input || c.u[..n].iter().chain(&c.u_c[..n]).any(|v| !v.is_finite())
+        };
+        if invalid {
+            self.invalid += 1;
+            o.torque_nm[..n].fill(f64::NAN);
+            o.u_c_nm[..n].fill(f64::NAN);
+        } else if let Some(i) = self.injections.iter().find(|i| i.cycle == k) {
             warn!(
                 seq = k,
                 value = i.torque_nm,
@@ -224,7 +237,7 @@ impl Stage for ControllerTask {
             );
             o.torque_nm[0] = i.torque_nm;
         }
-        let rearm = self.rearm && e.header.has(StateEstimate::FLAG_DRIVER_SAFE);
+        let rearm = self.rearm && !invalid && e.header.has(StateEstimate::FLAG_DRIVER_SAFE);
         if rearm {
             self.rearm_requests += 1;
             if self.rearm_requests == 1 {
@@ -253,12 +266,12 @@ impl Stage for ControllerTask {
     }
 
     fn reset(&mut self) {
-        self.invalid_before += self.ctl.invalid_inputs;
         self.ctl.clone_from(&self.fresh);
     }
 
+    /// Commands published flagged invalid: answers to flagged or non-finite estimates.
     fn invalid_inputs(&self) -> u64 {
-        self.invalid_before + self.ctl.invalid_inputs
+        self.invalid
     }
 
     fn counters(&self) -> BTreeMap<String, u64> {
@@ -445,27 +458,49 @@ mod tests {
     }
 
     #[test]
-    fn an_invalid_estimate_repeats_the_last_command_and_reset_forgets_it() {
+    fn an_invalid_estimate_gives_a_flagged_command_without_a_torque_and_is_counted() {
         let d = paper();
-        let est = estimates(d.n, 3);
-        let mut task =
-            ControllerTask::new(&Scenario::paper_two_link(), &d, true, false, Vec::new());
-        let mut first = TorqueCommand::default();
-        task.step(&est[0], &mut first);
-        let mut bad = est[1];
-        bad.f_hat_motor_nm[1] = f64::NAN;
-        let mut o = TorqueCommand::default();
-        task.step(&bad, &mut o);
-        assert!(o.header.has(TorqueCommand::FLAG_INVALID_INPUT));
-        assert_eq!(bits(&o.torque_nm), bits(&first.torque_nm), "held");
-        assert_eq!(task.invalid_inputs(), 1);
-        task.reset();
-        let mut o = TorqueCommand::default();
-        task.step(&bad, &mut o);
-        assert!(
-            o.torque_nm.iter().all(|v| *v == 0.0),
-            "a fresh controller holds 0"
-        );
-        assert_eq!(task.invalid_inputs(), 2, "counted across the reset");
+        let n = d.n;
+        let est = estimates(n, 4);
+        for rearm in [false, true] {
+            let mut task =
+                ControllerTask::new(&Scenario::paper_two_link(), &d, true, rearm, Vec::new());
+            let mut first = TorqueCommand::default();
+            task.step(&est[0], &mut first);
+            assert!(first.torque_nm[..n].iter().all(|v| v.is_finite()));
+            // A non-finite estimate, and a flagged one whose values look fine (a held one).
+            let mut nan = est[1];
+            nan.f_hat_motor_nm[1] = f64::NAN;
+            let mut flagged = est[2];
+            flagged.header.set(StateEstimate::FLAG_INVALID_INPUT, true);
+            for bad in [&mut nan, &mut flagged] {
+                bad.header.set(StateEstimate::FLAG_DRIVER_SAFE, true);
+            }
+            for (i, bad) in [nan, flagged].iter().enumerate() {
+                let mut o = TorqueCommand::default();
+                let row = task.step(bad, &mut o);
+                assert!(o.header.has(TorqueCommand::FLAG_INVALID_INPUT), "{o:?}");
+                assert!(!o.header.has(TorqueCommand::FLAG_REARM), "no re-arm on it");
+                assert_eq!(o.header.seq, bad.header.seq);
+                assert!(
+                    o.torque_nm[..n]
+                        .iter()
+                        .chain(&o.u_c_nm[..n])
+                        .all(|v| v.is_nan()),
+                    "not the last torque held as if fresh: {o:?}"
+                );
+                assert!(row.u[..n].iter().all(|v| v.is_nan()), "the log shows it");
+                assert_eq!(task.invalid_inputs(), i as u64 + 1);
+            }
+            assert_eq!(task.rearm_requests(), 0);
+            // The next good estimate is answered as before.
+            let mut o = TorqueCommand::default();
+            task.step(&est[3], &mut o);
+            assert!(!o.header.has(TorqueCommand::FLAG_INVALID_INPUT));
+            assert!(o.torque_nm[..n].iter().all(|v| v.is_finite()));
+            task.reset();
+            task.step(&nan, &mut o);
+            assert_eq!(task.invalid_inputs(), 3, "counted across the reset");
+        }
     }
 }

@@ -3,6 +3,11 @@
 //! estimate, as an [`arm_service::Stage`]. The process (`main.rs`) is this task run by
 //! [`arm_service::stage_main`]; anything else that feeds sensor samples to the estimator
 //! (the driver checker) uses the same [`EstimatorTask`].
+//!
+//! An estimate is never computed from invalid state: when the sensor sample holds a
+//! non-finite value, or the estimate itself came out non-finite (the NDO ran away), it is
+//! published flagged [`StateEstimate::FLAG_INVALID_INPUT`] with NaN in place of every value,
+//! so that no reader takes a held estimate for a fresh one, and it is counted.
 
 use std::path::Path;
 
@@ -10,7 +15,7 @@ use anyhow::{Context, Result};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::live::{listing, LiveParam};
-use arm_control::stack::Estimator;
+use arm_control::stack::{Estimate, Estimator};
 use arm_schema::Role;
 use arm_service::params::{ParamSet, Prepared};
 use arm_service::records::EstimatorRow;
@@ -25,8 +30,10 @@ pub struct EstimatorTask {
     est: Estimator,
     /// The estimator as built, for [`Stage::reset`].
     fresh: Estimator,
-    /// Invalid inputs counted by estimators before the last reset.
-    invalid_before: u64,
+    /// Estimates published flagged invalid since start (resets included).
+    invalid: u64,
+    /// Test hook: sensor samples to corrupt before the maths sees them.
+    injections: Vec<u64>,
     /// What it was built from, where live changes start.
     params: EstimatorParams,
 }
@@ -92,7 +99,8 @@ impl EstimatorTask {
             n: d.n,
             fresh: est.clone(),
             est,
-            invalid_before: 0,
+            invalid: 0,
+            injections: Vec::new(),
             params: EstimatorParams {
                 scenario: s.clone(),
                 design: d.clone(),
@@ -111,6 +119,28 @@ impl EstimatorTask {
         info!(n = s.n(), c = d.ndo_c, "estimator designed");
         Ok(Self::new(&d, &s))
     }
+}
+
+impl EstimatorTask {
+    /// Test hook (`--inject-invalid-for-test`): the sensor samples of these cycles reach the
+    /// maths with link 1's position NaN, as if the driver had sent it.
+    pub fn with_injections(mut self, cycles: Vec<u64>) -> Self {
+        self.injections = cycles;
+        self
+    }
+}
+
+/// Parses `--inject-invalid-for-test` entries `nan@CYCLE`.
+pub fn parse_injections(items: &[String]) -> Result<Vec<u64>> {
+    items
+        .iter()
+        .map(|it| {
+            let cycle = it
+                .strip_prefix("nan@")
+                .with_context(|| format!("{it:?}: expected nan@CYCLE"))?;
+            cycle.parse().with_context(|| format!("{it:?}: bad cycle"))
+        })
+        .collect()
 }
 
 impl Stage for EstimatorTask {
@@ -135,10 +165,34 @@ impl Stage for EstimatorTask {
         let mut y = [0.0; 2 * MAX_LINKS];
         y[..n].copy_from_slice(&smp.link_pos_rad[..n]);
         y[n..2 * n].copy_from_slice(&smp.motor_pos_rad[..n]);
-        let e = self.est.step(&y[..2 * n], &smp.applied_torque_nm[..n]);
+        if self.injections.contains(&smp.header.seq) {
+            warn!(
+                seq = smp.header.seq,
+                "test hook: link 1's position reaches the estimator as NaN"
+            );
+            y[0] = f64::NAN;
+        }
+        let e = *self.est.step(&y[..2 * n], &smp.applied_torque_nm[..n]);
+        // A held estimate (invalid input) or one that came out non-finite: not an estimate.
+        let invalid = e.invalid_input
+            || e.x_tilde[..4 * n]
+                .iter()
+                .chain(&e.x_hat[..4 * n])
+                .chain(&e.f_hat[..2 * n])
+                .any(|v| !v.is_finite());
+        let e = if invalid {
+            self.invalid += 1;
+            Estimate {
+                x_tilde: [f64::NAN; 4 * MAX_LINKS],
+                x_hat: [f64::NAN; 4 * MAX_LINKS],
+                f_hat: [f64::NAN; 2 * MAX_LINKS],
+                invalid_input: true,
+            }
+        } else {
+            e
+        };
         o.header = SampleHeader::new(n as u32, smp.header.seq);
-        o.header
-            .set(StateEstimate::FLAG_INVALID_INPUT, e.invalid_input);
+        o.header.set(StateEstimate::FLAG_INVALID_INPUT, invalid);
         o.header.set(
             StateEstimate::FLAG_DRIVER_SAFE,
             smp.header.has(SensorSample::FLAG_SAFE_STATE),
@@ -159,7 +213,7 @@ impl Stage for EstimatorTask {
             dq_hat: [0.0; 2 * MAX_LINKS],
             f_hat: [0.0; 2 * MAX_LINKS],
             compute_ns: 0,
-            invalid: u32::from(e.invalid_input),
+            invalid: u32::from(invalid),
         };
         row.dq_hat[..2 * n].copy_from_slice(&e.x_tilde[2 * n..4 * n]);
         row.f_hat[..2 * n].copy_from_slice(&e.f_hat[..2 * n]);
@@ -167,12 +221,13 @@ impl Stage for EstimatorTask {
     }
 
     fn reset(&mut self) {
-        self.invalid_before += self.est.invalid_inputs;
         self.est.clone_from(&self.fresh);
     }
 
+    /// Estimates published flagged invalid: inputs with a non-finite value, and estimates
+    /// that came out non-finite.
     fn invalid_inputs(&self) -> u64 {
-        self.invalid_before + self.est.invalid_inputs
+        self.invalid
     }
 
     type Params = EstimatorParams;
@@ -279,7 +334,7 @@ mod tests {
     }
 
     #[test]
-    fn the_driver_safe_flag_is_forwarded_and_an_invalid_input_held_flagged_and_counted() {
+    fn the_driver_safe_flag_is_forwarded_and_an_invalid_input_flagged_nan_and_counted() {
         let (s, d) = paper();
         let mut task = EstimatorTask::new(&d, &s);
         let smp = samples(&s, &d, 3);
@@ -294,7 +349,22 @@ mod tests {
         assert!(o.header.has(StateEstimate::FLAG_DRIVER_SAFE));
         assert_eq!(row.invalid, 1);
         assert_eq!(o.header.seq, 1);
-        assert_eq!(bits(&o.f_hat_link_nm), bits(&good.f_hat_link_nm), "held");
+        let n = s.n();
+        // Not the last good estimate held as if it were fresh: nothing to compute from.
+        for v in [
+            &o.link_pos_rad,
+            &o.motor_pos_rad,
+            &o.link_vel_hat_rad_s,
+            &o.motor_vel_hat_rad_s,
+            &o.link_pos_hat_rad,
+            &o.motor_pos_hat_rad,
+            &o.f_hat_link_nm,
+            &o.f_hat_motor_nm,
+        ] {
+            assert!(v[..n].iter().all(|x| x.is_nan()), "{o:?}");
+        }
+        assert!(row.dq_hat[..2 * n].iter().all(|x| x.is_nan()));
+        assert!(good.f_hat_link_nm[..n].iter().all(|x| x.is_finite()));
         assert_eq!(task.invalid_inputs(), 1);
         let mut o = StateEstimate::default();
         task.step(&smp[2], &mut o);
@@ -322,6 +392,45 @@ mod tests {
             fresh.step(x, &mut b);
             assert_eq!(a, b, "seq {}", x.header.seq);
         }
+        assert_eq!(task.invalid_inputs(), 1);
+    }
+
+    #[test]
+    fn an_estimate_that_comes_out_non_finite_is_flagged_not_published_as_valid() {
+        let (s, d) = paper();
+        let mut task = EstimatorTask::new(&d, &s);
+        let smp = samples(&s, &d, 3);
+        let mut o = StateEstimate::default();
+        task.step(&smp[0], &mut o);
+        // Finite input the maths cannot take: its estimate overflows.
+        let mut huge = smp[1];
+        huge.link_pos_rad[0] = f64::MAX;
+        huge.motor_pos_rad[0] = -f64::MAX;
+        task.step(&huge, &mut o);
+        assert!(o.header.has(StateEstimate::FLAG_INVALID_INPUT), "{o:?}");
+        assert!(o.f_hat_link_nm[0].is_nan());
+        assert_eq!(task.invalid_inputs(), 1);
+    }
+
+    #[test]
+    fn the_test_hook_corrupts_the_input_of_its_cycles_only() {
+        let (s, d) = paper();
+        assert_eq!(
+            parse_injections(&["nan@2".into(), "nan@5".into()]).unwrap(),
+            [2, 5]
+        );
+        assert!(parse_injections(&["inf@2".into()]).is_err());
+        assert!(parse_injections(&["nan@x".into()]).is_err());
+        let mut task = EstimatorTask::new(&d, &s).with_injections(vec![2]);
+        let flagged: Vec<bool> = samples(&s, &d, 4)
+            .iter()
+            .map(|x| {
+                let mut o = StateEstimate::default();
+                task.step(x, &mut o);
+                o.header.has(StateEstimate::FLAG_INVALID_INPUT)
+            })
+            .collect();
+        assert_eq!(flagged, [false, false, true, false]);
         assert_eq!(task.invalid_inputs(), 1);
     }
 

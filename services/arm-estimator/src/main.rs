@@ -2,7 +2,7 @@
 //! sensor sample, estimates velocities and disturbances from the measured positions and the
 //! torque the plant actually applied, and publishes a state estimate answering that sample.
 
-use arm_estimator::EstimatorTask;
+use arm_estimator::{parse_injections, EstimatorTask};
 use arm_service::{stage_main, CommonArgs, OnDriverLoss, StageOptions};
 use clap::Parser;
 
@@ -20,12 +20,17 @@ struct Args {
     /// When the driver is lost (its node dead or gone): stop, or wait for it to come back.
     #[arg(long, value_enum, default_value_t = OnDriverLoss::Stop)]
     on_driver_loss: OnDriverLoss,
+    /// Test hook: the sensor samples of these cycles reach the maths with link 1's position
+    /// NaN, `nan@CYCLE`, comma-separated, to exercise the flagged estimates and commands.
+    #[arg(long, hide = true, value_delimiter = ',')]
+    inject_invalid_for_test: Vec<String>,
 }
 
 fn main() -> std::process::ExitCode {
     let a = Args::parse();
     let options = StageOptions::new(a.plant_timeout_s, a.on_driver_loss);
-    stage_main(&a.common, options, || {
-        EstimatorTask::from_config(a.common.config.as_deref())
+    stage_main(&a.common, options, || -> anyhow::Result<EstimatorTask> {
+        let injections = parse_injections(&a.inject_invalid_for_test)?;
+        Ok(EstimatorTask::from_config(a.common.config.as_deref())?.with_injections(injections))
     })
 }
