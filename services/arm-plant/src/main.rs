@@ -19,6 +19,44 @@ arm_service::counting_allocator!();
 struct Args {
     #[command(flatten)]
     driver: DriverArgs,
+    /// Test hook: corrupt the reading of one cycle, `KIND@CYCLE` with KIND `nan` (link 1's
+    /// position), `inf` (motor 1's velocity) or `jump` (link 1's position 1 rad further),
+    /// comma-separated, to exercise the SDK's sensor check.
+    #[arg(long, hide = true, value_delimiter = ',')]
+    inject_sensor_for_test: Vec<String>,
+}
+
+/// A test hook's corruption of one reading (`--inject-sensor-for-test`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Corruption {
+    /// Link 1's position reads NaN.
+    Nan,
+    /// Motor 1's velocity reads +inf.
+    Inf,
+    /// Link 1's position reads 1 rad further than it is.
+    Jump,
+}
+
+/// Parses `--inject-sensor-for-test` entries `KIND@CYCLE`.
+fn parse_corruptions(items: &[String]) -> Result<Vec<(u64, Corruption)>> {
+    items
+        .iter()
+        .map(|it| {
+            let (kind, cycle) = it
+                .split_once('@')
+                .with_context(|| format!("{it:?}: expected KIND@CYCLE"))?;
+            let c = match kind {
+                "nan" => Corruption::Nan,
+                "inf" => Corruption::Inf,
+                "jump" => Corruption::Jump,
+                _ => anyhow::bail!("{it:?}: KIND must be nan, inf or jump"),
+            };
+            let cycle = cycle
+                .parse()
+                .with_context(|| format!("{it:?}: bad cycle"))?;
+            Ok((cycle, c))
+        })
+        .collect()
 }
 
 impl AsRef<DriverArgs> for Args {
@@ -37,6 +75,8 @@ struct SimArm {
     torque: [f64; arm_control::MAX_LINKS],
     /// Whether the current tick's period is still to be integrated.
     pending: bool,
+    /// Test hook: readings to corrupt, by cycle.
+    corruptions: Vec<(u64, Corruption)>,
 }
 
 impl SimArm {
@@ -47,6 +87,7 @@ impl SimArm {
             n: scenario.n(),
             torque: [0.0; arm_control::MAX_LINKS],
             pending: false,
+            corruptions: Vec::new(),
         }
     }
 
@@ -73,7 +114,7 @@ impl Driver for SimArm {
         ArmTime::DriverTicks
     }
 
-    fn read_sensors(&mut self, _k: u64, out: &mut SensorReading) -> Result<(), DriverError> {
+    fn read_sensors(&mut self, k: u64, out: &mut SensorReading) -> Result<(), DriverError> {
         // The SDK integrates between ticks; this only catches a caller that did not.
         self.advance();
         let n = self.n;
@@ -91,6 +132,14 @@ impl Driver for SimArm {
         self.plant.disturbance(&mut f);
         out.f_link_nm[..n].copy_from_slice(&f[..n]);
         out.f_motor_nm[..n].copy_from_slice(&f[n..2 * n]);
+        if let Some(&(_, c)) = self.corruptions.iter().find(|(at, _)| *at == k) {
+            tracing::warn!(seq = k, kind = ?c, "test hook: corrupting the sensor reading");
+            match c {
+                Corruption::Nan => out.link_pos_rad[0] = f64::NAN,
+                Corruption::Inf => out.motor_vel_rad_s[0] = f64::INFINITY,
+                Corruption::Jump => out.link_pos_rad[0] += 1.0,
+            }
+        }
         Ok(())
     }
 
@@ -123,7 +172,9 @@ fn main() {
         let scenario =
             Scenario::load(args.driver.common.config.as_deref()).context("loading the scenario")?;
         debug_assert_eq!(scenario.n(), config.n());
-        Ok(SimArm::new(&scenario))
+        let mut arm = SimArm::new(&scenario);
+        arm.corruptions = parse_corruptions(&args.inject_sensor_for_test)?;
+        Ok(arm)
     });
 }
 
@@ -160,5 +211,31 @@ mod tests {
         assert_eq!(settled, twice);
         // And the arm moved: the readings are not all the start.
         assert_ne!(settled[0].link_pos_rad, settled[49].link_pos_rad);
+    }
+
+    #[test]
+    fn the_test_hook_corrupts_the_reading_of_its_cycle_only() {
+        let items = ["nan@1".to_owned(), "jump@2".to_owned(), "inf@3".to_owned()];
+        let mut arm = sim();
+        arm.corruptions = parse_corruptions(&items).unwrap();
+        let mut plain = sim();
+        for k in 0..5u64 {
+            let (mut a, mut b) = (SensorReading::default(), SensorReading::default());
+            arm.read_sensors(k, &mut a).unwrap();
+            plain.read_sensors(k, &mut b).unwrap();
+            match k {
+                1 => assert!(a.link_pos_rad[0].is_nan()),
+                2 => assert_eq!(a.link_pos_rad[0], b.link_pos_rad[0] + 1.0),
+                3 => assert_eq!(a.motor_vel_rad_s[0], f64::INFINITY),
+                _ => assert_eq!(a, b),
+            }
+            for d in [&mut arm, &mut plain] {
+                d.write_torques(k, &[1.0, 1.0]).unwrap();
+                d.between_ticks(k).unwrap();
+            }
+        }
+        assert!(parse_corruptions(&["nan".into()]).is_err());
+        assert!(parse_corruptions(&["zero@1".into()]).is_err());
+        assert!(parse_corruptions(&["nan@x".into()]).is_err());
     }
 }
