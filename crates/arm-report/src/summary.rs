@@ -85,6 +85,38 @@ pub(crate) fn example_loop_cost() -> LoopCost {
     }
 }
 
+/// What the processes of a run found invalid (`invalid_inputs` of `summary.json`). Any of it
+/// makes the run not completed: the loop ran on, or stopped for, data it could not use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct InvalidInputs {
+    /// Sensor readings the driver refused (non-finite, or a jump beyond the speed limit):
+    /// `invalid_readings` of `plant_summary.json`; the first is a `sensor_invalid` safe stop.
+    pub sensor_readings: u64,
+    /// Estimates the estimator published flagged invalid (its input or its result was not
+    /// finite): `invalid_inputs` of `estimator_summary.json`.
+    pub estimator: u64,
+    /// Commands the controller published flagged invalid (answers to invalid estimates):
+    /// `invalid_inputs` of `controller_summary.json`.
+    pub controller: u64,
+    /// Flagged commands the driver took for no command (`flagged_commands`).
+    pub flagged_commands: u64,
+}
+
+impl InvalidInputs {
+    /// Whether anything was invalid.
+    pub fn any(&self) -> bool {
+        self.sensor_readings + self.estimator + self.controller + self.flagged_commands > 0
+    }
+
+    /// "sensor readings R, estimator E, controller C, flagged commands F".
+    pub fn describe(&self) -> String {
+        format!(
+            "sensor readings {}, estimator {}, controller {}, flagged commands {}",
+            self.sensor_readings, self.estimator, self.controller, self.flagged_commands
+        )
+    }
+}
+
 /// Contents of `summary.json`.
 ///
 /// Non-finite floats are written as `null` by serde_json; reading `null` back into an `f64`
@@ -152,11 +184,15 @@ pub struct Summary {
     /// Driver-specific counters (e.g. rejected datagrams of the UDP bridge).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub driver_counters: Option<BTreeMap<String, u64>>,
+    /// Invalid inputs the processes counted (multi-process runs): any makes `completed`
+    /// false.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub invalid_inputs: Option<InvalidInputs>,
     /// Safe stop, if one happened (always written; `null` when nothing happened).
     #[serde(default)]
     pub safe_stop: Option<SafeStop>,
-    /// Whether the run completed cleanly: every process finished normally and the arm never
-    /// entered its safe state. Only then are `steady_state_error_rad` and `ndo_rms_error`
+    /// Whether the run completed cleanly: every process finished normally, the arm never
+    /// entered its safe state and no process found an input invalid (`invalid_inputs`). Only then are `steady_state_error_rad` and `ndo_rms_error`
     /// computed (else `null`). Summaries written before this field existed read as `true`.
     #[serde(default = "yes")]
     pub completed: bool,
@@ -259,6 +295,7 @@ impl Summary {
             deadline_misses_host: None,
             processes: None,
             driver_counters: None,
+            invalid_inputs: None,
             safe_stop: None,
             completed: true,
             host: None,
@@ -572,6 +609,32 @@ mod tests {
              measured)"
         );
         assert!((safe_stop_time_s(&st, 1000.0) - 9.634).abs() < 1e-12);
+    }
+
+    #[test]
+    fn invalid_inputs_are_written_when_known_and_described() {
+        let mut s = Summary::from_run(&run(), "x", &design());
+        let v = serde_json::to_value(&s).unwrap();
+        assert!(v.get("invalid_inputs").is_none());
+        let none = InvalidInputs::default();
+        assert!(!none.any());
+        let bad = InvalidInputs {
+            sensor_readings: 3,
+            estimator: 2,
+            controller: 2,
+            flagged_commands: 1,
+        };
+        assert!(bad.any());
+        assert_eq!(
+            bad.describe(),
+            "sensor readings 3, estimator 2, controller 2, flagged commands 1"
+        );
+        s.invalid_inputs = Some(bad);
+        let v = serde_json::to_value(&s).unwrap();
+        assert_eq!(v["invalid_inputs"]["sensor_readings"], 3);
+        assert_eq!(v["invalid_inputs"]["flagged_commands"], 1);
+        let back: Summary = serde_json::from_value(v).unwrap();
+        assert_eq!(back.invalid_inputs, Some(bad));
     }
 
     #[test]

@@ -54,6 +54,7 @@ pub fn withheld(s: &Summary) -> Option<String> {
     }
     Some(match &s.safe_stop {
         Some(st) => format!("— (safe stop at cycle {}: {})", st.cycle, st.fault),
+        None if s.invalid_inputs.is_some_and(|i| i.any()) => "— (invalid input)".to_owned(),
         None => "— (run did not complete)".to_owned(),
     })
 }
@@ -224,6 +225,15 @@ fn loop_rows(s: &Summary, rows: &mut Vec<Row>) {
     }
     if let Some(m) = s.lost_samples {
         add("lost samples".into(), m.to_string());
+    }
+    if let Some(i) = &s.invalid_inputs {
+        add(
+            "invalid inputs: sensor readings / estimator / controller / flagged commands".into(),
+            format!(
+                "{} / {} / {} / {}",
+                i.sensor_readings, i.estimator, i.controller, i.flagged_commands
+            ),
+        );
     }
     for (path, l) in s.latency_ns.iter().flatten() {
         add(
@@ -463,5 +473,25 @@ mod tests {
             );
         }
         assert!(t.contains("| none (run did not complete)"), "{t}");
+    }
+
+    #[test]
+    fn invalid_inputs_have_their_row_and_withhold_the_result() {
+        let mut s = summary(true, [0.01, 0.01]);
+        s.mode = Some("lockstep".into());
+        s.invalid_inputs = Some(crate::summary::InvalidInputs {
+            sensor_readings: 0,
+            estimator: 7,
+            controller: 7,
+            flagged_commands: 7,
+        });
+        s.withhold_control_result(Some("7 invalid inputs"));
+        let t = results_table(&[s]);
+        let row = t
+            .lines()
+            .find(|l| l.contains("invalid inputs: sensor readings"))
+            .unwrap_or_else(|| panic!("no invalid-inputs row:\n{t}"));
+        assert!(row.contains("| 0 / 7 / 7 / 7 "), "{row}");
+        assert!(t.contains("— (invalid input)"), "{t}");
     }
 }

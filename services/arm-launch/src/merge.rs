@@ -225,6 +225,7 @@ fn add_process_summaries(summary: &mut Summary, dir: &Path) -> Result<(), String
     summary.latency_ns = Some(Default::default());
     summary.processes = Some(Default::default());
     summary.lost_samples = Some(0);
+    summary.invalid_inputs = Some(Default::default());
     let driver_done = match read_summary_file::<DriverSummary>(dir, "plant_summary.json") {
         Ok(Some(p)) => add_driver(summary, p),
         Ok(None) => {
@@ -258,6 +259,11 @@ fn add_process_summaries(summary: &mut Summary, dir: &Path) -> Result<(), String
         }
     }
     add_param_changes(summary, &changes);
+    if let Some(i) = summary.invalid_inputs.filter(|i| i.any()) {
+        summary
+            .warnings
+            .push(format!("invalid inputs: {}", i.describe()));
+    }
     driver_done
 }
 
@@ -341,6 +347,9 @@ fn add_driver(summary: &mut Summary, p: DriverSummary) -> Result<(), String> {
         summary.driver_counters = Some(p.driver_counters);
     }
     *summary.lost_samples.get_or_insert(0) += p.lost_commands;
+    let invalid = summary.invalid_inputs.get_or_insert_default();
+    invalid.sensor_readings = p.invalid_readings;
+    invalid.flagged_commands = p.flagged_commands;
     summary.safe_stop = p.safe_stop;
     match p.stop_reason {
         StopReason::Completed => Ok(()),
@@ -367,6 +376,12 @@ fn add_stage(summary: &mut Summary, role: Role, key: &str, st: StageSummary) {
         .get_or_insert_default()
         .insert(role.as_str().to_owned(), st.process);
     *summary.lost_samples.get_or_insert(0) += st.lost_samples;
+    let invalid = summary.invalid_inputs.get_or_insert_default();
+    match role {
+        Role::Estimator => invalid.estimator = st.invalid_inputs,
+        Role::Controller => invalid.controller = st.invalid_inputs,
+        Role::Driver => {}
+    }
 }
 
 /// An empty run is an error if the plant said why (its log's tail).
@@ -624,6 +639,7 @@ mod tests {
             (10.0, 20.0, 30.0)
         );
         assert_eq!(s.safe_stop, None);
+        assert_eq!(s.invalid_inputs, Some(Default::default()));
         assert_eq!(s.driver_counters, None);
         assert!(s.warnings.is_empty(), "{:?}", s.warnings);
     }
@@ -648,6 +664,8 @@ mod tests {
         p.has_truth = false;
         p.driver_counters = BTreeMap::from([("bad_datagrams".into(), 4)]);
         p.stop_reason = StopReason::CommandStall;
+        p.invalid_readings = 9;
+        p.flagged_commands = 2;
         write_json(d.path(), "plant_summary.json", &p);
         // The controller's file under the estimator's name: said, and still merged.
         write_json(
@@ -662,6 +680,12 @@ mod tests {
         );
         let s = &m.summary;
         assert_eq!(s.safe_stop, Some(stop));
+        let inv = s.invalid_inputs.unwrap();
+        assert_eq!(
+            (inv.sensor_readings, inv.flagged_commands, inv.controller),
+            (9, 2, 0)
+        );
+        assert_eq!(inv.estimator, 0, "the estimator's file is the controller's");
         assert_eq!(
             s.driver_counters,
             Some(BTreeMap::from([("bad_datagrams".into(), 4)]))
@@ -677,6 +701,32 @@ mod tests {
             w.contains("controller_summary.json missing: that process did not finish"),
             "{w}"
         );
+        assert!(
+            w.contains(
+                "invalid inputs: sensor readings 9, estimator 0, controller 0, flagged commands 2"
+            ),
+            "{w}"
+        );
+    }
+
+    #[test]
+    fn the_stages_invalid_inputs_are_carried_over() {
+        let d = tempfile::tempdir().unwrap();
+        write_logs(d.path(), 2);
+        write_json(d.path(), "plant_summary.json", &driver_summary());
+        let mut est = stage_summary(Role::Estimator, 0);
+        est.invalid_inputs = 5;
+        let mut ctl = stage_summary(Role::Controller, 0);
+        ctl.invalid_inputs = 4;
+        write_json(d.path(), "estimator_summary.json", &est);
+        write_json(d.path(), "controller_summary.json", &ctl);
+        let s = merged(d.path()).summary;
+        let inv = s.invalid_inputs.unwrap();
+        assert_eq!((inv.estimator, inv.controller), (5, 4));
+        assert!(s
+            .warnings
+            .iter()
+            .any(|w| w.contains("estimator 5, controller 4")));
     }
 
     #[test]

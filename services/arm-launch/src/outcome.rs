@@ -13,6 +13,9 @@ pub enum RunEnd {
     /// Every process exited normally, but the run did not complete (the driver stopped
     /// early or wrote no summary).
     Incomplete,
+    /// Every process exited normally and the arm never entered its safe state, but a
+    /// process found an input invalid (`invalid_inputs` of the summary).
+    InvalidInput,
     /// A process failed.
     Failed,
     /// Ctrl-C / SIGTERM.
@@ -33,7 +36,7 @@ pub fn exit_code(ends: &[RunEnd]) -> i32 {
     // (severity, code)
     let graded = |e: &RunEnd| match e {
         RunEnd::Clean => (0, 0),
-        RunEnd::SafeStop => (1, 3),
+        RunEnd::SafeStop | RunEnd::InvalidInput => (1, 3),
         RunEnd::Incomplete | RunEnd::Failed => (2, 1),
         RunEnd::Interrupted => (3, 130),
     };
@@ -47,6 +50,8 @@ pub fn run_end(failed: Option<RunEnd>, s: &Summary, driver_done: &Result<(), Str
         RunEnd::SafeStop
     } else if driver_done.is_err() {
         RunEnd::Incomplete
+    } else if s.invalid_inputs.is_some_and(|i| i.any()) {
+        RunEnd::InvalidInput
     } else {
         RunEnd::Clean
     })
@@ -64,6 +69,10 @@ pub fn withhold_unless_clean(
     match end {
         RunEnd::Clean => {}
         RunEnd::SafeStop => s.withhold_control_result(None),
+        RunEnd::InvalidInput => {
+            let what = s.invalid_inputs.unwrap_or_default().describe();
+            s.withhold_control_result(Some(&format!("invalid inputs ({what})")));
+        }
         RunEnd::Incomplete => {
             let why = driver_done.err().unwrap_or_default();
             s.withhold_control_result(Some(&format!("run did not complete ({why})")));
@@ -87,6 +96,8 @@ mod tests {
         assert_eq!(exit_code(&[]), 0);
         assert_eq!(exit_code(&[Clean, Clean]), 0);
         assert_eq!(exit_code(&[Clean, SafeStop]), 3);
+        assert_eq!(exit_code(&[InvalidInput, Clean]), 3);
+        assert!(!InvalidInput.stops_the_sequence());
         assert_eq!(exit_code(&[SafeStop, Clean]), 3);
         assert_eq!(exit_code(&[Incomplete, SafeStop]), 1);
         assert_eq!(exit_code(&[SafeStop, Failed]), 1);
@@ -112,6 +123,22 @@ mod tests {
             run_end(Some(RunEnd::Interrupted), &s, &Ok(())),
             RunEnd::Interrupted
         );
+
+        let mut invalid = s.clone();
+        invalid.invalid_inputs = Some(arm_report::summary::InvalidInputs {
+            estimator: 3,
+            ..Default::default()
+        });
+        assert_eq!(run_end(None, &invalid, &Ok(())), RunEnd::InvalidInput);
+        withhold_unless_clean(&mut invalid, RunEnd::InvalidInput, Ok(()), None);
+        assert!(!invalid.completed);
+        assert_eq!(
+            invalid.warnings.last().unwrap(),
+            "invalid inputs (sensor readings 0, estimator 3, controller 0, flagged commands 0): \
+             no control result"
+        );
+        invalid.invalid_inputs = Some(Default::default());
+        assert_eq!(run_end(None, &invalid, &Ok(())), RunEnd::Clean);
 
         let mut clean = s.clone();
         withhold_unless_clean(&mut clean, RunEnd::Clean, Ok(()), None);
