@@ -136,12 +136,22 @@ mod tests {
         // The kernel's absolute time is never before the instant it was converted from.
         assert!(Instant::now() >= at);
         assert_eq!(t.armed(), None);
-        // Re-arming replaces: only the last instant is slept on.
-        let a = Instant::now() + Duration::from_millis(50);
+        // Re-arming replaces: only the last instant is slept on. The first one is an hour
+        // away, so a sleep that returns at all was on the second (no bound on how soon it
+        // returns: a host may pause the test for any time); the hang guard only turns a
+        // timer still armed for the first instant into a failure instead of a hung test.
+        let a = Instant::now() + Duration::from_secs(3600);
         let b = Instant::now() + Duration::from_millis(2);
         assert!(t.arm(a) && t.arm(b));
         assert!(!t.sleep_until(a));
-        assert!(t.sleep_until(b));
-        assert!(Instant::now() >= b && Instant::now() < a);
+        let (done, woke) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let slept = t.sleep_until(b);
+            let _ = done.send((slept, Instant::now()));
+        });
+        let (slept, at) = woke
+            .recv_timeout(Duration::from_secs(60))
+            .expect("the timer still armed for the first instant: re-arming did not replace it");
+        assert!(slept && at >= b);
     }
 }
