@@ -47,7 +47,9 @@ enum Takeout {
 /// Takes `victim` out mid-run and checks that the driver is in its safe state after exactly
 /// the watchdog's count of ticks, names the fault, and loses no row. Judged by tick counts
 /// and order only: the simulated arm counts its own ticks, so a host that pauses the test
-/// does not change any of it.
+/// does not change any of it. The run is long enough never to end by itself first (the
+/// kill lands after the loop demonstrably ran, however late); the test stops the driver
+/// with SIGINT once its log and rows show the safe state.
 fn peer_fault_drives_the_driver_safe(victim: Role, how: Takeout, fault: Fault, domain: &str) {
     let _s = serial();
     let d = tmp(&format!("{how:?}-{}", victim.as_str()));
@@ -65,7 +67,7 @@ fn peer_fault_drives_the_driver_safe(victim: Role, how: Takeout, fault: Fault, d
         "realtime",
         &[],
         &[],
-        &["--cycles", "2500"],
+        &["--cycles", "600000"],
     );
     wait_rows(&d.join("plant.csv"), 800, Duration::from_secs(20));
     let v = if victim == Role::Controller {
@@ -77,6 +79,12 @@ fn peer_fault_drives_the_driver_safe(victim: Role, how: Takeout, fault: Fault, d
         Takeout::Kill => v.kill9(),
         Takeout::Stop => v.signal(Signal::SIGSTOP),
     }
+    wait_log(&plant, "→ safe state", Duration::from_secs(60));
+    // Rows of the safe state after the log line (the CSV thread lags the loop).
+    let seen = csv_rows(&d.join("plant.csv")).len();
+    wait_rows(&d.join("plant.csv"), seen + 200, Duration::from_secs(60));
+    assert!(plant.running(), "the driver ran out of cycles first");
+    plant.signal(Signal::SIGINT);
     let st = plant.wait(Duration::from_secs(30));
     if how == Takeout::Stop {
         v.signal(Signal::SIGCONT);
@@ -109,7 +117,8 @@ fn peer_fault_drives_the_driver_safe(victim: Role, how: Takeout, fault: Fault, d
         "the run log says what happened"
     );
     assert_eq!(s.safe_events.len(), 1, "{s:#?}");
-    assert_rows_held_then_safe(&assert_plant_log_complete(&d, 2500), &stop);
+    assert_eq!(s.stop_reason, StopReason::Signal, "{s:#?}");
+    assert_rows_held_then_safe(&assert_plant_log_complete(&d, s.cycles), &stop);
     // The survivors stop by themselves (the driver's final sample or a dead peer).
     for p in [&mut est, &mut ctl] {
         if p.running() {
@@ -123,8 +132,8 @@ fn peer_fault_drives_the_driver_safe(victim: Role, how: Takeout, fault: Fault, d
 }
 
 /// The loop ran before the fault, and the safe state came after exactly the watchdog's
-/// count: the ticks after the last good command held its torque (deadline misses), and the
-/// tick that completed the count was already safe.
+/// count: the ticks after the last good command held its torque (deadline misses, one
+/// fewer than the count), and the tick that completed the count was already safe.
 fn assert_safe_after_the_watchdogs_count(stop: &SafeStop) {
     assert!(
         stop.last_good_cycle >= 700,
@@ -132,7 +141,7 @@ fn assert_safe_after_the_watchdogs_count(stop: &SafeStop) {
     );
     assert_eq!(stop.stale_ticks, TIMEOUT_PERIODS, "{stop:?}");
     assert_eq!(
-        stop.cycle - stop.last_good_cycle + 1,
+        stop.cycle - stop.last_good_cycle,
         TIMEOUT_PERIODS,
         "{stop:?}"
     );
