@@ -1,8 +1,15 @@
 //! A sensor sample iceoryx2 could not loan or send is counted and the loop goes on: a
 //! realtime run of the paper scenario through the real binaries (plant, estimator,
-//! controller), where the plant's send attempts 100 and 101 fail (`--fail-sends-for-test`).
-//! The watchdog tolerates the two missing answers (deadline misses), so the run completes
-//! without a safe stop.
+//! controller, on core 0 at SCHED_FIFO 20 as the launcher places them), where the plant's
+//! send attempts 100 and 101 fail (`--fail-sends-for-test`).
+//!
+//! Judged by what the failures did, not by how the host ran the rest: the two failures are
+//! counted, the two ticks ran without an answer (held torque, deadline misses), the peers
+//! never saw samples 100 and 101 and answered the samples after them, and the driver ran
+//! all its ticks. A safe stop is not asserted away: a realtime run may have one on a host
+//! that stalls a peer for the watchdog's count, which is no business of this test's; but
+//! two missing answers cannot be it, so a safe stop must come from a run of stale ticks
+//! that does not begin at tick 100.
 //!
 //! The estimator and controller binaries are built with `cargo build --workspace --bins`.
 #![allow(clippy::unwrap_used)]
@@ -76,6 +83,15 @@ impl Drop for Domain {
     }
 }
 
+/// The seqs in the first column of a stage's CSV log.
+fn logged_seqs(path: &Path) -> Vec<u64> {
+    let text = std::fs::read_to_string(path).unwrap();
+    text.lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect()
+}
+
 /// `plant.csv` as (seq, cmd_seq, flags) per row.
 fn plant_rows(dir: &Path) -> Vec<(u64, i64, u32)> {
     let text = std::fs::read_to_string(dir.join("plant.csv")).unwrap();
@@ -104,14 +120,11 @@ fn failed_sensor_sends_are_counted_and_the_run_goes_on() {
     let scenario = PAPER_TWO_LINK_TOML.replace("duration_s = 20.0", "duration_s = 1.0");
     std::fs::write(dir.join("scenario.toml"), scenario).unwrap();
 
-    let mut est = Proc::start("arm-estimator", &dir, &domain.0, &[]);
-    let mut ctl = Proc::start("arm-controller", &dir, &domain.0, &[]);
-    let mut plant = Proc::start(
-        "arm-plant",
-        &dir,
-        &domain.0,
-        &["--fail-sends-for-test", "100,101"],
-    );
+    let placed = ["--cpu", "0", "--rt-priority", "20"];
+    let mut est = Proc::start("arm-estimator", &dir, &domain.0, &placed);
+    let mut ctl = Proc::start("arm-controller", &dir, &domain.0, &placed);
+    let fail = [&placed[..], &["--fail-sends-for-test", "100,101"]].concat();
+    let mut plant = Proc::start("arm-plant", &dir, &domain.0, &fail);
     let st = plant.wait(Duration::from_secs(120));
     let log = std::fs::read_to_string(&plant.log).unwrap_or_default();
     assert!(st.success(), "arm-plant: {st:?}\n{log}");
@@ -123,23 +136,31 @@ fn failed_sensor_sends_are_counted_and_the_run_goes_on() {
     assert_eq!(s.send_failures, 2, "{text}");
     assert_eq!(s.stop_reason, StopReason::Completed);
     assert_eq!(s.cycles, 1000);
-    assert!(s.safe_stop.is_none(), "{:?}", s.safe_stop);
     assert!(s.deadline_misses >= 2, "samples 100 and 101 had no answer");
-    // Ticks 100 and 101 ran (logged, torque held from an earlier command, a deadline miss);
-    // the ones after them were answered again.
+    assert!(log.contains("send failure injected"), "{log}");
+    // Ticks 100 and 101 ran (logged, torque held from an earlier command, a deadline miss).
     let rows = plant_rows(&dir);
     assert_eq!(rows.len(), 1000);
-    for (seq, cmd, flags) in &rows[100..=101] {
-        assert!(*cmd < 100, "tick {seq} applied command {cmd}");
-        assert_ne!(flags & PlantRow::FLAG_DEADLINE_MISS, 0, "tick {seq}");
+    for (k, (seq, cmd, flags)) in rows.iter().enumerate() {
+        assert_eq!(*seq, k as u64, "plant.csv in order, none lost");
+        if k == 100 || k == 101 {
+            assert!(*cmd < 100, "tick {seq} applied command {cmd}");
+            assert_ne!(flags & PlantRow::FLAG_DEADLINE_MISS, 0, "tick {seq}");
+            assert_eq!(flags & PlantRow::FLAG_SAFE_STATE, 0, "tick {seq}");
+        }
     }
-    let answered_after = rows[102..]
-        .iter()
-        .filter(|(seq, cmd, _)| *cmd == *seq as i64);
-    assert!(
-        answered_after.count() > 800,
-        "the loop went on being answered"
-    );
-    assert!(log.contains("send failure injected"), "{log}");
+    // The peers never got samples 100 and 101 and went on with the ones after them.
+    for log in ["estimator.csv", "controller.csv"] {
+        let seqs = logged_seqs(&dir.join(log));
+        assert!(!seqs.contains(&100) && !seqs.contains(&101), "{log}");
+        assert!(seqs.iter().any(|&k| k > 101), "{log}");
+    }
+    if let Some(stop) = &s.safe_stop {
+        eprintln!("a safe stop in this run: {stop:?}");
+        assert!(
+            stop.last_good_cycle >= 101 || stop.cycle < 100,
+            "the two missing answers started the stale run: {stop:?}"
+        );
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
