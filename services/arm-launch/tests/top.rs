@@ -20,14 +20,56 @@ fn pane(session: &str) -> String {
     String::from_utf8_lossy(&tmux(&["capture-pane", "-p", "-t", session]).stdout).into_owned()
 }
 
-/// The rate of `channel` on the screen, if it shows one.
-fn rate(screen: &str, channel: &str) -> Option<f64> {
-    screen
-        .lines()
-        .find(|l| l.trim_start().starts_with(channel))
-        .and_then(|l| l.split_whitespace().nth(1))
-        .and_then(|v| v.parse().ok())
+/// A channel's row of the rates table: the rate and what it is computed from.
+#[derive(Debug)]
+struct RateRow {
+    rate_hz: f64,
+    samples: u64,
+    absent: u64,
+    window_ms: f64,
+    /// The seqs the window covers.
+    seqs: (u64, u64),
 }
+
+/// The rates row of `channel` on the screen, if it shows one with samples.
+fn rate_row(screen: &str, channel: &str) -> Option<RateRow> {
+    let line = screen
+        .lines()
+        .find(|l| l.trim_start().starts_with(channel))?;
+    let f: Vec<&str> = line.split_whitespace().collect();
+    let (a, b) = f.get(5)?.split_once("..=")?;
+    Some(RateRow {
+        rate_hz: f.get(1)?.parse().ok()?,
+        samples: f.get(2)?.parse().ok()?,
+        absent: f.get(3)?.parse().ok()?,
+        window_ms: f.get(4)?.parse().ok()?,
+        seqs: (a.parse().ok()?, b.parse().ok()?),
+    })
+    .filter(|r| r.samples > 0)
+}
+
+/// The rate shown is the count of samples seen over the window measured (to the display's
+/// rounding), and that count is what the samples' own sequence numbers say the window
+/// covered, less the absent ones. Nothing about how fast the host ran anything.
+fn assert_rate_is_what_the_samples_say(channel: &str, r: &RateRow, screen: &str) {
+    let from_count = r.samples as f64 / (r.window_ms / 1e3);
+    // Rate shown to 1 Hz, window to 0.1 ms.
+    let slack = 0.5 + from_count * 0.05 / r.window_ms + 1e-9;
+    assert!(
+        (r.rate_hz - from_count).abs() <= slack,
+        "{channel}: {r:?} shows {} Hz for {from_count} Hz\n{screen}",
+        r.rate_hz
+    );
+    let (a, b) = r.seqs;
+    assert!(a <= b, "{channel}: {r:?}\n{screen}");
+    assert_eq!(
+        r.samples + r.absent,
+        b - a + 1,
+        "{channel}: samples + absent against the seqs covered {r:?}\n{screen}"
+    );
+}
+
+const CHANNELS: [&str; 3] = ["arm/sensor", "arm/estimate", "arm/command"];
 
 /// The CPU column of process `name`, if it shows a number.
 fn cpu(screen: &str, name: &str) -> Option<f64> {
@@ -78,16 +120,34 @@ fn arm_top_shows_the_running_loop_in_a_terminal_and_detaches_on_q() {
         String::from_utf8_lossy(&st.stderr)
     );
     // Refreshed once a second; the first windows may start before the loop does, and a
-    // process's CPU needs two reads.
+    // process's CPU needs two reads. A screen is read when two captures agree (not in the
+    // middle of a redraw).
     let mut screen = String::new();
-    let steady = arm_testkit::poll_until(Duration::from_secs(30), || {
+    let steady = arm_testkit::poll_until(Duration::from_secs(60), || {
         screen = pane(&session);
-        let at_rate = ["arm/sensor", "arm/estimate", "arm/command"]
-            .iter()
-            .all(|c| rate(&screen, c).is_some_and(|r| (900.0..=1100.0).contains(&r)));
-        at_rate && cpu(&screen, "arm-estimator").is_some()
+        std::thread::sleep(Duration::from_millis(100));
+        if pane(&session) != screen {
+            return false;
+        }
+        let flowing = CHANNELS.iter().all(|c| rate_row(&screen, c).is_some());
+        flowing && cpu(&screen, "arm-estimator").is_some()
     });
-    assert!(steady, "no 1 kHz and CPU on the screen:\n{screen}");
+    assert!(
+        steady,
+        "no samples on every channel and CPU on the screen:\n{screen}"
+    );
+    for c in CHANNELS {
+        let r = rate_row(&screen, c).unwrap();
+        assert_rate_is_what_the_samples_say(c, &r, &screen);
+    }
+    // The loop moves on: a later window covers later sensor samples.
+    let first = rate_row(&screen, "arm/sensor").unwrap().seqs.1;
+    let mut later = String::new();
+    let moved = arm_testkit::poll_until(Duration::from_secs(60), || {
+        later = pane(&session);
+        rate_row(&later, "arm/sensor").is_some_and(|r| r.seqs.0 > first)
+    });
+    assert!(moved, "no later window after seq {first}:\n{later}");
     let est = cpu(&screen, "arm-estimator").unwrap();
     assert!(est > 0.0 && est < 100.0, "{screen}");
     for want in [

@@ -58,11 +58,29 @@ pub struct Span {
     pub max_us: f64,
 }
 
+/// What one channel's rate is computed from: the samples of the window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Window {
+    /// Samples received.
+    pub samples: u64,
+    /// The `seq`s the window covers, `a..=b` (`None`: no sample): from the one after the
+    /// previous window's last (the first sample's in the first window) to its last sample's.
+    /// `samples + absent` is their number.
+    pub seqs: Option<(u64, u64)>,
+    /// Samples absent in `seqs` (gaps in `seq`).
+    pub absent: u64,
+}
+
 /// One refresh of the screen.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Snapshot {
-    /// Samples per second on sensor, estimate and command over the last window.
+    /// Samples per second on sensor, estimate and command over the last window: each
+    /// channel's `windows[i].samples / window_s`.
     pub rates_hz: [f64; 3],
+    /// The window's length as measured [s].
+    pub window_s: f64,
+    /// Sensor, estimate and command: what the window received.
+    pub windows: [Window; 3],
     /// [`HOPS`] over the last window.
     pub spans: [Option<Span>; 5],
     /// Deadline misses since attaching.
@@ -79,6 +97,12 @@ pub struct Snapshot {
 pub struct Model {
     hists: [Histogram<u64>; 5],
     counts: [u64; 3],
+    /// The seqs each channel's window covers.
+    spans: [Option<(u64, u64)>; 3],
+    /// Each channel's last seq seen.
+    last: [Option<u64>; 3],
+    /// Each channel's absent count when the window started.
+    missing0: [u64; 3],
     events: SensorEvents,
     gaps: [Gaps; 3],
     scratch: Vec<EventMsg>,
@@ -102,6 +126,9 @@ impl Model {
         Self {
             hists: [hist(), hist(), hist(), hist(), hist()],
             counts: [0; 3],
+            spans: [None; 3],
+            last: [None; 3],
+            missing0: [0; 3],
             events: SensorEvents::default(),
             gaps: [
                 Gaps::new("arm/sensor"),
@@ -137,29 +164,36 @@ impl Model {
                 DriverState::Running
             };
         }
-        self.gaps[0].on_seq(s.header.seq, &mut self.scratch);
-        self.scratch.clear();
-        self.counts[0] += 1;
+        self.count(0, s.header.seq);
         self.last_seq = Some(s.header.seq);
     }
 
     /// A state estimate.
     pub fn estimate(&mut self, e: &StateEstimate) {
-        self.gaps[1].on_seq(e.header.seq, &mut self.scratch);
-        self.scratch.clear();
-        self.counts[1] += 1;
+        self.count(1, e.header.seq);
         self.record(0, e.t_receive_ns.saturating_sub(e.t_sensor_publish_ns));
         self.record(1, e.compute_ns);
     }
 
     /// A torque command.
     pub fn command(&mut self, c: &TorqueCommand) {
-        self.gaps[2].on_seq(c.header.seq, &mut self.scratch);
-        self.scratch.clear();
-        self.counts[2] += 1;
+        self.count(2, c.header.seq);
         self.record(2, c.t_receive_ns.saturating_sub(c.t_est_publish_ns));
         self.record(3, c.compute_ns);
         self.record(4, c.t_publish_ns.saturating_sub(c.t_sensor_publish_ns));
+    }
+
+    /// Sample `seq` of channel `i`.
+    fn count(&mut self, i: usize, seq: u64) {
+        self.gaps[i].on_seq(seq, &mut self.scratch);
+        self.scratch.clear();
+        self.counts[i] += 1;
+        let first = match self.spans[i] {
+            Some((a, _)) => a,
+            None => self.last[i].map_or(seq, |l| (l + 1).min(seq)),
+        };
+        self.spans[i] = Some((first.min(seq), seq));
+        self.last[i] = Some(seq);
     }
 
     fn record(&mut self, i: usize, ns: u64) {
@@ -184,8 +218,15 @@ impl Model {
                 max_us: h.max() as f64 / 1e3,
             })
         });
+        let windows = [0, 1, 2].map(|i| Window {
+            samples: self.counts[i],
+            seqs: self.spans[i],
+            absent: self.gaps[i].missing - self.missing0[i],
+        });
         let snap = Snapshot {
             rates_hz: self.counts.map(rate),
+            window_s,
+            windows,
             spans,
             deadline_misses: self.misses,
             missing: [0, 1, 2].map(|i| self.gaps[i].missing),
@@ -196,6 +237,8 @@ impl Model {
             h.reset();
         }
         self.counts = [0; 3];
+        self.spans = [None; 3];
+        self.missing0 = [0, 1, 2].map(|i| self.gaps[i].missing);
         snap
     }
 }
@@ -244,6 +287,12 @@ mod tests {
         }
         let s = m.roll(0.5);
         assert_eq!(s.rates_hz, [200.0, 200.0, 200.0]);
+        let w = Window {
+            samples: 100,
+            seqs: Some((0, 99)),
+            absent: 0,
+        };
+        assert_eq!((s.window_s, s.windows), (0.5, [w; 3]));
         let pe = s.spans[0].unwrap();
         assert!((pe.p50_us - 15.0).abs() < 0.02, "{pe:?}");
         assert!((pe.max_us - 80.0).abs() < 0.1, "{pe:?}");
@@ -269,6 +318,9 @@ mod tests {
         assert_eq!(m.roll(1.0).driver, DriverState::Safe);
         cycle(&mut m, 6, false, 5, 15_000);
         let s = m.roll(1.0);
+        // This window: seq 6 alone, nothing absent between; the gap was the last window's.
+        assert_eq!(s.windows[0].seqs, Some((6, 6)));
+        assert_eq!(s.windows[0].absent, 0);
         assert_eq!(s.driver, DriverState::Rearmed);
         assert_eq!(s.deadline_misses, 1);
         assert_eq!(s.missing, [1, 1, 1]);

@@ -44,18 +44,49 @@ pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
         title,
     );
     let names = ["arm/sensor", "arm/estimate", "arm/command"];
+    // The rate with what it is computed from: the window's samples over its length, and
+    // the seqs they cover (received + absent = their number).
+    let window_ms = format!("{:.1}", s.window_s * 1e3);
     let rate_rows = names
         .iter()
         .zip(s.rates_hz)
-        .map(|(n, r)| Row::new([n.to_string(), format!("{r:.0}")]));
+        .zip(s.windows)
+        .map(|((n, r), w)| {
+            Row::new([
+                n.to_string(),
+                format!("{r:.0}"),
+                w.samples.to_string(),
+                w.absent.to_string(),
+                window_ms.clone(),
+                w.seqs
+                    .map_or_else(|| "-".to_owned(), |(a, b)| format!("{a}..={b}")),
+            ])
+        });
     f.render_widget(
-        Table::new(rate_rows, [Constraint::Length(24), Constraint::Length(10)])
-            .header(Row::new(["channel", "rate [Hz]"]))
-            .block(
-                Block::default()
-                    .borders(Borders::TOP)
-                    .title("samples, last second"),
-            ),
+        Table::new(
+            rate_rows,
+            [
+                Constraint::Length(16),
+                Constraint::Length(10),
+                Constraint::Length(8),
+                Constraint::Length(7),
+                Constraint::Length(11),
+                Constraint::Length(24),
+            ],
+        )
+        .header(Row::new([
+            "channel",
+            "rate [Hz]",
+            "samples",
+            "absent",
+            "window [ms]",
+            "seq",
+        ]))
+        .block(
+            Block::default()
+                .borders(Borders::TOP)
+                .title("samples, last window"),
+        ),
         rates,
     );
     let hop_rows = HOPS.iter().zip(s.spans).map(|(name, sp)| {
@@ -124,7 +155,7 @@ pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use crate::model::{DriverState, Span};
+    use crate::model::{DriverState, Span, Window};
     use ratatui::backend::TestBackend;
     use ratatui::Terminal;
 
@@ -133,6 +164,16 @@ mod tests {
         let mut t = Terminal::new(TestBackend::new(90, 26)).unwrap();
         let snap = Snapshot {
             rates_hz: [1000.0, 999.0, 998.0],
+            window_s: 1.0,
+            windows: [
+                Window {
+                    samples: 1000,
+                    seqs: Some((3712, 4711)),
+                    absent: 0,
+                },
+                Window::default(),
+                Window::default(),
+            ],
             spans: [
                 Some(Span {
                     p50_us: 15.4,
@@ -173,6 +214,8 @@ mod tests {
             "tick 4711",
             "arm/sensor",
             "1000",
+            "3712..=4711",
+            "1000.0",
             "plant → estimator",
             "15.4",
             "90.8",
