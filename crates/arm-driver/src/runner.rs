@@ -146,6 +146,7 @@ fn setup(driver: &impl Driver, config: &DriverConfig, args: &DriverArgs) -> Setu
         gate: CommandGate::new(config.torque_limit(), config.safety().over_limit),
         position_limit,
         wake_ahead: args.wake_ahead,
+        alloc_per_tick_for_test: args.common.alloc_per_cycle_for_test,
     }
 }
 
@@ -181,6 +182,8 @@ pub fn run_driver<D: Driver>(
     wait_for_peers(driver, &sensor_tx, &cmd_rx, args)?;
 
     let set = setup(driver, config, args);
+    // What iceoryx2 allocates per loan, measured on this (the loop's) thread and publisher.
+    let allocs_per_loan = sensor_tx.measure_loan_allocations(16, 64);
     let cycles = args.cycles.unwrap_or_else(|| config.cycles());
     let timeout_periods = u64::from(config.safety().command_timeout_periods);
     info!(
@@ -204,7 +207,7 @@ pub fn run_driver<D: Driver>(
     arm_service::set_realtime_priority(Some(args.common.rt_priority));
     let meter = LoopMeter::start();
     let end = lp.run(&mut g, cycles);
-    let s = close(g, lp, &end, &meter, cleanup.count())?;
+    let s = close(g, lp, &end, &meter, cleanup.count(), allocs_per_loan)?;
     finish(s, end, args)
 }
 
@@ -216,11 +219,17 @@ fn close<D: Driver>(
     end: &End,
     meter: &LoopMeter,
     stale_nodes_removed: usize,
+    allocs_per_loan: Option<f64>,
 ) -> Result<DriverSummary> {
     if end.is_clean() {
         g.finished_cleanly();
     }
-    let process = meter.finish(g.cycles, g.tx.sent());
+    let process = meter.finish_measured(g.cycles, g.tx.loans(), allocs_per_loan);
+    info!(
+        allocs_per_loan = allocs_per_loan.unwrap_or(f64::NAN),
+        loans = g.tx.loans(),
+        "iceoryx2's allocations per loan, measured before the loop"
+    );
     if g.close().is_err() {
         lp.counters.send_failures += 1;
     }

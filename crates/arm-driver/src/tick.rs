@@ -78,6 +78,8 @@ pub struct Setup {
     /// Ring the estimator's doorbell when the spin to the next tick starts
     /// (`DriverArgs::wake_ahead`).
     pub wake_ahead: bool,
+    /// Test hook: allocate once per tick (`--alloc-per-cycle-for-test`).
+    pub alloc_per_tick_for_test: bool,
 }
 
 /// The tick being run.
@@ -186,6 +188,9 @@ impl<'p> Loop<'p> {
             self.clock.arm(k);
         }
         let mut t = self.read(g, k)?;
+        if self.set.alloc_per_tick_for_test {
+            drop(std::hint::black_box(Box::new(k)));
+        }
         self.publish(g, &mut t);
         let stop = match self.wait_command(g, &mut t)? {
             Some((c, t_rx)) => {

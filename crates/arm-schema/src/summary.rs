@@ -205,11 +205,13 @@ pub struct LoopCost {
     pub loop_thread_allocs: u64,
     /// `allocs_in_loop / cycles`.
     pub allocs_per_cycle: f64,
-    /// Of `allocs_in_loop`, those inside iceoryx2's `loan` (one per sample sent, see the
-    /// `counting_alloc` test): `samples_sent`.
+    /// Of `loop_thread_allocs`, those inside iceoryx2's `loan`: the samples loaned times the
+    /// allocations per loan the process measured on its own publisher before its loop (the
+    /// services), or one per sample sent (where not measured).
     pub allocs_in_iceoryx2_loan: u64,
     /// `(loop_thread_allocs - allocs_in_iceoryx2_loan) / cycles`: what the stack's own code
-    /// allocates per cycle on the loop thread (0 is the goal).
+    /// allocates per cycle on the loop thread (0 is the goal; `services/arm-launch/tests/
+    /// alloc.rs` checks it in the real processes).
     pub own_allocs_per_cycle: f64,
     /// Whether the counting allocator is installed (else the allocation figures are 0).
     pub alloc_counting: bool,

@@ -59,6 +59,10 @@ pub struct CommonArgs {
     /// fail as if iceoryx2 could not loan a sample (`SampleTx::fail_sends_for_test`).
     #[arg(long, hide = true, value_delimiter = ',', value_name = "N,M")]
     pub fail_sends_for_test: Vec<u64>,
+    /// Test hook: the loop allocates once per cycle, so that tests can check that the
+    /// summary's `own_allocs_per_cycle` sees an allocation of the stack's own.
+    #[arg(long, hide = true)]
+    pub alloc_per_cycle_for_test: bool,
 }
 
 impl CommonArgs {

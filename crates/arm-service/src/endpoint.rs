@@ -178,6 +178,8 @@ pub struct SampleTx<T: Contract> {
     inject: Vec<u64>,
     /// The next send's sample, loaned and set to `T::default()` ahead ([`Self::prepare`]).
     next: Option<SampleMut<Ipc, T, ()>>,
+    /// Samples loaned from iceoryx2 so far (a send's or a prepare's).
+    loans: u64,
 }
 
 impl<T: Contract> SampleTx<T> {
@@ -210,7 +212,40 @@ impl<T: Contract> SampleTx<T> {
             attempts: 0,
             inject: Vec::new(),
             next: None,
+            loans: 0,
         })
+    }
+
+    /// Measures what iceoryx2 allocates per loan on this publisher, on the calling thread
+    /// (which it marks as the loop thread, [`arm_loop_alloc::mark_loop_thread`]): `warm_up`
+    /// loans first, then the allocations of `loans` more, each released unsent, per loan.
+    /// Call it on the loop thread before the loop, with nothing prepared; the loop's own
+    /// allocation figure subtracts this times [`Self::loans`]. `None` without the counting
+    /// allocator, or if iceoryx2 refused a loan.
+    pub fn measure_loan_allocations(&mut self, warm_up: u32, loans: u32) -> Option<f64> {
+        arm_loop_alloc::mark_loop_thread();
+        for _ in 0..warm_up {
+            drop(self.publisher.loan_uninit().ok()?);
+        }
+        let before = arm_loop_alloc::loop_thread_allocations();
+        for _ in 0..loans {
+            // Loaned and set as a send's sample is, then released unsent.
+            drop(
+                self.publisher
+                    .loan_uninit()
+                    .ok()?
+                    .write_payload(T::default()),
+            );
+        }
+        let n = arm_loop_alloc::loop_thread_allocations() - before;
+        let counting = arm_loop_alloc::process_allocations() > 0;
+        (counting && loans > 0).then(|| n as f64 / f64::from(loans))
+    }
+
+    /// Samples loaned from iceoryx2 so far by sends and prepares (not by
+    /// [`Self::measure_loan_allocations`]).
+    pub fn loans(&self) -> u64 {
+        self.loans
     }
 
     /// Test hook: the send attempts numbered in `attempts` (0-based) fail with
@@ -232,6 +267,7 @@ impl<T: Contract> SampleTx<T> {
     pub fn prepare(&mut self) {
         if self.next.is_none() {
             if let Ok(s) = self.publisher.loan_uninit() {
+                self.loans += 1;
                 self.next = Some(s.write_payload(T::default()));
             }
         }
@@ -260,7 +296,10 @@ impl<T: Contract> SampleTx<T> {
         let mut sample = match self.next.take() {
             Some(s) => s,
             None => match self.publisher.loan_uninit() {
-                Ok(s) => s.write_payload(T::default()),
+                Ok(s) => {
+                    self.loans += 1;
+                    s.write_payload(T::default())
+                }
                 Err(e) => {
                     self.failed += 1;
                     return Err(SendError::Loan(e));

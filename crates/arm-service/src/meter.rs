@@ -71,7 +71,31 @@ impl LoopMeter {
         allocations().saturating_sub(self.allocs0)
     }
 
-    /// The cost of the loop that ran `cycles` cycles and sent `samples_sent` samples.
+    /// The cost of the loop that ran `cycles` cycles and loaned `loans` samples from
+    /// iceoryx2, at `allocs_per_loan` allocations each as measured on the loop thread before
+    /// the loop ([`crate::SampleTx::measure_loan_allocations`]): those are subtracted from
+    /// the loop thread's count, and the rest, per cycle, is `own_allocs_per_cycle` (negative
+    /// if the loop allocated less per loan than measured). Unmeasured (`None`), nothing is
+    /// subtracted.
+    pub fn finish_measured(
+        &self,
+        cycles: u64,
+        loans: u64,
+        allocs_per_loan: Option<f64>,
+    ) -> LoopCost {
+        let mut cost = self.finish(cycles, 0);
+        let in_loans = allocs_per_loan.map_or(0, |a| (a * loans as f64).round() as u64);
+        cost.allocs_in_iceoryx2_loan = in_loans;
+        if cycles > 0 {
+            let own = cost.loop_thread_allocs as f64 - in_loans as f64;
+            cost.own_allocs_per_cycle = own / cycles as f64;
+        }
+        cost
+    }
+
+    /// The cost of the loop that ran `cycles` cycles and sent `samples_sent` samples,
+    /// assuming one iceoryx2 allocation per sample sent (see [`Self::finish_measured`] for
+    /// the measured figure).
     pub fn finish(&self, cycles: u64, samples_sent: u64) -> LoopCost {
         let wall_s = self.t0.elapsed().as_secs_f64();
         let cpu_s = (cpu_seconds() - self.cpu0).max(0.0);

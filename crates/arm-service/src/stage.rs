@@ -388,6 +388,8 @@ pub struct StageRunner<S: Stage> {
     watch: PeerWatch,
     params: ParamServer,
     retune: LoopSide<<S::Params as ParamSet>::Tuning>,
+    /// Test hook: allocate once per cycle (`--alloc-per-cycle-for-test`).
+    alloc_for_test: bool,
 }
 
 impl<S: Stage> std::fmt::Debug for StageRunner<S> {
@@ -455,6 +457,7 @@ impl<S: Stage> StageRunner<S> {
             },
             params,
             retune,
+            alloc_for_test: common.alloc_per_cycle_for_test,
         })
     }
 
@@ -467,9 +470,12 @@ impl<S: Stage> StageRunner<S> {
             S::INPUT_NAME
         );
         set_realtime_priority(Some(self.rt_priority));
+        // What iceoryx2 allocates per loan, measured on this (the loop's) thread and
+        // publisher: the summary subtracts it from the loop's count.
+        let allocs_per_loan = self.tx.measure_loan_allocations(16, 64);
         let meter = LoopMeter::start();
         let exit = self.run_loop();
-        self.finish(exit, &meter)
+        self.finish(exit, &meter, allocs_per_loan)
     }
 
     fn run_loop(&mut self) -> Exit {
@@ -554,6 +560,9 @@ impl<S: Stage> StageRunner<S> {
 
     /// Step, send, log.
     fn cycle(&mut self, input: &S::Input, t_rx: u64, k: u64) {
+        if self.alloc_for_test {
+            drop(std::hint::black_box(Box::new(k)));
+        }
         let task = &mut self.task;
         let epoch = self.retune.epoch();
         let mut row = None;
@@ -648,7 +657,12 @@ impl<S: Stage> StageRunner<S> {
     }
 
     /// Flushes the log, writes the summary, says how it ended.
-    fn finish(mut self, exit: Exit, meter: &LoopMeter) -> StageOutcome {
+    fn finish(
+        mut self,
+        exit: Exit,
+        meter: &LoopMeter,
+        allocs_per_loan: Option<f64>,
+    ) -> StageOutcome {
         let mut failure = exit
             .is_failure()
             .then(|| format!("{}: {}", exit.reason, exit.detail));
@@ -663,7 +677,7 @@ impl<S: Stage> StageRunner<S> {
             None => 0,
         };
         let c = self.counts;
-        let process = meter.finish(c.cycles, self.tx.sent());
+        let process = meter.finish_measured(c.cycles, self.tx.loans(), allocs_per_loan);
         let mut counters = self.task.counters();
         counters.insert("notify_failures".to_owned(), c.notify_failures);
         counters.insert(

@@ -71,8 +71,10 @@ fn counts_every_allocation_in_the_loop_and_none_outside() {
 
 /// Where the heap is touched on the sample path. iceoryx2 0.10 allocates one `Arc` per
 /// loaned sample (`ChunkMutSharedState::new` in `loan_uninit`); receiving, notifying and
-/// waiting allocate nothing. The services' summaries subtract exactly this one allocation
-/// per send from their loop's count; if an iceoryx2 upgrade changes it, this test says so.
+/// waiting allocate nothing. The services measure what a loan allocates on their own
+/// publisher before their loop (`SampleTx::measure_loan_allocations`) and subtract that from
+/// their loop's count; this test pins that a send allocates no more than its loan, so that
+/// the measured figure covers the send. If an iceoryx2 upgrade changes it, this test says so.
 fn iceoryx2_send_allocates_once_per_sample_and_nothing_else_does() {
     use arm_service::{create_node, LatencyRecorder, SampleRx, SampleTx, WaitConfig};
     use shared_types::SensorSample;
@@ -101,4 +103,7 @@ fn iceoryx2_send_allocates_once_per_sample_and_nothing_else_does() {
     }
     assert_eq!(in_send, 100, "send_with: one allocation per sample");
     assert_eq!(in_rest, 0, "receive, wait, record: no allocation");
+    // The services' measurement, on the same publisher: a loan alone allocates what a send
+    // does.
+    assert_eq!(tx.measure_loan_allocations(4, 50), Some(1.0));
 }

@@ -1,0 +1,80 @@
+#![allow(clippy::unwrap_used)]
+//! "No allocation of our own per cycle", in the real processes over real iceoryx2: each of
+//! the three (plant, estimator, controller) measures what iceoryx2 allocates per loan on its
+//! own publisher before its loop, and its summary subtracts that measured figure, not an
+//! assumed one, from the allocations of its loop thread. A lockstep run (deterministic)
+//! must come out at exactly 0 of our own per cycle in each; with a test hook that makes each
+//! loop allocate once per cycle, at 1, so the check sees an allocation of ours.
+
+mod common;
+
+use std::time::Duration;
+
+use arm_schema::{LoopCost, Role};
+use common::{driver_summary, scenario_with, serial, stage_summary, start_stack, tmp};
+
+const CYCLES: u64 = 3000;
+
+/// The three processes' loop costs after a lockstep run of `CYCLES` with `extra` for all.
+fn costs(name: &str, extra: &[&str]) -> [(&'static str, LoopCost, u64); 3] {
+    let _s = serial();
+    let d = tmp(name);
+    let cfg = scenario_with(&d, 20.0, &[]);
+    let cycles = CYCLES.to_string();
+    let plant = [extra, &["--cycles", &cycles]].concat();
+    let (mut e, mut c, mut p) = start_stack(
+        &cfg,
+        &format!("alloc_{name}"),
+        &d,
+        "lockstep",
+        extra,
+        extra,
+        &plant,
+    );
+    p.wait_ok(Duration::from_secs(60));
+    e.wait_ok(Duration::from_secs(10));
+    c.wait_ok(Duration::from_secs(10));
+    let log = p.log_text();
+    assert!(
+        log.contains("iceoryx2's allocations per loan, measured before the loop"),
+        "{log}"
+    );
+    let drv = driver_summary(&d);
+    let est = stage_summary(&d, Role::Estimator);
+    let ctl = stage_summary(&d, Role::Controller);
+    [
+        ("plant", drv.process, drv.cycles),
+        ("estimator", est.process, est.cycles),
+        ("controller", ctl.process, ctl.cycles),
+    ]
+}
+
+#[test]
+fn each_process_allocates_nothing_of_its_own_per_cycle_by_a_measured_count() {
+    for (who, cost, cycles) in costs("none", &[]) {
+        eprintln!("{who}: {cost:?}");
+        assert!(cost.alloc_counting, "{who}: {cost:?}");
+        assert!(cycles >= CYCLES, "{who} ran {cycles} cycles");
+        // iceoryx2 does allocate per loan (one `Arc` in 0.10): the measured figure is not 0,
+        // and the loop thread's count is exactly that figure times the loans.
+        assert!(cost.allocs_in_iceoryx2_loan >= cycles, "{who}: {cost:?}");
+        assert_eq!(
+            cost.loop_thread_allocs, cost.allocs_in_iceoryx2_loan,
+            "{who}: the loop thread allocated beyond iceoryx2's measured loans: {cost:?}"
+        );
+        assert_eq!(cost.own_allocs_per_cycle, 0.0, "{who}: {cost:?}");
+    }
+}
+
+#[test]
+fn an_allocation_of_ours_in_each_cycle_shows_as_one_per_cycle() {
+    for (who, cost, cycles) in costs("hook", &["--alloc-per-cycle-for-test"]) {
+        eprintln!("{who}: {cost:?}");
+        assert!(cycles >= CYCLES, "{who} ran {cycles} cycles");
+        let own = cost.own_allocs_per_cycle;
+        assert!(
+            (own - 1.0).abs() < 0.01,
+            "{who}: {own} own per cycle: {cost:?}"
+        );
+    }
+}
