@@ -90,6 +90,18 @@ pub struct Sent {
     pub t_sent_ns: u64,
 }
 
+/// Time the checker's own loop thread was kept from running, as the checker measured it
+/// itself: the kernel's run-queue delay of the thread (`/proc/thread-self/schedstat`) since
+/// its previous reading, plus its own clock's time from receiving a sample to having sent
+/// the answer. Placed just before `end_ns`, where it delayed that answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stall {
+    /// `monotonic_ns()` of the reading (after the answer went out).
+    pub end_ns: u64,
+    /// How long [ns].
+    pub ns: u64,
+}
+
 /// How the driver process ended.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct ExitInfo {
@@ -180,6 +192,9 @@ pub struct SessionRecord {
     /// all CPUs, ±10 ms); `None` where it cannot be read. Reported with the timing clauses,
     /// against which a person judges them.
     pub host_steal_ms: Option<f64>,
+    /// The checker's own delays ([`Stall`]), in order: what excuses a command it sent late.
+    #[serde(skip)]
+    pub checker_stalls: Vec<Stall>,
 }
 
 fn display<S: Serializer>(p: &Path, s: S) -> Result<S::Ok, S::Error> {
@@ -220,6 +235,7 @@ impl SessionRecord {
             driver_log: String::new(),
             wall_s: 0.0,
             host_steal_ms: None,
+            checker_stalls: Vec::with_capacity(capacity),
         }
     }
 

@@ -27,7 +27,7 @@ use shared_types::{
 
 use crate::plan::{CmdKind, Plan, Reply};
 use crate::process::{start_driver, Proc};
-use crate::record::{count_csv_rows, read_summary, Seen, Sent, SessionRecord};
+use crate::record::{count_csv_rows, read_summary, Seen, Sent, SessionRecord, Stall};
 
 /// The driver under test.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -246,6 +246,47 @@ fn drive(env: &Env, design: &Design, spec: SessionSpec, rec: &mut SessionRecord)
     result
 }
 
+/// The checker's own delays, measured on the thread that answers the samples: the kernel's
+/// count of the time the thread waited to run (`run_delay`, the second field of
+/// `/proc/thread-self/schedstat`: woken but not yet run, or preempted), read after each
+/// answer. What excuses a command the checker sent late is this, never the driver's stamps.
+struct StallMeter {
+    /// Opened on the measured thread (`thread-self` resolves at open).
+    file: Option<fs::File>,
+    last: Option<u64>,
+}
+
+impl StallMeter {
+    fn open() -> Self {
+        let file = fs::File::open("/proc/thread-self/schedstat").ok();
+        let mut m = Self { file, last: None };
+        m.last = m.run_delay();
+        m
+    }
+
+    fn run_delay(&self) -> Option<u64> {
+        use std::os::unix::fs::FileExt as _;
+        let mut buf = [0u8; 96];
+        let n = self.file.as_ref()?.read_at(&mut buf, 0).ok()?;
+        let text = std::str::from_utf8(&buf[..n]).ok()?;
+        text.split_whitespace().nth(1)?.parse().ok()
+    }
+
+    /// The stall that delayed the answer to a sample received at `t_rx` and answered by
+    /// `now` (`now`): the run-queue delay since the last reading plus `t_rx..now`.
+    fn stall(&mut self, t_rx: u64, now: u64) -> Stall {
+        let rd = self.run_delay();
+        let waited = rd.zip(self.last).map_or(0, |(a, b)| a.saturating_sub(b));
+        if rd.is_some() {
+            self.last = rd;
+        }
+        Stall {
+            end_ns: now,
+            ns: waited + now.saturating_sub(t_rx),
+        }
+    }
+}
+
 /// Receives the driver's samples and answers each, until its last sample, its exit, a
 /// timeout or a failure.
 fn exchange(
@@ -260,6 +301,7 @@ fn exchange(
     // Generous: the driver's own cycle budget plus slack for start-up and safe-state ticks.
     let run_budget = Duration::from_nanos(rec.period_ns).mul_f64(rec.cycles as f64 * 1.5)
         + Duration::from_secs(5);
+    let mut meter = StallMeter::open();
     loop {
         if stop_requested() {
             bail!("interrupted (SIGINT/SIGTERM)");
@@ -274,7 +316,9 @@ fn exchange(
             Ok(Some(smp)) => {
                 let t_rx = monotonic_ns();
                 t_first.get_or_insert_with(Instant::now);
-                if answer.on_sample(&smp, t_rx, driver, rec)? {
+                let over = answer.on_sample(&smp, t_rx, driver, rec)?;
+                rec.checker_stalls.push(meter.stall(t_rx, monotonic_ns()));
+                if over {
                     return Ok(());
                 }
             }

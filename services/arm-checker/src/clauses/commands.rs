@@ -2,9 +2,7 @@
 //! commands applied on the next tick), `rejects_*` (invalid ones never applied) and
 //! `clamps_over_limit`.
 
-use super::evidence::{
-    applied, completed, stolen_periods, torque_eq, torques, Excuse, Index, Tally,
-};
+use super::evidence::{applied, completed, stolen_periods, torque_eq, torques, Index, Tally};
 use super::result::ClauseResult;
 use crate::plan::CmdKind;
 use crate::record::{Seen, Sent, SessionRecord};
@@ -140,7 +138,7 @@ pub fn rejects(name: &'static str, rec: &SessionRecord, kind: CmdKind) -> Clause
                 continue;
             }
             if ix.checker_late(c, next) {
-                t.excuse(Excuse::CheckerLate);
+                t.excuse(ix.late_excuse(c, next));
                 continue;
             }
             let within = (0..n).all(|i| {
@@ -173,8 +171,9 @@ pub fn rejects(name: &'static str, rec: &SessionRecord, kind: CmdKind) -> Clause
              {recovered}",
             t.checked, t.violations
         );
-        let excuses = t.checker_late > 0;
-        conclude(r, rec, &t, true, measured, excuses)
+        let excuses = t.excused() > 0;
+        let also = t.enough_judged(stolen_periods(rec));
+        conclude(r, rec, &t, also, measured, excuses)
     })
 }
 
@@ -223,7 +222,7 @@ pub fn clamps_over_limit(rec: &SessionRecord) -> ClauseResult {
 
 #[cfg(test)]
 mod tests {
-    use super::super::fixtures::{good_run, T};
+    use super::super::fixtures::{good_run, stall, T};
     use super::*;
 
     #[test]
@@ -234,12 +233,57 @@ mod tests {
         assert!(!c.pass);
         assert_eq!(c.values["violations"], 1.0);
 
+        // The checker was late, and measured its own delay (not run for 0.9 periods).
         let mut r = good_run(300);
         r.samples[101].applied_cmd_seq = 99;
-        r.sent[100].t_sent_ns = r.samples[101].t_publish_ns; // the checker was late
+        r.sent[100].t_sent_ns = r.samples[101].t_publish_ns;
+        r.checker_stalls
+            .push(stall(r.sent[100].t_sent_ns, 9 * T / 10));
         let c = commands_applied(&r);
         assert!(c.pass, "{c:?}");
         assert_eq!(c.values["checker_late"], 1.0);
+        // No delay of its own measured: late by the driver's stamps alone, one of 299
+        // (within 1 %): excused as such.
+        r.checker_stalls.clear();
+        let c = commands_applied(&r);
+        assert!(c.pass, "{c:?}");
+        assert_eq!(c.values["checker_late"], 0.0);
+        assert_eq!(c.values["checker_late_unmeasured"], 1.0);
+        // A measured delay shorter than the lateness does not account for it.
+        r.checker_stalls.push(stall(r.sent[100].t_sent_ns, T / 20));
+        let c = commands_applied(&r);
+        assert_eq!(c.values["checker_late_unmeasured"], 1.0);
+    }
+
+    /// A driver that does not apply its commands on half the ticks and stamps those ticks'
+    /// samples as published before the command came (so that the checker looks late):
+    /// the checker measured no delay of its own, so the stamps excuse nothing.
+    #[test]
+    fn a_driver_whose_stamps_make_half_its_commands_late_fails() {
+        let mut r = good_run(300);
+        for k in 150..299usize {
+            let next = &mut r.samples[k + 1];
+            next.t_publish_ns = r.sent[k].t_sent_ns - 1;
+            next.applied_cmd_seq = 149;
+            next.applied_torque_nm[..2].fill(149.0);
+        }
+        let c = commands_applied(&r);
+        assert!(!c.pass, "{c:?}");
+        assert_eq!(c.values["violations"], 0.0, "{c:?}");
+        assert_eq!(c.values["checker_late_unmeasured"], 149.0, "{c:?}");
+        assert!(c.detail.contains("149 late by the stamps alone"), "{c:?}");
+        // Even with a host that took a little from the VM (10 periods): still too many.
+        r.host_steal_ms = Some(10.0);
+        assert!(!commands_applied(&r).pass);
+        // The same stamps with the checker's own delays measured around each of those
+        // commands: the checker was late, and the driver is not to blame.
+        for k in 150..299usize {
+            let end = r.sent[k].t_sent_ns;
+            r.checker_stalls.push(stall(end, T));
+        }
+        let c = commands_applied(&r);
+        assert_eq!(c.values["checker_late"], 149.0, "{c:?}");
+        assert!(c.pass, "{c:?}");
     }
 
     #[test]
@@ -299,12 +343,21 @@ mod tests {
 
     #[test]
     fn commands_a_stalled_checker_sent_late_are_excused_however_many_unless_most_are() {
-        // The checker was not run for 30 periods: commands 100..130 left after the next
-        // sample, and the driver held command 99.
+        // The checker was not run from just after command `start - 1` until sample `end`:
+        // the commands answering `start..end` left in a burst after sample `end`, and the
+        // driver held command `start - 1` until then. The checker measured the stall.
         let late_from = |r: &mut SessionRecord, range: std::ops::Range<u64>| {
-            for c in r.sent.iter_mut().filter(|c| range.contains(&c.seq)) {
-                c.t_sent_ns += 2 * T;
+            let woke = r.samples[range.end as usize].t_publish_ns + 20_000;
+            let stalled = woke - r.sent[range.start as usize - 1].t_sent_ns;
+            for (j, c) in r
+                .sent
+                .iter_mut()
+                .filter(|c| range.contains(&c.seq))
+                .enumerate()
+            {
+                c.t_sent_ns = woke + j as u64 * 2_000;
             }
+            r.checker_stalls.push(stall(woke, stalled));
             for s in r
                 .samples
                 .iter_mut()
@@ -319,6 +372,12 @@ mod tests {
         let c = commands_applied(&r);
         assert!(c.pass, "{c:?}");
         assert_eq!(c.values["checker_late"], 30.0);
+        assert_eq!(c.values["checker_late_unmeasured"], 0.0);
+        // The same burst without the stall measured: the stamps alone, 30 of 270.
+        r.checker_stalls.clear();
+        let c = commands_applied(&r);
+        assert!(!c.pass, "{c:?}");
+        assert_eq!(c.values["checker_late_unmeasured"], 30.0);
         // Most commands late: too little was judged.
         let mut r = good_run(300);
         late_from(&mut r, 50..250);

@@ -19,8 +19,13 @@ pub(super) struct Index<'a> {
 /// Why a command's effect cannot be judged.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Excuse {
-    /// The checker sent it less than a tenth of a period before the next sample.
+    /// The checker sent it less than a tenth of a period before the next sample, and its
+    /// own measured delays ([`Stall`](crate::record::Stall)) account for all of that lateness.
     CheckerLate,
+    /// Sent that late by the stamps, with no delay of the checker's own measured to account
+    /// for it: the driver's stamps alone say so. Tolerated only within 1 % of the commands
+    /// judged plus what the host took from the VM ([`Tally::enough_judged`]).
+    CheckerLateUnmeasured,
     /// The tick after it started over 1.25 periods after the previous one (host stall).
     HostLate,
 }
@@ -49,7 +54,44 @@ impl<'a> Index<'a> {
     /// Whether the command answering `seq` reached the driver in time, judged from the
     /// stamps; `next` is sample `seq + 1`.
     pub(super) fn checker_late(&self, c: &Sent, next: &Seen) -> bool {
-        c.t_sent_ns + self.rec.period_ns / 10 > next.t_publish_ns
+        self.lateness(c, next) > 0
+    }
+
+    /// How much later than a tenth of a period before sample `next` the checker sent `c`
+    /// [ns] (positive: late).
+    fn lateness(&self, c: &Sent, next: &Seen) -> i128 {
+        i128::from(c.t_sent_ns) + i128::from(self.rec.period_ns / 10)
+            - i128::from(next.t_publish_ns)
+    }
+
+    /// Whether the checker's own measured delays account for all of `c`'s lateness: the
+    /// stall time it measured in the `lateness + T` before it sent `c` is at least the
+    /// lateness (without it, `c` would have gone out in time). A command queued behind a
+    /// stall is covered by that stall as long as the stall outlasts its own lateness.
+    fn lateness_measured(&self, c: &Sent, next: &Seen) -> bool {
+        let late = self.lateness(c, next);
+        let to = i128::from(c.t_sent_ns);
+        let from = to - late - i128::from(self.rec.period_ns);
+        let stalled: i128 = self
+            .rec
+            .checker_stalls
+            .iter()
+            .map(|s| {
+                let end = i128::from(s.end_ns).min(to);
+                let start = (i128::from(s.end_ns) - i128::from(s.ns)).max(from);
+                (end - start).max(0)
+            })
+            .sum();
+        stalled >= late
+    }
+
+    /// The excuse of a command the checker sent late ([`Self::checker_late`]).
+    pub(super) fn late_excuse(&self, c: &Sent, next: &Seen) -> Excuse {
+        if self.lateness_measured(c, next) {
+            Excuse::CheckerLate
+        } else {
+            Excuse::CheckerLateUnmeasured
+        }
     }
 
     /// How late sample `seq` was published against the driver's schedule [ns], the
@@ -82,14 +124,16 @@ impl<'a> Index<'a> {
         gap || behind || answered_late
     }
 
-    /// `Some(excuse)` if a failure to apply command `c` cannot be blamed on the driver.
+    /// `Some(excuse)` if a failure to apply command `c` cannot be blamed on the driver
+    /// (or, [`Excuse::CheckerLateUnmeasured`], only the driver's stamps say it cannot).
     pub(super) fn excuse(&self, c: &Sent, next: &Seen) -> Option<Excuse> {
-        if self.checker_late(c, next) {
-            Some(Excuse::CheckerLate)
-        } else if self.host_late(c.seq, next) {
-            Some(Excuse::HostLate)
-        } else {
-            None
+        let late = self
+            .checker_late(c, next)
+            .then(|| self.late_excuse(c, next));
+        match late {
+            Some(Excuse::CheckerLate) => late,
+            _ if self.host_late(c.seq, next) => Some(Excuse::HostLate),
+            _ => late,
         }
     }
 
@@ -117,10 +161,21 @@ pub fn stall_excuse(rec: &SessionRecord, seq: u64) -> Option<String> {
         )),
         Some(c) => ix.sample(k + 1).and_then(|next| match ix.excuse(c, next) {
             Some(Excuse::CheckerLate) => Some(format!(
-                "the command answering {k} was sent {} after sample {}",
+                "the command answering {k} was sent {} after sample {} (the checker was \
+                 not run)",
                 ms(c.t_sent_ns.saturating_sub(next.t_publish_ns) as f64),
                 k + 1
             )),
+            // Only the driver's stamps say so; believed only when the host took time
+            // from the VM during the session.
+            Some(Excuse::CheckerLateUnmeasured) if stolen_periods(rec) > 0 => Some(format!(
+                "the command answering {k} was sent {} after sample {} (no delay of the \
+                 checker measured; the host took {} from the VM)",
+                ms(c.t_sent_ns.saturating_sub(next.t_publish_ns) as f64),
+                k + 1,
+                ms(rec.host_steal_ms.unwrap_or(0.0) * 1e6)
+            )),
+            Some(Excuse::CheckerLateUnmeasured) => None,
             Some(Excuse::HostLate) => Some(format!(
                 "tick {} started {} after tick {k} (host stall)",
                 k + 1,
@@ -181,8 +236,11 @@ pub(super) struct Tally {
     pub(super) checked: u64,
     /// Commands whose effect was not, with no excuse.
     pub(super) violations: u64,
-    /// Excused: sent too late by the checker.
+    /// Excused: sent too late by the checker, its own measured delays accounting for it.
     pub(super) checker_late: u64,
+    /// Sent too late by the stamps, with no delay of the checker's measured to account for
+    /// it.
+    pub(super) checker_late_unmeasured: u64,
     /// Excused: met a tick the host started late.
     pub(super) host_late: u64,
 }
@@ -191,31 +249,41 @@ impl Tally {
     pub(super) fn excuse(&mut self, e: Excuse) {
         match e {
             Excuse::CheckerLate => self.checker_late += 1,
+            Excuse::CheckerLateUnmeasured => self.checker_late_unmeasured += 1,
             Excuse::HostLate => self.host_late += 1,
         }
     }
 
     pub(super) fn excused(&self) -> u64 {
-        self.checker_late + self.host_late
+        self.checker_late + self.checker_late_unmeasured + self.host_late
     }
 
-    /// Enough was judged: at least as many commands judged as excused because the checker
-    /// sent them late (a checker the host stopped for a while is late for every sample it
-    /// finds queued, however long it was stopped), and excused on ticks the host started
-    /// late at most 1 % of those judged plus the periods the host demonstrably took from
-    /// the VM (`stolen_periods`, from /proc/stat steal): one or two per stall of the driver
-    /// on a quiet host, and no more than the host took on a busy one. A fresh-clone CI run
-    /// whose host stole 530 ms of a 2.2 s session excused 27 of 1996 commands, over the
-    /// plain 1 %. Commands on ticks that started on time are never excused.
+    /// Enough was judged, and the excuses are bounded by what the host demonstrably took:
+    ///
+    /// - commands the checker sent late with its own measured delays accounting for all
+    ///   of the lateness (a checker the host stopped for a while is late for every sample it
+    ///   finds queued, however long it was stopped): at most as many as were judged;
+    /// - commands excused on ticks the host started late, and commands late by the stamps
+    ///   with no delay of the checker's measured (only the driver's stamps say they were
+    ///   late): together at most 1 % of those judged plus the periods the host took from
+    ///   the VM (`stolen_periods`, from /proc/stat steal), one or two per stall of the
+    ///   driver on a quiet host, and no more than the host took on a busy one. A
+    ///   fresh-clone CI run whose host stole 530 ms of a 2.2 s session excused 27 of 1996
+    ///   commands, over the plain 1 %.
+    ///
+    /// So a driver whose stamps make half its commands look late fails. Commands on ticks
+    /// that started on time and sent in time are never excused.
     pub(super) fn enough_judged(&self, stolen_periods: u64) -> bool {
+        let unmeasured = self.host_late + self.checker_late_unmeasured;
         self.checked >= self.checker_late
-            && self.host_late * 100 <= self.checked.max(1) + 100 * stolen_periods
+            && unmeasured * 100 <= self.checked.max(1) + 100 * stolen_periods
     }
 
     pub(super) fn describe(&self) -> String {
         format!(
-            "excused: {} sent late by the checker, {} on host-late ticks",
-            self.checker_late, self.host_late
+            "excused: {} sent late by the checker (its measured delay), {} late by the \
+             stamps alone, {} on host-late ticks",
+            self.checker_late, self.checker_late_unmeasured, self.host_late
         )
     }
 
@@ -225,6 +293,10 @@ impl Tally {
             ("checked", self.checked as f64),
             ("violations", self.violations as f64),
             ("checker_late", self.checker_late as f64),
+            (
+                "checker_late_unmeasured",
+                self.checker_late_unmeasured as f64,
+            ),
             ("host_late", self.host_late as f64),
         ]);
     }
@@ -239,7 +311,7 @@ pub(super) fn stolen_periods(rec: &SessionRecord) -> u64 {
 
 #[cfg(test)]
 mod tests {
-    use super::super::fixtures::{good_run, T};
+    use super::super::fixtures::{good_run, stall, T};
     use super::*;
 
     #[test]
@@ -248,6 +320,7 @@ mod tests {
             checked: 1969,
             violations: 0,
             checker_late: 4,
+            checker_late_unmeasured: 0,
             host_late: 27,
         };
         assert!(
@@ -256,6 +329,17 @@ mod tests {
         );
         assert!(!t.enough_judged(7));
         assert!(t.enough_judged(8), "19 + 8 stolen periods");
+        // Commands late by the driver's stamps alone share that budget.
+        let stamps = |n| Tally {
+            checked: 1000,
+            violations: 0,
+            checker_late: 0,
+            checker_late_unmeasured: n,
+            host_late: 0,
+        };
+        assert!(stamps(10).enough_judged(0));
+        assert!(!stamps(11).enough_judged(0));
+        assert!(stamps(11).enough_judged(1));
         let mut r = good_run(10);
         assert_eq!(stolen_periods(&r), 0);
         r.host_steal_ms = Some(530.0);
@@ -280,7 +364,20 @@ mod tests {
         assert!(stall_excuse(&lost, 50).unwrap().contains("never received"));
         let mut late = good_run(100);
         late.sent[49].t_sent_ns = late.samples[50].t_publish_ns + 10;
-        assert!(stall_excuse(&late, 50).unwrap().contains("answering 49"));
+        // Late by the driver's stamps alone: no excuse on a host that took nothing.
+        assert_eq!(stall_excuse(&late, 50), None);
+        late.host_steal_ms = Some(5.0);
+        assert!(stall_excuse(&late, 50)
+            .unwrap()
+            .contains("no delay of the checker"));
+        late.host_steal_ms = None;
+        // The checker measured that it was not run: its own lateness.
+        late.checker_stalls.push(stall(late.sent[49].t_sent_ns, T));
+        let why = stall_excuse(&late, 50).unwrap();
+        assert!(
+            why.contains("answering 49") && why.contains("not run"),
+            "{why}"
+        );
         let mut stall = good_run(100);
         for s in stall.samples.iter_mut().skip(49) {
             s.t_publish_ns += 3 * T;

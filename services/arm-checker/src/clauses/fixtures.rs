@@ -5,7 +5,7 @@ use arm_schema::{DriverSummary, Fault, SafeStop};
 use shared_types::{SensorSample, CONTRACT_VERSION, MAX_LINKS, NO_COMMAND_SEQ};
 
 use crate::plan::CmdKind;
-use crate::record::{ExitInfo, Seen, Sent, SessionRecord};
+use crate::record::{ExitInfo, Seen, Sent, SessionRecord, Stall};
 
 /// The period of the synthetic runs [ns] (1 kHz).
 pub const T: u64 = 1_000_000;
@@ -41,6 +41,11 @@ pub fn sent(seq: u64, t: u64, kind: CmdKind, u: f64) -> Sent {
         torque_nm: both(u),
         t_sent_ns: t,
     }
+}
+
+/// A delay of the checker's own of `ns`, measured at `end_ns`.
+pub fn stall(end_ns: u64, ns: u64) -> Stall {
+    Stall { end_ns, ns }
 }
 
 /// A well-behaved run of `len` ticks at period T, every sample answered with torque

@@ -12,11 +12,16 @@
 //!
 //! - Commands the checker itself sent too late to be applied (less than a tenth of a period
 //!   before the next sample was published) prove nothing about the driver and are left out
-//!   of the judgement, as are misses on ticks the host visibly started late (the next sample
+//!   of the judgement when the checker's own measured delay accounts for the lateness: the
+//!   time its answering thread waited to run (the kernel's run-queue delay of the thread)
+//!   and took from receiving the sample to sending the answer, never the driver's stamps
+//!   alone. So are misses on ticks the host visibly started late (the next sample
 //!   published over a tenth of a period behind the driver's schedule, or over 1.25 periods
 //!   after the previous one): a driver descheduled past its deadline misses a command that
-//!   arrived in time. Both are counted; the clause needs at least as many commands judged
-//!   as the checker sent late, and at most 1 % of them excused as host-late.
+//!   arrived in time. All are counted; the clause needs at least as many commands judged as
+//!   the checker sent late, and at most 1 % of them (plus the periods the host took from
+//!   the VM) excused as host-late or late by the stamps alone, so a driver whose stamps make
+//!   many commands look late fails.
 //! - Samples the checker's own subscriber queue overwrote while the host did not run it are
 //!   no sequence gap of the driver's.
 //! - A safe state before the checker fell silent is judged as the stale-command stop it is

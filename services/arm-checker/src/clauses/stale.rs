@@ -350,7 +350,7 @@ fn judge_summary_stop(
 
 #[cfg(test)]
 mod tests {
-    use super::super::fixtures::{stale_run, stale_stop, summary};
+    use super::super::fixtures::{stale_run, stale_stop, summary, T};
     use super::*;
 
     /// `rec` with a summary whose safe stop is `stop`.
@@ -431,9 +431,14 @@ mod tests {
         let c = safe_state_on_stale_command(&r);
         assert!(!c.pass, "{c:?}");
         assert!(c.measured.contains("before the commands stopped"), "{c:?}");
-        // Command 50 sent after sample 51 (the host did not run the checker): that is the
-        // stale-command stop, only earlier; the warm-up's later commands are ignored.
+        // Command 50 sent after sample 51 by the stamps, but the checker measured no delay
+        // of its own: the driver's stamps alone excuse nothing.
         r.sent[50].t_sent_ns = r.samples[51].t_publish_ns + 1;
+        assert!(!safe_state_on_stale_command(&r).pass);
+        // The host did not run the checker, and it measured that: the stale-command stop,
+        // only earlier; the warm-up's later commands are ignored.
+        r.checker_stalls
+            .push(super::super::fixtures::stall(r.sent[50].t_sent_ns, 2 * T));
         let c = safe_state_on_stale_command(&r);
         assert!(c.pass, "{c:?}");
         assert!(c.detail.contains("before the checker fell silent"), "{c:?}");
