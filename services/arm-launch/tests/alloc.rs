@@ -66,7 +66,10 @@ fn each_process_allocates_nothing_of_its_own_per_cycle_by_a_measured_count() {
         // Ours: the one-off start-up allocations only. An allocation every cycle, or every
         // few, would be thousands here.
         let own = cost.loop_thread_allocs as i64 - cost.allocs_in_iceoryx2_loan as i64;
-        assert!(own >= 0, "{who}: fewer than iceoryx2's measured loans: {cost:?}");
+        assert!(
+            own >= 0,
+            "{who}: fewer than iceoryx2's measured loans: {cost:?}"
+        );
         assert!(
             own < ONE_OFF,
             "{who}: {own} allocations of ours in {cycles} cycles: {cost:?}"
