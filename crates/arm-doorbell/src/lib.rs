@@ -40,6 +40,16 @@
 //! new sender opens it. A segment left by a crashed run is reused as it is (its content is
 //! only a counter); [`remove`] is for whoever knows the domain is idle (the launcher, after
 //! its run).
+//!
+//! # Ownership
+//! `/dev/shm` is writable by every user, so another user can create a doorbell's name
+//! before our first process does and then write into the word (a zero in the sleepers'
+//! count suppresses every wake-up). A new segment is created exclusively, owner-only; an
+//! existing one is used only if it is a regular file owned by this process's effective user
+//! with no group or other permission bits. The check is made on an opened descriptor
+//! (`fstat`), once before mapping (for a clear error) and once on the descriptor that is
+//! mapped (so a file swapped in between is caught too); names are opened with
+//! `O_NOFOLLOW`. A stale segment of our own crashed run passes (same owner) and is reused.
 
 use std::cell::Cell;
 use std::ptr::NonNull;
@@ -48,6 +58,8 @@ use std::time::{Duration, Instant};
 
 use iceoryx2_bb_container::semantic_string::SemanticString;
 use iceoryx2_bb_posix::access_mode::AccessMode;
+use iceoryx2_bb_posix::file_descriptor::FileDescriptorManagement;
+use iceoryx2_bb_posix::file_type::FileType;
 use iceoryx2_bb_posix::permission::Permission;
 use iceoryx2_bb_posix::shared_memory::{
     CreationMode, SharedMemory, SharedMemoryBuilder, SharedMemoryCreationError,
@@ -91,6 +103,29 @@ pub enum DoorbellError {
         /// iceoryx2's error.
         source: SharedMemoryCreationError,
     },
+    /// A file of that name exists but is not ours to use (another user's, too open, or not a
+    /// regular file): refused, never adopted.
+    #[error("doorbell /dev/shm/{name} is {problem}: owner {owner}, mode {mode:o}, while this process runs as {euid}. Only a regular file of this user with no group or other access (0600) is used. Unless you know who made it, another local user may be trying to take over the loop's wake-ups (an attack): find out who, then remove it (`rm /dev/shm/{name}`) while no run of the domain is active")]
+    NotOurs {
+        /// Segment name.
+        name: String,
+        /// What is wrong.
+        problem: Unsafe,
+        /// Its owner ([`describe_uid`]).
+        owner: String,
+        /// Its `st_mode` (type and permission bits).
+        mode: u32,
+        /// This process's effective user ([`describe_uid`]).
+        euid: String,
+    },
+    /// An existing file of that name could not be inspected.
+    #[error("doorbell /dev/shm/{name}: cannot inspect the existing file: {source}")]
+    Inspect {
+        /// Segment name.
+        name: String,
+        /// The error of `open`/`fstat`.
+        source: std::io::Error,
+    },
     /// A segment of that name exists but is not a doorbell of this layout.
     #[error("doorbell {name:?}: /dev/shm/{name} is not a doorbell of layout {LAYOUT} (magic {magic:#x}, layout {layout}); stop the domain's processes and remove it")]
     Foreign {
@@ -101,6 +136,52 @@ pub enum DoorbellError {
         /// Layout found.
         layout: u32,
     },
+}
+
+/// What is wrong with an existing segment that is not ours to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Unsafe {
+    /// A symbolic link, a directory or anything but a regular file.
+    NotARegularFile,
+    /// Owned by another user than this process's effective user.
+    ForeignOwner,
+    /// Ours, but group or other permission bits are set.
+    TooOpen,
+}
+
+impl std::fmt::Display for Unsafe {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::NotARegularFile => "not a regular file",
+            Self::ForeignOwner => "owned by another user",
+            Self::TooOpen => "accessible to group or others",
+        })
+    }
+}
+
+/// Whether a file of owner `uid` and mode `mode` (`st_mode`, type bits included) may be
+/// used as our shared memory by a process of effective user `euid`: a regular file, owned
+/// by `euid`, with no group or other permission bits.
+pub fn check_owner(uid: u32, mode: u32, euid: u32) -> Result<(), Unsafe> {
+    const S_IFMT: u32 = 0o170_000;
+    const S_IFREG: u32 = 0o100_000;
+    if mode & S_IFMT != S_IFREG {
+        Err(Unsafe::NotARegularFile)
+    } else if uid != euid {
+        Err(Unsafe::ForeignOwner)
+    } else if mode & 0o077 != 0 {
+        Err(Unsafe::TooOpen)
+    } else {
+        Ok(())
+    }
+}
+
+/// `"uid 65534 (nobody)"`, or just the uid when it has no name.
+pub fn describe_uid(uid: u32) -> String {
+    match nix::unistd::User::from_uid(nix::unistd::Uid::from_raw(uid)) {
+        Ok(Some(u)) => format!("uid {uid} ({})", u.name),
+        _ => format!("uid {uid}"),
+    }
 }
 
 /// The futex word at `offset` of `shm`. Dereferencing it is sound while `shm` lives: the
@@ -149,6 +230,8 @@ impl Doorbell {
             FileName::new(name.as_bytes()).map_err(|_| DoorbellError::InvalidName(name.into()))?;
         let mut attempt = 0;
         let shm = loop {
+            // Before mapping: a clear refusal of a file that is not ours.
+            precheck(name)?;
             let res = SharedMemoryBuilder::new(&file)
                 .creation_mode(CreationMode::OpenOrCreate)
                 .size(SIZE)
@@ -171,6 +254,13 @@ impl Doorbell {
                 }
             }
         };
+        // On the descriptor that is mapped: whatever the name pointed to at the check above.
+        let meta = shm.metadata().map_err(|e| DoorbellError::Inspect {
+            name: name.into(),
+            source: std::io::Error::other(format!("{e:?}")),
+        })?;
+        let mode = u32::from(meta.permission().bits()) | file_type_bits(meta.file_type());
+        verdict(name, meta.uid().value(), mode)?;
         let word = word_at(&shm, WORD_OFFSET);
         let bell = Self {
             word,
@@ -338,6 +428,57 @@ impl Drop for Doorbell {
                 |n| n.checked_sub(1),
             );
         }
+    }
+}
+
+/// The type bits of `st_mode` for iceoryx2's file type (only "regular or not" matters).
+fn file_type_bits(t: FileType) -> u32 {
+    match t {
+        FileType::File => 0o100_000,
+        _ => 0,
+    }
+}
+
+/// [`check_owner`] against this process's effective user, as a [`DoorbellError`].
+fn verdict(name: &str, uid: u32, mode: u32) -> Result<(), DoorbellError> {
+    let euid = nix::unistd::geteuid().as_raw();
+    check_owner(uid, mode, euid).map_err(|problem| DoorbellError::NotOurs {
+        name: name.into(),
+        problem,
+        owner: describe_uid(uid),
+        mode,
+        euid: describe_uid(euid),
+    })
+}
+
+/// Checks an existing `/dev/shm/name` (opened with `O_NOFOLLOW`, then `fstat` of that
+/// descriptor); a missing one is fine (it will be created exclusively).
+fn precheck(name: &str) -> Result<(), DoorbellError> {
+    use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
+    let path = format!("/dev/shm/{name}");
+    let flags = (nix::fcntl::OFlag::O_NOFOLLOW | nix::fcntl::OFlag::O_NONBLOCK).bits();
+    let inspect = |source| DoorbellError::Inspect {
+        name: name.into(),
+        source,
+    };
+    match std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(flags)
+        .open(&path)
+    {
+        Ok(file) => {
+            let meta = file.metadata().map_err(inspect)?;
+            verdict(name, meta.uid(), meta.mode())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        // A symbolic link (`ELOOP`), or a file we may not even read: say whose it is.
+        Err(e) => match std::fs::symlink_metadata(&path) {
+            Ok(meta) => {
+                verdict(name, meta.uid(), meta.mode())?;
+                Err(inspect(e))
+            }
+            Err(_) => Err(inspect(e)),
+        },
     }
 }
 
@@ -643,6 +784,114 @@ mod tests {
         }
         assert_eq!(waiter.join().expect("join"), Wake::Rung);
         assert_eq!(tx.futex_at(SLEEPERS_OFFSET).value.load(Ordering::SeqCst), 0);
+    }
+
+    #[test]
+    fn check_owner_takes_only_our_regular_owner_only_files() {
+        const REG: u32 = 0o100_000;
+        assert_eq!(check_owner(7, REG | 0o600, 7), Ok(()));
+        assert_eq!(check_owner(7, REG | 0o400, 7), Ok(()));
+        assert_eq!(
+            check_owner(65534, REG | 0o600, 7),
+            Err(Unsafe::ForeignOwner)
+        );
+        assert_eq!(check_owner(7, REG | 0o640, 7), Err(Unsafe::TooOpen));
+        assert_eq!(check_owner(7, REG | 0o606, 7), Err(Unsafe::TooOpen));
+        // Root is not exempt: a root process does not adopt another user's file either.
+        assert_eq!(
+            check_owner(65534, REG | 0o600, 0),
+            Err(Unsafe::ForeignOwner)
+        );
+        assert_eq!(
+            check_owner(7, 0o120_000 | 0o777, 7),
+            Err(Unsafe::NotARegularFile)
+        );
+        assert_eq!(
+            check_owner(7, 0o040_000 | 0o700, 7),
+            Err(Unsafe::NotARegularFile)
+        );
+    }
+
+    /// A file created under the name before the doorbell, as another user would.
+    fn squat(name: &str, mode: u32) -> std::path::PathBuf {
+        use std::os::unix::fs::PermissionsExt;
+        let path = std::path::PathBuf::from(format!("/dev/shm/{name}"));
+        std::fs::write(&path, [0u8; SIZE]).expect("create the squatter's file");
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode)).expect("chmod");
+        path
+    }
+
+    fn expect_not_ours(name: &str, want: Unsafe) -> String {
+        match Doorbell::open(name) {
+            Err(e @ DoorbellError::NotOurs { problem, .. }) if problem == want => e.to_string(),
+            other => panic!("expected NotOurs({want:?}), got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn an_existing_file_open_to_others_is_refused_not_adopted() {
+        let name = unique("open-to-others");
+        let _c = Cleanup(name.clone());
+        let path = squat(&name, 0o666);
+        let msg = expect_not_ours(&name, Unsafe::TooOpen);
+        assert!(msg.contains(&format!("/dev/shm/{name}")), "{msg}");
+        assert!(msg.contains("mode 100666"), "{msg}");
+        // Nothing was written into it.
+        assert_eq!(std::fs::read(&path).expect("read"), vec![0u8; SIZE]);
+    }
+
+    #[test]
+    fn a_file_of_another_user_is_refused_naming_its_owner() {
+        // Giving a file to another user needs root; without it this test cannot test.
+        assert!(
+            nix::unistd::geteuid().is_root(),
+            "this test must run as root (it gives a file to user nobody)"
+        );
+        let nobody = nix::unistd::User::from_name("nobody")
+            .expect("user database")
+            .expect("this test needs the user nobody");
+        let name = unique("foreign-owner");
+        let _c = Cleanup(name.clone());
+        let path = squat(&name, 0o600);
+        std::os::unix::fs::chown(&path, Some(nobody.uid.as_raw()), None).expect("chown");
+        let msg = expect_not_ours(&name, Unsafe::ForeignOwner);
+        assert!(
+            msg.contains(&format!("uid {} (nobody)", nobody.uid)),
+            "{msg}"
+        );
+        assert!(msg.contains("rm /dev/shm/"), "{msg}");
+        assert_eq!(std::fs::read(&path).expect("read"), vec![0u8; SIZE]);
+    }
+
+    #[test]
+    fn a_symbolic_link_is_refused() {
+        let name = unique("symlink");
+        let target = unique("symlink-target");
+        let _c = Cleanup(name.clone());
+        let _t = Cleanup(target.clone());
+        let _bell = Doorbell::open(&target).expect("target");
+        std::os::unix::fs::symlink(format!("/dev/shm/{target}"), format!("/dev/shm/{name}"))
+            .expect("symlink");
+        expect_not_ours(&name, Unsafe::NotARegularFile);
+    }
+
+    #[test]
+    fn our_own_stale_segment_is_reused_with_its_counter() {
+        let name = unique("stale");
+        let _c = Cleanup(name.clone());
+        let first = Doorbell::open(&name).expect("create");
+        first.ring();
+        let seen = first.seen();
+        // The process "dies" without removing it; the next run's process opens it again.
+        drop(first);
+        let again = Doorbell::open(&name).expect("reuse our own stale segment");
+        assert_eq!(again.seen(), seen);
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(format!("/dev/shm/{name}"))
+            .expect("stat")
+            .permissions()
+            .mode();
+        assert_eq!(mode & 0o777, 0o600);
     }
 
     #[test]
