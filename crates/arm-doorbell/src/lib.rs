@@ -259,7 +259,7 @@ impl Doorbell {
             name: name.into(),
             source: std::io::Error::other(format!("{e:?}")),
         })?;
-        let mode = u32::from(meta.permission().bits()) | file_type_bits(meta.file_type());
+        let mode = meta.permission().bits() | file_type_bits(meta.file_type());
         verdict(name, meta.uid().value(), mode)?;
         let word = word_at(&shm, WORD_OFFSET);
         let bell = Self {
