@@ -76,6 +76,7 @@ pub use latency::{LatencyRecorder, LatencySummary};
 pub use launch::Placement;
 pub use logging::{init_tracing, process_name};
 pub use meter::{LoopCost, LoopMeter};
+pub use node::{check_domain_files, Untrusted};
 pub use node::{
     create_node, dead_peers, domain_config, driver_liveness, list_peers, remove_domain_leftovers,
     remove_stale_nodes, restrict_to_owner, sleep_or_stop, DriverLiveness, NodeSetupError,

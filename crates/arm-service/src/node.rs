@@ -8,6 +8,9 @@
 //! OS releases when the process dies); [`create_node`] lists the domain's nodes *before*
 //! creating its own, calls `DeadNodeView::try_remove_stale_resources()` on each dead one and
 //! reports what it removed.
+//!
+//! Before any of that, [`check_domain_files`] refuses a domain whose files another local user
+//! created or can change (`docs/shared-memory-access.md`).
 
 use std::time::Duration;
 
@@ -51,6 +54,17 @@ pub enum NodeSetupError {
         /// iceoryx2's error.
         source: NodeListFailure,
     },
+    /// A file of the domain (or a directory iceoryx2 keeps it in) belongs to another user
+    /// or may be changed by one: refused before anything of it is used.
+    #[error("domain {domain:?}: {found}, while this process runs as {euid}. Another local user created or controls it before this run, which lets them stop the domain or disturb its wake-ups (an attack, unless you know who made it). Find out who; then remove it (`rm -r {}`) while no run of the domain is active, or use another --domain", found.path.display())]
+    Squatted {
+        /// The domain.
+        domain: String,
+        /// The first file found.
+        found: Untrusted,
+        /// This process's effective user.
+        euid: String,
+    },
     /// Creating the node failed.
     #[error("cannot create node {name:?} in domain {domain:?}: {source:?}; check permissions of /tmp/iceoryx2 and /dev/shm")]
     Create {
@@ -61,6 +75,33 @@ pub enum NodeSetupError {
         /// iceoryx2's error.
         source: NodeCreationFailure,
     },
+}
+
+/// A file or directory of the domain that this process does not trust (see
+/// [`check_domain_files`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Untrusted {
+    /// Its path.
+    pub path: std::path::PathBuf,
+    /// Its owner (`"uid 65534 (nobody)"`).
+    pub owner: String,
+    /// Its `st_mode` (type and permission bits).
+    pub mode: u32,
+    /// What is wrong with it.
+    pub problem: &'static str,
+}
+
+impl std::fmt::Display for Untrusted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} is {} (owner {}, mode {:04o})",
+            self.path.display(),
+            self.problem,
+            self.owner,
+            self.mode & 0o7777
+        )
+    }
 }
 
 /// What [`create_node`] found and removed of crashed runs.
@@ -146,6 +187,7 @@ pub fn remove_stale_nodes(config: &Config) -> Result<StaleCleanup, NodeListFailu
 pub fn create_node(domain: &str, name: &str) -> Result<(Node<Ipc>, StaleCleanup), NodeSetupError> {
     let config = domain_config(domain)?;
     stop::install();
+    check_domain_files(domain)?;
     let stale = remove_stale_nodes(&config).map_err(|source| NodeSetupError::List {
         domain: domain.to_owned(),
         source,
@@ -171,6 +213,105 @@ pub fn create_node(domain: &str, name: &str) -> Result<(Node<Ipc>, StaleCleanup)
 /// service and node files (`/tmp/iceoryx2`, the default root path).
 const RESOURCE_ROOTS: [&str; 2] = ["/dev/shm", "/tmp/iceoryx2"];
 
+/// The directories iceoryx2 0.10 keeps a domain's files in, besides `/dev/shm`: its root
+/// path and the service and node directories under it.
+const ICEORYX2_DIRS: [&str; 3] = [
+    "/tmp/iceoryx2",
+    "/tmp/iceoryx2/services",
+    "/tmp/iceoryx2/nodes",
+];
+
+/// Whether `meta` (from `lstat`) is a directory others cannot change under us: a real
+/// directory (not a symbolic link) owned by root or us, writable by group or others only
+/// with the sticky bit (then nobody may remove or rename another's entries, as in `/tmp`).
+fn dir_problem(meta: &std::fs::Metadata, euid: u32) -> Option<&'static str> {
+    use std::os::unix::fs::MetadataExt;
+    if !meta.file_type().is_dir() {
+        Some("not a directory")
+    } else if meta.uid() != 0 && meta.uid() != euid {
+        Some("a directory owned by another user")
+    } else if meta.mode() & 0o022 != 0 && meta.mode() & 0o1000 == 0 {
+        Some("a directory others may write to without the sticky bit")
+    } else {
+        None
+    }
+}
+
+/// Checks, before a process of `domain` uses any of it, that every existing file of the
+/// domain (`/dev/shm/<domain>.*` and `<domain>.*` under `/tmp/iceoryx2`) is owned by this
+/// process's effective user and is no symbolic link, and that the directories holding them
+/// cannot be changed by another user ([`dir_problem`]).
+///
+/// iceoryx2 0.10 opens an existing file of a domain as it finds it; some of its names are
+/// fixed by the domain alone (the node counter `…global_mgmt`, whose squatting stops every
+/// run of the domain from starting), and the doorbells' names are ours. Another local user
+/// can create any of them first in the world-writable `/dev/shm`. This check finds such a
+/// file before start; what it cannot close (a file created between this check and
+/// iceoryx2's open) is in `docs/shared-memory-access.md`. Our doorbells check their own
+/// files on the descriptor they map (`arm_doorbell`).
+pub fn check_domain_files(domain: &str) -> Result<(), NodeSetupError> {
+    let euid = nix::unistd::geteuid().as_raw();
+    let prefix = format!("{domain}{DOMAIN_SEPARATOR}");
+    let squatted = |found: Untrusted| NodeSetupError::Squatted {
+        domain: domain.to_owned(),
+        found,
+        euid: arm_doorbell::describe_uid(euid),
+    };
+    let untrusted = |path: &std::path::Path, meta: &std::fs::Metadata, problem| {
+        use std::os::unix::fs::MetadataExt;
+        Untrusted {
+            path: path.to_owned(),
+            owner: arm_doorbell::describe_uid(meta.uid()),
+            mode: meta.mode(),
+            problem,
+        }
+    };
+    for dir in std::iter::once("/dev/shm").chain(ICEORYX2_DIRS) {
+        let path = std::path::Path::new(dir);
+        if let Ok(meta) = std::fs::symlink_metadata(path) {
+            if let Some(problem) = dir_problem(&meta, euid) {
+                return Err(squatted(untrusted(path, &meta, problem)));
+            }
+        }
+    }
+    fn walk(
+        dir: &std::path::Path,
+        prefix: &str,
+        euid: u32,
+        out: &mut Option<(std::path::PathBuf, std::fs::Metadata, &'static str)>,
+    ) {
+        use std::os::unix::fs::MetadataExt;
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            if out.is_some() {
+                return;
+            }
+            let path = e.path();
+            let Ok(meta) = std::fs::symlink_metadata(&path) else {
+                continue;
+            };
+            let ours = e.file_name().to_string_lossy().starts_with(prefix);
+            if ours && meta.file_type().is_symlink() {
+                *out = Some((path, meta, "a symbolic link"));
+            } else if ours && meta.uid() != euid {
+                *out = Some((path, meta, "owned by another user"));
+            } else if meta.is_dir() {
+                walk(&path, prefix, euid, out);
+            }
+        }
+    }
+    for root in RESOURCE_ROOTS {
+        let mut found = None;
+        walk(std::path::Path::new(root), &prefix, euid, &mut found);
+        if let Some((path, meta, problem)) = found {
+            return Err(squatted(untrusted(&path, &meta, problem)));
+        }
+    }
+    Ok(())
+}
+
 /// Takes group/other access away from the domain's iceoryx2 files. iceoryx2 creates
 /// everything owner-only except the domain's global management segment, which it makes
 /// world-writable (`0666`) for cross-user setups; a control stack must not let another user
@@ -194,7 +335,10 @@ pub fn restrict_to_owner(domain: &str) -> usize {
                 .file_name()
                 .is_some_and(|n| n.to_string_lossy().starts_with(prefix));
             let mode = meta.permissions().mode();
-            if ours && mode & 0o077 != 0 {
+            // Another user's file is refused (`check_domain_files`), never made ours.
+            let mine =
+                std::os::unix::fs::MetadataExt::uid(&meta) == nix::unistd::geteuid().as_raw();
+            if ours && mine && meta.file_type().is_file() && mode & 0o077 != 0 {
                 let restricted = std::fs::Permissions::from_mode(mode & 0o700);
                 match std::fs::set_permissions(&path, restricted) {
                     Ok(()) => *changed += 1,
@@ -233,7 +377,12 @@ pub fn remove_domain_leftovers(domain: &str) -> usize {
         for e in entries.flatten() {
             let name = e.file_name().to_string_lossy().into_owned();
             let kept = name.ends_with(".global_mgmt") || name.ends_with(crate::DOORBELL_SUFFIX);
-            if name.starts_with(&prefix) && kept && std::fs::remove_file(e.path()).is_ok() {
+            // Another user's file stays for `check_domain_files` to report: removing it
+            // quietly would hide the attempt.
+            let mine = std::fs::symlink_metadata(e.path()).is_ok_and(|m| {
+                std::os::unix::fs::MetadataExt::uid(&m) == nix::unistd::geteuid().as_raw()
+            });
+            if name.starts_with(&prefix) && kept && mine && std::fs::remove_file(e.path()).is_ok() {
                 removed += 1;
             }
         }
