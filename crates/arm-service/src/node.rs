@@ -338,7 +338,7 @@ pub fn restrict_to_owner(domain: &str) -> usize {
             // Another user's file is refused (`check_domain_files`), never made ours.
             let mine =
                 std::os::unix::fs::MetadataExt::uid(&meta) == nix::unistd::geteuid().as_raw();
-            if ours && mine && meta.file_type().is_file() && mode & 0o077 != 0 {
+            if ours && mine && !meta.file_type().is_symlink() && mode & 0o077 != 0 {
                 let restricted = std::fs::Permissions::from_mode(mode & 0o700);
                 match std::fs::set_permissions(&path, restricted) {
                     Ok(()) => *changed += 1,

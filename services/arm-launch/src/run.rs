@@ -163,6 +163,8 @@ impl Launch {
 
     /// Three processes for one NDO setting, supervised, then merged.
     fn processes(&self, dir: &std::path::Path, ndo: bool) -> Result<Setting> {
+        // A file of the domain that another user made or controls: refused before start.
+        arm_service::check_domain_files(&self.args.domain)?;
         // A previous run's logs must not be taken for this one's.
         for f in [
             "plant.csv",
