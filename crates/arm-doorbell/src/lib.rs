@@ -105,7 +105,7 @@ pub enum DoorbellError {
     },
     /// A file of that name exists but is not ours to use (another user's, too open, or not a
     /// regular file): refused, never adopted.
-    #[error("doorbell /dev/shm/{name} is {problem}: owner {owner}, mode {mode:o}, while this process runs as {euid}. Only a regular file of this user with no group or other access (0600) is used. Unless you know who made it, another local user may be trying to take over the loop's wake-ups (an attack): find out who, then remove it (`rm /dev/shm/{name}`) while no run of the domain is active")]
+    #[error("doorbell /dev/shm/{name} is {problem}: owner {owner}, mode {:04o}, while this process runs as {euid}. Only a regular file of this user with no group or other access (0600) is used. Unless you know who made it, another local user may be trying to take over the loop's wake-ups (an attack): find out who, then remove it (`rm /dev/shm/{name}`) while no run of the domain is active", mode & 0o7777)]
     NotOurs {
         /// Segment name.
         name: String,
@@ -835,7 +835,7 @@ mod tests {
         let path = squat(&name, 0o666);
         let msg = expect_not_ours(&name, Unsafe::TooOpen);
         assert!(msg.contains(&format!("/dev/shm/{name}")), "{msg}");
-        assert!(msg.contains("mode 100666"), "{msg}");
+        assert!(msg.contains("mode 0666"), "{msg}");
         // Nothing was written into it.
         assert_eq!(std::fs::read(&path).expect("read"), vec![0u8; SIZE]);
     }
