@@ -354,6 +354,12 @@ pub struct Scenario {
     /// Safety limits of plant and driver.
     #[serde(default)]
     pub safety: SafetyConfig,
+    /// Settings of particular drivers (`[driver.udp]`), read by those drivers only.
+    #[serde(
+        default,
+        skip_serializing_if = "arm_schema::config::DriverSections::is_empty"
+    )]
+    pub driver: arm_schema::config::DriverSections,
 }
 
 fn check_len(field: &str, len: usize, n: usize, expected: usize) -> Result<(), ConfigError> {
@@ -647,6 +653,9 @@ impl Scenario {
         validate_realism(&self.plant, n)?;
         // The driver SDK checks this section with the same code (`arm_driver::DriverConfig`).
         self.safety.validate(n)?;
+        if let Some(udp) = &self.driver.udp {
+            udp.validate()?;
+        }
         Ok(())
     }
 }

@@ -226,6 +226,72 @@ impl SafetyConfig {
     }
 }
 
+/// The `[driver]` sections of a scenario: settings of particular drivers, read by them (and
+/// by the robot emulator of the UDP bridge). Absent sections take their defaults.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriverSections {
+    /// `[driver.udp]`: the UDP bridge's link to the robot controller.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub udp: Option<UdpLinkConfig>,
+}
+
+impl DriverSections {
+    /// True when no driver section is given (the scenario serialises without `[driver]`).
+    pub fn is_empty(&self) -> bool {
+        self.udp.is_none()
+    }
+}
+
+/// `[driver.udp]`: how the UDP bridge and the robot trust each other's datagrams.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UdpLinkConfig {
+    /// File with the shared HMAC-SHA256 key (hex, at least 32 bytes; owner-only mode). A
+    /// relative path is taken from the scenario file's folder. Without it datagrams are not
+    /// authenticated: a trusted, isolated link only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub key_file: Option<std::path::PathBuf>,
+    /// How far ahead of the last accepted sequence number a datagram may be, in datagrams
+    /// (robot ticks), 1..=[`UdpLinkConfig::MAX_SEQ_WINDOW`]. Default
+    /// [`UdpLinkConfig::DEFAULT_SEQ_WINDOW`].
+    #[serde(default = "UdpLinkConfig::default_seq_window")]
+    pub seq_window: u64,
+}
+
+impl Default for UdpLinkConfig {
+    fn default() -> Self {
+        Self {
+            key_file: None,
+            seq_window: Self::DEFAULT_SEQ_WINDOW,
+        }
+    }
+}
+
+impl UdpLinkConfig {
+    /// Default sequence window: a second of ticks at the default 1 kHz. A longer run of lost
+    /// STATEs is a broken link, which the driver's timeout ends anyway.
+    pub const DEFAULT_SEQ_WINDOW: u64 = 1000;
+    /// Largest sequence window accepted.
+    pub const MAX_SEQ_WINDOW: u64 = 1_000_000;
+
+    fn default_seq_window() -> u64 {
+        Self::DEFAULT_SEQ_WINDOW
+    }
+
+    /// Checks the fields (`driver.udp.seq_window`).
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if !(1..=Self::MAX_SEQ_WINDOW).contains(&self.seq_window) {
+            return Err(FieldError::OutOfRange {
+                field: "driver.udp.seq_window".to_owned(),
+                value: self.seq_window as f64,
+                allowed: "1..=1000000 datagrams",
+            });
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

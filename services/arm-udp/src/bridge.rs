@@ -6,8 +6,11 @@
 //! [`write_torques`](Driver::write_torques) answers with TORQUE r. Everything that is not the
 //! next valid STATE is refused and counted, never handed to the SDK: undecodable datagrams
 //! (by [`RejectClass`]), STATEs with the seq already read (duplicates) or an older one
-//! (stale); a seq jump counts the datagrams lost in between. When the bridge fell behind and
-//! several STATEs are queued, the newest is used and the others counted as skipped.
+//! (stale), or one more than the sequence window ahead of the last one accepted; a seq jump
+//! within the window counts the datagrams lost in between. When the bridge fell behind and
+//! several STATEs are queued, the newest is used and the others counted as skipped. With a
+//! [`Key`], every datagram must carry a valid HMAC-SHA256 tag of this session; a BYE counts
+//! only when it is authentic and inside the window, like a STATE.
 //!
 //! The per-tick path allocates nothing: fixed stack buffers, one non-blocking connected
 //! socket, `ppoll` for the wait.
@@ -21,7 +24,9 @@ use arm_driver::{Clock, Driver, DriverError, SafeAction, SensorReading};
 use tracing::{info, warn};
 
 use crate::net::wait_for;
-use crate::protocol::{flags, Datagram, DecodeError, Kind, RejectClass, MAX_DATAGRAM};
+use crate::protocol::{
+    flags, Datagram, DecodeError, Key, Kind, RejectClass, Session, MAX_DATAGRAM, VERSION,
+};
 
 /// How to reach the robot.
 #[derive(Debug, Clone)]
@@ -40,6 +45,11 @@ pub struct BridgeConfig {
     pub hello_attempts: u32,
     /// Wait for a HELLO_ACK per attempt.
     pub hello_timeout: Duration,
+    /// The shared key: every datagram tagged and checked (`[driver.udp] key_file`). Without
+    /// one the link must be trusted.
+    pub key: Option<Key>,
+    /// How far ahead of the last accepted STATE a seq may be (`[driver.udp] seq_window`).
+    pub seq_window: u64,
 }
 
 /// Why the session with the robot could not be opened.
@@ -67,6 +77,15 @@ pub enum BridgeConnectError {
         timeout_ms: u64,
         /// ", connection refused" when the host said nothing listens on the port.
         refused: &'static str,
+    },
+    /// The robot answered, but the two sides do not trust each other's datagrams: another
+    /// protocol version, a key on one side only, or different keys.
+    #[error("the robot at {addr} {why}")]
+    Mismatch {
+        /// Robot address.
+        addr: SocketAddr,
+        /// What differs.
+        why: String,
     },
     /// The robot refused the session although links, rate and mode match (it serves
     /// another bridge).
@@ -130,6 +149,11 @@ pub struct BridgeCounters {
     pub rejected_stale: u64,
     /// Valid datagrams of a kind the robot should not send now (HELLO_ACK, TORQUE, HELLO).
     pub rejected_unexpected: u64,
+    /// STATEs or BYEs more than the sequence window ahead of the last accepted STATE (and
+    /// BYEs behind it).
+    pub rejected_window: u64,
+    /// Datagrams without a valid tag (with a key), or with a tag (without one).
+    pub rejected_auth: u64,
     /// STATEs flagged SAFE (the robot applied zero torque over its last period).
     pub robot_safe_states: u64,
     /// TORQUEs sent.
@@ -151,8 +175,12 @@ pub struct UdpArm {
     read_timeout: Duration,
     /// Seq of the STATE read at the current tick (answered by the next TORQUE).
     robot_seq: u64,
-    /// Highest valid STATE seq received.
+    /// Highest valid STATE seq received (accepted).
     last_seen: Option<u64>,
+    /// How far ahead of `last_seen` a seq may be.
+    window: u64,
+    key: Option<Key>,
+    session: Session,
     /// The SDK is in its safe state with zero torque: TORQUEs carry SAFE.
     safe_zero: bool,
     rx: [u8; MAX_DATAGRAM],
@@ -191,6 +219,9 @@ impl UdpArm {
             read_timeout: cfg.read_timeout,
             robot_seq: 0,
             last_seen: None,
+            window: cfg.seq_window.max(1),
+            key: cfg.key.clone(),
+            session: Session::default(),
             safe_zero: false,
             rx: [0; MAX_DATAGRAM],
             tx: [0; MAX_DATAGRAM],
@@ -224,11 +255,18 @@ impl UdpArm {
         if ack.has(flags::REFUSED) {
             return Err(BridgeConnectError::Refused { addr });
         }
+        arm.session = Session {
+            bridge: ack.seq,
+            robot: ack.time_ns,
+        };
         info!(
             robot = %addr,
+            local = %arm.sock.local_addr().map_or_else(|e| e.to_string(), |a| a.to_string()),
             n = cfg.n_links,
             rate_hz = robot_hz,
             mode = mode_name(cfg.lockstep),
+            authenticated = arm.key.is_some(),
+            seq_window = arm.window,
             "session with the robot open"
         );
         Ok(arm)
@@ -237,6 +275,8 @@ impl UdpArm {
     fn hello(&mut self, cfg: &BridgeConfig) -> Result<Datagram, BridgeConnectError> {
         let addr = self.addr;
         let mut refused = false;
+        // Why the robot's answers could not be used, if it answered at all.
+        let mut mismatch: Option<String> = None;
         for attempt in 0..cfg.hello_attempts {
             self.c.hello_attempts += 1;
             let fl = if cfg.lockstep {
@@ -244,9 +284,11 @@ impl UdpArm {
             } else {
                 flags::NONE
             };
-            let mut d = Datagram::new(Kind::Hello, cfg.n_links as u16, fl, attempt as u64, 0);
+            // A fresh nonce per attempt: the session's tags bind to it.
+            let nonce = Session::nonce();
+            let mut d = Datagram::new(Kind::Hello, cfg.n_links as u16, fl, nonce, 0);
             d.payload_mut()[0] = cfg.rate_hz;
-            let len = d.encode(&mut self.tx);
+            let len = d.encode_auth(&mut self.tx, self.key.as_ref(), Session::default());
             match self.sock.send(&self.tx[..len]) {
                 Ok(_) => {}
                 Err(e) if e.kind() == ErrorKind::ConnectionRefused => refused = true,
@@ -255,13 +297,23 @@ impl UdpArm {
             let until = Instant::now() + cfg.hello_timeout;
             loop {
                 match self.sock.recv(&mut self.rx) {
-                    Ok(len) => match Datagram::decode(&self.rx[..len]) {
-                        Ok(a) if a.kind == Kind::HelloAck && a.seq == attempt as u64 => {
-                            return Ok(a)
+                    Ok(len) => {
+                        let got = Datagram::decode_auth(
+                            &self.rx[..len],
+                            self.key.as_ref(),
+                            Session::default(),
+                        );
+                        match got {
+                            Ok(a) if a.kind == Kind::HelloAck && a.seq == nonce => return Ok(a),
+                            Ok(_) => {} // an ACK of an earlier attempt, or a STATE 0 after it
+                            Err(e) => {
+                                if let Some(why) = self.mismatch(&e, len) {
+                                    mismatch = Some(why);
+                                }
+                                self.count_reject(&e);
+                            }
                         }
-                        Ok(_) => {} // an ACK of an earlier attempt, or a STATE 0 after it
-                        Err(e) => self.count_reject(&e),
-                    },
+                    }
                     Err(e) if e.kind() == ErrorKind::WouldBlock => {
                         let now = Instant::now();
                         if now >= until {
@@ -282,12 +334,44 @@ impl UdpArm {
             }
             warn!(robot = %addr, attempt = attempt + 1, "no HELLO_ACK from the robot yet");
         }
+        if let Some(why) = mismatch {
+            return Err(BridgeConnectError::Mismatch { addr, why });
+        }
         Err(BridgeConnectError::NoAnswer {
             addr,
             attempts: cfg.hello_attempts,
             timeout_ms: cfg.hello_timeout.as_millis() as u64,
             refused: if refused { ", connection refused" } else { "" },
         })
+    }
+
+    /// What a datagram refused during the handshake says about the robot, if it is a
+    /// disagreement of version or key rather than noise.
+    fn mismatch(&self, e: &DecodeError, len: usize) -> Option<String> {
+        let raw_kind = (len >= 8).then(|| u16::from_le_bytes([self.rx[6], self.rx[7]]));
+        let ack = raw_kind == Some(Kind::HelloAck as u16);
+        match e {
+            DecodeError::BadVersion { found } => Some(format!(
+                "speaks FJR protocol version {found}, this driver version {VERSION}: update \
+                 the side that is behind"
+            )),
+            DecodeError::UnexpectedTag if ack => Some(
+                "authenticates its datagrams (HMAC-SHA256), and this driver has no key: set \
+                 [driver.udp] key_file to the robot's key"
+                    .to_owned(),
+            ),
+            DecodeError::Unauthenticated if ack => Some(
+                "does not authenticate its datagrams (it has no key), and this driver has one \
+                 ([driver.udp] key_file): refusing an unauthenticated link"
+                    .to_owned(),
+            ),
+            DecodeError::BadTag if ack => Some(
+                "answered with a HELLO_ACK whose tag does not verify with this driver's key: \
+                 the two sides have different keys"
+                    .to_owned(),
+            ),
+            _ => None,
+        }
     }
 
     /// The counters so far.
@@ -301,6 +385,7 @@ impl UdpArm {
             RejectClass::Truncated => &mut c.rejected_truncated,
             RejectClass::Checksum => &mut c.rejected_checksum,
             RejectClass::NonFinite => &mut c.rejected_nonfinite,
+            RejectClass::Auth => &mut c.rejected_auth,
             RejectClass::Malformed => &mut c.rejected_malformed,
         };
         *counter += 1;
@@ -310,9 +395,38 @@ impl UdpArm {
         }
     }
 
+    /// Counts and logs (the first few, then every 1000th) a datagram outside the window.
+    fn reject_window(&mut self, kind: Kind, seq: u64) {
+        self.c.rejected_window += 1;
+        let total = self.c.rejected_window;
+        if total <= 3 || total.is_multiple_of(1000) {
+            warn!(
+                count = total,
+                seq,
+                last_accepted = ?self.last_seen,
+                window = self.window,
+                "{kind:?} from the robot rejected: its seq is outside the sequence window"
+            );
+        }
+    }
+
+    /// Whether `seq` is at most the window ahead of the last accepted STATE (the first STATE:
+    /// below the window, as a session starts at 0).
+    fn in_window(&self, seq: u64) -> bool {
+        match self.last_seen {
+            Some(last) => seq.saturating_sub(last) <= self.window,
+            None => seq < self.window,
+        }
+    }
+
     /// Files one received datagram: `Some` if it is a STATE newer than any seen so far.
     fn classify(&mut self, len: usize) -> Result<Option<Datagram>, DriverError> {
-        let d = match Datagram::decode_links(&self.rx[..len], self.n) {
+        let d = match Datagram::decode_links_auth(
+            &self.rx[..len],
+            self.n,
+            self.key.as_ref(),
+            self.session,
+        ) {
             Ok(d) => d,
             Err(e) => {
                 self.count_reject(&e);
@@ -322,10 +436,17 @@ impl UdpArm {
         match d.kind {
             Kind::State => {}
             Kind::Bye => {
+                // A BYE counts only inside the window: not behind the last accepted STATE
+                // (a replayed one), not beyond the window ahead.
+                let behind = self.last_seen.is_some_and(|last| d.seq < last);
+                if behind || !self.in_window(d.seq) {
+                    self.reject_window(d.kind, d.seq);
+                    return Ok(None);
+                }
                 return Err(DriverError::message(format!(
                     "the robot at {} ended the session (BYE)",
                     self.addr
-                )))
+                )));
             }
             Kind::Hello | Kind::HelloAck | Kind::Torque => {
                 self.c.rejected_unexpected += 1;
@@ -339,6 +460,21 @@ impl UdpArm {
             }
             Some(last) if d.seq < last => {
                 self.c.rejected_stale += 1;
+                let total = self.c.rejected_stale;
+                if total <= 3 || total.is_multiple_of(1000) {
+                    warn!(
+                        count = total,
+                        seq = d.seq,
+                        last_accepted = last,
+                        "STATE from the robot rejected: older than the last accepted one"
+                    );
+                }
+                Ok(None)
+            }
+            _ if !self.in_window(d.seq) => {
+                // Never moves the accepted seq: one forged huge seq must not make every
+                // real STATE after it look stale.
+                self.reject_window(d.kind, d.seq);
                 Ok(None)
             }
             Some(last) => {
@@ -372,7 +508,7 @@ impl UdpArm {
             arm_service::monotonic_ns(),
         );
         d.payload_mut().copy_from_slice(&torque_nm[..self.n]);
-        let len = d.encode(&mut self.tx);
+        let len = d.encode_auth(&mut self.tx, self.key.as_ref(), self.session);
         match self.sock.send(&self.tx[..len]) {
             Ok(_) => {
                 self.c.torques_sent += 1;
@@ -491,6 +627,8 @@ impl Driver for UdpArm {
             ("rejected_duplicate", c.rejected_duplicate),
             ("rejected_stale", c.rejected_stale),
             ("rejected_unexpected", c.rejected_unexpected),
+            ("rejected_window", c.rejected_window),
+            ("rejected_auth", c.rejected_auth),
             ("robot_safe_states", c.robot_safe_states),
             ("torques_sent", c.torques_sent),
             ("safe_sent", c.safe_sent),
@@ -501,7 +639,7 @@ impl Driver for UdpArm {
 
     fn shutdown(&mut self) -> Result<(), DriverError> {
         let d = Datagram::new(Kind::Bye, self.n as u16, flags::NONE, self.robot_seq, 0);
-        let len = d.encode(&mut self.tx);
+        let len = d.encode_auth(&mut self.tx, self.key.as_ref(), self.session);
         match self.sock.send(&self.tx[..len]) {
             Ok(_) => Ok(()),
             // The robot is already gone: nothing to release.

@@ -19,6 +19,12 @@
 //! seq ≠ r → refused as duplicate (the seq last applied or already answered), late (older) or
 //! future. A TORQUE flagged SAFE means "apply zero now" whatever its seq. Watchdog: no valid
 //! torque for `watchdog_periods` ticks → zero torque until a valid one comes back.
+//!
+//! With a [`Key`] every datagram must carry a valid tag of the session (HELLO: of its own
+//! nonce), else it is refused and counted (`rejected_auth`); a HELLO that fails for the key
+//! (no tag, a tag without a key here, another key) is answered with a refusal so the bridge
+//! can name the mismatch. A BYE ends the session only inside the sequence window: its seq
+//! at most the current tick and at most the window behind it.
 
 use std::io::{self, ErrorKind};
 use std::net::{SocketAddr, UdpSocket};
@@ -32,7 +38,9 @@ use shared_types::MAX_LINKS;
 use tracing::{info, warn};
 
 use crate::net::wait_readable;
-use crate::protocol::{flags, Datagram, Kind, RejectClass, MAX_DATAGRAM};
+use crate::protocol::{
+    flags, Datagram, DecodeError, Key, Kind, RejectClass, Session, MAX_DATAGRAM, VERSION,
+};
 
 /// How the emulated robot keeps time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -60,6 +68,10 @@ pub struct EmuConfig {
     /// Sessions to serve before exiting (0: until a signal). After each BYE the arm is reset
     /// to x(0) and the next HELLO opens a new session (the launcher's `--ndo both` runs two).
     pub sessions: u64,
+    /// The shared key (tags on every datagram), or none (a trusted link).
+    pub key: Option<Key>,
+    /// How far behind the current tick a BYE's seq may be.
+    pub seq_window: u64,
 }
 
 impl Default for EmuConfig {
@@ -71,6 +83,8 @@ impl Default for EmuConfig {
             inject_every: 50,
             lockstep_timeout: Duration::from_secs(5),
             sessions: 1,
+            key: None,
+            seq_window: arm_schema::config::UdpLinkConfig::DEFAULT_SEQ_WINDOW,
         }
     }
 }
@@ -122,6 +136,10 @@ pub struct EmuStats {
     pub rejected_future: u64,
     /// Datagrams from an address other than the session's peer.
     pub rejected_foreign: u64,
+    /// Datagrams without a valid tag (with a key), or with a tag (without one).
+    pub rejected_auth: u64,
+    /// BYEs outside the sequence window (ahead of the current tick, or too far behind).
+    pub rejected_window: u64,
     /// Valid datagrams of a kind a robot does not expect (STATE, HELLO_ACK, TORQUE before
     /// HELLO).
     pub rejected_unexpected: u64,
@@ -133,6 +151,8 @@ pub struct EmuStats {
     pub injected_duplicate: u64,
     /// Injected stale STATEs.
     pub injected_stale: u64,
+    /// Injected STATEs with a wrong tag (with a key only).
+    pub injected_bad_tag: u64,
     /// Realtime ticks more than a period late (clock re-anchored).
     pub overruns: u64,
     /// Seq of the last applied fresh torque (null if none).
@@ -156,6 +176,8 @@ pub struct RobotEmulator {
     period_ns: u64,
     sock: UdpSocket,
     peer: Option<SocketAddr>,
+    /// The session's nonces (the bridge's from its HELLO, this robot's from the ACK).
+    session: Session,
     /// Current tick: STATE r was sent, TORQUE r is awaited.
     r: u64,
     /// TORQUE 0 arrived (the clock runs).
@@ -206,6 +228,7 @@ impl RobotEmulator {
             period_ns,
             sock,
             peer: None,
+            session: Session::default(),
             r: 0,
             started: false,
             answer: None,
@@ -314,6 +337,7 @@ impl RobotEmulator {
     fn reset(&mut self) {
         self.plant = self.plant0.clone();
         self.peer = None;
+        self.session = Session::default();
         self.r = 0;
         self.started = false;
         self.answer = None;
@@ -329,29 +353,61 @@ impl RobotEmulator {
         self.peer.is_some() && (self.answer.is_some() || self.safe_now)
     }
 
+    fn count_reject(&mut self, e: &DecodeError, from: SocketAddr) {
+        let s = &mut self.s;
+        let count = match e.class() {
+            RejectClass::Truncated => &mut s.rejected_truncated,
+            RejectClass::Checksum => &mut s.rejected_checksum,
+            RejectClass::NonFinite => &mut s.rejected_nonfinite,
+            RejectClass::Auth => &mut s.rejected_auth,
+            RejectClass::Malformed => &mut s.rejected_malformed,
+        };
+        *count += 1;
+        if *count <= 3 {
+            if let DecodeError::BadVersion { found } = e {
+                warn!(
+                    %from,
+                    "datagram rejected: FJR protocol version {found}, this robot speaks \
+                     version {VERSION} (update the side that is behind)"
+                );
+            } else {
+                warn!(%from, "datagram rejected: {e}");
+            }
+        }
+    }
+
     fn on_datagram(&mut self, len: usize, from: SocketAddr) -> io::Result<Event> {
-        let d = match Datagram::decode(&self.rx[..len]) {
+        let frame = Datagram::decode_unverified(&self.rx[..len]).and_then(|d| {
+            // A HELLO is looked at even when its tag fails, to answer with a refusal.
+            if d.kind == Kind::Hello {
+                return Ok(d);
+            }
+            Datagram::decode_auth(&self.rx[..len], self.cfg.key.as_ref(), self.session)
+        });
+        let d = match frame {
             Ok(d) => d,
             Err(e) => {
                 if self.peer.is_some_and(|p| p != from) {
                     self.s.rejected_foreign += 1;
                     return Ok(Event::None);
                 }
-                let s = &mut self.s;
-                let count = match e.class() {
-                    RejectClass::Truncated => &mut s.rejected_truncated,
-                    RejectClass::Checksum => &mut s.rejected_checksum,
-                    RejectClass::NonFinite => &mut s.rejected_nonfinite,
-                    RejectClass::Malformed => &mut s.rejected_malformed,
-                };
-                *count += 1;
-                if *count <= 3 {
-                    warn!(%from, "datagram rejected: {e}");
-                }
+                self.count_reject(&e, from);
                 return Ok(Event::None);
             }
         };
         if d.kind == Kind::Hello {
+            let checked =
+                Datagram::decode_auth(&self.rx[..len], self.cfg.key.as_ref(), self.session);
+            if let Err(e) = checked {
+                let key_mismatch = e.class() == RejectClass::Auth;
+                self.count_reject(&e, from);
+                if key_mismatch && self.peer.is_none() {
+                    // Tell the bridge: it names the mismatch (no key on one side, or two
+                    // keys). A refusal opens nothing.
+                    self.refuse_hello(&d, from, &e.to_string())?;
+                }
+                return Ok(Event::None);
+            }
             self.on_hello(&d, from)?;
             return Ok(Event::None);
         }
@@ -364,6 +420,20 @@ impl RobotEmulator {
             return Ok(Event::None);
         }
         match d.kind {
+            Kind::Bye if d.seq > self.r || self.r - d.seq > self.cfg.seq_window => {
+                // A replayed BYE of an old tick, or one for a tick not reached.
+                self.s.rejected_window += 1;
+                if self.s.rejected_window <= 3 {
+                    warn!(
+                        %from,
+                        seq = d.seq,
+                        r = self.r,
+                        window = self.cfg.seq_window,
+                        "BYE rejected: its seq is outside the sequence window"
+                    );
+                }
+                Ok(Event::None)
+            }
             Kind::Bye => Ok(Event::Bye),
             Kind::Torque if d.n() != self.n => {
                 self.s.rejected_malformed += 1;
@@ -378,6 +448,24 @@ impl RobotEmulator {
                 Ok(Event::None)
             }
         }
+    }
+
+    /// Answers a HELLO with a refusal (nothing opened).
+    fn refuse_hello(&mut self, d: &Datagram, from: SocketAddr, why: &str) -> io::Result<()> {
+        self.s.hellos += 1;
+        self.s.hellos_refused += 1;
+        warn!(%from, "refusing HELLO: {why}");
+        let lockstep = self.cfg.mode == EmuMode::Lockstep;
+        let fl = flags::REFUSED
+            | if lockstep {
+                flags::LOCKSTEP
+            } else {
+                flags::NONE
+            };
+        let mut ack = Datagram::new(Kind::HelloAck, self.n as u16, fl, d.seq, Session::nonce());
+        ack.payload_mut()[0] = self.rate_hz;
+        let len = ack.encode_auth(&mut self.tx, self.cfg.key.as_ref(), Session::default());
+        self.send_to(len, from)
     }
 
     fn on_hello(&mut self, d: &Datagram, from: SocketAddr) -> io::Result<()> {
@@ -422,15 +510,34 @@ impl RobotEmulator {
             fl |= flags::REFUSED;
             warn!(%from, "refusing HELLO: {why}");
         }
-        let mut ack = Datagram::new(Kind::HelloAck, self.n as u16, fl, d.seq, self.time_ns());
+        // The ACK's time field carries this robot's session nonce (its tags bind to both).
+        let robot_nonce = if why.is_none() && self.peer == Some(from) && self.started {
+            self.session.robot // a repeated HELLO of the open session
+        } else {
+            Session::nonce()
+        };
+        let mut ack = Datagram::new(Kind::HelloAck, self.n as u16, fl, d.seq, robot_nonce);
         ack.payload_mut()[0] = self.rate_hz;
-        let len = ack.encode(&mut self.tx);
+        let len = ack.encode_auth(&mut self.tx, self.cfg.key.as_ref(), Session::default());
         self.send_to(len, from)?;
         if why.is_none() {
             if self.peer.is_none() {
-                info!(peer = %from, n = self.n, rate_hz = self.rate_hz, "session open");
+                info!(
+                    peer = %from,
+                    n = self.n,
+                    rate_hz = self.rate_hz,
+                    authenticated = self.cfg.key.is_some(),
+                    "session open"
+                );
             }
             self.peer = Some(from);
+            if !self.started {
+                // Until the stream starts, the latest HELLO's nonces are the session's.
+                self.session = Session {
+                    bridge: d.seq,
+                    robot: robot_nonce,
+                };
+            }
             if !self.started {
                 self.send_state()?;
             }
@@ -538,12 +645,15 @@ impl RobotEmulator {
         let payload = d.payload_mut();
         payload[..2 * n].copy_from_slice(&y[..2 * n]);
         payload[2 * n..4 * n].copy_from_slice(&self.plant.state()[2 * n..4 * n]);
-        let len = d.encode(&mut self.tx);
+        let key = self.cfg.key.as_ref();
+        let len = d.encode_auth(&mut self.tx, key, self.session);
         self.send_to(len, peer)?;
         self.s.states_sent += 1;
         let every = self.cfg.inject_every;
+        // With a key, a fifth fault: a STATE whose tag is wrong (CRC right).
+        let kinds = if key.is_some() { 5 } else { 4 };
         if self.cfg.inject_faults && self.r > 0 && self.r.is_multiple_of(every) {
-            match (self.r / every) % 4 {
+            match (self.r / every) % kinds {
                 0 => {
                     self.tx[len - 1] ^= 0x5a; // the CRC no longer matches
                     self.send_to(len, peer)?;
@@ -557,11 +667,24 @@ impl RobotEmulator {
                     self.send_to(len, peer)?;
                     self.s.injected_duplicate += 1;
                 }
-                _ => {
+                3 => {
                     d.seq = self.r - 2;
-                    let len = d.encode(&mut self.tx);
+                    let len = d.encode_auth(&mut self.tx, key, self.session);
                     self.send_to(len, peer)?;
                     self.s.injected_stale += 1;
+                }
+                _ => {
+                    // The next tick's STATE, with one tag byte wrong and a matching CRC: only
+                    // the tag tells it from the real one.
+                    d.seq = self.r + 1;
+                    let len = d.encode_auth(&mut self.tx, key, self.session);
+                    let tag_at = len - crate::protocol::CRC_LEN - 1;
+                    self.tx[tag_at] ^= 0x01;
+                    let crc = crc32fast::hash(&self.tx[..len - crate::protocol::CRC_LEN]);
+                    self.tx[len - crate::protocol::CRC_LEN..len]
+                        .copy_from_slice(&crc.to_le_bytes());
+                    self.send_to(len, peer)?;
+                    self.s.injected_bad_tag += 1;
                 }
             }
         }

@@ -1,13 +1,15 @@
 //! `arm-udp`: a second, non-simulated driver of the driver SDK. `arm-driver-udp` bridges the
 //! arm's wire contract (iceoryx2, `shared-types`) to a robot controller over UDP, speaking the
 //! small FJR1 datagram protocol of [`protocol`] (positions out, torques in, sequence
-//! numbers, a CRC-32; byte table in `docs/udp-protocol.md`). `arm-robot-emu` emulates such a
+//! numbers in a window, a CRC-32, an optional HMAC-SHA256 tag; byte table in
+//! `docs/udp-protocol.md`). `arm-robot-emu` emulates such a
 //! robot controller on loopback for tests, simulating the scenario's actual arm.
 //!
 //! - [`protocol`]: encode/decode into fixed stack buffers, typed [`protocol::DecodeError`]s;
 //! - [`bridge::UdpArm`]: the [`arm_driver::Driver`] (robot clock, HELLO handshake, rejects
 //!   and counts every datagram it must not use);
 //! - [`emulator::RobotEmulator`]: the robot side (its own clock, watchdog, SAFE, faults);
+//! - [`link`]: the `[driver.udp]` section (shared key, sequence window);
 //! - [`net`]: precise waits on sockets (`ppoll`).
 //!
 //! Estimator and controller do not change: the launcher runs `arm-driver-udp` in place of
@@ -37,5 +39,6 @@
 
 pub mod bridge;
 pub mod emulator;
+pub mod link;
 pub mod net;
 pub mod protocol;

@@ -296,7 +296,9 @@ fn realtime_emulator_watchdog_and_safe_command_zero_the_torque() {
     assert!(released, "1000 valid torques did not release the watchdog");
     // D: a SAFE command zeroes the torque for the tick it arrives in, whatever its seq.
     assert_a_safe_command_is_obeyed(&mut p);
-    p.send(&Datagram::new(Kind::Bye, 2, 0, 0, 0));
+    // A BYE counts inside the sequence window only: at the current tick.
+    let last = p.newest_state();
+    p.send(&Datagram::new(Kind::Bye, 2, 0, last.seq, 0));
     assert!(emu.wait_for(Duration::from_secs(10)).success());
     let s = json(&stats);
     let n = |k: &str| s[k].as_u64().unwrap();

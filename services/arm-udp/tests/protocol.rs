@@ -2,7 +2,7 @@
 //! the decoder panic; any corruption or truncation of a valid datagram is refused.
 
 use arm_udp::protocol::{
-    flags, Datagram, DecodeError, Kind, MAX_DATAGRAM, MAX_PAYLOAD, MIN_DATAGRAM,
+    flags, Datagram, DecodeError, Key, Kind, Session, MAX_DATAGRAM, MAX_PAYLOAD, MIN_DATAGRAM,
 };
 use proptest::prelude::*;
 
@@ -27,7 +27,8 @@ prop_compose! {
     fn datagram()(
         kind in kind(),
         n in 1u16..=16,
-        fl in any::<u16>(),
+        // AUTH is the codec's to set: with a key, and only then.
+        fl in any::<u16>().prop_map(|f| f & !flags::AUTH),
         seq in any::<u64>(),
         time_ns in any::<u64>(),
         values in prop::collection::vec(finite(), MAX_PAYLOAD),
@@ -57,6 +58,17 @@ proptest! {
         for (a, b) in back.payload().iter().zip(d.payload()) {
             prop_assert_eq!(a.to_bits(), b.to_bits());
         }
+        // With a key: the same datagram, AUTH set; without the key it is refused.
+        let key = Key::from_bytes(&[0x42; 32]).unwrap();
+        let s = Session { bridge: d.seq ^ 1, robot: d.time_ns ^ 2 };
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let len = d.encode_auth(&mut buf, Some(&key), s);
+        let back = Datagram::decode_links_auth(&buf[..len], d.n(), Some(&key), s).unwrap();
+        prop_assert!(back.has(flags::AUTH));
+        let mut plain = back;
+        plain.flags &= !flags::AUTH;
+        prop_assert_eq!(plain, d);
+        prop_assert_eq!(Datagram::decode(&buf[..len]).map(|_| ()), Err(DecodeError::UnexpectedTag));
     }
 
     #[test]

@@ -4,6 +4,8 @@
 //! ```text
 //! arm-driver-udp --robot-addr 127.0.0.1:PORT [--robot-timeout-ms MS] [SDK options]
 //! ```
+//!
+//! The shared key and the sequence window come from the scenario's `[driver.udp]`.
 
 use std::net::{SocketAddr, ToSocketAddrs};
 use std::time::Duration;
@@ -59,6 +61,13 @@ fn main() {
             timeout = timeout.max(Duration::from_secs_f64(d.stall_timeout_s.max(0.0)));
         }
         let robot_addr = resolve(&args.robot_addr)?;
+        let link = arm_udp::link::load(d.common.config.as_deref(), None)?;
+        if link.key.is_none() {
+            tracing::warn!(
+                "no [driver.udp] key_file: datagrams are not authenticated, the link to the \
+                 robot must be trusted and isolated (docs/udp-protocol.md)"
+            );
+        }
         let cfg = BridgeConfig {
             robot_addr,
             n_links: config.n(),
@@ -67,6 +76,8 @@ fn main() {
             read_timeout: timeout,
             hello_attempts: 5,
             hello_timeout: Duration::from_millis(200),
+            key: link.key,
+            seq_window: link.seq_window,
         };
         UdpArm::connect(&cfg).context("opening the session with the robot")
     });

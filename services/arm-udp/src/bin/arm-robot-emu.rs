@@ -3,7 +3,7 @@
 //! ```text
 //! arm-robot-emu --bind 127.0.0.1:0 [--config FILE] [--mode realtime|lockstep]
 //!               [--watchdog-periods N] [--inject-faults] [--sessions N] [--stats FILE]
-//!               [--rt-priority N]
+//!               [--rt-priority N] [--key-file FILE]
 //! ```
 //!
 //! Prints exactly one line on stdout, `listening 127.0.0.1:PORT`, then runs until SIGINT /
@@ -57,6 +57,10 @@ struct Args {
     /// Also write the counters to this JSON file at exit.
     #[arg(long, value_name = "FILE")]
     stats: Option<PathBuf>,
+    /// The shared key file (hex, owner-only), instead of the scenario's
+    /// `[driver.udp] key_file`.
+    #[arg(long, value_name = "FILE")]
+    key_file: Option<PathBuf>,
     /// Run SCHED_FIFO at this priority (1-99; 0: ordinary scheduling), as a robot
     /// controller's clock would. Without it the robot's ticks are as late as the host wakes
     /// an ordinary process.
@@ -79,6 +83,7 @@ fn run(args: &Args) -> Result<()> {
         bail!("--inject-every must be >= 4");
     }
     let scenario = Scenario::load(args.config.as_deref()).context("loading the scenario")?;
+    let link = arm_udp::link::load(args.config.as_deref(), args.key_file.as_deref())?;
     // SIGINT/SIGTERM arrive on a descriptor the loop polls with the socket (no handler).
     let mut mask = SigSet::empty();
     mask.add(Signal::SIGINT);
@@ -95,6 +100,8 @@ fn run(args: &Args) -> Result<()> {
         inject_every: args.inject_every,
         lockstep_timeout: Duration::from_millis(args.lockstep_timeout_ms),
         sessions: args.sessions,
+        key: link.key,
+        seq_window: link.seq_window,
     };
     let emu = RobotEmulator::new(cfg, &scenario, sock).context("setting up the socket")?;
     {
