@@ -127,8 +127,9 @@ impl Kind {
     }
 }
 
-/// Why a datagram was refused. Checked in this order: length ≥ [`MIN_DATAGRAM`], magic,
-/// version, kind, n_links, exact length, CRC, tag, finite payload.
+/// Why a datagram was refused. Checked in this order: magic and version (as far as the
+/// bytes reach), length ≥ [`MIN_DATAGRAM`], kind, n_links, exact length, CRC, tag, finite
+/// payload.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum DecodeError {
     /// Shorter than the header and CRC, or than its kind and n_links require.
@@ -364,19 +365,25 @@ impl Datagram {
     /// HELLO it answers with a refusal) before it checks the tag with [`verify`](Self::verify).
     pub fn decode_unverified(bytes: &[u8]) -> Result<Self, DecodeError> {
         let len = bytes.len();
+        // Magic and version first, whatever the length: a peer of another version (whose
+        // layout differs) is named as such, not as a truncated datagram.
+        if len >= 4 {
+            let magic = [bytes[0], bytes[1], bytes[2], bytes[3]];
+            if magic != MAGIC {
+                return Err(DecodeError::BadMagic { found: magic });
+            }
+        }
+        if len >= 6 {
+            let version = u16_at(bytes, 4);
+            if version != VERSION {
+                return Err(DecodeError::BadVersion { found: version });
+            }
+        }
         if len < MIN_DATAGRAM {
             return Err(DecodeError::Truncated {
                 len,
                 expected: MIN_DATAGRAM,
             });
-        }
-        let magic = [bytes[0], bytes[1], bytes[2], bytes[3]];
-        if magic != MAGIC {
-            return Err(DecodeError::BadMagic { found: magic });
-        }
-        let version = u16_at(bytes, 4);
-        if version != VERSION {
-            return Err(DecodeError::BadVersion { found: version });
         }
         let raw_kind = u16_at(bytes, 6);
         let kind = Kind::from_u16(raw_kind).ok_or(DecodeError::UnknownKind { kind: raw_kind })?;
