@@ -30,6 +30,18 @@ for pkg in "${APT_PACKAGES[@]}"; do
     fi
 done
 
+# Python packages (pip), pinned, each checked by its import first.
+MCAP_PY_VERSION=1.6.0   # the killed-recorder test reads run.mcap with mcap.reader.make_reader
+if python3 -c 'import mcap' >/dev/null 2>&1; then
+    log "python mcap: already installed"
+elif command -v python3 >/dev/null 2>&1; then
+    log "installing python mcap==$MCAP_PY_VERSION"
+    python3 -m pip install --quiet "mcap==$MCAP_PY_VERSION"
+else
+    log "no python3: install the python package mcap==$MCAP_PY_VERSION by hand" >&2
+    exit 1
+fi
+
 if ((${#missing[@]} == 0)); then
     log "nothing to install"
     exit 0

@@ -1,6 +1,14 @@
 //! The MCAP file of one run: four JSON channels (`/arm/sensor`, `/arm/estimate`,
 //! `/arm/command`, `/arm/events`), zstd chunks, and the counts of what was written.
 //!
+//! Every chunk reaches the file whole: it is compressed in memory and written with its real
+//! length only when it is complete, then the output is flushed, before the next one starts
+//! (the mcap writer's non-seeking mode). The writer's default would write a chunk's header
+//! with a placeholder length first and patch it at the chunk's end, so a recorder killed
+//! mid-chunk left a file no streaming reader gets past. Now a killed recorder loses at most
+//! the chunk it was filling; the summary section is written at a clean finish only, and
+//! streaming readers do not need it.
+//!
 //! Every message's log time is the plant time of its tick (`sim_time_s`, in ns), so the three
 //! messages of a cycle line up on Foxglove's timeline, and a lockstep run's recording does not
 //! depend on the machine's clock; the publish time is the sender's `CLOCK_MONOTONIC` stamp.
@@ -62,9 +70,15 @@ pub struct RecordCounts {
     pub cpu_pct: f64,
 }
 
+/// Uncompressed bytes of messages after which the open chunk is closed and flushed to the
+/// file: what a killed recorder can lose at most.
+pub const CHUNK_BYTES: usize = 256 * 1024;
+
 /// The MCAP writer with its channels and the event trackers.
 pub struct Recorder<W: Write + Seek> {
     mcap: mcap::Writer<W>,
+    /// Message bytes in the open chunk.
+    chunk_fill: usize,
     channels: [u16; 4],
     buf: Vec<u8>,
     events: Vec<EventMsg>,
@@ -84,6 +98,10 @@ impl<W: Write + Seek> Recorder<W> {
             .compression_threads(0)
             // zstd's fastest level: the recorder must keep up with a lockstep loop.
             .compression_level(1)
+            // Chunks are built in memory and written whole (see the module docs); the
+            // recorder closes them itself at CHUNK_BYTES, so it can flush after each.
+            .disable_seeking(true)
+            .chunk_size(None)
             .profile("")
             .library(concat!("arm-record ", env!("CARGO_PKG_VERSION")))
             .create(w)?;
@@ -108,6 +126,7 @@ impl<W: Write + Seek> Recorder<W> {
         ];
         Ok(Self {
             mcap,
+            chunk_fill: 0,
             channels,
             buf: Vec::with_capacity(4096),
             events: Vec::new(),
@@ -230,6 +249,12 @@ impl<W: Write + Seek> Recorder<W> {
             },
         };
         self.mcap.write_to_known_channel(&header, &self.buf)?;
+        self.chunk_fill += self.buf.len();
+        if self.chunk_fill >= CHUNK_BYTES {
+            // The chunk goes to the file complete, with its length, and leaves the buffers.
+            self.mcap.flush()?;
+            self.chunk_fill = 0;
+        }
         Ok(())
     }
 }
@@ -240,6 +265,72 @@ mod tests {
     use super::*;
     use shared_types::SampleHeader;
     use std::io::Cursor;
+
+    /// A writer whose bytes the test can read while the recorder still owns it.
+    #[derive(Clone, Default)]
+    struct Shared(std::rc::Rc<std::cell::RefCell<Cursor<Vec<u8>>>>);
+
+    impl Write for Shared {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            self.0.borrow_mut().write(b)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl Seek for Shared {
+        fn seek(&mut self, p: std::io::SeekFrom) -> std::io::Result<u64> {
+            self.0.borrow_mut().seek(p)
+        }
+    }
+
+    /// The bytes a killed recorder leaves: all that reached the writer so far, no summary.
+    #[test]
+    fn an_unfinished_recording_holds_complete_chunks_only() {
+        let out = Shared::default();
+        let mut rec = Recorder::new(out.clone()).unwrap();
+        let len = || out.0.borrow().get_ref().len();
+        let mut k = 0u64;
+        // Past a few chunks of sensor samples, and into the next.
+        while len() < 2 * CHUNK_BYTES / 10 || k < 5000 {
+            let s = SensorSample {
+                header: SampleHeader::new(2, k),
+                sim_time_s: k as f64 * 1e-3,
+                ..SensorSample::default()
+            };
+            rec.sensor(&s).unwrap();
+            k += 1;
+        }
+        let bytes = out.0.borrow().get_ref().clone();
+        drop(rec);
+        let mut n = 0u64;
+        let mut last = None;
+        // A file without its end: the streaming reader must not look for the end magic.
+        let opts = mcap::read::Options::IgnoreEndMagic.into();
+        for m in mcap::MessageStream::new_with_options(&bytes, opts).unwrap() {
+            match m {
+                Ok(m) if m.channel.topic == SENSOR_TOPIC => {
+                    last = Some(m.sequence);
+                    n += 1;
+                }
+                Ok(_) => {}
+                // The end of the data without a footer: the reader stops there.
+                Err(mcap::McapError::UnexpectedEof) => break,
+                Err(e) => panic!("after {n} messages: {e}"),
+            }
+        }
+        assert!(n > 0 && n < k, "{n} of {k} samples");
+        assert_eq!(
+            last,
+            Some(n as u32 - 1),
+            "in order, none lost before the cut"
+        );
+        assert!(
+            !bytes.windows(8).any(|w| w == u64::MAX.to_le_bytes()),
+            "no placeholder length in the file"
+        );
+    }
 
     #[test]
     fn a_recording_reads_back_with_its_channels_schemas_and_events() {
