@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 // The range checks are the driver SDK's too: one definition, one set of messages.
-use arm_schema::config::{check_each, check_scalar, expand_per_link};
+use arm_schema::config::{cap_lines, check_each, check_scalar, expand_per_link};
 
 use crate::disturbance::{DisturbanceTerm, Profile};
 
@@ -59,7 +59,23 @@ pub enum ConfigError {
         /// Smallest eigenvalue found.
         min_eigenvalue: f64,
     },
+    /// A text field longer than allowed.
+    #[error("{field} is {len} characters long; at most {max} are allowed")]
+    TooLong {
+        /// Field path.
+        field: String,
+        /// Its length [characters].
+        len: usize,
+        /// The most allowed.
+        max: usize,
+    },
 }
+
+/// The longest scenario `name` (it is copied into every summary and the results table).
+pub const MAX_NAME_CHARS: usize = 256;
+
+/// How much of each line of a TOML error is shown (the parser quotes the offending line).
+const MAX_ECHOED_CHARS: usize = 200;
 
 fn default_substeps() -> u32 {
     4
@@ -463,7 +479,8 @@ impl Scenario {
 
     /// Parses and validates a scenario from TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        let s: Scenario = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse(cap_lines(&e.to_string(), MAX_ECHOED_CHARS)))?;
         s.validate()?;
         Ok(s)
     }
@@ -568,6 +585,14 @@ impl Scenario {
 
     /// Checks every value once; the error names the field, the value and the allowed range.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        let name_len = self.name.chars().count();
+        if name_len > MAX_NAME_CHARS {
+            return Err(ConfigError::TooLong {
+                field: "name".into(),
+                len: name_len,
+                max: MAX_NAME_CHARS,
+            });
+        }
         validate_arm("arm", &self.arm)?;
         let n = self.n();
         validate_arm("plant", &self.actual_arm())?;
@@ -724,4 +749,38 @@ fn validate_realism(p: &ArmOverrides, n: usize) -> Result<(), ConfigError> {
         });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod name_and_parse_error_tests {
+    use super::*;
+
+    #[test]
+    fn a_name_too_long_and_a_huge_bad_line_are_refused_briefly() {
+        let long = PAPER_TWO_LINK_TOML.replacen(
+            "name = \"",
+            &format!("name = \"{}", "n".repeat(70_000)),
+            1,
+        );
+        assert_ne!(long, PAPER_TWO_LINK_TOML, "the shipped scenario has a name");
+        let e = Scenario::from_toml_str(&long).unwrap_err().to_string();
+        assert!(e.starts_with("name is 700"), "{}", &e[..e.len().min(300)]);
+        assert!(
+            e.ends_with("characters long; at most 256 are allowed"),
+            "{e}"
+        );
+
+        let bad = format!(
+            "{PAPER_TWO_LINK_TOML}\nbroken = [{}",
+            "1,".repeat(2_000_000)
+        );
+        let e = Scenario::from_toml_str(&bad).unwrap_err().to_string();
+        assert!(
+            e.starts_with("invalid config: "),
+            "{}",
+            &e[..e.len().min(300)]
+        );
+        assert!(e.len() < 2_000, "{} bytes echoed", e.len());
+        assert!(e.contains("more characters)"), "{e}");
+    }
 }

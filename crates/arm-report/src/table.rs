@@ -277,6 +277,16 @@ fn host_and_stop_rows(s: &Summary, rows: &mut Vec<Row>) {
     add("safe stop".into(), stop);
 }
 
+/// `c` padded with spaces to `w` characters (by hand: `format!`'s width stops at 65,535).
+fn pad(c: &str, w: usize) -> String {
+    let mut s = c.to_owned();
+    s.extend(std::iter::repeat_n(
+        ' ',
+        w.saturating_sub(c.chars().count()),
+    ));
+    s
+}
+
 fn render(rows: &[Row]) -> String {
     let head: Row = [
         "quantity".into(),
@@ -292,11 +302,7 @@ fn render(rows: &[Row]) -> String {
         }
     }
     let line = |r: &Row| -> String {
-        let cells: Vec<String> = r
-            .iter()
-            .zip(&width)
-            .map(|(c, w)| format!("{c:<w$}"))
-            .collect();
+        let cells: Vec<String> = r.iter().zip(&width).map(|(c, w)| pad(c, *w)).collect();
         format!("| {} |\n", cells.join(" | "))
     };
     let mut out = line(&head);
@@ -463,5 +469,14 @@ mod tests {
             );
         }
         assert!(t.contains("| none (run did not complete)"), "{t}");
+    }
+
+    #[test]
+    fn a_name_wider_than_formats_width_limit_does_not_panic() {
+        let mut s = summary(true, [0.01, 0.01]);
+        s.scenario = "n".repeat(70_000);
+        let t = results_table(&[s]);
+        let widths: Vec<usize> = t.lines().map(|l| l.chars().count()).collect();
+        assert!(widths[0] > 70_000 && widths.windows(2).all(|w| w[0] == w[1]));
     }
 }

@@ -179,7 +179,8 @@ pub fn check_n_links(field: &str, n: usize) -> Result<(), FieldError> {
     Ok(())
 }
 
-/// `timing.rate_hz` (1 ..= 100000) and `timing.duration_s` (0 < duration <= 1e6).
+/// `timing.rate_hz` (1 ..= 100000) and `timing.duration_s` (0 < duration <= 1e6, and at
+/// least one cycle: a run of 0 cycles would wait for ever for its first sample).
 pub fn check_timing(rate_hz: f64, duration_s: f64) -> Result<(), FieldError> {
     check_scalar(
         "timing.rate_hz",
@@ -192,7 +193,27 @@ pub fn check_timing(rate_hz: f64, duration_s: f64) -> Result<(), FieldError> {
         duration_s,
         |x| x > 0.0 && x <= 1.0e6,
         "0 < duration <= 1e6",
+    )?;
+    // The run's cycle count is duration x rate, rounded (`Scenario::cycles`).
+    check_scalar(
+        "timing.duration_s",
+        duration_s,
+        |x| (x * rate_hz).round() >= 1.0,
+        "at least one period (1 / timing.rate_hz): a run of 0 cycles never starts",
     )
+}
+
+/// `message` with every line longer than `max_chars` cut there (saying how much was cut): a
+/// parser's error echoes the offending line, which may be megabytes long.
+pub fn cap_lines(message: &str, max_chars: usize) -> String {
+    message
+        .lines()
+        .map(|l| match l.char_indices().nth(max_chars) {
+            Some((i, _)) => format!("{}… ({} more characters)", &l[..i], l[i..].chars().count()),
+            None => l.to_owned(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
 }
 
 /// The per-link limits of a valid `[safety]` section for n links.
@@ -292,5 +313,27 @@ mod tests {
             e.as_deref(),
             Some("arm.n_links = 0 is out of range: 1..=16")
         );
+    }
+
+    #[test]
+    fn a_duration_shorter_than_one_period_is_refused() {
+        assert!(check_timing(1000.0, 0.001).is_ok());
+        assert!(check_timing(1000.0, 0.0006).is_ok(), "rounds to one cycle");
+        for d in [1e-9, 0.0004] {
+            let e = check_timing(1000.0, d).unwrap_err().to_string();
+            assert!(
+                e.starts_with("timing.duration_s = ")
+                    && e.contains("at least one period (1 / timing.rate_hz)"),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn long_lines_of_a_message_are_cut() {
+        let long = format!("head\n1 | {}\n  |  ^", "x".repeat(40_000));
+        let c = cap_lines(&long, 10);
+        assert_eq!(c, "head\n1 | xxxxxxx… (39997 more characters)\n  |  ^");
+        assert_eq!(cap_lines("é", 1), "é");
     }
 }
