@@ -55,6 +55,7 @@ pub mod logging;
 pub mod meter;
 pub mod node;
 pub mod params;
+pub mod parent;
 pub mod preflight;
 pub mod records;
 pub mod stage;

@@ -48,6 +48,7 @@ pub fn process_name() -> String {
 ///
 /// Calling it again (e.g. from several tests) is harmless.
 pub fn init_tracing() {
+    crate::parent::die_with_launcher();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
     let format = WithProcessName {
