@@ -32,7 +32,7 @@ const EXIT_CODES: &str = "\
 Exit status:
   0    every run completed without a safe stop
   1    a process failed or a run did not complete, or an error before or after the runs
-  2    invalid command line
+  2    invalid command line, or the domain is in use by another launch
   3    a run ended in the safe state (all processes exited normally): its summary.json has
        completed: false and no control result
   130  interrupted (Ctrl-C / SIGTERM); the logs of what ran are kept";
@@ -100,7 +100,7 @@ pub struct Args {
     #[arg(long)]
     pub cpu_controller: Option<usize>,
     /// iceoryx2 domain (resource prefix); separate runs with different domains are isolated.
-    #[arg(long, default_value = "arm")]
+    #[arg(long, default_value = "arm", value_parser = arm_service::parse_domain)]
     pub domain: String,
     /// The driver on the arm's side: `sim` (the simulated arm, `arm-plant`), `udp` (the UDP
     /// bridge `arm-driver-udp` to the robot controller at `--driver-addr`) or the path of any
@@ -122,8 +122,8 @@ pub struct Args {
     /// Do not start the recorder (`arm-record`, which writes `run.mcap`).
     #[arg(long)]
     pub no_record: bool,
-    /// Stop each run after this many cycles (default: the scenario's duration).
-    #[arg(long)]
+    /// Stop each run after this many cycles, at least 1 (default: the scenario's duration).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub cycles: Option<u64>,
     /// Live parameter changes at given cycles (TOML, `[[change]] at_cycle, name, value`),
     /// made through `arm/params` before the driver starts; see `arm-param`.

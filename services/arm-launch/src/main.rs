@@ -11,11 +11,15 @@
 //! trip the command watchdog. A run that ended in the safe state, or did not complete, gets
 //! no control result (`completed: false`, null errors) and a non-zero exit code.
 //!
+//! One launch per domain ([`lock`]); the processes it starts die with it
+//! (`arm_service::parent`).
+//!
 //! Modules: [`args`] (command line), [`placement`] (cores and priorities), [`preflight`],
 //! [`script`] (`--param-script`), [`supervise`] (the processes of one run), [`merge`] (their logs and summaries into the
 //! run's results), [`outcome`] (how a run ended, the exit code), [`run`] (the sequence).
 
 mod args;
+mod lock;
 mod merge;
 mod outcome;
 mod placement;
@@ -32,7 +36,12 @@ fn main() {
         Ok(code) => std::process::exit(code),
         Err(e) => {
             eprintln!("arm-launch: error: {e:#}");
-            std::process::exit(1);
+            // A domain another launch holds is refused like a bad command line.
+            let refused = matches!(
+                e.downcast_ref::<lock::LockError>(),
+                Some(lock::LockError::Busy { .. } | lock::LockError::Foreign { .. })
+            );
+            std::process::exit(if refused { 2 } else { 1 });
         }
     }
 }

@@ -21,6 +21,7 @@ use arm_service::preflight::HostJitter;
 use arm_service::{CpuTimes, RunMode};
 
 use crate::args::Args;
+use crate::lock::{lock_domain, DomainLock};
 use crate::merge::{merge, Merged};
 use crate::outcome::{exit_code, run_end, withhold_unless_clean, RunEnd};
 use crate::preflight::{host_figures, run_preflight};
@@ -41,6 +42,8 @@ struct Launch {
     jitter: Option<HostJitter>,
     /// `--param-script`, validated.
     script: Option<ParamScript>,
+    /// The domain, ours for the launch (none for `--in-process`, which uses no domain).
+    _lock: Option<DomainLock>,
 }
 
 /// One NDO setting's result.
@@ -68,8 +71,9 @@ pub fn run(args: Args) -> Result<i32> {
             }
         };
         ends.push(end);
-        write_run_csv(&dir.join("run.csv"), &run).context("writing run.csv")?;
-        write_summary(&dir.join("summary.json"), &summary).context("writing summary.json")?;
+        let (csv, json) = (dir.join("run.csv"), dir.join("summary.json"));
+        write_run_csv(&csv, &run).with_context(|| format!("writing {}", csv.display()))?;
+        write_summary(&json, &summary).with_context(|| format!("writing {}", json.display()))?;
         eprintln!(
             "arm-launch: {} cycles with NDO {} → {}",
             run.records.len(),
@@ -103,12 +107,30 @@ impl Launch {
             ),
             None => {
                 let p = args.out.join("scenario.toml");
-                fs::create_dir_all(&args.out)?;
-                fs::write(&p, arm_control::config::PAPER_TWO_LINK_TOML)?;
+                fs::create_dir_all(&args.out)
+                    .with_context(|| format!("creating --out {}", args.out.display()))?;
+                fs::write(&p, arm_control::config::PAPER_TWO_LINK_TOML)
+                    .with_context(|| format!("writing {}", p.display()))?;
                 (Scenario::paper_two_link(), p)
             }
         };
         let design = Design::new(&scenario).context("designing controller, observer and NDO")?;
+        // One launch per domain, taken before anything of the domain is touched; then what
+        // a launch that was killed left behind (its processes are gone: the lock says so).
+        let lock = if args.in_process {
+            None
+        } else {
+            let l = lock_domain(&args.domain)?;
+            let removed = remove_idle_domain_leftovers(&args.domain);
+            if removed > 0 {
+                eprintln!(
+                    "arm-launch: removed {removed} file(s) an earlier run of domain `{}` left \
+                     behind",
+                    args.domain
+                );
+            }
+            Some(l)
+        };
         for w in &design.warnings {
             eprintln!("arm-launch: warning: {w}");
         }
@@ -147,6 +169,7 @@ impl Launch {
             stop,
             jitter,
             script,
+            _lock: lock,
         })
     }
 
@@ -213,9 +236,20 @@ impl Launch {
             (Err(e), None) => return Err(e),
         };
         s.host = self.jitter.as_ref().map(|j| host_figures(j, steal));
+        // A dead or stopped stage is a fault of the loop: the driver's safe stop for it is
+        // how the run ended (exit 3), not a failure of the launch.
+        let failed = match failed {
+            Some(RunEnd::Failed) if ended.peer_failed && s.safe_stop.is_some() => {
+                Some(RunEnd::SafeStop)
+            }
+            f => f,
+        };
         let end = run_end(failed, &s, &driver_done);
         if let Some(msg) = &outcome {
             s.warnings.push(msg.clone());
+        }
+        if let Some(note) = ended.peer_note {
+            s.warnings.push(note);
         }
         if !self.args.no_record {
             if let Some(w) = recording_warning(dir, ended.recorder) {

@@ -13,7 +13,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use arm_schema::Role;
+use arm_schema::{Fault, Role};
+use arm_service::parent::LAUNCHER_PID_ENV;
 use arm_service::{RunMode, WaitStrategy};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -24,6 +25,11 @@ use crate::script::ParamScript;
 
 /// How long a process may take to stop after SIGINT/SIGTERM before it is killed.
 const STOP_GRACE: Duration = Duration::from_secs(5);
+
+/// How long the driver may take to say why commands went stale after a stage failed,
+/// before the launcher stops the run anyway: a hang guard, far beyond the driver's
+/// watchdog and its search for the cause.
+const PEER_FAULT_GRACE: Duration = Duration::from_secs(30);
 
 /// How long the recorder may take to subscribe before the run goes on without it.
 const RECORDER_READY: Duration = Duration::from_secs(10);
@@ -38,6 +44,11 @@ pub struct Outcome {
     pub failure: Option<String>,
     /// What went wrong with the recording (the run itself is unaffected).
     pub recorder: Option<String>,
+    /// The failure was the estimator's or the controller's while the driver ran: the
+    /// driver's safe stop, if it has one, is the run's end.
+    pub peer_failed: bool,
+    /// What the launcher saw the driver do about it.
+    pub peer_note: Option<String>,
 }
 
 /// Starts the processes of one run (logs in `dir`) and waits for them.
@@ -86,7 +97,7 @@ pub fn supervise(
         // Scheduled by cycle before the driver's first sample, so the run does not depend
         // on when the changes arrive.
         if let Err(e) = script.apply(&args.domain) {
-            let mut watch = Watch::new(children, onlookers);
+            let mut watch = Watch::new(children, onlookers, dir);
             watch.failure = Some(format!("the parameter script failed: {e:#}"));
             let mut outcome = watch.run(dir, stop)?;
             outcome.recorder = recorder_note.or(outcome.recorder);
@@ -99,7 +110,7 @@ pub fn supervise(
     }
     let (plant_exe, plant_args) = driver_command(args, &bin_dir, drv_args)?;
     children.push(spawn(dir, "plant", plant_exe, plant_args)?);
-    let mut outcome = Watch::new(children, onlookers).run(dir, stop)?;
+    let mut outcome = Watch::new(children, onlookers, dir).run(dir, stop)?;
     outcome.recorder = recorder_note.or(outcome.recorder);
     Ok(outcome)
 }
@@ -217,17 +228,60 @@ fn driver_command(
     Ok((exe, common))
 }
 
-/// Starts `exe` with stdout and stderr into `dir/<name>.log`.
+/// Starts `exe` with stdout and stderr into `dir/<name>.log`. The child gets the launcher's
+/// pid (so that it dies with the launcher, `arm_service::parent`) and `NO_COLOR` (its log
+/// is a file: no terminal colour codes in it).
 fn spawn(dir: &Path, name: &str, exe: PathBuf, args: Vec<String>) -> Result<(String, Child)> {
-    let log = fs::File::create(dir.join(format!("{name}.log")))?;
+    let path = dir.join(format!("{name}.log"));
+    let log = fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
     let child = Command::new(&exe)
         .args(args)
+        .env(LAUNCHER_PID_ENV, std::process::id().to_string())
+        .env("NO_COLOR", "1")
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log)
         .spawn()
         .with_context(|| format!("starting {} (build with scripts/run.sh)", exe.display()))?;
     Ok((name.to_owned(), child))
+}
+
+/// Whether process `pid` is stopped (SIGSTOP, a debugger): state `T` or `t` in
+/// `/proc/<pid>/stat`. `Child::try_wait` does not report a stopped child.
+fn process_stopped(pid: u32) -> bool {
+    let Ok(stat) = fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    // The state follows the command name in parentheses, which may itself contain ')'.
+    stat.rfind(')')
+        .and_then(|i| stat[i + 1..].trim_start().chars().next())
+        .is_some_and(|c| c == 'T' || c == 't')
+}
+
+/// The faults the driver names once it found why commands went stale
+/// (`arm_driver::peers`): the end of the launcher's wait after a stage failed.
+const PEER_FAULTS: [Fault; 4] = [
+    Fault::ControllerLost,
+    Fault::EstimatorLost,
+    Fault::ControllerStopped,
+    Fault::EstimatorStopped,
+];
+
+/// The peer fault the driver's log names (the SDK logs the fault as the field `fault=...`
+/// when it enters the safe state or learns its cause), if any.
+pub fn named_peer_fault(log: &str) -> Option<Fault> {
+    strip_ansi(log).lines().find_map(|l| {
+        PEER_FAULTS
+            .into_iter()
+            .find(|f| l.contains(&format!("fault={}", f.as_str())))
+    })
+}
+
+/// A loop stage (estimator or controller) failed while the driver runs: the driver is left
+/// to notice it itself; see [`Watch::run`].
+#[derive(Debug)]
+struct PeerFailure {
+    since: Instant,
 }
 
 /// The running processes of one run and what became of them.
@@ -237,27 +291,55 @@ struct Watch {
     /// the loop's processes are done.
     onlookers: Vec<(String, Child)>,
     status: HashMap<String, ExitStatus>,
+    /// Processes found stopped (SIGSTOP): continued when the run is stopped, so that they
+    /// take the stop and none is left behind.
+    stopped: Vec<String>,
     /// Why the run did not end normally (the first failure, or the interrupt).
     failure: Option<String>,
+    /// The failure is a stage's, and the driver has been left to put the arm in its safe
+    /// state before the run is stopped.
+    peer: Option<PeerFailure>,
+    /// What the launcher saw of the driver's reaction to a stage's failure.
+    peer_note: Option<String>,
     /// Whether the others were told to stop.
     forwarded: bool,
     /// When they were told (for the kill after [`STOP_GRACE`]).
     term_sent: Option<Instant>,
+    /// The driver's log (`plant.log`), watched after a stage failed.
+    driver_log: PathBuf,
 }
 
+/// The driver's name among the children (its log is `plant.log`).
+const DRIVER: &str = "plant";
+
 impl Watch {
-    fn new(children: Vec<(String, Child)>, onlookers: Vec<(String, Child)>) -> Self {
+    fn new(children: Vec<(String, Child)>, onlookers: Vec<(String, Child)>, dir: &Path) -> Self {
         Self {
             children,
             onlookers,
             status: HashMap::new(),
+            stopped: Vec::new(),
             failure: None,
+            peer: None,
+            peer_note: None,
             forwarded: false,
             term_sent: None,
+            driver_log: dir.join(format!("{DRIVER}.log")),
         }
     }
 
     /// Polls until every process has exited; how the run ended.
+    ///
+    /// A failed (dead or stopped) estimator or controller is a fault of the loop, and the
+    /// driver's stale-command watchdog is what puts the arm in its safe state for it: the
+    /// launcher lets the watchdog act first instead of stopping the driver. Stopping it at
+    /// once (as this did) made the driver take its clean-shutdown path before its watchdog
+    /// tripped, so a lost controller ended as an interrupted run with no safe stop. Telling
+    /// the driver to stop "as a fault" would need a second way into the safe state, beside
+    /// the watchdog, in every driver; the watchdog already names the cause (`controller_lost`,
+    /// `estimator_stopped`, ...), the same as without a launcher. So the launcher waits until
+    /// the driver exits by itself or its log names that fault, bounded by
+    /// [`PEER_FAULT_GRACE`] should the driver never say, and only then stops the rest.
     fn run(mut self, dir: &Path, stop: &AtomicBool) -> Result<Outcome> {
         while self.status.len() < self.children.len() {
             if stop.load(Ordering::SeqCst) && !self.forwarded {
@@ -269,9 +351,10 @@ impl Watch {
                 self.term_sent = Some(Instant::now());
             }
             self.reap(dir)?;
-            if self.failure.is_some() && !self.forwarded {
+            if self.failure.is_some() && !self.forwarded && self.driver_is_done_with_peer() {
                 self.forwarded = true;
                 self.signal_all(Signal::SIGTERM);
+                self.term_sent = Some(Instant::now());
             }
             // Processes that ignore the stop for 5 s are killed, so none is left behind.
             if self.term_sent.is_some_and(|t| t.elapsed() > STOP_GRACE) {
@@ -283,7 +366,40 @@ impl Watch {
         Ok(Outcome {
             failure: self.failure,
             recorder,
+            peer_failed: self.peer.is_some(),
+            peer_note: self.peer_note,
         })
+    }
+
+    /// Whether the run may be stopped now: at once unless a stage failed; after a stage
+    /// failed, once the driver exited or named the fault, or after [`PEER_FAULT_GRACE`].
+    fn driver_is_done_with_peer(&mut self) -> bool {
+        let Some(p) = &self.peer else {
+            return true;
+        };
+        if self.status.contains_key(DRIVER) {
+            return true;
+        }
+        let log = fs::read_to_string(&self.driver_log).unwrap_or_default();
+        if let Some(f) = named_peer_fault(&log) {
+            let note = format!(
+                "the driver put the arm in its safe state ({f}); the launcher then stopped the \
+                 run"
+            );
+            eprintln!("arm-launch: {note}");
+            self.peer_note = Some(note);
+            return true;
+        }
+        if p.since.elapsed() > PEER_FAULT_GRACE {
+            let note = format!(
+                "the driver did not name the fault within {PEER_FAULT_GRACE:?}; the launcher \
+                 stopped the run"
+            );
+            eprintln!("arm-launch: {note}");
+            self.peer_note = Some(note);
+            return true;
+        }
+        false
     }
 
     /// Lets the onlookers finish what they saw (SIGINT; the recorder drains its queues and
@@ -317,37 +433,87 @@ impl Watch {
         Ok((!notes.is_empty()).then(|| notes.join("\n")))
     }
 
-    /// Records the processes that exited; the first to fail becomes the failure.
+    /// Records the processes that exited or were stopped; the first to fail becomes the
+    /// failure. A stage's failure while the driver runs is left to the driver first.
     fn reap(&mut self, dir: &Path) -> Result<()> {
+        let mut failed = None;
+        let driver_running = !self.status.contains_key(DRIVER);
         for (name, child) in self.children.iter_mut() {
             if self.status.contains_key(name) {
                 continue;
             }
             if let Some(st) = child.try_wait()? {
                 self.status.insert(name.clone(), st);
-                if !st.success() && self.failure.is_none() {
+                if !st.success() && self.failure.is_none() && failed.is_none() {
                     let tail = log_tail(&dir.join(format!("{name}.log")), 6);
-                    self.failure = Some(format!("{name} failed ({st}):\n{tail}"));
-                    self.term_sent = Some(Instant::now());
+                    failed = Some((name.clone(), format!("{name} failed ({st}):\n{tail}")));
+                }
+            } else if !self.stopped.contains(name) && process_stopped(child.id()) {
+                self.stopped.push(name.clone());
+                if self.failure.is_none() && failed.is_none() {
+                    let what = format!(
+                        "{name} (pid {}) is stopped (SIGSTOP or a debugger)",
+                        child.id()
+                    );
+                    failed = Some((name.clone(), what));
                 }
             }
+        }
+        if let Some((name, msg)) = failed {
+            eprintln!("arm-launch: {}", msg.lines().next().unwrap_or(""));
+            if name != DRIVER && driver_running && !self.forwarded {
+                self.peer = Some(PeerFailure {
+                    since: Instant::now(),
+                });
+            }
+            self.failure = Some(msg);
         }
         Ok(())
     }
 
-    /// Sends `sig` to every loop process still running.
+    /// Sends `sig` to every loop process still running; a stopped one is continued after a
+    /// stop signal, so that it acts on it.
     fn signal_all(&self, sig: Signal) {
         for (name, child) in &self.children {
             if !self.status.contains_key(name) {
-                let _ = kill(Pid::from_raw(child.id() as i32), sig);
+                let pid = Pid::from_raw(child.id() as i32);
+                let _ = kill(pid, sig);
+                if self.stopped.contains(name) && sig != Signal::SIGKILL {
+                    let _ = kill(pid, Signal::SIGCONT);
+                }
             }
         }
     }
 }
 
-/// The last `lines` lines of a log, indented, for an error message.
+/// `s` without terminal escape sequences (colour codes of a process that logs in colour).
+pub fn strip_ansi(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    let mut chars = s.chars().peekable();
+    while let Some(c) = chars.next() {
+        if c != '\u{1b}' {
+            out.push(c);
+            continue;
+        }
+        // CSI: ESC [ parameters, then a final byte in '@'..='~'; other escapes: ESC + one.
+        if chars.peek() == Some(&'[') {
+            chars.next();
+            for c in chars.by_ref() {
+                if ('@'..='~').contains(&c) {
+                    break;
+                }
+            }
+        } else {
+            chars.next();
+        }
+    }
+    out
+}
+
+/// The last `lines` lines of a log, indented, for an error message (colour codes removed:
+/// it goes into `summary.json`).
 pub fn log_tail(path: &Path, lines: usize) -> String {
-    let text = fs::read_to_string(path).unwrap_or_default();
+    let text = strip_ansi(&fs::read_to_string(path).unwrap_or_default());
     let v: Vec<&str> = text.lines().collect();
     v[v.len().saturating_sub(lines)..]
         .iter()
@@ -357,10 +523,11 @@ pub fn log_tail(path: &Path, lines: usize) -> String {
 }
 
 /// Removes the doorbells and node counter of `domain` once none of its processes runs
-/// (another client, e.g. a recorder, may still be attached: then they stay).
-pub fn remove_idle_domain_leftovers(domain: &str) {
+/// (another client, e.g. a recorder, may still be attached: then they stay). How many
+/// files were removed.
+pub fn remove_idle_domain_leftovers(domain: &str) -> usize {
     let Ok(config) = arm_service::domain_config(domain) else {
-        return;
+        return 0;
     };
     let idle = arm_service::list_peers(&config).is_ok_and(|peers| {
         peers
@@ -368,7 +535,9 @@ pub fn remove_idle_domain_leftovers(domain: &str) {
             .all(|p| p.state != arm_service::PeerState::Alive)
     });
     if idle {
-        arm_service::remove_domain_leftovers(domain);
+        arm_service::remove_domain_leftovers(domain)
+    } else {
+        0
     }
 }
 
@@ -458,11 +627,46 @@ mod tests {
     }
 
     #[test]
+    fn the_drivers_log_names_a_peer_fault_not_a_stale_command() {
+        let entry = "[arm-plant]  WARN no fresh valid torque command for 20 periods → safe \
+                     state fault=stale_command cycle=900";
+        assert_eq!(named_peer_fault(entry), None);
+        let named = format!(
+            "{entry}\n[arm-plant]  WARN no fresh valid torque command for 20 periods \
+             (arm-controller (pid 7) is dead) \x1b[3mfault\x1b[0m\x1b[2m=\x1b[0mcontroller_lost"
+        );
+        assert_eq!(named_peer_fault(&named), Some(Fault::ControllerLost));
+        assert_eq!(
+            named_peer_fault("x fault=estimator_stopped y"),
+            Some(Fault::EstimatorStopped)
+        );
+        assert_eq!(
+            strip_ansi("\x1b[1;31mred\x1b[0m plain \x1b(B"),
+            "red plain "
+        );
+    }
+
+    #[test]
+    fn a_stopped_process_is_seen_stopped() {
+        let mut c = Command::new("sleep").arg("30").spawn().unwrap();
+        let pid = Pid::from_raw(c.id() as i32);
+        assert!(!process_stopped(c.id()));
+        kill(pid, Signal::SIGSTOP).unwrap();
+        let t0 = Instant::now();
+        while !process_stopped(c.id()) {
+            assert!(t0.elapsed() < Duration::from_secs(20), "never seen stopped");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        kill(pid, Signal::SIGKILL).unwrap();
+        c.wait().unwrap();
+    }
+
+    #[test]
     fn log_tail_keeps_the_last_lines_indented() {
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("x.log");
-        fs::write(&p, "a\nb\nc\n").unwrap();
-        assert_eq!(log_tail(&p, 2), "    b\n    c");
+        fs::write(&p, "a\nb\n\x1b[33mWARN\x1b[0m c\n").unwrap();
+        assert_eq!(log_tail(&p, 2), "    b\n    WARN c");
         assert_eq!(log_tail(&d.path().join("none.log"), 2), "");
     }
 }
