@@ -33,8 +33,9 @@ Exit status:
   0    every run completed without a safe stop
   1    a process failed or a run did not complete, or an error before or after the runs
   2    invalid command line, or the domain is in use by another launch
-  3    a run ended in the safe state (all processes exited normally): its summary.json has
-       completed: false and no control result
+  3    a run ended in the safe state (all processes exited normally, or the estimator or
+       controller died or stopped and the driver put the arm in its safe state): its
+       summary.json has completed: false and no control result
   130  interrupted (Ctrl-C / SIGTERM); the logs of what ran are kept";
 
 /// Runs the paper's two-link scenario (or any scenario) through plant, estimator and

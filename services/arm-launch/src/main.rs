@@ -2,9 +2,10 @@
 //! each NDO setting, supervises them, and turns their logs into `run.csv`, `timing.csv`,
 //! `summary.json`, the paper's plots and the results table. `scripts/run.sh` calls it.
 //!
-//! Supervision: if one process fails, the others are stopped and its error is shown; Ctrl-C
-//! (SIGINT) or SIGTERM is forwarded, every process flushes its log, and the results of what
-//! ran are still written.
+//! Supervision: if one process fails, the others are stopped and its error is shown (a
+//! failed estimator or controller after the driver's watchdog put the arm in its safe
+//! state, a safe stop of the run); Ctrl-C (SIGINT) or SIGTERM is forwarded, every process
+//! flushes its log, and the results of what ran are still written.
 //!
 //! Before the first real-time run a preflight measures the host's wake-up jitter on the
 //! cores the processes use (`arm_service::preflight`) and says whether a host pause could

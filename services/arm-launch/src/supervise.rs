@@ -1,8 +1,11 @@
 //! One run's processes: start the recorder (unless `--no-record`), then estimator,
 //! controller and driver with their arguments, then watch them. If one of the loop's three
-//! fails, the others are stopped (SIGTERM) and its log's tail is the run's error; Ctrl-C /
-//! SIGTERM to the launcher is forwarded as SIGINT; whatever ignores the stop for 5 s is
-//! killed, so no process outlives the launcher. The recorder is an onlooker: its failure is
+//! fails (exits with an error, is killed or is stopped), its log's tail is the run's error
+//! and the others are stopped (SIGTERM): at once if it is the driver; if it is the estimator
+//! or the controller, once the driver's watchdog has put the arm in its safe state for it
+//! (see `Watch::run`). Ctrl-C / SIGTERM to the launcher is forwarded as SIGINT; whatever
+//! ignores the stop for 5 s is killed, so no process outlives the launcher (and if the
+//! launcher itself is killed, its children get SIGTERM: `arm_service::parent`). The recorder is an onlooker: its failure is
 //! a warning, never the loop's end, and it is stopped once the loop's processes have exited.
 
 use std::collections::HashMap;
