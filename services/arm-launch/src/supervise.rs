@@ -498,7 +498,8 @@ pub fn strip_ansi(s: &str) -> String {
             out.push(c);
             continue;
         }
-        // CSI: ESC [ parameters, then a final byte in '@'..='~'; other escapes: ESC + one.
+        // CSI: ESC [ parameters, then a final byte in '@'..='~'; other escapes: ESC, any
+        // intermediate bytes (' '..='/'), then one final byte.
         if chars.peek() == Some(&'[') {
             chars.next();
             for c in chars.by_ref() {
@@ -507,7 +508,11 @@ pub fn strip_ansi(s: &str) -> String {
                 }
             }
         } else {
-            chars.next();
+            for c in chars.by_ref() {
+                if !(' '..='/').contains(&c) {
+                    break;
+                }
+            }
         }
     }
     out
