@@ -2,20 +2,25 @@
 //! each NDO setting, supervises them, and turns their logs into `run.csv`, `timing.csv`,
 //! `summary.json`, the paper's plots and the results table. `scripts/run.sh` calls it.
 //!
-//! Supervision: if one process fails, the others are stopped and its error is shown; Ctrl-C
-//! (SIGINT) or SIGTERM is forwarded, every process flushes its log, and the results of what
-//! ran are still written.
+//! Supervision: if one process fails, the others are stopped and its error is shown (a
+//! failed estimator or controller after the driver's watchdog put the arm in its safe
+//! state, a safe stop of the run); Ctrl-C (SIGINT) or SIGTERM is forwarded, every process
+//! flushes its log, and the results of what ran are still written.
 //!
 //! Before the first real-time run a preflight measures the host's wake-up jitter on the
 //! cores the processes use (`arm_service::preflight`) and says whether a host pause could
 //! trip the command watchdog. A run that ended in the safe state, or did not complete, gets
 //! no control result (`completed: false`, null errors) and a non-zero exit code.
 //!
+//! One launch per domain ([`lock`]); the processes it starts die with it
+//! (`arm_service::parent`).
+//!
 //! Modules: [`args`] (command line), [`placement`] (cores and priorities), [`preflight`],
 //! [`script`] (`--param-script`), [`supervise`] (the processes of one run), [`merge`] (their logs and summaries into the
 //! run's results), [`outcome`] (how a run ended, the exit code), [`run`] (the sequence).
 
 mod args;
+mod lock;
 mod merge;
 mod outcome;
 mod placement;
@@ -32,7 +37,12 @@ fn main() {
         Ok(code) => std::process::exit(code),
         Err(e) => {
             eprintln!("arm-launch: error: {e:#}");
-            std::process::exit(1);
+            // A domain another launch holds is refused like a bad command line.
+            let refused = matches!(
+                e.downcast_ref::<lock::LockError>(),
+                Some(lock::LockError::Busy { .. } | lock::LockError::Foreign { .. })
+            );
+            std::process::exit(if refused { 2 } else { 1 });
         }
     }
 }
