@@ -11,7 +11,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use common::{bin_dir, launcher_in, scenario_with, tmp};
+use common::{bin_dir, launcher_in, scenario_with, serial, tmp};
 
 fn as_nobody(script: &str) {
     assert!(
@@ -42,6 +42,8 @@ impl Drop for Remove {
 }
 
 fn launch(name: &str, domain: &str) -> Output {
+    // Like the other launcher tests: one run at a time on the 2 cores.
+    let _s = serial();
     let dir = tmp(name);
     let cfg = scenario_with(&dir, 0.5, &[]);
     launcher_in(
