@@ -77,7 +77,8 @@ reader = make_reader(sys.stdin.buffer)
 assert type(reader).__name__ == "NonSeekingReader", type(reader)
 counts, end = {}, "footer"
 try:
-    for _schema, channel, _message in reader.iter_messages():
+    # In file order: in log-time order the reader holds messages back until the end.
+    for _schema, channel, _message in reader.iter_messages(log_time_order=False):
         counts[channel.topic] = counts.get(channel.topic, 0) + 1
 except EndOfFile:
     end = "eof"  # the data stops after its last complete record: no summary, no footer
