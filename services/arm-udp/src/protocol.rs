@@ -630,7 +630,7 @@ impl Key {
         let not_hex = || KeyError::NotHex {
             path: path.to_owned(),
         };
-        if hex.len() % 2 != 0 {
+        if !hex.len().is_multiple_of(2) {
             return Err(not_hex());
         }
         let digit = |c: u8| (c as char).to_digit(16);
