@@ -333,7 +333,7 @@ mod tests {
     fn long_lines_of_a_message_are_cut() {
         let long = format!("head\n1 | {}\n  |  ^", "x".repeat(40_000));
         let c = cap_lines(&long, 10);
-        assert_eq!(c, "head\n1 | xxxxxxx… (39997 more characters)\n  |  ^");
+        assert_eq!(c, "head\n1 | xxxxxx… (39994 more characters)\n  |  ^");
         assert_eq!(cap_lines("é", 1), "é");
     }
 }
