@@ -274,6 +274,10 @@ pub struct NdoConfig {
     /// Accept c below the numerically tight bound (the observer may then diverge).
     #[serde(default)]
     pub allow_gain_below_bound: bool,
+    /// Run a c outside the admissible window of the sampled loop (`arm_control::live::
+    /// window_check`) with a warning instead of refusing the scenario.
+    #[serde(default)]
+    pub allow_gain_outside_window: bool,
     /// Compensation u = u_c - f_hat1 - f_hat2 (eq. 19) on or off; overridden by `--ndo`.
     #[serde(default = "default_true")]
     pub compensation: bool,

@@ -4,8 +4,11 @@
 //! A change is validated as the config file is: the changed scenario goes through
 //! [`Scenario::validate`] (ranges, the number of links) and a full [`Design::new`] (the NDO
 //! gain bound of eq. 30-36, a stabilising LQR and observer about the new operating point); a
-//! new setpoint must also lie inside `safety.position_limit_rad`. What the loop then swaps in
-//! is built from that design, off the loop.
+//! new setpoint must also lie inside `safety.position_limit_rad`. The resulting gain must also
+//! lie inside the admissible window of the sampled loop that the design tool computes
+//! ([`window_check`]: finite, above the tight bound, at most the loop's stability limit less
+//! [`crate::tuning::LIVE_MARGIN`]); a scenario file is checked the same way
+//! ([`scenario_window`]). What the loop then swaps in is built from that design, off the loop.
 //!
 //! | name | value | who uses it |
 //! |---|---|---|
@@ -15,6 +18,9 @@
 
 use crate::config::{ConfigError, Scenario};
 use crate::design::{Design, DesignError};
+use crate::tuning::{
+    gain_window, gain_window_up_to, GainRejection, GainWindow, LoopBuilder, Postures, LIVE_MARGIN,
+};
 
 /// The live parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -59,6 +65,54 @@ pub enum LiveError {
     /// The changed scenario cannot be designed (the gain bound, an unstable design).
     #[error(transparent)]
     Design(#[from] DesignError),
+    /// The gain is outside the admissible window of the sampled loop.
+    #[error("ndo.c: {0}")]
+    Window(#[from] GainRejection),
+}
+
+/// The admissible window of `s` with its design `d` (over the path from x(0) to the set
+/// point, as `arm-design` computes it by default) and whether `s.ndo.c` is inside it with the
+/// margin a running loop keeps ([`GainWindow::check_live`]). A c below the tight bound passes
+/// here when `ndo.allow_gain_below_bound` is set (the design warns about it). Design-time
+/// code: it allocates, and runs off the loop.
+///
+/// The scan stops at c / (1 − margin): a crossing below it is found exactly (and refuses c),
+/// none means c is admissible; the window returned is then open at that point (use
+/// [`crate::tuning::gain_window`] for the whole of it).
+pub fn window_check(s: &Scenario, d: &Design) -> Result<GainWindow, GainRejection> {
+    let c = s.ndo.c;
+    if !c.is_finite() {
+        return Err(GainRejection::NotFinite { c });
+    }
+    let scan = (c / (1.0 - LIVE_MARGIN)).max(d.ndo_c_bound_tight.max(1e-2) * 1.2);
+    let mut w = gain_window_up_to(s, d, Postures::Path, scan);
+    let b = LoopBuilder::new(s, d);
+    if w.upper.is_some() {
+        // A refusal names the window as `arm-design` reports it: the whole scan (its last
+        // step, and so the bisection, differs from a scan stopped early).
+        w = gain_window(s, d, Postures::Path);
+    }
+    match w.check_live(&b, s.ndo.c) {
+        Err(GainRejection::BelowBound { .. }) if s.ndo.allow_gain_below_bound => Ok(w),
+        Err(e) => Err(e),
+        Ok(()) => Ok(w),
+    }
+}
+
+/// A scenario file's gain against the window: `Ok(None)` inside, `Ok(Some(warning))` outside
+/// with `ndo.allow_gain_outside_window = true`, else `Err` with the window and the way out.
+pub fn scenario_window(s: &Scenario, d: &Design) -> Result<Option<String>, String> {
+    match window_check(s, d) {
+        Ok(_) => Ok(None),
+        Err(e) if s.ndo.allow_gain_outside_window => Ok(Some(format!(
+            "ndo.c: {e}; run anyway because ndo.allow_gain_outside_window = true (the loop may \
+             ring, limit-cycle or diverge)"
+        ))),
+        Err(e) => Err(format!(
+            "ndo.c: {e}; choose a c inside it (scripts/design.sh), or set \
+             ndo.allow_gain_outside_window = true to run it anyway"
+        )),
+    }
 }
 
 /// An accepted change: the scenario and design with it, and what it changed.
@@ -162,6 +216,11 @@ impl LiveParam {
             }
         }
         let design = Design::new(&scenario)?;
+        // A new gain is always checked; another change is too, since it moves the window
+        // (the set point, the compensation), unless the scenario runs outside it on purpose.
+        if param == Self::NdoC || !scenario.ndo.allow_gain_outside_window {
+            window_check(&scenario, &design)?;
+        }
         Ok(Change {
             param,
             previous: param.get(s),
@@ -250,6 +309,44 @@ mod tests {
         assert!(lim.contains("inside safety.position_limit_rad"), "{lim}");
         assert!(why("lqr.setpoint_rad", "a,b").contains("2 comma-separated numbers"));
         assert!(why("lqr.q_diag", "1").contains("not a live parameter"));
+        for big in ["1e308", "1e20"] {
+            let e = why("ndo.c", big);
+            assert!(
+                e.contains("outside the admissible window 4.0000 < c <="),
+                "{e}"
+            );
+        }
+        assert!(why("ndo.c", "inf").contains("ndo.c = inf"));
+    }
+
+    #[test]
+    fn a_gain_above_the_window_less_the_margin_is_refused_and_just_below_accepted() {
+        let mut s = Scenario::paper_two_link();
+        s.observer.use_disturbance_estimate = true;
+        let d = Design::new(&s).unwrap();
+        assert!(
+            window_check(&s, &d).unwrap().upper.is_none(),
+            "c = 10: scanned to 11.1"
+        );
+        let w = gain_window(&s, &d, Postures::Path);
+        let upper = w.upper.unwrap();
+        let limit = w.live_limit();
+        assert!((limit - 0.9 * upper).abs() < 1e-9, "{limit} {upper}");
+        let ok = LiveParam::change(&s, "ndo.c", &format!("{}", 0.99 * limit));
+        assert!(ok.is_ok(), "{ok:?}");
+        let e = LiveParam::change(&s, "ndo.c", &format!("{}", 1.01 * limit))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(&format!("<= {limit:.4}")), "{e}");
+        assert!(e.contains("10 % margin"), "{e}");
+        // A scenario file: refused, or a warning with the flag.
+        s.ndo.c = 1.01 * limit;
+        let d = Design::new(&s).unwrap();
+        let e = scenario_window(&s, &d).unwrap_err();
+        assert!(e.contains("allow_gain_outside_window"), "{e}");
+        s.ndo.allow_gain_outside_window = true;
+        let w = scenario_window(&s, &d).unwrap().unwrap();
+        assert!(w.contains("run anyway"), "{w}");
     }
 
     #[test]

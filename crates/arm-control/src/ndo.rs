@@ -9,6 +9,11 @@
 //! end of the step, which is unconditionally stable for every c (explicit Euler would need
 //! dt·λ_max(L) < 2, i.e. an upper bound on c). For the link block,
 //! `ψ⁺ = r_p + M d` with `(M + dt·c·A) d = ψ − r_p` and `r_p = r − p`; the motor block is diagonal.
+//!
+//! A state that went non-finite (a gain or an input so large that f̂ overflowed) is never kept:
+//! the step that produced it resets the NDO to f̂ = 0 at the current speeds and counts it
+//! ([`Ndo::resets`]), and a live change does not carry such a state over
+//! ([`Ndo::take_state_from`]), so that a NaN cannot outlive its cause.
 
 use crate::model::{lu_solve, ArmModel, SmallMat};
 use crate::MAX_LINKS;
@@ -25,6 +30,8 @@ pub struct Ndo {
     /// cycle touches only the n x n corner of each.
     m: SmallMat,
     lhs: SmallMat,
+    /// Times the state went non-finite and was reset.
+    resets: u64,
 }
 
 impl Ndo {
@@ -38,6 +45,32 @@ impl Ndo {
             started: false,
             m: [[0.0; MAX_LINKS]; MAX_LINKS],
             lhs: [[0.0; MAX_LINKS]; MAX_LINKS],
+            resets: 0,
+        }
+    }
+
+    /// Times the state went non-finite and was reset (carried over live changes).
+    pub fn resets(&self) -> u64 {
+        self.resets
+    }
+
+    /// Whether ψ holds only finite values.
+    fn finite(&self) -> bool {
+        self.psi[..2 * self.model.n()].iter().all(|v| v.is_finite())
+    }
+
+    /// The defined state after a non-finite one: f̂ = 0 at the speeds whose p(q̇) is `p`
+    /// (ψ = −p), or, if p itself is not finite, a fresh start at the next update.
+    fn reset(&mut self, p: &[f64; 2 * MAX_LINKS]) {
+        let n = self.model.n();
+        self.resets += 1;
+        if p[..2 * n].iter().all(|v| v.is_finite()) {
+            for i in 0..2 * n {
+                self.psi[i] = -p[i];
+            }
+        } else {
+            self.psi = [0.0; 2 * MAX_LINKS];
+            self.started = false;
         }
     }
 
@@ -56,8 +89,18 @@ impl Ndo {
     /// Takes over `old`'s estimate (a live change of c): f̂ = ψ + p(q̇) stays what it was at
     /// the last update's speeds `dq` (2n), so the estimate does not jump; only its dynamics
     /// change. Allocates nothing.
+    ///
+    /// A non-finite state is not taken over: the new NDO starts afresh (f̂ = 0 at its next
+    /// update) and the reset is counted.
     pub fn take_state_from(&mut self, old: &Ndo, dq: &[f64]) {
         let n = self.model.n();
+        self.resets = old.resets;
+        if !old.finite() {
+            self.resets += 1;
+            self.started = false;
+            self.psi = [0.0; 2 * MAX_LINKS];
+            return;
+        }
         self.started = old.started;
         self.psi = old.psi;
         if self.started {
@@ -66,6 +109,9 @@ impl Ndo {
             self.p(dq, &mut p_new);
             for i in 0..2 * n {
                 self.psi[i] += p_old[i] - p_new[i];
+            }
+            if !self.finite() {
+                self.reset(&p_new);
             }
         }
     }
@@ -122,6 +168,10 @@ impl Ndo {
         for i in 0..2 * n {
             f_hat[i] = self.psi[i] + p[i];
         }
+        if !(self.finite() && f_hat[..2 * n].iter().all(|v| v.is_finite())) {
+            self.reset(&p);
+            f_hat[..2 * n].fill(0.0);
+        }
     }
 }
 
@@ -155,5 +205,40 @@ mod tests {
             "the estimate is not trivially 0"
         );
         assert_ne!(new.psi, old.psi, "ψ was re-expressed for the new c");
+    }
+
+    #[test]
+    fn a_state_that_went_non_finite_is_reset_counted_and_never_carried_over() {
+        let s = Scenario::paper_two_link();
+        let model = ArmModel::new(&s.arm);
+        // A gain so large that p(q̇) = c A q̇ overflows: f̂ would be inf − inf = NaN.
+        let mut huge = Ndo::new(model.clone(), 1e308, 1e-3);
+        let (q, u) = ([0.3, -0.2, 0.31, -0.19], [1.5, -0.5]);
+        let dq = [2.0, -0.3, 0.5, -0.2];
+        let mut f = [0.0; 2 * MAX_LINKS];
+        for _ in 0..5 {
+            huge.step(&q, &dq, &u, &mut f);
+            assert!(f.iter().all(|v| v.is_finite()), "{f:?}");
+        }
+        assert!(huge.resets() >= 1, "{}", huge.resets());
+        assert!(f[..4].iter().all(|v| *v == 0.0), "reset to f̂ = 0: {f:?}");
+        // A state that is NaN (as an older build could leave it) is not taken over.
+        let mut broken = huge.clone();
+        broken.psi[0] = f64::NAN;
+        broken.started = true;
+        let before = broken.resets();
+        let mut back = Ndo::new(model, 10.0, 1e-3);
+        back.take_state_from(&broken, &dq);
+        assert_eq!(back.resets(), before + 1);
+        assert!(back.finite());
+        for _ in 0..50 {
+            back.step(&q, &dq, &u, &mut f);
+        }
+        assert!(f[..4].iter().all(|v| v.is_finite()), "{f:?}");
+        assert!(
+            f[..4].iter().any(|v| *v != 0.0),
+            "the NDO estimates again: {f:?}"
+        );
+        assert_eq!(back.resets(), before + 1, "c = 10 needs no reset");
     }
 }

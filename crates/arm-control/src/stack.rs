@@ -359,3 +359,10 @@ impl Controller {
         &self.last
     }
 }
+
+impl Estimator {
+    /// Times the NDO's state went non-finite and was reset to f̂ = 0 ([`Ndo::resets`]).
+    pub fn ndo_resets(&self) -> u64 {
+        self.ndo.resets()
+    }
+}

@@ -38,7 +38,10 @@ pub use response::{
     bandwidth, frequency_grid, loop_response, standalone_response, ChannelResponse,
     FrequencyResponse,
 };
-pub use window::{gain_window, posture_set, GainRejection, GainWindow, Postures, C_CAP};
+pub use window::{
+    gain_window, gain_window_up_to, posture_set, GainRejection, GainWindow, Postures, C_CAP,
+    LIVE_MARGIN,
+};
 pub use workspace::{link_error_eigenvalues, ndo_error_eigenvalues, NdoEigenRange};
 
 /// Per-link values of a (validated) per-link list: empty = 0 for every link, 1 value = all.

@@ -27,6 +27,10 @@ pub struct EstimatorTask {
     fresh: Estimator,
     /// Invalid inputs counted by estimators before the last reset.
     invalid_before: u64,
+    /// NDO resets (a non-finite state) counted by estimators before the last reset, and the
+    /// current estimator's count last logged.
+    ndo_resets_before: u64,
+    ndo_resets_logged: u64,
     /// What it was built from, where live changes start.
     params: EstimatorParams,
 }
@@ -93,6 +97,8 @@ impl EstimatorTask {
             fresh: est.clone(),
             est,
             invalid_before: 0,
+            ndo_resets_before: 0,
+            ndo_resets_logged: 0,
             params: EstimatorParams {
                 scenario: s.clone(),
                 design: d.clone(),
@@ -163,16 +169,34 @@ impl Stage for EstimatorTask {
         };
         row.dq_hat[..2 * n].copy_from_slice(&e.x_tilde[2 * n..4 * n]);
         row.f_hat[..2 * n].copy_from_slice(&e.f_hat[..2 * n]);
+        let resets = self.est.ndo_resets();
+        if resets != self.ndo_resets_logged {
+            // Rare (a fault): the log line's cost is paid only then.
+            self.ndo_resets_logged = resets;
+            warn!(
+                seq = smp.header.seq,
+                resets, "the NDO's state went non-finite and was reset to f_hat = 0"
+            );
+        }
         row
     }
 
     fn reset(&mut self) {
+        self.ndo_resets_before += self.est.ndo_resets();
+        self.ndo_resets_logged = 0;
         self.invalid_before += self.est.invalid_inputs;
         self.est.clone_from(&self.fresh);
     }
 
     fn invalid_inputs(&self) -> u64 {
         self.invalid_before + self.est.invalid_inputs
+    }
+
+    fn counters(&self) -> std::collections::BTreeMap<String, u64> {
+        std::collections::BTreeMap::from([(
+            "ndo_resets".to_owned(),
+            self.ndo_resets_before + self.est.ndo_resets(),
+        )])
     }
 
     type Params = EstimatorParams;

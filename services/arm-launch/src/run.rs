@@ -41,6 +41,8 @@ struct Launch {
     jitter: Option<HostJitter>,
     /// `--param-script`, validated.
     script: Option<ParamScript>,
+    /// The gain is outside the sampled loop's window, allowed by the scenario: for the summary.
+    gain_warning: Option<String>,
 }
 
 /// One NDO setting's result.
@@ -112,6 +114,12 @@ impl Launch {
         for w in &design.warnings {
             eprintln!("arm-launch: warning: {w}");
         }
+        // The gain against the sampled loop's window, as a live change is checked.
+        let gain_warning = arm_control::live::scenario_window(&scenario, &design)
+            .map_err(|e| anyhow::anyhow!("config {}: {e}", config_path.display()))?;
+        if let Some(w) = &gain_warning {
+            eprintln!("arm-launch: warning: {w}");
+        }
         let info = DesignInfo::from(&design);
         let script = match &args.param_script {
             Some(p) if args.in_process => bail!(
@@ -119,7 +127,11 @@ impl Launch {
                  not --in-process",
                 p.display()
             ),
-            Some(p) => Some(ParamScript::load(p, &scenario)?),
+            Some(p) => Some(ParamScript::load(
+                p,
+                &scenario,
+                args.cycles.unwrap_or_else(|| scenario.cycles()),
+            )?),
             None => None,
         };
         let stop = Arc::new(AtomicBool::new(false));
@@ -147,6 +159,7 @@ impl Launch {
             stop,
             jitter,
             script,
+            gain_warning,
         })
     }
 
@@ -156,6 +169,7 @@ impl Launch {
             let run = simulate_with(&self.scenario, &self.design, ndo);
             let mut s = Summary::from_run(&run, &self.scenario.name, &self.info);
             s.mode = Some("in-process".into());
+            s.warnings.extend(self.gain_warning.clone());
             return Ok(Setting::Ran(run, Box::new(s), RunEnd::Clean));
         }
         self.processes(dir, ndo)
@@ -217,6 +231,7 @@ impl Launch {
         if let Some(msg) = &outcome {
             s.warnings.push(msg.clone());
         }
+        s.warnings.extend(self.gain_warning.clone());
         if !self.args.no_record {
             if let Some(w) = recording_warning(dir, ended.recorder) {
                 eprintln!("arm-launch: {w}");

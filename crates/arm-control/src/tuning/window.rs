@@ -35,6 +35,14 @@ const C_FLOOR: f64 = 1e-2;
 const SCAN_STEP: f64 = 1.1;
 const BISECT_TOL: f64 = 1e-3;
 
+/// Share of the upper end that a running loop (a scenario file, a live change) may not use:
+/// it accepts c up to `(1 − LIVE_MARGIN) · upper`. The upper end is the frozen-posture,
+/// linearised loop's limit; the nonlinear arm (friction, saturation, quantisation, the posture
+/// moving while the loop runs) departs from it by a few per cent (the simulation tests at 0.95
+/// and 1.05 of the limit bracket it), and near the limit the loop's slowest mode decays so
+/// slowly that an estimate rings for seconds. 10 % keeps the spectral radius clearly below 1.
+pub const LIVE_MARGIN: f64 = 0.1;
+
 /// Points of the path from the initial posture to the set point (segments).
 const PATH_SEGMENTS: usize = 16;
 
@@ -108,6 +116,45 @@ pub enum GainRejection {
         /// Posture that sets the limit.
         posture: Vec<f64>,
     },
+    /// Not a finite number.
+    #[error("c = {c} is not a finite number")]
+    NotFinite {
+        /// The gain.
+        c: f64,
+    },
+    /// Above the upper end less [`LIVE_MARGIN`] (a running loop's limit).
+    #[error(
+        "c = {c} is outside the admissible window {lower:.4} < c <= {limit:.4}: the sampled \
+         loop's stability limit at this rate is {upper:.4} (frozen posture q_L = \
+         {posture:.3?} rad), less a {margin_pct:.0} % margin"
+    )]
+    AboveMargin {
+        /// The gain.
+        c: f64,
+        /// Lower end (tight bound).
+        lower: f64,
+        /// Largest c accepted.
+        limit: f64,
+        /// Upper end of the window.
+        upper: f64,
+        /// [`LIVE_MARGIN`] in per cent.
+        margin_pct: f64,
+        /// Posture that sets the limit.
+        posture: Vec<f64>,
+    },
+    /// Above the scan cap of an open window: the loop was not checked there.
+    #[error(
+        "c = {c} is outside the admissible window {lower:.4} < c <= {cap:.0} (the loop is \
+         stable up to the scan cap {cap:.0}, which is as far as it was checked)"
+    )]
+    AboveCap {
+        /// The gain.
+        c: f64,
+        /// Lower end (tight bound).
+        lower: f64,
+        /// The scan cap.
+        cap: f64,
+    },
     /// The loop is unstable at c at the set point (the window is empty or c lies in an
     /// unstable pocket beyond the scan).
     #[error("the loop is unstable at c = {c} at the set point (spectral radius {rho:.6} >= 1)")]
@@ -117,6 +164,56 @@ pub enum GainRejection {
         /// Spectral radius.
         rho: f64,
     },
+}
+
+impl GainWindow {
+    /// The largest c a running loop accepts: the upper end less [`LIVE_MARGIN`], or the scan
+    /// cap when the window is open at the top.
+    pub fn live_limit(&self) -> f64 {
+        self.upper.map_or(self.cap, |u| (1.0 - LIVE_MARGIN) * u)
+    }
+
+    /// The window a running loop accepts, in words: `lower < c <= limit`.
+    pub fn live_text(&self) -> String {
+        format!("{:.4} < c <= {:.4}", self.lower_tight, self.live_limit())
+    }
+
+    /// [`Self::check`] with the margin a running loop keeps: c finite, above the tight
+    /// bound, at most [`Self::live_limit`], and the loop at the set point stable at c.
+    pub fn check_live(&self, b: &LoopBuilder, c: f64) -> Result<(), GainRejection> {
+        if !c.is_finite() {
+            return Err(GainRejection::NotFinite { c });
+        }
+        if c <= self.lower_tight {
+            return Err(GainRejection::BelowBound {
+                c,
+                tight: self.lower_tight,
+            });
+        }
+        if !self.stable_at_lower {
+            let rho = self.rho_at_lower;
+            return Err(GainRejection::Unstable { c, rho });
+        }
+        let limit = self.live_limit();
+        if c > limit {
+            return Err(match (self.upper, &self.limiting_posture) {
+                (Some(upper), Some(posture)) => GainRejection::AboveMargin {
+                    c,
+                    lower: self.lower_tight,
+                    limit,
+                    upper,
+                    margin_pct: 100.0 * LIVE_MARGIN,
+                    posture: posture.clone(),
+                },
+                _ => GainRejection::AboveCap {
+                    c,
+                    lower: self.lower_tight,
+                    cap: self.cap,
+                },
+            });
+        }
+        self.check(b, c)
+    }
 }
 
 /// The frozen postures (link angles) of a posture set.
@@ -230,6 +327,15 @@ impl GainWindow {
 
 /// The window of scenario `s` with design `d` over the postures `which`.
 pub fn gain_window(s: &Scenario, d: &Design, which: Postures) -> GainWindow {
+    gain_window_up_to(s, d, which, C_CAP)
+}
+
+/// [`gain_window`] with the scan stopped at `cap` (at most [`C_CAP`]): a crossing below it is
+/// found exactly as by the full scan; none means the loop is stable up to `cap` (`upper`
+/// None, `cap` = `cap`). Enough to tell whether one c is admissible, at a fraction of the
+/// work for a c far below the upper end.
+pub fn gain_window_up_to(s: &Scenario, d: &Design, which: Postures, cap: f64) -> GainWindow {
+    let cap = cap.min(C_CAP);
     let mut w = GainWindow {
         lower_tight: d.ndo_c_bound_tight,
         lower_paper: d.ndo_c_bound_paper,
@@ -239,7 +345,7 @@ pub fn gain_window(s: &Scenario, d: &Design, which: Postures) -> GainWindow {
         upper: None,
         first_unstable: None,
         limiting_posture: None,
-        cap: C_CAP,
+        cap,
         stable_at_lower: true,
         rho_at_lower: 0.0,
     };
@@ -264,7 +370,7 @@ pub fn gain_window(s: &Scenario, d: &Design, which: Postures) -> GainWindow {
             return w;
         }
         // Only a crossing below the current limit can lower it.
-        let limit = w.first_unstable.unwrap_or(C_CAP);
+        let limit = w.first_unstable.unwrap_or(cap);
         let crossing = first_crossing(rho, start, limit);
         if i == 0 {
             w.upper_at_set_point = crossing.map(|(lo, _)| lo);
