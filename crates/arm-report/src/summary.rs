@@ -168,6 +168,10 @@ pub struct Summary {
     /// effect at, in order; the gains and bounds above are those the run started with.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub param_changes: Vec<ParamChangeRecord>,
+    /// Live parameter changes committed but never applied (the run ended before their cycle,
+    /// or a change before them made them invalid), with the reason.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub param_unapplied: Vec<arm_schema::UnappliedChangeRecord>,
     /// Human-readable warnings (design and run).
     #[serde(default)]
     pub warnings: Vec<String>,
@@ -263,6 +267,7 @@ impl Summary {
             completed: true,
             host: None,
             param_changes: Vec::new(),
+            param_unapplied: Vec::new(),
             warnings: design.warnings.clone(),
         };
         s.set_setpoint(run, &setpoint);

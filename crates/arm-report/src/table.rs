@@ -110,7 +110,26 @@ pub fn results_table(summaries: &[Summary]) -> String {
         loop_rows(s, &mut rows);
         host_and_stop_rows(s, &mut rows);
     }
+    for s in summaries {
+        unapplied_rows(s, &mut rows);
+    }
     render(&rows)
+}
+
+/// Live changes committed but never applied: one row each, so that none goes unseen.
+fn unapplied_rows(s: &Summary, rows: &mut Vec<Row>) {
+    for c in &s.param_unapplied {
+        rows.push(row(
+            format!("live change not applied (epoch {})", c.epoch),
+            run_label(s),
+            format!(
+                "{} = {} at cycle {}: {}",
+                c.name, c.value, c.at_cycle, c.reason
+            ),
+            "-",
+            "-".into(),
+        ));
+    }
 }
 
 /// Steady-state errors: NDO runs first, then the others (as the paper lists them).

@@ -18,5 +18,5 @@ pub const MAX_LINKS: usize = 16;
 pub use config::{OverLimit, SafeAction, SafetyConfig};
 pub use summary::{
     DriverSummary, Fault, HostJitter, LatencySummary, LoopCost, ParamChangeRecord, Role, SafeStop,
-    StageSummary, StopReason,
+    StageSummary, StopReason, UnappliedChangeRecord,
 };

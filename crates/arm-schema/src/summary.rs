@@ -312,6 +312,25 @@ pub struct StageSummary {
     /// Live parameter changes the loop applied, in order (`arm/params`).
     #[serde(default)]
     pub param_changes: Vec<ParamChangeRecord>,
+    /// Live parameter changes committed but never applied: the run ended before their cycle,
+    /// or the stage dropped them (with the reason).
+    #[serde(default)]
+    pub param_unapplied: Vec<UnappliedChangeRecord>,
+}
+
+/// A live parameter change that was committed but did not take effect.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnappliedChangeRecord {
+    /// Its epoch.
+    pub epoch: u32,
+    /// The first cycle it was to take effect at.
+    pub at_cycle: u64,
+    /// The parameter.
+    pub name: String,
+    /// Its value.
+    pub value: String,
+    /// Why it did not take effect.
+    pub reason: String,
 }
 
 /// A live parameter change as it took effect on a stage's loop.

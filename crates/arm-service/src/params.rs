@@ -26,13 +26,13 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use arm_schema::{ParamChangeRecord, Role};
-use crossbeam_channel::{bounded, Receiver, Sender, TryRecvError};
+use arm_schema::{ParamChangeRecord, Role, UnappliedChangeRecord};
+use crossbeam_channel::{bounded, Receiver, Sender};
 use iceoryx2::prelude::Node;
 use shared_types::params::{
     open_param_changes_service, open_params_service, open_params_wake_service, put_text, status,
-    text, ParamChange, ParamOp, ParamRequest, ParamResponse, NEXT_CYCLE, ROLE_CONTROLLER,
-    ROLE_ESTIMATOR,
+    text, ParamChange, ParamOp, ParamRequest, ParamResponse, NEXT_CYCLE, PARAM_TEXT_LEN,
+    ROLE_CONTROLLER, ROLE_ESTIMATOR,
 };
 use shared_types::{Ipc, SampleHeader, CONTRACT_VERSION};
 use tracing::{info, warn};
@@ -54,8 +54,8 @@ const CLIENT_POLL: Duration = Duration::from_micros(200);
 /// A prepared change nobody committed for this long is dropped (its client died).
 const PREPARED_TIMEOUT: Duration = Duration::from_secs(10);
 
-/// Committed changes the loop may have waiting.
-const SCHEDULE_DEPTH: usize = 16;
+/// Committed changes a stage may have waiting (a `--param-script` may hold at most this many).
+pub const SCHEDULE_DEPTH: usize = 16;
 
 /// What a stage can change while its loop runs. Implementations validate as the config file
 /// is validated and build what the loop swaps in; all of it runs off the loop.
@@ -93,20 +93,41 @@ pub struct Prepared<P: ParamSet> {
 pub struct Scheduled<T> {
     /// Its epoch.
     pub epoch: u32,
-    /// The first cycle it may take effect at ([`NEXT_CYCLE`]: the next).
+    /// The first cycle it may take effect at (a cycle already passed: the next).
     pub at_cycle: u64,
+    /// The epoch it was built on: the loop applies it only while that one is in effect, so
+    /// that what it swaps in always holds every change before it in cycle order.
+    pub base: u32,
+    /// Which build of the change this is (a change is rebuilt when one is scheduled before it).
+    ticket: u64,
     /// What the loop swaps in; after the swap it holds what was swapped out.
     pub tuning: T,
 }
 
-/// A change the loop applied, on its way back to the server thread.
+/// What the thread sends the loop.
 #[derive(Debug)]
-struct Applied<T> {
-    epoch: u32,
-    cycle: u64,
-    sim_time_s: f64,
-    /// What the loop swapped out, dropped by the thread.
-    _old: T,
+enum ToLoop<T> {
+    /// A new change.
+    Insert(Scheduled<T>),
+    /// A change rebuilt on a new base (same epoch), replacing the one the loop holds.
+    Replace(Scheduled<T>),
+    /// Forget the change of this epoch.
+    Cancel(u32),
+}
+
+/// What the loop sends back to the server thread.
+#[derive(Debug)]
+enum FromLoop<T> {
+    /// A change took effect; `_old` is what the loop swapped out, dropped by the thread.
+    Applied {
+        epoch: u32,
+        ticket: u64,
+        cycle: u64,
+        sim_time_s: f64,
+        _old: T,
+    },
+    /// A build the loop no longer holds (replaced, cancelled, or its change applied already).
+    Dropped { ticket: u64, _tuning: T },
 }
 
 /// What the loop publishes for the thread (plain atomics, written once per cycle).
@@ -120,9 +141,11 @@ struct LoopStatus {
 /// The loop's end of a stage's live parameters.
 #[derive(Debug)]
 pub struct LoopSide<T> {
-    schedule: Receiver<Scheduled<T>>,
-    applied: Sender<Applied<T>>,
-    pending: Option<Scheduled<T>>,
+    schedule: Receiver<ToLoop<T>>,
+    back: Sender<FromLoop<T>>,
+    /// Committed changes, ordered by (cycle, epoch); fixed capacity, filled from the front.
+    queue: [Option<Scheduled<T>>; SCHEDULE_DEPTH],
+    len: usize,
     status: Arc<LoopStatus>,
     epoch: u32,
     /// Upstream epochs this stage had no change for (a controller joining a changed run).
@@ -131,6 +154,23 @@ pub struct LoopSide<T> {
 }
 
 impl<T> LoopSide<T> {
+    fn new(
+        schedule: Receiver<ToLoop<T>>,
+        back: Sender<FromLoop<T>>,
+        status: Arc<LoopStatus>,
+    ) -> Self {
+        Self {
+            schedule,
+            back,
+            queue: std::array::from_fn(|_| None),
+            len: 0,
+            status,
+            epoch: 0,
+            unknown_epochs: 0,
+            last_unknown: 0,
+        }
+    }
+
     /// The epoch in effect.
     pub fn epoch(&self) -> u32 {
         self.epoch
@@ -141,40 +181,101 @@ impl<T> LoopSide<T> {
         self.unknown_epochs
     }
 
-    /// The next change due at input `k`: by cycle (`upstream_epoch` `None`, the estimator)
-    /// or when the upstream stage's samples carry its epoch (the controller). Take it,
-    /// swap it in, then call [`Self::applied`].
-    #[inline]
-    pub fn due(&mut self, k: u64, upstream_epoch: Option<u32>) -> Option<Scheduled<T>> {
-        if self.pending.is_none() {
-            match self.schedule.try_recv() {
-                Ok(s) => self.pending = Some(s),
-                Err(TryRecvError::Empty | TryRecvError::Disconnected) => {}
-            }
-        }
-        let due = match (&self.pending, upstream_epoch) {
-            (Some(s), None) => s.at_cycle == NEXT_CYCLE || k >= s.at_cycle,
-            (Some(s), Some(up)) => up >= s.epoch,
-            (None, _) => false,
-        };
-        if !due {
-            if let Some(up) = upstream_epoch {
-                if up > self.epoch && self.pending.is_none() && up != self.last_unknown {
-                    self.last_unknown = up;
-                    self.unknown_epochs += 1;
-                    warn!(
-                        seq = k,
-                        upstream = up,
-                        mine = self.epoch,
-                        "the upstream stage runs parameter epoch {up}, this stage has no \
-                         such change (it joined a run whose parameters were changed): its \
-                         values are those it started with"
-                    );
+    fn give_back(&self, s: Scheduled<T>) {
+        // The channel holds more than can be outstanding; were it full, the build would be
+        // dropped here, which frees but does not allocate.
+        let _ = self.back.try_send(FromLoop::Dropped {
+            ticket: s.ticket,
+            _tuning: s.tuning,
+        });
+    }
+
+    fn position(&self, epoch: u32) -> Option<usize> {
+        self.queue[..self.len]
+            .iter()
+            .position(|s| s.as_ref().is_some_and(|s| s.epoch == epoch))
+    }
+
+    fn remove(&mut self, i: usize) -> Option<Scheduled<T>> {
+        let s = self.queue[i].take();
+        self.queue[i..self.len].rotate_left(1);
+        self.len -= 1;
+        s
+    }
+
+    /// Takes what the thread sent: inserts in (cycle, epoch) order, replaces, cancels.
+    /// Allocation-free: the queue is an array, the channel's slots exist already.
+    fn drain(&mut self) {
+        while let Ok(m) = self.schedule.try_recv() {
+            match m {
+                ToLoop::Insert(s) => {
+                    if self.len == SCHEDULE_DEPTH {
+                        // The thread never sends more than fit; refuse rather than lose one.
+                        self.give_back(s);
+                        continue;
+                    }
+                    let key = (s.at_cycle, s.epoch);
+                    let at = self.queue[..self.len]
+                        .iter()
+                        .position(|q| q.as_ref().is_some_and(|q| (q.at_cycle, q.epoch) > key))
+                        .unwrap_or(self.len);
+                    self.queue[at..=self.len].rotate_right(1);
+                    self.queue[at] = Some(s);
+                    self.len += 1;
+                }
+                ToLoop::Replace(s) => match self.position(s.epoch) {
+                    Some(i) => {
+                        if let Some(old) = self.queue[i].replace(s) {
+                            self.give_back(old);
+                        }
+                    }
+                    None => self.give_back(s),
+                },
+                ToLoop::Cancel(epoch) => {
+                    if let Some(old) = self.position(epoch).and_then(|i| self.remove(i)) {
+                        self.give_back(old);
+                    }
                 }
             }
-            return None;
         }
-        self.pending.take()
+    }
+
+    /// The next change due at input `k`: by cycle (`upstream_epoch` `None`, the estimator:
+    /// the earliest change whose cycle came, whatever order they were committed in) or when
+    /// the upstream stage's samples carry its epoch (the controller). Take it, swap it in,
+    /// then call [`Self::applied`].
+    #[inline]
+    pub fn due(&mut self, k: u64, upstream_epoch: Option<u32>) -> Option<Scheduled<T>> {
+        self.drain();
+        let at = match upstream_epoch {
+            None => self.queue[0]
+                .as_ref()
+                .is_some_and(|s| s.at_cycle <= k && s.base == self.epoch)
+                .then_some(0),
+            Some(up) if up == self.epoch => None,
+            Some(up) => match self.position(up) {
+                Some(i) => self.queue[i]
+                    .as_ref()
+                    .is_some_and(|s| s.base == self.epoch)
+                    .then_some(i),
+                None => {
+                    if up != self.last_unknown {
+                        self.last_unknown = up;
+                        self.unknown_epochs += 1;
+                        warn!(
+                            seq = k,
+                            upstream = up,
+                            mine = self.epoch,
+                            "the upstream stage runs parameter epoch {up}, this stage has no \
+                             such change (it joined a run whose parameters were changed): its \
+                             values are those it started with"
+                        );
+                    }
+                    None
+                }
+            },
+        };
+        at.and_then(|i| self.remove(i))
     }
 
     /// `s` took effect at cycle `k` (plant time `sim_time_s`); `s.tuning` now holds the old
@@ -183,10 +284,9 @@ impl<T> LoopSide<T> {
         self.epoch = s.epoch;
         self.status.epoch.store(s.epoch, Ordering::Relaxed);
         self.status.applied_cycle.store(k, Ordering::Relaxed);
-        // The channel holds as many as can be scheduled; if it were full the old state
-        // would be dropped here, which frees but does not allocate.
-        let _ = self.applied.try_send(Applied {
+        let _ = self.back.try_send(FromLoop::Applied {
             epoch: s.epoch,
+            ticket: s.ticket,
             cycle: k,
             sim_time_s,
             _old: s.tuning,
@@ -205,7 +305,18 @@ impl<T> LoopSide<T> {
 pub struct ParamServer {
     stop: Arc<AtomicBool>,
     handle: Option<JoinHandle<()>>,
-    changes: Arc<Mutex<Vec<ParamChangeRecord>>>,
+    records: Arc<Mutex<Records>>,
+}
+
+/// What the thread hands to the summary.
+#[derive(Debug, Default, Clone)]
+struct Records {
+    /// Changes applied, in order.
+    applied: Vec<ParamChangeRecord>,
+    /// Changes dropped after their commit (a change scheduled before them made them invalid).
+    dropped: Vec<UnappliedChangeRecord>,
+    /// Changes committed and waiting, as of the thread's last round.
+    waiting: Vec<UnappliedChangeRecord>,
 }
 
 /// The server could not start.
@@ -222,14 +333,9 @@ pub enum ParamServerError {
     Thread(#[from] std::io::Error),
 }
 
-/// A committed change's description, kept until the loop applied it.
-#[derive(Debug)]
-struct Meta {
-    epoch: u32,
-    name: String,
-    value: String,
-    previous: String,
-}
+/// Messages the schedule channel holds: every change of a full queue replaced at once, and
+/// as many again in flight.
+const CHANNEL_DEPTH: usize = 4 * SCHEDULE_DEPTH;
 
 impl ParamServer {
     /// Starts the server of `role` with the values `params` on `domain`; returns it and the
@@ -240,27 +346,30 @@ impl ParamServer {
         role: Role,
         params: P,
     ) -> Result<(Self, LoopSide<P::Tuning>), ParamServerError> {
-        let (sched_tx, sched_rx) = bounded(SCHEDULE_DEPTH);
-        let (applied_tx, applied_rx) = bounded(SCHEDULE_DEPTH);
+        let (sched_tx, sched_rx) = bounded(CHANNEL_DEPTH);
+        let (back_tx, back_rx) = bounded(CHANNEL_DEPTH);
         let status = Arc::new(LoopStatus {
             cycle: AtomicU64::new(NEXT_CYCLE),
             epoch: AtomicU32::new(0),
             applied_cycle: AtomicU64::new(0),
         });
         let stop = Arc::new(AtomicBool::new(false));
-        let changes = Arc::new(Mutex::new(Vec::new()));
+        let records = Arc::new(Mutex::new(Records::default()));
         let (ready_tx, ready_rx) = bounded(1);
         let thread = Thread {
             role,
-            params,
+            in_force: params,
+            in_force_epoch: 0,
             schedule: sched_tx,
-            applied: applied_rx,
+            back: back_rx,
             status: Arc::clone(&status),
             stop: Arc::clone(&stop),
-            changes: Arc::clone(&changes),
+            records: Arc::clone(&records),
             outstanding: None,
-            committed: Vec::new(),
+            plan: Vec::new(),
+            retired: Vec::new(),
             next_epoch: 1,
+            next_ticket: 1,
         };
         let domain = domain.to_owned();
         let handle = std::thread::Builder::new()
@@ -272,31 +381,29 @@ impl ParamServer {
         let server = Self {
             stop,
             handle: Some(handle),
-            changes,
+            records,
         };
         ready.map_err(ParamServerError::Service)?;
-        Ok((
-            server,
-            LoopSide {
-                schedule: sched_rx,
-                applied: applied_tx,
-                pending: None,
-                status,
-                epoch: 0,
-                unknown_epochs: 0,
-                last_unknown: 0,
-            },
-        ))
+        Ok((server, LoopSide::new(sched_rx, back_tx, status)))
     }
 
     /// Stops the thread (after it recorded what the loop applied) and returns the changes
     /// applied, in order.
-    pub fn finish(mut self) -> Vec<ParamChangeRecord> {
+    pub fn finish(self) -> Vec<ParamChangeRecord> {
+        self.finish_with_unapplied().0
+    }
+
+    /// [`Self::finish`], and the changes committed but not applied (dropped ones first, then
+    /// those still waiting for their cycle).
+    pub fn finish_with_unapplied(mut self) -> (Vec<ParamChangeRecord>, Vec<UnappliedChangeRecord>) {
         self.stop.store(true, Ordering::SeqCst);
         if let Some(h) = self.handle.take() {
             let _ = h.join();
         }
-        self.changes.lock().map(|c| c.clone()).unwrap_or_default()
+        let r = self.records.lock().map(|r| r.clone()).unwrap_or_default();
+        let mut unapplied = r.dropped;
+        unapplied.extend(r.waiting);
+        (r.applied, unapplied)
     }
 }
 
@@ -309,18 +416,53 @@ impl Drop for ParamServer {
     }
 }
 
+/// A committed change not applied yet, as the thread plans it.
+struct Planned<P> {
+    epoch: u32,
+    at_cycle: u64,
+    name: String,
+    value: String,
+    previous: String,
+    /// The epoch it is built on.
+    base: u32,
+    /// The build the loop holds.
+    ticket: u64,
+    /// The values after it.
+    params: P,
+}
+
+/// A build the loop may still apply although it was replaced (the thread cannot know until
+/// the loop answers): what it would put in force.
+struct Retired<P> {
+    ticket: u64,
+    previous: String,
+    params: P,
+}
+
+/// A prepared change waiting for its commit.
+struct Outstanding<P: ParamSet> {
+    epoch: u32,
+    at_cycle: u64,
+    prepared: Prepared<P>,
+    since: Instant,
+}
+
 struct Thread<P: ParamSet> {
     role: Role,
-    /// The values after every committed change.
-    params: P,
-    schedule: Sender<Scheduled<P::Tuning>>,
-    applied: Receiver<Applied<P::Tuning>>,
+    /// The values the loop runs (after the last change it applied).
+    in_force: P,
+    in_force_epoch: u32,
+    schedule: Sender<ToLoop<P::Tuning>>,
+    back: Receiver<FromLoop<P::Tuning>>,
     status: Arc<LoopStatus>,
     stop: Arc<AtomicBool>,
-    changes: Arc<Mutex<Vec<ParamChangeRecord>>>,
-    outstanding: Option<(u32, Prepared<P>, Instant)>,
-    committed: Vec<Meta>,
+    records: Arc<Mutex<Records>>,
+    outstanding: Option<Outstanding<P>>,
+    /// Committed changes the loop has not applied, in the loop's order (cycle, epoch).
+    plan: Vec<Planned<P>>,
+    retired: Vec<Retired<P>>,
     next_epoch: u32,
+    next_ticket: u64,
 }
 
 fn role_code(role: Role) -> u32 {
@@ -375,6 +517,7 @@ impl<P: ParamSet> Thread<P> {
         loop {
             let stopping = self.stop.load(Ordering::SeqCst);
             self.record_applied(publisher.as_ref());
+            self.publish_waiting();
             if stopping {
                 return;
             }
@@ -384,9 +527,12 @@ impl<P: ParamSet> Thread<P> {
                     warn!("arm/params: cannot answer a request: {e:?}");
                 }
             }
-            if let Some((epoch, _, since)) = &self.outstanding {
-                if since.elapsed() > PREPARED_TIMEOUT {
-                    warn!("prepared parameter change {epoch} was never committed: dropped");
+            if let Some(o) = &self.outstanding {
+                if o.since.elapsed() > PREPARED_TIMEOUT {
+                    warn!(
+                        "prepared parameter change {} was never committed: dropped",
+                        o.epoch
+                    );
                     self.outstanding = None;
                 }
             }
@@ -397,49 +543,184 @@ impl<P: ParamSet> Thread<P> {
         }
     }
 
+    /// The waiting changes, for the summary.
+    fn publish_waiting(&self) {
+        if let Ok(mut r) = self.records.lock() {
+            r.waiting = self
+                .plan
+                .iter()
+                .map(|p| UnappliedChangeRecord {
+                    epoch: p.epoch,
+                    at_cycle: p.at_cycle,
+                    name: p.name.clone(),
+                    value: p.value.clone(),
+                    reason: "its cycle was not reached".into(),
+                })
+                .collect();
+        }
+    }
+
     fn record_applied(
         &mut self,
         publisher: Option<&iceoryx2::port::publisher::Publisher<Ipc, ParamChange, ()>>,
     ) {
-        while let Ok(a) = self.applied.try_recv() {
-            let Some(i) = self.committed.iter().position(|m| m.epoch == a.epoch) else {
+        let mut out_of_plan = false;
+        while let Ok(msg) = self.back.try_recv() {
+            let (epoch, ticket, cycle, sim_time_s) = match msg {
+                FromLoop::Dropped { ticket, .. } => {
+                    self.retired.retain(|r| r.ticket != ticket);
+                    continue;
+                }
+                FromLoop::Applied {
+                    epoch,
+                    ticket,
+                    cycle,
+                    sim_time_s,
+                    ..
+                } => (epoch, ticket, cycle, sim_time_s),
+            };
+            let Some(i) = self.plan.iter().position(|m| m.epoch == epoch) else {
                 continue;
             };
-            let m = self.committed.remove(i);
+            out_of_plan |= i != 0;
+            let m = self.plan.remove(i);
+            let (previous, params) = if m.ticket == ticket {
+                (m.previous, m.params)
+            } else if let Some(j) = self.retired.iter().position(|r| r.ticket == ticket) {
+                // An older build took effect before its replacement reached the loop.
+                out_of_plan = true;
+                let r = self.retired.remove(j);
+                (r.previous, r.params)
+            } else {
+                (m.previous, m.params)
+            };
+            self.in_force = params;
+            self.in_force_epoch = epoch;
             info!(
-                epoch = a.epoch,
-                cycle = a.cycle,
-                "{} = {} (was {}) in effect from cycle {}",
-                m.name,
-                m.value,
-                m.previous,
-                a.cycle
+                epoch,
+                cycle, "{} = {} (was {previous}) in effect from cycle {cycle}", m.name, m.value,
             );
             if let Some(p) = publisher {
                 let mut c = ParamChange {
-                    header: SampleHeader::new(0, a.cycle),
-                    sim_time_s: a.sim_time_s,
+                    header: SampleHeader::new(0, cycle),
+                    sim_time_s,
                     ..ParamChange::default()
                 };
-                c.header.param_epoch = a.epoch;
+                c.header.param_epoch = epoch;
                 put_text(&mut c.name, &m.name);
                 put_text(&mut c.value, &m.value);
-                put_text(&mut c.previous, &m.previous);
+                put_text(&mut c.previous, &previous);
                 if let Err(e) = p.send_copy(c) {
                     warn!("arm/params/changes: {e:?}");
                 }
             }
-            if let Ok(mut v) = self.changes.lock() {
-                v.push(ParamChangeRecord {
-                    epoch: a.epoch,
-                    cycle: a.cycle,
-                    sim_time_s: a.sim_time_s,
+            if let Ok(mut r) = self.records.lock() {
+                r.applied.push(ParamChangeRecord {
+                    epoch,
+                    cycle,
+                    sim_time_s,
                     name: m.name,
                     value: m.value,
-                    previous: m.previous,
+                    previous,
                 });
             }
         }
+        if out_of_plan {
+            self.resync();
+        }
+    }
+
+    /// Rebuilds every planned change whose base is no longer the change before it (one was
+    /// scheduled before it, or the loop applied changes in another order than planned), and
+    /// sends the rebuilds; a change that is no longer valid on its new base is cancelled and
+    /// recorded as dropped.
+    fn resync(&mut self) {
+        let mut i = 0;
+        while i < self.plan.len() {
+            let base = if i == 0 {
+                self.in_force_epoch
+            } else {
+                self.plan[i - 1].epoch
+            };
+            if self.plan[i].base == base {
+                i += 1;
+                continue;
+            }
+            let on = if i == 0 {
+                &self.in_force
+            } else {
+                &self.plan[i - 1].params
+            };
+            let rebuilt = on.prepare(&self.plan[i].name, &self.plan[i].value);
+            match rebuilt {
+                Ok(p) => {
+                    let ticket = self.next_ticket;
+                    self.next_ticket += 1;
+                    let m = &mut self.plan[i];
+                    let s = Scheduled {
+                        epoch: m.epoch,
+                        at_cycle: m.at_cycle,
+                        base,
+                        ticket,
+                        tuning: p.tuning,
+                    };
+                    if self.schedule.try_send(ToLoop::Replace(s)).is_err() {
+                        warn!(
+                            "arm/params: the loop's schedule is full; rebuild of epoch {} lost",
+                            m.epoch
+                        );
+                    }
+                    let old_params = std::mem::replace(&mut m.params, p.next);
+                    let old_previous = std::mem::replace(&mut m.previous, p.previous);
+                    self.retired.push(Retired {
+                        ticket: m.ticket,
+                        previous: old_previous,
+                        params: old_params,
+                    });
+                    m.ticket = ticket;
+                    m.base = base;
+                    i += 1;
+                }
+                Err(why) => {
+                    let m = self.plan.remove(i);
+                    let _ = self.schedule.try_send(ToLoop::Cancel(m.epoch));
+                    warn!(
+                        epoch = m.epoch,
+                        "{} = {} scheduled for cycle {} dropped: a change before it made it \
+                         invalid: {why}",
+                        m.name,
+                        m.value,
+                        m.at_cycle
+                    );
+                    if let Ok(mut r) = self.records.lock() {
+                        r.dropped.push(UnappliedChangeRecord {
+                            epoch: m.epoch,
+                            at_cycle: m.at_cycle,
+                            name: m.name,
+                            value: m.value,
+                            reason: format!("a change before it made it invalid: {why}"),
+                        });
+                    }
+                }
+            }
+        }
+    }
+
+    /// Where a change for `at_cycle` goes in the plan: after every change due at or before it.
+    fn slot(&self, at_cycle: u64) -> usize {
+        self.plan.partition_point(|m| m.at_cycle <= at_cycle)
+    }
+
+    /// The listing in force and the changes waiting, one `# pending:` line each.
+    fn listing(&self) -> String {
+        let mut out = self.in_force.listing();
+        for m in &self.plan {
+            out.push_str(&format!(
+                "# pending: {} = {} from cycle {} (epoch {})\n",
+                m.name, m.value, m.at_cycle, m.epoch
+            ));
+        }
+        out
     }
 
     fn answer(&mut self, req: &ParamRequest) -> ParamResponse {
@@ -472,17 +753,33 @@ impl<P: ParamSet> Thread<P> {
         }
         match ParamOp::from_u32(req.op) {
             Some(ParamOp::Get) => {
-                put_text(&mut r.text, &self.params.listing());
+                let text = self.listing();
+                if !put_text(&mut r.text, &text) {
+                    // Cut: say so on the last line that fits.
+                    let keep = PARAM_TEXT_LEN.saturating_sub(40);
+                    let mut cut = keep.min(text.len());
+                    while !text.is_char_boundary(cut) {
+                        cut -= 1;
+                    }
+                    let head = text[..cut].rsplit_once('\n').map_or("", |(h, _)| h);
+                    put_text(
+                        &mut r.text,
+                        &format!("{head}\n# (more pending changes not shown)\n"),
+                    );
+                }
             }
             Some(ParamOp::Prepare) => {
-                if let Some((e, _, _)) = &self.outstanding {
+                if let Some(o) = &self.outstanding {
                     refuse(
                         &mut r,
-                        &format!("another change (epoch {e}) is being made; try again"),
+                        &format!(
+                            "another change (epoch {}) is being made; try again",
+                            o.epoch
+                        ),
                     );
                     return r;
                 }
-                match self.params.prepare(&text(&req.name), &text(&req.value)) {
+                match self.prepare(&text(&req.name), &text(&req.value), req.at_cycle) {
                     Ok(p) => {
                         r.epoch = self.next_epoch;
                         let mut msg = format!("{} = {} (was {})", p.name, p.value, p.previous);
@@ -491,39 +788,23 @@ impl<P: ParamSet> Thread<P> {
                             msg.push_str(&p.notes);
                         }
                         put_text(&mut r.text, &msg);
-                        self.outstanding = Some((self.next_epoch, p, Instant::now()));
+                        self.outstanding = Some(Outstanding {
+                            epoch: self.next_epoch,
+                            at_cycle: req.at_cycle,
+                            prepared: p,
+                            since: Instant::now(),
+                        });
                     }
                     Err(why) => refuse(&mut r, &why),
                 }
             }
             Some(ParamOp::Commit) => match self.outstanding.take() {
-                Some((e, p, _)) if e == req.epoch => {
-                    let Prepared {
-                        next,
-                        tuning,
-                        name,
-                        previous,
-                        value,
-                        ..
-                    } = p;
-                    let s = Scheduled {
-                        epoch: e,
-                        at_cycle: req.at_cycle,
-                        tuning,
-                    };
-                    if self.schedule.try_send(s).is_err() {
-                        refuse(&mut r, "too many changes waiting for their cycle");
+                Some(o) if o.epoch == req.epoch => {
+                    if let Err(why) = self.commit(o) {
+                        refuse(&mut r, &why);
                         return r;
                     }
-                    self.params = next;
-                    self.committed.push(Meta {
-                        epoch: e,
-                        name,
-                        value,
-                        previous,
-                    });
-                    self.next_epoch += 1;
-                    r.epoch = e;
+                    r.epoch = req.epoch;
                 }
                 other => {
                     self.outstanding = other;
@@ -534,7 +815,7 @@ impl<P: ParamSet> Thread<P> {
                 if self
                     .outstanding
                     .as_ref()
-                    .is_some_and(|(e, _, _)| *e == req.epoch)
+                    .is_some_and(|o| o.epoch == req.epoch)
                 {
                     self.outstanding = None;
                 }
@@ -542,6 +823,99 @@ impl<P: ParamSet> Thread<P> {
             None => refuse(&mut r, &format!("unknown request {}", req.op)),
         }
         r
+    }
+
+    /// `name = value` from `at_cycle` on: prepared on the values in force at that cycle (the
+    /// changes planned before it included), and every change planned after it checked on top
+    /// of it, so that a commit cannot make a waiting change invalid.
+    fn prepare(&self, name: &str, value: &str, at_cycle: u64) -> Result<Prepared<P>, String> {
+        if at_cycle == NEXT_CYCLE {
+            return Err(format!(
+                "at_cycle {NEXT_CYCLE} is reserved; give a cycle below it (the client resolves \
+                 \"the next cycle\" to a number)"
+            ));
+        }
+        if self.plan.len() >= SCHEDULE_DEPTH {
+            return Err(format!(
+                "{SCHEDULE_DEPTH} changes are already waiting for their cycle (the most a stage \
+                 holds); wait until one took effect"
+            ));
+        }
+        let at = self.slot(at_cycle);
+        let on = if at == 0 {
+            &self.in_force
+        } else {
+            &self.plan[at - 1].params
+        };
+        let p = on.prepare(name, value)?;
+        let mut chain = None::<P>;
+        for m in &self.plan[at..] {
+            let base = chain.as_ref().unwrap_or(&p.next);
+            match base.prepare(&m.name, &m.value) {
+                Ok(next) => chain = Some(next.next),
+                Err(why) => {
+                    return Err(format!(
+                        "it would make the change waiting for cycle {} ({} = {}, epoch {}) \
+                         invalid: {why}",
+                        m.at_cycle, m.name, m.value, m.epoch
+                    ))
+                }
+            }
+        }
+        Ok(p)
+    }
+
+    /// Sends a prepared change to the loop in its place of the plan, and rebuilds the ones
+    /// after it.
+    fn commit(&mut self, o: Outstanding<P>) -> Result<(), String> {
+        let at = self.slot(o.at_cycle);
+        // The new change and a rebuild of each one after it.
+        let needed = 1 + self.plan.len() - at;
+        if CHANNEL_DEPTH - self.schedule.len() < needed {
+            return Err("the loop is not taking changes (its schedule is full)".into());
+        }
+        let base = if at == 0 {
+            self.in_force_epoch
+        } else {
+            self.plan[at - 1].epoch
+        };
+        let ticket = self.next_ticket;
+        self.next_ticket += 1;
+        let Prepared {
+            next,
+            tuning,
+            name,
+            previous,
+            value,
+            ..
+        } = o.prepared;
+        let s = Scheduled {
+            epoch: o.epoch,
+            at_cycle: o.at_cycle,
+            base,
+            ticket,
+            tuning,
+        };
+        if self.schedule.try_send(ToLoop::Insert(s)).is_err() {
+            return Err("too many changes waiting for their cycle".into());
+        }
+        self.plan.insert(
+            at,
+            Planned {
+                epoch: o.epoch,
+                at_cycle: o.at_cycle,
+                name,
+                value,
+                previous,
+                base,
+                ticket,
+                params: next,
+            },
+        );
+        self.next_epoch += 1;
+        self.resync();
+        self.publish_waiting();
+        Ok(())
     }
 }
 
@@ -743,8 +1117,23 @@ impl ParamClient {
                 req.value.len()
             )));
         }
-        // Both stages must be there before anything is prepared.
-        self.get()?;
+        if at_cycle == Some(NEXT_CYCLE) {
+            return Err(ParamClientError::Refused(format!(
+                "--at-cycle {NEXT_CYCLE} is reserved; the last cycle that can be given is {}",
+                NEXT_CYCLE - 1
+            )));
+        }
+        // Both stages must be there before anything is prepared. "The next cycle" becomes a
+        // number here, the same for both stages, so that both order their waiting changes
+        // alike; a cycle already passed takes effect at once.
+        let now = self.get()?;
+        let at = at_cycle.unwrap_or_else(|| {
+            now.iter()
+                .filter_map(|a| a.cycle)
+                .max()
+                .map_or(0, |c| c.saturating_add(1))
+        });
+        req.at_cycle = at;
         let answers = self.collect(req)?;
         let refusals: Vec<&Answer> = answers.iter().filter(|a| !a.ok).collect();
         let epochs: Vec<u32> = answers.iter().filter(|a| a.ok).map(|a| a.epoch).collect();
@@ -778,7 +1167,7 @@ impl ParamClient {
             let mut commit = ParamRequest::new(ParamOp::Commit);
             commit.epoch = epoch;
             commit.role = role;
-            commit.at_cycle = at_cycle.unwrap_or(NEXT_CYCLE);
+            commit.at_cycle = at;
             answers = self.ask(commit)?;
             if let Some(r) = answers.iter().find(|a| !a.ok) {
                 if role == ROLE_ESTIMATOR {
@@ -849,76 +1238,122 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
 
-    fn side() -> (
-        Sender<Scheduled<u32>>,
-        Receiver<Applied<u32>>,
-        LoopSide<u32>,
-    ) {
-        let (stx, srx) = bounded(4);
-        let (atx, arx) = bounded(4);
+    fn side() -> (Sender<ToLoop<u32>>, Receiver<FromLoop<u32>>, LoopSide<u32>) {
+        let (stx, srx) = bounded(CHANNEL_DEPTH);
+        let (btx, brx) = bounded(CHANNEL_DEPTH);
         let status = Arc::new(LoopStatus {
             cycle: AtomicU64::new(NEXT_CYCLE),
             epoch: AtomicU32::new(0),
             applied_cycle: AtomicU64::new(0),
         });
-        let s = LoopSide {
-            schedule: srx,
-            applied: atx,
-            pending: None,
-            status,
-            epoch: 0,
-            unknown_epochs: 0,
-            last_unknown: 0,
-        };
-        (stx, arx, s)
+        (stx, brx, LoopSide::new(srx, btx, status))
+    }
+
+    fn change(epoch: u32, at_cycle: u64, base: u32, tuning: u32) -> Scheduled<u32> {
+        Scheduled {
+            epoch,
+            at_cycle,
+            base,
+            ticket: u64::from(tuning),
+            tuning,
+        }
     }
 
     #[test]
-    fn by_cycle_a_change_is_due_at_its_cycle_and_changes_wait_in_order() {
-        let (tx, applied, mut s) = side();
-        tx.send(Scheduled {
-            epoch: 1,
-            at_cycle: 10,
-            tuning: 100,
-        })
-        .unwrap();
-        tx.send(Scheduled {
-            epoch: 2,
-            at_cycle: NEXT_CYCLE,
-            tuning: 200,
-        })
-        .unwrap();
+    fn by_cycle_changes_are_applied_in_cycle_order_not_in_commit_order() {
+        let (tx, back, mut s) = side();
+        // A far change, then one for the next cycle built before it (base 0), then the far
+        // one rebuilt on top of it.
+        tx.send(ToLoop::Insert(change(1, 1_000_000, 0, 100)))
+            .unwrap();
         assert!(s.due(9, None).is_none());
+        tx.send(ToLoop::Insert(change(2, 10, 0, 200))).unwrap();
+        tx.send(ToLoop::Replace(change(1, 1_000_000, 2, 101)))
+            .unwrap();
+        assert!(s.due(9, None).is_none(), "not before its cycle");
         let mut c = s.due(10, None).unwrap();
-        assert_eq!((c.epoch, c.tuning), (1, 100));
+        assert_eq!((c.epoch, c.tuning), (2, 200), "the near one first");
         c.tuning = 7; // the old state
         s.applied(c, 10, 0.01);
-        assert_eq!(s.epoch(), 1);
-        let a = applied.try_recv().unwrap();
-        assert_eq!((a.epoch, a.cycle, a._old), (1, 10, 7));
-        let c = s.due(11, None).unwrap();
-        assert_eq!(c.epoch, 2, "the next change, due at once");
-        s.applied(c, 11, 0.011);
-        assert!(s.due(12, None).is_none());
-        assert_eq!(s.status.applied_cycle.load(Ordering::Relaxed), 11);
+        assert_eq!(s.epoch(), 2);
+        // The replaced build came back to be dropped, then the applied change.
+        match back.try_recv().unwrap() {
+            FromLoop::Dropped { ticket, _tuning } => assert_eq!((ticket, _tuning), (100, 100)),
+            other => panic!("{other:?}"),
+        }
+        match back.try_recv().unwrap() {
+            FromLoop::Applied {
+                epoch, cycle, _old, ..
+            } => assert_eq!((epoch, cycle, _old), (2, 10, 7)),
+            other => panic!("{other:?}"),
+        }
+        assert!(s.due(999_999, None).is_none());
+        let c = s.due(1_000_000, None).unwrap();
+        assert_eq!(
+            (c.epoch, c.tuning),
+            (1, 101),
+            "the rebuilt far change at its cycle"
+        );
+        s.applied(c, 1_000_000, 1000.0);
+        assert!(s.due(1_000_001, None).is_none());
+        assert_eq!(s.status.applied_cycle.load(Ordering::Relaxed), 1_000_000);
+    }
+
+    #[test]
+    fn a_change_built_on_another_base_waits_for_its_rebuild_and_a_cancel_removes_it() {
+        let (tx, back, mut s) = side();
+        tx.send(ToLoop::Insert(change(1, 5, 3, 10))).unwrap();
+        assert!(s.due(50, None).is_none(), "epoch 3 is not in effect: wait");
+        tx.send(ToLoop::Replace(change(1, 5, 0, 11))).unwrap();
+        let c = s.due(51, None).unwrap();
+        assert_eq!(c.tuning, 11);
+        s.applied(c, 51, 0.0);
+        tx.send(ToLoop::Insert(change(2, 60, 1, 20))).unwrap();
+        tx.send(ToLoop::Cancel(2)).unwrap();
+        assert!(s.due(100, None).is_none());
+        let tickets: Vec<u64> = back
+            .try_iter()
+            .filter_map(|m| match m {
+                FromLoop::Dropped { ticket, .. } => Some(ticket),
+                FromLoop::Applied { .. } => None,
+            })
+            .collect();
+        assert_eq!(tickets, [10, 20]);
+    }
+
+    #[test]
+    fn a_full_queue_gives_the_change_back_instead_of_losing_one() {
+        let (tx, back, mut s) = side();
+        for e in 1..=SCHEDULE_DEPTH as u32 + 1 {
+            tx.send(ToLoop::Insert(change(e, 1000 + u64::from(e), 0, e)))
+                .unwrap();
+        }
+        assert!(s.due(0, None).is_none());
+        assert_eq!(s.len, SCHEDULE_DEPTH);
+        assert!(matches!(
+            back.try_recv().unwrap(),
+            FromLoop::Dropped { ticket: 17, .. }
+        ));
     }
 
     #[test]
     fn by_epoch_a_change_is_due_when_the_upstream_runs_it_and_an_unknown_one_is_counted() {
-        let (tx, _applied, mut s) = side();
-        tx.send(Scheduled {
-            epoch: 1,
-            at_cycle: 5,
-            tuning: 1,
-        })
-        .unwrap();
+        let (tx, _back, mut s) = side();
+        tx.send(ToLoop::Insert(change(1, 5000, 0, 1))).unwrap();
+        tx.send(ToLoop::Insert(change(2, 10, 0, 2))).unwrap();
         assert!(s.due(50, Some(0)).is_none(), "the cycle does not matter");
-        let c = s.due(51, Some(1)).unwrap();
+        let c = s.due(51, Some(2)).unwrap();
+        assert_eq!(c.epoch, 2, "the one the upstream stage switched to");
         s.applied(c, 51, 0.0);
-        assert_eq!(s.unknown_epochs(), 0);
         assert!(s.due(52, Some(2)).is_none());
-        assert!(s.due(53, Some(2)).is_none());
+        assert!(
+            s.due(53, Some(1)).is_none(),
+            "epoch 1's build is on base 0, not 2: it waits for its rebuild"
+        );
+        assert_eq!(s.unknown_epochs(), 0);
+        assert!(s.due(54, Some(9)).is_none());
+        assert!(s.due(55, Some(9)).is_none());
         assert_eq!(s.unknown_epochs(), 1, "counted once per unknown epoch");
-        assert_eq!(s.epoch(), 1, "keeps what it has");
+        assert_eq!(s.epoch(), 2, "keeps what it has");
     }
 }

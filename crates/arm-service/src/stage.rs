@@ -671,7 +671,7 @@ impl<S: Stage> StageRunner<S> {
             self.retune.unknown_epochs(),
         );
         // After the meter: joining the thread and copying its records allocates.
-        let param_changes = self.params.finish();
+        let (param_changes, param_unapplied) = self.params.finish_with_unapplied();
         let summary = StageSummary {
             role: S::ROLE,
             cycles: c.cycles,
@@ -687,6 +687,7 @@ impl<S: Stage> StageRunner<S> {
             counters,
             process,
             param_changes,
+            param_unapplied,
         };
         if let Some(dir) = &self.log_dir {
             let path = dir.join(format!("{}_summary.json", S::ROLE.as_str()));

@@ -239,6 +239,7 @@ fn add_process_summaries(summary: &mut Summary, dir: &Path) -> Result<(), String
         }
     };
     let mut changes = Vec::new();
+    let mut unapplied = Vec::new();
     for (role, key) in [
         (Role::Estimator, "estimator_compute"),
         (Role::Controller, "controller_compute"),
@@ -247,6 +248,7 @@ fn add_process_summaries(summary: &mut Summary, dir: &Path) -> Result<(), String
         match read_summary_file::<StageSummary>(dir, &file) {
             Ok(Some(st)) => {
                 changes.push(st.param_changes.clone());
+                unapplied.push(st.param_unapplied.clone());
                 add_stage(summary, role, key, st);
             }
             Ok(None) => summary
@@ -258,7 +260,26 @@ fn add_process_summaries(summary: &mut Summary, dir: &Path) -> Result<(), String
         }
     }
     add_param_changes(summary, &changes);
+    add_unapplied(summary, &unapplied);
     driver_done
+}
+
+/// Changes committed but never applied: the estimator's list (it decides the cycle) and any
+/// the controller alone holds, each with a warning.
+fn add_unapplied(summary: &mut Summary, per_stage: &[Vec<arm_schema::UnappliedChangeRecord>]) {
+    let mut all: Vec<arm_schema::UnappliedChangeRecord> = Vec::new();
+    for c in per_stage.iter().flatten() {
+        if !all.iter().any(|a| a.epoch == c.epoch) {
+            all.push(c.clone());
+        }
+    }
+    for c in &all {
+        summary.warnings.push(format!(
+            "live change {} = {} (epoch {}) for cycle {} was committed but not applied: {}",
+            c.name, c.value, c.epoch, c.at_cycle, c.reason
+        ));
+    }
+    summary.param_unapplied = all;
 }
 
 /// The run's live parameter changes in `summary.json`: the estimator's (it decides the
@@ -440,6 +461,7 @@ mod tests {
             counters: BTreeMap::new(),
             process: cost(if role == Role::Estimator { 20.0 } else { 30.0 }),
             param_changes: Vec::new(),
+            param_unapplied: Vec::new(),
         }
     }
 

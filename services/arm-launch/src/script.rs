@@ -16,7 +16,9 @@
 //!
 //! Values may be written as TOML strings (`"0.2,0"`), numbers, booleans (compensation) or
 //! arrays of numbers. The whole script is validated against the scenario when the launcher
-//! starts, change after change, with the rules `arm-param` gets.
+//! starts, before any process: change after change with the rules `arm-param` gets (the NDO
+//! gain inside the sampled loop's window included), every cycle inside the run, and no more
+//! changes than a stage holds waiting (`arm_service::params::SCHEDULE_DEPTH`).
 
 use std::path::Path;
 use std::time::Duration;
@@ -24,7 +26,7 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use arm_control::config::Scenario;
 use arm_control::live::LiveParam;
-use arm_service::params::ParamClient;
+use arm_service::params::{ParamClient, SCHEDULE_DEPTH};
 use serde::Deserialize;
 
 /// How long the stages may take to answer (they are starting up).
@@ -76,23 +78,39 @@ impl ScriptedChange {
 }
 
 impl ParamScript {
-    /// Reads `path` and validates every change, in order, on `s`.
-    pub fn load(path: &Path, s: &Scenario) -> Result<Self> {
+    /// Reads `path` and validates every change, in order, on `s`, for a run of `cycles`.
+    pub fn load(path: &Path, s: &Scenario, cycles: u64) -> Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading the parameter script {}", path.display()))?;
         let script: Self = toml::from_str(&text)
             .with_context(|| format!("parameter script {}", path.display()))?;
         script
-            .validate(s)
+            .validate(s, cycles)
             .with_context(|| format!("parameter script {}", path.display()))?;
         Ok(script)
     }
 
-    /// Every change valid on the scenario after the ones before it, cycles not decreasing.
-    pub fn validate(&self, s: &Scenario) -> Result<()> {
+    /// Every change valid on the scenario after the ones before it, cycles not decreasing and
+    /// inside a run of `cycles` (0..cycles), at most [`SCHEDULE_DEPTH`] changes (the stages
+    /// hold them all before the driver's first sample).
+    pub fn validate(&self, s: &Scenario, cycles: u64) -> Result<()> {
+        if self.change.len() > SCHEDULE_DEPTH {
+            bail!(
+                "{} changes, but a stage holds at most {SCHEDULE_DEPTH} waiting for their cycle",
+                self.change.len()
+            );
+        }
         let mut s = s.clone();
         let mut last = 0;
         for (i, c) in self.change.iter().enumerate() {
+            if c.at_cycle >= cycles {
+                bail!(
+                    "change {} (at_cycle {}) is after the run's end: the run has {cycles} \
+                     cycles (0..{cycles})",
+                    i + 1,
+                    c.at_cycle
+                );
+            }
             if c.at_cycle < last {
                 bail!(
                     "change {} (at_cycle {}) comes before the one above it",
@@ -162,7 +180,40 @@ mod tests {
         );
         let v: Vec<String> = s.change.iter().map(|c| c.value_text().unwrap()).collect();
         assert_eq!(v, ["30", "off", "0.2,0", "12.5"]);
-        s.validate(&Scenario::paper_two_link()).unwrap();
+        s.validate(&Scenario::paper_two_link(), 100).unwrap();
+    }
+
+    #[test]
+    fn a_change_after_the_end_or_too_many_changes_are_refused() {
+        let paper = Scenario::paper_two_link();
+        let one = |at: u64| format!("[[change]]\nat_cycle = {at}\nname = \"ndo.c\"\nvalue = 30\n");
+        parse(&one(99)).validate(&paper, 100).unwrap();
+        let e = parse(&one(100))
+            .validate(&paper, 100)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("change 1 (at_cycle 100) is after the run's end"),
+            "{e}"
+        );
+        let e = parse(&one(u64::MAX))
+            .validate(&paper, 100)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("after the run's end"), "{e}");
+        let many: String = (0..=SCHEDULE_DEPTH as u64).map(|k| one(k)).collect();
+        let e = parse(&many).validate(&paper, 100).unwrap_err().to_string();
+        assert!(
+            e.contains("17 changes, but a stage holds at most 16"),
+            "{e}"
+        );
+        let e = parse("[[change]]\nat_cycle = 1\nname = \"ndo.c\"\nvalue = 1e20\n")
+            .validate(&paper, 100)
+            .unwrap_err();
+        assert!(
+            format!("{e:#}").contains("outside the admissible window"),
+            "{e:#}"
+        );
     }
 
     #[test]
@@ -172,7 +223,7 @@ mod tests {
             "[[change]]\nat_cycle = 10\nname = \"ndo.c\"\nvalue = 30\n\
              [[change]]\nat_cycle = 20\nname = \"ndo.c\"\nvalue = 3\n",
         )
-        .validate(&paper)
+        .validate(&paper, 100)
         .unwrap_err();
         let msg = format!("{e:#}");
         assert!(msg.contains("change 2 (ndo.c = 3)"), "{msg}");
@@ -181,7 +232,7 @@ mod tests {
             "[[change]]\nat_cycle = 20\nname = \"ndo.c\"\nvalue = 30\n\
              [[change]]\nat_cycle = 10\nname = \"ndo.c\"\nvalue = 40\n",
         )
-        .validate(&paper)
+        .validate(&paper, 100)
         .unwrap_err();
         assert!(e.to_string().contains("comes before"), "{e}");
         assert!(toml::from_str::<ParamScript>("[[change]]\nat = 1\n").is_err());

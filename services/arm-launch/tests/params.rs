@@ -7,6 +7,7 @@ use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use arm_control::tuning::{gain_window, Postures};
 use arm_report::summary::read_summary;
 use arm_schema::Role;
 use serde_json::Value;
@@ -61,19 +62,45 @@ fn events(mcap_path: &Path, kind: &str) -> Vec<Value> {
         .collect()
 }
 
+/// A launcher run, killed on drop if the test fails before it ended.
+struct Launched(std::process::Child);
+
+impl Drop for Launched {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+/// The number after `from cycle ` in `arm-param set`'s answer.
+fn from_cycle(said: &str) -> u64 {
+    said.split("from cycle ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
 #[test]
 fn arm_param_changes_a_realtime_run_at_a_stamped_cycle_and_refuses_below_the_bound() {
     let _turn = serial();
     let dir = tmp("params-rt");
-    let cfg = scenario_with(&dir, 5.0, &[]);
+    // Long enough never to end by itself: the test ends it with Ctrl-C (SIGINT) once its
+    // calls are done, so no call depends on how much of the run is left.
+    let cfg = scenario_with(&dir, 3600.0, &[]);
     let out = dir.join("out");
     let domain = "sys_params_rt";
-    let mut run = launcher_in(&bin_dir(), &cfg, &out, &["--domain", domain])
-        .args(["--ndo", "on", "--no-plots", "--no-preflight"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut run = Launched(
+        launcher_in(&bin_dir(), &cfg, &out, &["--domain", domain])
+            .args(["--ndo", "on", "--no-plots", "--no-preflight"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
     // Wait until both stages answer with a cycle: the loop runs.
     let t0 = Instant::now();
     let listing = loop {
@@ -82,7 +109,7 @@ fn arm_param_changes_a_realtime_run_at_a_stamped_cycle_and_refuses_below_the_bou
         if o.status.success() && text.matches(": at cycle").count() == 2 {
             break text;
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "{}", out_text(&o));
+        assert!(t0.elapsed() < Duration::from_secs(60), "{}", out_text(&o));
         std::thread::sleep(Duration::from_millis(100));
     };
     assert!(
@@ -110,10 +137,31 @@ fn arm_param_changes_a_realtime_run_at_a_stamped_cycle_and_refuses_below_the_bou
         "{}",
         out_text(&links)
     );
+    // Above the sampled loop's window (the design tool's, less the margin): refused, naming it.
+    let s = arm_control::config::Scenario::from_file(&cfg).unwrap();
+    let d = arm_control::design::Design::new(&s).unwrap();
+    let window = gain_window(&s, &d, Postures::Path).live_text();
+    for big in ["1e308", "1e20"] {
+        let o = arm_param(domain, &["set", "ndo.c", big]);
+        assert_eq!(o.status.code(), Some(2), "{}", out_text(&o));
+        let why = String::from_utf8_lossy(&o.stderr);
+        assert!(why.contains(&format!("ndo.c = {big} refused")), "{why}");
+        assert!(
+            why.contains(&format!("outside the admissible window {window}")),
+            "{window}: {why}"
+        );
+    }
+    // The sentinel of "the next cycle" cannot be given.
+    let max = arm_param(
+        domain,
+        &["set", "ndo.c", "20", "--at-cycle", &u64::MAX.to_string()],
+    );
+    assert_eq!(max.status.code(), Some(2), "{}", out_text(&max));
     let still = arm_param(domain, &["get"]);
     let still = String::from_utf8_lossy(&still.stdout);
     assert!(still.starts_with("ndo.c = 10 "), "{still}");
     assert_eq!(still.matches("parameter epoch 0").count(), 2, "{still}");
+    assert!(!still.contains("# pending"), "{still}");
 
     // Accepted: in effect on both stages from one cycle, which `set` prints.
     let set = arm_param(domain, &["set", "ndo.c", "30"]);
@@ -123,62 +171,125 @@ fn arm_param_changes_a_realtime_run_at_a_stamped_cycle_and_refuses_below_the_bou
         said.starts_with("ndo.c = 30 (was 10): in effect from cycle "),
         "{said}"
     );
-    let cycle: u64 = said
-        .split("from cycle ")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .unwrap()
-        .parse()
-        .unwrap();
+    let cycle = from_cycle(&said);
     assert!(said.contains("(epoch 1)"), "{said}");
 
-    let st = run.wait().unwrap();
+    // A change for a far cycle waits; a plain change after it still takes effect now, and
+    // `get` tells the values in force from the one pending.
+    let far = arm_param(
+        domain,
+        &["set", "ndo.compensation", "off", "--at-cycle", "99999999"],
+    );
+    assert!(far.status.success(), "{}", out_text(&far));
+    let said_far = String::from_utf8_lossy(&far.stdout).into_owned();
+    assert!(
+        said_far.contains("scheduled (epoch 2) for cycle 99999999"),
+        "{said_far}"
+    );
+    let next = arm_param(domain, &["set", "ndo.c", "40"]);
+    assert!(next.status.success(), "{}", out_text(&next));
+    let said_next = String::from_utf8_lossy(&next.stdout).into_owned();
+    assert!(
+        said_next.starts_with("ndo.c = 40 (was 30): in effect from cycle "),
+        "{said_next}"
+    );
+    assert!(said_next.contains("(epoch 3)"), "{said_next}");
+    let cycle3 = from_cycle(&said_next);
+    let now = arm_param(domain, &["get"]);
+    let now = String::from_utf8_lossy(&now.stdout).into_owned();
+    assert!(now.starts_with("ndo.c = 40 "), "{now}");
+    assert!(now.contains("ndo.compensation = on\n"), "in force: {now}");
+    assert!(
+        now.contains("# pending: ndo.compensation = off from cycle 99999999 (epoch 2)"),
+        "{now}"
+    );
+    assert_eq!(now.matches("parameter epoch 3").count(), 2, "{now}");
+
+    // Ctrl-C ends the run: the summary is written, with the changes.
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(run.0.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
+    let st = run.0.wait().unwrap();
     let mut err = String::new();
-    std::io::Read::read_to_string(run.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert!(st.success(), "{err}");
+    std::io::Read::read_to_string(run.0.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(st.code(), Some(130), "{err}");
     let d = out.join("ndo_on");
     let s = read_summary(&d.join("summary.json")).unwrap();
-    assert_eq!(s.param_changes.len(), 1, "{:?}", s.param_changes);
-    let c = &s.param_changes[0];
+    let got: Vec<(u32, u64, &str, &str, &str)> = s
+        .param_changes
+        .iter()
+        .map(|c| {
+            (
+                c.epoch,
+                c.cycle,
+                c.name.as_str(),
+                c.value.as_str(),
+                c.previous.as_str(),
+            )
+        })
+        .collect();
     assert_eq!(
-        (
-            c.epoch,
-            c.cycle,
-            c.name.as_str(),
-            c.value.as_str(),
-            c.previous.as_str()
-        ),
-        (1, cycle, "ndo.c", "30", "10")
+        got,
+        [
+            (1, cycle, "ndo.c", "30", "10"),
+            (3, cycle3, "ndo.c", "40", "30")
+        ]
     );
-    assert_eq!(c.sim_time_s, cycle as f64 * 1e-3);
-    assert!(s.completed, "{:?}", s.warnings);
+    assert_eq!(s.param_changes[0].sim_time_s, cycle as f64 * 1e-3);
+    // The change that never came: in the summary, with a warning, and in the table.
+    assert_eq!(s.param_unapplied.len(), 1, "{:?}", s.param_unapplied);
+    let u = &s.param_unapplied[0];
+    assert_eq!(
+        (u.epoch, u.at_cycle, u.name.as_str(), u.value.as_str()),
+        (2, 99_999_999, "ndo.compensation", "off")
+    );
+    assert!(
+        s.warnings.iter().any(|w| w.contains(
+            "ndo.compensation = off (epoch 2) for cycle 99999999 was \
+                               committed but not applied"
+        )),
+        "{:?}",
+        s.warnings
+    );
+    assert!(arm_report::table::results_table(std::slice::from_ref(&s))
+        .contains("live change not applied (epoch 2)"),);
     let ctl = stage_summary(&d, Role::Controller);
     assert_eq!(
         ctl.param_changes, s.param_changes,
-        "the controller switched at the same cycle"
+        "the controller switched at the same cycles"
     );
+    assert_eq!(ctl.param_unapplied, s.param_unapplied);
     assert_eq!(
         std::fs::read_to_string(d.join("params.csv")).unwrap(),
         format!(
-            "epoch,cycle,t,name,value,previous\n1,{cycle},{},ndo.c,\"30\",\"10\"\n",
-            c.sim_time_s
+            "epoch,cycle,t,name,value,previous\n1,{cycle},{},ndo.c,\"30\",\"10\"\n\
+             3,{cycle3},{},ndo.c,\"40\",\"30\"\n",
+            s.param_changes[0].sim_time_s, s.param_changes[1].sim_time_s
         )
     );
-    // The recording: the event at its cycle, and every estimate and command stamped with the
-    // epoch it was computed with, switching exactly there.
+    // The recording: the events at their cycles, and every estimate and command stamped with
+    // the epoch it was computed with, switching exactly there.
     let mcap = d.join("run.mcap");
     let ev = events(&mcap, "param_change");
-    assert_eq!(ev.len(), 1, "{ev:?}");
+    assert_eq!(ev.len(), 2, "{ev:?}");
     assert_eq!(ev[0]["cycle"].as_u64(), Some(cycle));
     assert!(ev[0]["detail"]
         .as_str()
         .unwrap()
         .starts_with("ndo.c = 30 (was 10)"));
+    assert_eq!(ev[1]["cycle"].as_u64(), Some(cycle3));
     for topic in ["/arm/estimate", "/arm/command"] {
         let e = epochs(&mcap, topic);
-        assert_eq!(e.len(), 5000, "{topic}");
+        assert!(e.len() as u64 > cycle3, "{topic}: {}", e.len());
         for (seq, epoch) in e {
-            assert_eq!(epoch, u64::from(seq >= cycle), "{topic} seq {seq}");
+            let want = if seq >= cycle3 {
+                3
+            } else {
+                u64::from(seq >= cycle)
+            };
+            assert_eq!(epoch, want, "{topic} seq {seq}");
         }
     }
 }
@@ -326,6 +437,145 @@ fn a_bad_script_is_refused_before_anything_runs() {
     assert!(err.contains("change 1 (ndo.c = 2)"), "{err}");
     assert!(err.contains("below the tight stability bound"), "{err}");
     assert!(!out.join("ndo_on").join("run.csv").exists(), "nothing ran");
+}
+
+/// A lockstep launch of `cfg` with `--param-script script`: its output and whether any
+/// process started (a plant log in the run's folder).
+fn scripted(dir: &Path, name: &str, cfg: &Path, script: &str) -> (Output, bool) {
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, script).unwrap();
+    let out = dir.join(name);
+    let o = launcher_in(
+        &bin_dir(),
+        cfg,
+        &out,
+        &["--domain", &format!("sys_pb_{name}")],
+    )
+    .args([
+        "--mode",
+        "lockstep",
+        "--ndo",
+        "on",
+        "--no-plots",
+        "--param-script",
+    ])
+    .arg(&path)
+    .output()
+    .unwrap();
+    let started = out.join("ndo_on").join("plant.log").exists()
+        || out.join("ndo_on").join("run.csv").exists();
+    (o, started)
+}
+
+#[test]
+fn a_script_with_a_change_after_the_end_or_too_many_changes_is_refused_before_any_process() {
+    let _turn = serial();
+    let dir = tmp("params-script-bounds");
+    // 1 s at 1 kHz: cycles 0..1000.
+    let cfg = scenario_with(&dir, 1.0, &[]);
+    let change = |at: u64| format!("[[change]]\nat_cycle = {at}\nname = \"ndo.c\"\nvalue = 30\n");
+    let (o, started) = scripted(&dir, "late", &cfg, &change(1000));
+    assert_eq!(o.status.code(), Some(1), "{}", out_text(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("change 1 (at_cycle 1000) is after the run's end: the run has 1000 cycles"),
+        "{err}"
+    );
+    assert!(!started, "nothing ran: {err}");
+    let many: String = (0..17).map(|k| change(10 * k)).collect();
+    let (o, started) = scripted(&dir, "many", &cfg, &many);
+    assert_eq!(o.status.code(), Some(1), "{}", out_text(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("17 changes, but a stage holds at most 16"),
+        "{err}"
+    );
+    assert!(!started, "nothing ran: {err}");
+    // 16 are fine, the last one at the last cycle.
+    let sixteen: String = (0..15)
+        .map(|k| change(10 * k))
+        .chain([change(999)])
+        .collect();
+    let (o, _) = scripted(&dir, "sixteen", &cfg, &sixteen);
+    assert!(o.status.success(), "{}", out_text(&o));
+}
+
+/// The paper scenario with the observer fed with f̂ (so that the sampled loop has a finite
+/// upper end, c ≈ 324 at 1 kHz) and gain `c`, plus `extra` lines under `[ndo]`.
+fn fed_scenario(dir: &Path, c: f64, extra: &str) -> std::path::PathBuf {
+    let ndo = format!("c = {c}\n{extra}");
+    scenario_with(
+        dir,
+        1.0,
+        &[
+            (
+                "w_diag = [0.0, 0.0, 0.0, 0.0, 50.0, 50.0, 50.0, 50.0]",
+                "use_disturbance_estimate = true\nw_diag = [0.0, 0.0, 0.0, 0.0, 50.0, 50.0, 50.0, 50.0]",
+            ),
+            ("c = 10.0", &ndo),
+        ],
+    )
+}
+
+#[test]
+fn a_scenario_with_a_gain_above_the_window_is_refused_unless_allowed_then_warned() {
+    let _turn = serial();
+    let dir = tmp("params-window");
+    let probe = fed_scenario(&dir, 10.0, "");
+    let s = arm_control::config::Scenario::from_file(&probe).unwrap();
+    let d = arm_control::design::Design::new(&s).unwrap();
+    let w = gain_window(&s, &d, Postures::Path);
+    let upper = w.upper.unwrap();
+    // Inside the loop's window, outside the margin kept below it.
+    let c = (0.95 * upper).round();
+    assert!(c > w.live_limit() && c < upper);
+    let window = w.live_text();
+    let run = |name: &str, cfg: &Path| {
+        let out = dir.join(name);
+        let o = launcher_in(
+            &bin_dir(),
+            cfg,
+            &out,
+            &["--domain", &format!("sys_pw_{name}")],
+        )
+        .args([
+            "--mode",
+            "lockstep",
+            "--ndo",
+            "on",
+            "--no-plots",
+            "--no-record",
+        ])
+        .output()
+        .unwrap();
+        (o, out)
+    };
+    let refused_dir = dir.join("refused");
+    std::fs::create_dir_all(&refused_dir).unwrap();
+    let (o, out) = run("refused", &fed_scenario(&refused_dir, c, ""));
+    assert_eq!(o.status.code(), Some(1), "{}", out_text(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(&format!("outside the admissible window {window}")),
+        "{window}: {err}"
+    );
+    assert!(err.contains("allow_gain_outside_window = true"), "{err}");
+    assert!(!out.join("ndo_on").join("run.csv").exists(), "nothing ran");
+
+    let allowed_dir = dir.join("allowed");
+    std::fs::create_dir_all(&allowed_dir).unwrap();
+    let cfg = fed_scenario(&allowed_dir, c, "allow_gain_outside_window = true");
+    let (o, out) = run("allowed", &cfg);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let s = read_summary(&out.join("ndo_on").join("summary.json")).unwrap();
+    assert!(
+        s.warnings.iter().any(
+            |w| w.contains(&format!("outside the admissible window {window}"))
+                && w.contains("allow_gain_outside_window = true")
+        ),
+        "{:?}",
+        s.warnings
+    );
 }
 
 #[test]

@@ -11,8 +11,10 @@
 //!
 //! A change is validated by the estimator and the controller against the same rules as the
 //! config file and is refused with the reason otherwise (exit code 2). Accepted, it takes
-//! effect on both at the same cycle, which `set` prints once it happened. Exit code 1: the
-//! loop did not answer (not running on this `--domain`?).
+//! effect on both at the same cycle, which `set` prints once it happened. A change for a later
+//! cycle waits (at most 16 per stage); waiting changes take effect in cycle order, whatever
+//! order they were set in, and `get` lists them as `# pending:` under the values in force.
+//! Exit code 1: the loop did not answer (not running on this `--domain`?).
 
 use std::process::ExitCode;
 use std::time::Duration;
@@ -46,8 +48,9 @@ enum Command {
         name: String,
         /// Its new value.
         value: String,
-        /// The first cycle it may take effect at (default: the next).
-        #[arg(long)]
+        /// The first cycle it may take effect at (default: the next; a cycle already passed:
+        /// the next). Changes waiting for their cycle take effect in cycle order.
+        #[arg(long, value_parser = clap::value_parser!(u64).range(..u64::MAX))]
         at_cycle: Option<u64>,
     },
 }
