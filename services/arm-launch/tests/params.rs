@@ -142,7 +142,9 @@ fn arm_param_changes_a_realtime_run_at_a_stamped_cycle_and_refuses_below_the_bou
     let d = arm_control::design::Design::new(&s).unwrap();
     let window = gain_window(&s, &d, Postures::Path).live_text();
     for big in ["1e308", "1e20"] {
-        let o = arm_param(domain, &["set", "ndo.c", big]);
+        // The refusal scans the whole window in both stages (off the loop): seconds, so
+        // a generous answer timeout (a hang guard, not a timing assertion).
+        let o = arm_param(domain, &["--timeout-s", "60", "set", "ndo.c", big]);
         assert_eq!(o.status.code(), Some(2), "{}", out_text(&o));
         let why = String::from_utf8_lossy(&o.stderr);
         assert!(why.contains(&format!("ndo.c = {big} refused")), "{why}");
