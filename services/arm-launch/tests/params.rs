@@ -188,7 +188,8 @@ fn arm_param_changes_a_realtime_run_at_a_stamped_cycle_and_refuses_below_the_bou
         said_far.contains("scheduled (epoch 2) for cycle 99999999"),
         "{said_far}"
     );
-    let next = arm_param(domain, &["set", "ndo.c", "40"]);
+    // Prepared on the values in force, the waiting change checked on top of it: two designs.
+    let next = arm_param(domain, &["--timeout-s", "60", "set", "ndo.c", "40"]);
     assert!(next.status.success(), "{}", out_text(&next));
     let said_next = String::from_utf8_lossy(&next.stdout).into_owned();
     assert!(
