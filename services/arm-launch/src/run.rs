@@ -44,6 +44,8 @@ struct Launch {
     script: Option<ParamScript>,
     /// The domain, ours for the launch (none for `--in-process`, which uses no domain).
     _lock: Option<DomainLock>,
+    /// The gain is outside the sampled loop's window, allowed by the scenario: for the summary.
+    gain_warning: Option<String>,
 }
 
 /// One NDO setting's result.
@@ -134,6 +136,12 @@ impl Launch {
         for w in &design.warnings {
             eprintln!("arm-launch: warning: {w}");
         }
+        // The gain against the sampled loop's window, as a live change is checked.
+        let gain_warning = arm_control::live::scenario_window(&scenario, &design)
+            .map_err(|e| anyhow::anyhow!("config {}: {e}", config_path.display()))?;
+        if let Some(w) = &gain_warning {
+            eprintln!("arm-launch: warning: {w}");
+        }
         let info = DesignInfo::from(&design);
         let script = match &args.param_script {
             Some(p) if args.in_process => bail!(
@@ -141,7 +149,11 @@ impl Launch {
                  not --in-process",
                 p.display()
             ),
-            Some(p) => Some(ParamScript::load(p, &scenario)?),
+            Some(p) => Some(ParamScript::load(
+                p,
+                &scenario,
+                args.cycles.unwrap_or_else(|| scenario.cycles()),
+            )?),
             None => None,
         };
         let stop = Arc::new(AtomicBool::new(false));
@@ -170,6 +182,7 @@ impl Launch {
             jitter,
             script,
             _lock: lock,
+            gain_warning,
         })
     }
 
@@ -179,6 +192,7 @@ impl Launch {
             let run = simulate_with(&self.scenario, &self.design, ndo);
             let mut s = Summary::from_run(&run, &self.scenario.name, &self.info);
             s.mode = Some("in-process".into());
+            s.warnings.extend(self.gain_warning.clone());
             return Ok(Setting::Ran(run, Box::new(s), RunEnd::Clean));
         }
         self.processes(dir, ndo)
@@ -253,6 +267,7 @@ impl Launch {
         if let Some(note) = ended.peer_note {
             s.warnings.push(note);
         }
+        s.warnings.extend(self.gain_warning.clone());
         if !self.args.no_record {
             if let Some(w) = recording_warning(dir, ended.recorder) {
                 eprintln!("arm-launch: {w}");
