@@ -196,11 +196,14 @@ mod tests {
             e.contains("change 1 (at_cycle 100) is after the run's end"),
             "{e}"
         );
-        let e = parse(&one(u64::MAX))
+        // TOML integers are i64: the largest a script can hold is refused as after the end,
+        // and u64::MAX (the "next cycle" sentinel) does not even parse.
+        let e = parse(&one(i64::MAX as u64))
             .validate(&paper, 100)
             .unwrap_err()
             .to_string();
         assert!(e.contains("after the run's end"), "{e}");
+        assert!(toml::from_str::<ParamScript>(&one(u64::MAX)).is_err());
         let many: String = (0..=SCHEDULE_DEPTH as u64).map(|k| one(k)).collect();
         let e = parse(&many).validate(&paper, 100).unwrap_err().to_string();
         assert!(
