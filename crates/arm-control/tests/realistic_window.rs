@@ -97,7 +97,7 @@ fn the_realistic_window_holds_in_simulation_at_095_and_105_of_its_upper_end() {
     );
     for (i, o) in rms_in.iter().zip(&rms_out) {
         assert!(
-            !(*o < 5.0 * i),
+            o.is_nan() || *o >= 5.0 * i,
             "NDO RMS inside {rms_in:?}, outside {rms_out:?}"
         );
     }

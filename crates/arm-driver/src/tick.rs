@@ -592,8 +592,8 @@ impl<'p> Loop<'p> {
         if !g.safety.is_safe() {
             let q = &self.reading.link_pos_rad;
             let lim = &self.set.position_limit;
-            // Written so that a NaN is beyond the limit too.
-            if let Some(i) = (0..n).find(|&i| !(q[i].abs() <= lim[i])) {
+            // A NaN is beyond the limit too.
+            if let Some(i) = (0..n).find(|&i| q[i].is_nan() || q[i].abs() > lim[i]) {
                 let detail = format!("link {} at {:.4} rad beyond ±{} rad", i + 1, q[i], lim[i]);
                 g.enter(Fault::PositionLimit, k, None, detail);
             }

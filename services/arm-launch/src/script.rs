@@ -204,7 +204,7 @@ mod tests {
             .to_string();
         assert!(e.contains("after the run's end"), "{e}");
         assert!(toml::from_str::<ParamScript>(&one(u64::MAX)).is_err());
-        let many: String = (0..=SCHEDULE_DEPTH as u64).map(|k| one(k)).collect();
+        let many: String = (0..=SCHEDULE_DEPTH as u64).map(one).collect();
         let e = parse(&many).validate(&paper, 100).unwrap_err().to_string();
         assert!(
             e.contains("17 changes, but a stage holds at most 16"),
