@@ -224,3 +224,47 @@ mod tests {
         assert!(parse_domain(&"a".repeat(MAX_DOMAIN_LEN + 1)).is_err());
     }
 }
+
+/// Parses the test hooks' `KIND@CYCLE` entries (`--inject-*-for-test`): each KIND is one of
+/// `kinds` (its name and what it stands for), each CYCLE a sample's sequence number.
+pub fn parse_kind_at_cycle<T: Copy>(
+    items: &[String],
+    kinds: &[(&str, T)],
+) -> Result<Vec<(u64, T)>, String> {
+    let names = || kinds.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ");
+    items
+        .iter()
+        .map(|it| {
+            let (kind, cycle) = it
+                .split_once('@')
+                .ok_or_else(|| format!("{it:?}: expected KIND@CYCLE"))?;
+            let value = kinds
+                .iter()
+                .find(|(n, _)| *n == kind)
+                .map(|(_, v)| *v)
+                .ok_or_else(|| format!("{it:?}: KIND must be one of {}", names()))?;
+            let cycle = cycle.parse().map_err(|_| format!("{it:?}: bad cycle"))?;
+            Ok((cycle, value))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod kind_at_cycle_tests {
+    #![allow(clippy::unwrap_used)]
+    use super::parse_kind_at_cycle;
+
+    #[test]
+    fn entries_parse_in_order_and_bad_ones_are_named() {
+        let kinds = [("nan", 1), ("big", 2)];
+        let items = ["nan@3".to_owned(), "big@1".to_owned()];
+        assert_eq!(
+            parse_kind_at_cycle(&items, &kinds),
+            Ok(vec![(3, 1), (1, 2)])
+        );
+        let e = parse_kind_at_cycle(&["zero@1".into()], &kinds).unwrap_err();
+        assert!(e.contains("one of nan, big"), "{e}");
+        assert!(parse_kind_at_cycle(&["nan".into()], &kinds).is_err());
+        assert!(parse_kind_at_cycle(&["nan@x".into()], &kinds).is_err());
+    }
+}

@@ -65,7 +65,10 @@ pub mod tick_timer;
 pub use affinity::{
     pin_helper_thread, pin_to_cpu, raise_ordinary_priority, set_realtime_priority, PinError,
 };
-pub use args::{parse_domain, CommonArgs, RunMode, WaitConfig, WaitStrategy, MAX_DOMAIN_LEN};
+pub use args::{
+    parse_domain, parse_kind_at_cycle, CommonArgs, RunMode, WaitConfig, WaitStrategy,
+    MAX_DOMAIN_LEN,
+};
 pub use clock::monotonic_ns;
 pub use csv_log::{CsvLog, CsvLogError, CsvLogStats, CsvRecord};
 pub use endpoint::{

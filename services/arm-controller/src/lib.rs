@@ -12,7 +12,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::live::{listing, LiveParam};
@@ -61,24 +61,12 @@ pub struct Injection {
 
 /// Parses `--inject-invalid-for-test` entries `KIND@CYCLE`, KIND `nan`, `inf` or `big`.
 pub fn parse_injections(items: &[String]) -> Result<Vec<Injection>> {
-    items
-        .iter()
-        .map(|it| {
-            let (kind, cycle) = it
-                .split_once('@')
-                .with_context(|| format!("{it:?}: expected KIND@CYCLE"))?;
-            let torque_nm = match kind {
-                "nan" => f64::NAN,
-                "inf" => f64::INFINITY,
-                "big" => 1e9,
-                _ => bail!("{it:?}: KIND must be nan, inf or big"),
-            };
-            let cycle = cycle
-                .parse()
-                .with_context(|| format!("{it:?}: bad cycle"))?;
-            Ok(Injection { cycle, torque_nm })
-        })
-        .collect()
+    let kinds = [("nan", f64::NAN), ("inf", f64::INFINITY), ("big", 1e9)];
+    let parsed = arm_service::parse_kind_at_cycle(items, &kinds).map_err(anyhow::Error::msg)?;
+    Ok(parsed
+        .into_iter()
+        .map(|(cycle, torque_nm)| Injection { cycle, torque_nm })
+        .collect())
 }
 
 /// The controller stage: state estimate in, torque command out.

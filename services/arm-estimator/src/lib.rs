@@ -138,15 +138,9 @@ impl EstimatorTask {
 
 /// Parses `--inject-invalid-for-test` entries `nan@CYCLE`.
 pub fn parse_injections(items: &[String]) -> Result<Vec<u64>> {
-    items
-        .iter()
-        .map(|it| {
-            let cycle = it
-                .strip_prefix("nan@")
-                .with_context(|| format!("{it:?}: expected nan@CYCLE"))?;
-            cycle.parse().with_context(|| format!("{it:?}: bad cycle"))
-        })
-        .collect()
+    let parsed =
+        arm_service::parse_kind_at_cycle(items, &[("nan", ())]).map_err(anyhow::Error::msg)?;
+    Ok(parsed.into_iter().map(|(cycle, ())| cycle).collect())
 }
 
 impl Stage for EstimatorTask {

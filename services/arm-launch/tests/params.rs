@@ -13,7 +13,7 @@ use arm_schema::Role;
 use serde_json::Value;
 
 mod common;
-use common::{bin_dir, launcher_in, scenario_with, serial, stage_summary, tmp};
+use common::{bin_dir, launcher_in, lockstep_launcher, scenario_with, serial, stage_summary, tmp};
 
 fn arm_param(domain: &str, args: &[&str]) -> Output {
     Command::new(bin_dir().join("arm-param"))
@@ -317,20 +317,7 @@ value = "off"
 
 fn lockstep(dir: &Path, cfg: &Path, name: &str, script: Option<&Path>) -> std::path::PathBuf {
     let out = dir.join(name);
-    let mut c = launcher_in(
-        &bin_dir(),
-        cfg,
-        &out,
-        &["--domain", &format!("sys_pl_{name}")],
-    );
-    c.args([
-        "--mode",
-        "lockstep",
-        "--ndo",
-        "on",
-        "--no-plots",
-        "--no-record",
-    ]);
+    let mut c = lockstep_launcher(&bin_dir(), cfg, &out, &format!("sys_pl_{name}"));
     if let Some(s) = script {
         c.arg("--param-script").arg(s);
     }
@@ -535,22 +522,9 @@ fn a_scenario_with_a_gain_above_the_window_is_refused_unless_allowed_then_warned
     let window = w.live_text();
     let run = |name: &str, cfg: &Path| {
         let out = dir.join(name);
-        let o = launcher_in(
-            &bin_dir(),
-            cfg,
-            &out,
-            &["--domain", &format!("sys_pw_{name}")],
-        )
-        .args([
-            "--mode",
-            "lockstep",
-            "--ndo",
-            "on",
-            "--no-plots",
-            "--no-record",
-        ])
-        .output()
-        .unwrap();
+        let o = lockstep_launcher(&bin_dir(), cfg, &out, &format!("sys_pw_{name}"))
+            .output()
+            .unwrap();
         (o, out)
     };
     let refused_dir = dir.join("refused");

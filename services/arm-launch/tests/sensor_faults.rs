@@ -15,7 +15,7 @@ use std::time::Duration;
 use arm_report::summary::{read_summary, InvalidInputs};
 use arm_schema::{Fault, Role, StopReason};
 use common::{
-    bin_dir, csv_rows, driver_summary, launcher_in, scenario_with, serial, stage_summary,
+    bin_dir, csv_rows, driver_summary, lockstep_launcher, scenario_with, serial, stage_summary,
     start_stack, tmp,
 };
 
@@ -63,15 +63,7 @@ fn a_nan_reading_is_a_sensor_fault_and_the_run_is_not_completed() {
     );
     assert!(std::fs::read_to_string(&cfg).unwrap().contains("1e300"));
     let out = d.join("out");
-    let o = launcher_in(&bin_dir(), &cfg, &out, &["--domain", "sys_sensor_nan"])
-        .args([
-            "--mode",
-            "lockstep",
-            "--ndo",
-            "on",
-            "--no-plots",
-            "--no-record",
-        ])
+    let o = lockstep_launcher(&bin_dir(), &cfg, &out, "sys_sensor_nan")
         .output()
         .unwrap();
     let all = text(&o);
@@ -262,15 +254,7 @@ fn invalid_inputs_without_a_safe_stop_make_the_run_not_completed() {
     .unwrap();
     std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
     let out = d.join("out");
-    let o = launcher_in(&bins, &cfg, &out, &["--domain", "sys_sensor_estl"])
-        .args([
-            "--mode",
-            "lockstep",
-            "--ndo",
-            "on",
-            "--no-plots",
-            "--no-record",
-        ])
+    let o = lockstep_launcher(&bins, &cfg, &out, "sys_sensor_estl")
         .output()
         .unwrap();
     let all = text(&o);

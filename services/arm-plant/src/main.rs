@@ -39,24 +39,12 @@ enum Corruption {
 
 /// Parses `--inject-sensor-for-test` entries `KIND@CYCLE`.
 fn parse_corruptions(items: &[String]) -> Result<Vec<(u64, Corruption)>> {
-    items
-        .iter()
-        .map(|it| {
-            let (kind, cycle) = it
-                .split_once('@')
-                .with_context(|| format!("{it:?}: expected KIND@CYCLE"))?;
-            let c = match kind {
-                "nan" => Corruption::Nan,
-                "inf" => Corruption::Inf,
-                "jump" => Corruption::Jump,
-                _ => anyhow::bail!("{it:?}: KIND must be nan, inf or jump"),
-            };
-            let cycle = cycle
-                .parse()
-                .with_context(|| format!("{it:?}: bad cycle"))?;
-            Ok((cycle, c))
-        })
-        .collect()
+    let kinds = [
+        ("nan", Corruption::Nan),
+        ("inf", Corruption::Inf),
+        ("jump", Corruption::Jump),
+    ];
+    arm_service::parse_kind_at_cycle(items, &kinds).map_err(anyhow::Error::msg)
 }
 
 impl AsRef<DriverArgs> for Args {

@@ -89,6 +89,16 @@ pub struct GainWindow {
     pub rho_at_lower: f64,
 }
 
+/// A gain as an error message shows it: plain, or in exponent form when a plain number would
+/// run to hundreds of digits (`1e308`).
+fn shown(c: f64) -> String {
+    if c.abs() >= 1e9 {
+        format!("{c:e}")
+    } else {
+        format!("{c}")
+    }
+}
+
 /// Why a gain is outside the window.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum GainRejection {
@@ -105,8 +115,9 @@ pub enum GainRejection {
     },
     /// Above the loop's stability limit at this rate.
     #[error(
-        "c = {c} is above the loop's stability limit {upper:.6} at this loop rate (frozen \
-         posture q_L = {posture:.3?} rad: the sampled loop diverges there)"
+        "c = {c_shown} is above the loop's stability limit {upper:.6} at this loop rate (frozen \
+         posture q_L = {posture:.3?} rad: the sampled loop diverges there)",
+        c_shown = shown(*c)
     )]
     AboveLoopLimit {
         /// The gain.
@@ -124,9 +135,10 @@ pub enum GainRejection {
     },
     /// Above the upper end less [`LIVE_MARGIN`] (a running loop's limit).
     #[error(
-        "c = {c} is outside the admissible window {lower:.4} < c <= {limit:.4}: the sampled \
+        "c = {c_shown} is outside the admissible window {lower:.4} < c <= {limit:.4}: the sampled \
          loop's stability limit at this rate is {upper:.4} (frozen posture q_L = \
-         {posture:.3?} rad), less a {margin_pct:.0} % margin"
+         {posture:.3?} rad), less a {margin_pct:.0} % margin",
+        c_shown = shown(*c)
     )]
     AboveMargin {
         /// The gain.
@@ -144,8 +156,9 @@ pub enum GainRejection {
     },
     /// Above the scan cap of an open window: the loop was not checked there.
     #[error(
-        "c = {c} is outside the admissible window {lower:.4} < c <= {cap:.0} (the loop is \
-         stable up to the scan cap {cap:.0}, which is as far as it was checked)"
+        "c = {c_shown} is outside the admissible window {lower:.4} < c <= {cap:.0} (the loop is \
+         stable up to the scan cap {cap:.0}, which is as far as it was checked)",
+        c_shown = shown(*c)
     )]
     AboveCap {
         /// The gain.

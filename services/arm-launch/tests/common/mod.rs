@@ -39,6 +39,21 @@ pub fn launcher_in(bins: &Path, cfg: &Path, out: &Path, extra: &[&str]) -> Comma
     c
 }
 
+/// `arm-launch` of one lockstep run with the NDO on, no plots and no recording, in `domain`:
+/// the command, for more arguments.
+pub fn lockstep_launcher(bins: &Path, cfg: &Path, out: &Path, domain: &str) -> Command {
+    let mut c = launcher_in(bins, cfg, out, &["--domain", domain]);
+    c.args([
+        "--mode",
+        "lockstep",
+        "--ndo",
+        "on",
+        "--no-plots",
+        "--no-record",
+    ]);
+    c
+}
+
 /// A fresh temp folder for test `name`.
 pub fn tmp(name: &str) -> arm_testkit::TmpDir {
     arm_testkit::tmp("arm-sys", name)
