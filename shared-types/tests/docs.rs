@@ -91,8 +91,13 @@ fn driver_contract_states_the_code_s_contract_version() {
 fn link_targets(text: &str) -> Vec<String> {
     let mut out = Vec::new();
     let mut fenced = false;
+    // A code span may continue on the next line of its paragraph.
+    let mut in_code = false;
     for line in text.lines() {
         let trimmed = line.trim_start();
+        if trimmed.is_empty() {
+            in_code = false;
+        }
         if trimmed.starts_with("```") || trimmed.starts_with("~~~") {
             fenced = !fenced;
             continue;
@@ -103,7 +108,6 @@ fn link_targets(text: &str) -> Vec<String> {
         // Code spans hold example syntax, not links.
         let mut plain = String::with_capacity(line.len());
         let mut code = String::new();
-        let mut in_code = false;
         for c in line.chars() {
             if c == '`' {
                 if in_code && code.starts_with("../") {
@@ -214,7 +218,7 @@ fn readme_is_a_front_page() {
 
 #[test]
 fn the_link_parser_finds_links_and_skips_code() {
-    let md = "see [a](docs/a.md#x) and ![fig](docs/f.png)\n`[no](code.md)` `../up.md`\n```\n[no](fenced.md)\n```\n[ref]: ../outside.md\n";
+    let md = "see [a](docs/a.md#x) and ![fig](docs/f.png)\n`[no](code.md)` `../up.md` `a\n[no](span.md)`\n\n```\n[no](fenced.md)\n```\n[ref]: ../outside.md\n";
     assert_eq!(
         link_targets(md),
         ["docs/a.md#x", "docs/f.png", "../up.md", "../outside.md"]
