@@ -375,8 +375,8 @@ impl Harness {
     }
 
     /// The default loop and the UDS ring on core 0 at 1 kHz, in `--pairs` alternating runs
-    /// of `--pair-cycles` each. This host's speed drifts over minutes (the same build's
-    /// medians move by ±30 % between runs), so two long runs one after the other compare
+    /// of `--pair-cycles` each. A shared host's speed drifts over minutes (the same build's
+    /// medians move between runs), so two long runs one after the other compare
     /// two different hosts; pairs interleaved like this compare like for like, and their
     /// spread shows how far one pair can be trusted.
     fn side_by_side(&mut self) -> Result<()> {

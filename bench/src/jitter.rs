@@ -16,7 +16,7 @@ use crate::meter::{Cost, Meter};
 use crate::role::write_json;
 use crate::stats::LatencySummary;
 
-/// Gaps at or below this are the loop's own cost (a clock read is ~25 ns) and not recorded.
+/// Gaps at or below this are the loop's own cost (a clock read) and not recorded.
 pub const GAP_FLOOR_NS: u64 = 1_000;
 
 /// Thresholds whose exceedances are counted: the periods of 10, 5, 2 and 1 kHz and 50 µs.

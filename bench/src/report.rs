@@ -219,7 +219,7 @@ fn recommend(rep: &Report) -> std::collections::BTreeMap<String, Recommendation>
     // configurations that do not spin a core (< 25 % of one core for all three processes),
     // those with p99.99 < 1 ms and a (strict) miss ratio < 1e-3 qualify, and the cheapest
     // wins. (Tails are not compared directly: runs of different lengths resolve p99.99
-    // differently, and tails vary 2-5x between runs.) If none qualifies, the lowest p99.99.
+    // differently, and tails vary severalfold between runs.) If none qualifies, the lowest p99.99.
     let cheap: Vec<&&Run> = sw
         .iter()
         .filter(|r| r.cpu_pct.is_some_and(|c| c < 25.0))

@@ -165,7 +165,7 @@ fn loop_goals(g: &mut Goals, rep: &Report, s: &str, p: &str, cfg: &str) {
 
 /// The wake path at 1 kHz: the loop against a blocking Unix-socket ring (what a user writes
 /// without iceoryx2) in the same placement and run, and iceoryx2's ring against the futex
-/// floor (`docs/wake-path.md`).
+/// floor (`docs/design/wake-path.md`).
 fn wake_goals(g: &mut Goals, rep: &Report, l1: Option<&Run>, cfg: &str) {
     let uds = l1.and_then(|l| baseline(&rep.runs, l, names::UDS_RING));
     let long_r = l1.zip(uds).and_then(|(l, u)| div(l.p50_ns, u.p50_ns));

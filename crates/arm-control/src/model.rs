@@ -348,12 +348,12 @@ impl ArmModel {
 
 /// Solves `m z = rhs` in place for a symmetric positive-definite n x n `m` (`m` is
 /// overwritten by its factor, `rhs` by z). Hand-written because faer's dense routines are built
-/// for larger matrices and this runs every RK4 stage; see the benchmark in the README.
+/// for larger matrices and this runs every RK4 stage; see `docs/benchmarks.md`.
 ///
 /// Square-root-free Cholesky (LDLᵀ, unit lower L below the diagonal, D's reciprocals on it):
 /// one division per row and no square root. The plain LLᵀ form put a square root and n + 1
-/// divisions per row on the stage's dependency chain, a third of the plant's simulation
-/// time per period on this machine class.
+/// divisions per row on the stage's dependency chain, a large share of the plant's
+/// simulation time per period.
 #[inline]
 pub fn cholesky_solve(n: usize, m: &mut SmallMat, rhs: &mut [f64; MAX_LINKS]) {
     // d[k] = D_kk; the diagonal of `m` ends up holding 1 / D_kk.

@@ -3,7 +3,7 @@
 //!
 //! iceoryx2 carries the samples (zero-copy, dead-node detection, the contract checks); this
 //! crate only wakes the receiver. It exists because iceoryx2 0.10's events are slower or
-//! coarser than the floor of a blocking wake on this machine class (`docs/wake-path.md`):
+//! coarser than the floor of a blocking wake (`docs/design/wake-path.md`):
 //! the default event is a Unix datagram socket (a `sendto`, then `select` + two `recvfrom`
 //! to drain it), whose own timed wait is rounded up to the kernel tick; the semaphore event
 //! is a futex underneath, but its timed wait polls with `nanosleep`. A futex wake is one
@@ -394,7 +394,7 @@ impl Doorbell {
     /// expires exactly at `deadline`, not at the syscall's entry plus a timeout: a caller that
     /// has already armed a timer for the same instant adds no earlier timer, so the kernel
     /// neither reprograms the clock-event device when this wait starts nor when a ring ends
-    /// it (on a VM each reprogramming is a trap to the hypervisor, ~2 µs here).
+    /// it (on a VM each reprogramming is a trap to the hypervisor).
     pub fn wait_until(&self, seen: u32, deadline: Instant) -> Wake {
         self.sleep(|f| f.wait_bitset_until(seen, u32::MAX, deadline))
     }

@@ -14,8 +14,8 @@
 //! at the same instant ([`TickClock::wait_deadline`]). The command wait's own timer is then
 //! never the earliest, so the kernel reprograms the clock-event device neither when the wait
 //! starts nor when the command cancels it; after the command the driver sleeps on the timer
-//! already armed. On a VM each reprogramming traps to the hypervisor: the two saved cost
-//! ~4 µs of the loop's latency per cycle here (`docs/wake-path.md`).
+//! already armed. On a VM each reprogramming traps to the hypervisor, so the two saved
+//! shorten the loop (`docs/design/wake-path.md`, "One kernel timer per tick").
 //!
 //! [`Clock::Host`]: crate::Clock::Host
 //! [`ArmTime::DriverTicks`]: crate::ArmTime::DriverTicks

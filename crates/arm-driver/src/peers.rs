@@ -11,8 +11,8 @@ use crossbeam_channel::{Receiver, Sender};
 /// For how many ticks after commands went stale the driver keeps looking for a dead peer.
 const CAUSE_RECHECK_TICKS: u64 = 500;
 
-/// Ticks between two looks while no cause is found (each costs the watcher ~1 ms of CPU,
-/// which an unpinned loop thread would otherwise feel).
+/// Ticks between two looks while no cause is found (each costs the watcher CPU, which an
+/// unpinned loop thread would otherwise feel).
 const CAUSE_RECHECK_EVERY: u64 = 50;
 
 /// Whether process `pid` is stopped (SIGSTOP, a debugger): state `T` or `t` in

@@ -5,8 +5,8 @@
 //! The tick's command wait must end a little before the hardware's next tick. Anchoring that
 //! deadline to the return of `read_sensors` feeds the wake-up latency back into the next tick:
 //! a wait that ends late makes the next read late, whose deadline is later again, until the
-//! driver is a whole period behind and skips one of the hardware's samples (about one in a
-//! hundred here with ordinary scheduling, where a timed wait overshoots by 50-150 µs).
+//! driver is a whole period behind and skips one of the hardware's samples (with ordinary
+//! scheduling, where a timed wait overshoots, again and again).
 //!
 //! [`TickPhase`] instead estimates the hardware's tick as the earliest time consistent with
 //! its period over a sliding window: a reading can only come in after its tick, so the

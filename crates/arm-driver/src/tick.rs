@@ -356,8 +356,8 @@ impl<'p> Loop<'p> {
         };
         // Host clock: the last `tick_spin` before the next tick is polled, not slept through,
         // so that a tick without a command (the safe state, a miss) still starts on time. A
-        // blocking wait up to the tick itself started it late by the wake-up latency: 36-55 µs
-        // at p50 and up to 0.9 ms in the safe state, failing the checker's rate clause.
+        // blocking wait up to the tick itself would start it late by the wake-up latency,
+        // failing the checker's rate clause.
         let spin_from = if self.realtime() && host && k > 0 {
             self.clock.wake_after(k)
         } else {
@@ -368,7 +368,7 @@ impl<'p> Loop<'p> {
             spin_from,
         };
         if t.sim_clock {
-            // From the tick's read to here the driver only computes (~10-30 µs).
+            // From the tick's read to here the driver only computes.
             let stolen = Instant::now().saturating_duration_since(t.t_read + HOST_STALL_SLACK);
             if !stolen.is_zero() {
                 t.host_late |= stolen > p / 4;

@@ -26,9 +26,8 @@ static HELPER_CPU: AtomicUsize = AtomicUsize::new(usize::MAX);
 
 /// Pins the calling thread to core `cpu`; does nothing for `None`. Logs the outcome. Returns
 /// whether it pinned. Helper threads spawned afterwards that call [`pin_helper_thread`] (the
-/// CSV writer, the driver's peer watch) run on another core if there is one: the profile of
-/// a lockstep run on one core showed the CSV writers taking 14 % of the loop's core while the
-/// other core idled.
+/// CSV writer, the driver's peer watch) run on another core if there is one, so that they
+/// take no time from the loop's core while the other core idles.
 pub fn pin_to_cpu(cpu: Option<usize>) -> Result<bool, PinError> {
     let Some(cpu) = cpu else {
         tracing::info!("not pinned to a CPU");

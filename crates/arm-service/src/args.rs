@@ -75,7 +75,7 @@ impl CommonArgs {
     }
 }
 
-/// How a receiver waits for the next sample. See `docs/wake-path.md` for measured costs: on 2
+/// How a receiver waits for the next sample. See `docs/design/wake-path.md` for the costs: on 2
 /// vCPUs, three spinning processes starve each other, and the futex doorbell is the fastest
 /// blocking wake, so `futex` is the default.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
@@ -86,11 +86,11 @@ pub enum WaitStrategy {
     /// `receive()`, then `std::thread::yield_now()`. Best median when stages share a core.
     Yield,
     /// Block on the service's doorbell, a futex in shared memory the publisher rings after
-    /// each send. ~0% CPU when idle; the fastest blocking wake.
+    /// each send. No CPU when idle; the fastest blocking wake.
     #[default]
     Futex,
     /// Block on the iceoryx2 event the publisher notifies after each send (a Unix datagram
-    /// socket). ~0% CPU when idle; about 3× the futex's wake-up cost per hop.
+    /// socket). No CPU when idle; more syscalls per hop than the futex (docs/benchmarks.md).
     Event,
     /// Spin for `--spin-us`, then block on the doorbell.
     SpinBlock,

@@ -7,7 +7,7 @@ use iceoryx2_bb_posix::clock::{ClockType, Time};
 /// The same clock in every process on the machine, so stamps written by one process can be
 /// subtracted from stamps taken in another (`std::time::Instant` is monotonic too, but offers
 /// no portable way to get at the raw value). Safe code: iceoryx2-bb-posix wraps
-/// `clock_gettime`, which goes through the vDSO (no syscall, ~25 ns).
+/// `clock_gettime`, which goes through the vDSO (no syscall).
 ///
 /// Returns 0 if the clock cannot be read, which POSIX permits only for an unsupported clock
 /// id; Linux always supports `CLOCK_MONOTONIC`.

@@ -17,10 +17,9 @@ use crossbeam_channel::{Sender, TryRecvError, TrySendError};
 
 /// Longest sleep of the writer thread between batches. Waking costs the writer more than
 /// the rows it formats: a timer, two context switches, a `write` and the file system's
-/// per-call bookkeeping, on cold caches. Per thread, over a 1 kHz run, the three writers
-/// took 0.45 % of a core waking every 100 ms and 0.27 % waking every second
-/// (`/proc/<pid>/task/<tid>/schedstat`). A process killed between two batches loses at
-/// most this much of its log's tail.
+/// per-call bookkeeping, on cold caches, so the writers wake seldom (measured in
+/// `docs/design/wake-path.md`, "The CSV writers' CPU"). A process killed between two
+/// batches loses at most this much of its log's tail.
 const WRITER_INTERVAL_MAX: Duration = Duration::from_secs(1);
 
 /// Shortest sleep between batches, reached only when a batch fills a quarter of the queue

@@ -5,8 +5,8 @@
 //! kernel instead of spinning. After each send the sender rings the service's doorbell (a
 //! futex in shared memory, [`arm_doorbell`]) and notifies its iceoryx2 event service, so each
 //! receiver may pick its own [`WaitStrategy`] without the sender knowing. The doorbell is the
-//! default: on this machine class it wakes a stage on the same core in about a third of the
-//! time of iceoryx2's socket-based event (`docs/wake-path.md`), with an exact timeout.
+//! default: it wakes a stage on the same core faster than iceoryx2's socket-based event
+//! (`docs/design/wake-path.md`), with an exact timeout.
 //!
 //! Neither `send_with` nor `recv` allocates: iceoryx2 loans the sample from pre-allocated
 //! shared memory and the waits only touch pre-opened futexes and sockets.
@@ -369,7 +369,7 @@ pub struct Waiter {
 
 /// An iceoryx2 listener and its descriptor, waited on with `select`: its timeout is exact to
 /// microseconds, whereas the listener's own `timed_wait` (a socket receive timeout) is
-/// rounded up to the kernel tick: 4 to 12 ms here for a 1 ms timeout.
+/// rounded up to whole kernel ticks.
 struct EventWait {
     listener: Listener<Ipc>,
     wake_fd: FileDescriptorSet,

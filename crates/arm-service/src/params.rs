@@ -14,8 +14,8 @@
 //! (`try_recv` / `try_send`, so no waker is registered and no mutex is touched), and the
 //! status is plain atomics. It runs at normal priority on the loop's core, so the real-time
 //! loop preempts it whenever a sample arrives, and it sleeps on the event service
-//! `arm/params/wake`, which a client notifies after each request, for at most [`IDLE`]:
-//! polling there every 2 ms cost each stage 0.4 points of a core.
+//! `arm/params/wake`, which a client notifies after each request, for at most [`IDLE`],
+//! instead of polling, which cost each stage a measurable share of a core.
 //! What the loop swaps in was allocated here; what it swaps out is sent back here to be
 //! dropped, so the cycle neither allocates nor frees.
 //!

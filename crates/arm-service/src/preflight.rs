@@ -1,6 +1,6 @@
 //! Preflight host-jitter measurement: before trusting a machine with a real-time run, sleep to
 //! absolute deadlines on the cores the loop will use (like `cyclictest`) and see how late the
-//! wake-ups come. On a VM the host sometimes takes a vCPU away for 10-30 ms; a pause longer
+//! wake-ups come. On a VM the host sometimes takes a vCPU away for milliseconds; a pause longer
 //! than the driver's command watchdog puts the arm into its safe state, and this says how
 //! often to expect that before the run rather than after it.
 //!

@@ -5,8 +5,8 @@
 //! Floats are written in their shortest round-trip form, so the launcher parses back exactly
 //! the bits each process computed (what makes lockstep runs byte-identical to the in-process
 //! simulator). Formatting is most of what the writer threads cost, so floats go through
-//! `zmij` (about 26 ns per f64 on this machine, `ryu` 57 ns, `core::fmt` several times more;
-//! the digits are ryu's, a positive exponent is written `e+21`) and integers through `itoa`.
+//! `zmij` (faster than `ryu` and `core::fmt`, `docs/design/wake-path.md`; the digits are
+//! ryu's, a positive exponent is written `e+21`) and integers through `itoa`.
 //!
 //! [`CsvLog`]: crate::CsvLog
 

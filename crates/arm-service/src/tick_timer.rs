@@ -5,9 +5,9 @@
 //! the CPU (the wait for a command due before the next tick is), the kernel reprograms the
 //! clock-event device when the wait starts and again when a wake-up cancels it; then the
 //! loop's sleep until its tick arms a third. On a VM each reprogramming traps to the
-//! hypervisor (~2 µs here). Arming the tick's timer first makes the wait's timer a later
+//! hypervisor. Arming the tick's timer first makes the wait's timer a later
 //! one: neither its start nor its cancel reprograms anything, and the sleep after the answer
-//! waits on the timer already armed (`docs/wake-path.md`, measured there).
+//! waits on the timer already armed (`docs/design/wake-path.md`, measured there).
 //!
 //! A timerfd, not `clock_nanosleep`: it is armed before the sleep. No crate wraps this
 //! pattern; the timer itself is `nix`'s `TimerFd`.

@@ -66,7 +66,7 @@ struct Args {
     /// What the timing clauses (rate_and_jitter, rate_without_commands) count for. `judge`:
     /// the exit status, like every other clause. `report`: nothing; they are measured and
     /// reported, with the host's steal during their sessions, for a person to judge against
-    /// the host's jitter (a VM's host that pauses a vCPU for 20 ms makes a 20 ms period
+    /// the host's jitter (a VM's host that pauses a vCPU makes a period as long as the pause,
     /// however good the driver). The test suite uses `report`.
     #[arg(long, value_enum, default_value_t = Timing::Judge)]
     timing: Timing,

@@ -3,10 +3,11 @@
 //! break a clause fail exactly that clause.
 //!
 //! The timing clauses (`rate_and_jitter`, `rate_without_commands`) measure how the host
-//! scheduled the driver as much as the driver: on a VM whose host pauses a vCPU for 1-30 ms
-//! now and then, a period can be 30 ms however good the driver. So the suite runs the check
-//! with `--timing report` and asserts only that they were evaluated and reported with their
-//! figures; `scripts/check-driver.sh` and `scripts/bench.sh` measure them for a person to
+//! scheduled the driver as much as the driver: on a VM whose host pauses a vCPU for
+//! milliseconds now and then, a period can be long however good the driver. So the suite
+//! runs the check with `--timing report` and asserts only that they were evaluated and
+//! reported with their figures; `scripts/check-driver.sh` and `scripts/bench.sh` measure
+//! them for a person to
 //! judge against the host's jitter. The behavioural clauses are judged by order and count,
 //! with bounds a stalled host still meets.
 //!

@@ -3,7 +3,7 @@
 //! clauses are measured and reported.
 //!
 //! The bridge ticks on its hardware's clock, and the "hardware" here is the emulator, an
-//! ordinary process on a VM whose host pauses a vCPU for 1-30 ms now and then. Its rate and
+//! ordinary process on a VM whose host pauses a vCPU for milliseconds now and then. Its rate and
 //! jitter are the host's as much as the bridge's, so the check runs with `--timing report`
 //! (see `check_sim.rs`), and the emulator runs SCHED_FIFO (`--robot-arg=--rt-priority`) as a
 //! robot controller's clock would. A robot that stops streaming is a driver fault for the

@@ -61,8 +61,8 @@ pub struct Args {
     #[arg(long)]
     pub in_process: bool,
     /// How estimator, controller and plant wait for samples. Default: `futex` in realtime
-    /// (the fastest blocking wake, see docs/wake-path.md), `yield` in lockstep (no idle
-    /// time to save; 1.5-2x the cycles per second of a blocking wake).
+    /// (the fastest blocking wake, see docs/design/wake-path.md), `yield` in lockstep (no
+    /// idle time to save; more cycles per second than a blocking wake, docs/benchmarks.md).
     #[arg(long, value_enum)]
     pub wait: Option<WaitStrategy>,
     /// SCHED_FIFO priority of the loop threads (0 = ordinary scheduling): the estimator runs
@@ -71,7 +71,7 @@ pub struct Args {
     /// sender, so a stage's logging runs after the driver holds its command, and a runaway
     /// estimator or controller cannot starve the driver's watchdog. Ignored with
     /// `--wait busy|yield` (spinning FIFO threads starve their core-mates and run into the
-    /// kernel's RT throttling: ~950 ms stalls measured) and in lockstep (no deadlines; a
+    /// kernel's RT throttling) and in lockstep (no deadlines; a
     /// saturated FIFO ring would starve the log writers).
     #[arg(long, default_value_t = DEFAULT_RT_PRIORITY, value_parser = clap::value_parser!(u8).range(0..=97))]
     pub rt_priority: u8,
@@ -83,11 +83,10 @@ pub struct Args {
     #[arg(long, value_enum)]
     pub placement: Option<Placement>,
     /// The benchmark's low-latency option: `--wait yield --placement spread` unless those are
-    /// given. Loop p50 ~8 µs instead of ~40 µs, but both cores spin at 100 % and the tails
-    /// are longer (p99.99 ~3 ms against ~0.4-0.8 ms; bench/results/latest.md). Spinning
-    /// without FIFO on two cores, a stage can lose its vCPU to the host for 10-40 ms while the
-    /// simulated arm runs on; for long runs on a shared VM raise
-    /// `safety.command_timeout_periods` to 100 (README).
+    /// given. The lowest loop latency, but both cores spin at 100 % and the tails are longer
+    /// (docs/benchmarks.md). Spinning without FIFO on two cores, a stage can lose its vCPU to
+    /// the host while the simulated arm runs on; for long runs on a shared VM raise
+    /// `safety.command_timeout_periods` to 100 (docs/running.md).
     #[arg(long)]
     pub low_latency: bool,
     /// Pin the plant to this core.

@@ -267,9 +267,8 @@ impl Tally {
     ///   with no delay of the checker's measured (only the driver's stamps say they were
     ///   late): together at most 1 % of those judged plus the periods the host took from
     ///   the VM (`stolen_periods`, from /proc/stat steal), one or two per stall of the
-    ///   driver on a quiet host, and no more than the host took on a busy one. A
-    ///   fresh-clone CI run whose host stole 530 ms of a 2.2 s session excused 27 of 1996
-    ///   commands, over the plain 1 %.
+    ///   driver on a quiet host, and no more than the host took on a busy one; on a busy
+    ///   host that can be more than the plain 1 %.
     ///
     /// So a driver whose stamps make half its commands look late fails. Commands on ticks
     /// that started on time and sent in time are never excused.
