@@ -126,7 +126,7 @@ fn no_ndo_offset_equals_independent_dc_gain() {
     }
     // With the NDO the offset shrinks more than tenfold. It does not vanish: the observer is
     // driven by the applied torque and does not see the disturbance, so its speed estimates
-    // keep a small static bias that the LQR acts on (see README, "What we found").
+    // keep a small static bias that the LQR acts on (see docs/results.md, "What we found").
     let run_ndo = simulate(&s, true).unwrap();
     let l = run_ndo.records.last().unwrap();
     for i in 0..2 {

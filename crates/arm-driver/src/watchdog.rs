@@ -108,7 +108,7 @@ mod tests {
 
     const P: u64 = 1_000_000;
 
-    /// The rule as the README and the driver contract word it: after the last applied
+    /// The rule as `docs/safety.md` and the driver contract word it: after the last applied
     /// command, the 20th tick in a row without a fresh one is the first in the safe state;
     /// the 19 before it hold the last torque.
     #[test]

@@ -44,7 +44,7 @@ pub const fn default_placement(low_latency: bool) -> Placement {
 }
 
 /// Default wait (`--wait`): the doorbell futex in realtime (the fastest blocking wake, see
-/// docs/wake-path.md), `yield` in lockstep (no idle time to save) and with `--low-latency`.
+/// docs/design/wake-path.md), `yield` in lockstep (no idle time to save) and with `--low-latency`.
 pub fn default_wait(mode: RunMode, low_latency: bool) -> WaitStrategy {
     if low_latency {
         WaitStrategy::Yield

@@ -10,7 +10,7 @@
 //! reports what it removed.
 //!
 //! Before any of that, [`check_domain_files`] refuses a domain whose files another local user
-//! created or can change (`docs/shared-memory-access.md`).
+//! created or can change (`docs/design/shared-memory-access.md`).
 
 use std::time::Duration;
 
@@ -247,7 +247,7 @@ fn dir_problem(meta: &std::fs::Metadata, euid: u32) -> Option<&'static str> {
 /// run of the domain from starting), and the doorbells' names are ours. Another local user
 /// can create any of them first in the world-writable `/dev/shm`. This check finds such a
 /// file before start; what it cannot close (a file created between this check and
-/// iceoryx2's open) is in `docs/shared-memory-access.md`. Our doorbells check their own
+/// iceoryx2's open) is in `docs/design/shared-memory-access.md`. Our doorbells check their own
 /// files on the descriptor they map (`arm_doorbell`).
 pub fn check_domain_files(domain: &str) -> Result<(), NodeSetupError> {
     let euid = nix::unistd::geteuid().as_raw();

@@ -2,8 +2,8 @@
 //! What iceoryx2 and the stack create for a domain is not accessible to other users of the
 //! machine: the shared-memory segments, doorbells, event sockets and service/node files are
 //! owner-only (0600 or less), and the directories holding them give others no access (or,
-//! where others may create files, as in a `1777` root, cannot be changed by them). README
-//! "Access" states this; `docs/shared-memory-access.md` says what it does not cover.
+//! where others may create files, as in a `1777` root, cannot be changed by them).
+//! `docs/safety.md` states this; `docs/design/shared-memory-access.md` what it does not cover.
 //!
 //! Every kind of file is created: sample services with a doorbell, an event listener and
 //! notifier (the `Event` wait), and `arm/params` with a server, a client, one request and

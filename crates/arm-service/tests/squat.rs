@@ -2,7 +2,7 @@
 //! Another local user (`nobody`, in a real process started with `runuser`) creates files of
 //! a domain before our processes do: a doorbell, and iceoryx2's node counter
 //! (`…global_mgmt`). Neither may be adopted; each is refused with an error that names the
-//! file and its owner (`docs/shared-memory-access.md`).
+//! file and its owner (`docs/design/shared-memory-access.md`).
 //!
 //! These tests need root (to run the attacker as `nobody`) and the user `nobody`; without
 //! them they fail, saying so, rather than pass without testing anything.

@@ -177,7 +177,7 @@ fn arm_top_shows_the_running_loop_in_a_terminal_and_detaches_on_q() {
     keep_screen(&dir);
 }
 
-/// `ARM_TOP_SCREEN=<file>` keeps the captured screen (the README's capture comes from it).
+/// `ARM_TOP_SCREEN=<file>` keeps the captured screen (docs/live-tools.md shows one).
 fn keep_screen(dir: &Path) {
     if let Ok(to) = std::env::var("ARM_TOP_SCREEN") {
         std::fs::copy(dir.join("screen.txt"), to).unwrap();

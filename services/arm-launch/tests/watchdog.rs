@@ -1,5 +1,5 @@
 #![allow(clippy::unwrap_used)]
-//! The watchdog's rule as the README and the driver contract word it, on the real
+//! The watchdog's rule as `docs/safety.md` and the driver contract word it, on the real
 //! processes over real iceoryx2: after the last applied command, the 20th tick in a row
 //! without a fresh one (`safety.command_timeout_periods` = 20) is the first in the safe
 //! state, and 19 in a row are tolerated.
