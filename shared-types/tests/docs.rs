@@ -163,14 +163,12 @@ fn broken(root: &Path, file: &Path, target: &str) -> Option<String> {
     }
     let mut resolved = file.parent().expect("a file has a folder").to_path_buf();
     for part in Path::new(path).components() {
-        match part {
-            Component::ParentDir => {
-                if !resolved.pop() {
-                    return Some("leaves the file system root".into());
-                }
+        if part == Component::ParentDir {
+            if !resolved.pop() {
+                return Some("leaves the file system root".into());
             }
-            Component::Normal(p) => resolved.push(p),
-            _ => {}
+        } else if let Component::Normal(p) = part {
+            resolved.push(p);
         }
     }
     if !resolved.starts_with(root) {
