@@ -146,9 +146,10 @@ struct Planner<'a> {
     base: &'a Scenario,
     /// Warm-up before anything is provoked: 0.1 s, at least 50 ticks.
     warm: u64,
-    /// Three injections 0.1 s apart (at least 20 ticks): a command the checker itself sent
-    /// too late proves nothing and is left out, and an isolated host stall cannot spoil all
-    /// three.
+    /// [`INJECTIONS`] injections 0.05 s apart (at least 20 ticks): a command the checker
+    /// itself sent too late proves nothing and is left out, and a clause needs more judged
+    /// than left out, so there are enough that a loaded host (a build next to the check)
+    /// spoiling a few does not leave the clause without evidence.
     spacing: u64,
     /// The base scenario with a wide watchdog, for the sessions that do not test it.
     widened: Scenario,
@@ -168,7 +169,7 @@ impl<'a> Planner<'a> {
         Self {
             base,
             warm: ticks(0.1).max(50),
-            spacing: ticks(0.1).max(20),
+            spacing: ticks(0.05).max(20),
             widened,
         }
     }
@@ -180,16 +181,17 @@ impl<'a> Planner<'a> {
         s
     }
 
-    /// Three injections of `kind` after the warm-up: into the first joint, the last, all.
+    /// [`INJECTIONS`] injections of `kind` after the warm-up, in turn into the first joint,
+    /// the last and all, with `values` in the same turn.
     fn inject(&self, kind: CmdKind, values: [f64; 3]) -> Plan {
         let links = [Some(0), Some(self.base.n() - 1), None];
         Plan::Inject {
-            at: (0..3)
+            at: (0..INJECTIONS)
                 .map(|i| {
                     let injection = Injection {
                         kind,
-                        link: links[i],
-                        value: values[i],
+                        link: links[i % 3],
+                        value: values[i % 3],
                     };
                     (self.warm + self.spacing * i as u64, injection)
                 })
@@ -199,9 +201,12 @@ impl<'a> Planner<'a> {
 
     /// Cycles of an injection session: past the last injection.
     fn injected_cycles(&self) -> u64 {
-        self.warm + 2 * self.spacing + 40
+        self.warm + (INJECTIONS as u64 - 1) * self.spacing + 40
     }
 }
+
+/// Invalid commands per injection session.
+const INJECTIONS: usize = 12;
 
 /// `s` seconds in ticks of `scenario` (at least 1).
 fn ticks(scenario: &Scenario, s: f64) -> u64 {
@@ -365,14 +370,15 @@ mod tests {
                 _ => assert_eq!(p, 1000, "{}", s.name),
             }
         }
-        // The injections lie 100 ticks apart, and the session runs past the last one.
+        // The injections lie 50 ticks apart, and the session runs past the last one.
         let nan = specs.iter().find(|s| s.name == "nan").unwrap();
         let Plan::Inject { at } = &nan.plan else {
             panic!("{:?}", nan.plan)
         };
         let seqs: Vec<u64> = at.iter().map(|(k, _)| *k).collect();
-        assert_eq!(seqs, [100, 200, 300]);
-        assert!(nan.cycles > 300 + 2, "{}", nan.cycles);
+        let want: Vec<u64> = (0..12).map(|i| 100 + 50 * i).collect();
+        assert_eq!(seqs, want);
+        assert!(nan.cycles > 650 + 2, "{}", nan.cycles);
     }
 
     #[test]
