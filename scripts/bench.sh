@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Benchmarks (not part of the test suite): builds release and runs `arm-bench run`, which
-# measures the closed loop through the three processes (plant → estimator → controller over
+# measures the closed loop through the three processes (driver → estimator → controller over
 # iceoryx2) at 1, 2, 5 and 10 kHz, every wait strategy × core placement, 2/4/7/16 links and
 # lockstep throughput, next to its baselines in the same run (bare iceoryx2 ring and
 # ping-pong, the ring over Unix domain sockets, the in-process control cycle, a host-jitter
@@ -16,6 +16,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh >&2
-cargo build --release --quiet -p arm-launch -p arm-plant -p arm-estimator -p arm-controller -p bench \
+cargo build --release --quiet -p arm-launch -p arm-driver-sim -p arm-estimator -p arm-controller -p bench \
     -p arm-record -p arm-top
 exec "${CARGO_TARGET_DIR:-target}/release/arm-bench" run "$@"

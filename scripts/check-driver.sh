@@ -15,7 +15,7 @@
 # Usage: scripts/check-driver.sh [--driver sim|udp|PATH] [--json FILE] [--config FILE]
 #                                [--driver-arg ARG]... [--only CLAUSE,...] [--list]
 #                                [--timing judge|report] ...
-#   sim   arm-plant, the simulated arm (default)
+#   sim   arm-driver-sim, the simulated arm (default)
 #   udp   arm-driver-udp bridging to the robot emulator arm-robot-emu (started per session)
 #   PATH  any executable speaking the driver contract
 # Every option is passed to arm-check-driver; `scripts/check-driver.sh --help` lists them all.
@@ -36,9 +36,9 @@ done
 (
     cd "$root"
     bash scripts/setup.sh >&2
-    cargo build --release --quiet -p arm-checker -p arm-plant
+    cargo build --release --quiet -p arm-check-driver -p arm-driver-sim
     if [[ "$driver" == udp ]]; then
-        cargo build --release --quiet -p arm-udp --bin arm-driver-udp --bin arm-robot-emu
+        cargo build --release --quiet -p arm-driver-udp -p arm-robot-emu
     fi
 )
 target="${CARGO_TARGET_DIR:-target}"

@@ -73,13 +73,13 @@ PARAM_THREAD = re.compile(r"^(estimator|controller)-par")
 
 
 def process_of(comm):
-    """Groups threads into their process by name (`csv:plant.csv` → arm-plant, ...)."""
+    """Groups threads into their process by name (`csv:driver.csv` → arm-driver-sim, ...)."""
     m = PARAM_THREAD.match(comm)
     if m:
         return "arm-" + m.group(1)
     if comm.startswith("csv:"):
         stem = comm[4:].split(".")[0]
-        return {"plant": "arm-plant", "estimator": "arm-estimator",
+        return {"driver": "arm-driver-sim", "estimator": "arm-estimator",
                 "controller": "arm-controller"}.get(stem, comm)
     return comm
 
@@ -169,19 +169,19 @@ def summary_lines(path):
         return [f"(no summary: {e})", ""]
     lat = d.get("latency_ns", {})
     out = ["The run's own figures (summary.json), p50 / p99 µs:", ""]
-    out.append("| loop | plant→estimator | estimator→controller | controller→plant "
-               "| estimator compute | controller compute | cycles/s | CPU % (plant / est / ctl) |")
+    out.append("| loop | driver→estimator | estimator→controller | controller→driver "
+               "| estimator compute | controller compute | cycles/s | CPU % (driver / est / ctl) |")
     out.append("|---|---|---|---|---|---|---|---|")
     f = lambda k: (f"{lat[k]['p50_ns'] / 1e3:.1f} / {lat[k]['p99_ns'] / 1e3:.1f}" if k in lat else "–")
     procs = d.get("processes", {})
     cps = "–"
-    wall = procs.get("plant", {}).get("wall_s")
+    wall = procs.get("driver", {}).get("wall_s")
     if d.get("mode") == "lockstep" and wall:
         cps = f"{d.get('cycles', 0) / wall:,.0f}"
-    cpu = " / ".join(f"{procs[p]['cpu_pct']:.1f}" for p in ("plant", "estimator", "controller")
+    cpu = " / ".join(f"{procs[p]['cpu_pct']:.1f}" for p in ("driver", "estimator", "controller")
                      if p in procs)
-    out.append(f"| {f('loop')} | {f('plant_to_estimator')} | {f('estimator_to_controller')} "
-               f"| {f('controller_to_plant')} | {f('estimator_compute')} "
+    out.append(f"| {f('loop')} | {f('driver_to_estimator')} | {f('estimator_to_controller')} "
+               f"| {f('controller_to_driver')} | {f('estimator_compute')} "
                f"| {f('controller_compute')} | {cps} | {cpu} |")
     out.append("")
     return out

@@ -25,7 +25,7 @@
 //!    default loop and the UDS ring at 1 kHz on core 0, the side-by-side pairs and the
 //!    low-latency loop with its UDS ring).
 //!
-//! Ring and UDS stages get the launcher's SCHED_FIFO steps in paced runs: A (plant's seat)
+//! Ring and UDS stages get the launcher's SCHED_FIFO steps in paced runs: A (driver's seat)
 //! base + 2, C (controller's) base + 1, B (estimator's) base, so that each hand-off on one
 //! core preempts the sender as in the loop; unpaced runs use ordinary scheduling. "The
 //! default configuration" is the launcher's own ([`arm_service::launch`]).
@@ -82,14 +82,14 @@ pub struct RunArgs {
     /// iceoryx2 domain all runs use, one after the other.
     #[arg(long, default_value = "armbench", value_parser = arm_service::parse_domain)]
     pub domain: String,
-    /// Folder with arm-launch, arm-plant, ... (default: next to this executable).
+    /// Folder with arm-launch, arm-driver-sim, ... (default: next to this executable).
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
     /// Wait strategies to sweep.
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = [WaitStrategy::Futex, WaitStrategy::Event, WaitStrategy::Yield, WaitStrategy::Busy, WaitStrategy::SpinBlock])]
     pub strategies: Vec<WaitStrategy>,
     /// Placements to sweep.
-    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [Placement::SameCore, Placement::PlantAlone, Placement::Spread])]
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [Placement::SameCore, Placement::DriverAlone, Placement::Spread])]
     pub placements: Vec<Placement>,
     /// Loop rates [Hz]; the first is the sweep's, the highest gets --long-cycles.
     #[arg(long, value_delimiter = ',', default_values_t = [1000.0, 2000.0, 5000.0, 10000.0])]

@@ -1,7 +1,7 @@
 //! `arm-bench`: what the arm control stack costs, measured on this machine.
 //!
 //! `scripts/bench.sh` builds release and runs `arm-bench run`, which measures the real stack
-//! (plant, estimator and controller as three processes over iceoryx2, through `arm-launch`)
+//! (driver, estimator and controller as three processes over iceoryx2, through `arm-launch`)
 //! and, in the same run, the baselines it is judged against: a bare iceoryx2 ring of three
 //! processes forwarding the same payloads, a bare iceoryx2 ping-pong, the same ring over Unix
 //! domain sockets, the in-process control cycle and a host-jitter meter. It sweeps the wait

@@ -35,9 +35,9 @@ const CONNECT_WITHIN: Duration = Duration::from_secs(30);
 
 /// The hops of a three-stage ring, as the loop names them: index into [`Answer::lat`].
 pub const RING_HOPS: &[(&str, usize)] = &[
-    ("plant_to_estimator", 0),
+    ("driver_to_estimator", 0),
     ("estimator_to_controller", 1),
-    ("controller_to_plant", 2),
+    ("controller_to_driver", 2),
 ];
 
 /// What one wait produced.

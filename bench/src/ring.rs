@@ -35,7 +35,7 @@ const PINGPONG_HOPS: &[(&str, usize)] = &[("ping_to_pong", 0), ("pong_to_ping", 
 /// Which part of a ring or ping-pong this process plays.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Stage {
-    /// The head (plant's seat): publishes `SensorSample` k on its tick, waits for
+    /// The head (driver's seat): publishes `SensorSample` k on its tick, waits for
     /// `TorqueCommand` k, records the round trip and the hops.
     A,
     /// `SensorSample` → `StateEstimate` (estimator's seat).

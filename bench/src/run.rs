@@ -9,7 +9,7 @@ use crate::stats::LatencySummary;
 
 /// Entry names of the closed loop and of each baseline.
 pub mod names {
-    /// The real stack: plant → estimator → controller → plant, three processes.
+    /// The real stack: driver → estimator → controller → driver, three processes.
     pub const LOOP: &str = "loop";
     /// Bare iceoryx2 three-process ring, forwarding only.
     pub const ICEORYX2_RING: &str = "iceoryx2_ring";
@@ -78,7 +78,7 @@ pub struct Run {
     /// Wait strategy (`futex`, `busy`, `yield`, `event`, `spin-block`; `blocking` for
     /// sockets; the wake variant for `wake_floor`; `none` where nothing waits).
     pub strategy: String,
-    /// Core placement (`same-core`, `plant-alone`, `spread`, or the cores used).
+    /// Core placement (`same-core`, `driver-alone`, `spread`, or the cores used).
     pub placement: String,
     /// Loop rate \[Hz\]; `null` when unpaced.
     pub rate_hz: Option<f64>,

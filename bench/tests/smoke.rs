@@ -42,7 +42,12 @@ const NAMES: [&str; 10] = [
 fn bench_run_writes_json_with_the_required_keys() {
     let exe = PathBuf::from(env!("CARGO_BIN_EXE_arm-bench"));
     let bin_dir = exe.parent().expect("bin dir");
-    for b in ["arm-launch", "arm-plant", "arm-estimator", "arm-controller"] {
+    for b in [
+        "arm-launch",
+        "arm-driver-sim",
+        "arm-estimator",
+        "arm-controller",
+    ] {
         assert!(
             bin_dir.join(b).exists(),
             "{} missing: build the binaries first (`cargo build --workspace --bins`, as scripts/test.sh does)",

@@ -1,4 +1,4 @@
-//! The sample types exchanged between plant, estimator and controller.
+//! The sample types exchanged between driver, estimator and controller.
 //!
 //! Every type here lives in iceoryx2 shared memory and is read by another process, possibly
 //! one built from a different commit. So the rules are strict:

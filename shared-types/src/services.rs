@@ -41,11 +41,11 @@ pub type SampleService<T> = publish_subscribe::PortFactory<Ipc, T, ()>;
 /// Port factory of a wake-up (event) service.
 pub type WakeService = event::PortFactory<Ipc>;
 
-/// Sensor samples, plant → estimator (and loggers).
+/// Sensor samples, driver → estimator (and loggers).
 pub const SENSOR_SERVICE: &str = "arm/sensor";
 /// State estimates, estimator → controller (and loggers).
 pub const ESTIMATE_SERVICE: &str = "arm/estimate";
-/// Torque commands, controller → plant (and loggers).
+/// Torque commands, controller → driver (and loggers).
 pub const COMMAND_SERVICE: &str = "arm/command";
 /// Wake-up events sent after every sensor sample.
 pub const SENSOR_WAKE_SERVICE: &str = "arm/sensor/wake";

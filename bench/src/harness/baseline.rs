@@ -20,7 +20,7 @@ use crate::role::RoleResult;
 use crate::run::{names, Run};
 
 /// The SCHED_FIFO priority of ring/UDS stage `role` on base priority `base`, stepped like the
-/// launcher's: A (plant's seat) base + 2, C (controller's) base + 1, B (estimator's) base;
+/// launcher's: A (driver's seat) base + 2, C (controller's) base + 1, B (estimator's) base;
 /// 0 (ordinary scheduling) for all when `base` is 0.
 pub(super) fn stage_rt(base: u8, role: &str) -> u8 {
     if base == 0 {
@@ -329,7 +329,7 @@ mod tests {
         assert_eq!(
             ["a", "b", "c"].map(|r| stage_rt(20, r)),
             [22, 20, 21],
-            "plant seat highest, then controller, then estimator"
+            "driver seat highest, then controller, then estimator"
         );
         assert_eq!(["a", "b", "c"].map(|r| stage_rt(0, r)), [0, 0, 0]);
         assert_eq!(stage_rt(98, "a"), 99);

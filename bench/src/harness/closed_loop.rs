@@ -1,6 +1,6 @@
 //! The real stack in `arm-launch run`s: one scenario file and launch per entry, read back
 //! from the launcher's `summary.json` (as [`arm_report::summary::Summary`]), the plant's
-//! `plant_summary.json` (as [`arm_schema::DriverSummary`]) and `timing.csv`.
+//! `driver_summary.json` (as [`arm_schema::DriverSummary`]) and `timing.csv`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -101,7 +101,7 @@ impl Harness {
         let ok = match read_json::<Summary>(&out.join("summary.json")) {
             Ok(v) => {
                 fill_from_summary(&mut run, &v, c.lockstep, wall, cpu_children);
-                plant_cycles(&mut run, &out, c.lockstep);
+                driver_cycles(&mut run, &out, c.lockstep);
                 if !c.lockstep {
                     strict_misses(&mut run, &out.join("timing.csv"), c.rate);
                 }
@@ -237,10 +237,10 @@ fn set_misses(run: &mut Run, misses: Option<u64>, host: Option<u64>, cycles: u64
     }
 }
 
-/// `summary.json` counts the cycles logged to plant.csv; the plant's own count includes
+/// `summary.json` counts the cycles logged to driver.csv; the plant's own count includes
 /// rows its CSV writer had to drop: that one is the entry's.
-fn plant_cycles(run: &mut Run, out: &Path, lockstep: bool) {
-    let path = out.join("plant_summary.json");
+fn driver_cycles(run: &mut Run, out: &Path, lockstep: bool) {
+    let path = out.join("driver_summary.json");
     match read_json::<DriverSummary>(&path) {
         Ok(p) if p.cycles > run.cycles => {
             run.extra.insert("cycles_logged".into(), json!(run.cycles));
@@ -293,7 +293,7 @@ fn fill_from_summary(run: &mut Run, v: &Summary, lockstep: bool, wall: f64, cpu_
     let procs = v.processes.as_ref().unwrap_or(&no_processes);
     fill_cpu(run, procs, wall, cpu_children);
     if lockstep && v.cycles > 0 {
-        fill_throughput(run, procs.get("plant"), wall);
+        fill_throughput(run, procs.get("driver"), wall);
     }
     if let Some(ss) = &v.safe_stop {
         let ss = serde_json::to_value(ss).unwrap_or_default();
@@ -310,9 +310,9 @@ fn fill_latency(run: &mut Run, lat: &BTreeMap<String, LatencySummary>) {
         run.set_stats(s);
     }
     for k in [
-        "plant_to_estimator",
+        "driver_to_estimator",
         "estimator_to_controller",
-        "controller_to_plant",
+        "controller_to_driver",
     ] {
         if let Some(s) = lat.get(k) {
             run.hops.insert(k.to_owned(), *s);
@@ -332,7 +332,7 @@ fn fill_latency(run: &mut Run, lat: &BTreeMap<String, LatencySummary>) {
 /// report, the launch's whole CPU time over its wall time.
 fn fill_cpu(run: &mut Run, procs: &BTreeMap<String, LoopCost>, wall: f64, cpu_children: f64) {
     let mut all_cpu = Some(0.0);
-    for p in ["plant", "estimator", "controller"] {
+    for p in ["driver", "estimator", "controller"] {
         let Some(cost) = procs.get(p) else {
             all_cpu = None;
             run.allocs_per_cycle.insert(p.to_owned(), None);
@@ -371,7 +371,7 @@ fn fill_throughput(run: &mut Run, plant: Option<&LoopCost>, wall: f64) {
             run.cycles_per_s = Some(run.cycles as f64 / w);
             run.extra.insert(
                 "cycles_per_s_source".into(),
-                json!("processes.plant.wall_s"),
+                json!("processes.driver.wall_s"),
             );
         }
         None => {

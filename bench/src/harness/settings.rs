@@ -16,7 +16,7 @@ pub enum Placement {
     /// All on core 0.
     SameCore,
     /// Plant (A) on core 1, estimator and controller (B, C) on core 0.
-    PlantAlone,
+    DriverAlone,
     /// Plant and controller (A, C) on core 0, estimator (B) on core 1.
     Spread,
 }
@@ -26,7 +26,7 @@ impl Placement {
     pub fn launch(self) -> launch::Placement {
         match self {
             Self::SameCore => launch::Placement::SameCore,
-            Self::PlantAlone => launch::Placement::PlantAlone,
+            Self::DriverAlone => launch::Placement::DriverAlone,
             Self::Spread => launch::Placement::Spread,
         }
     }
@@ -53,11 +53,11 @@ impl Placement {
             .find(|p| p.name() == s)
     }
 
-    /// Cores of [plant/A, estimator/B, controller/C], clamped to the cores there are.
+    /// Cores of [driver/A, estimator/B, controller/C], clamped to the cores there are.
     pub fn cores(self) -> [usize; 3] {
         let c = match self {
             Self::SameCore => [0, 0, 0],
-            Self::PlantAlone => [1, 0, 0],
+            Self::DriverAlone => [1, 0, 0],
             Self::Spread => [0, 1, 0],
         };
         let n = available_cores();
@@ -69,7 +69,7 @@ impl Placement {
         let c = self.cores();
         match self {
             Self::SameCore => [c[0], c[0]],
-            Self::PlantAlone | Self::Spread => [c[0], c[1]],
+            Self::DriverAlone | Self::Spread => [c[0], c[1]],
         }
     }
 }
@@ -193,13 +193,13 @@ mod tests {
         let n = available_cores();
         assert_eq!(Placement::SameCore.cores(), [0, 0, 0]);
         if n >= 2 {
-            assert_eq!(Placement::PlantAlone.cores(), [1, 0, 0]);
+            assert_eq!(Placement::DriverAlone.cores(), [1, 0, 0]);
             assert_eq!(Placement::Spread.cores(), [0, 1, 0]);
             assert_eq!(Placement::Spread.pair(), [0, 1]);
         }
         assert_eq!(
-            Placement::from_name("plant-alone"),
-            Some(Placement::PlantAlone)
+            Placement::from_name("driver-alone"),
+            Some(Placement::DriverAlone)
         );
         for p in Placement::value_variants() {
             let clap_name = p.to_possible_value().map(|v| v.get_name().to_owned());

@@ -51,7 +51,7 @@ fn header(rep: &Report, s: &mut String) {
     );
     let _ = writeln!(
         s,
-        "Launcher default: `--wait {} --placement {}` (rows marked **default**). Latencies in µs; loop = sensor sample k published → command k received by the plant. CPU in % of one core, all processes of the row together. Allocations per cycle: plant / estimator / controller (loop) or per stage.\n",
+        "Launcher default: `--wait {} --placement {}` (rows marked **default**). Latencies in µs; loop = sensor sample k published → command k received by the plant. CPU in % of one core, all processes of the row together. Allocations per cycle: driver / estimator / controller (loop) or per stage.\n",
         rep.launcher_default.get("strategy").map_or("?", String::as_str),
         rep.launcher_default.get("placement").map_or("?", String::as_str)
     );
@@ -318,7 +318,7 @@ fn hops(rep: &Report, s: &mut String, rate0: Option<f64>) {
         "\n## Hops and compute at {} (p50 / p99 / p99.99 µs)\n",
         rate_s(rate0)
     );
-    let _ = writeln!(s, "| config | plant→estimator | estimator→controller | controller→plant | estimator compute | controller compute | CPU plant / est / ctl % |");
+    let _ = writeln!(s, "| config | driver→estimator | estimator→controller | controller→driver | estimator compute | controller compute | CPU driver / est / ctl % |");
     let _ = writeln!(s, "|---|---|---|---|---|---|---|");
     let three = |st: Option<&crate::stats::LatencySummary>| {
         st.map_or("–".into(), |x| {
@@ -338,7 +338,7 @@ fn hops(rep: &Report, s: &mut String, rate0: Option<f64>) {
         })
         .filter(|r| r.same_rate(rate0) && r.n_links.unwrap_or(2) == 2)
     {
-        let cpu = ["plant", "estimator", "controller", "a", "b", "c"]
+        let cpu = ["driver", "estimator", "controller", "a", "b", "c"]
             .iter()
             .filter_map(|k| r.cpu_pct_by_process.get(*k))
             .map(|v| format!("{v:.1}"))
@@ -350,9 +350,9 @@ fn hops(rep: &Report, s: &mut String, rate0: Option<f64>) {
             r.name,
             r.strategy,
             r.placement,
-            three(r.hops.get("plant_to_estimator")),
+            three(r.hops.get("driver_to_estimator")),
             three(r.hops.get("estimator_to_controller")),
-            three(r.hops.get("controller_to_plant")),
+            three(r.hops.get("controller_to_driver")),
             three(r.compute.get("estimator")),
             three(r.compute.get("controller")),
             cpu

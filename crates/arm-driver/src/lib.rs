@@ -14,7 +14,7 @@
 //! - the stale-command watchdog and the safe state (zero torque or hold), re-arm on a
 //!   command flagged [`TorqueCommand::FLAG_REARM`];
 //! - the per-cycle CSV log (off the loop thread), latency histograms, CPU and allocation
-//!   cost, and `plant_summary.json` ([`DriverSummary`]) with what happened (`safe_stop`);
+//!   cost, and `driver_summary.json` ([`DriverSummary`]) with what happened (`safe_stop`);
 //! - whichever way the loop ends (its last tick, a signal, a driver error, a panic): the safe
 //!   state unless the run finished cleanly, the final `FLAG_STOPPING` sample and
 //!   [`Driver::shutdown`].
@@ -22,7 +22,7 @@
 //! A driver reads only the [`DriverConfig`] sections of the scenario file (`[arm] n_links`,
 //! `[timing]`, `[safety]`); it does not depend on the math crate.
 //!
-//! The simulated arm (`arm-plant`) is one implementation; `arm-driver-udp` (a UDP bridge
+//! The simulated arm (`arm-driver-sim`) is one implementation; `arm-driver-udp` (a UDP bridge
 //! to a robot controller) is another.
 //!
 //! ```no_run
@@ -251,7 +251,7 @@ pub trait Driver {
         Ok(())
     }
 
-    /// Driver-specific counters for `plant_summary.json` (e.g. rejected datagrams), read
+    /// Driver-specific counters for `driver_summary.json` (e.g. rejected datagrams), read
     /// once at the end.
     fn counters(&self) -> Vec<(&'static str, u64)> {
         Vec::new()

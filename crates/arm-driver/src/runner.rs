@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use arm_schema::{DriverSummary, StopReason};
-use arm_service::records::PlantRow;
+use arm_service::records::DriverRow;
 use arm_service::{
     create_node, init_tracing, pin_to_cpu, stop_requested, CommonArgs, CsvLog, LoopMeter, SampleRx,
     SampleTx,
@@ -116,18 +116,18 @@ fn wait_for_peers(
     Ok(())
 }
 
-/// `plant.csv` in `--log-dir`, if given.
-fn open_log(args: &DriverArgs, n: usize) -> Result<Option<CsvLog<PlantRow>>> {
+/// `driver.csv` in `--log-dir`, if given.
+fn open_log(args: &DriverArgs, n: usize) -> Result<Option<CsvLog<DriverRow>>> {
     let Some(dir) = &args.common.log_dir else {
         return Ok(None);
     };
     let log = CsvLog::create(
-        dir.join("plant.csv"),
-        &PlantRow::header(n),
-        PlantRow::format,
+        dir.join("driver.csv"),
+        &DriverRow::header(n),
+        DriverRow::format,
         1 << 14,
     )
-    .context("creating plant.csv")?;
+    .context("creating driver.csv")?;
     Ok(Some(log))
 }
 
@@ -158,7 +158,7 @@ fn setup(driver: &impl Driver, config: &DriverConfig, args: &DriverArgs) -> Setu
 }
 
 /// Runs `driver` for the configured run until the last cycle, a signal or a fault; writes
-/// `plant.csv` and `plant_summary.json` into `--log-dir`. A driver fault is returned as an
+/// `driver.csv` and `driver_summary.json` into `--log-dir`. A driver fault is returned as an
 /// error after the logs and summary are written. Whichever way the loop ends, it ends in the
 /// final `FLAG_STOPPING` sample and [`Driver::shutdown`], and in the safe state unless the run
 /// completed or a signal stopped it (the loop runs under a guard that does this on drop).
@@ -219,7 +219,7 @@ pub fn run_driver<D: Driver>(
 }
 
 /// Closes the guard (safe state unless the loop ended cleanly, final sample, shutdown),
-/// flushes `plant.csv` and gathers the summary.
+/// flushes `driver.csv` and gathers the summary.
 fn close<D: Driver>(
     mut g: ExitGuard<'_, D>,
     mut lp: Loop<'_>,
@@ -244,7 +244,7 @@ fn close<D: Driver>(
         info!(cycles = g.cycles, "interrupted; logs flushed");
     }
     let log_dropped = match lp.log.take() {
-        Some(l) => l.finish().context("flushing plant.csv")?.dropped,
+        Some(l) => l.finish().context("flushing driver.csv")?.dropped,
         None => 0,
     };
     Ok(Record {

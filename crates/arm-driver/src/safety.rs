@@ -1,5 +1,5 @@
 //! [`Safety`]: whether the arm is in its safe state, and the record of every entry
-//! (`safe_stop`, `safe_events` of `plant_summary.json`).
+//! (`safe_stop`, `safe_events` of `driver_summary.json`).
 
 use arm_schema::{Fault, SafeAction, SafeStop};
 use arm_service::monotonic_ns;

@@ -1,4 +1,4 @@
-//! What the loop counts and how it becomes `plant_summary.json` ([`DriverSummary`]).
+//! What the loop counts and how it becomes `driver_summary.json` ([`DriverSummary`]).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -25,15 +25,15 @@ pub struct Counters {
 
 /// Names of the hop latencies in `latency_ns`, in the order of [`Latencies::hops`].
 const HOP_NAMES: [&str; 4] = [
-    "plant_to_estimator",
+    "driver_to_estimator",
     "estimator_to_controller",
-    "controller_to_plant",
+    "controller_to_driver",
     "loop",
 ];
 
 /// The loop's latency histograms.
 pub struct Latencies {
-    /// Plant → estimator, estimator → controller, controller → plant, the whole loop [ns]
+    /// Driver → estimator, estimator → controller, controller → driver, the whole loop [ns]
     /// (recorded for each answered tick).
     pub hops: [LatencyRecorder; 4],
     /// How late each tick started (after the host schedule, or the estimated hardware tick).
@@ -110,7 +110,7 @@ impl Record<'_> {
             process: self.process,
             log_dropped: self.log_dropped,
             stale_nodes_removed: self.stale_nodes_removed,
-            plant_overruns: self.overruns,
+            driver_overruns: self.overruns,
             host_stalls: self.host_stalls.0,
             host_stall_total_ns: self.host_stalls.1,
             commands_without_wakeup: self.commands_without_wakeup,
@@ -125,9 +125,9 @@ impl Record<'_> {
     }
 }
 
-/// Writes `plant_summary.json` into `dir`.
+/// Writes `driver_summary.json` into `dir`.
 pub fn write(dir: &Path, s: &DriverSummary) -> Result<()> {
-    let path = dir.join("plant_summary.json");
+    let path = dir.join("driver_summary.json");
     let text = serde_json::to_string_pretty(s)?;
     std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
 }

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::anyhow;
 use arm_schema::{Fault, SafeAction, StopReason};
-use arm_service::records::PlantRow;
+use arm_service::records::DriverRow;
 use arm_service::{monotonic_ns, stop_requested, CsvLog, RecvError, RunMode, SampleRx, WakeMark};
 use shared_types::{
     check_header, SampleHeader, SensorSample, TorqueCommand, MAX_LINKS, NO_COMMAND_SEQ,
@@ -119,7 +119,7 @@ pub struct Loop<'p> {
     pub clock: TickClock,
     pub phase: TickPhase,
     pub peers: PeerWatch,
-    pub log: Option<CsvLog<PlantRow>>,
+    pub log: Option<CsvLog<DriverRow>>,
     pub lat: Latencies,
     pub counters: Counters,
     pub reading: SensorReading,
@@ -132,7 +132,7 @@ pub struct Loop<'p> {
     settle_cost: Duration,
     /// The tick's log row. Cleared after it is logged and filled from the reading once the
     /// command is in, so that neither is between sample k's publish and command k.
-    row: PlantRow,
+    row: DriverRow,
 }
 
 impl<'p> Loop<'p> {
@@ -142,7 +142,7 @@ impl<'p> Loop<'p> {
         cmd_rx: &'p mut SampleRx<TorqueCommand>,
         clock: TickClock,
         peers: PeerWatch,
-        log: Option<CsvLog<PlantRow>>,
+        log: Option<CsvLog<DriverRow>>,
         lat: Latencies,
     ) -> Self {
         let phase = TickPhase::new(clock.period());
@@ -161,7 +161,7 @@ impl<'p> Loop<'p> {
             applied_seq: NO_COMMAND_SEQ,
             u_accepted: [0.0; MAX_LINKS],
             settle_cost: Duration::ZERO,
-            row: PlantRow::zeroed(set_n),
+            row: DriverRow::zeroed(set_n),
         }
     }
 
@@ -487,7 +487,7 @@ impl<'p> Loop<'p> {
             Admission::Flagged => {
                 // No command: the previous torque is held and the watchdog is not fed.
                 s.flagged_commands += 1;
-                self.row.flags |= PlantRow::FLAG_REJECTED;
+                self.row.flags |= DriverRow::FLAG_REJECTED;
                 if s.flagged_commands <= 5 || s.flagged_commands.is_multiple_of(1000) {
                     warn!(
                         seq = t.k,
@@ -498,7 +498,7 @@ impl<'p> Loop<'p> {
             }
             Admission::Rejected { finite, over_limit } => {
                 s.rejected_commands += 1;
-                self.row.flags |= PlantRow::FLAG_REJECTED;
+                self.row.flags |= DriverRow::FLAG_REJECTED;
                 if s.rejected_commands <= 5 || s.rejected_commands.is_multiple_of(1000) {
                     warn!(
                         seq = t.k,
@@ -517,12 +517,12 @@ impl<'p> Loop<'p> {
             } => {
                 if rearmed {
                     s.rearms += 1;
-                    self.row.flags |= PlantRow::FLAG_REARMED;
+                    self.row.flags |= DriverRow::FLAG_REARMED;
                 }
                 self.u_applied = torque;
                 if clamped {
                     s.clamped_commands += 1;
-                    self.row.flags |= PlantRow::FLAG_REJECTED;
+                    self.row.flags |= DriverRow::FLAG_REJECTED;
                 }
                 self.applied_seq = t.k;
                 g.watchdog.fed(t.k, t_rx);
@@ -561,7 +561,7 @@ impl<'p> Loop<'p> {
             if t.host_late {
                 self.counters.deadline_misses_host += 1;
             }
-            self.row.flags |= PlantRow::FLAG_DEADLINE_MISS;
+            self.row.flags |= DriverRow::FLAG_DEADLINE_MISS;
         }
         None
     }
@@ -599,7 +599,7 @@ impl<'p> Loop<'p> {
             }
         }
         if g.safety.is_safe() {
-            self.row.flags |= PlantRow::FLAG_SAFE_STATE;
+            self.row.flags |= DriverRow::FLAG_SAFE_STATE;
             self.applied_seq = NO_COMMAND_SEQ;
             if g.safety.action() == SafeAction::ZeroTorque {
                 self.u_applied = [0.0; MAX_LINKS];
@@ -648,13 +648,13 @@ impl<'p> Loop<'p> {
             row.f[..n].copy_from_slice(&r.f_link_nm[..n]);
             row.f[n..2 * n].copy_from_slice(&r.f_motor_nm[..n]);
             if t.started_late {
-                row.flags |= PlantRow::FLAG_HOST_LATE;
+                row.flags |= DriverRow::FLAG_HOST_LATE;
             }
             row.u[..n].copy_from_slice(&self.u_applied[..n]);
             row.cmd_seq = self.applied_seq;
             l.log(*row, self.set.mode == RunMode::Lockstep);
         }
-        self.row = PlantRow::zeroed(n);
+        self.row = DriverRow::zeroed(n);
         // The next sample's loan and initialisation, so that its publish is only the copy
         // and the send.
         g.tx.prepare();

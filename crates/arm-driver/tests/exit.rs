@@ -217,7 +217,7 @@ fn a_failing_write_ends_in_the_safe_state_the_final_sample_and_shutdown() {
     assert!(stopping(&seen.last) && safe(&seen.last));
     assert_eq!(seen.last.header.seq, 40, "40 ticks completed");
     // The summary is written after a driver fault too.
-    let text = std::fs::read_to_string(dir.join("plant_summary.json")).unwrap();
+    let text = std::fs::read_to_string(dir.join("driver_summary.json")).unwrap();
     let s: DriverSummary = serde_json::from_str(&text).unwrap();
     assert_eq!(s.stop_reason, StopReason::DriverFault);
     assert_eq!(s.cycles, 40);

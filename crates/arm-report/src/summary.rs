@@ -90,7 +90,7 @@ pub(crate) fn example_loop_cost() -> LoopCost {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct InvalidInputs {
     /// Sensor readings the driver refused (non-finite, or a jump beyond the speed limit):
-    /// `invalid_readings` of `plant_summary.json`; the first is a `sensor_invalid` safe stop.
+    /// `invalid_readings` of `driver_summary.json`; the first is a `sensor_invalid` safe stop.
     pub sensor_readings: u64,
     /// Estimates the estimator published flagged invalid (its input or its result was not
     /// finite): `invalid_inputs` of `estimator_summary.json`.
@@ -525,7 +525,7 @@ mod tests {
         });
         s.latency_ns = Some(BTreeMap::from([("loop".into(), LatencySummary::default())]));
         let cost = example_loop_cost();
-        s.processes = Some(BTreeMap::from([("plant".into(), cost)]));
+        s.processes = Some(BTreeMap::from([("driver".into(), cost)]));
         let v = serde_json::to_value(&s).unwrap();
         let keys = |v: &serde_json::Value| -> Vec<String> {
             let mut k: Vec<String> = v.as_object().unwrap().keys().cloned().collect();
@@ -563,7 +563,7 @@ mod tests {
                 "saturated"
             ]
         );
-        assert_eq!(v["processes"]["plant"]["cpu_pct"], 12.5);
+        assert_eq!(v["processes"]["driver"]["cpu_pct"], 12.5);
         let back: Summary = serde_json::from_value(v).unwrap();
         assert_eq!(back, s);
     }

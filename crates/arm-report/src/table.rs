@@ -422,10 +422,10 @@ mod tests {
             )]
             .into(),
         );
-        s.processes = Some([("plant".to_string(), crate::summary::example_loop_cost())].into());
+        s.processes = Some([("driver".to_string(), crate::summary::example_loop_cost())].into());
         let t = results_table(&[s]);
         assert!(t.contains("12.0/40.5/90.0"));
-        assert!(t.contains("plant: CPU [% of a core] / heap allocations in the loop"));
+        assert!(t.contains("driver: CPU [% of a core] / heap allocations in the loop"));
         assert!(t.contains("12.5 / 3"));
         assert!(t.contains("deadline misses"));
         assert!(t.contains("| none"));

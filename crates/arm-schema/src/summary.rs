@@ -1,5 +1,5 @@
 //! The summary files each process writes at the end of a run (`estimator_summary.json`,
-//! `controller_summary.json`, `plant_summary.json`), typed once here and read back with the
+//! `controller_summary.json`, `driver_summary.json`), typed once here and read back with the
 //! same types by the launcher, the benchmarks and the driver checker: a renamed field is a
 //! compile error or a parse error, never a silent 0. Faults, stop reasons and roles are
 //! enums; their JSON spelling is `snake_case`.
@@ -356,7 +356,7 @@ pub struct ParamChangeRecord {
     pub previous: String,
 }
 
-/// Contents of `plant_summary.json` (every driver writes this file under this name).
+/// Contents of `driver_summary.json` (every driver writes this file under this name).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DriverSummary {
     /// The driver's `Driver::name`.
@@ -398,8 +398,8 @@ pub struct DriverSummary {
     pub safe_stop: Option<SafeStop>,
     /// Every safe-state entry, in order.
     pub safe_events: Vec<SafeStop>,
-    /// Hop and loop latency: `plant_to_estimator`, `estimator_to_controller`,
-    /// `controller_to_plant`, `loop`; and `tick_late` (how late each tick started).
+    /// Hop and loop latency: `driver_to_estimator`, `estimator_to_controller`,
+    /// `controller_to_driver`, `loop`; and `tick_late` (how late each tick started).
     pub latency_ns: BTreeMap<String, LatencySummary>,
     /// CPU and allocations of the loop.
     pub process: LoopCost,
@@ -408,7 +408,7 @@ pub struct DriverSummary {
     /// Stale iceoryx2 nodes of crashed runs removed at start.
     pub stale_nodes_removed: usize,
     /// Times the driver itself was descheduled past a whole period and re-anchored its clock.
-    pub plant_overruns: u64,
+    pub driver_overruns: u64,
     /// Times a simulated arm's driver found itself not run by the host within a tick and
     /// moved the tick's deadline and its schedule by that time.
     pub host_stalls: u64,
@@ -451,7 +451,7 @@ impl DriverSummary {
             process: LoopCost::default(),
             log_dropped: 0,
             stale_nodes_removed: 0,
-            plant_overruns: 0,
+            driver_overruns: 0,
             host_stalls: 0,
             host_stall_total_ns: 0,
             commands_without_wakeup: 0,

@@ -51,7 +51,7 @@ pub struct CommonArgs {
     #[arg(long, value_name = "PATH")]
     pub log_dir: Option<PathBuf>,
 
-    /// `realtime`: the plant paces itself by the clock. `lockstep`: the plant waits for the
+    /// `realtime`: the driver paces itself by the clock. `lockstep`: the driver waits for the
     /// command answering each sample before the next tick (deterministic, as fast as possible).
     #[arg(long, value_enum, default_value_t = RunMode::Realtime)]
     pub mode: RunMode,
@@ -96,7 +96,7 @@ pub enum WaitStrategy {
     SpinBlock,
 }
 
-/// How the plant advances time.
+/// How the driver advances time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum RunMode {

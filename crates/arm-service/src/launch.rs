@@ -11,9 +11,9 @@ pub enum Placement {
     /// All three on core 0: hand-offs are context switches, no cross-core wake-ups
     /// (the best blocking-wake figures in the latency floor).
     SameCore,
-    /// Plant alone on core 1, estimator and controller on core 0.
-    PlantAlone,
-    /// Plant and controller on core 0, estimator on core 1.
+    /// Driver alone on core 1, estimator and controller on core 0.
+    DriverAlone,
+    /// Driver and controller on core 0, estimator on core 1.
     Spread,
     /// No pinning: the scheduler decides.
     None,
@@ -24,7 +24,7 @@ impl Placement {
     pub const fn as_str(self) -> &'static str {
         match self {
             Placement::SameCore => "same-core",
-            Placement::PlantAlone => "plant-alone",
+            Placement::DriverAlone => "driver-alone",
             Placement::Spread => "spread",
             Placement::None => "none",
         }

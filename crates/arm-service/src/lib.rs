@@ -1,4 +1,4 @@
-//! `arm-service`: what every arm service binary (plant, estimator, controller, tools) needs,
+//! `arm-service`: what every arm service binary (driver, estimator, controller, tools) needs,
 //! done once.
 //!
 //! - [`CommonArgs`]: the shared CLI (`--config --domain --cpu --wait --spin-us --log-dir
@@ -34,7 +34,7 @@
 //!             c.t_sensor_publish_ns = s.t_publish_ns;
 //!             c.t_publish_ns = arm_service::monotonic_ns();
 //!         })?,
-//!         Ok(None) => {} // timeout: no plant yet
+//!         Ok(None) => {} // timeout: no driver yet
 //!         Err(RecvError::Stop) => break,
 //!         Err(e) => return Err(e.into()),
 //!     }

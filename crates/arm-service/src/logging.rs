@@ -8,7 +8,7 @@ use tracing_subscriber::fmt::{FmtContext, FormatEvent, FormatFields};
 use tracing_subscriber::registry::LookupSpan;
 use tracing_subscriber::EnvFilter;
 
-/// Prefixes every line with the process name, so the interleaved stderr of plant, estimator
+/// Prefixes every line with the process name, so the interleaved stderr of driver, estimator
 /// and controller stays readable.
 struct WithProcessName<F> {
     name: String,
@@ -32,7 +32,7 @@ where
     }
 }
 
-/// Name of this process's executable (`arm-plant`), or `"?"`.
+/// Name of this process's executable (`arm-driver-sim`), or `"?"`.
 pub fn process_name() -> String {
     std::env::current_exe()
         .ok()

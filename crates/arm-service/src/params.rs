@@ -278,7 +278,7 @@ impl<T> LoopSide<T> {
         at.and_then(|i| self.remove(i))
     }
 
-    /// `s` took effect at cycle `k` (plant time `sim_time_s`); `s.tuning` now holds the old
+    /// `s` took effect at cycle `k` (driver time `sim_time_s`); `s.tuning` now holds the old
     /// state, which goes back to the thread to be dropped there.
     pub fn applied(&mut self, s: Scheduled<T>, k: u64, sim_time_s: f64) {
         self.epoch = s.epoch;

@@ -61,7 +61,7 @@ struct CoreRecord {
 /// there and, if `rt_priority` > 0, under SCHED_FIFO at that priority (a refusal is ignored:
 /// the thread then measures what an ordinary thread gets, which is what the loop would get
 /// too). Each thread sleeps to the absolute deadlines `start + k * period`; after a pause it
-/// skips the deadlines already past (as the plant re-anchors its schedule), so one pause is
+/// skips the deadlines already past (as the driver re-anchors its schedule), so one pause is
 /// one late wake-up, not a burst of them.
 pub fn measure(
     cpus: &[usize],
@@ -271,7 +271,7 @@ pub fn verdict(j: &HostJitter, timeout: Duration, exposed: bool) -> String {
         .map_or(String::new(), |s| format!("; steal {s:.1} %"));
     if !exposed {
         return format!(
-            "{paused} in {window}; plant, estimator and controller share one core, so a host \
+            "{paused} in {window}; driver, estimator and controller share one core, so a host \
              pause stops the simulated arm with its peers and cannot trip the {watchdog}{steal}"
         );
     }

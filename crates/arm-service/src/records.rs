@@ -42,9 +42,9 @@ fn push_ints<I: itoa::Integer>(out: &mut String, values: impl IntoIterator<Item 
     }
 }
 
-/// Plant row for cycle k: the true state at t_k and what was applied over [t_k, t_k+1).
+/// Driver row for cycle k: the true state at t_k and what was applied over [t_k, t_k+1).
 #[derive(Debug, Clone, Copy)]
-pub struct PlantRow {
+pub struct DriverRow {
     /// Links n.
     pub n: u32,
     /// Cycle / sensor sequence number k.
@@ -61,16 +61,16 @@ pub struct PlantRow {
     pub cmd_seq: u64,
     /// `FLAG_*` bits below.
     pub flags: u32,
-    /// Hop latencies [ns]: plant→estimator, estimator→controller, controller→plant, loop.
+    /// Hop latencies [ns]: driver→estimator, estimator→controller, controller→driver, loop.
     pub latency_ns: [u64; 4],
     /// Controller compute time [ns] (from the command).
     pub ctl_compute_ns: u64,
 }
 
-impl PlantRow {
+impl DriverRow {
     /// The command for this cycle missed its deadline (the previous torque was held).
     pub const FLAG_DEADLINE_MISS: u32 = 1 << 0;
-    /// The plant was in its safe state over this cycle.
+    /// The driver was in its safe state over this cycle.
     pub const FLAG_SAFE_STATE: u32 = 1 << 1;
     /// The command was rejected (NaN/inf or beyond a limit) or clamped.
     pub const FLAG_REJECTED: u32 = 1 << 2;
@@ -259,8 +259,8 @@ mod tests {
     use super::*;
 
     #[test]
-    fn plant_row_round_trips_bit_exactly() {
-        let mut r = PlantRow::zeroed(2);
+    fn driver_row_round_trips_bit_exactly() {
+        let mut r = DriverRow::zeroed(2);
         r.seq = 7;
         r.t = 0.007;
         r.x[..8].copy_from_slice(&[
@@ -275,12 +275,12 @@ mod tests {
         ]);
         r.u[1] = -20.123456789012345;
         r.cmd_seq = 6;
-        let mut s = PlantRow::header(2);
+        let mut s = DriverRow::header(2);
         s.push('\n');
-        PlantRow::format(&r, &mut s);
+        DriverRow::format(&r, &mut s);
         let dir = std::env::temp_dir().join(format!("arm-records-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join("plant.csv");
+        let p = dir.join("driver.csv");
         std::fs::write(&p, &s).unwrap();
         let (h, rows) = read_log(&p).unwrap();
         assert_eq!(h.len(), rows[0].len());
@@ -294,15 +294,15 @@ mod tests {
 
     #[test]
     fn rows_spell_integers_and_non_finite_values_the_way_the_reader_parses_them() {
-        let mut r = PlantRow::zeroed(1);
+        let mut r = DriverRow::zeroed(1);
         r.seq = 12;
         r.t = 0.5;
         r.x[..4].copy_from_slice(&[f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -2.0]);
-        r.flags = PlantRow::FLAG_SAFE_STATE;
+        r.flags = DriverRow::FLAG_SAFE_STATE;
         r.latency_ns = [1, 22, 333, 4444];
         r.ctl_compute_ns = 55;
         let mut s = String::new();
-        PlantRow::format(&r, &mut s);
+        DriverRow::format(&r, &mut s);
         // cmd_seq u64::MAX (no command) is written as -1.
         assert_eq!(
             s,
@@ -312,7 +312,7 @@ mod tests {
         assert!(parsed[2].is_nan());
         assert_eq!(parsed[3], f64::INFINITY);
         assert_eq!(parsed[4], f64::NEG_INFINITY);
-        assert_eq!(parsed.len(), PlantRow::header(1).split(',').count());
+        assert_eq!(parsed.len(), DriverRow::header(1).split(',').count());
 
         let e = EstimatorRow {
             n: 1,

@@ -29,7 +29,7 @@
 //! - a stage fed by another stage (the controller, fed by the estimator) stops when that
 //!   stage's publisher has left (`upstream_finished`): the feeding stage stops after the
 //!   driver's final sample or the driver's loss, and this one follows it;
-//! - after no input for the peer timeout (`--plant-timeout-s`, `--peer-timeout-s`) it asks
+//! - after no input for the peer timeout (`--driver-timeout-s`, `--peer-timeout-s`) it asks
 //!   iceoryx2's node registry about the driver. Dead, or gone without a final sample:
 //!   `--on-driver-loss stop` stops (`driver_lost`, exit code 0); `wait` says so once and
 //!   waits, and the next input starts over as in 4.

@@ -66,7 +66,7 @@ pub fn stop_requested() -> bool {
     signalled
 }
 
-/// Requests a stop from inside the process (e.g. the plant's last tick), as if SIGTERM had
+/// Requests a stop from inside the process (e.g. the driver's last tick), as if SIGTERM had
 /// been received. Cannot be undone.
 pub fn request_stop() {
     STOP.store(true, Ordering::Relaxed);

@@ -1,5 +1,5 @@
 //! `arm-testkit`: what the process tests of the services (`arm-launch`, `arm-udp`,
-//! `arm-checker`) share: where the built binaries are, one real-time test at a time, fresh
+//! `arm-check-driver`) share: where the built binaries are, one real-time test at a time, fresh
 //! temp folders, the paper scenario with edits, waiting on what a process logs (counted
 //! rows, a line), and reading the files it writes. A dev-dependency only; each crate keeps
 //! its own specifics (its process guards, its report readers) in `tests/common/mod.rs`.
@@ -20,7 +20,7 @@ const POLL: Duration = Duration::from_millis(10);
 
 /// The folder of the binary `next_to` (a test's `env!("CARGO_BIN_EXE_<name>")`), where
 /// cargo put the workspace's binaries. Builds those of `bins` that are missing (each is
-/// the binary of the package of the same name, e.g. `arm-plant`), once, and asserts that
+/// the binary of the package of the same name, e.g. `arm-driver-sim`), once, and asserts that
 /// they are there (`scripts/test.sh` builds them all up front).
 pub fn bin_dir(next_to: &str, bins: &[&str]) -> PathBuf {
     static BUILD: Mutex<()> = Mutex::new(());

@@ -267,7 +267,7 @@ mod tests {
     use super::*;
     use arm_control::stack::{Controller, Plant};
 
-    /// Sensor samples of the paper scenario's closed loop (plant, estimator, controller of
+    /// Sensor samples of the paper scenario's closed loop (driver, estimator, controller of
     /// arm-control run in process), `count` of them.
     fn samples(s: &Scenario, d: &Design, count: u64) -> Vec<SensorSample> {
         let n = s.n();

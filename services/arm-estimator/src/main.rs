@@ -16,7 +16,7 @@ struct Args {
     common: CommonArgs,
     /// Check the driver's liveness when no sensor sample arrived for this long [s].
     #[arg(long, default_value_t = 0.5)]
-    plant_timeout_s: f64,
+    driver_timeout_s: f64,
     /// When the driver is lost (its node dead or gone): stop, or wait for it to come back.
     #[arg(long, value_enum, default_value_t = OnDriverLoss::Stop)]
     on_driver_loss: OnDriverLoss,
@@ -28,7 +28,7 @@ struct Args {
 
 fn main() -> std::process::ExitCode {
     let a = Args::parse();
-    let options = StageOptions::new(a.plant_timeout_s, a.on_driver_loss);
+    let options = StageOptions::new(a.driver_timeout_s, a.on_driver_loss);
     stage_main(&a.common, options, || -> anyhow::Result<EstimatorTask> {
         let injections = parse_injections(&a.inject_invalid_for_test)?;
         Ok(EstimatorTask::from_config(a.common.config.as_deref())?.with_injections(injections))

@@ -37,7 +37,7 @@ Exit status:
        exited normally): its summary.json has completed: false and no control result
   130  interrupted (Ctrl-C / SIGTERM); the logs of what ran are kept";
 
-/// Runs the paper's two-link scenario (or any scenario) through plant, estimator and
+/// Runs the paper's two-link scenario (or any scenario) through driver, estimator and
 /// controller processes and writes results and plots.
 ///
 /// Exits 0 only when every run completed without a safe stop; 3 when a run ended in the
@@ -54,13 +54,13 @@ pub struct Args {
     /// NDO compensation on, off or both (two runs).
     #[arg(long, value_enum, default_value_t = NdoSel::Both)]
     pub ndo: NdoSel,
-    /// `realtime`: plant on the wall clock; `lockstep`: deterministic, as fast as possible.
+    /// `realtime`: driver on the wall clock; `lockstep`: deterministic, as fast as possible.
     #[arg(long, value_enum, default_value_t = RunMode::Realtime)]
     pub mode: RunMode,
     /// Run the in-process simulator instead of three processes (the reference).
     #[arg(long)]
     pub in_process: bool,
-    /// How estimator, controller and plant wait for samples. Default: `futex` in realtime
+    /// How estimator, controller and driver wait for samples. Default: `futex` in realtime
     /// (the fastest blocking wake, see docs/wake-path.md), `yield` in lockstep (no idle
     /// time to save; 1.5-2x the cycles per second of a blocking wake).
     #[arg(long, value_enum)]
@@ -90,9 +90,9 @@ pub struct Args {
     /// `safety.command_timeout_periods` to 100 (README).
     #[arg(long)]
     pub low_latency: bool,
-    /// Pin the plant to this core.
+    /// Pin the driver to this core.
     #[arg(long)]
-    pub cpu_plant: Option<usize>,
+    pub cpu_driver: Option<usize>,
     /// Pin the estimator to this core.
     #[arg(long)]
     pub cpu_estimator: Option<usize>,
@@ -102,9 +102,9 @@ pub struct Args {
     /// iceoryx2 domain (resource prefix); separate runs with different domains are isolated.
     #[arg(long, default_value = "arm", value_parser = arm_service::parse_domain)]
     pub domain: String,
-    /// The driver on the arm's side: `sim` (the simulated arm, `arm-plant`), `udp` (the UDP
+    /// The driver on the arm's side: `sim` (the simulated arm, `arm-driver-sim`), `udp` (the UDP
     /// bridge `arm-driver-udp` to the robot controller at `--driver-addr`) or the path of any
-    /// executable speaking the driver contract (it gets the same arguments as `arm-plant`).
+    /// executable speaking the driver contract (it gets the same arguments as `arm-driver-sim`).
     #[arg(long, default_value = "sim")]
     pub driver: String,
     /// For `--driver udp`: the robot controller's UDP address (e.g. 127.0.0.1:30200).

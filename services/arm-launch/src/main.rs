@@ -1,4 +1,4 @@
-//! `arm-launch`: starts estimator, controller and plant (or a driver) as three processes for
+//! `arm-launch`: starts estimator, controller and driver (or a driver) as three processes for
 //! each NDO setting, supervises them, and turns their logs into `run.csv`, `timing.csv`,
 //! `summary.json`, the paper's plots and the results table. `scripts/run.sh` calls it.
 //!

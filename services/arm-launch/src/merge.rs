@@ -1,5 +1,5 @@
 //! After a run: the three processes' CSV logs merged into the run record and `timing.csv`,
-//! and their summary files (`plant_summary.json` as [`DriverSummary`], the stages' as
+//! and their summary files (`driver_summary.json` as [`DriverSummary`], the stages' as
 //! [`StageSummary`]) into the run's [`Summary`]. A missing or unreadable summary file is a
 //! warning in `summary.json` (and, for the driver's, an incomplete run), never a 0.
 
@@ -24,7 +24,7 @@ use crate::supervise::log_tail;
 /// One run, merged.
 #[derive(Debug)]
 pub struct Merged {
-    /// Every cycle the plant logged, with the estimator's answer where it gave one.
+    /// Every cycle the driver logged, with the estimator's answer where it gave one.
     pub run: RunRecord,
     /// The run's `summary.json`.
     pub summary: Summary,
@@ -72,13 +72,13 @@ type Log = (Vec<String>, Vec<Vec<f64>>);
 
 /// The three per-cycle logs of one run (a stage's missing log reads as empty).
 struct Logs {
-    plant: Log,
+    driver: Log,
     estimator: Log,
     controller: Log,
 }
 
-/// Where the plant log's column groups start.
-struct PlantCols {
+/// Where the driver log's column groups start.
+struct DriverCols {
     /// `qL1`: q_L, q_a, dq_L, dq_a follow, n each.
     state: usize,
     /// `f_L1`: f_L then f_a.
@@ -93,29 +93,29 @@ struct PlantCols {
 
 impl Logs {
     fn read(dir: &Path) -> Result<Self> {
-        let plant_log = dir.join("plant.csv");
-        let plant = if plant_log.exists() {
-            read_log(&plant_log).context("reading plant.csv")?
+        let driver_log = dir.join("driver.csv");
+        let driver = if driver_log.exists() {
+            read_log(&driver_log).context("reading driver.csv")?
         } else {
             (Vec::new(), Vec::new())
         };
         Ok(Self {
-            plant,
+            driver,
             estimator: read_log(&dir.join("estimator.csv")).unwrap_or_default(),
             controller: read_log(&dir.join("controller.csv")).unwrap_or_default(),
         })
     }
 
-    /// One record per plant row and the text of `timing.csv`.
+    /// One record per driver row and the text of `timing.csv`.
     fn merge(&self, n: usize) -> Result<(Vec<CycleRecord>, String)> {
         let mut timing = String::from(
             "seq,lat_pe_ns,lat_ec_ns,lat_cp_ns,loop_ns,est_compute_ns,ctl_compute_ns,flags\n",
         );
-        let (ph, prows) = &self.plant;
+        let (ph, prows) = &self.driver;
         if prows.is_empty() {
             return Ok((Vec::new(), timing));
         }
-        let cols = PlantCols {
+        let cols = DriverCols {
             state: col(ph, "qL1")?,
             f: col(ph, "f_L1")?,
             u: col(ph, "u1")?,
@@ -152,9 +152,9 @@ fn by_seq(rows: &[Vec<f64>]) -> HashMap<u64, &Vec<f64>> {
     rows.iter().map(|r| (r[0] as u64, r)).collect()
 }
 
-/// The record of plant row `p`, with the estimator's row `est` from its `dqL_hat1` column
+/// The record of driver row `p`, with the estimator's row `est` from its `dqL_hat1` column
 /// on (`None`: the estimator never answered this sample).
-fn record(p: &[f64], c: &PlantCols, est: Option<&[f64]>, n: usize) -> CycleRecord {
+fn record(p: &[f64], c: &DriverCols, est: Option<&[f64]>, n: usize) -> CycleRecord {
     let mut r = CycleRecord {
         seq: p[0] as u64,
         t: p[1],
@@ -226,13 +226,13 @@ fn add_process_summaries(summary: &mut Summary, dir: &Path) -> Result<(), String
     summary.processes = Some(Default::default());
     summary.lost_samples = Some(0);
     summary.invalid_inputs = Some(Default::default());
-    let driver_done = match read_summary_file::<DriverSummary>(dir, "plant_summary.json") {
+    let driver_done = match read_summary_file::<DriverSummary>(dir, "driver_summary.json") {
         Ok(Some(p)) => add_driver(summary, p),
         Ok(None) => {
             summary
                 .warnings
-                .push("plant_summary.json missing: the plant did not finish".into());
-            Err("plant_summary.json missing".to_owned())
+                .push("driver_summary.json missing: the driver did not finish".into());
+            Err("driver_summary.json missing".to_owned())
         }
         Err(why) => {
             summary.warnings.push(format!("{why}: no driver figures"));
@@ -363,7 +363,7 @@ fn add_driver(summary: &mut Summary, p: DriverSummary) -> Result<(), String> {
     summary
         .processes
         .get_or_insert_default()
-        .insert("plant".to_owned(), p.process);
+        .insert("driver".to_owned(), p.process);
     if !p.driver_counters.is_empty() {
         summary.driver_counters = Some(p.driver_counters);
     }
@@ -405,14 +405,14 @@ fn add_stage(summary: &mut Summary, role: Role, key: &str, st: StageSummary) {
     }
 }
 
-/// An empty run is an error if the plant said why (its log's tail).
+/// An empty run is an error if the driver said why (its log's tail).
 fn bail_if_empty(dir: &Path) -> Result<()> {
-    let tail = log_tail(&dir.join("plant.log"), 6);
+    let tail = log_tail(&dir.join("driver.log"), 6);
     if tail.trim().is_empty() {
         return Ok(());
     }
     bail!(
-        "no cycles were logged in {}; plant log:\n{tail}",
+        "no cycles were logged in {}; driver log:\n{tail}",
         dir.display()
     )
 }
@@ -421,7 +421,7 @@ fn bail_if_empty(dir: &Path) -> Result<()> {
 mod tests {
     use super::*;
     use arm_schema::{Fault, LatencySummary, LoopCost, SafeStop};
-    use arm_service::records::{ControllerRow, EstimatorRow, PlantRow};
+    use arm_service::records::{ControllerRow, DriverRow, EstimatorRow};
     use std::collections::BTreeMap;
 
     fn cost(cpu_pct: f64) -> LoopCost {
@@ -484,11 +484,11 @@ mod tests {
         fs::write(dir.join(name), serde_json::to_string_pretty(v).unwrap()).unwrap();
     }
 
-    /// Three plant rows (seq 0..3), the estimator answering 0 and 2, the controller all.
+    /// Three driver rows (seq 0..3), the estimator answering 0 and 2, the controller all.
     fn write_logs(dir: &Path, n: usize) {
-        let mut plant = PlantRow::header(n) + "\n";
+        let mut driver = DriverRow::header(n) + "\n";
         for k in 0..3u64 {
-            let mut r = PlantRow::zeroed(n);
+            let mut r = DriverRow::zeroed(n);
             r.seq = k;
             r.t = k as f64 * 1e-3;
             for (i, x) in r.x[..4 * n].iter_mut().enumerate() {
@@ -498,15 +498,15 @@ mod tests {
             r.u[..n].fill(-1.25);
             r.cmd_seq = k;
             r.flags = if k == 1 {
-                PlantRow::FLAG_DEADLINE_MISS
+                DriverRow::FLAG_DEADLINE_MISS
             } else {
                 0
             };
             r.latency_ns = [1, 2, 3, 10 + k];
-            PlantRow::format(&r, &mut plant);
-            plant.push('\n');
+            DriverRow::format(&r, &mut driver);
+            driver.push('\n');
         }
-        fs::write(dir.join("plant.csv"), plant).unwrap();
+        fs::write(dir.join("driver.csv"), driver).unwrap();
         let mut est = EstimatorRow::header(n) + "\n";
         for k in [0u64, 2] {
             let r = EstimatorRow {
@@ -606,7 +606,7 @@ mod tests {
     fn logs_and_typed_summaries_merge_into_the_run_and_its_summary() {
         let d = tempfile::tempdir().unwrap();
         write_logs(d.path(), 2);
-        write_json(d.path(), "plant_summary.json", &driver_summary());
+        write_json(d.path(), "driver_summary.json", &driver_summary());
         write_json(
             d.path(),
             "estimator_summary.json",
@@ -654,7 +654,7 @@ mod tests {
         let p = s.processes.as_ref().unwrap();
         assert_eq!(
             (
-                p["plant"].cpu_pct,
+                p["driver"].cpu_pct,
                 p["estimator"].cpu_pct,
                 p["controller"].cpu_pct
             ),
@@ -688,7 +688,7 @@ mod tests {
         p.stop_reason = StopReason::CommandStall;
         p.invalid_readings = 9;
         p.flagged_commands = 2;
-        write_json(d.path(), "plant_summary.json", &p);
+        write_json(d.path(), "driver_summary.json", &p);
         // The controller's file under the estimator's name: said, and still merged.
         write_json(
             d.path(),
@@ -735,7 +735,7 @@ mod tests {
     fn the_stages_invalid_inputs_are_carried_over() {
         let d = tempfile::tempdir().unwrap();
         write_logs(d.path(), 2);
-        write_json(d.path(), "plant_summary.json", &driver_summary());
+        write_json(d.path(), "driver_summary.json", &driver_summary());
         let mut est = stage_summary(Role::Estimator, 0);
         est.invalid_inputs = 5;
         let mut ctl = stage_summary(Role::Controller, 0);
@@ -756,21 +756,21 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         write_logs(d.path(), 2);
         let m = merged(d.path());
-        assert_eq!(m.driver_done, Err("plant_summary.json missing".to_owned()));
+        assert_eq!(m.driver_done, Err("driver_summary.json missing".to_owned()));
         assert_eq!(m.summary.deadline_misses, None);
-        assert!(m.summary.warnings[0].contains("plant_summary.json missing"));
+        assert!(m.summary.warnings[0].contains("driver_summary.json missing"));
 
         // A renamed field is a parse error naming the field, not a silent 0.
         let mut v = serde_json::to_value(driver_summary()).unwrap();
         let o = v.as_object_mut().unwrap();
         let misses = o.remove("deadline_misses").unwrap();
         o.insert("missed_deadlines".into(), misses);
-        write_json(d.path(), "plant_summary.json", &v);
+        write_json(d.path(), "driver_summary.json", &v);
         fs::write(d.path().join("controller_summary.json"), "{\"role\": ").unwrap();
         let m = merged(d.path());
         let why = m.driver_done.unwrap_err();
         assert!(
-            why.starts_with("plant_summary.json does not parse"),
+            why.starts_with("driver_summary.json does not parse"),
             "{why}"
         );
         assert!(why.contains("deadline_misses"), "{why}");
@@ -789,7 +789,7 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let m = merged(d.path());
         assert!(m.run.records.is_empty());
-        fs::write(d.path().join("plant.log"), "error: no robot\n").unwrap();
+        fs::write(d.path().join("driver.log"), "error: no robot\n").unwrap();
         let s = Scenario::paper_two_link();
         let e = merge(
             RunMode::Realtime,

@@ -9,7 +9,7 @@ use crate::args::Args;
 /// The core each process is pinned to (`None`: not pinned, the scheduler decides).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Pins {
-    /// The plant or driver.
+    /// The driver.
     pub driver: Option<usize>,
     /// The estimator.
     pub estimator: Option<usize>,
@@ -22,7 +22,7 @@ impl Pins {
     pub const fn preset(p: Placement) -> Self {
         let (driver, estimator, controller) = match p {
             Placement::SameCore => (Some(0), Some(0), Some(0)),
-            Placement::PlantAlone => (Some(1), Some(0), Some(0)),
+            Placement::DriverAlone => (Some(1), Some(0), Some(0)),
             Placement::Spread => (Some(0), Some(1), Some(0)),
             Placement::None => (None, None, None),
         };
@@ -40,7 +40,7 @@ impl Pins {
         let cores = core_affinity::get_core_ids().map_or(1, |c| c.len());
         let clamp = |c: Option<usize>| c.filter(|&c| c < cores);
         Self {
-            driver: clamp(args.cpu_plant.or(preset.driver)),
+            driver: clamp(args.cpu_driver.or(preset.driver)),
             estimator: clamp(args.cpu_estimator.or(preset.estimator)),
             controller: clamp(args.cpu_controller.or(preset.controller)),
         }
@@ -78,7 +78,7 @@ fn spare_of(pinned: [Option<usize>; 3], cores: usize) -> Option<usize> {
 }
 
 /// The SCHED_FIFO priority of `role` on base priority `base` (0: ordinary scheduling for
-/// all). Downstream runs higher: plant → estimator wakes a lower priority, estimator →
+/// all). Downstream runs higher: driver → estimator wakes a lower priority, estimator →
 /// controller → driver each wake a higher one, which on one core runs at once. The driver
 /// on top keeps its watchdog running whatever the other two do.
 pub fn stage_priority(base: u8, role: Role) -> u8 {
@@ -109,14 +109,14 @@ mod tests {
         assert_eq!(spread.all(), [Some(0), one, Some(0)]);
         assert_eq!(spread.of(Role::Estimator), one);
         assert_eq!(
-            Pins::preset(Placement::PlantAlone).all(),
+            Pins::preset(Placement::DriverAlone).all(),
             [Some(1), Some(0), Some(0)]
         );
         assert_eq!(Pins::preset(Placement::None).all(), [None, None, None]);
         let moved = Pins::of_args(&parse(&["--placement", "none", "--cpu-controller", "0"]));
         assert_eq!(moved.all(), [None, None, Some(0)]);
         // A core the machine does not have is not pinned.
-        let far = Pins::of_args(&parse(&["--cpu-plant", "100000"]));
+        let far = Pins::of_args(&parse(&["--cpu-driver", "100000"]));
         assert_eq!(far.driver, None);
     }
 

@@ -31,8 +31,8 @@ pub fn preflight_cpus(pins: &Pins, available: &[usize]) -> Vec<usize> {
 /// both its peers is paused with them (its time stands still too), so it cannot; a real
 /// arm, or peers on another core (or unpinned), can.
 pub fn preflight_exposed(driver: &str, pins: &Pins) -> bool {
-    let plant = pins.driver;
-    driver != "sim" || plant.is_none() || plant != pins.estimator || plant != pins.controller
+    let drv = pins.driver;
+    driver != "sim" || drv.is_none() || drv != pins.estimator || drv != pins.controller
 }
 
 /// The preflight's figures as `summary.json` records them, with the steal during the run.

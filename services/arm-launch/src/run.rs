@@ -204,10 +204,10 @@ impl Launch {
         arm_service::check_domain_files(&self.args.domain)?;
         // A previous run's logs must not be taken for this one's.
         for f in [
-            "plant.csv",
+            "driver.csv",
             "estimator.csv",
             "controller.csv",
-            "plant_summary.json",
+            "driver_summary.json",
             RECORDING_FILE,
             arm_record::COUNTS_FILE,
             crate::merge::PARAMS_CSV,

@@ -111,8 +111,8 @@ pub fn supervise(
     if wake_ahead(args, &pins) {
         drv_args.push("--wake-ahead".into());
     }
-    let (plant_exe, plant_args) = driver_command(args, &bin_dir, drv_args)?;
-    children.push(spawn(dir, "plant", plant_exe, plant_args)?);
+    let (driver_exe, driver_args) = driver_command(args, &bin_dir, drv_args)?;
+    children.push(spawn(dir, "driver", driver_exe, driver_args)?);
     let mut outcome = Watch::new(children, onlookers, dir).run(dir, stop)?;
     outcome.recorder = recorder_note.or(outcome.recorder);
     Ok(outcome)
@@ -193,8 +193,8 @@ fn service_args(
 }
 
 /// Whether the simulated plant rings the estimator's doorbell ahead of each sample (the
-/// driver's `--wake-ahead`): only where the estimator cannot run before the plant blocks for
-/// its command, that is both pinned to one core, the plant at the higher SCHED_FIFO priority,
+/// driver's `--wake-ahead`): only where the estimator cannot run before the driver blocks for
+/// its command, that is both pinned to one core, the driver at the higher SCHED_FIFO priority,
 /// the estimator sleeping on the doorbell. Other drivers get it as a `--driver-arg`.
 fn wake_ahead(args: &Args, pins: &Pins) -> bool {
     args.driver == "sim"
@@ -216,7 +216,7 @@ fn driver_command(
         common.extend(["--cycles".into(), c.to_string()]);
     }
     let exe = match args.driver.as_str() {
-        "sim" => bin_dir.join("arm-plant"),
+        "sim" => bin_dir.join("arm-driver-sim"),
         "udp" => {
             let addr = args
                 .driver_addr
@@ -308,12 +308,12 @@ struct Watch {
     forwarded: bool,
     /// When they were told (for the kill after [`STOP_GRACE`]).
     term_sent: Option<Instant>,
-    /// The driver's log (`plant.log`), watched after a stage failed.
+    /// The driver's log (`driver.log`), watched after a stage failed.
     driver_log: PathBuf,
 }
 
-/// The driver's name among the children (its log is `plant.log`).
-const DRIVER: &str = "plant";
+/// The driver's name among the children (its log is `driver.log`).
+const DRIVER: &str = "driver";
 
 impl Watch {
     fn new(children: Vec<(String, Child)>, onlookers: Vec<(String, Child)>, dir: &Path) -> Self {
@@ -587,14 +587,14 @@ mod tests {
     }
 
     #[test]
-    fn the_plant_wakes_ahead_only_on_the_estimators_core_above_it_and_on_the_doorbell() {
+    fn the_driver_wakes_ahead_only_on_the_estimators_core_above_it_and_on_the_doorbell() {
         use arm_service::launch::Placement;
         let same = Pins::preset(Placement::SameCore);
         assert!(wake_ahead(&parse(&[]), &same));
         assert!(!wake_ahead(&parse(&[]), &Pins::preset(Placement::Spread)));
         assert!(!wake_ahead(
             &parse(&[]),
-            &Pins::preset(Placement::PlantAlone)
+            &Pins::preset(Placement::DriverAlone)
         ));
         assert!(!wake_ahead(&parse(&[]), &Pins::preset(Placement::None)));
         for other in [
@@ -609,7 +609,7 @@ mod tests {
     }
 
     #[test]
-    fn the_driver_is_the_plant_the_udp_bridge_or_a_path() {
+    fn the_driver_is_the_simulator_the_udp_bridge_or_a_path() {
         let bin = Path::new("/b");
         let (exe, a) = driver_command(
             &parse(&["--cycles", "7", "--driver-arg=--x"]),
@@ -620,7 +620,7 @@ mod tests {
         assert_eq!(
             (exe, a),
             (
-                bin.join("arm-plant"),
+                bin.join("arm-driver-sim"),
                 vec!["c".into(), "--cycles".into(), "7".into(), "--x".into()]
             )
         );
@@ -636,11 +636,11 @@ mod tests {
 
     #[test]
     fn the_drivers_log_names_a_peer_fault_not_a_stale_command() {
-        let entry = "[arm-plant]  WARN no fresh valid torque command for 20 periods → safe \
+        let entry = "[arm-driver-sim]  WARN no fresh valid torque command for 20 periods → safe \
                      state fault=stale_command cycle=900";
         assert_eq!(named_peer_fault(entry), None);
         let named = format!(
-            "{entry}\n[arm-plant]  WARN no fresh valid torque command for 20 periods \
+            "{entry}\n[arm-driver-sim]  WARN no fresh valid torque command for 20 periods \
              (arm-controller (pid 7) is dead) \x1b[3mfault\x1b[0m\x1b[2m=\x1b[0mcontroller_lost"
         );
         assert_eq!(named_peer_fault(&named), Some(Fault::ControllerLost));

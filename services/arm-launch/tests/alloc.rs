@@ -1,6 +1,6 @@
 #![allow(clippy::unwrap_used)]
 //! "No allocation of our own per cycle", in the real processes over real iceoryx2: each of
-//! the three (plant, estimator, controller) measures what iceoryx2 allocates per loan on its
+//! the three (driver, estimator, controller) measures what iceoryx2 allocates per loan on its
 //! own publisher before its loop, and its summary subtracts that measured figure, not an
 //! assumed one, from the allocations of its loop thread. A lockstep run (deterministic) must
 //! leave nothing per cycle in each: what is left are a few dozen allocations once, at the
@@ -27,7 +27,7 @@ fn costs(name: &str, extra: &[&str]) -> [(&'static str, LoopCost, u64); 3] {
     let d = tmp(name);
     let cfg = scenario_with(&d, 20.0, &[]);
     let cycles = CYCLES.to_string();
-    let plant = [extra, &["--cycles", &cycles]].concat();
+    let driver = [extra, &["--cycles", &cycles]].concat();
     let (mut e, mut c, mut p) = start_stack(
         &cfg,
         &format!("alloc_{name}"),
@@ -35,7 +35,7 @@ fn costs(name: &str, extra: &[&str]) -> [(&'static str, LoopCost, u64); 3] {
         "lockstep",
         extra,
         extra,
-        &plant,
+        &driver,
     );
     p.wait_ok(Duration::from_secs(60));
     e.wait_ok(Duration::from_secs(10));
@@ -49,7 +49,7 @@ fn costs(name: &str, extra: &[&str]) -> [(&'static str, LoopCost, u64); 3] {
     let est = stage_summary(&d, Role::Estimator);
     let ctl = stage_summary(&d, Role::Controller);
     [
-        ("plant", drv.process, drv.cycles),
+        ("driver", drv.process, drv.cycles),
         ("estimator", est.process, est.cycles),
         ("controller", ctl.process, ctl.cycles),
     ]

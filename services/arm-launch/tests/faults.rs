@@ -17,17 +17,17 @@ use nix::sys::signal::Signal;
 
 type Row = HashMap<String, f64>;
 
-/// Rows of plant.csv are complete: one per cycle, in order, none lost before the fault.
-fn assert_plant_log_complete(dir: &Path, cycles: u64) -> Vec<Row> {
-    let rows = csv_rows(&dir.join("plant.csv"));
-    assert_eq!(rows.len() as u64, cycles, "plant.csv rows vs cycles");
+/// Rows of driver.csv are complete: one per cycle, in order, none lost before the fault.
+fn assert_driver_log_complete(dir: &Path, cycles: u64) -> Vec<Row> {
+    let rows = csv_rows(&dir.join("driver.csv"));
+    assert_eq!(rows.len() as u64, cycles, "driver.csv rows vs cycles");
     for (k, r) in rows.iter().enumerate() {
-        assert_eq!(r["seq"], k as f64, "plant.csv row {k} out of order");
+        assert_eq!(r["seq"], k as f64, "driver.csv row {k} out of order");
     }
     rows
 }
 
-/// The bits of a plant.csv row's `flags` column.
+/// The bits of a driver.csv row's `flags` column.
 fn flags(r: &Row) -> u32 {
     r["flags"] as u32
 }
@@ -60,7 +60,7 @@ fn peer_fault_drives_the_driver_safe(victim: Role, how: Takeout, fault: Fault, d
             .contains(&format!("command_timeout_periods = {TIMEOUT_PERIODS}")),
         "the test assumes the paper scenario's watchdog"
     );
-    let (mut est, mut ctl, mut plant) = start_stack(
+    let (mut est, mut ctl, mut driver) = start_stack(
         &cfg,
         domain,
         &d,
@@ -69,7 +69,7 @@ fn peer_fault_drives_the_driver_safe(victim: Role, how: Takeout, fault: Fault, d
         &[],
         &["--cycles", "600000"],
     );
-    wait_rows(&d.join("plant.csv"), 800, Duration::from_secs(20));
+    wait_rows(&d.join("driver.csv"), 800, Duration::from_secs(20));
     let v = if victim == Role::Controller {
         &mut ctl
     } else {
@@ -79,17 +79,17 @@ fn peer_fault_drives_the_driver_safe(victim: Role, how: Takeout, fault: Fault, d
         Takeout::Kill => v.kill9(),
         Takeout::Stop => v.signal(Signal::SIGSTOP),
     }
-    wait_log(&plant, "→ safe state", Duration::from_secs(60));
+    wait_log(&driver, "→ safe state", Duration::from_secs(60));
     // Rows of the safe state after the log line (the CSV thread lags the loop).
-    let seen = csv_rows(&d.join("plant.csv")).len();
-    wait_rows(&d.join("plant.csv"), seen + 200, Duration::from_secs(60));
-    assert!(plant.running(), "the driver ran out of cycles first");
-    plant.signal(Signal::SIGINT);
-    let st = plant.wait(Duration::from_secs(30));
+    let seen = csv_rows(&d.join("driver.csv")).len();
+    wait_rows(&d.join("driver.csv"), seen + 200, Duration::from_secs(60));
+    assert!(driver.running(), "the driver ran out of cycles first");
+    driver.signal(Signal::SIGINT);
+    let st = driver.wait(Duration::from_secs(30));
     if how == Takeout::Stop {
         v.signal(Signal::SIGCONT);
     }
-    assert!(st.success(), "driver: {st:?}\n{}", plant.log_text());
+    assert!(st.success(), "driver: {st:?}\n{}", driver.log_text());
     let s = driver_summary(&d);
     let stop = s
         .safe_stop
@@ -113,12 +113,12 @@ fn peer_fault_drives_the_driver_safe(victim: Role, how: Takeout, fault: Fault, d
         Takeout::Stop => assert!(stop.detail.contains("is stopped"), "{stop:?}"),
     }
     assert!(
-        plant.log_text().contains("→ safe state"),
+        driver.log_text().contains("→ safe state"),
         "the run log says what happened"
     );
     assert_eq!(s.safe_events.len(), 1, "{s:#?}");
     assert_eq!(s.stop_reason, StopReason::Signal, "{s:#?}");
-    assert_rows_held_then_safe(&assert_plant_log_complete(&d, s.cycles), &stop);
+    assert_rows_held_then_safe(&assert_driver_log_complete(&d, s.cycles), &stop);
     // The survivors stop by themselves (the driver's final sample or a dead peer).
     for p in [&mut est, &mut ctl] {
         if p.running() {
@@ -126,7 +126,7 @@ fn peer_fault_drives_the_driver_safe(victim: Role, how: Takeout, fault: Fault, d
         }
     }
     if how == Takeout::Kill {
-        let earlier = format!("{}{}{}", plant.log_text(), est.log_text(), ctl.log_text());
+        let earlier = format!("{}{}{}", driver.log_text(), est.log_text(), ctl.log_text());
         next_start_runs_and_logs_the_cleanup(&cfg, domain, &d, &earlier);
     }
 }
@@ -249,7 +249,7 @@ fn invalid_torques_are_never_applied_rejected_or_clamped_per_config() {
         assert_eq!(s.rejected_commands, expect_rejected, "{s:#?}");
         assert_eq!(s.clamped_commands, expect_clamped, "{s:#?}");
         assert!(s.safe_stop.is_none());
-        let rows = assert_plant_log_complete(&d, 1000);
+        let rows = assert_driver_log_complete(&d, 1000);
         assert!(rows
             .iter()
             .all(|r| r["u1"].is_finite() && r["u1"].abs() <= 2000.0));
@@ -310,10 +310,10 @@ fn a_restarted_controller_rejoins_the_running_driver_after_an_explicit_rearm() {
     let domain = "flt_rearm";
     // Sequenced by what the processes log and count, not by sleeps: the driver runs until
     // it is told to stop.
-    let (_est, mut ctl, mut plant) = start_stack(&cfg, domain, &d, "realtime", &[], &[], &[]);
-    wait_rows(&d.join("plant.csv"), 1000, Duration::from_secs(20));
+    let (_est, mut ctl, mut driver) = start_stack(&cfg, domain, &d, "realtime", &[], &[], &[]);
+    wait_rows(&d.join("driver.csv"), 1000, Duration::from_secs(20));
     ctl.kill9();
-    wait_log(&plant, "→ safe state", Duration::from_secs(20));
+    wait_log(&driver, "→ safe state", Duration::from_secs(20));
     // Without --rearm a new controller is ignored: the driver stays safe.
     let mut plain = start_controller(&cfg, domain, &d, "plain", &[]);
     wait_log(&plain, "waiting for estimates", Duration::from_secs(20));
@@ -324,14 +324,14 @@ fn a_restarted_controller_rejoins_the_running_driver_after_an_explicit_rearm() {
     );
     plain.kill9();
     let mut again = start_controller(&cfg, domain, &d, "rejoin", &["--rearm"]);
-    wait_log(&plant, "re-armed", Duration::from_secs(30));
+    wait_log(&driver, "re-armed", Duration::from_secs(30));
     wait_rows(
         &d.join("rejoin/controller.csv"),
         3000,
         Duration::from_secs(60),
     );
-    plant.signal(Signal::SIGINT);
-    plant.wait_ok(Duration::from_secs(30));
+    driver.signal(Signal::SIGINT);
+    driver.wait_ok(Duration::from_secs(30));
     again.wait(Duration::from_secs(10));
     let s = driver_summary(&d);
     assert_eq!(s.stop_reason, StopReason::Signal, "{s:#?}");
@@ -357,10 +357,10 @@ fn a_restarted_controller_rejoins_the_running_driver_after_an_explicit_rearm() {
             .all(|e| matches!(e.fault, Fault::StaleCommand | Fault::ControllerLost)),
         "{s:#?}"
     );
-    assert_under_control_after_the_last_rearm(&assert_plant_log_complete(&d, s.cycles));
+    assert_under_control_after_the_last_rearm(&assert_driver_log_complete(&d, s.cycles));
     assert!(again.log_text().contains("requesting a re-arm"));
-    assert!(plant.log_text().contains("re-armed"));
-    let cleanup = format!("{}{}", plant.log_text(), again.log_text());
+    assert!(driver.log_text().contains("re-armed"));
+    let cleanup = format!("{}{}", driver.log_text(), again.log_text());
     assert!(
         cleanup.contains("removed stale"),
         "the dead controller's node was cleaned up"
@@ -373,10 +373,10 @@ fn a_killed_driver_is_detected_by_estimator_and_controller_which_stop_or_wait() 
     let d = tmp("driverloss");
     let cfg = scenario_with(&d, 20.0, &[]);
     // Default: stop, saying why.
-    let (mut est, mut ctl, mut plant) =
+    let (mut est, mut ctl, mut driver) =
         start_stack(&cfg, "flt_drvloss", &d, "realtime", &[], &[], &[]);
-    wait_rows(&d.join("plant.csv"), 300, Duration::from_secs(20));
-    plant.kill9();
+    wait_rows(&d.join("driver.csv"), 300, Duration::from_secs(20));
+    driver.kill9();
     est.wait_ok(Duration::from_secs(10));
     ctl.wait_ok(Duration::from_secs(10));
     let e = stage_summary(&d, Role::Estimator);
@@ -402,7 +402,7 @@ fn a_killed_driver_is_detected_by_estimator_and_controller_which_stop_or_wait() 
     let d2 = d.join("wait");
     std::fs::create_dir_all(&d2).unwrap();
     let wait = ["--on-driver-loss", "wait"];
-    let (mut est, mut ctl, mut plant) = start_stack(
+    let (mut est, mut ctl, mut driver) = start_stack(
         &cfg,
         "flt_drvwait",
         &d2,
@@ -411,8 +411,8 @@ fn a_killed_driver_is_detected_by_estimator_and_controller_which_stop_or_wait() 
         &wait,
         &["--cycles", "100000"],
     );
-    wait_rows(&d2.join("plant.csv"), 300, Duration::from_secs(20));
-    plant.kill9();
+    wait_rows(&d2.join("driver.csv"), 300, Duration::from_secs(20));
+    driver.kill9();
     // That they keep waiting has no event to wait for: look after 2 s.
     std::thread::sleep(Duration::from_millis(2000));
     assert!(est.running() && ctl.running(), "they should wait");
@@ -424,7 +424,7 @@ fn a_killed_driver_is_detected_by_estimator_and_controller_which_stop_or_wait() 
     let d3 = d2.join("second");
     std::fs::create_dir_all(&d3).unwrap();
     let mut plant2 = Proc::start(
-        "arm-plant",
+        "arm-driver-sim",
         &cfg,
         "flt_drvwait",
         &d3,
@@ -438,7 +438,7 @@ fn a_killed_driver_is_detected_by_estimator_and_controller_which_stop_or_wait() 
     assert!(est.log_text().contains("estimator reset"));
     let s = driver_summary(&d3);
     assert!(s.safe_stop.is_none(), "{s:#?}");
-    let rows = csv_rows(&d3.join("plant.csv"));
+    let rows = csv_rows(&d3.join("driver.csv"));
     let last = rows.last().unwrap();
     let first = &rows[0];
     assert!(
@@ -473,7 +473,7 @@ fn leaving_the_position_limits_puts_the_driver_in_its_safe_state() {
     assert_eq!(stop.fault, Fault::PositionLimit, "{s:#?}");
     let k = stop.cycle as usize;
     assert!(k > 10, "crossed mid-run, not at start: {stop:?}");
-    let rows = assert_plant_log_complete(&d, 5000);
+    let rows = assert_driver_log_complete(&d, 5000);
     assert!(
         rows[k]["qL1"] > 1.8 && rows[k - 1]["qL1"] <= 1.8,
         "{:?}",

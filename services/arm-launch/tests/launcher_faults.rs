@@ -59,7 +59,7 @@ impl Launch {
 
     /// Waits until the driver has logged `rows` cycles: the run is under way.
     fn wait_running(&self, rows: usize) {
-        wait_rows(&self.run_dir().join("plant.csv"), rows, GUARD);
+        wait_rows(&self.run_dir().join("driver.csv"), rows, GUARD);
     }
 
     fn try_wait(&mut self) -> Option<ExitStatus> {
@@ -208,8 +208,8 @@ fn stage_fault_is_a_safe_stop(exe: &str, how: Takeout, fault: Fault, domain: &st
         err.contains(&format!("ended in the safe state ({fault} at cycle")),
         "{err}"
     );
-    let plant_log = std::fs::read_to_string(l.run_dir().join("plant.log")).unwrap();
-    assert!(plant_log.contains("→ safe state"), "{plant_log}");
+    let driver_log = std::fs::read_to_string(l.run_dir().join("driver.log")).unwrap();
+    assert!(driver_log.contains("→ safe state"), "{driver_log}");
     // Nothing is left behind, the stopped stage included.
     for pid in others {
         assert!(!alive(pid), "pid {pid} outlived the launch");
@@ -266,7 +266,7 @@ fn the_processes_of_a_killed_launcher_die_with_it_and_the_domain_runs_again() {
     l.wait_running(500);
     let kids = l.children();
     let names: Vec<&str> = kids.iter().map(|(_, n)| n.as_str()).collect();
-    for exe in ["arm-estimator", "arm-controller", "arm-plant"] {
+    for exe in ["arm-estimator", "arm-controller", "arm-driver-sim"] {
         assert!(names.contains(&exe), "{names:?}");
     }
     kill(Pid::from_raw(l.pid()), Signal::SIGKILL).unwrap();
@@ -276,10 +276,10 @@ fn the_processes_of_a_killed_launcher_die_with_it_and_the_domain_runs_again() {
         || kids.iter().all(|(p, _)| !alive(*p)),
         || format!("children of the killed launcher still run: {kids:?}"),
     );
-    let plant_log = std::fs::read_to_string(l.run_dir().join("plant.log")).unwrap();
+    let driver_log = std::fs::read_to_string(l.run_dir().join("driver.log")).unwrap();
     assert!(
-        plant_log.contains("interrupted; logs flushed"),
-        "{plant_log}"
+        driver_log.contains("interrupted; logs flushed"),
+        "{driver_log}"
     );
 
     let mut next = Launch::start(&cfg, &d, "2", domain, &["--cycles", "300"]);

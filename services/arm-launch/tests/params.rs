@@ -430,7 +430,7 @@ fn a_bad_script_is_refused_before_anything_runs() {
 }
 
 /// A lockstep launch of `cfg` with `--param-script script`: its output and whether any
-/// process started (a plant log in the run's folder).
+/// process started (a driver log in the run's folder).
 fn scripted(dir: &Path, name: &str, cfg: &Path, script: &str) -> (Output, bool) {
     let path = dir.join(format!("{name}.toml"));
     std::fs::write(&path, script).unwrap();
@@ -452,7 +452,7 @@ fn scripted(dir: &Path, name: &str, cfg: &Path, script: &str) -> (Output, bool) 
     .arg(&path)
     .output()
     .unwrap();
-    let started = out.join("ndo_on").join("plant.log").exists()
+    let started = out.join("ndo_on").join("driver.log").exists()
         || out.join("ndo_on").join("run.csv").exists();
     (o, started)
 }

@@ -168,7 +168,7 @@ fn a_recorder_that_cannot_start_is_a_warning_and_the_run_goes_on() {
     // A bin folder whose arm-record exits at once: the loop's binaries, a broken recorder.
     let bins = dir.join("bins");
     std::fs::create_dir_all(&bins).unwrap();
-    for b in ["arm-plant", "arm-estimator", "arm-controller"] {
+    for b in ["arm-driver-sim", "arm-estimator", "arm-controller"] {
         std::os::unix::fs::symlink(bin_dir().join(b), bins.join(b)).unwrap();
     }
     let fake = bins.join("arm-record");
@@ -229,15 +229,15 @@ fn the_driver_does_not_start_its_loop_on_an_onlooker_alone() {
     arm_testkit::poll_until(Duration::from_secs(20), || {
         ctl.log_text().contains("waiting for estimates")
     });
-    let mut plant = Proc::start(
-        "arm-plant",
+    let mut driver = Proc::start(
+        "arm-driver-sim",
         &cfg,
         domain,
         &dir,
         &["--mode", "lockstep", "--connect-timeout-s", "2"],
     );
-    let st = plant.wait(Duration::from_secs(30));
-    let log = plant.log_text();
+    let st = driver.wait(Duration::from_secs(30));
+    let log = driver.log_text();
     // Not "no command for sample 0": sample 0 was never sent to a loop without estimator.
     assert!(!st.success() && log.contains("did not connect"), "{log}");
     ctl.signal(nix::sys::signal::Signal::SIGINT);

@@ -21,7 +21,7 @@ use common::{
 
 type Row = HashMap<String, f64>;
 
-/// `PlantRow` flags in plant.csv.
+/// `DriverRow` flags in driver.csv.
 const SAFE: u32 = 1 << 1;
 const REJECTED: u32 = 1 << 2;
 
@@ -38,10 +38,10 @@ fn text(o: &Output) -> String {
     )
 }
 
-/// Runs estimator, controller and plant (with their extra arguments) in lockstep to the end
+/// Runs estimator, controller and driver (with their extra arguments) in lockstep to the end
 /// of the scenario; every process exits 0.
-fn run_lockstep(cfg: &Path, domain: &str, dir: &Path, est: &[&str], plant: &[&str]) {
-    let (mut e, mut c, mut p) = start_stack(cfg, domain, dir, "lockstep", est, &[], plant);
+fn run_lockstep(cfg: &Path, domain: &str, dir: &Path, est: &[&str], driver: &[&str]) {
+    let (mut e, mut c, mut p) = start_stack(cfg, domain, dir, "lockstep", est, &[], driver);
     p.wait_ok(Duration::from_secs(60));
     e.wait_ok(Duration::from_secs(20));
     c.wait_ok(Duration::from_secs(20));
@@ -94,7 +94,7 @@ fn a_nan_reading_is_a_sensor_fault_and_the_run_is_not_completed() {
     assert!(stdout.contains("sensor_invalid at cycle 1"), "{all}");
     assert!(stdout.contains("999 / 999 / 999 / 999"), "{all}");
     // The arm was at its safe torque from the faulty reading on.
-    let rows = csv_rows(&out.join("ndo_on").join("plant.csv"));
+    let rows = csv_rows(&out.join("ndo_on").join("driver.csv"));
     assert_eq!(rows.len(), 1000);
     assert_eq!(flags(&rows[0]) & SAFE, 0);
     assert!(rows[1..]
@@ -122,7 +122,7 @@ fn corrupted_reading(kind: &str, domain: &str) -> (arm_schema::SafeStop, Vec<Row
     assert_eq!(stop.fault, Fault::SensorInvalid, "{s:#?}");
     assert_eq!(stop.cycle, 300, "{stop:?}");
     assert!(stop.detail.contains("cycle 300"), "{stop:?}");
-    let rows = csv_rows(&d.join("plant.csv"));
+    let rows = csv_rows(&d.join("driver.csv"));
     assert_eq!(rows.len(), 1000);
     assert!(rows[..300].iter().all(|r| flags(r) & SAFE == 0));
     assert!(rows[300..]
@@ -139,7 +139,7 @@ fn a_nan_in_one_reading_is_a_sensor_fault_at_its_cycle() {
         "{}",
         stop.detail
     );
-    assert!(rows[300]["qL1"].is_nan(), "plant.csv shows the reading");
+    assert!(rows[300]["qL1"].is_nan(), "driver.csv shows the reading");
 }
 
 #[test]
@@ -178,7 +178,7 @@ fn invalid_estimates(cycles: std::ops::Range<u64>, domain: &str, name: &str) -> 
         &["--inject-invalid-for-test", &inject],
         &[],
     );
-    let rows = csv_rows(&d.join("plant.csv"));
+    let rows = csv_rows(&d.join("driver.csv"));
     let est = stage_summary(&d, Role::Estimator);
     let ctl = stage_summary(&d, Role::Controller);
     let s = driver_summary(&d);

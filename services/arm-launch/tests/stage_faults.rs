@@ -24,9 +24,9 @@ fn seqs(rows: &[Row]) -> Vec<u64> {
 }
 
 /// The estimator's rows are, bit for bit, what `arm_control`'s estimator computes from the
-/// samples the driver published (positions of plant.csv row k, torque of row k − 1): its
+/// samples the driver published (positions of driver.csv row k, torque of row k − 1): its
 /// state followed every input, those whose estimate could not be sent included.
-fn assert_estimates_follow_every_sample(cfg: &Path, plant: &[Row], est: &[Row]) {
+fn assert_estimates_follow_every_sample(cfg: &Path, driver: &[Row], est: &[Row]) {
     let s = Scenario::from_file(cfg).unwrap();
     let d = Design::new(&s).unwrap();
     let n = s.n();
@@ -36,15 +36,15 @@ fn assert_estimates_follow_every_sample(cfg: &Path, plant: &[Row], est: &[Row]) 
         let col = |row: &Row, name: &str, i: usize| row[&format!("{name}{}", i + 1)];
         let mut y = vec![0.0; 2 * n];
         for i in 0..n {
-            y[i] = col(&plant[k], "qL", i);
-            y[n + i] = col(&plant[k], "qa", i);
+            y[i] = col(&driver[k], "qL", i);
+            y[n + i] = col(&driver[k], "qa", i);
         }
         let u: Vec<f64> = (0..n)
             .map(|i| {
                 if k == 0 {
                     0.0
                 } else {
-                    col(&plant[k - 1], "u", i)
+                    col(&driver[k - 1], "u", i)
                 }
             })
             .collect();
@@ -73,7 +73,7 @@ fn a_failed_send_is_counted_by_the_stage_and_the_run_goes_on() {
     let cfg = scenario_with(&d, 20.0, &[]);
     // Send attempt i of a stage answers its i-th input (row i of its log): the estimator
     // fails to send its answers 300, 301 and 700, the controller its answer 200.
-    let (mut est, mut ctl, mut plant) = start_stack(
+    let (mut est, mut ctl, mut driver) = start_stack(
         &cfg,
         "stg_sendfail",
         &d,
@@ -82,7 +82,7 @@ fn a_failed_send_is_counted_by_the_stage_and_the_run_goes_on() {
         &["--fail-sends-for-test", "200"],
         &["--cycles", "1500"],
     );
-    plant.wait_ok(Duration::from_secs(60));
+    driver.wait_ok(Duration::from_secs(60));
     est.wait_ok(Duration::from_secs(10));
     ctl.wait_ok(Duration::from_secs(10));
     let e = stage_summary(&d, Role::Estimator);
@@ -117,14 +117,14 @@ fn a_failed_send_is_counted_by_the_stage_and_the_run_goes_on() {
 
     // The run went on to the end, the driver holding the previous torque for each tick
     // without a command: a deadline miss, never the safe state.
-    let plant_rows = csv_rows(&d.join("plant.csv"));
-    assert_eq!(seqs(&plant_rows), (0..1500).collect::<Vec<_>>());
+    let driver_rows = csv_rows(&d.join("driver.csv"));
+    assert_eq!(seqs(&driver_rows), (0..1500).collect::<Vec<_>>());
     assert!(
-        plant_rows.iter().all(|r| r["flags"] as u32 & 2 == 0),
+        driver_rows.iter().all(|r| r["flags"] as u32 & 2 == 0),
         "no safe state"
     );
     for k in unsent_estimates.into_iter().chain([unsent_command]) {
-        let (r, before) = (&plant_rows[k as usize], &plant_rows[k as usize - 1]);
+        let (r, before) = (&driver_rows[k as usize], &driver_rows[k as usize - 1]);
         assert_eq!(
             r["flags"] as u32 & 1,
             1,
@@ -136,12 +136,12 @@ fn a_failed_send_is_counted_by_the_stage_and_the_run_goes_on() {
         );
         assert_eq!(r["u1"].to_bits(), before["u1"].to_bits(), "held at {k}");
     }
-    let applied = plant_rows
+    let applied = driver_rows
         .iter()
         .filter(|r| r["cmd_seq"] == r["seq"])
         .count();
     assert!(applied > 1400, "the other ticks were served: {applied}");
-    assert_estimates_follow_every_sample(&cfg, &plant_rows, &est_rows);
+    assert_estimates_follow_every_sample(&cfg, &driver_rows, &est_rows);
 }
 
 #[test]
@@ -151,7 +151,7 @@ fn stages_write_their_summaries_when_the_driver_vanishes() {
     let cfg = scenario_with(&d, 20.0, &[]);
     // The estimator stops for the lost driver; the controller, told to wait for another
     // driver, stops because the estimator feeding it left.
-    let (mut est, mut ctl, mut plant) = start_stack(
+    let (mut est, mut ctl, mut driver) = start_stack(
         &cfg,
         "stg_vanish",
         &d,
@@ -160,8 +160,8 @@ fn stages_write_their_summaries_when_the_driver_vanishes() {
         &["--on-driver-loss", "wait"],
         &[],
     );
-    wait_rows(&d.join("plant.csv"), 300, Duration::from_secs(30));
-    plant.kill9();
+    wait_rows(&d.join("driver.csv"), 300, Duration::from_secs(30));
+    driver.kill9();
     est.wait_ok(Duration::from_secs(10));
     ctl.wait_ok(Duration::from_secs(10));
     // (What the estimator says about the driver is checked in faults.rs.)
@@ -199,7 +199,7 @@ fn a_stage_refusing_every_sample_stops_failing_and_writes_its_summary() {
     let cfg = scenario_with(&d, 1.0, &[]);
     // The driver stamps its samples with another contract version: the estimator counts
     // and skips each, and gives up after its peer timeout (0.5 s) without a good one.
-    let (mut est, mut ctl, mut plant) = start_stack(
+    let (mut est, mut ctl, mut driver) = start_stack(
         &cfg,
         "stg_contract",
         &d,
@@ -219,7 +219,7 @@ fn a_stage_refusing_every_sample_stops_failing_and_writes_its_summary() {
     assert!(e.refused_inputs >= 1, "{e:#?}");
     assert_eq!((e.cycles, e.send_failures), (0, 0), "{e:#?}");
     // The others are no part of this test: stop them.
-    for p in [&mut ctl, &mut plant] {
+    for p in [&mut ctl, &mut driver] {
         p.signal(nix::sys::signal::Signal::SIGTERM);
         p.wait(Duration::from_secs(20));
     }

@@ -232,9 +232,9 @@ fn realtime_paper_run_matches_the_control_core_steady_state() {
     assert!(s.deadline_misses.is_some());
     let latency = s.latency_ns.as_ref().unwrap();
     for hop in [
-        "plant_to_estimator",
+        "driver_to_estimator",
         "estimator_to_controller",
-        "controller_to_plant",
+        "controller_to_driver",
         "loop",
     ] {
         assert!(latency[hop].p50_ns > 0, "{hop}");
@@ -260,7 +260,7 @@ fn sigint_to_the_launcher_keeps_complete_logs_and_leaves_no_process() {
     .unwrap();
     // Let it run 1500 cycles of the 60 s scenario (counted in its log, not timed), then
     // Ctrl-C the launcher alone.
-    let log = out.join("ndo_on/plant.csv");
+    let log = out.join("ndo_on/driver.csv");
     wait_rows(&log, 1500, Duration::from_secs(120));
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(child.id() as i32),
@@ -279,7 +279,7 @@ fn sigint_to_the_launcher_keeps_complete_logs_and_leaves_no_process() {
         "left behind: {:?}",
         processes_of_domain(domain)
     );
-    // Every cycle the plant ran is in run.csv, with the estimator's columns filled in.
+    // Every cycle the driver ran is in run.csv, with the estimator's columns filled in.
     let run = arm_report::csv::read_run_csv(&out.join("ndo_on/run.csv")).unwrap();
     assert!(
         run.records.len() > 1000 && run.records.len() < 60_000,
@@ -309,13 +309,13 @@ fn sigkilled_run_leftovers_are_cleaned_at_next_start() {
     let logs = c.dir.join("k");
     std::fs::create_dir_all(&logs).unwrap();
     // Start the three services by hand and SIGKILL them all mid-run.
-    let mut kids: Vec<Proc> = ["arm-estimator", "arm-controller", "arm-plant"]
+    let mut kids: Vec<Proc> = ["arm-estimator", "arm-controller", "arm-driver-sim"]
         .iter()
         .map(|name| Proc::start(name, &c.cfg, domain, &logs, &[]))
         .collect();
-    // Mid-run: the loop runs (rows in the plant's log), so all three have their nodes and
+    // Mid-run: the loop runs (rows in the driver's log), so all three have their nodes and
     // ports. Counted, not timed.
-    wait_rows(&logs.join("plant.csv"), 200, Duration::from_secs(60));
+    wait_rows(&logs.join("driver.csv"), 200, Duration::from_secs(60));
     for k in &mut kids {
         k.kill9();
     }
@@ -347,7 +347,7 @@ fn sigkilled_run_leftovers_are_cleaned_at_next_start() {
             "2000",
         ],
     );
-    let logs: String = ["recorder", "estimator", "controller", "plant"]
+    let logs: String = ["recorder", "estimator", "controller", "driver"]
         .iter()
         .map(|n| std::fs::read_to_string(out.join(format!("ndo_on/{n}.log"))).unwrap())
         .collect();
@@ -363,7 +363,7 @@ fn sigkilled_run_leftovers_are_cleaned_at_next_start() {
 fn mismatched_contract_version_is_refused_with_a_clear_error() {
     let c = Case::new("contract", 5.0);
     let out = c.dir.join("o");
-    // The plant stamps its samples with contract v99: the estimator must refuse them and the
+    // The driver stamps its samples with contract v99: the estimator must refuse them and the
     // launcher must stop the rest and show that error.
     let o = launch(
         &c.cfg,
@@ -397,7 +397,12 @@ fn invalid_config_is_refused_by_every_process_with_the_field_named() {
             .replace("link_mass_kg = [2.0, 2.0]", "link_mass_kg = [2.0, -2.0]"),
     )
     .unwrap();
-    for name in ["arm-plant", "arm-estimator", "arm-controller", "arm-launch"] {
+    for name in [
+        "arm-driver-sim",
+        "arm-estimator",
+        "arm-controller",
+        "arm-launch",
+    ] {
         let exe = if name == "arm-launch" {
             PathBuf::from(env!("CARGO_BIN_EXE_arm-launch"))
         } else {

@@ -152,7 +152,7 @@ fn arm_top_shows_the_running_loop_in_a_terminal_and_detaches_on_q() {
     assert!(est > 0.0 && est < 100.0, "{screen}");
     for want in [
         "driver: running",
-        "plant → estimator",
+        "driver → estimator",
         "sensor → command",
         "deadline misses",
         "arm-estimator",

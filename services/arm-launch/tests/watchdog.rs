@@ -6,7 +6,7 @@
 //!
 //! The controller's publisher fails exactly N consecutive sends (`--fail-sends-for-test`),
 //! so exactly N ticks in a row get no command, without stopping anything else. Judged on
-//! `plant.csv` row by row against the rule, so a tick the host happened to make miss next to
+//! `driver.csv` row by row against the rule, so a tick the host happened to make miss next to
 //! the injected ones (a realtime run) is counted as the rule counts it, not as a failure.
 
 mod common;
@@ -24,7 +24,7 @@ const TIMEOUT_PERIODS: usize = 20;
 const FROM: usize = 500;
 
 /// The ticks whose command the controller did not send, from its own log (row i of
-/// `controller.csv` is its send attempt i), and the plant's rows.
+/// `controller.csv` is its send attempt i), and the driver's rows.
 struct Run {
     rows: Vec<std::collections::HashMap<String, f64>>,
     silent: Vec<usize>,
@@ -41,7 +41,7 @@ fn run_with_lost_commands(lost: usize, domain: &str) -> (Run, arm_schema::Driver
     );
     let fail: Vec<String> = (FROM..FROM + lost).map(|k| k.to_string()).collect();
     let fail = fail.join(",");
-    let (mut est, mut ctl, mut plant) = start_stack(
+    let (mut est, mut ctl, mut driver) = start_stack(
         &cfg,
         domain,
         &d,
@@ -50,13 +50,13 @@ fn run_with_lost_commands(lost: usize, domain: &str) -> (Run, arm_schema::Driver
         &["--fail-sends-for-test", &fail],
         &["--cycles", "1500"],
     );
-    plant.wait_ok(Duration::from_secs(60));
+    driver.wait_ok(Duration::from_secs(60));
     est.wait(Duration::from_secs(10));
     ctl.wait(Duration::from_secs(10));
     let c = stage_summary(&d, Role::Controller);
     assert_eq!(c.send_failures, lost as u64, "{c:#?}");
     let silent = silent_ticks(&d, lost);
-    let rows = csv_rows(&d.join("plant.csv"));
+    let rows = csv_rows(&d.join("driver.csv"));
     assert_eq!(rows.len(), 1500);
     for &k in &silent {
         assert_ne!(

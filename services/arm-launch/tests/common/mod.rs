@@ -13,7 +13,7 @@ pub use arm_testkit::serial;
 
 /// The services every test here runs.
 const SERVICES: [&str; 6] = [
-    "arm-plant",
+    "arm-driver-sim",
     "arm-estimator",
     "arm-controller",
     "arm-record",
@@ -152,7 +152,7 @@ impl Drop for Proc {
     }
 }
 
-/// Estimator, controller and driver (`arm-plant`), started in that order in `mode`, each
+/// Estimator, controller and driver (`arm-driver-sim`), started in that order in `mode`, each
 /// with its own extra arguments. On core 0, as the launcher places them: a host stall then
 /// hits all three alike and the driver does not blame a peer for it; SCHED_FIFO 20 in
 /// realtime.
@@ -163,7 +163,7 @@ pub fn start_stack(
     mode: &str,
     est: &[&str],
     ctl: &[&str],
-    plant: &[&str],
+    driver: &[&str],
 ) -> (Proc, Proc, Proc) {
     let rt = if mode == "realtime" { "20" } else { "0" };
     let common = ["--mode", mode, "--rt-priority", rt, "--cpu", "0"];
@@ -173,7 +173,7 @@ pub fn start_stack(
     (
         start("arm-estimator", est),
         start("arm-controller", ctl),
-        start("arm-plant", plant),
+        start("arm-driver-sim", driver),
     )
 }
 
@@ -194,9 +194,9 @@ pub fn strip_ansi(s: &str) -> String {
     out
 }
 
-/// `dir/plant_summary.json`, as the launcher reads it.
+/// `dir/driver_summary.json`, as the launcher reads it.
 pub fn driver_summary(dir: &Path) -> DriverSummary {
-    arm_testkit::read_json(&dir.join("plant_summary.json"))
+    arm_testkit::read_json(&dir.join("driver_summary.json"))
 }
 
 /// `dir/<role>_summary.json` of a stage, as the launcher reads it (and written by `role`).

@@ -1,0 +1,230 @@
+//! The screen: one [`Snapshot`] and the processes' CPU as ratatui tables.
+
+use ratatui::layout::{Constraint, Layout};
+use ratatui::style::{Modifier, Style};
+use ratatui::text::Line;
+use ratatui::widgets::{Block, Borders, Paragraph, Row, Table};
+use ratatui::Frame;
+
+use crate::model::{Snapshot, HOPS};
+use crate::procs::ProcCpu;
+
+/// What the title line says.
+#[derive(Debug, Clone)]
+pub struct Header {
+    /// The iceoryx2 domain watched.
+    pub domain: String,
+    /// Seconds since attaching.
+    pub attached_s: f64,
+}
+
+fn num(v: Option<f64>, prec: usize) -> String {
+    v.map_or_else(|| "-".to_owned(), |x| format!("{x:.prec$}"))
+}
+
+/// Draws the whole screen.
+pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
+    let [title, rates, hops, faults, cpu, help] = Layout::vertical([
+        Constraint::Length(1),
+        Constraint::Length(5),
+        Constraint::Length(8),
+        Constraint::Length(3),
+        Constraint::Min(3),
+        Constraint::Length(1),
+    ])
+    .areas(f.area());
+    let state = s.driver.as_str();
+    let tick = s.last_seq.map_or_else(|| "-".to_owned(), |k| k.to_string());
+    f.render_widget(
+        Paragraph::new(format!(
+            "arm-top · domain {} · driver: {state} · tick {tick} · attached {:.0} s",
+            h.domain, h.attached_s
+        ))
+        .style(Style::default().add_modifier(Modifier::BOLD)),
+        title,
+    );
+    let names = ["arm/sensor", "arm/estimate", "arm/command"];
+    // The rate with what it is computed from: the window's samples over its length, and
+    // the seqs they cover (received + absent = their number).
+    let window_ms = format!("{:.1}", s.window_s * 1e3);
+    let rate_rows = names
+        .iter()
+        .zip(s.rates_hz)
+        .zip(s.windows)
+        .map(|((n, r), w)| {
+            Row::new([
+                n.to_string(),
+                format!("{r:.0}"),
+                w.samples.to_string(),
+                w.absent.to_string(),
+                window_ms.clone(),
+                w.seqs
+                    .map_or_else(|| "-".to_owned(), |(a, b)| format!("{a}..={b}")),
+            ])
+        });
+    f.render_widget(
+        Table::new(
+            rate_rows,
+            [
+                Constraint::Length(16),
+                Constraint::Length(10),
+                Constraint::Length(8),
+                Constraint::Length(7),
+                Constraint::Length(11),
+                Constraint::Length(24),
+            ],
+        )
+        .header(Row::new([
+            "channel",
+            "rate [Hz]",
+            "samples",
+            "absent",
+            "window [ms]",
+            "seq",
+        ]))
+        .block(
+            Block::default()
+                .borders(Borders::TOP)
+                .title("samples, last window"),
+        ),
+        rates,
+    );
+    let hop_rows = HOPS.iter().zip(s.spans).map(|(name, sp)| {
+        Row::new([
+            name.to_string(),
+            num(sp.map(|x| x.p50_us), 1),
+            num(sp.map(|x| x.p99_us), 1),
+            num(sp.map(|x| x.max_us), 1),
+        ])
+    });
+    f.render_widget(
+        Table::new(
+            hop_rows,
+            [
+                Constraint::Length(24),
+                Constraint::Length(10),
+                Constraint::Length(10),
+                Constraint::Length(10),
+            ],
+        )
+        .header(Row::new(["span", "p50 [µs]", "p99 [µs]", "max [µs]"]))
+        .block(
+            Block::default()
+                .borders(Borders::TOP)
+                .title("latency, last second"),
+        ),
+        hops,
+    );
+    let [m_s, m_e, m_c] = s.missing;
+    f.render_widget(
+        Paragraph::new(vec![Line::from(format!(
+            "deadline misses {} · absent samples: sensor {m_s}, estimate {m_e}, command {m_c}",
+            s.deadline_misses
+        ))])
+        .block(
+            Block::default()
+                .borders(Borders::TOP)
+                .title("since attaching"),
+        ),
+        faults,
+    );
+    let cpu_rows = procs
+        .iter()
+        .map(|p| Row::new([p.name.clone(), p.pid.to_string(), num(p.cpu_pct, 1)]));
+    f.render_widget(
+        Table::new(
+            cpu_rows,
+            [
+                Constraint::Length(24),
+                Constraint::Length(10),
+                Constraint::Length(10),
+            ],
+        )
+        .header(Row::new(["process", "pid", "CPU [%]"]))
+        .block(
+            Block::default()
+                .borders(Borders::TOP)
+                .title("processes of the domain"),
+        ),
+        cpu,
+    );
+    f.render_widget(Paragraph::new("q quits (read-only)"), help);
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::model::{DriverState, Span, Window};
+    use ratatui::backend::TestBackend;
+    use ratatui::Terminal;
+
+    #[test]
+    fn the_screen_shows_rates_spans_faults_and_processes() {
+        let mut t = Terminal::new(TestBackend::new(90, 26)).unwrap();
+        let snap = Snapshot {
+            rates_hz: [1000.0, 999.0, 998.0],
+            window_s: 1.0,
+            windows: [
+                Window {
+                    samples: 1000,
+                    seqs: Some((3712, 4711)),
+                    absent: 0,
+                },
+                Window::default(),
+                Window::default(),
+            ],
+            spans: [
+                Some(Span {
+                    p50_us: 15.4,
+                    p99_us: 40.5,
+                    max_us: 90.8,
+                }),
+                None,
+                None,
+                None,
+                None,
+            ],
+            deadline_misses: 3,
+            missing: [0, 2, 0],
+            driver: DriverState::Safe,
+            last_seq: Some(4711),
+        };
+        let procs = [ProcCpu {
+            name: "arm-estimator".into(),
+            pid: 77,
+            cpu_pct: Some(2.5),
+        }];
+        let h = Header {
+            domain: "arm".into(),
+            attached_s: 3.0,
+        };
+        t.draw(|f| draw(f, &h, &snap, &procs)).unwrap();
+        let buf = t.backend().buffer();
+        let text: String = (0..buf.area.height)
+            .map(|y| {
+                (0..buf.area.width)
+                    .map(|x| buf[(x, y)].symbol())
+                    .collect::<String>()
+                    + "\n"
+            })
+            .collect();
+        for want in [
+            "driver: SAFE STATE",
+            "tick 4711",
+            "arm/sensor",
+            "1000",
+            "3712..=4711",
+            "1000.0",
+            "driver → estimator",
+            "15.4",
+            "90.8",
+            "deadline misses 3",
+            "estimate 2",
+            "arm-estimator",
+            "2.5",
+        ] {
+            assert!(text.contains(want), "{want:?} missing in\n{text}");
+        }
+    }
+}
