@@ -36,7 +36,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use arm_doorbell::{Doorbell, Wake};
-use arm_service::monotonic_ns;
+use arm_ipc::monotonic_ns;
 use iceoryx2::node::{Node, NodeBuilder, NodeState};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
@@ -261,7 +261,7 @@ pub struct FloorArgs {
     #[arg(long, default_value = "armfloor")]
     pub id: String,
     /// iceoryx2 domain (the semaphore variants use `<domain>-sem`: another service type).
-    #[arg(long, default_value = "armbench", value_parser = arm_service::parse_domain)]
+    #[arg(long, default_value = "armbench", value_parser = arm_ipc::parse_domain)]
     pub domain: String,
     #[command(flatten)]
     pub seat: SeatArgs,
@@ -339,7 +339,7 @@ trait Link {
 pub fn run_floor(args: &FloorArgs) -> Result<()> {
     args.seat.take()?;
     // Installs the SIGINT/SIGTERM latch (iceoryx2's handler) before anything blocks.
-    let _ = arm_service::stop_requested();
+    let _ = arm_ipc::stop_requested();
     let result = match args.variant {
         Variant::Futex => {
             let mut l = ShmLink::open(args, false)?;
@@ -350,7 +350,7 @@ pub fn run_floor(args: &FloorArgs) -> Result<()> {
             stage(args, &mut l)?
         }
         Variant::Ix2EventBlocking | Variant::Ix2EventTimed => {
-            let (node, _) = arm_service::create_node(&args.domain, &node_name(args))
+            let (node, _) = arm_ipc::create_node(&args.domain, &node_name(args))
                 .context("creating the iceoryx2 node")?;
             let mut l = Ix2Link::open(args, node)?;
             stage(args, &mut l)?
@@ -409,7 +409,7 @@ fn connect<L: Link>(link: &mut L) -> Result<()> {
                 return Ok(());
             }
         }
-        if arm_service::stop_requested() {
+        if arm_ipc::stop_requested() {
             bail!("stopped before the ring started");
         }
         if t0.elapsed() > HELLO_WITHIN {
@@ -420,7 +420,7 @@ fn connect<L: Link>(link: &mut L) -> Result<()> {
 
 /// `None` from a [`Link`]: a stop request, or the time passed.
 fn nothing<T>() -> Got<T> {
-    if arm_service::stop_requested() {
+    if arm_ipc::stop_requested() {
         Got::End("signal")
     } else {
         Got::Timeout
@@ -774,7 +774,7 @@ pub fn sem_domain(domain: &str) -> String {
 /// A node of [`SemIpc`] in [`sem_domain`], after removing that domain's dead nodes.
 fn sem_node(args: &FloorArgs) -> Result<Node<SemIpc>> {
     let domain = sem_domain(&args.domain);
-    let config = arm_service::domain_config(&domain)?;
+    let config = arm_ipc::domain_config(&domain)?;
     let mut dead = Vec::new();
     let _ = Node::<SemIpc>::list(&config, |state| {
         if let NodeState::Dead(view) = state {
@@ -791,7 +791,7 @@ fn sem_node(args: &FloorArgs) -> Result<Node<SemIpc>> {
         .config(&config)
         .create::<SemIpc>()
         .map_err(|e| anyhow!("creating the iceoryx2 node in {domain}: {e:?}"))?;
-    arm_service::restrict_to_owner(&domain);
+    arm_ipc::restrict_to_owner(&domain);
     Ok(node)
 }
 
@@ -944,7 +944,7 @@ impl<S: iceoryx2::service::Service> Link for Ix2Link<S> {
                 self.maybe_more = true;
                 return Ok(Some(p));
             }
-            if arm_service::stop_requested() {
+            if arm_ipc::stop_requested() {
                 return Ok(None);
             }
         }

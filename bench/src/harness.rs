@@ -28,7 +28,7 @@
 //! Ring and UDS stages get the launcher's SCHED_FIFO steps in paced runs: A (driver's seat)
 //! base + 2, C (controller's) base + 1, B (estimator's) base, so that each hand-off on one
 //! core preempts the sender as in the loop; unpaced runs use ordinary scheduling. "The
-//! default configuration" is the launcher's own ([`arm_service::launch`]).
+//! default configuration" is the launcher's own ([`arm_ipc::launch`]).
 //!
 //! The parts: `settings` (placements, the launcher's defaults, the report's settings),
 //! `host` (machine and steal), `procs` (child processes, their logs and typed result
@@ -41,7 +41,7 @@ use std::process::Child;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use arm_service::WaitStrategy;
+use arm_ipc::WaitStrategy;
 
 use crate::report;
 use crate::run::{names, Report, Run};
@@ -80,7 +80,7 @@ pub struct RunArgs {
     #[arg(long, default_value = "bench/results/latest.json")]
     pub out: PathBuf,
     /// iceoryx2 domain all runs use, one after the other.
-    #[arg(long, default_value = "armbench", value_parser = arm_service::parse_domain)]
+    #[arg(long, default_value = "armbench", value_parser = arm_ipc::parse_domain)]
     pub domain: String,
     /// Folder with arm-launch, arm-driver-sim, ... (default: next to this executable).
     #[arg(long)]

@@ -102,7 +102,7 @@ fn emit(result: &Option<PathBuf>, v: &impl serde::Serialize) -> Result<()> {
 fn main() {
     let cli = Cli::parse();
     if !matches!(cli.cmd, Cmd::Run(_) | Cmd::Render(_)) {
-        arm_service::init_tracing();
+        arm_ipc::init_tracing();
     }
     let r = match cli.cmd {
         Cmd::Run(a) => harness::run_harness(a),

@@ -5,12 +5,12 @@
 //! (an overrun) instead of firing catch-up ticks; the tick is held by sleeping until
 //! [`TICK_SPIN_MARGIN`] (at most a tenth of the period) before it and yielding through the
 //! rest, on a tick timer armed
-//! before the cycle's answer is awaited ([`Pacer::arm`], [`arm_service::TickTimer`]), as the
+//! before the cycle's answer is awaited ([`Pacer::arm`], [`arm_ipc::TickTimer`]), as the
 //! driver does.
 
 use std::time::{Duration, Instant};
 
-use arm_service::{TickTimer, MAX_TICK_SPIN_SHARE};
+use arm_ipc::{TickTimer, MAX_TICK_SPIN_SHARE};
 
 /// The tail of each period spent yielding instead of sleeping (the driver's value).
 pub const TICK_SPIN_MARGIN: Duration = Duration::from_micros(50);

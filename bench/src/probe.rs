@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use arm_service::{create_node, monotonic_ns, stop_requested, SampleRx, SampleTx, WaitConfig};
+use arm_ipc::{create_node, monotonic_ns, stop_requested, SampleRx, SampleTx, WaitConfig};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::Node;
 use serde::{Deserialize, Serialize};
@@ -55,14 +55,14 @@ pub fn run_probe(args: &ProbeArgs) -> Result<()> {
     let timed = iceoryx2_ports(&node, n, &mut out)?;
     endpoints(&node, n, &mut out)?;
     out.insert(
-        "arm_service::stop_requested".into(),
+        "arm_ipc::stop_requested".into(),
         per_call(n, || {
             std::hint::black_box(stop_requested());
             Ok(())
         })?,
     );
     out.insert(
-        "arm_service::monotonic_ns".into(),
+        "arm_ipc::monotonic_ns".into(),
         per_call(n, || {
             std::hint::black_box(monotonic_ns());
             Ok(())
@@ -180,7 +180,7 @@ fn endpoints(node: &Node<Ipc>, n: u64, out: &mut BTreeMap<String, f64>) -> Resul
     let mut tx = SampleTx::<SensorSample>::open(node)?;
     let mut rx = SampleRx::<SensorSample>::open(node, WaitConfig::default())?;
     out.insert(
-        "arm_service SampleTx::send_with + SampleRx::recv (sample ready)".into(),
+        "arm_ipc SampleTx::send_with + SampleRx::recv (sample ready)".into(),
         per_call(n, || {
             tx.send_with(|s| s.t_publish_ns = 1)?;
             rx.recv(Duration::from_millis(10))?;
@@ -188,7 +188,7 @@ fn endpoints(node: &Node<Ipc>, n: u64, out: &mut BTreeMap<String, f64>) -> Resul
         })?,
     );
     out.insert(
-        "arm_service SampleRx::recv (nothing ready, event wait 50 µs)".into(),
+        "arm_ipc SampleRx::recv (nothing ready, event wait 50 µs)".into(),
         per_call(10, || {
             rx.recv(Duration::from_micros(50))?;
             Ok(())

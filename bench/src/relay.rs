@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Result};
-use arm_service::LatencyRecorder;
+use arm_ipc::LatencyRecorder;
 
 use crate::meter::Meter;
 use crate::pace::Pacer;
@@ -99,7 +99,7 @@ impl SeatArgs {
     /// Pins this process and sets its scheduling.
     pub fn take(&self) -> Result<()> {
         pin(self.cpu)?;
-        arm_service::set_realtime_priority(Some(self.rt_priority));
+        arm_ipc::set_realtime_priority(Some(self.rt_priority));
         Ok(())
     }
 }
@@ -137,7 +137,7 @@ pub fn wait_connected(mut ready: impl FnMut() -> bool) -> Result<()> {
                 CONNECT_WITHIN.as_secs()
             );
         }
-        if arm_service::stop_requested() {
+        if arm_ipc::stop_requested() {
             bail!("stopped before the ring started");
         }
         std::thread::sleep(Duration::from_millis(2));

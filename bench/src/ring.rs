@@ -2,7 +2,7 @@
 //! services and payloads (`SensorSample` 944 B, `StateEstimate` 1088 B, `TorqueCommand`
 //! 336 B) and a two-process ping-pong A ⇄ pong (`SensorSample` out, `TorqueCommand` back).
 //!
-//! They use the same [`SampleTx`]/[`SampleRx`] endpoints and [`arm_service::Waiter`] wait
+//! They use the same [`SampleTx`]/[`SampleRx`] endpoints and [`arm_ipc::Waiter`] wait
 //! strategies as the services and the plant's tick schedule (the shared loops of
 //! [`crate::relay`]), and only forward the stamps: what is left of the loop's latency is the
 //! cost of computing, logging and checking in the real processes.
@@ -11,9 +11,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use arm_service::{
-    create_node, monotonic_ns, RecvError, SampleRx, SampleTx, WaitConfig, WaitStrategy,
-};
+use arm_ipc::{create_node, monotonic_ns, RecvError, SampleRx, SampleTx, WaitConfig, WaitStrategy};
 use iceoryx2::prelude::Node;
 use shared_types::{Contract, Ipc, SampleHeader, SensorSample, StateEstimate, TorqueCommand};
 

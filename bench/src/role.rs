@@ -53,6 +53,6 @@ pub fn write_json(path: &Path, v: &impl Serialize) -> Result<()> {
 
 /// Pins the calling thread to `cpu` (if any), failing loudly when the core does not exist.
 pub fn pin(cpu: Option<usize>) -> Result<()> {
-    arm_service::pin_to_cpu(cpu).context("pinning to the requested CPU")?;
+    arm_ipc::pin_to_cpu(cpu).context("pinning to the requested CPU")?;
     Ok(())
 }

@@ -253,7 +253,7 @@ pub struct Report {
     /// How the benchmark was run (cycles, filters, domain).
     pub settings: serde_json::Map<String, Value>,
     /// The launcher's default configuration (`strategy`, `placement`, `rt_priority`), from
-    /// [`arm_service::launch`].
+    /// [`arm_ipc::launch`].
     pub launcher_default: BTreeMap<String, String>,
     /// Every configuration measured.
     pub runs: Vec<Run>,

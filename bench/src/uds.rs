@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use arm_service::monotonic_ns;
+use arm_ipc::monotonic_ns;
 use shared_types::{SensorSample, StateEstimate, TorqueCommand};
 
 use crate::relay::{

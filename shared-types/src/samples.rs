@@ -15,7 +15,7 @@
 //!   are in the docs. All arrays are sized [`MAX_LINKS`]; only the first
 //!   [`SampleHeader::n_links`] entries are meaningful, the rest are zero.
 //! - Time stamps `*_ns` are `CLOCK_MONOTONIC` nanoseconds, the same clock in every process on
-//!   the machine (`arm_service::monotonic_ns()`); `sim_time_s` is the plant's time
+//!   the machine (`arm_ipc::monotonic_ns()`); `sim_time_s` is the plant's time
 //!   `t_k = k / rate`, which is what the maths uses.
 //!
 //! The `ZeroCopySend` derive emits an `unsafe impl`; that generated impl is the only unsafe code

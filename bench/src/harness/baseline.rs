@@ -9,7 +9,7 @@ use std::process::{Child, ExitStatus};
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use arm_service::WaitStrategy;
+use arm_ipc::WaitStrategy;
 use serde_json::{json, Value};
 
 use super::host::{read_steal, steal_pct};

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Result;
-use arm_service::WaitStrategy;
+use arm_ipc::WaitStrategy;
 use serde_json::{json, Value};
 
 use super::baseline::{stage_rt, stage_rt_json};

@@ -4,7 +4,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use arm_service::CpuTimes;
+use arm_ipc::CpuTimes;
 
 use crate::run::Machine;
 
@@ -13,7 +13,7 @@ pub(super) fn available_cores() -> usize {
     core_affinity::get_core_ids().map_or(1, |c| c.len().max(1))
 }
 
-/// The host's steal counters now (see [`arm_service::host`]).
+/// The host's steal counters now (see [`arm_ipc::host`]).
 pub(super) fn read_steal() -> Option<CpuTimes> {
     CpuTimes::now()
 }

@@ -1,9 +1,9 @@
 //! What the benchmark sweeps and what it compares against: the placements it can run the
-//! loop and the rings in, the launcher's defaults (read from [`arm_service::launch`], the
+//! loop and the rings in, the launcher's defaults (read from [`arm_ipc::launch`], the
 //! definition the launcher's command line uses), and the `settings` block of the report.
 
-use arm_service::launch::{self, default_placement, default_wait, DEFAULT_RT_PRIORITY};
-use arm_service::{RunMode, WaitStrategy};
+use arm_ipc::launch::{self, default_placement, default_wait, DEFAULT_RT_PRIORITY};
+use arm_ipc::{RunMode, WaitStrategy};
 use clap::ValueEnum;
 use serde_json::{json, Value};
 

@@ -22,7 +22,7 @@
 
 use std::time::{Duration, Instant};
 
-use arm_service::{TickTimer, MAX_TICK_SPIN_SHARE};
+use arm_ipc::{TickTimer, MAX_TICK_SPIN_SHARE};
 
 const NANOS_PER_SEC: u128 = 1_000_000_000;
 

@@ -8,8 +8,8 @@
 //!    its safe state), so estimator and controller stop;
 //! 3. it calls [`Driver::shutdown`].
 
+use arm_ipc::{monotonic_ns, SampleTx, SendError};
 use arm_schema::Fault;
-use arm_service::{monotonic_ns, SampleTx, SendError};
 use shared_types::{SampleHeader, SensorSample};
 use tracing::warn;
 

@@ -67,6 +67,7 @@ mod gate;
 mod guard;
 mod peers;
 pub mod phase;
+mod row;
 mod runner;
 mod safety;
 mod sensor;
@@ -77,6 +78,7 @@ mod watchdog;
 pub use arm_schema::config::{OverLimit, SafeAction, SafetyConfig, PAPER_TWO_LINK_TOML};
 pub use arm_schema::{DriverSummary, Fault, Role, SafeStop, StopReason};
 pub use config::{DriverConfig, DriverConfigError};
+pub use row::DriverRow;
 pub use runner::{driver_main, run_driver, DriverArgs};
 pub use shared_types::{SensorSample, TorqueCommand, MAX_LINKS};
 

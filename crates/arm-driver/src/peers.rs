@@ -4,8 +4,8 @@
 //! found by their role ([`Role::of_node`]), not by a substring of their node name.
 
 use anyhow::{Context, Result};
+use arm_ipc::{list_peers, remove_stale_nodes, Peer, PeerState};
 use arm_schema::{Fault, Role};
-use arm_service::{list_peers, remove_stale_nodes, Peer, PeerState};
 use crossbeam_channel::{Receiver, Sender};
 
 /// For how many ticks after commands went stale the driver keeps looking for a dead peer.
@@ -105,7 +105,7 @@ impl PeerWatch {
         std::thread::Builder::new()
             .name("peer-watch".into())
             .spawn(move || {
-                arm_service::pin_helper_thread();
+                arm_ipc::pin_helper_thread();
                 for () in watch_rx {
                     if watch_tx.send(stale_fault(&cfg)).is_err() {
                         break;

@@ -5,13 +5,13 @@
 
 use std::time::{Duration, Instant};
 
+use crate::row::DriverRow;
 use anyhow::{bail, Context, Result};
-use arm_schema::{DriverSummary, StopReason};
-use arm_service::records::DriverRow;
-use arm_service::{
+use arm_ipc::{
     create_node, init_tracing, pin_to_cpu, stop_requested, CommonArgs, CsvLog, LoopMeter, SampleRx,
     SampleTx,
 };
+use arm_schema::{DriverSummary, StopReason};
 use shared_types::{SensorSample, TorqueCommand, CONTRACT_VERSION, MAX_LINKS};
 use tracing::{error, info};
 
@@ -81,7 +81,7 @@ where
     })();
     if let Err(e) = result {
         error!("{e:#}");
-        eprintln!("{}: error: {e:#}", arm_service::process_name());
+        eprintln!("{}: error: {e:#}", arm_ipc::process_name());
         std::process::exit(1);
     }
 }
@@ -211,7 +211,7 @@ pub fn run_driver<D: Driver>(
     let mut g = ExitGuard::new(driver, &mut sensor_tx, safety, watchdog, n);
     let peers = PeerWatch::start(node.config())?;
     let mut lp = Loop::new(set, &mut cmd_rx, clock, peers, log, lat);
-    arm_service::set_realtime_priority(Some(args.common.rt_priority));
+    arm_ipc::set_realtime_priority(Some(args.common.rt_priority));
     let meter = LoopMeter::start();
     let end = lp.run(&mut g, cycles);
     let s = close(g, lp, &end, &meter, cleanup.count(), allocs_per_loan)?;

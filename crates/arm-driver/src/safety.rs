@@ -1,8 +1,8 @@
 //! [`Safety`]: whether the arm is in its safe state, and the record of every entry
 //! (`safe_stop`, `safe_events` of `driver_summary.json`).
 
+use arm_ipc::monotonic_ns;
 use arm_schema::{Fault, SafeAction, SafeStop};
-use arm_service::monotonic_ns;
 use tracing::{error, warn};
 
 use crate::watchdog::Trip;

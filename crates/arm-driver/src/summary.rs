@@ -4,8 +4,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use arm_ipc::LatencyRecorder;
 use arm_schema::{DriverSummary, LoopCost, SafeStop, StopReason};
-use arm_service::LatencyRecorder;
 use shared_types::CONTRACT_VERSION;
 
 /// The loop's event counters (see the fields of [`DriverSummary`] of the same names).

@@ -12,10 +12,10 @@
 
 use std::time::{Duration, Instant};
 
+use crate::row::DriverRow;
 use anyhow::anyhow;
+use arm_ipc::{monotonic_ns, stop_requested, CsvLog, RecvError, RunMode, SampleRx, WakeMark};
 use arm_schema::{Fault, SafeAction, StopReason};
-use arm_service::records::DriverRow;
-use arm_service::{monotonic_ns, stop_requested, CsvLog, RecvError, RunMode, SampleRx, WakeMark};
 use shared_types::{
     check_header, SampleHeader, SensorSample, TorqueCommand, MAX_LINKS, NO_COMMAND_SEQ,
 };

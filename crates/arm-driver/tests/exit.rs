@@ -17,7 +17,7 @@ use arm_driver::{
     run_driver, Driver, DriverArgs, DriverConfig, DriverError, DriverSummary, Fault, SafeAction,
     SensorReading, SensorSample, StopReason, TorqueCommand, PAPER_TWO_LINK_TOML,
 };
-use arm_service::{create_node, SampleRx, SampleTx, WaitConfig};
+use arm_ipc::{create_node, SampleRx, SampleTx, WaitConfig};
 use clap::Parser;
 use shared_types::SampleHeader;
 
@@ -33,7 +33,7 @@ impl TestDomain {
 
 impl Drop for TestDomain {
     fn drop(&mut self) {
-        arm_service::remove_domain_leftovers(&self.0);
+        arm_ipc::remove_domain_leftovers(&self.0);
     }
 }
 

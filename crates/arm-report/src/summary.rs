@@ -19,7 +19,7 @@ pub const STEADY_STATE_WINDOW_S: f64 = 5.0;
 pub const NDO_RMS_WINDOW_S: f64 = 10.0;
 
 /// The host's figures of one run: the preflight's wake-up jitter (the launcher's
-/// `arm_service::preflight::measure`, written flat into `summary.json`'s `host` object) and
+/// `arm_ipc::preflight::measure`, written flat into `summary.json`'s `host` object) and
 /// the steal while this run ran.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Host {

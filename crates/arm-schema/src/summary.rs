@@ -171,7 +171,7 @@ impl std::fmt::Display for StopReason {
     }
 }
 
-/// Percentiles of one latency histogram (`arm_service::LatencyRecorder`), in nanoseconds.
+/// Percentiles of one latency histogram (`arm_ipc::LatencyRecorder`), in nanoseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct LatencySummary {
     /// Median \[ns\].
@@ -240,8 +240,8 @@ pub struct HostJitter {
     pub late_max_ns: u64,
     /// Wake-ups later than one period (the deadlines a loop would have missed).
     pub late_over_period: u64,
-    /// How late each of those was \[ns\], largest first, at most `arm_service::preflight::MAX_STALLS_KEPT`:
-    /// what `arm_service::preflight::trips_per_hour` counts against a watchdog timeout.
+    /// How late each of those was \[ns\], largest first, at most `arm_ipc::preflight::MAX_STALLS_KEPT`:
+    /// what `arm_ipc::preflight::trips_per_hour` counts against a watchdog timeout.
     #[serde(default)]
     pub late_over_period_ns: Vec<u64>,
     /// Hypervisor steal over the window, % of all CPU time (/proc/stat); `None` off Linux.
@@ -308,7 +308,7 @@ pub struct StageSummary {
     #[serde(default)]
     pub stop_detail: String,
     /// Samples found only when a blocking wait timed out (lost wake-ups; see
-    /// `arm_service::Waiter::unwoken`).
+    /// `arm_ipc::Waiter::unwoken`).
     pub samples_without_wakeup: u64,
     /// Stage-specific counters (the controller's `rearm_requests`, `compensation`, ...).
     #[serde(default)]

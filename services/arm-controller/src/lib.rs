@@ -1,7 +1,7 @@
 //! `arm-controller` as a task: LQR state feedback (eq. 45-50) plus NDO compensation
 //! u = u_c − f̂1 − f̂2 (eq. 19) of [`arm_control::stack::Controller`] fed with state estimates
-//! and answering each with a torque command, as an [`arm_service::Stage`]. The process
-//! (`main.rs`) is this task run by [`arm_service::stage_main`]; anything else that turns
+//! and answering each with a torque command, as an [`arm_stage::Stage`]. The process
+//! (`main.rs`) is this task run by [`arm_stage::stage_main`]; anything else that turns
 //! estimates into commands (the driver checker) uses the same [`ControllerTask`].
 //!
 //! A command is never computed from invalid state: an estimate flagged
@@ -18,9 +18,9 @@ use arm_control::design::Design;
 use arm_control::live::{listing, LiveParam};
 use arm_control::stack::Controller;
 use arm_schema::Role;
-use arm_service::params::{ParamSet, Prepared};
-use arm_service::records::ControllerRow;
-use arm_service::Stage;
+use arm_stage::params::{ParamSet, Prepared};
+use arm_stage::records::ControllerRow;
+use arm_stage::Stage;
 use shared_types::{SampleHeader, StateEstimate, TorqueCommand, MAX_LINKS};
 use tracing::{info, warn};
 
@@ -62,7 +62,7 @@ pub struct Injection {
 /// Parses `--inject-invalid-for-test` entries `KIND@CYCLE`, KIND `nan`, `inf` or `big`.
 pub fn parse_injections(items: &[String]) -> Result<Vec<Injection>> {
     let kinds = [("nan", f64::NAN), ("inf", f64::INFINITY), ("big", 1e9)];
-    let parsed = arm_service::parse_kind_at_cycle(items, &kinds).map_err(anyhow::Error::msg)?;
+    let parsed = arm_ipc::parse_kind_at_cycle(items, &kinds).map_err(anyhow::Error::msg)?;
     Ok(parsed
         .into_iter()
         .map(|(cycle, torque_nm)| Injection { cycle, torque_nm })

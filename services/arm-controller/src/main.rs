@@ -3,10 +3,11 @@
 //! answering the same sensor sample.
 
 use arm_controller::{ControllerOptions, ControllerTask};
-use arm_service::{stage_main, CommonArgs, OnDriverLoss, StageOptions};
+use arm_ipc::{CommonArgs, OnDriverLoss};
+use arm_stage::{stage_main, StageOptions};
 use clap::Parser;
 
-arm_service::counting_allocator!();
+arm_ipc::counting_allocator!();
 
 /// LQR + NDO compensation.
 #[derive(Debug, Parser)]

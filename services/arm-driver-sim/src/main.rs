@@ -11,7 +11,7 @@ use arm_driver::{
 };
 use clap::Parser;
 
-arm_service::counting_allocator!();
+arm_ipc::counting_allocator!();
 
 /// Simulated flexible-joint arm (the actual parameters of the scenario).
 #[derive(Debug, Parser)]
@@ -44,7 +44,7 @@ fn parse_corruptions(items: &[String]) -> Result<Vec<(u64, Corruption)>> {
         ("inf", Corruption::Inf),
         ("jump", Corruption::Jump),
     ];
-    arm_service::parse_kind_at_cycle(items, &kinds).map_err(anyhow::Error::msg)
+    arm_ipc::parse_kind_at_cycle(items, &kinds).map_err(anyhow::Error::msg)
 }
 
 impl AsRef<DriverArgs> for Args {

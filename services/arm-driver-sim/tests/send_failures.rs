@@ -18,8 +18,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+use arm_driver::DriverRow;
 use arm_driver::{DriverSummary, StopReason, PAPER_TWO_LINK_TOML};
-use arm_service::records::DriverRow;
 
 /// One service process, killed on drop if still running.
 struct Proc {
@@ -79,7 +79,7 @@ struct Domain(String);
 
 impl Drop for Domain {
     fn drop(&mut self) {
-        arm_service::remove_domain_leftovers(&self.0);
+        arm_ipc::remove_domain_leftovers(&self.0);
     }
 }
 

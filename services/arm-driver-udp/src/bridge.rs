@@ -500,7 +500,7 @@ impl UdpArm {
             self.n as u16,
             fl,
             self.robot_seq,
-            arm_service::monotonic_ns(),
+            arm_ipc::monotonic_ns(),
         );
         d.payload_mut().copy_from_slice(&torque_nm[..self.n]);
         let len = d.encode_auth(&mut self.tx, self.key.as_ref(), self.session);

@@ -14,11 +14,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use arm_driver::{driver_main, DriverArgs, DriverConfig};
-use arm_service::RunMode;
+use arm_ipc::RunMode;
 use bridge::{BridgeConfig, UdpArm};
 use clap::Parser;
 
-arm_service::counting_allocator!();
+arm_ipc::counting_allocator!();
 
 /// UDP bridge to a robot controller speaking the FJR1 datagram protocol
 /// (docs/udp-protocol.md).

@@ -115,7 +115,7 @@ impl Stack {
 
     /// driver.csv as (column names, rows).
     fn driver_csv(&self) -> (Vec<String>, Vec<Vec<f64>>) {
-        arm_service::records::read_log(&self.dir.join("driver.csv")).unwrap()
+        arm_ipc::csv_row::read_log(&self.dir.join("driver.csv")).unwrap()
     }
 }
 
@@ -412,7 +412,7 @@ fn launcher_swaps_the_simulator_for_the_udp_bridge_with_one_option() {
         assert_bridge_rejected_the_injected_faults(&ps);
         // The merged run.csv: the estimator's and controller's columns with the robot's
         // positions, the same numbers as the in-process simulation.
-        let (h, rows) = arm_service::records::read_log(&out.join(run).join("run.csv")).unwrap();
+        let (h, rows) = arm_ipc::csv_row::read_log(&out.join(run).join("run.csv")).unwrap();
         assert_eq!(rows.len(), 3000, "{run}");
         let sim = arm_control::sim::simulate(&s, ndo).unwrap();
         let c: Vec<usize> = ["qL1", "qL2", "u1", "u2", "fhat_L1", "dqL1_hat"]

@@ -1,7 +1,7 @@
 //! `arm-estimator` as a task: the state observer (eq. 49-51) and NDO (eq. 17-22) of
 //! [`arm_control::stack::Estimator`] fed with sensor samples and answering each with a state
-//! estimate, as an [`arm_service::Stage`]. The process (`main.rs`) is this task run by
-//! [`arm_service::stage_main`]; anything else that feeds sensor samples to the estimator
+//! estimate, as an [`arm_stage::Stage`]. The process (`main.rs`) is this task run by
+//! [`arm_stage::stage_main`]; anything else that feeds sensor samples to the estimator
 //! (the driver checker) uses the same [`EstimatorTask`].
 //!
 //! An estimate is never computed from invalid state: when the sensor sample holds a
@@ -17,9 +17,9 @@ use arm_control::design::Design;
 use arm_control::live::{listing, LiveParam};
 use arm_control::stack::{Estimate, Estimator};
 use arm_schema::Role;
-use arm_service::params::{ParamSet, Prepared};
-use arm_service::records::EstimatorRow;
-use arm_service::Stage;
+use arm_stage::params::{ParamSet, Prepared};
+use arm_stage::records::EstimatorRow;
+use arm_stage::Stage;
 use shared_types::{SampleHeader, SensorSample, StateEstimate, MAX_LINKS};
 use tracing::{info, warn};
 
@@ -138,8 +138,7 @@ impl EstimatorTask {
 
 /// Parses `--inject-invalid-for-test` entries `nan@CYCLE`.
 pub fn parse_injections(items: &[String]) -> Result<Vec<u64>> {
-    let parsed =
-        arm_service::parse_kind_at_cycle(items, &[("nan", ())]).map_err(anyhow::Error::msg)?;
+    let parsed = arm_ipc::parse_kind_at_cycle(items, &[("nan", ())]).map_err(anyhow::Error::msg)?;
     Ok(parsed.into_iter().map(|(cycle, ())| cycle).collect())
 }
 

@@ -3,10 +3,11 @@
 //! torque the plant actually applied, and publishes a state estimate answering that sample.
 
 use arm_estimator::{parse_injections, EstimatorTask};
-use arm_service::{stage_main, CommonArgs, OnDriverLoss, StageOptions};
+use arm_ipc::{CommonArgs, OnDriverLoss};
+use arm_stage::{stage_main, StageOptions};
 use clap::Parser;
 
-arm_service::counting_allocator!();
+arm_ipc::counting_allocator!();
 
 /// State observer + nonlinear disturbance observer.
 #[derive(Debug, Parser)]

@@ -2,12 +2,13 @@
 //! binaries install it): what is swapped in was built by the parameter thread.
 
 #![allow(clippy::unwrap_used)]
-arm_service::counting_allocator!();
+arm_ipc::counting_allocator!();
 
 use arm_control::{config::Scenario, design::Design};
 use arm_estimator::EstimatorTask;
-use arm_service::params::ParamSet;
-use arm_service::{LoopMeter, Stage};
+use arm_ipc::LoopMeter;
+use arm_stage::params::ParamSet;
+use arm_stage::Stage;
 use shared_types::{SampleHeader, SensorSample, StateEstimate};
 
 #[test]

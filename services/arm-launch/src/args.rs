@@ -1,11 +1,11 @@
 //! The launcher's command line, and what follows from more than one option: the wait
 //! strategy, the placement and the SCHED_FIFO priority the loops actually get. The defaults
-//! are `arm_service::launch`'s, which the benchmarks read too.
+//! are `arm_ipc::launch`'s, which the benchmarks read too.
 
 use std::path::PathBuf;
 
-use arm_service::launch::{default_placement, default_wait, Placement, DEFAULT_RT_PRIORITY};
-use arm_service::{RunMode, WaitStrategy};
+use arm_ipc::launch::{default_placement, default_wait, Placement, DEFAULT_RT_PRIORITY};
+use arm_ipc::{RunMode, WaitStrategy};
 use clap::{Parser, ValueEnum};
 
 /// Which NDO settings to run.
@@ -100,7 +100,7 @@ pub struct Args {
     #[arg(long)]
     pub cpu_controller: Option<usize>,
     /// iceoryx2 domain (resource prefix); separate runs with different domains are isolated.
-    #[arg(long, default_value = "arm", value_parser = arm_service::parse_domain)]
+    #[arg(long, default_value = "arm", value_parser = arm_ipc::parse_domain)]
     pub domain: String,
     /// The driver on the arm's side: `sim` (the simulated arm, `arm-driver-sim`), `udp` (the UDP
     /// bridge `arm-driver-udp` to the robot controller at `--driver-addr`) or the path of any

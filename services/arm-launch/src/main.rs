@@ -8,12 +8,12 @@
 //! flushes its log, and the results of what ran are still written.
 //!
 //! Before the first real-time run a preflight measures the host's wake-up jitter on the
-//! cores the processes use (`arm_service::preflight`) and says whether a host pause could
+//! cores the processes use (`arm_ipc::preflight`) and says whether a host pause could
 //! trip the command watchdog. A run that ended in the safe state, or did not complete, gets
 //! no control result (`completed: false`, null errors) and a non-zero exit code.
 //!
 //! One launch per domain ([`lock`]); the processes it starts die with it
-//! (`arm_service::parent`).
+//! (`arm_ipc::parent`).
 //!
 //! Modules: [`args`] (command line), [`placement`] (cores and priorities), [`preflight`],
 //! [`script`] (`--param-script`), [`supervise`] (the processes of one run), [`merge`] (their logs and summaries into the

@@ -12,10 +12,10 @@ use anyhow::{bail, Context, Result};
 use arm_control::config::Scenario;
 use arm_control::live::{parse_angles, LiveParam};
 use arm_control::record::{CycleRecord, RunRecord};
+use arm_ipc::csv_row::read_log;
+use arm_ipc::RunMode;
 use arm_report::summary::{DesignInfo, Summary};
 use arm_schema::{DriverSummary, ParamChangeRecord, Role, StageSummary, StopReason};
-use arm_service::records::read_log;
-use arm_service::RunMode;
 use serde::de::DeserializeOwned;
 
 use crate::args::value_name;
@@ -420,8 +420,9 @@ fn bail_if_empty(dir: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use arm_driver::DriverRow;
     use arm_schema::{Fault, LatencySummary, LoopCost, SafeStop};
-    use arm_service::records::{ControllerRow, DriverRow, EstimatorRow};
+    use arm_stage::records::{ControllerRow, EstimatorRow};
     use std::collections::BTreeMap;
 
     fn cost(cpu_pct: f64) -> LoopCost {

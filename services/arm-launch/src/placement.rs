@@ -1,8 +1,8 @@
 //! Where and at which priority each process runs: the cores of a placement preset with the
 //! `--cpu-*` overrides, and the SCHED_FIFO step of each role.
 
+use arm_ipc::launch::Placement;
 use arm_schema::Role;
-use arm_service::launch::Placement;
 
 use crate::args::Args;
 

@@ -1,12 +1,12 @@
 //! Before the first real-time run: the host's wake-up jitter on the cores the processes use
-//! (`arm_service::preflight`), and whether a host pause could trip the command watchdog.
+//! (`arm_ipc::preflight`), and whether a host pause could trip the command watchdog.
 
 use std::time::Duration;
 
 use arm_control::config::Scenario;
+use arm_ipc::preflight::{self, HostJitter};
 use arm_report::summary::Host;
 use arm_schema::Role;
-use arm_service::preflight::{self, HostJitter};
 
 use crate::args::Args;
 use crate::placement::{stage_priority, Pins};
@@ -79,7 +79,7 @@ pub fn run_preflight(args: &Args, scenario: &Scenario) -> Option<HostJitter> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use arm_service::launch::Placement;
+    use arm_ipc::launch::Placement;
 
     fn pins(driver: Option<usize>, estimator: Option<usize>, controller: Option<usize>) -> Pins {
         Pins {

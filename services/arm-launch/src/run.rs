@@ -12,13 +12,13 @@ use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::record::RunRecord;
 use arm_control::sim::simulate_with;
+use arm_ipc::preflight::HostJitter;
+use arm_ipc::{CpuTimes, RunMode};
 use arm_record::RecordCounts;
 use arm_report::csv::write_run_csv;
 use arm_report::plots::{plot_runs_marked, SafeStopMark, SafeStops};
 use arm_report::summary::{write_summary, DesignInfo, Summary};
 use arm_report::table::results_table;
-use arm_service::preflight::HostJitter;
-use arm_service::{CpuTimes, RunMode};
 
 use crate::args::Args;
 use crate::lock::{lock_domain, DomainLock};
@@ -201,7 +201,7 @@ impl Launch {
     /// Three processes for one NDO setting, supervised, then merged.
     fn processes(&self, dir: &std::path::Path, ndo: bool) -> Result<Setting> {
         // A file of the domain that another user made or controls: refused before start.
-        arm_service::check_domain_files(&self.args.domain)?;
+        arm_ipc::check_domain_files(&self.args.domain)?;
         // A previous run's logs must not be taken for this one's.
         for f in [
             "driver.csv",

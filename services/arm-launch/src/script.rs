@@ -18,7 +18,7 @@
 //! arrays of numbers. The whole script is validated against the scenario when the launcher
 //! starts, before any process: change after change with the rules `arm-param` gets (the NDO
 //! gain inside the sampled loop's window included), every cycle inside the run, and no more
-//! changes than a stage holds waiting (`arm_service::params::SCHEDULE_DEPTH`).
+//! changes than a stage holds waiting (`arm_stage::params::SCHEDULE_DEPTH`).
 
 use std::path::Path;
 use std::time::Duration;
@@ -26,7 +26,7 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use arm_control::config::Scenario;
 use arm_control::live::LiveParam;
-use arm_service::params::{ParamClient, SCHEDULE_DEPTH};
+use arm_stage::params::{ParamClient, SCHEDULE_DEPTH};
 use serde::Deserialize;
 
 /// How long the stages may take to answer (they are starting up).

@@ -5,7 +5,7 @@
 //! or the controller, once the driver's watchdog has put the arm in its safe state for it
 //! (see `Watch::run`). Ctrl-C / SIGTERM to the launcher is forwarded as SIGINT; whatever
 //! ignores the stop for 5 s is killed, so no process outlives the launcher (and if the
-//! launcher itself is killed, its children get SIGTERM: `arm_service::parent`). The recorder is an onlooker: its failure is
+//! launcher itself is killed, its children get SIGTERM: `arm_ipc::parent`). The recorder is an onlooker: its failure is
 //! a warning, never the loop's end, and it is stopped once the loop's processes have exited.
 
 use std::collections::HashMap;
@@ -16,9 +16,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use arm_ipc::parent::LAUNCHER_PID_ENV;
+use arm_ipc::{RunMode, WaitStrategy};
 use arm_schema::{Fault, Role};
-use arm_service::parent::LAUNCHER_PID_ENV;
-use arm_service::{RunMode, WaitStrategy};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 
@@ -232,7 +232,7 @@ fn driver_command(
 }
 
 /// Starts `exe` with stdout and stderr into `dir/<name>.log`. The child gets the launcher's
-/// pid (so that it dies with the launcher, `arm_service::parent`) and `NO_COLOR` (its log
+/// pid (so that it dies with the launcher, `arm_ipc::parent`) and `NO_COLOR` (its log
 /// is a file: no terminal colour codes in it).
 fn spawn(dir: &Path, name: &str, exe: PathBuf, args: Vec<String>) -> Result<(String, Child)> {
     let path = dir.join(format!("{name}.log"));
@@ -534,16 +534,13 @@ pub fn log_tail(path: &Path, lines: usize) -> String {
 /// (another client, e.g. a recorder, may still be attached: then they stay). How many
 /// files were removed.
 pub fn remove_idle_domain_leftovers(domain: &str) -> usize {
-    let Ok(config) = arm_service::domain_config(domain) else {
+    let Ok(config) = arm_ipc::domain_config(domain) else {
         return 0;
     };
-    let idle = arm_service::list_peers(&config).is_ok_and(|peers| {
-        peers
-            .iter()
-            .all(|p| p.state != arm_service::PeerState::Alive)
-    });
+    let idle = arm_ipc::list_peers(&config)
+        .is_ok_and(|peers| peers.iter().all(|p| p.state != arm_ipc::PeerState::Alive));
     if idle {
-        arm_service::remove_domain_leftovers(domain)
+        arm_ipc::remove_domain_leftovers(domain)
     } else {
         0
     }
@@ -588,7 +585,7 @@ mod tests {
 
     #[test]
     fn the_driver_wakes_ahead_only_on_the_estimators_core_above_it_and_on_the_doorbell() {
-        use arm_service::launch::Placement;
+        use arm_ipc::launch::Placement;
         let same = Pins::preset(Placement::SameCore);
         assert!(wake_ahead(&parse(&[]), &same));
         assert!(!wake_ahead(&parse(&[]), &Pins::preset(Placement::Spread)));

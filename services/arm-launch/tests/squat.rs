@@ -80,7 +80,7 @@ fn a_run_refuses_a_doorbell_another_user_created() {
 fn a_run_refuses_iceoryx2s_node_counter_another_user_created() {
     let domain = format!("squat_mgmt_{}", std::process::id());
     // Its name is fixed by the domain: learn it as anyone could, then clean up.
-    let (node, _) = arm_service::create_node(&domain, "squat-probe").unwrap();
+    let (node, _) = arm_ipc::create_node(&domain, "squat-probe").unwrap();
     drop(node);
     let name = std::fs::read_dir("/dev/shm")
         .unwrap()
@@ -88,7 +88,7 @@ fn a_run_refuses_iceoryx2s_node_counter_another_user_created() {
         .map(|e| e.file_name().to_string_lossy().into_owned())
         .find(|n| n.starts_with(&format!("{domain}.")) && n.ends_with(".global_mgmt"))
         .expect("the domain's global_mgmt file");
-    arm_service::remove_domain_leftovers(&domain);
+    arm_ipc::remove_domain_leftovers(&domain);
     let path = PathBuf::from(format!("/dev/shm/{name}"));
     let _rm = squat(&path);
     let o = launch("squat-mgmt", &domain);

@@ -1,5 +1,5 @@
 #![allow(clippy::unwrap_used)]
-//! The stage loop (`arm_service::stage`) of the estimator and the controller under faults,
+//! The stage loop (`arm_stage::stage`) of the estimator and the controller under faults,
 //! with the real processes over real iceoryx2: a failed send is counted and the run goes on,
 //! and every way a stage stops leaves its typed summary (`arm_schema::StageSummary`).
 

@@ -29,7 +29,7 @@
 //!     robot_args: vec![],
 //!     work_dir: std::env::temp_dir().join("check"),
 //!     tag: format!("chk{}", std::process::id()),
-//!     wait: arm_service::WaitConfig::default(),
+//!     wait: arm_ipc::WaitConfig::default(),
 //!     connect_timeout: std::time::Duration::from_secs(15),
 //!     exit_timeout: std::time::Duration::from_secs(5),
 //! };

@@ -15,7 +15,7 @@ use arm_check_driver::session::{run_session, DriverKind, Env, SessionSpec, ROBOT
 use arm_check_driver::suite::{clause, evaluate, sessions, Clause, SuiteOptions, CLAUSES};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
-use arm_service::{stop_requested, WaitConfig, WaitStrategy};
+use arm_ipc::{stop_requested, WaitConfig, WaitStrategy};
 use clap::{Parser, ValueEnum};
 use shared_types::CONTRACT_VERSION;
 

@@ -10,7 +10,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use arm_service::monotonic_ns;
+use arm_ipc::monotonic_ns;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 

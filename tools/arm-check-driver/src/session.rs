@@ -17,10 +17,11 @@ use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_controller::ControllerTask;
 use arm_estimator::EstimatorTask;
-use arm_service::{
-    create_node, monotonic_ns, stop_requested, RecvError, SampleRx, SampleTx, SendError, Stage,
+use arm_ipc::{
+    create_node, monotonic_ns, stop_requested, RecvError, SampleRx, SampleTx, SendError,
     WaitConfig, MAX_DOMAIN_LEN,
 };
+use arm_stage::Stage;
 use shared_types::{
     SampleHeader, SensorSample, StateEstimate, TorqueCommand, CONTRACT_VERSION, MAX_LINKS,
 };
@@ -166,7 +167,7 @@ impl Core {
 /// clauses depending on it fail with the reason.
 pub fn run_session(env: &Env, design: &Design, spec: SessionSpec) -> SessionRecord {
     let t0 = Instant::now();
-    let cpu0 = arm_service::CpuTimes::now();
+    let cpu0 = arm_ipc::CpuTimes::now();
     let domain = session_domain(&env.tag, spec.name);
     let dir = env.work_dir.join(spec.name);
     let s = &spec.scenario;
@@ -176,7 +177,7 @@ pub fn run_session(env: &Env, design: &Design, spec: SessionSpec) -> SessionReco
     }
     // What the domain keeps for its lifetime (iceoryx2's node counter, the doorbells):
     // without this every run leaves them behind.
-    arm_service::remove_domain_leftovers(&domain);
+    arm_ipc::remove_domain_leftovers(&domain);
     rec.summary = read_summary(&dir);
     rec.csv_rows = count_csv_rows(&dir.join("driver.csv"));
     rec.driver_log = fs::read_to_string(dir.join("driver.log")).unwrap_or_default();
@@ -187,7 +188,7 @@ pub fn run_session(env: &Env, design: &Design, spec: SessionSpec) -> SessionReco
     }
     rec.wall_s = t0.elapsed().as_secs_f64();
     rec.host_steal_ms = cpu0
-        .zip(arm_service::CpuTimes::now())
+        .zip(arm_ipc::CpuTimes::now())
         .map(|(a, b)| a.steal_ms(b));
     rec
 }

@@ -19,8 +19,8 @@
 use std::process::ExitCode;
 use std::time::Duration;
 
-use arm_service::params::{ParamClient, ParamClientError};
-use arm_service::parse_domain;
+use arm_ipc::parse_domain;
+use arm_stage::params::{ParamClient, ParamClientError};
 use clap::{Parser, Subcommand};
 
 /// Reads and changes the live parameters of a running arm control loop.

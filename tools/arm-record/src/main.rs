@@ -15,11 +15,11 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use arm_record::{Recorder, COUNTS_FILE};
-use arm_service::{
+use arm_ipc::{
     create_node, init_tracing, onlooker_subscriber, parse_domain, pin_to_cpu,
     raise_ordinary_priority, stop_requested, LoopMeter,
 };
+use arm_record::{Recorder, COUNTS_FILE};
 use clap::Parser;
 use iceoryx2::port::subscriber::Subscriber;
 use shared_types::params::open_param_changes_service;

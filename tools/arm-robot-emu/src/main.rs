@@ -117,7 +117,7 @@ fn run(args: &Args) -> Result<()> {
         inject_faults = args.inject_faults,
         "robot emulator listening"
     );
-    arm_service::set_realtime_priority(Some(args.rt_priority));
+    arm_ipc::set_realtime_priority(Some(args.rt_priority));
     let stats = emu
         .run(Some(signals.as_fd()))
         .context("running the emulator")?;
@@ -131,7 +131,7 @@ fn run(args: &Args) -> Result<()> {
 }
 
 fn main() {
-    arm_service::init_tracing();
+    arm_ipc::init_tracing();
     let args = Args::parse();
     if let Err(e) = run(&args) {
         eprintln!("arm-robot-emu: error: {e:#}");

@@ -8,11 +8,11 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use arm_service::params::PARAM_NODE_PREFIX;
-use arm_service::{
+use arm_ipc::{
     create_node, list_peers, onlooker_subscriber, parse_domain, pin_to_cpu, stop_requested,
     PeerState,
 };
+use arm_stage::params::PARAM_NODE_PREFIX;
 use arm_top::model::Model;
 use arm_top::procs::CpuReader;
 use arm_top::view::{draw, Header};

@@ -1,6 +1,8 @@
 //! The launcher's placement presets and defaults, here so that the launcher's command line
 //! and the benchmarks (which report "the default configuration") read one definition
-//! instead of the benchmarks parsing `arm-launch --help`.
+//! instead of the benchmarks parsing `arm-launch --help`. In `arm-ipc` rather than in
+//! `arm-launch`: the launcher is a binary the benchmarks cannot link, and the presets need
+//! only this crate's [`RunMode`] and [`WaitStrategy`].
 
 use crate::{RunMode, WaitStrategy};
 

@@ -11,11 +11,11 @@ use std::time::Duration;
 /// #[derive(Parser)]
 /// struct Args {
 ///     #[command(flatten)]
-///     common: arm_service::CommonArgs,
+///     common: arm_ipc::CommonArgs,
 /// }
 /// let a = Args::parse_from(["arm-x", "--domain", "test-1", "--wait", "spin-block"]);
 /// assert_eq!(a.common.domain, "test-1");
-/// assert_eq!(a.common.wait, arm_service::WaitStrategy::SpinBlock);
+/// assert_eq!(a.common.wait, arm_ipc::WaitStrategy::SpinBlock);
 /// ```
 #[derive(Debug, Clone, PartialEq, Eq, clap::Args)]
 pub struct CommonArgs {

@@ -6,7 +6,7 @@
 
 use std::time::{Duration, Instant};
 
-use arm_service::{
+use arm_ipc::{
     create_node, request_stop, sleep_or_stop, stop_requested, RecvError, SampleRx, WaitConfig,
     WaitStrategy,
 };

@@ -20,6 +20,6 @@ impl TestDomain {
 
 impl Drop for TestDomain {
     fn drop(&mut self) {
-        arm_service::remove_domain_leftovers(&self.0);
+        arm_ipc::remove_domain_leftovers(&self.0);
     }
 }

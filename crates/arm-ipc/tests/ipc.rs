@@ -12,7 +12,7 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use arm_service::{
+use arm_ipc::{
     create_node, domain_config, list_peers, monotonic_ns, LatencyRecorder, PeerState, RecvError,
     SampleRx, SampleTx, WaitConfig, WaitStrategy,
 };
@@ -336,16 +336,12 @@ fn create_node_after_sigkilled_peer_removes_its_stale_resources_and_services_reo
     // Everything is gone except what the domain keeps for its lifetime (see `TestDomain`):
     // the node counter and the doorbells of the two services used here.
     let remaining = domain_files(domain);
-    let kept =
-        |f: &String| f.ends_with(".global_mgmt") || f.ends_with(arm_service::DOORBELL_SUFFIX);
+    let kept = |f: &String| f.ends_with(".global_mgmt") || f.ends_with(arm_ipc::DOORBELL_SUFFIX);
     assert!(
         remaining.iter().all(kept) && remaining.len() <= 3,
         "still on disk: {remaining:#?}"
     );
-    assert_eq!(
-        arm_service::remove_domain_leftovers(domain),
-        remaining.len()
-    );
+    assert_eq!(arm_ipc::remove_domain_leftovers(domain), remaining.len());
     assert!(domain_files(domain).is_empty());
 }
 

@@ -12,7 +12,7 @@ mod common;
 use std::path::PathBuf;
 use std::process::Command;
 
-use arm_service::{create_node, doorbell_name, EndpointOpenError, NodeSetupError, SampleTx};
+use arm_ipc::{create_node, doorbell_name, EndpointOpenError, NodeSetupError, SampleTx};
 use common::TestDomain;
 use shared_types::{Contract, SensorSample};
 
@@ -115,7 +115,7 @@ fn iceoryx2s_node_counter_created_by_another_user_is_reported_by_name_and_owner(
         .map(|e| e.file_name().to_string_lossy().into_owned())
         .find(|n| n.starts_with(&format!("{domain}.")) && n.ends_with(".global_mgmt"))
         .expect("the domain's global_mgmt file");
-    arm_service::remove_domain_leftovers(domain);
+    arm_ipc::remove_domain_leftovers(domain);
     let path = PathBuf::from(format!("/dev/shm/{name}"));
     assert!(!path.exists(), "cleanup left {}", path.display());
     let _rm = Remove(path.clone());
@@ -133,7 +133,7 @@ fn iceoryx2s_node_counter_created_by_another_user_is_reported_by_name_and_owner(
         Ok(_) => panic!("a node was created on nobody's global_mgmt"),
     }
     // Our cleanup does not quietly remove the evidence; and the file is still nobody's.
-    arm_service::remove_domain_leftovers(domain);
+    arm_ipc::remove_domain_leftovers(domain);
     assert!(path.exists());
     assert_eq!(std::fs::read(&path).unwrap(), vec![0u8; 128]);
     // Once it is removed, the domain works again.

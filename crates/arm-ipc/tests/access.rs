@@ -18,7 +18,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use arm_service::{create_node, SampleRx, SampleTx, WaitConfig, WaitStrategy};
+use arm_ipc::{create_node, SampleRx, SampleTx, WaitConfig, WaitStrategy};
 use common::TestDomain;
 use shared_types::params::{
     open_param_changes_service, open_params_service, open_params_wake_service, ParamOp,

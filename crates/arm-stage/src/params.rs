@@ -37,7 +37,7 @@ use shared_types::params::{
 use shared_types::{Ipc, SampleHeader, CONTRACT_VERSION};
 use tracing::{info, warn};
 
-use crate::node::create_node;
+use arm_ipc::create_node;
 
 /// Every node of the live-parameter machinery (the stages' servers, `arm-param`, the
 /// launcher's script) has a name starting with this, so that tools listing a domain's
@@ -324,7 +324,7 @@ struct Records {
 pub enum ParamServerError {
     /// Its node.
     #[error("creating the parameter node: {0}")]
-    Node(#[from] crate::node::NodeSetupError),
+    Node(#[from] arm_ipc::NodeSetupError),
     /// Its services or ports.
     #[error("opening arm/params: {0}")]
     Service(String),

@@ -6,7 +6,7 @@
 
 use std::time::{Duration, Instant};
 
-use arm_service::{create_node, SampleRx, SampleTx, WaitConfig, WaitStrategy};
+use arm_ipc::{create_node, SampleRx, SampleTx, WaitConfig, WaitStrategy};
 use shared_types::{SensorSample, StateEstimate};
 
 const ALL: [WaitStrategy; 5] = [
@@ -155,7 +155,7 @@ fn onlookers_are_not_counted_as_the_loops_subscribers_and_get_their_long_queue()
     let domain = TestDomain::new("ep-onlooker");
     let (node, _) = create_node(domain.name(), "mixed").unwrap();
     let mut tx = SampleTx::<SensorSample>::open(&node).unwrap();
-    let onlooker = arm_service::onlooker_subscriber::<SensorSample>(&node).unwrap();
+    let onlooker = arm_ipc::onlooker_subscriber::<SensorSample>(&node).unwrap();
     assert_eq!((tx.subscriber_count(), tx.loop_subscriber_count()), (1, 0));
     let mut rx =
         SampleRx::<SensorSample>::open(&node, WaitConfig::new(WaitStrategy::Futex)).unwrap();

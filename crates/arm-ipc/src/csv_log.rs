@@ -315,7 +315,7 @@ mod tests {
 
     fn temp_path(name: &str) -> PathBuf {
         std::env::temp_dir()
-            .join(format!("arm-service-csv-test-{}", std::process::id()))
+            .join(format!("arm-ipc-csv-test-{}", std::process::id()))
             .join(name)
     }
 

@@ -58,7 +58,7 @@ use tracing::{error, info, warn};
 
 use crate::params::{LoopSide, ParamServer, ParamServerError, ParamSet};
 use crate::records::StageRow;
-use crate::{
+use arm_ipc::{
     create_node, driver_liveness, init_tracing, monotonic_ns, pin_to_cpu, set_realtime_priority,
     CommonArgs, CsvLog, CsvLogError, DriverLiveness, EndpointOpenError, LatencyRecorder, LoopMeter,
     NodeSetupError, OnDriverLoss, PinError, RecvError, RunMode, SampleRx, SampleTx, SendError,

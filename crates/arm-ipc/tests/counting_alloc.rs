@@ -2,9 +2,9 @@
 
 #![allow(clippy::unwrap_used)]
 
-arm_service::counting_allocator!();
+arm_ipc::counting_allocator!();
 
-use arm_service::LoopMeter;
+use arm_ipc::LoopMeter;
 
 /// The allocation counter is process-wide, so one test function runs every part in turn
 /// (parallel tests would count into each other). Even so the harness's main thread
@@ -76,7 +76,7 @@ fn counts_every_allocation_in_the_loop_and_none_outside() {
 /// their loop's count; this test pins that a send allocates no more than its loan, so that
 /// the measured figure covers the send. If an iceoryx2 upgrade changes it, this test says so.
 fn iceoryx2_send_allocates_once_per_sample_and_nothing_else_does() {
-    use arm_service::{create_node, LatencyRecorder, SampleRx, SampleTx, WaitConfig};
+    use arm_ipc::{create_node, LatencyRecorder, SampleRx, SampleTx, WaitConfig};
     use shared_types::SensorSample;
     use std::time::Duration;
 

@@ -1,5 +1,6 @@
-//! `arm-service`: what every arm service binary (driver, estimator, controller, tools) needs,
-//! done once.
+//! `arm-ipc`: the IPC basics every process of the arm loop needs (driver, stages, tools),
+//! done once. No stage framework and no parameter code: a hardware driver built on the
+//! driver SDK compiles only this.
 //!
 //! - [`CommonArgs`]: the shared CLI (`--config --domain --cpu --wait --spin-us --log-dir
 //!   --mode`), to `#[command(flatten)]` into each binary's args;
@@ -9,17 +10,16 @@
 //! - [`SampleTx`] / [`SampleRx`]: typed endpoints on the contract's services, with the
 //!   [`WaitStrategy`] (`busy`, `yield`, `event`, `spin-block`) implemented by [`Waiter`];
 //! - [`stop_requested`] / [`sleep_or_stop`]: SIGINT/SIGTERM, latched for everyone;
-//! - [`LatencyRecorder`], [`CsvLog`], [`monotonic_ns`], [`pin_to_cpu`];
+//! - [`LatencyRecorder`], [`CsvLog`] (and [`csv_row`], the cells of its rows),
+//!   [`monotonic_ns`], [`pin_to_cpu`], [`TickTimer`], [`LoopMeter`];
 //! - [`preflight::measure`]: the host's wake-up jitter before a real-time run;
-//! - [`params`]: a stage's live parameters (`arm/params`) and their client;
-//! - [`Stage`] / [`stage_main`]: the whole process of a stage (estimator, controller) around
-//!   its per-sample step: header check, sequence, send, log, peer watch, summary.
+//! - [`launch`]: the launcher's default placement and wait (read by the benchmarks too).
 //!
 //! A minimal service loop (an "echo" that answers every sensor sample with a command):
 //!
 //! ```no_run
 //! use std::time::Duration;
-//! use arm_service::{create_node, init_tracing, RecvError, SampleRx, SampleTx, WaitConfig};
+//! use arm_ipc::{create_node, init_tracing, RecvError, SampleRx, SampleTx, WaitConfig};
 //! use shared_types::{SensorSample, TorqueCommand};
 //!
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -32,7 +32,7 @@
 //!         Ok(Some(s)) => tx.send_with(|c| {
 //!             c.header = s.header;
 //!             c.t_sensor_publish_ns = s.t_publish_ns;
-//!             c.t_publish_ns = arm_service::monotonic_ns();
+//!             c.t_publish_ns = arm_ipc::monotonic_ns();
 //!         })?,
 //!         Ok(None) => {} // timeout: no driver yet
 //!         Err(RecvError::Stop) => break,
@@ -47,6 +47,7 @@ pub mod affinity;
 pub mod args;
 pub mod clock;
 pub mod csv_log;
+pub mod csv_row;
 pub mod endpoint;
 pub mod host;
 pub mod latency;
@@ -54,11 +55,8 @@ pub mod launch;
 pub mod logging;
 pub mod meter;
 pub mod node;
-pub mod params;
 pub mod parent;
 pub mod preflight;
-pub mod records;
-pub mod stage;
 pub mod stop;
 pub mod tick_timer;
 
@@ -87,9 +85,5 @@ pub use node::{
     OnDriverLoss, Peer, PeerState, StaleCleanup,
 };
 pub use preflight::{HostJitter, PreflightError};
-pub use records::StageRow;
-pub use stage::{
-    stage_main, Stage, StageError, StageOptions, StageOutcome, StageOutput, StageRunner,
-};
 pub use stop::{request_stop, stop_requested};
 pub use tick_timer::{TickTimer, MAX_TICK_SPIN_SHARE};
