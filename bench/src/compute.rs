@@ -9,9 +9,9 @@ use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::sim::simulate_with;
 use arm_control::stack::{Controller, Estimator, Plant};
-use arm_control::MAX_LINKS;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
+use shared_types::MAX_LINKS;
 
 use crate::meter::{Cost, Meter};
 use crate::stats::LatencySummary;

@@ -33,14 +33,23 @@
 //! ```
 #![warn(missing_docs)]
 
+/// Largest number of links n the stack supports: the fixed-size arrays of the wire samples
+/// and the loop's stack buffers are sized by it, and scenarios with more links are refused.
+/// Defined here only; every crate imports it as `shared_types::MAX_LINKS`.
+pub const MAX_LINKS: usize = 16;
+
+#[cfg(feature = "ipc")]
 pub mod params;
+#[cfg(feature = "ipc")]
 pub mod samples;
+#[cfg(feature = "ipc")]
 pub mod services;
 
+#[cfg(feature = "ipc")]
 pub use samples::{
-    SampleHeader, SensorSample, StateEstimate, TorqueCommand, CONTRACT_VERSION, MAX_LINKS,
-    NO_COMMAND_SEQ,
+    SampleHeader, SensorSample, StateEstimate, TorqueCommand, CONTRACT_VERSION, NO_COMMAND_SEQ,
 };
+#[cfg(feature = "ipc")]
 pub use services::{
     check_header, command_service, command_wake_service, estimate_service, estimate_wake_service,
     open_sample_service, open_wake_service, sensor_service, sensor_wake_service, Contract,

@@ -24,9 +24,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-/// Largest number of links (joints) a sample can carry (defined once, in `arm-schema`).
-/// Arrays are always this long so the layout does not depend on the arm.
-pub use arm_schema::MAX_LINKS;
+use crate::MAX_LINKS;
 
 /// Version of this wire contract. It is written into every [`SampleHeader`] and spelled into
 /// every type name (`@v4`); both must change together.

@@ -28,9 +28,8 @@ use iceoryx2::service::ipc;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::service::service_name::ServiceNameError;
 
-use crate::samples::{
-    SampleHeader, SensorSample, StateEstimate, TorqueCommand, CONTRACT_VERSION, MAX_LINKS,
-};
+use crate::samples::{SampleHeader, SensorSample, StateEstimate, TorqueCommand, CONTRACT_VERSION};
+use crate::MAX_LINKS;
 
 /// The iceoryx2 service flavour every arm process uses: inter-process, single-threaded ports.
 pub type Ipc = ipc::Service;

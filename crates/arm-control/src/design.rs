@@ -16,7 +16,8 @@ use crate::bound::{paper_bound, tight_bound};
 use crate::config::{LqrDesign, Scenario};
 use crate::linalg::{self, RiccatiError};
 use crate::model::ArmModel;
-use crate::{MAX_LINKS, MAX_STATES};
+use crate::MAX_STATES;
+use shared_types::MAX_LINKS;
 
 /// Why a design failed; each variant says which part and why.
 #[derive(Debug, thiserror::Error)]

@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::config::ConfigError;
-use crate::MAX_LINKS;
+use shared_types::MAX_LINKS;
 
 /// One additive term of a channel's disturbance [N m]; `t` is the simulation time [s].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

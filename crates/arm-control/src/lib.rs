@@ -44,7 +44,5 @@ pub mod sim;
 pub mod stack;
 pub mod tuning;
 
-/// Largest number of links any part of the stack supports (defined once, in `arm-schema`).
-pub use arm_schema::MAX_LINKS;
-/// Largest state dimension, 4 * MAX_LINKS.
-pub const MAX_STATES: usize = 4 * MAX_LINKS;
+/// Largest state dimension, 4 * `shared_types::MAX_LINKS`.
+pub const MAX_STATES: usize = 4 * shared_types::MAX_LINKS;

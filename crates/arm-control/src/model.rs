@@ -14,7 +14,8 @@
 //! Everything per call is allocation-free on fixed-capacity arrays; `n` ≤ [`MAX_LINKS`].
 
 use crate::config::ArmParams;
-use crate::{MAX_LINKS, MAX_STATES};
+use crate::MAX_STATES;
+use shared_types::MAX_LINKS;
 
 /// Fixed-capacity n x n matrix (row-major), big enough for any supported arm.
 pub type SmallMat = [[f64; MAX_LINKS]; MAX_LINKS];

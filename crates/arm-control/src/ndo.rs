@@ -16,7 +16,7 @@
 //! ([`Ndo::take_state_from`]), so that a NaN cannot outlive its cause.
 
 use crate::model::{lu_solve, ArmModel, SmallMat};
-use crate::MAX_LINKS;
+use shared_types::MAX_LINKS;
 
 /// NDO state. `step` allocates nothing.
 #[derive(Debug, Clone)]

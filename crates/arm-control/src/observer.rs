@@ -11,7 +11,8 @@
 //! the update uses the newest measurement y_k. Works in deviation coordinates about x_op.
 
 use crate::design::Design;
-use crate::{MAX_LINKS, MAX_STATES};
+use crate::MAX_STATES;
+use shared_types::MAX_LINKS;
 
 /// Discrete observer state and matrices. `step` allocates nothing.
 #[derive(Debug, Clone)]

@@ -39,8 +39,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::config::{ActuatorConfig, FrictionConfig, SensorConfig};
-use crate::MAX_LINKS;
 use arm_schema::config::expand_per_link;
+use shared_types::MAX_LINKS;
 use std::f64::consts::TAU;
 
 /// Per-link values of a validated list: n values, or `off` for each link when the list is empty.

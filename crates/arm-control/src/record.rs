@@ -3,7 +3,7 @@
 //! The in-process simulator and the multi-process launcher both produce a `Vec<CycleRecord>`,
 //! and one writer turns it into `run.csv`, so equal numbers give equal bytes.
 
-use crate::MAX_LINKS;
+use shared_types::MAX_LINKS;
 
 /// Everything logged for control cycle k (sample time t_k = k / rate).
 #[derive(Debug, Clone, Copy, PartialEq)]

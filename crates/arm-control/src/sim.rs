@@ -9,7 +9,7 @@ use crate::config::Scenario;
 use crate::design::{Design, DesignError};
 use crate::record::{CycleRecord, RunRecord};
 use crate::stack::{Controller, Estimator, Plant};
-use crate::MAX_LINKS;
+use shared_types::MAX_LINKS;
 
 /// Fills the plant-side fields of a record: t, seq, the *measured* positions (what the
 /// simulated driver publishes and logs, so a multi-process run writes the same run.csv), the

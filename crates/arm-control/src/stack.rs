@@ -13,7 +13,8 @@ use crate::model::{ArmModel, Rk4};
 use crate::ndo::Ndo;
 use crate::observer::StateObserver;
 use crate::realism::{Actuator, Encoders, Friction};
-use crate::{MAX_LINKS, MAX_STATES};
+use crate::MAX_STATES;
+use shared_types::MAX_LINKS;
 
 /// Simulated actual arm: RK4 substeps per period, torque held, disturbances applied, and the
 /// configured encoders, friction and actuator of [`crate::realism`] (each skipped when off).

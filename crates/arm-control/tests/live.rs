@@ -6,7 +6,8 @@ use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::live::LiveParam;
 use arm_control::stack::{Controller, Estimator, Plant};
-use arm_control::{MAX_LINKS, MAX_STATES};
+use arm_control::MAX_STATES;
+use shared_types::MAX_LINKS;
 
 /// Runs the paper's loop in process for `cycles`, swapping estimator and controller for ones
 /// built from `swap` (scenario, design) at cycle `at`. Returns every cycle's (x̃, f̂, u).

@@ -6,8 +6,8 @@
 use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::stack::{Controller, Estimator, Plant};
-use arm_control::MAX_LINKS;
 use arm_loop_alloc::{loop_thread_allocations, mark_loop_thread, LoopCounting};
+use shared_types::MAX_LINKS;
 
 /// Counts per thread: another thread of the test process (the harness's main thread, when it
 /// first blocks for the result) may allocate while a window is open, on a host that delays

@@ -8,10 +8,11 @@ use arm_control::design::Design;
 use arm_control::linalg;
 use arm_control::model::ArmModel;
 use arm_control::observer::StateObserver;
-use arm_control::{MAX_LINKS, MAX_STATES};
+use arm_control::MAX_STATES;
 use faer::linalg::solvers::DenseSolveCore;
 use faer::Mat;
 use proptest::prelude::*;
+use shared_types::MAX_LINKS;
 
 /// A scenario for an n-link arm with the given per-link parameters and weights like eq. (47).
 fn scenario(

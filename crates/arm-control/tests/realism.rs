@@ -14,9 +14,10 @@ use arm_control::realism::{quantise, Actuator, Encoders, Friction};
 use arm_control::record::RunRecord;
 use arm_control::sim::simulate;
 use arm_control::stack::Plant;
-use arm_control::{MAX_LINKS, MAX_STATES};
+use arm_control::MAX_STATES;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use shared_types::MAX_LINKS;
 use std::f64::consts::TAU;
 
 /// A one-link arm: its inertia M = I + m L_c² is constant, so link friction has closed forms.

@@ -80,7 +80,8 @@ pub use arm_schema::{DriverSummary, Fault, Role, SafeStop, StopReason};
 pub use config::{DriverConfig, DriverConfigError};
 pub use row::DriverRow;
 pub use runner::{driver_main, run_driver, DriverArgs};
-pub use shared_types::{SensorSample, TorqueCommand, MAX_LINKS};
+use shared_types::MAX_LINKS;
+pub use shared_types::{SensorSample, TorqueCommand};
 
 /// What the driver reads from the arm each tick. Slices beyond `n_links` are ignored.
 #[derive(Debug, Clone, Copy, PartialEq)]

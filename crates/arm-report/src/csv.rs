@@ -18,7 +18,7 @@ use std::io::{self, BufWriter, Write};
 use std::path::Path;
 
 use arm_control::record::{CycleRecord, RunRecord};
-use arm_control::MAX_LINKS;
+use shared_types::MAX_LINKS;
 
 /// One per-link array of a [`CycleRecord`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -557,7 +557,7 @@ fn capped_title(title: String, shown: usize, total: usize) -> String {
 }
 
 fn check_run(run: &RunRecord, what: &str) -> Result<(), PlotError> {
-    if run.n == 0 || run.n > arm_control::MAX_LINKS {
+    if run.n == 0 || run.n > shared_types::MAX_LINKS {
         return Err(PlotError::BadRun(format!("{what}: n = {}", run.n)));
     }
     if run.records.is_empty() {

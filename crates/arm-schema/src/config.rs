@@ -192,9 +192,9 @@ pub fn expand_per_link(field: &str, v: &[f64], n: usize) -> Result<Vec<f64>, Fie
     }
 }
 
-/// `arm.n_links` (or `plant.n_links`): 1..=[`MAX_LINKS`](crate::MAX_LINKS).
+/// `arm.n_links` (or `plant.n_links`): 1..=[`MAX_LINKS`](shared_types::MAX_LINKS).
 pub fn check_n_links(field: &str, n: usize) -> Result<(), FieldError> {
-    if !(1..=crate::MAX_LINKS).contains(&n) {
+    if !(1..=shared_types::MAX_LINKS).contains(&n) {
         return Err(FieldError::OutOfRange {
             field: field.to_owned(),
             value: n as f64,
@@ -430,7 +430,7 @@ mod tests {
             e.as_deref(),
             Some("timing.duration_s = 0 is out of range: 0 < duration <= 1e6")
         );
-        assert!(check_n_links("arm.n_links", crate::MAX_LINKS).is_ok());
+        assert!(check_n_links("arm.n_links", shared_types::MAX_LINKS).is_ok());
         let e = check_n_links("arm.n_links", 0).err().map(|e| e.to_string());
         assert_eq!(
             e.as_deref(),

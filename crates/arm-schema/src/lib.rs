@@ -11,10 +11,6 @@
 pub mod config;
 pub mod summary;
 
-/// Largest number of links n the stack supports: the fixed-size arrays of the wire samples
-/// and the loop's stack buffers are sized by it, and scenarios with more links are refused.
-pub const MAX_LINKS: usize = 16;
-
 pub use config::{OverLimit, SafeAction, SafetyConfig};
 pub use summary::{
     DriverSummary, Fault, HostJitter, LatencySummary, LoopCost, ParamChangeRecord, Role, SafeStop,

@@ -60,7 +60,7 @@ struct SimArm {
     plant: Plant,
     n: usize,
     /// The torque written for the current tick.
-    torque: [f64; arm_control::MAX_LINKS],
+    torque: [f64; shared_types::MAX_LINKS],
     /// Whether the current tick's period is still to be integrated.
     pending: bool,
     /// Test hook: readings to corrupt, by cycle.
@@ -73,7 +73,7 @@ impl SimArm {
         Self {
             plant: Plant::new(scenario),
             n: scenario.n(),
-            torque: [0.0; arm_control::MAX_LINKS],
+            torque: [0.0; shared_types::MAX_LINKS],
             pending: false,
             corruptions: Vec::new(),
         }
@@ -108,7 +108,7 @@ impl Driver for SimArm {
         let n = self.n;
         let x = self.plant.state();
         // Positions as the encoders give them (quantised, noisy); speeds stay exact.
-        let mut y = [0.0; 2 * arm_control::MAX_LINKS];
+        let mut y = [0.0; 2 * shared_types::MAX_LINKS];
         self.plant.measure(&mut y);
         out.link_pos_rad[..n].copy_from_slice(&y[..n]);
         out.motor_pos_rad[..n].copy_from_slice(&y[n..2 * n]);
@@ -116,7 +116,7 @@ impl Driver for SimArm {
         out.motor_vel_rad_s[..n].copy_from_slice(&x[3 * n..4 * n]);
         out.arm_time_s = self.plant.time();
         out.has_truth = true;
-        let mut f = [0.0; 2 * arm_driver::MAX_LINKS];
+        let mut f = [0.0; 2 * shared_types::MAX_LINKS];
         self.plant.disturbance(&mut f);
         out.f_link_nm[..n].copy_from_slice(&f[..n]);
         out.f_motor_nm[..n].copy_from_slice(&f[n..2 * n]);

@@ -596,7 +596,7 @@ impl Driver for UdpArm {
             SafeAction::ZeroTorque => {
                 // Tell the robot now, not at the end of the tick.
                 self.safe_zero = true;
-                let zeros = [0.0; arm_driver::MAX_LINKS];
+                let zeros = [0.0; shared_types::MAX_LINKS];
                 self.send_torque(&zeros[..self.n], flags::SAFE)
             }
             // Holding the last torque is what the SDK writes every tick; nothing to send.

@@ -513,8 +513,8 @@ mod tests {
             let r = EstimatorRow {
                 n: n as u32,
                 seq: k,
-                dq_hat: [0.25; 2 * arm_schema::MAX_LINKS],
-                f_hat: [0.75; 2 * arm_schema::MAX_LINKS],
+                dq_hat: [0.25; 2 * shared_types::MAX_LINKS],
+                f_hat: [0.75; 2 * shared_types::MAX_LINKS],
                 compute_ns: 400 + k,
                 invalid: 0,
             };
@@ -527,8 +527,8 @@ mod tests {
             let r = ControllerRow {
                 n: n as u32,
                 seq: k,
-                u: [-1.25; arm_schema::MAX_LINKS],
-                u_c: [-1.0; arm_schema::MAX_LINKS],
+                u: [-1.25; shared_types::MAX_LINKS],
+                u_c: [-1.0; shared_types::MAX_LINKS],
                 compute_ns: 600 + k,
             };
             ControllerRow::format(&r, &mut ctl);

@@ -40,7 +40,8 @@ use crate::config::Scenario;
 use crate::design::{disturbance_input, linearize, Design};
 use crate::linalg;
 use crate::model::ArmModel;
-use crate::{MAX_LINKS, MAX_STATES};
+use crate::MAX_STATES;
+use shared_types::MAX_LINKS;
 
 /// Offsets of the blocks of the loop state z.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

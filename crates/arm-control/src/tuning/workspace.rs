@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{eig, Complex};
 use crate::model::ArmModel;
-use crate::MAX_LINKS;
+use shared_types::MAX_LINKS;
 
 /// Eigenvalues of `A_low M⁻¹(q_L)` (per unit c), sorted by real part.
 pub fn link_error_eigenvalues(model: &ArmModel, q_l: &[f64]) -> Vec<Complex> {
