@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::ConfigError;
+use crate::error::ConfigError;
 use shared_types::MAX_LINKS;
 
 /// One additive term of a channel's disturbance [N m]; `t` is the simulation time [s].

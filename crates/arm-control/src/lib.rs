@@ -33,6 +33,7 @@ pub mod bound;
 pub mod config;
 pub mod design;
 pub mod disturbance;
+pub mod error;
 pub mod linalg;
 pub mod live;
 pub mod model;

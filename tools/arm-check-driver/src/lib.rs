@@ -10,7 +10,8 @@
 //! judged from those records; the [report](report) is a PASS/FAIL table plus JSON.
 //!
 //! Modules: [`suite`] (the clause list and the sessions that provoke them), [`plan`] (what
-//! the checker answers), [`session`] (one session: endpoints, the answering loop),
+//! the checker answers), [`env`] (the driver under test, what sessions share), [`session`]
+//! (one session: endpoints, the answering loop),
 //! [`process`] (the driver and emulator processes), [`record`] (what a session leaves),
 //! [`clauses`] (the judges), [`report`].
 //!
@@ -48,6 +49,7 @@
 //! [`Plan`]: plan::Plan
 
 pub mod clauses;
+pub mod env;
 pub mod plan;
 pub mod process;
 pub mod record;

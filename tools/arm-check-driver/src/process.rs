@@ -14,8 +14,8 @@ use arm_ipc::monotonic_ns;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 
+use crate::env::{DriverKind, Env, ROBOT_EMU};
 use crate::record::ExitInfo;
-use crate::session::{DriverKind, Env, ROBOT_EMU};
 
 /// A child process killed (SIGKILL) and reaped on drop unless it is gone already, so no
 /// driver or emulator outlives the checker's session.

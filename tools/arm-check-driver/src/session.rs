@@ -9,7 +9,7 @@
 //! alive.
 
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
@@ -19,74 +19,17 @@ use arm_controller::ControllerTask;
 use arm_estimator::EstimatorTask;
 use arm_ipc::{
     create_node, monotonic_ns, stop_requested, RecvError, SampleRx, SampleTx, SendError,
-    WaitConfig, MAX_DOMAIN_LEN,
+    MAX_DOMAIN_LEN,
 };
 use arm_stage::Stage;
 use shared_types::{
     SampleHeader, SensorSample, StateEstimate, TorqueCommand, CONTRACT_VERSION, MAX_LINKS,
 };
 
+pub use crate::env::{DriverKind, Env, ROBOT_EMU};
 use crate::plan::{CmdKind, Plan, Reply};
 use crate::process::{start_driver, Proc};
 use crate::record::{count_csv_rows, read_summary, Seen, Sent, SessionRecord, Stall};
-
-/// The driver under test.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum DriverKind {
-    /// `arm-driver-sim`, the simulated arm.
-    Sim,
-    /// `arm-driver-udp` bridging to `arm-robot-emu`, which the checker starts per session.
-    Udp,
-    /// Any executable speaking the driver contract.
-    Path(PathBuf),
-}
-
-impl DriverKind {
-    /// `sim`, `udp`, or anything else as a path.
-    pub fn parse(s: &str) -> Self {
-        match s {
-            "sim" => Self::Sim,
-            "udp" => Self::Udp,
-            p => Self::Path(PathBuf::from(p)),
-        }
-    }
-
-    /// The executable to start, looked up in `bin_dir` for `sim` and `udp`.
-    pub fn executable(&self, bin_dir: &Path) -> PathBuf {
-        match self {
-            Self::Sim => bin_dir.join("arm-driver-sim"),
-            Self::Udp => bin_dir.join("arm-driver-udp"),
-            Self::Path(p) => p.clone(),
-        }
-    }
-}
-
-/// Binary name of the robot emulator the UDP driver talks to.
-pub const ROBOT_EMU: &str = "arm-robot-emu";
-
-/// What every session of one checker run shares.
-#[derive(Debug, Clone)]
-pub struct Env {
-    /// Driver under test.
-    pub driver: DriverKind,
-    /// Where `arm-driver-sim`, `arm-driver-udp` and `arm-robot-emu` are.
-    pub bin_dir: PathBuf,
-    /// Extra arguments for the driver (`--driver-arg`).
-    pub driver_args: Vec<String>,
-    /// Extra arguments for the robot emulator of `DriverKind::Udp` (`--robot-arg`).
-    pub robot_args: Vec<String>,
-    /// Parent of the session directories.
-    pub work_dir: PathBuf,
-    /// Domain prefix of this run (`chk<pid>`); a session's domain is `<tag>-<session>`.
-    pub tag: String,
-    /// How the checker waits for sensor samples.
-    pub wait: WaitConfig,
-    /// How long the driver may take to publish its first sample.
-    pub connect_timeout: Duration,
-    /// How long the driver may take to exit after its last sample or a signal before the
-    /// checker kills it.
-    pub exit_timeout: Duration,
-}
 
 /// One session to run.
 #[derive(Debug, Clone)]
