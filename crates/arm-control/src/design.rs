@@ -263,6 +263,72 @@ pub fn discretize_observer(
     }
 }
 
+/// Refuses an LQR closed loop that is not stable: `A - B K` (continuous design) or its
+/// zero-order-hold discretisation (discrete design).
+#[allow(non_snake_case)] // the paper's symbols
+fn check_lqr_stable(
+    design: LqrDesign,
+    A: &Mat<f64>,
+    B_tau: &Mat<f64>,
+    K: &Mat<f64>,
+    dt: f64,
+) -> Result<(), DesignError> {
+    let acl = A - B_tau * K;
+    let abscissa = match design {
+        LqrDesign::Continuous => linalg::spectral_abscissa(acl.as_ref()),
+        LqrDesign::Discrete => {
+            let (ad, bd) = linalg::zoh(A.as_ref(), B_tau.as_ref(), dt);
+            let rho = linalg::spectral_radius((&ad - &bd * K).as_ref());
+            if rho >= 1.0 {
+                return Err(DesignError::Unstable {
+                    what: "discrete LQR closed loop",
+                    value: rho,
+                });
+            }
+            -1.0
+        }
+    };
+    if abscissa >= 0.0 {
+        return Err(DesignError::Unstable {
+            what: "LQR closed loop A - B K",
+            value: abscissa,
+        });
+    }
+    Ok(())
+}
+
+/// The warnings about the NDO gain `c` against its bounds; below the tight bound it is
+/// refused unless `ndo.allow_gain_below_bound` is set.
+fn ndo_gain_warnings(
+    s: &Scenario,
+    c: f64,
+    ndo_c_bound_paper: f64,
+    ndo_c_bound_tight: f64,
+) -> Result<Vec<String>, DesignError> {
+    let n = s.n();
+    let mut warnings = Vec::new();
+    if c <= ndo_c_bound_tight {
+        if !s.ndo.allow_gain_below_bound {
+            return Err(DesignError::GainBelowBound {
+                c,
+                tight: ndo_c_bound_tight,
+            });
+        }
+        warnings.push(format!(
+            "ndo.c = {c} is below the tight bound {ndo_c_bound_tight:.4}; allowed by \
+             ndo.allow_gain_below_bound, the NDO may diverge"
+        ));
+    }
+    if c <= ndo_c_bound_paper {
+        warnings.push(format!(
+            "ndo.c = {c} is below the paper's sufficient bound {ndo_c_bound_paper:.4} \
+             (eq. {}) but above the tight bound {ndo_c_bound_tight:.4}",
+            if n == 2 { "32" } else { "36" }
+        ));
+    }
+    Ok(warnings)
+}
+
 impl Design {
     /// Designs everything for a validated scenario.
     pub fn new(s: &Scenario) -> Result<Self, DesignError> {
@@ -299,27 +365,7 @@ impl Design {
             .map_err(DesignError::Observer)?;
         let L = obs.K.transpose().to_owned();
         // Stability of what was designed, stated rather than assumed.
-        let acl = &A - &B_tau * &K;
-        let abscissa = match design {
-            LqrDesign::Continuous => linalg::spectral_abscissa(acl.as_ref()),
-            LqrDesign::Discrete => {
-                let (ad, bd) = linalg::zoh(A.as_ref(), B_tau.as_ref(), dt);
-                let rho = linalg::spectral_radius((&ad - &bd * &K).as_ref());
-                if rho >= 1.0 {
-                    return Err(DesignError::Unstable {
-                        what: "discrete LQR closed loop",
-                        value: rho,
-                    });
-                }
-                -1.0
-            }
-        };
-        if abscissa >= 0.0 {
-            return Err(DesignError::Unstable {
-                what: "LQR closed loop A - B K",
-                value: abscissa,
-            });
-        }
+        check_lqr_stable(design, &A, &B_tau, &K, dt)?;
         let e_f = disturbance_input(&model, &x_op);
         let observer = discretize_observer(
             &A,
@@ -332,26 +378,7 @@ impl Design {
         let ndo_c_bound_paper = paper_bound(&model, &speeds);
         let ndo_c_bound_tight = tight_bound(&model, &speeds);
         let c = s.ndo.c;
-        let mut warnings = Vec::new();
-        if c <= ndo_c_bound_tight {
-            if !s.ndo.allow_gain_below_bound {
-                return Err(DesignError::GainBelowBound {
-                    c,
-                    tight: ndo_c_bound_tight,
-                });
-            }
-            warnings.push(format!(
-                "ndo.c = {c} is below the tight bound {ndo_c_bound_tight:.4}; allowed by \
-                 ndo.allow_gain_below_bound, the NDO may diverge"
-            ));
-        }
-        if c <= ndo_c_bound_paper {
-            warnings.push(format!(
-                "ndo.c = {c} is below the paper's sufficient bound {ndo_c_bound_paper:.4} \
-                 (eq. {}) but above the tight bound {ndo_c_bound_tight:.4}",
-                if n == 2 { "32" } else { "36" }
-            ));
-        }
+        let warnings = ndo_gain_warnings(s, c, ndo_c_bound_paper, ndo_c_bound_tight)?;
         Ok(Self {
             n,
             dt,

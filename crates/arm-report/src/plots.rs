@@ -440,102 +440,128 @@ fn draw_figure(
     let ((rows, cols), size) = layout(panels.len());
     let root = BitMapBackend::new(path, size).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
+    let title_font = title_font(&root, title, size.0);
+    let body = root.titled(title, title_font).map_err(|e| err(&e))?;
+    let areas = body.split_evenly((rows, cols));
+    for (panel, area) in panels.iter().zip(&areas) {
+        draw_panel(path, area, panel, stops, cols)?;
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
+/// The bold title font, shrunk until `title` fits in `width` pixels: a title with a
+/// safe-stop note can outgrow the image.
+fn title_font(
+    root: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    title: &str,
+    width: u32,
+) -> FontDesc<'static> {
     // (`FontDesc::style` keeps the old face in plotters 0.3.7: build the bold one directly.)
-    // A title with a safe-stop note can outgrow the image: shrink it until it fits.
     let mut title_size = 26.0;
     while title_size > 12.0 {
         let f = FontDesc::new(FontFamily::SansSerif, title_size, FontStyle::Bold);
         match root.estimate_text_size(title, &TextStyle::from(f)) {
-            Ok((w, _)) if w + 20 > size.0 => title_size -= 1.0,
+            Ok((w, _)) if w + 20 > width => title_size -= 1.0,
             _ => break,
         }
     }
-    let title_font = FontDesc::new(FontFamily::SansSerif, title_size, FontStyle::Bold);
-    let body = root.titled(title, title_font).map_err(|e| err(&e))?;
-    let areas = body.split_evenly((rows, cols));
-    for (panel, area) in panels.iter().zip(&areas) {
-        let (aw, ah) = area.dim_in_pixel();
-        let plot_px = (
-            aw.saturating_sub(Y_LABEL_PX + 35),
-            ah.saturating_sub(X_LABEL_PX + 50),
-        );
-        let (((mut x0, mut x1), (y0, y1)), corner) = ranges_and_legend(panel, plot_px);
-        for l in stops.iter().filter(|l| l.t.is_finite()) {
-            x0 = x0.min(l.t);
-            x1 = x1.max(l.t);
-        }
-        let mut chart = ChartBuilder::on(area)
-            .caption(&panel.caption, (FONT_FAMILY, 20))
-            .margin(10)
-            .margin_right(25)
-            .x_label_area_size(X_LABEL_PX)
-            .y_label_area_size(Y_LABEL_PX)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(|e| err(&e))?;
-        chart
-            .configure_mesh()
-            .x_desc("t [s]")
-            .y_desc(panel.y_desc.as_str())
-            .label_style((FONT_FAMILY, 15))
-            .axis_desc_style((FONT_FAMILY, 17))
-            .light_line_style(RGBColor(235, 235, 235))
-            .bold_line_style(RGBColor(205, 205, 205))
-            .x_labels(if cols > 2 { 6 } else { 10 })
-            .y_labels(7)
-            .draw()
-            .map_err(|e| err(&e))?;
-        for s in &panel.series {
-            let style = s.color.stroke_width(2);
-            let color = s.color;
-            let anno = if s.dashed {
-                chart
-                    .draw_series(DashedLineSeries::new(s.points.iter().copied(), 9, 6, style))
-                    .map_err(|e| err(&e))?
-            } else {
-                chart
-                    .draw_series(LineSeries::new(s.points.iter().copied(), style))
-                    .map_err(|e| err(&e))?
-            };
-            let dashed = s.dashed;
-            anno.label(s.label.as_str()).legend(move |(x, y)| {
-                let st = color.stroke_width(2);
-                if dashed {
-                    PathElement::new(vec![(x, y), (x + 8, y)], st)
-                } else {
-                    PathElement::new(vec![(x, y), (x + 22, y)], st)
-                }
-            });
-        }
-        for l in stops {
-            let line = [(l.t, y0), (l.t, y1)];
+    FontDesc::new(FontFamily::SansSerif, title_size, FontStyle::Bold)
+}
+
+/// One panel of a figure in `area`: its series, the safe-stop lines `stops` and the legend.
+fn draw_panel(
+    path: &Path,
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    panel: &Panel,
+    stops: &[VLine],
+    cols: usize,
+) -> Result<(), PlotError> {
+    let err = |e: &dyn std::fmt::Display| PlotError::Draw {
+        path: path.to_path_buf(),
+        msg: e.to_string(),
+    };
+
+    let (aw, ah) = area.dim_in_pixel();
+    let plot_px = (
+        aw.saturating_sub(Y_LABEL_PX + 35),
+        ah.saturating_sub(X_LABEL_PX + 50),
+    );
+    let (((mut x0, mut x1), (y0, y1)), corner) = ranges_and_legend(panel, plot_px);
+    for l in stops.iter().filter(|l| l.t.is_finite()) {
+        x0 = x0.min(l.t);
+        x1 = x1.max(l.t);
+    }
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.caption, (FONT_FAMILY, 20))
+        .margin(10)
+        .margin_right(25)
+        .x_label_area_size(X_LABEL_PX)
+        .y_label_area_size(Y_LABEL_PX)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc(panel.y_desc.as_str())
+        .label_style((FONT_FAMILY, 15))
+        .axis_desc_style((FONT_FAMILY, 17))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(205, 205, 205))
+        .x_labels(if cols > 2 { 6 } else { 10 })
+        .y_labels(7)
+        .draw()
+        .map_err(|e| err(&e))?;
+    for s in &panel.series {
+        let style = s.color.stroke_width(2);
+        let color = s.color;
+        let anno = if s.dashed {
             chart
-                .draw_series(LineSeries::new(line, BLACK.stroke_width(2)))
-                .map_err(|e| err(&e))?;
-            // Label beside the line's top, on the side with room for it.
-            let right_half = l.t > x0 + 0.5 * (x1 - x0);
-            let (anchor, text) = if right_half {
-                (HPos::Right, format!("{} ", l.label))
-            } else {
-                (HPos::Left, format!(" {}", l.label))
-            };
-            let style = TextStyle::from((FONT_FAMILY, 15).into_font())
-                .color(&BLACK)
-                .pos(Pos::new(anchor, VPos::Top));
-            let at = (l.t, y1 - 0.02 * (y1 - y0));
+                .draw_series(DashedLineSeries::new(s.points.iter().copied(), 9, 6, style))
+                .map_err(|e| err(&e))?
+        } else {
             chart
-                .draw_series(std::iter::once(Text::new(text, at, style)))
-                .map_err(|e| err(&e))?;
-        }
+                .draw_series(LineSeries::new(s.points.iter().copied(), style))
+                .map_err(|e| err(&e))?
+        };
+        let dashed = s.dashed;
+        anno.label(s.label.as_str()).legend(move |(x, y)| {
+            let st = color.stroke_width(2);
+            if dashed {
+                PathElement::new(vec![(x, y), (x + 8, y)], st)
+            } else {
+                PathElement::new(vec![(x, y), (x + 22, y)], st)
+            }
+        });
+    }
+    for l in stops {
+        let line = [(l.t, y0), (l.t, y1)];
         chart
-            .configure_series_labels()
-            .position(corner)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(150, 150, 150))
-            .label_font((FONT_FAMILY, 15))
-            .draw()
+            .draw_series(LineSeries::new(line, BLACK.stroke_width(2)))
+            .map_err(|e| err(&e))?;
+        // Label beside the line's top, on the side with room for it.
+        let right_half = l.t > x0 + 0.5 * (x1 - x0);
+        let (anchor, text) = if right_half {
+            (HPos::Right, format!("{} ", l.label))
+        } else {
+            (HPos::Left, format!(" {}", l.label))
+        };
+        let style = TextStyle::from((FONT_FAMILY, 15).into_font())
+            .color(&BLACK)
+            .pos(Pos::new(anchor, VPos::Top));
+        let at = (l.t, y1 - 0.02 * (y1 - y0));
+        chart
+            .draw_series(std::iter::once(Text::new(text, at, style)))
             .map_err(|e| err(&e))?;
     }
-    root.present().map_err(|e| err(&e))?;
+    chart
+        .configure_series_labels()
+        .position(corner)
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(150, 150, 150))
+        .label_font((FONT_FAMILY, 15))
+        .draw()
+        .map_err(|e| err(&e))?;
     Ok(())
 }
 

@@ -732,10 +732,6 @@ impl<P: ParamSet> Thread<P> {
             cycle: self.status.cycle.load(Ordering::Relaxed),
             ..ParamResponse::default()
         };
-        let refuse = |r: &mut ParamResponse, why: &str| {
-            r.status = status::REFUSED;
-            put_text(&mut r.text, why);
-        };
         if req.contract_version != CONTRACT_VERSION {
             refuse(
                 &mut r,
@@ -752,52 +748,8 @@ impl<P: ParamSet> Thread<P> {
             return r;
         }
         match ParamOp::from_u32(req.op) {
-            Some(ParamOp::Get) => {
-                let text = self.listing();
-                if !put_text(&mut r.text, &text) {
-                    // Cut: say so on the last line that fits.
-                    let keep = PARAM_TEXT_LEN.saturating_sub(40);
-                    let mut cut = keep.min(text.len());
-                    while !text.is_char_boundary(cut) {
-                        cut -= 1;
-                    }
-                    let head = text[..cut].rsplit_once('\n').map_or("", |(h, _)| h);
-                    put_text(
-                        &mut r.text,
-                        &format!("{head}\n# (more pending changes not shown)\n"),
-                    );
-                }
-            }
-            Some(ParamOp::Prepare) => {
-                if let Some(o) = &self.outstanding {
-                    refuse(
-                        &mut r,
-                        &format!(
-                            "another change (epoch {}) is being made; try again",
-                            o.epoch
-                        ),
-                    );
-                    return r;
-                }
-                match self.prepare(&text(&req.name), &text(&req.value), req.at_cycle) {
-                    Ok(p) => {
-                        r.epoch = self.next_epoch;
-                        let mut msg = format!("{} = {} (was {})", p.name, p.value, p.previous);
-                        if !p.notes.is_empty() {
-                            msg.push_str("; ");
-                            msg.push_str(&p.notes);
-                        }
-                        put_text(&mut r.text, &msg);
-                        self.outstanding = Some(Outstanding {
-                            epoch: self.next_epoch,
-                            at_cycle: req.at_cycle,
-                            prepared: p,
-                            since: Instant::now(),
-                        });
-                    }
-                    Err(why) => refuse(&mut r, &why),
-                }
-            }
+            Some(ParamOp::Get) => self.answer_get(&mut r),
+            Some(ParamOp::Prepare) => self.answer_prepare(req, &mut r),
             Some(ParamOp::Commit) => match self.outstanding.take() {
                 Some(o) if o.epoch == req.epoch => {
                     if let Err(why) = self.commit(o) {
@@ -823,6 +775,57 @@ impl<P: ParamSet> Thread<P> {
             None => refuse(&mut r, &format!("unknown request {}", req.op)),
         }
         r
+    }
+
+    /// A `Get`: the listing, cut on a line boundary (and saying so) if it does not fit.
+    fn answer_get(&self, r: &mut ParamResponse) {
+        let text = self.listing();
+        if !put_text(&mut r.text, &text) {
+            // Cut: say so on the last line that fits.
+            let keep = PARAM_TEXT_LEN.saturating_sub(40);
+            let mut cut = keep.min(text.len());
+            while !text.is_char_boundary(cut) {
+                cut -= 1;
+            }
+            let head = text[..cut].rsplit_once('\n').map_or("", |(h, _)| h);
+            put_text(
+                &mut r.text,
+                &format!("{head}\n# (more pending changes not shown)\n"),
+            );
+        }
+    }
+
+    /// A `Prepare`: refused while another change is outstanding, else prepared and held
+    /// until its `Commit` or `Abort`.
+    fn answer_prepare(&mut self, req: &ParamRequest, r: &mut ParamResponse) {
+        if let Some(o) = &self.outstanding {
+            refuse(
+                r,
+                &format!(
+                    "another change (epoch {}) is being made; try again",
+                    o.epoch
+                ),
+            );
+            return;
+        }
+        match self.prepare(&text(&req.name), &text(&req.value), req.at_cycle) {
+            Ok(p) => {
+                r.epoch = self.next_epoch;
+                let mut msg = format!("{} = {} (was {})", p.name, p.value, p.previous);
+                if !p.notes.is_empty() {
+                    msg.push_str("; ");
+                    msg.push_str(&p.notes);
+                }
+                put_text(&mut r.text, &msg);
+                self.outstanding = Some(Outstanding {
+                    epoch: self.next_epoch,
+                    at_cycle: req.at_cycle,
+                    prepared: p,
+                    since: Instant::now(),
+                });
+            }
+            Err(why) => refuse(r, &why),
+        }
     }
 
     /// `name = value` from `at_cycle` on: prepared on the values in force at that cycle (the
@@ -1231,6 +1234,12 @@ impl ParamClient {
         }
         Ok(None)
     }
+}
+
+/// Marks `r` refused, with the reason `why`.
+fn refuse(r: &mut ParamResponse, why: &str) {
+    r.status = status::REFUSED;
+    put_text(&mut r.text, why);
 }
 
 #[cfg(test)]

@@ -1,6 +1,6 @@
 //! The screen: one [`Snapshot`] and the processes' CPU as ratatui tables.
 
-use ratatui::layout::{Constraint, Layout};
+use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Modifier, Style};
 use ratatui::text::Line;
 use ratatui::widgets::{Block, Borders, Paragraph, Row, Table};
@@ -43,6 +43,15 @@ pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
         .style(Style::default().add_modifier(Modifier::BOLD)),
         title,
     );
+    draw_rates(f, s, rates);
+    draw_hops(f, s, hops);
+    draw_faults(f, s, faults);
+    draw_cpu(f, procs, cpu);
+    f.render_widget(Paragraph::new("q quits (read-only)"), help);
+}
+
+/// The sample rates per channel, over the last window.
+fn draw_rates(f: &mut Frame<'_>, s: &Snapshot, rates: Rect) {
     let names = ["arm/sensor", "arm/estimate", "arm/command"];
     // The rate with what it is computed from: the window's samples over its length, and
     // the seqs they cover (received + absent = their number).
@@ -89,6 +98,10 @@ pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
         ),
         rates,
     );
+}
+
+/// The hop and loop latencies of the last second.
+fn draw_hops(f: &mut Frame<'_>, s: &Snapshot, hops: Rect) {
     let hop_rows = HOPS.iter().zip(s.spans).map(|(name, sp)| {
         Row::new([
             name.to_string(),
@@ -115,6 +128,10 @@ pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
         ),
         hops,
     );
+}
+
+/// Deadline misses and absent samples since attaching.
+fn draw_faults(f: &mut Frame<'_>, s: &Snapshot, faults: Rect) {
     let [m_s, m_e, m_c] = s.missing;
     f.render_widget(
         Paragraph::new(vec![Line::from(format!(
@@ -128,6 +145,10 @@ pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
         ),
         faults,
     );
+}
+
+/// CPU use of the domain's processes.
+fn draw_cpu(f: &mut Frame<'_>, procs: &[ProcCpu], cpu: Rect) {
     let cpu_rows = procs
         .iter()
         .map(|p| Row::new([p.name.clone(), p.pid.to_string(), num(p.cpu_pct, 1)]));
@@ -148,7 +169,6 @@ pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
         ),
         cpu,
     );
-    f.render_widget(Paragraph::new("q quits (read-only)"), help);
 }
 
 #[cfg(test)]
