@@ -1,4 +1,4 @@
-//! The sample types exchanged between plant, estimator and controller.
+//! The sample types exchanged between driver, estimator and controller.
 //!
 //! Every type here lives in iceoryx2 shared memory and is read by another process, possibly
 //! one built from a different commit. So the rules are strict:
@@ -15,7 +15,7 @@
 //!   are in the docs. All arrays are sized [`MAX_LINKS`]; only the first
 //!   [`SampleHeader::n_links`] entries are meaningful, the rest are zero.
 //! - Time stamps `*_ns` are `CLOCK_MONOTONIC` nanoseconds, the same clock in every process on
-//!   the machine (`arm_service::monotonic_ns()`); `sim_time_s` is the plant's time
+//!   the machine (`arm_ipc::monotonic_ns()`); `sim_time_s` is the plant's time
 //!   `t_k = k / rate`, which is what the maths uses.
 //!
 //! The `ZeroCopySend` derive emits an `unsafe impl`; that generated impl is the only unsafe code
@@ -24,9 +24,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-/// Largest number of links (joints) a sample can carry (defined once, in `arm-schema`).
-/// Arrays are always this long so the layout does not depend on the arm.
-pub use arm_schema::MAX_LINKS;
+use crate::MAX_LINKS;
 
 /// Version of this wire contract. It is written into every [`SampleHeader`] and spelled into
 /// every type name (`@v4`); both must change together.

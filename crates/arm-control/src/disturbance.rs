@@ -5,8 +5,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::ConfigError;
-use crate::MAX_LINKS;
+use crate::error::ConfigError;
+use shared_types::MAX_LINKS;
 
 /// One additive term of a channel's disturbance [N m]; `t` is the simulation time [s].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -14,7 +14,7 @@
 //! - the stale-command watchdog and the safe state (zero torque or hold), re-arm on a
 //!   command flagged [`TorqueCommand::FLAG_REARM`];
 //! - the per-cycle CSV log (off the loop thread), latency histograms, CPU and allocation
-//!   cost, and `plant_summary.json` ([`DriverSummary`]) with what happened (`safe_stop`);
+//!   cost, and `driver_summary.json` ([`DriverSummary`]) with what happened (`safe_stop`);
 //! - whichever way the loop ends (its last tick, a signal, a driver error, a panic): the safe
 //!   state unless the run finished cleanly, the final `FLAG_STOPPING` sample and
 //!   [`Driver::shutdown`].
@@ -22,7 +22,7 @@
 //! A driver reads only the [`DriverConfig`] sections of the scenario file (`[arm] n_links`,
 //! `[timing]`, `[safety]`); it does not depend on the math crate.
 //!
-//! The simulated arm (`arm-plant`) is one implementation; `arm-driver-udp` (a UDP bridge
+//! The simulated arm (`arm-driver-sim`) is one implementation; `arm-driver-udp` (a UDP bridge
 //! to a robot controller) is another.
 //!
 //! ```no_run
@@ -67,6 +67,7 @@ mod gate;
 mod guard;
 mod peers;
 pub mod phase;
+mod row;
 mod runner;
 mod safety;
 mod sensor;
@@ -77,8 +78,10 @@ mod watchdog;
 pub use arm_schema::config::{OverLimit, SafeAction, SafetyConfig, PAPER_TWO_LINK_TOML};
 pub use arm_schema::{DriverSummary, Fault, Role, SafeStop, StopReason};
 pub use config::{DriverConfig, DriverConfigError};
+pub use row::DriverRow;
 pub use runner::{driver_main, run_driver, DriverArgs};
-pub use shared_types::{SensorSample, TorqueCommand, MAX_LINKS};
+use shared_types::MAX_LINKS;
+pub use shared_types::{SensorSample, TorqueCommand};
 
 /// What the driver reads from the arm each tick. Slices beyond `n_links` are ignored.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -251,7 +254,7 @@ pub trait Driver {
         Ok(())
     }
 
-    /// Driver-specific counters for `plant_summary.json` (e.g. rejected datagrams), read
+    /// Driver-specific counters for `driver_summary.json` (e.g. rejected datagrams), read
     /// once at the end.
     fn counters(&self) -> Vec<(&'static str, u64)> {
         Vec::new()

@@ -17,7 +17,7 @@ use arm_driver::{
     run_driver, Driver, DriverArgs, DriverConfig, DriverError, DriverSummary, Fault, SafeAction,
     SensorReading, SensorSample, StopReason, TorqueCommand, PAPER_TWO_LINK_TOML,
 };
-use arm_service::{create_node, SampleRx, SampleTx, WaitConfig};
+use arm_ipc::{create_node, SampleRx, SampleTx, WaitConfig};
 use clap::Parser;
 use shared_types::SampleHeader;
 
@@ -33,7 +33,7 @@ impl TestDomain {
 
 impl Drop for TestDomain {
     fn drop(&mut self) {
-        arm_service::remove_domain_leftovers(&self.0);
+        arm_ipc::remove_domain_leftovers(&self.0);
     }
 }
 
@@ -217,7 +217,7 @@ fn a_failing_write_ends_in_the_safe_state_the_final_sample_and_shutdown() {
     assert!(stopping(&seen.last) && safe(&seen.last));
     assert_eq!(seen.last.header.seq, 40, "40 ticks completed");
     // The summary is written after a driver fault too.
-    let text = std::fs::read_to_string(dir.join("plant_summary.json")).unwrap();
+    let text = std::fs::read_to_string(dir.join("driver_summary.json")).unwrap();
     let s: DriverSummary = serde_json::from_str(&text).unwrap();
     assert_eq!(s.stop_reason, StopReason::DriverFault);
     assert_eq!(s.cycles, 40);

@@ -1,5 +1,5 @@
 //! The summary files each process writes at the end of a run (`estimator_summary.json`,
-//! `controller_summary.json`, `plant_summary.json`), typed once here and read back with the
+//! `controller_summary.json`, `driver_summary.json`), typed once here and read back with the
 //! same types by the launcher, the benchmarks and the driver checker: a renamed field is a
 //! compile error or a parse error, never a silent 0. Faults, stop reasons and roles are
 //! enums; their JSON spelling is `snake_case`.
@@ -171,7 +171,7 @@ impl std::fmt::Display for StopReason {
     }
 }
 
-/// Percentiles of one latency histogram (`arm_service::LatencyRecorder`), in nanoseconds.
+/// Percentiles of one latency histogram (`arm_ipc::LatencyRecorder`), in nanoseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct LatencySummary {
     /// Median \[ns\].
@@ -240,8 +240,8 @@ pub struct HostJitter {
     pub late_max_ns: u64,
     /// Wake-ups later than one period (the deadlines a loop would have missed).
     pub late_over_period: u64,
-    /// How late each of those was \[ns\], largest first, at most `arm_service::preflight::MAX_STALLS_KEPT`:
-    /// what `arm_service::preflight::trips_per_hour` counts against a watchdog timeout.
+    /// How late each of those was \[ns\], largest first, at most `arm_ipc::preflight::MAX_STALLS_KEPT`:
+    /// what `arm_ipc::preflight::trips_per_hour` counts against a watchdog timeout.
     #[serde(default)]
     pub late_over_period_ns: Vec<u64>,
     /// Hypervisor steal over the window, % of all CPU time (/proc/stat); `None` off Linux.
@@ -308,7 +308,7 @@ pub struct StageSummary {
     #[serde(default)]
     pub stop_detail: String,
     /// Samples found only when a blocking wait timed out (lost wake-ups; see
-    /// `arm_service::Waiter::unwoken`).
+    /// `arm_ipc::Waiter::unwoken`).
     pub samples_without_wakeup: u64,
     /// Stage-specific counters (the controller's `rearm_requests`, `compensation`, ...).
     #[serde(default)]
@@ -356,7 +356,7 @@ pub struct ParamChangeRecord {
     pub previous: String,
 }
 
-/// Contents of `plant_summary.json` (every driver writes this file under this name).
+/// Contents of `driver_summary.json` (every driver writes this file under this name).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DriverSummary {
     /// The driver's `Driver::name`.
@@ -398,8 +398,8 @@ pub struct DriverSummary {
     pub safe_stop: Option<SafeStop>,
     /// Every safe-state entry, in order.
     pub safe_events: Vec<SafeStop>,
-    /// Hop and loop latency: `plant_to_estimator`, `estimator_to_controller`,
-    /// `controller_to_plant`, `loop`; and `tick_late` (how late each tick started).
+    /// Hop and loop latency: `driver_to_estimator`, `estimator_to_controller`,
+    /// `controller_to_driver`, `loop`; and `tick_late` (how late each tick started).
     pub latency_ns: BTreeMap<String, LatencySummary>,
     /// CPU and allocations of the loop.
     pub process: LoopCost,
@@ -408,7 +408,7 @@ pub struct DriverSummary {
     /// Stale iceoryx2 nodes of crashed runs removed at start.
     pub stale_nodes_removed: usize,
     /// Times the driver itself was descheduled past a whole period and re-anchored its clock.
-    pub plant_overruns: u64,
+    pub driver_overruns: u64,
     /// Times a simulated arm's driver found itself not run by the host within a tick and
     /// moved the tick's deadline and its schedule by that time.
     pub host_stalls: u64,
@@ -451,7 +451,7 @@ impl DriverSummary {
             process: LoopCost::default(),
             log_dropped: 0,
             stale_nodes_removed: 0,
-            plant_overruns: 0,
+            driver_overruns: 0,
             host_stalls: 0,
             host_stall_total_ns: 0,
             commands_without_wakeup: 0,
