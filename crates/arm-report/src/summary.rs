@@ -100,20 +100,38 @@ pub struct InvalidInputs {
     pub controller: u64,
     /// Flagged commands the driver took for no command (`flagged_commands`).
     pub flagged_commands: u64,
+    /// Outputs the loop's other stages (of a `--topology` beyond the default loop)
+    /// published flagged invalid, together.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub other_stages: u64,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 impl InvalidInputs {
     /// Whether anything was invalid.
     pub fn any(&self) -> bool {
-        self.sensor_readings + self.estimator + self.controller + self.flagged_commands > 0
+        self.sensor_readings
+            + self.estimator
+            + self.controller
+            + self.flagged_commands
+            + self.other_stages
+            > 0
     }
 
-    /// "sensor readings R, estimator E, controller C, flagged commands F".
+    /// "sensor readings R, estimator E, controller C, flagged commands F" (and "other
+    /// stages O" when there are any).
     pub fn describe(&self) -> String {
-        format!(
+        let mut s = format!(
             "sensor readings {}, estimator {}, controller {}, flagged commands {}",
             self.sensor_readings, self.estimator, self.controller, self.flagged_commands
-        )
+        );
+        if self.other_stages > 0 {
+            s += &format!(", other stages {}", self.other_stages);
+        }
+        s
     }
 }
 

@@ -283,8 +283,8 @@ pub struct SafeStop {
 /// between the driver's samples and its commands reports.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StageSummary {
-    /// Which stage wrote it.
-    pub role: Role,
+    /// Which stage wrote it: its role's name in the topology (`estimator`).
+    pub role: String,
     /// Input samples processed (one output each).
     pub cycles: u64,
     /// Input samples missed (gaps in the sequence numbers).

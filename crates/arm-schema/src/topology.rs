@@ -90,6 +90,10 @@ pub struct RoleSpec {
     pub log: String,
     /// Its typed summary in the run's folder.
     pub summary: String,
+    /// Arguments the launcher adds for this role (`{ndo}`: `on` or `off`, the run's NDO
+    /// setting).
+    #[serde(default)]
+    pub args: Vec<String>,
 }
 
 /// The loop: its roles in data-flow order, the driver first.

@@ -687,7 +687,7 @@ impl<S: Stage> StageRunner<S> {
         // After the meter: joining the thread and copying its records allocates.
         let (param_changes, param_unapplied) = self.params.finish_with_unapplied();
         let summary = StageSummary {
-            role: S::ROLE,
+            role: S::ROLE.as_str().to_owned(),
             cycles: c.cycles,
             lost_samples: self.seq.lost,
             refused_inputs: c.refused,

@@ -4,6 +4,7 @@
 
 use std::path::PathBuf;
 
+use arm_schema::{Topology, TopologyError};
 use arm_service::launch::{default_placement, default_wait, Placement, DEFAULT_RT_PRIORITY};
 use arm_service::{RunMode, WaitStrategy};
 use clap::{Parser, ValueEnum};
@@ -99,6 +100,13 @@ pub struct Args {
     /// Pin the controller to this core.
     #[arg(long)]
     pub cpu_controller: Option<usize>,
+    /// Pin the topology's role ROLE to CORE (repeatable; any role of `--topology`).
+    #[arg(long = "pin", value_name = "ROLE=CORE", value_parser = parse_pin)]
+    pub pins: Vec<(String, usize)>,
+    /// The loop's topology (TOML, see config/topology.toml): which processes make up the
+    /// loop and how they connect. Default: driver, estimator, controller.
+    #[arg(long, value_name = "FILE")]
+    pub topology: Option<PathBuf>,
     /// iceoryx2 domain (resource prefix); separate runs with different domains are isolated.
     #[arg(long, default_value = "arm", value_parser = arm_service::parse_domain)]
     pub domain: String,
@@ -144,6 +152,16 @@ pub struct Args {
 }
 
 /// `--preflight-s`: a number of seconds in (0, 60].
+fn parse_pin(s: &str) -> Result<(String, usize), String> {
+    let (role, core) = s
+        .split_once('=')
+        .ok_or_else(|| format!("{s:?}: expected ROLE=CORE, e.g. estimator=1"))?;
+    let core = core
+        .parse()
+        .map_err(|e| format!("{s:?}: the core {core:?} is not a number: {e}"))?;
+    Ok((role.to_owned(), core))
+}
+
 fn parse_preflight_s(s: &str) -> Result<f64, String> {
     let v: f64 = s
         .parse()
@@ -156,6 +174,30 @@ fn parse_preflight_s(s: &str) -> Result<f64, String> {
 }
 
 impl Args {
+    /// `--topology` (or the default loop), checked as a whole, and checked against the
+    /// priorities and pins asked for: every role's step must fit above `--rt-priority`, and
+    /// `--pin` must name roles of the table.
+    pub fn topology(&self) -> Result<Topology, TopologyError> {
+        let t = match &self.topology {
+            Some(path) => Topology::load(path)?,
+            None => Topology::default_loop(),
+        };
+        let base = self.effective_rt_priority();
+        if base > 0 && u16::from(base) + u16::from(t.max_priority_step()) > 99 {
+            return Err(TopologyError(format!(
+                "--rt-priority {base} plus the highest priority_step {} is above 99",
+                t.max_priority_step()
+            )));
+        }
+        if let Some((role, _)) = self.pins.iter().find(|(r, _)| t.role(r).is_none()) {
+            let names: Vec<&str> = t.roles().iter().map(|r| r.name.as_str()).collect();
+            return Err(TopologyError(format!(
+                "--pin {role}=...: the topology has no role {role:?} (it has {names:?})"
+            )));
+        }
+        Ok(t)
+    }
+
     /// `--wait`, else `yield` for `--low-latency`, else the mode's default.
     pub fn wait_strategy(&self) -> WaitStrategy {
         self.wait

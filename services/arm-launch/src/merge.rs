@@ -13,7 +13,7 @@ use arm_control::config::Scenario;
 use arm_control::live::{parse_angles, LiveParam};
 use arm_control::record::{CycleRecord, RunRecord};
 use arm_report::summary::{DesignInfo, Summary};
-use arm_schema::{DriverSummary, ParamChangeRecord, Role, StageSummary, StopReason};
+use arm_schema::{DriverSummary, ParamChangeRecord, StageSummary, StopReason, Topology};
 use arm_service::records::read_log;
 use arm_service::RunMode;
 use serde::de::DeserializeOwned;
@@ -35,12 +35,13 @@ pub struct Merged {
 /// Merges the process logs in `dir` into the run record, `timing.csv` and the summary.
 pub fn merge(
     mode: RunMode,
+    topology: &Topology,
     s: &Scenario,
     info: &DesignInfo,
     dir: &Path,
     ndo: bool,
 ) -> Result<Merged> {
-    let logs = Logs::read(dir)?;
+    let logs = Logs::read(dir, topology)?;
     let (records, timing) = logs.merge(s.n())?;
     fs::write(dir.join("timing.csv"), timing).context("writing timing.csv")?;
     let run = RunRecord {
@@ -51,14 +52,14 @@ pub fn merge(
     };
     let mut summary = Summary::from_run(&run, &s.name, info);
     summary.mode = Some(value_name(&mode));
-    let driver_done = add_process_summaries(&mut summary, dir);
+    let driver_done = add_process_summaries(&mut summary, dir, topology);
     follow_live_setpoint(&mut summary, &run);
     if !summary.param_changes.is_empty() {
         fs::write(dir.join(PARAMS_CSV), params_csv(&summary.param_changes))
             .context("writing params.csv")?;
     }
     if run.records.is_empty() {
-        bail_if_empty(dir)?;
+        bail_if_empty(dir, &topology.driver().name)?;
     }
     Ok(Merged {
         run,
@@ -92,17 +93,27 @@ struct DriverCols {
 }
 
 impl Logs {
-    fn read(dir: &Path) -> Result<Self> {
-        let driver_log = dir.join("driver.csv");
+    /// The driver's, the estimator's and the controller's logs, by the names `topology`
+    /// gives them (`run.csv` is made of these three; other stages' logs stay their own).
+    fn read(dir: &Path, topology: &Topology) -> Result<Self> {
+        let log_of = |name: &str| {
+            topology
+                .role(name)
+                .map(|r| dir.join(&r.log))
+                .with_context(|| {
+                    format!("the topology has no role {name:?}, whose log run.csv is made of")
+                })
+        };
+        let driver_log = dir.join(&topology.driver().log);
         let driver = if driver_log.exists() {
-            read_log(&driver_log).context("reading driver.csv")?
+            read_log(&driver_log).with_context(|| format!("reading {}", driver_log.display()))?
         } else {
             (Vec::new(), Vec::new())
         };
         Ok(Self {
             driver,
-            estimator: read_log(&dir.join("estimator.csv")).unwrap_or_default(),
-            controller: read_log(&dir.join("controller.csv")).unwrap_or_default(),
+            estimator: read_log(&log_of("estimator")?).unwrap_or_default(),
+            controller: read_log(&log_of("controller")?).unwrap_or_default(),
         })
     }
 
@@ -221,18 +232,23 @@ fn read_summary_file<T: DeserializeOwned>(dir: &Path, name: &str) -> Result<Opti
 
 /// Adds the figures of the processes' summary files in `dir` to `summary`: latency, CPU,
 /// lost samples, deadline misses, safe stop. Returns whether the driver finished its run.
-fn add_process_summaries(summary: &mut Summary, dir: &Path) -> Result<(), String> {
+fn add_process_summaries(
+    summary: &mut Summary,
+    dir: &Path,
+    topology: &Topology,
+) -> Result<(), String> {
     summary.latency_ns = Some(Default::default());
     summary.processes = Some(Default::default());
     summary.lost_samples = Some(0);
     summary.invalid_inputs = Some(Default::default());
-    let driver_done = match read_summary_file::<DriverSummary>(dir, "driver_summary.json") {
+    let driver_file = &topology.driver().summary;
+    let driver_done = match read_summary_file::<DriverSummary>(dir, driver_file) {
         Ok(Some(p)) => add_driver(summary, p),
         Ok(None) => {
             summary
                 .warnings
-                .push("driver_summary.json missing: the driver did not finish".into());
-            Err("driver_summary.json missing".to_owned())
+                .push(format!("{driver_file} missing: the driver did not finish"));
+            Err(format!("{driver_file} missing"))
         }
         Err(why) => {
             summary.warnings.push(format!("{why}: no driver figures"));
@@ -241,23 +257,20 @@ fn add_process_summaries(summary: &mut Summary, dir: &Path) -> Result<(), String
     };
     let mut changes = Vec::new();
     let mut unapplied = Vec::new();
-    for (role, key) in [
-        (Role::Estimator, "estimator_compute"),
-        (Role::Controller, "controller_compute"),
-    ] {
-        let file = format!("{}_summary.json", role.as_str());
-        match read_summary_file::<StageSummary>(dir, &file) {
+    for stage in topology.stages() {
+        let file = &stage.summary;
+        match read_summary_file::<StageSummary>(dir, file) {
             Ok(Some(st)) => {
                 changes.push(st.param_changes.clone());
                 unapplied.push(st.param_unapplied.clone());
-                add_stage(summary, role, key, st);
+                add_stage(summary, &stage.name, file, st);
             }
             Ok(None) => summary
                 .warnings
                 .push(format!("{file} missing: that process did not finish")),
             Err(why) => summary
                 .warnings
-                .push(format!("{why}: no {} figures", role.as_str())),
+                .push(format!("{why}: no {} figures", stage.name)),
         }
     }
     add_param_changes(summary, &changes);
@@ -378,36 +391,34 @@ fn add_driver(summary: &mut Summary, p: DriverSummary) -> Result<(), String> {
     }
 }
 
-/// A stage's part of the summary: its compute time as `latency_ns[key]`, its CPU, its lost
-/// samples.
-fn add_stage(summary: &mut Summary, role: Role, key: &str, st: StageSummary) {
+/// A stage's part of the summary: its compute time as `latency_ns["<role>_compute"]`, its
+/// CPU, its lost samples, its invalid inputs.
+fn add_stage(summary: &mut Summary, role: &str, file: &str, st: StageSummary) {
     if st.role != role {
-        summary.warnings.push(format!(
-            "{}_summary.json was written by the {}",
-            role.as_str(),
-            st.role.as_str()
-        ));
+        summary
+            .warnings
+            .push(format!("{file} was written by the {}", st.role));
     }
     summary
         .latency_ns
         .get_or_insert_default()
-        .insert(key.to_owned(), st.compute_ns);
+        .insert(format!("{role}_compute"), st.compute_ns);
     summary
         .processes
         .get_or_insert_default()
-        .insert(role.as_str().to_owned(), st.process);
+        .insert(role.to_owned(), st.process);
     *summary.lost_samples.get_or_insert(0) += st.lost_samples;
     let invalid = summary.invalid_inputs.get_or_insert_default();
     match role {
-        Role::Estimator => invalid.estimator = st.invalid_inputs,
-        Role::Controller => invalid.controller = st.invalid_inputs,
-        Role::Driver => {}
+        "estimator" => invalid.estimator = st.invalid_inputs,
+        "controller" => invalid.controller = st.invalid_inputs,
+        _ => invalid.other_stages += st.invalid_inputs,
     }
 }
 
 /// An empty run is an error if the driver said why (its log's tail).
-fn bail_if_empty(dir: &Path) -> Result<()> {
-    let tail = log_tail(&dir.join("driver.log"), 6);
+fn bail_if_empty(dir: &Path, driver: &str) -> Result<()> {
+    let tail = log_tail(&dir.join(format!("{driver}.log")), 6);
     if tail.trim().is_empty() {
         return Ok(());
     }
@@ -420,6 +431,7 @@ fn bail_if_empty(dir: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use arm_schema::Role;
     use arm_schema::{Fault, LatencySummary, LoopCost, SafeStop};
     use arm_service::records::{ControllerRow, DriverRow, EstimatorRow};
     use std::collections::BTreeMap;
@@ -462,7 +474,7 @@ mod tests {
 
     fn stage_summary(role: Role, lost: u64) -> StageSummary {
         StageSummary {
-            role,
+            role: role.as_str().to_owned(),
             cycles: 3,
             lost_samples: lost,
             refused_inputs: 0,
@@ -538,7 +550,15 @@ mod tests {
 
     fn merged(dir: &Path) -> Merged {
         let s = Scenario::paper_two_link();
-        merge(RunMode::Lockstep, &s, &DesignInfo::default(), dir, true).unwrap()
+        merge(
+            RunMode::Lockstep,
+            &Topology::default_loop(),
+            &s,
+            &DesignInfo::default(),
+            dir,
+            true,
+        )
+        .unwrap()
     }
 
     fn change(epoch: u32, name: &str, value: &str) -> ParamChangeRecord {
@@ -793,6 +813,7 @@ mod tests {
         let s = Scenario::paper_two_link();
         let e = merge(
             RunMode::Realtime,
+            &Topology::default_loop(),
             &s,
             &DesignInfo::default(),
             d.path(),

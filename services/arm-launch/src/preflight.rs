@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use arm_control::config::Scenario;
 use arm_report::summary::Host;
-use arm_schema::Role;
+use arm_schema::Topology;
 use arm_service::preflight::{self, HostJitter};
 
 use crate::args::Args;
@@ -31,8 +31,8 @@ pub fn preflight_cpus(pins: &Pins, available: &[usize]) -> Vec<usize> {
 /// both its peers is paused with them (its time stands still too), so it cannot; a real
 /// arm, or peers on another core (or unpinned), can.
 pub fn preflight_exposed(driver: &str, pins: &Pins) -> bool {
-    let drv = pins.driver;
-    driver != "sim" || drv.is_none() || drv != pins.estimator || drv != pins.controller
+    let drv = pins.driver();
+    driver != "sim" || drv.is_none() || pins.all().iter().any(|&c| c != drv)
 }
 
 /// The preflight's figures as `summary.json` records them, with the steal during the run.
@@ -45,8 +45,8 @@ pub fn host_figures(j: &HostJitter, steal_pct_during_run: Option<f64>) -> Host {
 
 /// Measures the host's wake-up jitter on the processes' cores and prints the verdict.
 /// `None` when it could not measure (said on stderr; the runs go ahead).
-pub fn run_preflight(args: &Args, scenario: &Scenario) -> Option<HostJitter> {
-    let pins = Pins::of_args(args);
+pub fn run_preflight(args: &Args, topology: &Topology, scenario: &Scenario) -> Option<HostJitter> {
+    let pins = Pins::of_args(args, topology);
     let available: Vec<usize> = core_affinity::get_core_ids()
         .unwrap_or_default()
         .iter()
@@ -59,7 +59,10 @@ pub fn run_preflight(args: &Args, scenario: &Scenario) -> Option<HostJitter> {
         &measured,
         period,
         Duration::from_secs_f64(args.preflight_s),
-        i32::from(stage_priority(args.effective_rt_priority(), Role::Driver)),
+        i32::from(stage_priority(
+            args.effective_rt_priority(),
+            topology.driver(),
+        )),
     ) {
         Ok(j) => {
             let exposed = preflight_exposed(&args.driver, &pins);
@@ -82,17 +85,17 @@ mod tests {
     use arm_service::launch::Placement;
 
     fn pins(driver: Option<usize>, estimator: Option<usize>, controller: Option<usize>) -> Pins {
-        Pins {
-            driver,
-            estimator,
-            controller,
-        }
+        Pins::new(vec![
+            ("driver".into(), driver),
+            ("estimator".into(), estimator),
+            ("controller".into(), controller),
+        ])
     }
 
     #[test]
     fn preflight_cores_and_exposure_follow_the_placement() {
         let avail = [0, 1];
-        let same = Pins::preset(Placement::SameCore);
+        let same = Pins::preset(&Topology::default_loop(), Placement::SameCore);
         assert_eq!(preflight_cpus(&same, &avail), vec![0]);
         assert!(!preflight_exposed("sim", &same));
         assert!(preflight_exposed("udp", &same));

@@ -17,6 +17,7 @@ use arm_report::csv::write_run_csv;
 use arm_report::plots::{plot_runs_marked, SafeStopMark, SafeStops};
 use arm_report::summary::{write_summary, DesignInfo, Summary};
 use arm_report::table::results_table;
+use arm_schema::Topology;
 use arm_service::preflight::HostJitter;
 use arm_service::{CpuTimes, RunMode};
 
@@ -34,6 +35,8 @@ struct Launch {
     scenario: Scenario,
     /// The scenario file the services read.
     config_path: PathBuf,
+    /// The loop's processes (`--topology`, or the default loop).
+    topology: Topology,
     design: Design,
     info: DesignInfo,
     /// Set by Ctrl-C / SIGTERM.
@@ -117,6 +120,7 @@ impl Launch {
             }
         };
         let design = Design::new(&scenario).context("designing controller, observer and NDO")?;
+        let topology = args.topology()?;
         // One launch per domain, taken before anything of the domain is touched; then what
         // a launch that was killed left behind (its processes are gone: the lock says so).
         let lock = if args.in_process {
@@ -168,7 +172,7 @@ impl Launch {
             && !args.no_preflight
             && !stop.load(Ordering::SeqCst)
         {
-            run_preflight(&args, &scenario)
+            run_preflight(&args, &topology, &scenario)
         } else {
             None
         };
@@ -176,6 +180,7 @@ impl Launch {
             args,
             scenario,
             config_path,
+            topology,
             design,
             info,
             stop,
@@ -203,20 +208,21 @@ impl Launch {
         // A file of the domain that another user made or controls: refused before start.
         arm_service::check_domain_files(&self.args.domain)?;
         // A previous run's logs must not be taken for this one's.
-        for f in [
-            "driver.csv",
-            "estimator.csv",
-            "controller.csv",
-            "driver_summary.json",
+        let roles = self.topology.roles();
+        let logs = roles
+            .iter()
+            .flat_map(|r| [r.log.as_str(), r.summary.as_str()]);
+        for f in logs.chain([
             RECORDING_FILE,
             arm_record::COUNTS_FILE,
             crate::merge::PARAMS_CSV,
-        ] {
+        ]) {
             let _ = fs::remove_file(dir.join(f));
         }
         let before = CpuTimes::now();
         let ended = supervise(
             &self.args,
+            &self.topology,
             &self.config_path,
             dir,
             ndo,
@@ -238,7 +244,14 @@ impl Launch {
         if let Some(msg) = &outcome {
             eprintln!("arm-launch: {msg}");
         }
-        let merged = merge(self.args.mode, &self.scenario, &self.info, dir, ndo);
+        let merged = merge(
+            self.args.mode,
+            &self.topology,
+            &self.scenario,
+            &self.info,
+            dir,
+            ndo,
+        );
         let Merged {
             run,
             summary: mut s,

@@ -16,7 +16,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use arm_schema::{Fault, Role};
+use arm_schema::{Fault, RoleSpec, Topology};
 use arm_service::parent::LAUNCHER_PID_ENV;
 use arm_service::{RunMode, WaitStrategy};
 use nix::sys::signal::{kill, Signal};
@@ -57,6 +57,7 @@ pub struct Outcome {
 /// Starts the processes of one run (logs in `dir`) and waits for them.
 pub fn supervise(
     args: &Args,
+    topology: &Topology,
     config: &Path,
     dir: &Path,
     ndo: bool,
@@ -70,8 +71,7 @@ pub fn supervise(
             .map(Path::to_path_buf)
             .context("locating the service binaries")?,
     };
-    let pins = Pins::of_args(args);
-    let common = |role: Role| service_args(args, config, dir, pins.of(role), role);
+    let pins = Pins::of_args(args, topology);
     let mut children: Vec<(String, Child)> = Vec::new();
     let mut recorder_note = None;
     let mut onlookers = Vec::new();
@@ -81,41 +81,70 @@ pub fn supervise(
             Err(e) => recorder_note = Some(format!("no recording: {e:#}")),
         }
     }
-    let est_args = common(Role::Estimator);
-    children.push(spawn(
-        dir,
-        "estimator",
-        bin_dir.join("arm-estimator"),
-        est_args,
-    )?);
-    let mut ctl_args = common(Role::Controller);
-    ctl_args.extend(["--ndo".into(), if ndo { "on" } else { "off" }.into()]);
-    children.push(spawn(
-        dir,
-        "controller",
-        bin_dir.join("arm-controller"),
-        ctl_args,
-    )?);
+    let driver = topology.driver();
+    // The stages first, in data-flow order, so that each is subscribed before the driver's
+    // first sample (services keep no history).
+    for stage in topology.stages() {
+        let mut a = service_args(args, config, dir, pins.of(&stage.name), stage);
+        a.extend(role_args(stage, ndo));
+        let exe = binary(&bin_dir, &stage.binary);
+        children.push(spawn(dir, &stage.name, exe, a)?);
+    }
     if let Some(script) = script {
         // Scheduled by cycle before the driver's first sample, so the run does not depend
         // on when the changes arrive.
         if let Err(e) = script.apply(&args.domain) {
-            let mut watch = Watch::new(children, onlookers, dir);
+            let mut watch = Watch::new(children, onlookers, dir, &driver.name);
             watch.failure = Some(format!("the parameter script failed: {e:#}"));
             let mut outcome = watch.run(dir, stop)?;
             outcome.recorder = recorder_note.or(outcome.recorder);
             return Ok(outcome);
         }
     }
-    let mut drv_args = common(Role::Driver);
+    let mut drv_args = service_args(args, config, dir, pins.of(&driver.name), driver);
+    drv_args.extend(role_args(driver, ndo));
     if wake_ahead(args, &pins) {
         drv_args.push("--wake-ahead".into());
     }
-    let (driver_exe, driver_args) = driver_command(args, &bin_dir, drv_args)?;
-    children.push(spawn(dir, "driver", driver_exe, driver_args)?);
-    let mut outcome = Watch::new(children, onlookers, dir).run(dir, stop)?;
+    let (driver_exe, driver_args) = driver_command(args, driver, &bin_dir, drv_args)?;
+    children.push(spawn(dir, &driver.name, driver_exe, driver_args)?);
+    let mut outcome = Watch::new(children, onlookers, dir, &driver.name).run(dir, stop)?;
     outcome.recorder = recorder_note.or(outcome.recorder);
     Ok(outcome)
+}
+
+/// A role's executable: a path as given, a bare name next to the launcher.
+fn binary(bin_dir: &Path, name: &str) -> PathBuf {
+    if name.contains('/') {
+        PathBuf::from(name)
+    } else {
+        bin_dir.join(name)
+    }
+}
+
+/// What a role gets beyond the common arguments: the table's `args` (`{ndo}` is `on` or
+/// `off`), and its services and file names where its row differs from the default loop's
+/// row of that name (a role the default loop does not have gets them all), so that the
+/// default loop's command lines stay those every driver knows.
+fn role_args(role: &RoleSpec, ndo: bool) -> Vec<String> {
+    let ndo = if ndo { "on" } else { "off" };
+    let mut v: Vec<String> = role.args.iter().map(|a| a.replace("{ndo}", ndo)).collect();
+    let default = Topology::default_loop();
+    let known = default.role(&role.name);
+    let differs = |get: fn(&RoleSpec) -> &str| known.is_none_or(|k| get(k) != get(role));
+    let named: [(&str, fn(&RoleSpec) -> &str); 5] = [
+        ("--input-service", |r| &r.input.service),
+        ("--output-service", |r| &r.output.service),
+        ("--node-name", |r| &r.node),
+        ("--log-name", |r| &r.log),
+        ("--summary-name", |r| &r.summary),
+    ];
+    for (flag, get) in named {
+        if differs(get) {
+            v.extend([flag.to_owned(), get(role).to_owned()]);
+        }
+    }
+    v
 }
 
 /// Starts `arm-record` into `dir/run.mcap` on `cpu` and waits until it has subscribed, so
@@ -167,7 +196,7 @@ fn service_args(
     config: &Path,
     dir: &Path,
     cpu: Option<usize>,
-    role: Role,
+    role: &RoleSpec,
 ) -> Vec<String> {
     let mut v: Vec<String> = vec![
         "--config".into(),
@@ -201,14 +230,15 @@ fn wake_ahead(args: &Args, pins: &Pins) -> bool {
         && args.mode == RunMode::Realtime
         && args.wait_strategy() == WaitStrategy::Futex
         && args.effective_rt_priority() > 0
-        && pins.driver.is_some()
-        && pins.driver == pins.estimator
+        && pins.driver().is_some()
+        && pins.driver() == pins.of("estimator")
 }
 
 /// The driver's executable (`--driver`) and its arguments: `common` plus `--cycles`, the
 /// UDP bridge's robot address and the `--driver-arg`s.
 fn driver_command(
     args: &Args,
+    driver: &RoleSpec,
     bin_dir: &Path,
     mut common: Vec<String>,
 ) -> Result<(PathBuf, Vec<String>)> {
@@ -216,7 +246,7 @@ fn driver_command(
         common.extend(["--cycles".into(), c.to_string()]);
     }
     let exe = match args.driver.as_str() {
-        "sim" => bin_dir.join("arm-driver-sim"),
+        "sim" => binary(bin_dir, &driver.binary),
         "udp" => {
             let addr = args
                 .driver_addr
@@ -308,15 +338,19 @@ struct Watch {
     forwarded: bool,
     /// When they were told (for the kill after [`STOP_GRACE`]).
     term_sent: Option<Instant>,
-    /// The driver's log (`driver.log`), watched after a stage failed.
+    /// The driver's name among the children (the topology's driver role).
+    driver: String,
+    /// The driver's log (`<driver>.log`), watched after a stage failed.
     driver_log: PathBuf,
 }
 
-/// The driver's name among the children (its log is `driver.log`).
-const DRIVER: &str = "driver";
-
 impl Watch {
-    fn new(children: Vec<(String, Child)>, onlookers: Vec<(String, Child)>, dir: &Path) -> Self {
+    fn new(
+        children: Vec<(String, Child)>,
+        onlookers: Vec<(String, Child)>,
+        dir: &Path,
+        driver: &str,
+    ) -> Self {
         Self {
             children,
             onlookers,
@@ -327,7 +361,8 @@ impl Watch {
             peer_note: None,
             forwarded: false,
             term_sent: None,
-            driver_log: dir.join(format!("{DRIVER}.log")),
+            driver: driver.to_owned(),
+            driver_log: dir.join(format!("{driver}.log")),
         }
     }
 
@@ -380,7 +415,7 @@ impl Watch {
         let Some(p) = &self.peer else {
             return true;
         };
-        if self.status.contains_key(DRIVER) {
+        if self.status.contains_key(&self.driver) {
             return true;
         }
         let log = fs::read_to_string(&self.driver_log).unwrap_or_default();
@@ -440,7 +475,7 @@ impl Watch {
     /// failure. A stage's failure while the driver runs is left to the driver first.
     fn reap(&mut self, dir: &Path) -> Result<()> {
         let mut failed = None;
-        let driver_running = !self.status.contains_key(DRIVER);
+        let driver_running = !self.status.contains_key(&self.driver);
         for (name, child) in self.children.iter_mut() {
             if self.status.contains_key(name) {
                 continue;
@@ -464,7 +499,7 @@ impl Watch {
         }
         if let Some((name, msg)) = failed {
             eprintln!("arm-launch: {}", msg.lines().next().unwrap_or(""));
-            if name != DRIVER && driver_running && !self.forwarded {
+            if *name != self.driver && driver_running && !self.forwarded {
                 self.peer = Some(PeerFailure {
                     since: Instant::now(),
                 });
@@ -555,21 +590,62 @@ mod tests {
     use crate::args::parse;
 
     #[test]
+    fn the_default_loop_gets_its_usual_arguments_and_a_new_row_all_its_names() {
+        let t = Topology::default_loop();
+        assert_eq!(
+            role_args(t.role("controller").unwrap(), true),
+            ["--ndo", "on"]
+        );
+        assert_eq!(
+            role_args(t.role("controller").unwrap(), false),
+            ["--ndo", "off"]
+        );
+        assert!(role_args(t.role("estimator").unwrap(), true).is_empty());
+        assert!(role_args(t.driver(), true).is_empty());
+        let mut filter = t.role("estimator").unwrap().clone();
+        filter.name = "filter".into();
+        filter.node = "arm-filter".into();
+        filter.input.service = "arm/estimate".into();
+        filter.output.service = "arm/estimate/filtered".into();
+        filter.log = "filter.csv".into();
+        filter.summary = "filter_summary.json".into();
+        assert_eq!(
+            role_args(&filter, true).join(" "),
+            "--input-service arm/estimate --output-service arm/estimate/filtered \
+             --node-name arm-filter --log-name filter.csv --summary-name filter_summary.json"
+        );
+        let mut ctl = t.role("controller").unwrap().clone();
+        ctl.input.service = "arm/estimate/filtered".into();
+        assert_eq!(
+            role_args(&ctl, false).join(" "),
+            "--ndo off --input-service arm/estimate/filtered"
+        );
+    }
+
+    #[test]
     fn each_role_gets_its_priority_step_and_core() {
+        let t = Topology::default_loop();
+        let role = |n: &str| t.role(n).unwrap();
         let a = parse(&["--domain", "d", "--rt-priority", "30"]);
         let est = service_args(
             &a,
             Path::new("c.toml"),
             Path::new("o"),
             Some(1),
-            Role::Estimator,
+            role("estimator"),
         );
         assert_eq!(
             est.join(" "),
             "--config c.toml --domain d --log-dir o --mode realtime --wait futex --spin-us 20 \
              --rt-priority 30 --cpu 1"
         );
-        let drv = service_args(&a, Path::new("c.toml"), Path::new("o"), None, Role::Driver);
+        let drv = service_args(
+            &a,
+            Path::new("c.toml"),
+            Path::new("o"),
+            None,
+            role("driver"),
+        );
         assert!(drv.join(" ").ends_with("--rt-priority 32"), "{drv:?}");
         let lock = parse(&["--mode", "lockstep"]);
         let ctl = service_args(
@@ -577,7 +653,7 @@ mod tests {
             Path::new("c"),
             Path::new("o"),
             None,
-            Role::Controller,
+            role("controller"),
         );
         assert!(
             ctl.join(" ")
@@ -589,14 +665,20 @@ mod tests {
     #[test]
     fn the_driver_wakes_ahead_only_on_the_estimators_core_above_it_and_on_the_doorbell() {
         use arm_service::launch::Placement;
-        let same = Pins::preset(Placement::SameCore);
+        let same = Pins::preset(&Topology::default_loop(), Placement::SameCore);
         assert!(wake_ahead(&parse(&[]), &same));
-        assert!(!wake_ahead(&parse(&[]), &Pins::preset(Placement::Spread)));
         assert!(!wake_ahead(
             &parse(&[]),
-            &Pins::preset(Placement::DriverAlone)
+            &Pins::preset(&Topology::default_loop(), Placement::Spread)
         ));
-        assert!(!wake_ahead(&parse(&[]), &Pins::preset(Placement::None)));
+        assert!(!wake_ahead(
+            &parse(&[]),
+            &Pins::preset(&Topology::default_loop(), Placement::DriverAlone)
+        ));
+        assert!(!wake_ahead(
+            &parse(&[]),
+            &Pins::preset(&Topology::default_loop(), Placement::None)
+        ));
         for other in [
             &["--rt-priority", "0"][..],
             &["--wait", "event"],
@@ -613,6 +695,7 @@ mod tests {
         let bin = Path::new("/b");
         let (exe, a) = driver_command(
             &parse(&["--cycles", "7", "--driver-arg=--x"]),
+            Topology::default_loop().driver(),
             bin,
             vec!["c".into()],
         )
@@ -625,12 +708,25 @@ mod tests {
             )
         );
         let udp = parse(&["--driver", "udp", "--driver-addr", "127.0.0.1:9"]);
-        let (exe, a) = driver_command(&udp, bin, vec![]).unwrap();
+        let (exe, a) =
+            driver_command(&udp, Topology::default_loop().driver(), bin, vec![]).unwrap();
         assert_eq!(exe, bin.join("arm-driver-udp"));
         assert_eq!(a, ["--robot-addr", "127.0.0.1:9"]);
-        let e = driver_command(&parse(&["--driver", "udp"]), bin, vec![]).unwrap_err();
+        let e = driver_command(
+            &parse(&["--driver", "udp"]),
+            Topology::default_loop().driver(),
+            bin,
+            vec![],
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("--driver-addr"), "{e}");
-        let (exe, _) = driver_command(&parse(&["--driver", "/opt/my-arm"]), bin, vec![]).unwrap();
+        let (exe, _) = driver_command(
+            &parse(&["--driver", "/opt/my-arm"]),
+            Topology::default_loop().driver(),
+            bin,
+            vec![],
+        )
+        .unwrap();
         assert_eq!(exe, PathBuf::from("/opt/my-arm"));
     }
 

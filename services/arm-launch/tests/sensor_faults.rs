@@ -269,6 +269,7 @@ fn invalid_inputs_without_a_safe_stop_make_the_run_not_completed() {
             estimator: 1,
             controller: 1,
             flagged_commands: 1,
+            other_stages: 0,
         })
     );
 }

@@ -203,7 +203,7 @@ pub fn driver_summary(dir: &Path) -> DriverSummary {
 pub fn stage_summary(dir: &Path, role: Role) -> StageSummary {
     let s: StageSummary =
         arm_testkit::read_json(&dir.join(format!("{}_summary.json", role.as_str())));
-    assert_eq!(s.role, role);
+    assert_eq!(s.role, role.as_str());
     s
 }
 
