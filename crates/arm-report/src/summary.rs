@@ -19,7 +19,7 @@ pub const STEADY_STATE_WINDOW_S: f64 = 5.0;
 pub const NDO_RMS_WINDOW_S: f64 = 10.0;
 
 /// The host's figures of one run: the preflight's wake-up jitter (the launcher's
-/// `arm_service::preflight::measure`, written flat into `summary.json`'s `host` object) and
+/// `arm_ipc::preflight::measure`, written flat into `summary.json`'s `host` object) and
 /// the steal while this run ran.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Host {
@@ -646,8 +646,15 @@ mod tests {
             estimator: 2,
             controller: 2,
             flagged_commands: 1,
+            other_stages: 0,
         };
         assert!(bad.any());
+        let other = InvalidInputs {
+            other_stages: 1,
+            ..InvalidInputs::default()
+        };
+        assert!(other.any());
+        assert!(other.describe().ends_with("other stages 1"), "{}", other.describe());
         assert_eq!(
             bad.describe(),
             "sensor readings 3, estimator 2, controller 2, flagged commands 1"

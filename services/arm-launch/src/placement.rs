@@ -2,8 +2,8 @@
 //! under the placement preset, with the `--cpu-*` / `--pin` overrides, and each role's
 //! SCHED_FIFO step from the same table.
 
+use arm_ipc::launch::Placement;
 use arm_schema::{RoleSpec, Topology};
-use arm_service::launch::Placement;
 
 use crate::args::Args;
 
