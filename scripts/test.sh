@@ -20,5 +20,5 @@ if [[ ! -d "$target_dir/debug" ]] && (( avail_gb < NEED_GB )); then
     exit 1
 fi
 # System tests start the real binaries; build them once up front.
-cargo build --workspace --bins
+cargo build --workspace --bins --examples
 cargo test --workspace -- --test-threads=2

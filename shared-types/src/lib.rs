@@ -43,9 +43,9 @@ pub use samples::{
 };
 pub use services::{
     check_header, command_service, command_wake_service, estimate_service, estimate_wake_service,
-    open_sample_service, open_wake_service, sensor_service, sensor_wake_service, Contract,
-    ContractError, Ipc, SampleQos, SampleService, ServiceOpenError, WakeQos, WakeService,
-    COMMAND_SERVICE, COMMAND_WAKE_SERVICE, ESTIMATE_SERVICE, ESTIMATE_WAKE_SERVICE, ONLOOKER_PORT,
-    RECORDER_BUFFER_SIZE, SAMPLE_QOS, SENSOR_SERVICE, SENSOR_WAKE_SERVICE, STAGE_BUFFER_SIZE,
-    WAKE_QOS,
+    open_sample_service, open_sample_service_at, open_wake_service, open_wake_service_at,
+    sensor_service, sensor_wake_service, Contract, ContractError, Ipc, SampleQos, SampleService,
+    ServiceOpenError, WakeQos, WakeService, COMMAND_SERVICE, COMMAND_WAKE_SERVICE,
+    ESTIMATE_SERVICE, ESTIMATE_WAKE_SERVICE, ONLOOKER_PORT, RECORDER_BUFFER_SIZE, SAMPLE_QOS,
+    SENSOR_SERVICE, SENSOR_WAKE_SERVICE, STAGE_BUFFER_SIZE, WAKE_QOS,
 };

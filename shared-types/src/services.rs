@@ -341,6 +341,15 @@ pub fn open_sample_service<T: Contract>(
     open_sample_service_named::<T>(node, T::SERVICE, T::TYPE_NAME)
 }
 
+/// Opens `T`'s sample service under another name (a stage of a `--topology` beyond the
+/// default loop publishes `StateEstimate` on its own service, say). Same QoS.
+pub fn open_sample_service_at<T: Contract>(
+    node: &Node<Ipc>,
+    service: &'static str,
+) -> Result<SampleService<T>, ServiceOpenError> {
+    open_sample_service_named::<T>(node, service, T::TYPE_NAME)
+}
+
 /// Opens `service` as a sample service of payload `T`; `expected` names `T` in errors.
 /// Separate from [`open_sample_service`] only so tests can open a service name with a type
 /// of another contract version.
@@ -365,7 +374,14 @@ pub(crate) fn open_sample_service_named<T: ZeroCopySend + Debug + 'static>(
 
 /// Opens (or creates) the wake-up event service of `T` with [`WAKE_QOS`].
 pub fn open_wake_service<T: Contract>(node: &Node<Ipc>) -> Result<WakeService, ServiceOpenError> {
-    let service = T::WAKE_SERVICE;
+    open_wake_service_at(node, T::WAKE_SERVICE)
+}
+
+/// Opens the wake-up (event) service named `service`, with the QoS every wake service has.
+pub fn open_wake_service_at(
+    node: &Node<Ipc>,
+    service: &'static str,
+) -> Result<WakeService, ServiceOpenError> {
     let q = WAKE_QOS;
     node.service_builder(&service_name(service)?)
         .event()

@@ -26,8 +26,8 @@ use iceoryx2_bb_posix::file_descriptor_set::{
     FileDescriptorSet, FileDescriptorSetWaitError, FileEvent,
 };
 use shared_types::{
-    open_sample_service, open_wake_service, Contract, Ipc, ServiceOpenError, ONLOOKER_PORT,
-    RECORDER_BUFFER_SIZE, STAGE_BUFFER_SIZE,
+    open_sample_service, open_sample_service_at, open_wake_service_at, Contract, Ipc,
+    ServiceOpenError, ONLOOKER_PORT, RECORDER_BUFFER_SIZE, STAGE_BUFFER_SIZE,
 };
 
 use crate::args::{WaitConfig, WaitStrategy};
@@ -99,11 +99,20 @@ pub fn doorbell_name(node: &Node<Ipc>, service: &str) -> String {
     format!("{prefix}{}{DOORBELL_SUFFIX}", service.replace('/', "_"))
 }
 
-fn open_doorbell<T: Contract>(node: &Node<Ipc>) -> Result<Doorbell, EndpointOpenError> {
-    Doorbell::open(&doorbell_name(node, T::SERVICE)).map_err(|source| EndpointOpenError::Doorbell {
-        service: T::SERVICE,
-        source,
-    })
+fn open_doorbell(node: &Node<Ipc>, service: &'static str) -> Result<Doorbell, EndpointOpenError> {
+    Doorbell::open(&doorbell_name(node, service))
+        .map_err(|source| EndpointOpenError::Doorbell { service, source })
+}
+
+/// The wake service of `T`'s samples on `service`: the contract's for its own service,
+/// `<service>/wake` for another. Leaked once per endpoint opened (at start-up): the names
+/// live as long as the process, and the error types name services as `&'static str`.
+fn wake_name<T: Contract>(service: &'static str) -> &'static str {
+    if service == T::SERVICE {
+        T::WAKE_SERVICE
+    } else {
+        Box::leak(format!("{service}/wake").into_boxed_str())
+    }
 }
 
 /// A subscriber to `T`'s samples for a process that only looks on (the recorder, a monitor):
@@ -186,12 +195,19 @@ impl<T: Contract> SampleTx<T> {
     /// Opens `T`'s services and doorbell (creating them if needed) and creates the publisher
     /// and notifier.
     pub fn open(node: &Node<Ipc>) -> Result<Self, EndpointOpenError> {
-        let service = open_sample_service::<T>(node)?;
-        let bell = open_doorbell::<T>(node)?;
-        let wake = open_wake_service::<T>(node)?;
+        Self::open_at(node, T::SERVICE)
+    }
+
+    /// [`open`](Self::open) on the service named `name` instead of `T`'s own (a stage of a
+    /// `--topology` beyond the default loop).
+    pub fn open_at(node: &Node<Ipc>, name: &'static str) -> Result<Self, EndpointOpenError> {
+        let service = open_sample_service_at::<T>(node, name)?;
+        let bell = open_doorbell(node, name)?;
+        let wake_service = wake_name::<T>(name);
+        let wake = open_wake_service_at(node, wake_service)?;
         let publisher = service.publisher_builder().create().map_err(|source| {
             EndpointOpenError::Publisher {
-                service: T::SERVICE,
+                service: name,
                 source,
             }
         })?;
@@ -199,7 +215,7 @@ impl<T: Contract> SampleTx<T> {
             wake.notifier_builder()
                 .create()
                 .map_err(|source| EndpointOpenError::Notifier {
-                    service: T::WAKE_SERVICE,
+                    service: wake_service,
                     source,
                 })?;
         Ok(Self {
@@ -621,27 +637,38 @@ impl<T: Contract> SampleRx<T> {
     /// The subscriber only sees samples sent after this returns (history 0); a sender that
     /// must not lose the first sample waits for [`SampleTx::subscriber_count`].
     pub fn open(node: &Node<Ipc>, wait: WaitConfig) -> Result<Self, EndpointOpenError> {
-        let service = open_sample_service::<T>(node)?;
-        let wake = open_wake_service::<T>(node)?;
+        Self::open_at(node, T::SERVICE, wait)
+    }
+
+    /// [`open`](Self::open) on the service named `name` instead of `T`'s own (a stage of a
+    /// `--topology` beyond the default loop).
+    pub fn open_at(
+        node: &Node<Ipc>,
+        name: &'static str,
+        wait: WaitConfig,
+    ) -> Result<Self, EndpointOpenError> {
+        let service = open_sample_service_at::<T>(node, name)?;
+        let wake_service = wake_name::<T>(name);
+        let wake = open_wake_service_at(node, wake_service)?;
         // The loop's short queue, not the service's maximum (the recorder's).
         let subscriber = service
             .subscriber_builder()
             .buffer_size(STAGE_BUFFER_SIZE)
             .create()
             .map_err(|source| EndpointOpenError::Subscriber {
-                service: T::SERVICE,
+                service: name,
                 source,
             })?;
         let listener = match wait.strategy {
             WaitStrategy::Event => Some(wake.listener_builder().create().map_err(|source| {
                 EndpointOpenError::Listener {
-                    service: T::WAKE_SERVICE,
+                    service: wake_service,
                     source,
                 }
             })?),
             _ => None,
         };
-        let mut bell = open_doorbell::<T>(node)?;
+        let mut bell = open_doorbell(node, name)?;
         if listener.is_some() {
             bell.register_other_waiter();
         }

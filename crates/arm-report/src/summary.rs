@@ -654,7 +654,11 @@ mod tests {
             ..InvalidInputs::default()
         };
         assert!(other.any());
-        assert!(other.describe().ends_with("other stages 1"), "{}", other.describe());
+        assert!(
+            other.describe().ends_with("other stages 1"),
+            "{}",
+            other.describe()
+        );
         assert_eq!(
             bad.describe(),
             "sensor readings 3, estimator 2, controller 2, flagged commands 1"

@@ -18,6 +18,9 @@ pub enum Role {
     Controller,
     /// The arm: the simulated plant or a hardware driver (`arm-driver-*`).
     Driver,
+    /// Another stage of a `--topology` beyond the default loop (a filter, say): its node,
+    /// files and services come from the topology, not from this role.
+    Stage,
 }
 
 impl Role {
@@ -27,6 +30,7 @@ impl Role {
             Role::Estimator => "arm-estimator",
             Role::Controller => "arm-controller",
             Role::Driver => "arm-driver",
+            Role::Stage => "arm-stage",
         }
     }
 
@@ -49,6 +53,7 @@ impl Role {
             Role::Estimator => "estimator",
             Role::Controller => "controller",
             Role::Driver => "driver",
+            Role::Stage => "stage",
         }
     }
 }

@@ -14,7 +14,8 @@ pub mod params;
 pub mod records;
 pub mod stage;
 
+pub use params::NoParams;
 pub use records::StageRow;
 pub use stage::{
-    stage_main, Stage, StageError, StageOptions, StageOutcome, StageOutput, StageRunner,
+    stage_main, Stage, StageArgs, StageError, StageOptions, StageOutcome, StageOutput, StageRunner,
 };

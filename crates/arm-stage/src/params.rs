@@ -71,6 +71,23 @@ pub trait ParamSet: Send + 'static {
         Self: Sized;
 }
 
+/// The live parameters of a stage that has none (a pass-through filter): every change is
+/// refused with that reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct NoParams;
+
+impl ParamSet for NoParams {
+    type Tuning = ();
+
+    fn listing(&self) -> String {
+        String::new()
+    }
+
+    fn prepare(&self, name: &str, _value: &str) -> Result<Prepared<Self>, String> {
+        Err(format!("{name}: this stage has no live parameters"))
+    }
+}
+
 /// An accepted change, not yet committed.
 #[derive(Debug)]
 pub struct Prepared<P: ParamSet> {
@@ -469,7 +486,8 @@ fn role_code(role: Role) -> u32 {
     match role {
         Role::Estimator => ROLE_ESTIMATOR,
         Role::Controller => ROLE_CONTROLLER,
-        Role::Driver => 0,
+        // Neither answers as a stage of the paper's loop (clients ignore role 0).
+        Role::Driver | Role::Stage => 0,
     }
 }
 

@@ -155,14 +155,95 @@ pub trait Stage {
     }
 }
 
+/// What a topology beyond the default loop renames for a stage (`arm-launch` passes what
+/// differs from the default loop's row, see `config/topology.toml`); each is the stage's own
+/// ([`Stage::ROLE`], its contract types' services) when not given. Flatten it into a stage
+/// binary's arguments.
+#[derive(Debug, Clone, Default, PartialEq, Eq, clap::Args)]
+pub struct StageArgs {
+    /// The role's name in the topology (its summary's `role`).
+    #[arg(long, value_name = "NAME")]
+    pub role_name: Option<String>,
+    /// The service it subscribes to.
+    #[arg(long, value_name = "SERVICE")]
+    pub input_service: Option<String>,
+    /// The service it publishes on.
+    #[arg(long, value_name = "SERVICE")]
+    pub output_service: Option<String>,
+    /// Its iceoryx2 node name.
+    #[arg(long, value_name = "NAME")]
+    pub node_name: Option<String>,
+    /// Its CSV log's file name in `--log-dir`.
+    #[arg(long, value_name = "FILE")]
+    pub log_name: Option<String>,
+    /// Its summary's file name in `--log-dir`.
+    #[arg(long, value_name = "FILE")]
+    pub summary_name: Option<String>,
+}
+
+/// A stage's names, resolved once at start-up.
+#[derive(Debug, Clone)]
+struct Names {
+    role: String,
+    input: &'static str,
+    output: &'static str,
+    node: String,
+    log: String,
+    summary: String,
+}
+
+impl Names {
+    fn of<S: Stage>(a: &StageArgs) -> Result<Self, StageError> {
+        let role = a
+            .role_name
+            .clone()
+            .unwrap_or_else(|| S::ROLE.as_str().to_owned());
+        for (what, v) in [
+            ("--log-name", &a.log_name),
+            ("--summary-name", &a.summary_name),
+        ] {
+            if v.as_deref()
+                .is_some_and(|f| f.is_empty() || f.contains('/') || f.starts_with('.'))
+            {
+                return Err(StageError::Names(format!(
+                    "{what} {v:?} must be a plain file name in --log-dir"
+                )));
+            }
+        }
+        // Leaked once: the endpoints' errors name services as `&'static str`.
+        let leak = |s: &Option<String>, own: &'static str| -> &'static str {
+            s.clone().map_or(own, |s| Box::leak(s.into_boxed_str()))
+        };
+        Ok(Self {
+            input: leak(&a.input_service, S::Input::SERVICE),
+            output: leak(&a.output_service, S::Output::SERVICE),
+            node: a
+                .node_name
+                .clone()
+                .unwrap_or_else(|| S::ROLE.node_prefix().to_owned()),
+            log: a
+                .log_name
+                .clone()
+                .unwrap_or_else(|| format!("{}.csv", S::ROLE.as_str())),
+            summary: a
+                .summary_name
+                .clone()
+                .unwrap_or_else(|| format!("{}_summary.json", S::ROLE.as_str())),
+            role,
+        })
+    }
+}
+
 /// The stage loop's own options (each binary names its peer timeout option itself).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct StageOptions {
     /// No input for this long \[s\]: look at the driver's liveness. Also how long inputs
     /// may keep being refused before the stage stops.
     pub peer_timeout_s: f64,
     /// What to do when the driver is lost.
     pub on_driver_loss: OnDriverLoss,
+    /// Its names, where a topology renames them.
+    pub names: StageArgs,
 }
 
 impl StageOptions {
@@ -171,13 +252,30 @@ impl StageOptions {
         Self {
             peer_timeout_s,
             on_driver_loss,
+            names: StageArgs {
+                role_name: None,
+                input_service: None,
+                output_service: None,
+                node_name: None,
+                log_name: None,
+                summary_name: None,
+            },
         }
+    }
+
+    /// These options with the names a topology gives the stage.
+    pub fn with_names(mut self, names: StageArgs) -> Self {
+        self.names = names;
+        self
     }
 }
 
 /// A stage failed to set up (no loop ran, no summary written).
 #[derive(Debug, thiserror::Error)]
 pub enum StageError {
+    /// A name given on the command line cannot be used.
+    #[error("{0}")]
+    Names(String),
     /// `--cpu` could not be honoured.
     #[error("pinning to the requested CPU: {0}")]
     Pin(#[from] PinError),
@@ -371,6 +469,7 @@ impl PeerWatch {
 pub struct StageRunner<S: Stage> {
     task: S,
     options: StageOptions,
+    names: Names,
     n: usize,
     lockstep: bool,
     rt_priority: u8,
@@ -407,17 +506,20 @@ impl<S: Stage> StageRunner<S> {
     /// (a driver takes the last stage's publisher as "ready", so the subscriber must exist
     /// by then) and the CSV log.
     pub fn open(task: S, common: &CommonArgs, options: StageOptions) -> Result<Self, StageError> {
+        let names = Names::of::<S>(&options.names)?;
         pin_to_cpu(common.cpu)?;
-        let (node, _) = create_node(&common.domain, S::ROLE.node_prefix())?;
-        let rx =
-            SampleRx::open(&node, common.wait_config()).map_err(|source| StageError::Endpoint {
-                service: S::Input::SERVICE,
+        let (node, _) = create_node(&common.domain, &names.node)?;
+        let rx = SampleRx::open_at(&node, names.input, common.wait_config()).map_err(|source| {
+            StageError::Endpoint {
+                service: names.input,
+                source,
+            }
+        })?;
+        let mut tx =
+            SampleTx::open_at(&node, names.output).map_err(|source| StageError::Endpoint {
+                service: names.output,
                 source,
             })?;
-        let mut tx = SampleTx::open(&node).map_err(|source| StageError::Endpoint {
-            service: S::Output::SERVICE,
-            source,
-        })?;
         if !common.fail_sends_for_test.is_empty() {
             tx.fail_sends_for_test(common.fail_sends_for_test.clone());
         }
@@ -427,7 +529,7 @@ impl<S: Stage> StageRunner<S> {
         let (params, retune) = ParamServer::spawn(&common.domain, S::ROLE, task.params())?;
         let log = match &common.log_dir {
             Some(dir) => Some(CsvLog::create(
-                dir.join(format!("{}.csv", S::ROLE.as_str())),
+                dir.join(&names.log),
                 &S::Row::header(n),
                 S::Row::format,
                 LOG_CAPACITY,
@@ -437,6 +539,7 @@ impl<S: Stage> StageRunner<S> {
         Ok(Self {
             task,
             options,
+            names,
             n,
             lockstep: common.mode == RunMode::Lockstep,
             rt_priority: common.rt_priority,
@@ -687,7 +790,7 @@ impl<S: Stage> StageRunner<S> {
         // After the meter: joining the thread and copying its records allocates.
         let (param_changes, param_unapplied) = self.params.finish_with_unapplied();
         let summary = StageSummary {
-            role: S::ROLE.as_str().to_owned(),
+            role: self.names.role.clone(),
             cycles: c.cycles,
             lost_samples: self.seq.lost,
             refused_inputs: c.refused,
@@ -704,7 +807,7 @@ impl<S: Stage> StageRunner<S> {
             param_unapplied,
         };
         if let Some(dir) = &self.log_dir {
-            let path = dir.join(format!("{}_summary.json", S::ROLE.as_str()));
+            let path = dir.join(&self.names.summary);
             let written = serde_json::to_string_pretty(&summary)
                 .map_err(std::io::Error::from)
                 .and_then(|json| std::fs::write(&path, json));
@@ -732,6 +835,7 @@ const fn upstream_left(upstream: Role) -> &'static str {
         Role::Estimator => "the estimator left after its last estimate",
         Role::Controller => "the controller left after its last command",
         Role::Driver => "the driver left",
+        Role::Stage => "the stage upstream left after its last sample",
     }
 }
 

@@ -4,7 +4,7 @@
 
 use arm_controller::{ControllerOptions, ControllerTask};
 use arm_ipc::{CommonArgs, OnDriverLoss};
-use arm_stage::{stage_main, StageOptions};
+use arm_stage::{stage_main, StageArgs, StageOptions};
 use clap::Parser;
 
 arm_ipc::counting_allocator!();
@@ -15,6 +15,8 @@ arm_ipc::counting_allocator!();
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
+    #[command(flatten)]
+    names: StageArgs,
     #[command(flatten)]
     controller: ControllerOptions,
     /// Check the peers' liveness when no estimate arrived for this long [s].
@@ -27,7 +29,7 @@ struct Args {
 
 fn main() -> std::process::ExitCode {
     let a = Args::parse();
-    let options = StageOptions::new(a.peer_timeout_s, a.on_driver_loss);
+    let options = StageOptions::new(a.peer_timeout_s, a.on_driver_loss).with_names(a.names.clone());
     stage_main(&a.common, options, || {
         ControllerTask::from_config(a.common.config.as_deref(), &a.controller)
     })

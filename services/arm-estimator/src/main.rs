@@ -4,7 +4,7 @@
 
 use arm_estimator::{parse_injections, EstimatorTask};
 use arm_ipc::{CommonArgs, OnDriverLoss};
-use arm_stage::{stage_main, StageOptions};
+use arm_stage::{stage_main, StageArgs, StageOptions};
 use clap::Parser;
 
 arm_ipc::counting_allocator!();
@@ -15,6 +15,8 @@ arm_ipc::counting_allocator!();
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
+    #[command(flatten)]
+    names: StageArgs,
     /// Check the driver's liveness when no sensor sample arrived for this long [s].
     #[arg(long, default_value_t = 0.5)]
     driver_timeout_s: f64,
@@ -29,7 +31,8 @@ struct Args {
 
 fn main() -> std::process::ExitCode {
     let a = Args::parse();
-    let options = StageOptions::new(a.driver_timeout_s, a.on_driver_loss);
+    let options =
+        StageOptions::new(a.driver_timeout_s, a.on_driver_loss).with_names(a.names.clone());
     stage_main(&a.common, options, || -> anyhow::Result<EstimatorTask> {
         let injections = parse_injections(&a.inject_invalid_for_test)?;
         Ok(EstimatorTask::from_config(a.common.config.as_deref())?.with_injections(injections))

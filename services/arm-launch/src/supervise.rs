@@ -113,13 +113,10 @@ pub fn supervise(
     Ok(outcome)
 }
 
-/// A role's executable: a path as given, a bare name next to the launcher.
+/// A role's executable: an absolute path as given; a name, or a relative path, from the
+/// launcher's folder (`--bin-dir`), so a topology file works from any working directory.
 fn binary(bin_dir: &Path, name: &str) -> PathBuf {
-    if name.contains('/') {
-        PathBuf::from(name)
-    } else {
-        bin_dir.join(name)
-    }
+    bin_dir.join(name)
 }
 
 /// What a role gets beyond the common arguments: the table's `args` (`{ndo}` is `on` or
@@ -132,7 +129,8 @@ fn role_args(role: &RoleSpec, ndo: bool) -> Vec<String> {
     let default = Topology::default_loop();
     let known = default.role(&role.name);
     let differs = |get: fn(&RoleSpec) -> &str| known.is_none_or(|k| get(k) != get(role));
-    let named: [(&str, fn(&RoleSpec) -> &str); 5] = [
+    let named: [(&str, fn(&RoleSpec) -> &str); 6] = [
+        ("--role-name", |r| &r.name),
         ("--input-service", |r| &r.input.service),
         ("--output-service", |r| &r.output.service),
         ("--node-name", |r| &r.node),
@@ -608,8 +606,8 @@ mod tests {
         filter.summary = "filter_summary.json".into();
         assert_eq!(
             role_args(&filter, true).join(" "),
-            "--input-service arm/estimate --output-service arm/estimate/filtered \
-             --node-name arm-filter --log-name filter.csv --summary-name filter_summary.json"
+            "--role-name filter --input-service arm/estimate --output-service \
+             arm/estimate/filtered --node-name arm-filter --log-name filter.csv --summary-name filter_summary.json"
         );
         let mut ctl = t.role("controller").unwrap().clone();
         ctl.input.service = "arm/estimate/filtered".into();

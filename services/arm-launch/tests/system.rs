@@ -10,7 +10,10 @@ use std::time::Duration;
 use arm_report::summary::{read_summary, Summary};
 
 mod common;
-use common::{bin_dir, launcher_in, scenario_with, serial, tmp, wait_rows, Proc};
+use common::{
+    bin_dir, golden_run_csv_sha256, launcher_in, scenario_with, serial, sha256_hex, tmp, wait_rows,
+    Proc,
+};
 
 /// One test's temp folder and paper scenario, its turn (`serial`) held while it lives.
 struct Case {
@@ -66,26 +69,6 @@ fn processes_of_domain(domain: &str) -> Vec<String> {
         .lines()
         .filter(|l| l.contains(&format!("--domain {domain} ")) && !l.contains("ps -eo"))
         .map(str::to_owned)
-        .collect()
-}
-
-/// SHA-256 of the paper scenario's lockstep `run.csv`, recorded from the build before the
-/// service-skeleton restructuring: a refactor of the loop must not change one byte. A change
-/// of the maths or the CSV format that is meant to change the numbers updates these values
-/// (and says so in its commit).
-fn golden_run_csv_sha256(run: &str) -> &'static str {
-    match run {
-        "ndo_on" => "219bbdd4a627b474cc5ba36a1c3c872d3e32c00909e32bfe9c9848ab098d23b6",
-        "ndo_off" => "47077f18c7a22aaa7255d96c073006ce9b103fd2e2718db9bf88e7c89c28e829",
-        other => panic!("no recorded run.csv for {other}"),
-    }
-}
-
-fn sha256_hex(bytes: &[u8]) -> String {
-    use sha2::Digest;
-    sha2::Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
         .collect()
 }
 

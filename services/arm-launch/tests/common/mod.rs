@@ -236,3 +236,23 @@ pub fn wait_log(p: &Proc, needle: &str, timeout: Duration) {
         || format!("{} never logged {needle:?}:\n{}", p.name, p.log_text()),
     );
 }
+
+/// SHA-256 of the paper scenario's lockstep `run.csv`, recorded from the build before the
+/// service-skeleton restructuring: a refactor of the loop must not change one byte. A change
+/// of the maths or the CSV format that is meant to change the numbers updates these values
+/// (and says so in its commit).
+pub fn golden_run_csv_sha256(run: &str) -> &'static str {
+    match run {
+        "ndo_on" => "219bbdd4a627b474cc5ba36a1c3c872d3e32c00909e32bfe9c9848ab098d23b6",
+        "ndo_off" => "47077f18c7a22aaa7255d96c073006ce9b103fd2e2718db9bf88e7c89c28e829",
+        other => panic!("no recorded run.csv for {other}"),
+    }
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
