@@ -509,6 +509,7 @@ mod tests {
             estimator: 7,
             controller: 7,
             flagged_commands: 7,
+            other_stages: 0,
         });
         s.withhold_control_result(Some("7 invalid inputs"));
         let t = results_table(&[s]);
