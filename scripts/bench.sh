@@ -1,21 +1,30 @@
 #!/usr/bin/env bash
 # Benchmarks (not part of the test suite): builds release and runs `arm-bench run`, which
-# measures the closed loop through the three processes (plant → estimator → controller over
+# measures the closed loop through the three processes (driver → estimator → controller over
 # iceoryx2) at 1, 2, 5 and 10 kHz, every wait strategy × core placement, 2/4/7/16 links and
 # lockstep throughput, next to its baselines in the same run (bare iceoryx2 ring and
-# ping-pong, the ring over Unix domain sockets, the in-process control cycle, a host-jitter
-# meter). Writes JSON (default bench/results/latest.json) and the same as Markdown next to it
-# (.md), and prints the Markdown.
+# ping-pong, the ring over Unix domain sockets, the futex floor, the in-process control
+# cycle, a host-jitter meter). Writes JSON (default bench/results/latest.json) and one
+# Markdown table next to it (.md), and prints the table.
 #
 # Usage: scripts/bench.sh [--cycles N] [--out FILE] [other `arm-bench run` options]
-#   --cycles N   sweep length (default 20000: ~31 min on 2 cores; the default configuration's
-#                runs get 5 N, its 10 kHz run 50 N = 1,000,000 cycles)
-#   --cycles 2000 gives a quick run of ~5 minutes.
-# `target/release/arm-bench run --help` lists every option (--strategies, --placements,
-# --rates, --links, --long-cycles, --domain, ...).
+#   --cycles N   sweep length (default 20000; the default configuration's runs get 5 N, its
+#                10 kHz run 50 N); --cycles 2000 gives a quick run.
+#        scripts/bench.sh ab --a DIR_A --b DIR_B [--cycles N] [--pairs K] [--out FILE]
+#   before/after: the default loop (1 kHz, each build's default wait and placement, real
+#   time) from two folders of binaries, e.g. an older commit's target/release copied aside
+#   and this one's, K alternating pairs of N cycles in one run with the host jitter of the
+#   same run → bench/results/ab.json + .md (both sides and the median of per-pair
+#   differences).
+# `target/release/arm-bench run --help` (or `ab --help`) lists every option. The wake-path
+# experiment is not here: `cargo run -p wake-floor --release -- run`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh >&2
 cargo build --release --quiet -p arm-launch -p arm-plant -p arm-estimator -p arm-controller -p bench \
     -p arm-record -p arm-top
+if [[ "${1:-}" == ab ]]; then
+    shift
+    exec "${CARGO_TARGET_DIR:-target}/release/arm-bench" ab "$@"
+fi
 exec "${CARGO_TARGET_DIR:-target}/release/arm-bench" run "$@"

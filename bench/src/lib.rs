@@ -7,15 +7,17 @@
 //! domain sockets, the in-process control cycle and a host-jitter meter. It sweeps the wait
 //! strategies and core placements, the loop rates and the number of links, measures lockstep
 //! throughput against the in-process simulator, and writes `bench/results/latest.json` plus
-//! a Markdown rendering with the goals of the benchmark issue.
+//! one Markdown table of it. `arm-bench ab` runs the default loop from two folders of
+//! binaries in alternating pairs, for before/after comparisons in one run.
 //!
 //! The baselines are subcommands of the same binary (`ring-stage`, `uds-stage`,
 //! `floor-stage`, `jitter`, `in-process`, `sim`, `alloc-probe`), each spawned as its own
 //! process by the harness; the rings share one head loop and one forwarding loop
-//! ([`relay`]) and differ only in their transport. The wake-path floor ([`floor`])
-//! compares, in the same run, what waking the next process costs with a futex, an eventfd,
-//! a Unix socket and iceoryx2's events, three processes on one core, with syscalls per hop
-//! counted under `strace`.
+//! ([`relay`]) and differ only in their transport. The futex floor ([`floor`]) is the ring
+//! with the cheapest blocking wake, the floor the loop's wake path is compared with; the
+//! other wake variants are the experiment in `experiments/wake-floor`, which reuses this
+//! library. The loop's binaries, processes and files the bench relies on are in
+//! [`topology`].
 //!
 //! The in-process measurement is a library function:
 //!
@@ -40,5 +42,5 @@ pub mod ring;
 pub mod role;
 pub mod run;
 pub mod stats;
-pub mod strace;
+pub mod topology;
 pub mod uds;

@@ -2,11 +2,11 @@
 //!
 //! ```text
 //! arm-bench run [--cycles N] [--out FILE] ...      the whole benchmark (scripts/bench.sh)
-//! arm-bench render [--json FILE]                   recompute goals etc. of a report, rewrite .md
+//! arm-bench render [--json FILE]                   recompute the ratios of a report, rewrite .md
+//! arm-bench ab --a DIR --b DIR [--pairs K]         the default loop from two builds, in pairs
 //! arm-bench ring-stage --role a|b|c|pong ...       bare iceoryx2 ring / ping-pong stage
 //! arm-bench uds-stage --role a|b|c ...             Unix-domain-socket ring stage
-//! arm-bench floor-stage --variant V --role a|b|c   wake-path floor ring stage (futex,
-//!                                                  eventfd, iceoryx2 listener waits)
+//! arm-bench floor-stage --role a|b|c --id ID       futex floor ring stage
 //! arm-bench jitter --seconds S                     host-jitter meter, one thread per core
 //! arm-bench in-process --n N --cycles C            control-cycle compute, in process
 //! arm-bench sim --cycles C                         in-process simulator throughput
@@ -39,13 +39,15 @@ struct Cli {
 enum Cmd {
     /// The whole benchmark: loop, baselines, sweeps; writes JSON + Markdown.
     Run(harness::RunArgs),
-    /// Recompute ratios, goals and recommendation of a report and rewrite its Markdown.
+    /// Recompute the ratios of a report and rewrite its Markdown table.
     Render(harness::RenderArgs),
+    /// The default loop from two folders of binaries, in alternating pairs (before/after).
+    Ab(harness::AbArgs),
     /// One stage of the bare iceoryx2 ring or ping-pong.
     RingStage(ring::StageArgs),
     /// One stage of the Unix-domain-socket ring.
     UdsStage(uds::UdsArgs),
-    /// One stage of the wake-path floor ring (one wake variant).
+    /// One stage of the futex floor ring.
     FloorStage(floor::FloorArgs),
     /// Host-jitter meter.
     Jitter(jitter::JitterArgs),
@@ -101,12 +103,13 @@ fn emit(result: &Option<PathBuf>, v: &impl serde::Serialize) -> Result<()> {
 
 fn main() {
     let cli = Cli::parse();
-    if !matches!(cli.cmd, Cmd::Run(_) | Cmd::Render(_)) {
+    if !matches!(cli.cmd, Cmd::Run(_) | Cmd::Render(_) | Cmd::Ab(_)) {
         arm_service::init_tracing();
     }
     let r = match cli.cmd {
         Cmd::Run(a) => harness::run_harness(a),
         Cmd::Render(a) => harness::render(&a),
+        Cmd::Ab(a) => harness::run_ab(a),
         Cmd::RingStage(a) => ring::run_stage(&a),
         Cmd::UdsStage(a) => uds::run_uds(&a),
         Cmd::FloorStage(a) => floor::run_floor(&a),

@@ -1,6 +1,6 @@
 //! The two loops every baseline ring runs, whatever carries its messages (iceoryx2 samples
-//! in [`crate::ring`], Unix sockets in [`crate::uds`], the wake-path floor's transports in
-//! [`crate::floor`]): the head's publish / wait-for-the-answer / hold-the-tick cycle
+//! in `ring`, Unix sockets in `uds`, shm slots and futex words in `floor`, which build on
+//! this module): the head's publish / wait-for-the-answer / hold-the-tick cycle
 //! ([`run_head`]) and a forwarding stage ([`run_forward`]). A transport only says how to
 //! send and receive ([`Head`], [`Forward`]); counting, pacing, stop reasons and the
 //! [`RoleResult`] are the same code for all of them, so the baselines differ only in the

@@ -25,9 +25,17 @@ pub mod names {
     pub const LOCKSTEP: &str = "lockstep";
     /// The in-process simulator (throughput reference of lockstep).
     pub const IN_PROCESS_SIM: &str = "in_process_sim";
-    /// The wake-path floor: one ring of three processes on core 0 per wake variant
-    /// (`strategy` = variant, see `bench::floor`), at 1 kHz and unpaced.
-    pub const WAKE_FLOOR: &str = "wake_floor";
+    /// The futex floor: three processes on core 0 forwarding through shm slots, one futex
+    /// word per hop (`bench::floor`), paced at the loop's default rate.
+    pub const FUTEX_FLOOR: &str = "futex_floor";
+    /// The name of the wake-path experiment's entries (`experiments/wake-floor`;
+    /// `strategy` = wake variant), also in reports from before it moved out of the bench.
+    pub const OLD_WAKE_FLOOR: &str = "wake_floor";
+    /// `arm-bench ab`: the default loop from the first folder of binaries (`pair` numbers
+    /// the pairs).
+    pub const AB_A: &str = "ab_a";
+    /// `arm-bench ab`: the default loop from the second folder of binaries.
+    pub const AB_B: &str = "ab_b";
     /// The launcher's default loop in the side-by-side step: alternating with
     /// [`UDS_PAIRED`] (`pair` numbers the pairs).
     pub const LOOP_PAIRED: &str = "loop_paired";
@@ -39,6 +47,15 @@ pub mod names {
     /// The onlooker step's default loop with the recorder and `arm-top` attached, after the
     /// [`LOOP_ALONE`] run of its pair.
     pub const LOOP_WATCHED: &str = "loop_watched";
+
+    /// The entry name of A/B side `side` (`a` or `b`).
+    pub fn ab_side(side: &str) -> &'static str {
+        if side == "a" {
+            AB_A
+        } else {
+            AB_B
+        }
+    }
 
     /// The side-by-side name of a run kind (`LOOP`, `UDS_RING`); others keep theirs.
     pub fn paired(name: &str) -> &str {
@@ -76,7 +93,7 @@ pub struct Run {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pair: Option<u32>,
     /// Wait strategy (`futex`, `busy`, `yield`, `event`, `spin-block`; `blocking` for
-    /// sockets; the wake variant for `wake_floor`; `none` where nothing waits).
+    /// sockets; the wake variant for the experiment's `wake_floor`; `none` where nothing waits).
     pub strategy: String,
     /// Core placement (`same-core`, `plant-alone`, `spread`, or the cores used).
     pub placement: String,
@@ -219,32 +236,6 @@ pub struct Machine {
     pub host_steal_pct: Option<f64>,
 }
 
-/// One goal of the issue compared with the measured figure.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct Goal {
-    /// What is required.
-    pub goal: String,
-    /// The configuration it is judged on.
-    pub config: String,
-    /// The measured figure, readable.
-    pub measured: String,
-    /// Met (`null`: not measured in this run).
-    pub met: Option<bool>,
-    /// "met", or by how much it was missed.
-    pub verdict: String,
-}
-
-/// A configuration the figures recommend.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct Recommendation {
-    /// Wait strategy.
-    pub strategy: String,
-    /// Placement.
-    pub placement: String,
-    /// Why, with the figures.
-    pub why: String,
-}
-
 /// The whole output file.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct Report {
@@ -257,14 +248,48 @@ pub struct Report {
     pub launcher_default: BTreeMap<String, String>,
     /// Every configuration measured.
     pub runs: Vec<Run>,
-    /// The issue's goals.
-    pub goals: Vec<Goal>,
-    /// What the figures say should be the default, and the low-latency option.
-    pub recommendation: BTreeMap<String, Recommendation>,
     /// Allocations per call of the operations of a service cycle, and the real duration of
     /// an iceoryx2 listener's timed wait (`arm-bench alloc-probe`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub alloc_probe: Option<crate::probe::ProbeResult>,
+    /// `arm-bench ab`: both sides' medians and the median of the per-pair differences.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ab: Option<AbSummary>,
     /// Wall time of the whole benchmark \[s\].
     pub total_wall_s: f64,
+}
+
+/// Figures of one side of an A/B comparison (medians over its runs), or the median over the
+/// pairs of B − A.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct AbFigures {
+    /// Runs (or pairs) the medians are over.
+    pub runs: usize,
+    /// Median \[ns\].
+    pub p50_ns: Option<f64>,
+    /// 99th percentile \[ns\].
+    pub p99_ns: Option<f64>,
+    /// 99.99th percentile \[ns\].
+    pub p9999_ns: Option<f64>,
+    /// Maximum \[ns\].
+    pub max_ns: Option<f64>,
+    /// Deadline misses per run.
+    pub deadline_misses: Option<f64>,
+    /// CPU, % of one core, all processes.
+    pub cpu_pct: Option<f64>,
+}
+
+/// The result of `arm-bench ab`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct AbSummary {
+    /// Folder of side A's binaries.
+    pub a_dir: String,
+    /// Folder of side B's binaries.
+    pub b_dir: String,
+    /// Side A, medians over its runs.
+    pub a: AbFigures,
+    /// Side B, medians over its runs.
+    pub b: AbFigures,
+    /// Median over the pairs of (B − A); negative: B is lower.
+    pub b_minus_a: AbFigures,
 }

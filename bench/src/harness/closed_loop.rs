@@ -16,11 +16,12 @@ use serde_json::{json, Value};
 
 use super::host::{read_steal, steal_pct};
 use super::procs::{log_tail, read_json, spawn, status_text, wait_all};
-use super::settings::{strategy_name, Placement};
-use super::Harness;
+use super::settings::strategy_name;
+use super::state::Harness;
 use crate::compute::loop_scenario;
 use crate::meter::cpu_seconds;
 use crate::run::{names, Run};
+use crate::topology::{self, Placement};
 
 /// One closed-loop configuration.
 #[derive(Debug, Clone, Copy)]
@@ -33,6 +34,9 @@ pub(super) struct LoopRun {
     pub lockstep: bool,
     /// The onlooker step: (pair, with the recorder and `arm-top` attached).
     pub watched: Option<(u32, bool)>,
+    /// The A/B step: leave wait strategy, placement and spin window to the launcher, so that
+    /// each build runs its own default.
+    pub launcher_defaults: bool,
 }
 
 impl LoopRun {
@@ -46,6 +50,26 @@ impl LoopRun {
 }
 
 impl Harness {
+    /// A realtime closed loop of n = 2.
+    pub(super) fn loop_at(
+        &mut self,
+        wait: WaitStrategy,
+        placement: Placement,
+        rate: f64,
+        cycles: u64,
+    ) -> Result<()> {
+        self.closed_loop(LoopRun {
+            wait,
+            placement,
+            rate,
+            n: 2,
+            cycles,
+            lockstep: false,
+            watched: None,
+            launcher_defaults: false,
+        })
+    }
+
     /// The real stack through arm-launch.
     pub(super) fn closed_loop(&mut self, c: LoopRun) -> Result<()> {
         let dir = self.next_dir(if c.lockstep { "lockstep" } else { "loop" })?;
@@ -60,7 +84,7 @@ impl Harness {
         let cpu0 = cpu_seconds(UsageWho::RUSAGE_CHILDREN);
         let t = Instant::now();
         let log = dir.join("launch.log");
-        let child = spawn(&self.bin_dir.join("arm-launch"), &args, &log)?;
+        let child = spawn(&self.bin_dir.join(topology::LAUNCHER), &args, &log)?;
         let monitor = match c.watched {
             Some((_, true)) => Some(self.attach_monitor()),
             _ => None,
@@ -96,14 +120,14 @@ impl Harness {
         run.wall_s = wall;
         run.timed_out = timed_out;
         run.host_steal_pct = steal_pct(steal0, read_steal());
-        let out = dir.join("out").join("ndo_on");
+        let out = dir.join("out").join(topology::RUN_SUBDIR);
         let exited_well = status.iter().all(ExitStatus::success);
-        let ok = match read_json::<Summary>(&out.join("summary.json")) {
+        let ok = match read_json::<Summary>(&out.join(topology::SUMMARY)) {
             Ok(v) => {
                 fill_from_summary(&mut run, &v, c.lockstep, wall, cpu_children);
                 plant_cycles(&mut run, &out, c.lockstep);
                 if !c.lockstep {
-                    strict_misses(&mut run, &out.join("timing.csv"), c.rate);
+                    strict_misses(&mut run, &out.join(topology::TIMING_CSV), c.rate);
                 }
                 exited_well && !timed_out
             }
@@ -146,17 +170,27 @@ impl Harness {
             &c.cycles.to_string(),
             "--mode",
             c.mode(),
-            "--wait",
-            &strategy_name(c.wait),
-            "--spin-us",
-            &self.args.spin_us.to_string(),
-            "--placement",
-            c.placement.name(),
             "--domain",
             &self.args.domain,
         ]
         .map(String::from)
         .into_iter()
+        .chain(
+            (!c.launcher_defaults)
+                .then(|| {
+                    [
+                        "--wait",
+                        &strategy_name(c.wait),
+                        "--spin-us",
+                        &self.args.spin_us.to_string(),
+                        "--placement",
+                        c.placement.name(),
+                    ]
+                    .map(String::from)
+                })
+                .into_iter()
+                .flatten(),
+        )
         // The loop alone, except in the onlooker step's watched runs.
         .chain((!matches!(c.watched, Some((_, true)))).then(|| "--no-record".to_owned()))
         .collect())
@@ -166,7 +200,7 @@ impl Harness {
     /// terminal); the session's name.
     fn attach_monitor(&self) -> Result<String, String> {
         let session = format!("{}-top", self.args.domain);
-        let top = self.bin_dir.join("arm-top");
+        let top = self.bin_dir.join(topology::MONITOR);
         let st = std::process::Command::new("tmux")
             .args(["new-session", "-d", "-s", &session, "-x", "120", "-y", "45"])
             .arg(format!("{} --domain {}", top.display(), self.args.domain))
@@ -237,10 +271,14 @@ fn set_misses(run: &mut Run, misses: Option<u64>, host: Option<u64>, cycles: u64
     }
 }
 
-/// `summary.json` counts the cycles logged to plant.csv; the plant's own count includes
-/// rows its CSV writer had to drop: that one is the entry's.
+/// `summary.json` counts the cycles logged to the driver's CSV; the driver's own count
+/// includes rows its CSV writer had to drop: that one is the entry's.
 fn plant_cycles(run: &mut Run, out: &Path, lockstep: bool) {
-    let path = out.join("plant_summary.json");
+    let path = topology::DRIVER_SUMMARIES
+        .iter()
+        .map(|f| out.join(f))
+        .find(|p| p.exists())
+        .unwrap_or_else(|| out.join(topology::DRIVER_SUMMARIES[0]));
     match read_json::<DriverSummary>(&path) {
         Ok(p) if p.cycles > run.cycles => {
             run.extra.insert("cycles_logged".into(), json!(run.cycles));
@@ -282,7 +320,7 @@ fn fill_from_summary(run: &mut Run, v: &Summary, lockstep: bool, wall: f64, cpu_
     if !lockstep {
         set_misses(run, v.deadline_misses, v.deadline_misses_host, v.cycles);
     }
-    let tick_late = lat.get("tick_late").copied();
+    let tick_late = lat.get(topology::TICK_LATE).copied();
     run.extra.insert(
         "tick_late_ns".into(),
         tick_late.map_or(Value::Null, |s| json!(s)),
@@ -293,7 +331,7 @@ fn fill_from_summary(run: &mut Run, v: &Summary, lockstep: bool, wall: f64, cpu_
     let procs = v.processes.as_ref().unwrap_or(&no_processes);
     fill_cpu(run, procs, wall, cpu_children);
     if lockstep && v.cycles > 0 {
-        fill_throughput(run, procs.get("plant"), wall);
+        fill_throughput(run, driver_cost(procs), wall);
     }
     if let Some(ss) = &v.safe_stop {
         let ss = serde_json::to_value(ss).unwrap_or_default();
@@ -306,22 +344,15 @@ fn fill_from_summary(run: &mut Run, v: &Summary, lockstep: bool, wall: f64, cpu_
 
 /// The loop's percentiles, the hops and the two stages' compute times.
 fn fill_latency(run: &mut Run, lat: &BTreeMap<String, LatencySummary>) {
-    if let Some(s) = lat.get("loop") {
+    if let Some(s) = lat.get(topology::LOOP_LATENCY) {
         run.set_stats(s);
     }
-    for k in [
-        "plant_to_estimator",
-        "estimator_to_controller",
-        "controller_to_plant",
-    ] {
+    for k in topology::HOPS {
         if let Some(s) = lat.get(k) {
             run.hops.insert(k.to_owned(), *s);
         }
     }
-    for (k, name) in [
-        ("estimator_compute", "estimator"),
-        ("controller_compute", "controller"),
-    ] {
+    for (k, name) in topology::COMPUTE {
         if let Some(s) = lat.get(k) {
             run.compute.insert(name.to_owned(), *s);
         }
@@ -332,8 +363,13 @@ fn fill_latency(run: &mut Run, lat: &BTreeMap<String, LatencySummary>) {
 /// report, the launch's whole CPU time over its wall time.
 fn fill_cpu(run: &mut Run, procs: &BTreeMap<String, LoopCost>, wall: f64, cpu_children: f64) {
     let mut all_cpu = Some(0.0);
-    for p in ["plant", "estimator", "controller"] {
-        let Some(cost) = procs.get(p) else {
+    for p in topology::PROCESSES {
+        let cost = if p == topology::PROCESSES[0] {
+            driver_cost(procs)
+        } else {
+            procs.get(p)
+        };
+        let Some(cost) = cost else {
             all_cpu = None;
             run.allocs_per_cycle.insert(p.to_owned(), None);
             continue;
@@ -362,6 +398,11 @@ fn fill_cpu(run: &mut Run, procs: &BTreeMap<String, LoopCost>, wall: f64, cpu_ch
             );
         }
     }
+}
+
+/// The driver's cost, under its name before or after the driver rename.
+fn driver_cost(procs: &BTreeMap<String, LoopCost>) -> Option<&LoopCost> {
+    topology::DRIVER_ALIASES.iter().find_map(|k| procs.get(*k))
 }
 
 /// Lockstep cycles per second, over the plant's loop (or, without it, the whole launch).

@@ -7,31 +7,27 @@ use std::process::Command;
 use arm_service::CpuTimes;
 
 use crate::run::Machine;
-
-/// Logical cores this process may run on (at least 1).
-pub(super) fn available_cores() -> usize {
-    core_affinity::get_core_ids().map_or(1, |c| c.len().max(1))
-}
+use crate::topology::available_cores;
 
 /// The host's steal counters now (see [`arm_service::host`]).
-pub(super) fn read_steal() -> Option<CpuTimes> {
+pub fn read_steal() -> Option<CpuTimes> {
     CpuTimes::now()
 }
 
 /// Steal between two readings, % of all CPU time.
-pub(super) fn steal_pct(a: Option<CpuTimes>, b: Option<CpuTimes>) -> Option<f64> {
+pub fn steal_pct(a: Option<CpuTimes>, b: Option<CpuTimes>) -> Option<f64> {
     a?.steal_pct(b?)
 }
 
 /// `/proc/loadavg`, trimmed (empty where there is none).
-pub(super) fn read_loadavg() -> String {
+pub fn read_loadavg() -> String {
     std::fs::read_to_string("/proc/loadavg")
         .map(|s| s.trim().to_owned())
         .unwrap_or_default()
 }
 
 /// The machine block of the report; the end-of-run fields are filled in later.
-pub(super) fn machine(bin_dir: &Path) -> Machine {
+pub fn machine(bin_dir: &Path) -> Machine {
     let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
     let cpu_model = cpuinfo
         .lines()

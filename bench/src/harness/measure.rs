@@ -13,7 +13,7 @@ use serde_json::json;
 
 use super::host::{read_steal, steal_pct};
 use super::procs::{log_tail, read_json, status_text, wait_all};
-use super::Harness;
+use super::state::Harness;
 use crate::compute::{ComputeResult, SimResult};
 use crate::jitter::JitterResult;
 use crate::probe::ProbeResult;

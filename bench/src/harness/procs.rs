@@ -13,7 +13,7 @@ use serde::de::DeserializeOwned;
 
 /// Reads the JSON file a process wrote into `T`: `Err` says whether it is missing or does
 /// not parse (a renamed or missing field is a parse error, never a silent 0).
-pub(super) fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, String> {
+pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, String> {
     let name = path.file_name().map_or_else(
         || path.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
@@ -23,7 +23,7 @@ pub(super) fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, String> {
 }
 
 /// Starts `exe args`, stdin closed, stdout and stderr into `log`.
-pub(super) fn spawn(exe: &Path, args: &[String], log: &Path) -> Result<Child> {
+pub fn spawn(exe: &Path, args: &[String], log: &Path) -> Result<Child> {
     let f = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
     Command::new(exe)
         .args(args)
@@ -36,17 +36,18 @@ pub(super) fn spawn(exe: &Path, args: &[String], log: &Path) -> Result<Child> {
 
 /// How [`wait_children`] gives up on children.
 #[derive(Debug, Clone, Copy)]
-pub(super) struct WaitLimits {
+pub struct WaitLimits {
     /// SIGINT to all after this long.
-    pub(super) timeout: Duration,
+    pub timeout: Duration,
     /// SIGINT to the rest this long after the first child (a ring's head) ended.
-    pub(super) after_head: Option<Duration>,
+    pub after_head: Option<Duration>,
     /// SIGKILL (to the children and their children) this long after the SIGINT.
-    pub(super) kill_after: Duration,
+    pub kill_after: Duration,
 }
 
 impl WaitLimits {
-    pub(super) fn new(timeout: Duration) -> Self {
+    /// SIGINT after `timeout`, SIGKILL 30 s later.
+    pub fn new(timeout: Duration) -> Self {
         Self {
             timeout,
             after_head: None,
@@ -57,13 +58,13 @@ impl WaitLimits {
 
 /// Waits for all `children`; after `timeout` sends SIGINT, 30 s later SIGKILL. A child that
 /// fails makes the others get SIGINT too. Returns whether the timeout hit, and the statuses.
-pub(super) fn wait_all(children: Vec<Child>, timeout: Duration) -> Result<(bool, Vec<ExitStatus>)> {
+pub fn wait_all(children: Vec<Child>, timeout: Duration) -> Result<(bool, Vec<ExitStatus>)> {
     wait_children(children, WaitLimits::new(timeout))
 }
 
 /// [`wait_all`] with other limits. Whether the head-grace or the timeout hit counts as
 /// timed out.
-pub(super) fn wait_children(
+pub fn wait_children(
     mut children: Vec<Child>,
     limits: WaitLimits,
 ) -> Result<(bool, Vec<ExitStatus>)> {
@@ -142,7 +143,7 @@ fn descendants(pid: u32) -> Vec<u32> {
 }
 
 /// The exit statuses, comma-separated.
-pub(super) fn status_text(status: &[ExitStatus]) -> String {
+pub fn status_text(status: &[ExitStatus]) -> String {
     status
         .iter()
         .map(|s| s.to_string())
@@ -151,19 +152,18 @@ pub(super) fn status_text(status: &[ExitStatus]) -> String {
 }
 
 /// The last `lines` lines of a log, colours removed, joined with ` | `.
-pub(super) fn log_tail(path: &Path, lines: usize) -> String {
+pub fn log_tail(path: &Path, lines: usize) -> String {
     let text = strip_ansi(&std::fs::read_to_string(path).unwrap_or_default());
     let v: Vec<&str> = text.lines().collect();
     v[v.len().saturating_sub(lines)..].join(" | ")
 }
 
-/// The last `arm-bench: error:` line of a role's log, without the prefix.
-pub(super) fn log_error(path: &Path) -> Option<String> {
+/// The last `<binary>: error:` line of a role's log, without the prefix.
+pub fn log_error(path: &Path) -> Option<String> {
     let text = strip_ansi(&std::fs::read_to_string(path).ok()?);
-    text.lines().rev().find_map(|l| {
-        l.split_once("arm-bench: error: ")
-            .map(|(_, e)| e.trim().to_owned())
-    })
+    text.lines()
+        .rev()
+        .find_map(|l| l.split_once(": error: ").map(|(_, e)| e.trim().to_owned()))
 }
 
 /// `text` without the terminal colour sequences (`ESC [ … m`) of the roles' tracing output.
@@ -185,7 +185,7 @@ fn strip_ansi(text: &str) -> String {
 }
 
 /// Removes the CSV logs below `dir` (kept folders keep the small files only).
-pub(super) fn remove_csvs(dir: &Path) {
+pub fn remove_csvs(dir: &Path) {
     let Ok(rd) = std::fs::read_dir(dir) else {
         return;
     };
@@ -200,7 +200,7 @@ pub(super) fn remove_csvs(dir: &Path) {
 }
 
 /// `<out>.tmp`: the report so far while the benchmark runs.
-pub(super) fn tmp_path(out: &Path) -> PathBuf {
+pub fn tmp_path(out: &Path) -> PathBuf {
     let mut s = out.as_os_str().to_owned();
     s.push(".tmp");
     PathBuf::from(s)

@@ -1,5 +1,4 @@
-//! What the benchmark sweeps and what it compares against: the placements it can run the
-//! loop and the rings in, the launcher's defaults (read from [`arm_service::launch`], the
+//! What the benchmark compares against: the launcher's defaults (read from [`arm_service::launch`], the
 //! definition the launcher's command line uses), and the `settings` block of the report.
 
 use arm_service::launch::{self, default_placement, default_wait, DEFAULT_RT_PRIORITY};
@@ -7,72 +6,8 @@ use arm_service::{RunMode, WaitStrategy};
 use clap::ValueEnum;
 use serde_json::{json, Value};
 
-use super::host::available_cores;
-use super::{floor, RunArgs};
-
-/// Where the three processes (or ring stages A, B, C) run: the launcher's pinned presets.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Placement {
-    /// All on core 0.
-    SameCore,
-    /// Plant (A) on core 1, estimator and controller (B, C) on core 0.
-    PlantAlone,
-    /// Plant and controller (A, C) on core 0, estimator (B) on core 1.
-    Spread,
-}
-
-impl Placement {
-    /// The launcher's preset of the same name.
-    pub fn launch(self) -> launch::Placement {
-        match self {
-            Self::SameCore => launch::Placement::SameCore,
-            Self::PlantAlone => launch::Placement::PlantAlone,
-            Self::Spread => launch::Placement::Spread,
-        }
-    }
-
-    /// The bench's placement of a launcher preset (`None` for one it does not sweep: no
-    /// pinning).
-    pub fn from_launch(p: launch::Placement) -> Option<Self> {
-        Self::value_variants()
-            .iter()
-            .copied()
-            .find(|b| b.launch() == p)
-    }
-
-    /// The name `arm-launch --placement` takes.
-    pub fn name(self) -> &'static str {
-        self.launch().as_str()
-    }
-
-    /// From a launcher name.
-    pub fn from_name(s: &str) -> Option<Self> {
-        Self::value_variants()
-            .iter()
-            .copied()
-            .find(|p| p.name() == s)
-    }
-
-    /// Cores of [plant/A, estimator/B, controller/C], clamped to the cores there are.
-    pub fn cores(self) -> [usize; 3] {
-        let c = match self {
-            Self::SameCore => [0, 0, 0],
-            Self::PlantAlone => [1, 0, 0],
-            Self::Spread => [0, 1, 0],
-        };
-        let n = available_cores();
-        c.map(|x| if x < n { x } else { 0 })
-    }
-
-    /// Cores of [ping, pong] for the two-process ping-pong.
-    pub fn pair(self) -> [usize; 2] {
-        let c = self.cores();
-        match self {
-            Self::SameCore => [c[0], c[0]],
-            Self::PlantAlone | Self::Spread => [c[0], c[1]],
-        }
-    }
-}
+use super::args::RunArgs;
+use crate::topology::{Placement, DEFAULT_RATE_HZ};
 
 /// `futex`, `busy`, `yield`, `event` or `spin-block`.
 pub fn strategy_name(s: WaitStrategy) -> String {
@@ -154,16 +89,13 @@ pub(super) fn settings(a: &RunArgs, long_cycles: u64) -> serde_json::Map<String,
         "links": a.links,
         "spin_us": a.spin_us,
         "domain": a.domain,
-        "wake_floor": if a.no_floor { json!(null) } else { json!({
-            "variants": crate::floor::Variant::ALL.iter().map(|v| v.name()).collect::<Vec<_>>(),
-            "rate_hz": floor::RATE_HZ,
+        "futex_floor": if a.no_floor { json!(null) } else { json!({
+            "rate_hz": DEFAULT_RATE_HZ,
             "cycles": a.cycles,
-            "unpaced": "same cycles, at most 3 s, ordinary scheduling",
             "placement": "all three processes on core 0",
-            "rt_priority": "paced: SCHED_FIFO A base+2, C base+1, B base (base = the launcher's --rt-priority)",
-            "syscalls": "strace -f -c, unpaced, (calls(3000) − calls(1000)) / (3 × 2000)",
+            "rt_priority": "SCHED_FIFO A base+2, C base+1, B base (base = the launcher's --rt-priority)",
+            "what": "1 KiB payload in shm slots, one futex word per hop (bench::floor)",
         }) },
-        "only_floor": a.only_floor,
         "side_by_side": if a.pairs == 0 { json!(null) } else { json!({
             "pairs": a.pairs,
             "cycles_each": a.pair_cycles,
@@ -187,31 +119,6 @@ pub(super) fn settings(a: &RunArgs, long_cycles: u64) -> serde_json::Map<String,
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn placements_map_like_the_launcher() {
-        let n = available_cores();
-        assert_eq!(Placement::SameCore.cores(), [0, 0, 0]);
-        if n >= 2 {
-            assert_eq!(Placement::PlantAlone.cores(), [1, 0, 0]);
-            assert_eq!(Placement::Spread.cores(), [0, 1, 0]);
-            assert_eq!(Placement::Spread.pair(), [0, 1]);
-        }
-        assert_eq!(
-            Placement::from_name("plant-alone"),
-            Some(Placement::PlantAlone)
-        );
-        for p in Placement::value_variants() {
-            let clap_name = p.to_possible_value().map(|v| v.get_name().to_owned());
-            assert_eq!(
-                clap_name.as_deref(),
-                Some(p.name()),
-                "--placements spells it too"
-            );
-            assert_eq!(Placement::from_launch(p.launch()), Some(*p));
-        }
-        assert_eq!(Placement::from_launch(launch::Placement::None), None);
-    }
 
     #[test]
     fn the_default_is_the_launchers() {

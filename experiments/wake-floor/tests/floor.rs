@@ -1,4 +1,4 @@
-//! The wake-path floor's own variants (`arm-bench floor-stage`) through three real processes
+//! The wake-path floor's own variants (`wake-floor floor-stage`) through three real processes
 //! on core 0, a few hundred unpaced cycles each: every cycle must make it around the ring
 //! with its payload intact and every stage must end on the head's stop. Counts only, never
 //! timing.
@@ -8,8 +8,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bench::floor::{inheritable_eventfds, remove_shm, Variant};
+use bench::floor::remove_shm;
 use bench::role::RoleResult;
+use wake_floor::variants::{inheritable_eventfds, Variant};
 
 const CYCLES: u64 = 300;
 
@@ -21,7 +22,7 @@ fn spawn(exe: &Path, args: &[String], log: &Path) -> Child {
         .stdout(f.try_clone().expect("log file"))
         .stderr(f)
         .spawn()
-        .expect("spawning arm-bench floor-stage")
+        .expect("spawning wake-floor floor-stage")
 }
 
 /// Runs one ring of `v`; returns the three results (a, b, c) or what went wrong.
@@ -114,8 +115,8 @@ fn ring(exe: &Path, dir: &Path, domain: &str, v: Variant) -> Result<[RoleResult;
 
 #[test]
 fn every_floor_stage_variant_completes_every_cycle() {
-    let exe = PathBuf::from(env!("CARGO_BIN_EXE_arm-bench"));
-    let root = arm_testkit::tmp("arm-bench", "floor");
+    let exe = PathBuf::from(env!("CARGO_BIN_EXE_wake-floor"));
+    let root = arm_testkit::tmp("wake-floor", "floor");
     let domain = format!("bflt{}", std::process::id());
     let mut problems = Vec::new();
     for v in Variant::ALL.into_iter().filter(|v| v.native()) {

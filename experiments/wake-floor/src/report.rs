@@ -1,9 +1,9 @@
-//! The wake-path floor in the report: ratios to the futex variant and the Markdown section.
+//! The experiment's report: ratios to the futex variant and its Markdown table.
 
 use std::fmt::Write as _;
 
-use super::{div, pct, ratio_s, sci, us};
-use crate::run::{names, Ratio, Report, Run};
+use bench::report::{div, pct, ratio_s, sci, us};
+use bench::run::{names, Ratio, Report, Run};
 
 /// Key in `ratio_to` of a floor entry (and of the loop) for "/ the futex variant at the same
 /// rate, same run".
@@ -15,7 +15,7 @@ const RATE_HZ: f64 = 1000.0;
 fn floor_entry<'a>(runs: &'a [Run], variant: &str, rate: Option<f64>) -> Option<&'a Run> {
     runs.iter()
         .rev()
-        .find(|r| r.name == names::WAKE_FLOOR && r.strategy == variant && r.same_rate(rate))
+        .find(|r| r.name == names::OLD_WAKE_FLOOR && r.strategy == variant && r.same_rate(rate))
 }
 
 /// The loop the floor is compared with: the launcher's default strategy at 1 kHz on core 0,
@@ -51,11 +51,11 @@ fn vs(a: &Run, b: &Run) -> Ratio {
 }
 
 /// Sets `ratio_to[VS_FUTEX]` of every floor entry and of the loop it is compared with.
-pub(super) fn ratios(rep: &mut Report) {
+pub fn ratios(rep: &mut Report) {
     let snapshot = rep.runs.clone();
     let loop_idx = loop_entry(rep).and_then(|l| rep.runs.iter().position(|r| std::ptr::eq(r, l)));
     for (i, r) in rep.runs.iter_mut().enumerate() {
-        let is_floor = r.name == names::WAKE_FLOOR;
+        let is_floor = r.name == names::OLD_WAKE_FLOOR;
         if !is_floor && Some(i) != loop_idx {
             continue;
         }
@@ -137,10 +137,27 @@ fn ratio_cell(paced: Option<&Run>, unpaced: Option<&Run>) -> String {
     format!("{} / {}", ratio_s(get(paced)), ratio_s(get(unpaced)))
 }
 
+/// The report as Markdown: a title, the machine, the table.
+pub fn markdown(rep: &Report) -> String {
+    let m = &rep.machine;
+    let mut s = format!(
+        "# wake-floor results\n\n{} × {}, kernel {}, {} build{}.\n",
+        m.cores,
+        m.cpu_model,
+        m.kernel,
+        m.build_profile,
+        m.git_commit
+            .as_deref()
+            .map_or(String::new(), |c| format!(" of {}", &c[..c.len().min(12)]))
+    );
+    section(rep, &mut s);
+    s
+}
+
 /// The section "Wake-path floor", if the report has floor entries.
-pub(super) fn section(rep: &Report, s: &mut String) {
+pub fn section(rep: &Report, s: &mut String) {
     let mut variants: Vec<&str> = Vec::new();
-    for r in rep.runs.iter().filter(|r| r.name == names::WAKE_FLOOR) {
+    for r in rep.runs.iter().filter(|r| r.name == names::OLD_WAKE_FLOOR) {
         if !variants.contains(&r.strategy.as_str()) {
             variants.push(&r.strategy);
         }
@@ -219,7 +236,16 @@ mod tests {
         let mut r = Run::new(name, strategy, "same-core", "realtime");
         r.rate_hz = rate;
         r.n_links = (name == names::LOOP).then_some(2);
-        r.set_stats(&super::super::example_stats(p50_us));
+        r.set_stats(&bench::stats::LatencySummary {
+            p50_ns: p50_us * 1000,
+            p90_ns: p50_us * 1100,
+            p99_ns: p50_us * 1500,
+            p999_ns: p50_us * 2000,
+            p9999_ns: p50_us * 3000,
+            max_ns: p50_us * 4000,
+            count: 1000,
+            saturated: 0,
+        });
         r.cpu_pct = Some(5.0);
         r
     }
@@ -231,23 +257,28 @@ mod tests {
             .insert("strategy".into(), "futex".into());
         let mut l = entry(names::LOOP, "futex", Some(1000.0), 40);
         l.default = true;
-        let mut up = entry(names::WAKE_FLOOR, "futex", None, 10);
+        let mut up = entry(names::OLD_WAKE_FLOOR, "futex", None, 10);
         up.extra
             .insert("syscalls_per_hop".into(), serde_json::json!(2.0));
         up.extra.insert(
             "syscalls_top".into(),
             serde_json::json!([{"syscall": "futex", "per_hop": 2.0}]),
         );
-        let mut bad = Run::new(names::WAKE_FLOOR, "ix2-sem-timed", "same-core", "realtime");
+        let mut bad = Run::new(
+            names::OLD_WAKE_FLOOR,
+            "ix2-sem-timed",
+            "same-core",
+            "realtime",
+        );
         bad.rate_hz = Some(1000.0);
         bad.extra.insert("failed".into(), serde_json::json!(true));
         bad.warnings.push("a: the hello did not come around".into());
         rep.runs = vec![
             l,
-            entry(names::WAKE_FLOOR, "futex", Some(1000.0), 20),
+            entry(names::OLD_WAKE_FLOOR, "futex", Some(1000.0), 20),
             up,
-            entry(names::WAKE_FLOOR, "eventfd", Some(1000.0), 30),
-            entry(names::WAKE_FLOOR, "eventfd", None, 15),
+            entry(names::OLD_WAKE_FLOOR, "eventfd", Some(1000.0), 30),
+            entry(names::OLD_WAKE_FLOOR, "eventfd", None, 15),
             bad,
         ];
         ratios(&mut rep);
