@@ -2,7 +2,8 @@
 //! its own default wait strategy and placement, real time) runs from two folders of
 //! binaries in `--pairs` pairs in one run, the order alternating (A B, B A, A B, ...) so that
 //! a host that drifts over minutes does not favour one side; the host jitter is measured in
-//! the same run. Each side's `arm-launch` starts the loop's processes from its own folder.
+//! the same run. Each side's `arm-launch` starts the loop's processes from its own folder
+//! and runs its own built-in paper scenario.
 //! Writes the JSON report (entries `ab_a`, `ab_b`, their medians and the median of the
 //! per-pair differences in `ab`) and one Markdown table next to it.
 
@@ -10,7 +11,8 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
+use arm_control::config::Scenario;
 use clap::Parser;
 use serde_json::json;
 
@@ -32,7 +34,8 @@ pub struct AbArgs {
     /// Folder with side B's binaries.
     #[arg(long)]
     pub b: PathBuf,
-    /// Cycles of each run.
+    /// Cycles of each run, at most the built-in paper scenario's length (each build runs its
+    /// own built-in scenario, so that an older build is not handed a file it cannot read).
     #[arg(long, default_value_t = 10_000)]
     pub cycles: u64,
     /// Pairs: each runs A and B once.
@@ -83,6 +86,13 @@ fn run_args(a: &AbArgs) -> Result<RunArgs> {
 pub fn run_ab(args: AbArgs) -> Result<()> {
     check_binaries(&args.a)?;
     check_binaries(&args.b)?;
+    let longest = Scenario::paper_two_link().cycles();
+    if args.cycles == 0 || args.cycles > longest {
+        bail!(
+            "--cycles {}: 1 to {longest}, the built-in paper scenario's length",
+            args.cycles
+        );
+    }
     let t0 = Instant::now();
     let steal0 = host::read_steal();
     let mut h = Harness::new(run_args(&args)?)?;
@@ -134,7 +144,7 @@ fn settings(a: &AbArgs) -> serde_json::Map<String, serde_json::Value> {
         "rate_hz": DEFAULT_RATE_HZ,
         "domain": a.domain,
         "order": "pair i runs A then B for even i, B then A for odd i",
-        "what": "arm-launch of each folder with its own defaults (wait strategy, placement, real-time priorities), paper scenario as the bench writes it, --mode realtime --no-record",
+        "what": "arm-launch of each folder with its own defaults (built-in paper scenario, wait strategy, placement, real-time priorities), --mode realtime --ndo on --no-record --cycles N",
     });
     match v {
         serde_json::Value::Object(m) => m,

@@ -149,51 +149,56 @@ impl Harness {
 
     /// Writes the scenario of `c` into `dir` and returns the launcher's arguments.
     fn launch_args(&self, c: &LoopRun, dir: &Path) -> Result<Vec<String>> {
-        let mut sc = loop_scenario(c.n);
-        sc.timing.rate_hz = c.rate;
-        sc.timing.duration_s = c.cycles as f64 / c.rate;
-        sc.safety.command_timeout_periods = (c.rate as u32).max(2);
-        let cfg: PathBuf = dir.join("scenario.toml");
-        std::fs::write(
-            &cfg,
-            toml::to_string(&sc).context("serialising the scenario")?,
-        )?;
-        Ok([
-            "--config",
-            &cfg.display().to_string(),
-            "--out",
-            &dir.join("out").display().to_string(),
-            "--ndo",
-            "on",
-            "--no-plots",
-            "--cycles",
-            &c.cycles.to_string(),
-            "--mode",
-            c.mode(),
-            "--domain",
-            &self.args.domain,
-        ]
-        .map(String::from)
-        .into_iter()
-        .chain(
-            (!c.launcher_defaults)
-                .then(|| {
-                    [
-                        "--wait",
-                        &strategy_name(c.wait),
-                        "--spin-us",
-                        &self.args.spin_us.to_string(),
-                        "--placement",
-                        c.placement.name(),
-                    ]
-                    .map(String::from)
-                })
-                .into_iter()
-                .flatten(),
-        )
-        // The loop alone, except in the onlooker step's watched runs.
-        .chain((!matches!(c.watched, Some((_, true)))).then(|| "--no-record".to_owned()))
-        .collect())
+        let mut args: Vec<String> = Vec::new();
+        if !c.launcher_defaults {
+            let mut sc = loop_scenario(c.n);
+            sc.timing.rate_hz = c.rate;
+            sc.timing.duration_s = c.cycles as f64 / c.rate;
+            sc.safety.command_timeout_periods = (c.rate as u32).max(2);
+            let cfg: PathBuf = dir.join("scenario.toml");
+            std::fs::write(
+                &cfg,
+                toml::to_string(&sc).context("serialising the scenario")?,
+            )?;
+            args.extend(["--config".to_owned(), cfg.display().to_string()]);
+        }
+        Ok(args
+            .into_iter()
+            .chain(
+                [
+                    "--out",
+                    &dir.join("out").display().to_string(),
+                    "--ndo",
+                    "on",
+                    "--no-plots",
+                    "--cycles",
+                    &c.cycles.to_string(),
+                    "--mode",
+                    c.mode(),
+                    "--domain",
+                    &self.args.domain,
+                ]
+                .map(String::from),
+            )
+            .chain(
+                (!c.launcher_defaults)
+                    .then(|| {
+                        [
+                            "--wait",
+                            &strategy_name(c.wait),
+                            "--spin-us",
+                            &self.args.spin_us.to_string(),
+                            "--placement",
+                            c.placement.name(),
+                        ]
+                        .map(String::from)
+                    })
+                    .into_iter()
+                    .flatten(),
+            )
+            // The loop alone, except in the onlooker step's watched runs.
+            .chain((!matches!(c.watched, Some((_, true)))).then(|| "--no-record".to_owned()))
+            .collect())
     }
 
     /// Starts `arm-top` on the run's domain in a detached tmux session (it needs a
@@ -230,6 +235,12 @@ impl Harness {
         };
         if c.wait == WaitStrategy::SpinBlock {
             run.extra.insert("spin_us".into(), json!(self.args.spin_us));
+        }
+        if c.launcher_defaults {
+            // Each build's own default, which need not be this build's.
+            run.strategy = "launcher-default".into();
+            run.placement = "launcher-default".into();
+            run.default = true;
         }
         run.extra.insert("cycles_requested".into(), json!(c.cycles));
         let rt = if c.lockstep {
