@@ -156,8 +156,8 @@ fn check_report(out: &std::path::Path, stderr: &str) {
     );
     let at_1k = runs
         .iter()
-        .find(|r| r["name"] == "loop" && r["default"] == true && r["rate_hz"] == 1000.0)
-        .expect("a default loop entry at 1 kHz");
+        .find(|r| r["name"] == "loop" && r["placement"] == "same-core" && r["rate_hz"] == 1000.0)
+        .expect("a loop entry on core 0 at 1 kHz");
     assert!(
         at_1k["ratio_to"]["futex_floor"]["p50"].is_number(),
         "loop/futex floor ratio missing: {at_1k}"
@@ -172,7 +172,7 @@ fn check_report(out: &std::path::Path, stderr: &str) {
     let rows = md.lines().filter(|l| l.starts_with("| ")).count();
     assert_eq!(rows, runs.len() + 1, "a row per entry: {md}");
     assert!(md.contains("| loop **default** |"), "{md}");
-    assert!(md.contains("| loop_watched #0 |"), "{md}");
+    assert!(md.contains("| loop_watched **default** #0 |"), "{md}");
     let watched = runs
         .iter()
         .find(|r| r["name"] == "loop_watched")
@@ -190,7 +190,9 @@ fn ab_runs_both_sides_in_pairs_and_writes_one_table() {
     let domain = format!("babt{}", std::process::id());
     let bin = bin_dir.display().to_string();
     let mut child = Command::new(&exe)
-        .args(["ab", "--a", &bin, "--b", &bin, "--cycles", "300", "--pairs", "2"])
+        .args([
+            "ab", "--a", &bin, "--b", &bin, "--cycles", "300", "--pairs", "2",
+        ])
         .args(["--domain", &domain, "--out", out.to_str().unwrap()])
         .stdout(std::fs::File::create(dir.join("stdout.md")).unwrap())
         .stderr(std::fs::File::create(dir.join("stderr.log")).unwrap())
@@ -209,13 +211,18 @@ fn ab_runs_both_sides_in_pairs_and_writes_one_table() {
     };
     let stderr = std::fs::read_to_string(dir.join("stderr.log")).unwrap_or_default();
     assert!(status.success(), "arm-bench ab failed: {stderr}");
-    let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("the report"))
-        .expect("JSON");
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("the report")).expect("JSON");
     let runs = v["runs"].as_array().expect("runs is a list");
     let sides: Vec<(String, u64)> = runs
         .iter()
         .filter(|r| r["name"] == "ab_a" || r["name"] == "ab_b")
-        .map(|r| (r["name"].as_str().unwrap().to_owned(), r["pair"].as_u64().unwrap()))
+        .map(|r| {
+            (
+                r["name"].as_str().unwrap().to_owned(),
+                r["pair"].as_u64().unwrap(),
+            )
+        })
         .collect();
     let order = [("ab_a", 0), ("ab_b", 0), ("ab_b", 1), ("ab_a", 1)];
     assert_eq!(
@@ -223,12 +230,22 @@ fn ab_runs_both_sides_in_pairs_and_writes_one_table() {
         order.map(|(n, p)| (n.to_owned(), p)).to_vec(),
         "pairs alternate which side runs first:\n{stderr}"
     );
-    assert!(runs.iter().any(|r| r["name"] == "host_jitter"), "host jitter of the same run");
+    assert!(
+        runs.iter().any(|r| r["name"] == "host_jitter"),
+        "host jitter of the same run"
+    );
     for side in ["a", "b", "b_minus_a"] {
         assert_eq!(v["ab"][side]["runs"], 2, "{}", v["ab"]);
         assert!(v["ab"][side]["p50_ns"].is_number(), "{}", v["ab"]);
     }
     let md = std::fs::read_to_string(out.with_extension("md")).expect("Markdown next to the JSON");
-    assert_eq!(md.lines().filter(|l| l.starts_with("|---")).count(), 1, "{md}");
-    assert!(md.contains("| **b − a, median of per-pair differences** |"), "{md}");
+    assert_eq!(
+        md.lines().filter(|l| l.starts_with("|---")).count(),
+        1,
+        "{md}"
+    );
+    assert!(
+        md.contains("| **b − a, median of per-pair differences** |"),
+        "{md}"
+    );
 }
