@@ -1,6 +1,6 @@
 //! The real stack in `arm-launch run`s: one scenario file and launch per entry, read back
 //! from the launcher's `summary.json` (as [`arm_report::summary::Summary`]), the plant's
-//! `driver_summary.json` (as [`arm_schema::DriverSummary`]) and `timing.csv`.
+//! `plant_summary.json` (as [`arm_schema::DriverSummary`]) and `timing.csv`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -8,19 +8,20 @@ use std::process::ExitStatus;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use arm_ipc::WaitStrategy;
 use arm_report::summary::Summary;
 use arm_schema::{DriverSummary, LatencySummary, LoopCost};
+use arm_ipc::WaitStrategy;
 use nix::sys::resource::UsageWho;
 use serde_json::{json, Value};
 
 use super::host::{read_steal, steal_pct};
 use super::procs::{log_tail, read_json, spawn, status_text, wait_all};
-use super::settings::{strategy_name, Placement};
-use super::Harness;
+use super::settings::strategy_name;
+use super::state::Harness;
 use crate::compute::loop_scenario;
 use crate::meter::cpu_seconds;
 use crate::run::{names, Run};
+use crate::topology::{self, Placement};
 
 /// One closed-loop configuration.
 #[derive(Debug, Clone, Copy)]
@@ -33,6 +34,9 @@ pub(super) struct LoopRun {
     pub lockstep: bool,
     /// The onlooker step: (pair, with the recorder and `arm-top` attached).
     pub watched: Option<(u32, bool)>,
+    /// The A/B step: leave wait strategy, placement and spin window to the launcher, so that
+    /// each build runs its own default.
+    pub launcher_defaults: bool,
 }
 
 impl LoopRun {
@@ -46,6 +50,26 @@ impl LoopRun {
 }
 
 impl Harness {
+    /// A realtime closed loop of n = 2.
+    pub(super) fn loop_at(
+        &mut self,
+        wait: WaitStrategy,
+        placement: Placement,
+        rate: f64,
+        cycles: u64,
+    ) -> Result<()> {
+        self.closed_loop(LoopRun {
+            wait,
+            placement,
+            rate,
+            n: 2,
+            cycles,
+            lockstep: false,
+            watched: None,
+            launcher_defaults: false,
+        })
+    }
+
     /// The real stack through arm-launch.
     pub(super) fn closed_loop(&mut self, c: LoopRun) -> Result<()> {
         let dir = self.next_dir(if c.lockstep { "lockstep" } else { "loop" })?;
@@ -60,7 +84,7 @@ impl Harness {
         let cpu0 = cpu_seconds(UsageWho::RUSAGE_CHILDREN);
         let t = Instant::now();
         let log = dir.join("launch.log");
-        let child = spawn(&self.bin_dir.join("arm-launch"), &args, &log)?;
+        let child = spawn(&self.bin_dir.join(topology::LAUNCHER), &args, &log)?;
         let monitor = match c.watched {
             Some((_, true)) => Some(self.attach_monitor()),
             _ => None,
@@ -96,14 +120,14 @@ impl Harness {
         run.wall_s = wall;
         run.timed_out = timed_out;
         run.host_steal_pct = steal_pct(steal0, read_steal());
-        let out = dir.join("out").join("ndo_on");
+        let out = dir.join("out").join(topology::RUN_SUBDIR);
         let exited_well = status.iter().all(ExitStatus::success);
-        let ok = match read_json::<Summary>(&out.join("summary.json")) {
+        let ok = match read_json::<Summary>(&out.join(topology::SUMMARY)) {
             Ok(v) => {
                 fill_from_summary(&mut run, &v, c.lockstep, wall, cpu_children);
-                driver_cycles(&mut run, &out, c.lockstep);
+                plant_cycles(&mut run, &out, c.lockstep);
                 if !c.lockstep {
-                    strict_misses(&mut run, &out.join("timing.csv"), c.rate);
+                    strict_misses(&mut run, &out.join(topology::TIMING_CSV), c.rate);
                 }
                 exited_well && !timed_out
             }
@@ -125,48 +149,63 @@ impl Harness {
 
     /// Writes the scenario of `c` into `dir` and returns the launcher's arguments.
     fn launch_args(&self, c: &LoopRun, dir: &Path) -> Result<Vec<String>> {
-        let mut sc = loop_scenario(c.n);
-        sc.timing.rate_hz = c.rate;
-        sc.timing.duration_s = c.cycles as f64 / c.rate;
-        sc.safety.command_timeout_periods = (c.rate as u32).max(2);
-        let cfg: PathBuf = dir.join("scenario.toml");
-        std::fs::write(
-            &cfg,
-            toml::to_string(&sc).context("serialising the scenario")?,
-        )?;
-        Ok([
-            "--config",
-            &cfg.display().to_string(),
-            "--out",
-            &dir.join("out").display().to_string(),
-            "--ndo",
-            "on",
-            "--no-plots",
-            "--cycles",
-            &c.cycles.to_string(),
-            "--mode",
-            c.mode(),
-            "--wait",
-            &strategy_name(c.wait),
-            "--spin-us",
-            &self.args.spin_us.to_string(),
-            "--placement",
-            c.placement.name(),
-            "--domain",
-            &self.args.domain,
-        ]
-        .map(String::from)
-        .into_iter()
-        // The loop alone, except in the onlooker step's watched runs.
-        .chain((!matches!(c.watched, Some((_, true)))).then(|| "--no-record".to_owned()))
-        .collect())
+        let mut args: Vec<String> = Vec::new();
+        if !c.launcher_defaults {
+            let mut sc = loop_scenario(c.n);
+            sc.timing.rate_hz = c.rate;
+            sc.timing.duration_s = c.cycles as f64 / c.rate;
+            sc.safety.command_timeout_periods = (c.rate as u32).max(2);
+            let cfg: PathBuf = dir.join("scenario.toml");
+            std::fs::write(
+                &cfg,
+                toml::to_string(&sc).context("serialising the scenario")?,
+            )?;
+            args.extend(["--config".to_owned(), cfg.display().to_string()]);
+        }
+        Ok(args
+            .into_iter()
+            .chain(
+                [
+                    "--out",
+                    &dir.join("out").display().to_string(),
+                    "--ndo",
+                    "on",
+                    "--no-plots",
+                    "--cycles",
+                    &c.cycles.to_string(),
+                    "--mode",
+                    c.mode(),
+                    "--domain",
+                    &self.args.domain,
+                ]
+                .map(String::from),
+            )
+            .chain(
+                (!c.launcher_defaults)
+                    .then(|| {
+                        [
+                            "--wait",
+                            &strategy_name(c.wait),
+                            "--spin-us",
+                            &self.args.spin_us.to_string(),
+                            "--placement",
+                            c.placement.name(),
+                        ]
+                        .map(String::from)
+                    })
+                    .into_iter()
+                    .flatten(),
+            )
+            // The loop alone, except in the onlooker step's watched runs.
+            .chain((!matches!(c.watched, Some((_, true)))).then(|| "--no-record".to_owned()))
+            .collect())
     }
 
     /// Starts `arm-top` on the run's domain in a detached tmux session (it needs a
     /// terminal); the session's name.
     fn attach_monitor(&self) -> Result<String, String> {
         let session = format!("{}-top", self.args.domain);
-        let top = self.bin_dir.join("arm-top");
+        let top = self.bin_dir.join(topology::MONITOR);
         let st = std::process::Command::new("tmux")
             .args(["new-session", "-d", "-s", &session, "-x", "120", "-y", "45"])
             .arg(format!("{} --domain {}", top.display(), self.args.domain))
@@ -196,6 +235,12 @@ impl Harness {
         };
         if c.wait == WaitStrategy::SpinBlock {
             run.extra.insert("spin_us".into(), json!(self.args.spin_us));
+        }
+        if c.launcher_defaults {
+            // Each build's own default, which need not be this build's.
+            run.strategy = "launcher-default".into();
+            run.placement = "launcher-default".into();
+            run.default = true;
         }
         run.extra.insert("cycles_requested".into(), json!(c.cycles));
         let rt = if c.lockstep {
@@ -237,10 +282,14 @@ fn set_misses(run: &mut Run, misses: Option<u64>, host: Option<u64>, cycles: u64
     }
 }
 
-/// `summary.json` counts the cycles logged to driver.csv; the plant's own count includes
-/// rows its CSV writer had to drop: that one is the entry's.
-fn driver_cycles(run: &mut Run, out: &Path, lockstep: bool) {
-    let path = out.join("driver_summary.json");
+/// `summary.json` counts the cycles logged to the driver's CSV; the driver's own count
+/// includes rows its CSV writer had to drop: that one is the entry's.
+fn plant_cycles(run: &mut Run, out: &Path, lockstep: bool) {
+    let path = topology::DRIVER_SUMMARIES
+        .iter()
+        .map(|f| out.join(f))
+        .find(|p| p.exists())
+        .unwrap_or_else(|| out.join(topology::DRIVER_SUMMARIES[0]));
     match read_json::<DriverSummary>(&path) {
         Ok(p) if p.cycles > run.cycles => {
             run.extra.insert("cycles_logged".into(), json!(run.cycles));
@@ -282,7 +331,7 @@ fn fill_from_summary(run: &mut Run, v: &Summary, lockstep: bool, wall: f64, cpu_
     if !lockstep {
         set_misses(run, v.deadline_misses, v.deadline_misses_host, v.cycles);
     }
-    let tick_late = lat.get("tick_late").copied();
+    let tick_late = lat.get(topology::TICK_LATE).copied();
     run.extra.insert(
         "tick_late_ns".into(),
         tick_late.map_or(Value::Null, |s| json!(s)),
@@ -293,7 +342,7 @@ fn fill_from_summary(run: &mut Run, v: &Summary, lockstep: bool, wall: f64, cpu_
     let procs = v.processes.as_ref().unwrap_or(&no_processes);
     fill_cpu(run, procs, wall, cpu_children);
     if lockstep && v.cycles > 0 {
-        fill_throughput(run, procs.get("driver"), wall);
+        fill_throughput(run, driver_cost(procs), wall);
     }
     if let Some(ss) = &v.safe_stop {
         let ss = serde_json::to_value(ss).unwrap_or_default();
@@ -306,22 +355,15 @@ fn fill_from_summary(run: &mut Run, v: &Summary, lockstep: bool, wall: f64, cpu_
 
 /// The loop's percentiles, the hops and the two stages' compute times.
 fn fill_latency(run: &mut Run, lat: &BTreeMap<String, LatencySummary>) {
-    if let Some(s) = lat.get("loop") {
+    if let Some(s) = lat.get(topology::LOOP_LATENCY) {
         run.set_stats(s);
     }
-    for k in [
-        "driver_to_estimator",
-        "estimator_to_controller",
-        "controller_to_driver",
-    ] {
+    for k in topology::HOPS {
         if let Some(s) = lat.get(k) {
             run.hops.insert(k.to_owned(), *s);
         }
     }
-    for (k, name) in [
-        ("estimator_compute", "estimator"),
-        ("controller_compute", "controller"),
-    ] {
+    for (k, name) in topology::COMPUTE {
         if let Some(s) = lat.get(k) {
             run.compute.insert(name.to_owned(), *s);
         }
@@ -332,8 +374,13 @@ fn fill_latency(run: &mut Run, lat: &BTreeMap<String, LatencySummary>) {
 /// report, the launch's whole CPU time over its wall time.
 fn fill_cpu(run: &mut Run, procs: &BTreeMap<String, LoopCost>, wall: f64, cpu_children: f64) {
     let mut all_cpu = Some(0.0);
-    for p in ["driver", "estimator", "controller"] {
-        let Some(cost) = procs.get(p) else {
+    for p in topology::PROCESSES {
+        let cost = if p == topology::PROCESSES[0] {
+            driver_cost(procs)
+        } else {
+            procs.get(p)
+        };
+        let Some(cost) = cost else {
             all_cpu = None;
             run.allocs_per_cycle.insert(p.to_owned(), None);
             continue;
@@ -364,6 +411,11 @@ fn fill_cpu(run: &mut Run, procs: &BTreeMap<String, LoopCost>, wall: f64, cpu_ch
     }
 }
 
+/// The driver's cost, under its name before or after the driver rename.
+fn driver_cost(procs: &BTreeMap<String, LoopCost>) -> Option<&LoopCost> {
+    topology::DRIVER_ALIASES.iter().find_map(|k| procs.get(*k))
+}
+
 /// Lockstep cycles per second, over the plant's loop (or, without it, the whole launch).
 fn fill_throughput(run: &mut Run, plant: Option<&LoopCost>, wall: f64) {
     match plant.map(|p| p.wall_s).filter(|w| *w > 0.0) {
@@ -371,7 +423,7 @@ fn fill_throughput(run: &mut Run, plant: Option<&LoopCost>, wall: f64) {
             run.cycles_per_s = Some(run.cycles as f64 / w);
             run.extra.insert(
                 "cycles_per_s_source".into(),
-                json!("processes.driver.wall_s"),
+                json!("processes.plant.wall_s"),
             );
         }
         None => {
