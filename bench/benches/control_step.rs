@@ -8,8 +8,8 @@
 use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::stack::{Controller, Estimator, Plant};
-use shared_types::MAX_LINKS;
 use criterion::{criterion_group, criterion_main, Criterion};
+use shared_types::MAX_LINKS;
 
 /// Measurements recorded ahead and replayed in a ring.
 const TRAJECTORY: usize = 2000;

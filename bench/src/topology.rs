@@ -159,7 +159,6 @@ mod tests {
         assert_eq!(stage_rt(20, "a"), 20 + t.driver().priority_step);
     }
 
-
     #[test]
     fn placements_map_like_the_launcher() {
         let n = available_cores();

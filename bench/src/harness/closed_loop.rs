@@ -8,9 +8,9 @@ use std::process::ExitStatus;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use arm_ipc::WaitStrategy;
 use arm_report::summary::Summary;
 use arm_schema::{DriverSummary, LatencySummary, LoopCost};
-use arm_ipc::WaitStrategy;
 use nix::sys::resource::UsageWho;
 use serde_json::{json, Value};
 

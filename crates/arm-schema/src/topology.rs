@@ -267,6 +267,9 @@ fn check_role(r: &RoleSpec) -> Result<(), TopologyError> {
     Ok(())
 }
 
+/// A text field of a role, for the checks over all roles.
+type Field = fn(&RoleSpec) -> &str;
+
 fn check_unique(roles: &[RoleSpec]) -> Result<(), TopologyError> {
     let drivers = roles.iter().filter(|r| r.kind == RoleKind::Driver).count();
     if drivers != 1 {
@@ -274,7 +277,7 @@ fn check_unique(roles: &[RoleSpec]) -> Result<(), TopologyError> {
             "a loop has exactly one driver, this table has {drivers}"
         ));
     }
-    let fields: [(&str, fn(&RoleSpec) -> &str); 5] = [
+    let fields: [(&str, Field); 5] = [
         ("name", |r| &r.name),
         ("node", |r| &r.node),
         ("log", |r| &r.log),

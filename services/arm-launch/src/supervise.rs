@@ -113,6 +113,9 @@ pub fn supervise(
     Ok(outcome)
 }
 
+/// A text field of a role.
+type Field = fn(&RoleSpec) -> &str;
+
 /// A role's executable: an absolute path as given; a name, or a relative path, from the
 /// launcher's folder (`--bin-dir`), so a topology file works from any working directory.
 fn binary(bin_dir: &Path, name: &str) -> PathBuf {
@@ -128,8 +131,8 @@ fn role_args(role: &RoleSpec, ndo: bool) -> Vec<String> {
     let mut v: Vec<String> = role.args.iter().map(|a| a.replace("{ndo}", ndo)).collect();
     let default = Topology::default_loop();
     let known = default.role(&role.name);
-    let differs = |get: fn(&RoleSpec) -> &str| known.is_none_or(|k| get(k) != get(role));
-    let named: [(&str, fn(&RoleSpec) -> &str); 6] = [
+    let differs = |get: Field| known.is_none_or(|k| get(k) != get(role));
+    let named: [(&str, Field); 6] = [
         ("--role-name", |r| &r.name),
         ("--input-service", |r| &r.input.service),
         ("--output-service", |r| &r.output.service),

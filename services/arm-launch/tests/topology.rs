@@ -52,7 +52,7 @@ fn a_four_stage_loop_runs_from_the_table_and_keeps_the_paper_runs_bytes() {
     example_stage(&bins);
     let d = tmp("topology4");
     let cfg = scenario_with(&d, 20.0, &[]);
-    let out = &*d.join("out");
+    let out = d.join("out");
     let table = repo().join("config/topology-filter.toml");
     let st = lockstep_launcher(&bins, &cfg, &out, "sys_topo4")
         .arg("--topology")
@@ -101,9 +101,9 @@ fn a_table_that_is_no_loop_is_refused_before_anything_starts() {
         "input = { service = \"arm/estimate/nobody\", contract = \"StateEstimate\" }",
     );
     assert_ne!(bad, text);
-    let table = &*d.join("bad.toml");
+    let table = d.join("bad.toml");
     std::fs::write(&table, bad).unwrap();
-    let out = &*d.join("out");
+    let out = d.join("out");
     let o = lockstep_launcher(&bins, &cfg, &out, "sys_topo_bad")
         .arg("--topology")
         .arg(&table)
