@@ -72,6 +72,30 @@ pub fn lock_path(domain: &str) -> PathBuf {
     Path::new(LOCK_DIR).join(format!("arm-launch.{domain}.lock"))
 }
 
+/// How long a refused launch waits for the holder to write its pid: the holder writes it
+/// right after taking the lock, so an empty file means it has not been scheduled since.
+const HOLDER_PID_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// The pid the lock's holder wrote, read again until it is there (the holder truncates the
+/// file and writes its pid after its `flock` succeeds, so a refused launch can look in that
+/// window), at most [`HOLDER_PID_WAIT`].
+fn holder_pid(file: &mut std::fs::File) -> Option<i32> {
+    let t0 = std::time::Instant::now();
+    loop {
+        let mut text = String::new();
+        let _ = file.seek(SeekFrom::Start(0));
+        let _ = file.read_to_string(&mut text);
+        // A whole line: the pid and its newline are written together, the newline last.
+        let pid = text
+            .strip_suffix('\n')
+            .and_then(|p| p.trim().parse::<i32>().ok());
+        if pid.is_some() || t0.elapsed() > HOLDER_PID_WAIT {
+            return pid;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
 /// Takes `domain`'s lock without waiting, writing this process's pid into it.
 pub fn lock_domain(domain: &str) -> Result<DomainLock, LockError> {
     lock_at(domain, &lock_path(domain))
@@ -107,10 +131,7 @@ fn lock_at(domain: &str, path: &Path) -> Result<DomainLock, LockError> {
     let mut lock = match Flock::lock(file, FlockArg::LockExclusiveNonblock) {
         Ok(l) => l,
         Err((mut file, Errno::EWOULDBLOCK)) => {
-            let mut text = String::new();
-            let _ = file.read_to_string(&mut text);
-            let holder = text.trim();
-            let pid = holder.parse::<i32>().ok();
+            let pid = holder_pid(&mut file);
             let gone = pid.is_some_and(|p| {
                 nix::sys::signal::kill(nix::unistd::Pid::from_raw(p), None) == Err(Errno::ESRCH)
             });
@@ -129,7 +150,9 @@ fn lock_at(domain: &str, path: &Path) -> Result<DomainLock, LockError> {
     };
     lock.set_len(0).map_err(io)?;
     lock.seek(SeekFrom::Start(0)).map_err(io)?;
-    writeln!(lock, "{}", std::process::id()).map_err(io)?;
+    // One write of the whole line, so a reader sees no pid or all of it.
+    lock.write_all(format!("{}\n", std::process::id()).as_bytes())
+        .map_err(io)?;
     // Inherited by the children (see the module docs): clear close-on-exec.
     fcntl(lock.as_raw_fd(), FcntlArg::F_SETFD(FdFlag::empty())).map_err(|e| io(e.into()))?;
     Ok(DomainLock { _file: lock })
