@@ -8,8 +8,9 @@
 //! limit only bounds a broken run (it is no timing criterion).
 #![allow(clippy::unwrap_used)] // test helpers: a failure is a test failure with its message
 
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -179,6 +180,96 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> T {
 /// `path` as untyped JSON (for files without a Rust type, e.g. the emulator's stats).
 pub fn json(path: &Path) -> serde_json::Value {
     read_json(path)
+}
+
+/// A child process killed (SIGKILL) on drop if still running, so a failed test leaves none.
+pub struct Kid {
+    /// What it is called in failure messages.
+    pub name: String,
+    /// The process.
+    pub child: Child,
+}
+
+impl Kid {
+    /// Spawns `exe` with `args`, stdout discarded, stderr into `dir/<log>.err`.
+    pub fn spawn(exe: &Path, args: &[&str], dir: &Path, log: &str) -> Self {
+        let err = std::fs::File::create(dir.join(format!("{log}.err"))).unwrap();
+        let child = Command::new(exe)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::from(err))
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawning {}: {e}", exe.display()));
+        let name = exe
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        Self { name, child }
+    }
+
+    /// Waits at most `limit` for the exit.
+    pub fn wait_for(&mut self, limit: Duration) -> ExitStatus {
+        let mut status = None;
+        wait_until(
+            limit,
+            || {
+                status = self.child.try_wait().unwrap();
+                status.is_some()
+            },
+            || format!("{} did not exit", self.name),
+        );
+        status.unwrap()
+    }
+
+    /// Sends `sig` (e.g. "TERM", "KILL").
+    pub fn signal(&self, sig: &str) {
+        let st = Command::new("kill")
+            .args([&format!("-{sig}"), &self.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(st.success());
+    }
+}
+
+impl Drop for Kid {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Starts the robot emulator `exe --bind 127.0.0.1:0 ARGS` (stderr into `dir/emu.err`) and
+/// reads the address from its `listening ADDR` line.
+pub fn spawn_emulator(exe: &Path, args: &[&str], dir: &Path) -> (Kid, std::net::SocketAddr) {
+    let err = std::fs::File::create(dir.join("emu.err")).unwrap();
+    let mut child = Command::new(exe)
+        .args(["--bind", "127.0.0.1:0"])
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::from(err))
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let kid = Kid {
+        name: "arm-robot-emu".to_owned(),
+        child,
+    };
+    let addr = line
+        .strip_prefix("listening ")
+        .unwrap_or_else(|| {
+            let err = std::fs::read_to_string(dir.join("emu.err")).unwrap_or_default();
+            panic!("first stdout line {line:?}, stderr: {err}")
+        })
+        .trim()
+        .parse()
+        .unwrap();
+    (kid, addr)
 }
 
 #[cfg(test)]

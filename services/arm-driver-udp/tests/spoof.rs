@@ -17,7 +17,7 @@ use std::time::Duration;
 use arm_driver::{DriverSummary, StopReason};
 use arm_udp::protocol::{flags, Datagram, Key, Kind, Session, MAX_DATAGRAM};
 use common::{
-    domain, json, read, scenario_with_watchdog, serial, spawn_emulator, tmp, Kid,
+    domain, json, kid, read, scenario_with_watchdog, serial, spawn_emulator, tmp, Kid,
     LONG_WATCHDOG_PERIODS,
 };
 use nix::sys::socket::{self, AddressFamily, MsgFlags, SockFlag, SockProtocol, SockType};
@@ -160,13 +160,13 @@ fn start(name: &str, extra: &str, emu_extra: &[&str]) -> Stack {
         "--mode",
         "lockstep",
     ];
-    let est = Kid::spawn("arm-estimator", &common, &dir, "estimator");
-    let ctl = Kid::spawn("arm-controller", &common, &dir, "controller");
+    let est = kid("arm-estimator", &common, &dir, "estimator");
+    let ctl = kid("arm-controller", &common, &dir, "controller");
     let addr_s = addr.to_string();
     let cycles = CYCLES.to_string();
     let mut drv_args = common.to_vec();
     drv_args.extend_from_slice(&["--robot-addr", &addr_s, "--cycles", &cycles]);
-    let drv = Kid::spawn("arm-driver-udp", &drv_args, &dir, "driver");
+    let drv = kid("arm-driver-udp", &drv_args, &dir, "driver");
     Stack {
         emu,
         est,

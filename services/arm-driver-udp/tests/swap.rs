@@ -13,7 +13,7 @@ use arm_control::config::Scenario;
 use arm_control::record::RunRecord;
 use arm_driver::{DriverSummary, Fault, StopReason};
 use common::{
-    domain, json, read, scenario_with_watchdog, serial, spawn_emulator, tmp, Kid,
+    domain, json, kid, read, scenario_with_watchdog, serial, spawn_emulator, tmp, Kid,
     LONG_WATCHDOG_PERIODS,
 };
 
@@ -63,8 +63,8 @@ fn start(name: &str, mode: &str, cycles: u64, emu_extra: &[&str], drv_extra: &[&
         "--mode",
         mode,
     ];
-    let est = Kid::spawn("arm-estimator", &common, &dir, "estimator");
-    let ctl = Kid::spawn("arm-controller", &common, &dir, "controller");
+    let est = kid("arm-estimator", &common, &dir, "estimator");
+    let ctl = kid("arm-controller", &common, &dir, "controller");
     let addr_s = addr.to_string();
     let cycles = cycles.to_string();
     let mut drv_args = common.to_vec();
@@ -77,7 +77,7 @@ fn start(name: &str, mode: &str, cycles: u64, emu_extra: &[&str], drv_extra: &[&
         "1000",
     ]);
     drv_args.extend_from_slice(drv_extra);
-    let drv = Kid::spawn("arm-driver-udp", &drv_args, &dir, "driver");
+    let drv = kid("arm-driver-udp", &drv_args, &dir, "driver");
     Stack {
         dir,
         emu,

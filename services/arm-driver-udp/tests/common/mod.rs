@@ -1,13 +1,10 @@
 //! Helpers of the process tests: binaries, child guards, the emulator's address, scenarios.
 #![allow(clippy::unwrap_used, dead_code)]
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::time::Duration;
 
 #[allow(unused_imports)] // not every test file uses every helper
-pub use arm_testkit::{json, serial, wait_rows, wait_text};
+pub use arm_testkit::{json, serial, wait_rows, wait_text, Kid};
 
 /// `target/debug` (or wherever cargo put this package's binaries); builds estimator,
 /// controller, launcher and robot emulator if they are not there (`scripts/test.sh` builds
@@ -75,93 +72,14 @@ pub fn scenario_with_watchdog(dir: &Path, periods: u32, replace: &[(&str, &str)]
     p
 }
 
-/// A child process killed (SIGKILL) on drop if still running, so a failed test leaves none.
-pub struct Kid {
-    pub name: String,
-    pub child: Child,
-}
-
-impl Kid {
-    /// Spawns `bin_dir()/name` with `args`, stderr into `dir/<log>.err`.
-    pub fn spawn(name: &str, args: &[&str], dir: &Path, log: &str) -> Self {
-        let err = std::fs::File::create(dir.join(format!("{log}.err"))).unwrap();
-        let child = Command::new(bin_dir().join(name))
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::from(err))
-            .spawn()
-            .unwrap_or_else(|e| panic!("spawning {name}: {e}"));
-        Self {
-            name: name.to_owned(),
-            child,
-        }
-    }
-
-    /// Waits at most `limit` for the exit.
-    pub fn wait_for(&mut self, limit: Duration) -> ExitStatus {
-        let mut status = None;
-        arm_testkit::wait_until(
-            limit,
-            || {
-                status = self.child.try_wait().unwrap();
-                status.is_some()
-            },
-            || format!("{} did not exit", self.name),
-        );
-        status.unwrap()
-    }
-
-    /// Sends `sig` (e.g. "TERM", "KILL").
-    pub fn signal(&self, sig: &str) {
-        let st = Command::new("kill")
-            .args([&format!("-{sig}"), &self.child.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(st.success());
-    }
-}
-
-impl Drop for Kid {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
+/// Spawns `bin_dir()/name` with `args`, stderr into `dir/<log>.err`.
+pub fn kid(name: &str, args: &[&str], dir: &Path, log: &str) -> Kid {
+    Kid::spawn(&bin_dir().join(name), args, dir, log)
 }
 
 /// Starts `arm-robot-emu --bind 127.0.0.1:0 ARGS`, reads its `listening ADDR` line.
 pub fn spawn_emulator(args: &[&str], dir: &Path) -> (Kid, std::net::SocketAddr) {
-    let err = std::fs::File::create(dir.join("emu.err")).unwrap();
-    let mut child = Command::new(bin_dir().join("arm-robot-emu"))
-        .args(["--bind", "127.0.0.1:0"])
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::from(err))
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let kid = Kid {
-        name: "arm-robot-emu".to_owned(),
-        child,
-    };
-    let addr = line
-        .strip_prefix("listening ")
-        .unwrap_or_else(|| {
-            panic!(
-                "first stdout line {line:?}, stderr: {}",
-                read(dir, "emu.err")
-            )
-        })
-        .trim()
-        .parse()
-        .unwrap();
-    (kid, addr)
+    arm_testkit::spawn_emulator(&bin_dir().join("arm-robot-emu"), args, dir)
 }
 
 /// `dir/name` as text ("" if missing).
