@@ -26,8 +26,8 @@ use iceoryx2_bb_posix::file_descriptor_set::{
     FileDescriptorSet, FileDescriptorSetWaitError, FileEvent,
 };
 use shared_types::{
-    open_sample_service, open_sample_service_at, open_wake_service_at, Contract, Ipc,
-    ServiceOpenError, ONLOOKER_PORT, RECORDER_BUFFER_SIZE, STAGE_BUFFER_SIZE,
+    open_sample_service_at, open_wake_service_at, Contract, Ipc, ServiceOpenError, ONLOOKER_PORT,
+    RECORDER_BUFFER_SIZE, STAGE_BUFFER_SIZE,
 };
 
 use crate::args::{WaitConfig, WaitStrategy};
@@ -122,18 +122,24 @@ fn wake_name<T: Contract>(service: &'static str) -> &'static str {
 pub fn onlooker_subscriber<T: Contract>(
     node: &Node<Ipc>,
 ) -> Result<Subscriber<Ipc, T, ()>, EndpointOpenError> {
+    onlooker_subscriber_at::<T>(node, T::SERVICE)
+}
+
+/// [`onlooker_subscriber`] on the service named `service` (a role's output in a
+/// `--topology` beyond the default loop).
+pub fn onlooker_subscriber_at<T: Contract>(
+    node: &Node<Ipc>,
+    service: &'static str,
+) -> Result<Subscriber<Ipc, T, ()>, EndpointOpenError> {
     // A constant within iceoryx2's port-name rules (the endpoint tests open one).
     #[allow(clippy::expect_used)]
     let name = PortName::new(ONLOOKER_PORT).expect("ONLOOKER_PORT is a valid port name");
-    open_sample_service::<T>(node)?
+    open_sample_service_at::<T>(node, service)?
         .subscriber_builder()
         .buffer_size(RECORDER_BUFFER_SIZE)
         .name(&name)
         .create()
-        .map_err(|source| EndpointOpenError::Subscriber {
-            service: T::SERVICE,
-            source,
-        })
+        .map_err(|source| EndpointOpenError::Subscriber { service, source })
 }
 
 /// Failure to send a sample.

@@ -187,6 +187,35 @@ impl Topology {
         })
     }
 
+    /// The three services an onlooker (`arm-top`) watches to see the loop whole: what the
+    /// driver publishes, the estimate that the stage commanding the driver acts on, and the
+    /// command the driver applies.
+    pub fn watched_services(&self) -> [&str; 3] {
+        let driver = self.driver();
+        let commander = self
+            .stages()
+            .iter()
+            .find(|r| r.output.service == driver.input.service);
+        // The ring is checked in `new`, so a commander exists; its input is an estimate in
+        // any loop that has one, else the last estimate published along the ring.
+        let estimate = commander
+            .filter(|r| r.input.contract == Contract::StateEstimate)
+            .map(|r| r.input.service.as_str())
+            .or_else(|| {
+                self.roles
+                    .iter()
+                    .rev()
+                    .find(|r| r.output.contract == Contract::StateEstimate)
+                    .map(|r| r.output.service.as_str())
+            })
+            .unwrap_or("");
+        [
+            driver.output.service.as_str(),
+            estimate,
+            driver.input.service.as_str(),
+        ]
+    }
+
     /// The highest priority step of the table.
     pub fn max_priority_step(&self) -> u8 {
         self.roles

@@ -170,6 +170,11 @@ fn start_recorder(
     if let Some(c) = cpu {
         a.extend(["--cpu".into(), c.to_string()]);
     }
+    if let Some(t) = &args.topology {
+        // Absolute, like the binaries' paths: the recorder records the same loop.
+        let t = fs::canonicalize(t).unwrap_or_else(|_| t.clone());
+        a.extend(["--topology".into(), t.display().to_string()]);
+    }
     let (name, mut child) = spawn(dir, "recorder", bin_dir.join("arm-record"), a)?;
     let t0 = Instant::now();
     while !ready.exists() {

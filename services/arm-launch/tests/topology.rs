@@ -13,7 +13,8 @@ use arm_schema::StageSummary;
 
 mod common;
 use common::{
-    bin_dir, golden_run_csv_sha256, lockstep_launcher, scenario_with, serial, sha256_hex, tmp,
+    bin_dir, golden_run_csv_sha256, launcher_in, lockstep_launcher, scenario_with, serial,
+    sha256_hex, tmp,
 };
 
 fn repo() -> PathBuf {
@@ -54,7 +55,9 @@ fn a_four_stage_loop_runs_from_the_table_and_keeps_the_paper_runs_bytes() {
     let cfg = scenario_with(&d, 20.0, &[]);
     let out = d.join("out");
     let table = repo().join("config/topology-filter.toml");
-    let st = lockstep_launcher(&bins, &cfg, &out, "sys_topo4")
+    // Recorded: the recorder takes its channels from the same table.
+    let st = launcher_in(&bins, &cfg, &out, &["--domain", "sys_topo4"])
+        .args(["--mode", "lockstep", "--ndo", "on", "--no-plots"])
         .arg("--topology")
         .arg(&table)
         .status()
@@ -84,6 +87,23 @@ fn a_four_stage_loop_runs_from_the_table_and_keeps_the_paper_runs_bytes() {
         s.latency_ns.as_ref().unwrap()["filter_compute"].count,
         20_000
     );
+    // Every service of the table recorded, each cycle's sample on each, none absent.
+    let counts: arm_record::RecordCounts = arm_testkit::read_json(&run.join("record.json"));
+    let channels: Vec<(&str, u64, u64)> = counts
+        .channels
+        .iter()
+        .map(|c| (c.topic.as_str(), c.messages, c.missing))
+        .collect();
+    assert_eq!(
+        channels,
+        [
+            ("/arm/sensor", 20_000, 0),
+            ("/arm/estimate", 20_000, 0),
+            ("/arm/estimate/filtered", 20_000, 0),
+            ("/arm/command", 20_000, 0),
+        ]
+    );
+    assert!(counts.final_sample);
     // The controller read the filter's service, not the estimator's.
     let log = std::fs::read_to_string(run.join("controller.log")).unwrap_or_default();
     assert!(!log.contains("ERROR"), "{log}");

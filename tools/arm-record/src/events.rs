@@ -85,7 +85,7 @@ impl SensorEvents {
 /// Sequence gaps of one channel.
 #[derive(Debug, Clone)]
 pub struct Gaps {
-    topic: &'static str,
+    topic: String,
     last: Option<u64>,
     /// Samples absent between received ones, in all.
     pub missing: u64,
@@ -93,9 +93,9 @@ pub struct Gaps {
 
 impl Gaps {
     /// Gaps of channel `topic`.
-    pub fn new(topic: &'static str) -> Self {
+    pub fn new(topic: &str) -> Self {
         Self {
-            topic,
+            topic: topic.to_owned(),
             last: None,
             missing: 0,
         }

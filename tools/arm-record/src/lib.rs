@@ -1,6 +1,6 @@
 //! `arm-record` as a library: the recording's messages and schemas ([`messages`]), the events
 //! derived from the samples ([`events`]) and the MCAP writer ([`writer`]). The process
-//! (`main.rs`) subscribes to the loop's three sample services and feeds this; tests read a
+//! (`main.rs`) subscribes to every sample service of the loop's topology and feeds this; tests read a
 //! recording back without any IPC.
 
 pub mod events;
@@ -8,7 +8,8 @@ pub mod messages;
 pub mod writer;
 
 pub use writer::{
-    RecordCounts, RecordError, Recorder, COMMAND_TOPIC, ESTIMATE_TOPIC, EVENT_TOPIC, SENSOR_TOPIC,
+    channels_of, ChannelCounts, RecordCounts, RecordError, Recorder, SampleChannel, COMMAND_TOPIC,
+    ESTIMATE_TOPIC, EVENT_TOPIC, SENSOR_TOPIC,
 };
 
 /// Name of the counts file written next to the recording.

@@ -1,7 +1,8 @@
-//! `arm-record`: the fourth iceoryx2 participant. Subscribes to `arm/sensor`, `arm/estimate`
-//! and `arm/command` with queues of its own (and to `arm/params/changes`, the live parameter
-//! changes as they took effect) ([`RECORDER_BUFFER_SIZE`]: a second of samples at
-//! 1 kHz), drains them every few milliseconds and writes `run.mcap` (see [`arm_record`]).
+//! `arm-record`: an iceoryx2 onlooker of the loop. Subscribes to every role's output service
+//! of the loop's topology (`arm/sensor`, `arm/estimate` and `arm/command` in the default
+//! loop) with queues of its own ([`RECORDER_BUFFER_SIZE`]: a second of samples at 1 kHz), and
+//! to `arm/params/changes` (the live parameter changes as they took effect), drains them
+//! every few milliseconds and writes `run.mcap` (see [`arm_record`]).
 //!
 //! It never slows the loop: no publisher waits for a subscriber (safe overflow), the recorder
 //! neither rings nor waits on the loop's doorbells (a second waiter would make every ring
@@ -16,10 +17,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use arm_ipc::{
-    create_node, init_tracing, onlooker_subscriber, parse_domain, pin_to_cpu,
+    create_node, init_tracing, onlooker_subscriber_at, parse_domain, pin_to_cpu,
     raise_ordinary_priority, stop_requested, LoopMeter,
 };
-use arm_record::{Recorder, COUNTS_FILE};
+use arm_record::{channels_of, Recorder, COUNTS_FILE};
+use arm_schema::{Contract as Kind, Topology};
 use clap::Parser;
 use iceoryx2::port::subscriber::Subscriber;
 use shared_types::params::open_param_changes_service;
@@ -35,6 +37,10 @@ struct Args {
     /// iceoryx2 domain of the run to record.
     #[arg(long, value_name = "NAME", default_value = "arm", value_parser = parse_domain)]
     domain: String,
+    /// The loop's topology (as given to `arm-launch --topology`): its services are recorded.
+    /// Default: the default loop.
+    #[arg(long, value_name = "FILE")]
+    topology: Option<PathBuf>,
     /// The MCAP file to write (`record.json` with the counts goes next to it).
     #[arg(long, value_name = "FILE")]
     out: PathBuf,
@@ -64,8 +70,44 @@ fn main() -> ExitCode {
     }
 }
 
-fn subscriber<T: Contract>(node: &iceoryx2::node::Node<Ipc>) -> Result<Subscriber<Ipc, T, ()>> {
-    onlooker_subscriber::<T>(node).with_context(|| format!("subscribing to {}", T::SERVICE))
+/// One recorded service's subscriber.
+enum Sub {
+    Sensor(Subscriber<Ipc, SensorSample, ()>),
+    Estimate(Subscriber<Ipc, StateEstimate, ()>),
+    Command(Subscriber<Ipc, TorqueCommand, ()>),
+}
+
+fn subscriber<T: Contract>(
+    node: &iceoryx2::node::Node<Ipc>,
+    service: &'static str,
+) -> Result<Subscriber<Ipc, T, ()>> {
+    onlooker_subscriber_at::<T>(node, service).with_context(|| format!("subscribing to {service}"))
+}
+
+impl Sub {
+    fn open(node: &iceoryx2::node::Node<Ipc>, service: &str, kind: Kind) -> Result<Self> {
+        // Leaked once per service at start-up: the endpoint errors name services as
+        // `&'static str`, and the names live as long as the process.
+        let service: &'static str = Box::leak(service.to_owned().into_boxed_str());
+        Ok(match kind {
+            Kind::SensorSample => Self::Sensor(subscriber(node, service)?),
+            Kind::StateEstimate => Self::Estimate(subscriber(node, service)?),
+            Kind::TorqueCommand => Self::Command(subscriber(node, service)?),
+        })
+    }
+
+    /// Records every queued sample of sample channel `ch`; how many there were.
+    fn drain<W: std::io::Write + std::io::Seek>(
+        &self,
+        ch: usize,
+        rec: &mut Recorder<W>,
+    ) -> Result<u64> {
+        match self {
+            Self::Sensor(s) => drain(s, |x| rec.sensor_on(ch, x)),
+            Self::Estimate(s) => drain(s, |x| rec.estimate_on(ch, x)),
+            Self::Command(s) => drain(s, |x| rec.command_on(ch, x)),
+        }
+    }
 }
 
 /// Receives every queued sample of `sub` into `put`; how many there were.
@@ -76,7 +118,7 @@ fn drain<T: Contract>(
     let mut n = 0;
     while let Some(sample) = sub
         .receive()
-        .map_err(|e| anyhow::anyhow!("receiving {}: {e:?}", T::SERVICE))?
+        .map_err(|e| anyhow::anyhow!("receiving a sample: {e:?}"))?
     {
         put(&sample)?;
         n += 1;
@@ -92,17 +134,24 @@ fn run(a: &Args) -> Result<()> {
     // CSV writers share this core: at nice 0 they left the recorder too little of it, and
     // 3 of 20 lockstep recordings lost samples.
     raise_ordinary_priority();
+    let topology = match &a.topology {
+        Some(p) => Topology::load(p)?,
+        None => Topology::default_loop(),
+    };
+    let channels = channels_of(&topology);
     let (node, _) = create_node(&a.domain, "arm-record").context("creating the node")?;
-    let sensor = subscriber::<SensorSample>(&node)?;
-    let estimate = subscriber::<StateEstimate>(&node)?;
-    let command = subscriber::<TorqueCommand>(&node)?;
+    let subs = topology
+        .roles()
+        .iter()
+        .map(|r| Sub::open(&node, &r.output.service, r.output.contract))
+        .collect::<Result<Vec<_>>>()?;
     let changes = open_param_changes_service(&node)
         .context("opening arm/params/changes")?
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("subscribing to arm/params/changes: {e:?}"))?;
     let file = File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let mut rec = Recorder::new(BufWriter::with_capacity(1 << 20, file))?;
+    let mut rec = Recorder::with_channels(BufWriter::with_capacity(1 << 20, file), &channels)?;
     if let Some(r) = &a.ready_file {
         fs::write(r, b"").with_context(|| format!("writing {}", r.display()))?;
     }
@@ -115,9 +164,10 @@ fn run(a: &Args) -> Result<()> {
     let mut last_new = Instant::now();
     loop {
         let stopping = stop_requested();
-        let got = drain(&sensor, |s| rec.sensor(s))?
-            + drain(&estimate, |e| rec.estimate(e))?
-            + drain(&command, |c| rec.command(c))?;
+        let mut got = 0;
+        for (ch, sub) in subs.iter().enumerate() {
+            got += sub.drain(ch, &mut rec)?;
+        }
         while let Some(c) = changes
             .receive()
             .map_err(|e| anyhow::anyhow!("receiving arm/params/changes: {e:?}"))?

@@ -1,5 +1,7 @@
-//! The MCAP file of one run: four JSON channels (`/arm/sensor`, `/arm/estimate`,
-//! `/arm/command`, `/arm/events`), zstd chunks, and the counts of what was written.
+//! The MCAP file of one run: a JSON channel per sample service of the loop's topology
+//! (`/arm/sensor`, `/arm/estimate`, `/arm/command` in the default loop, and one more per
+//! extra stage, named after its service), `/arm/events`, zstd chunks, and the counts of what
+//! was written.
 //!
 //! Every chunk reaches the file whole: it is compressed in memory and written with its real
 //! length only when it is complete, then the output is flushed, before the next one starts
@@ -16,6 +18,7 @@
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
+use arm_schema::topology::{Contract, Topology};
 use mcap::records::MessageHeader;
 use serde::{Deserialize, Serialize};
 use shared_types::params::{text, ParamChange};
@@ -33,6 +36,37 @@ pub const COMMAND_TOPIC: &str = "/arm/command";
 /// Events (see [`crate::events`]).
 pub const EVENT_TOPIC: &str = "/arm/events";
 
+/// One sample channel of a recording: a service of the loop and what it carries.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SampleChannel {
+    /// The MCAP topic: `/` and the service name.
+    pub topic: String,
+    /// The contract type on the service.
+    pub contract: Contract,
+}
+
+/// The sample channels of a loop: every role's output, the driver's first.
+pub fn channels_of(t: &Topology) -> Vec<SampleChannel> {
+    t.roles()
+        .iter()
+        .map(|r| SampleChannel {
+            topic: format!("/{}", r.output.service),
+            contract: r.output.contract,
+        })
+        .collect()
+}
+
+/// Per-channel counts of a recording.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ChannelCounts {
+    /// The channel's topic.
+    pub topic: String,
+    /// Messages recorded on it.
+    pub messages: u64,
+    /// Samples absent between recorded ones.
+    pub missing: u64,
+}
+
 /// A recording's failure.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
@@ -47,16 +81,19 @@ pub enum RecordError {
 /// What a recording holds, written next to it as `record.json`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct RecordCounts {
-    /// Messages on `/arm/sensor`.
+    /// Sensor samples recorded (on every channel that carries them).
     pub sensor: u64,
-    /// Messages on `/arm/estimate`.
+    /// State estimates recorded.
     pub estimate: u64,
-    /// Messages on `/arm/command`.
+    /// Torque commands recorded.
     pub command: u64,
     /// Messages on `/arm/events`.
     pub events: u64,
-    /// Samples absent between recorded ones, per channel (sensor, estimate, command).
+    /// Samples absent between recorded ones, per contract (sensor, estimate, command).
     pub missing: [u64; 3],
+    /// The same per sample channel, in the topology's order.
+    #[serde(default)]
+    pub channels: Vec<ChannelCounts>,
     /// Deadline misses seen in the sensor samples.
     pub deadline_misses: u64,
     /// Whether the driver's final sample was recorded.
@@ -79,20 +116,30 @@ pub struct Recorder<W: Write + Seek> {
     mcap: mcap::Writer<W>,
     /// Message bytes in the open chunk.
     chunk_fill: usize,
-    channels: [u16; 4],
+    /// The MCAP channel of each sample channel.
+    channels: Vec<u16>,
+    specs: Vec<SampleChannel>,
+    event_channel: u16,
     buf: Vec<u8>,
     events: Vec<EventMsg>,
     sensor_events: SensorEvents,
-    gaps: [Gaps; 3],
+    gaps: Vec<Gaps>,
+    messages: Vec<u64>,
     counts: RecordCounts,
     /// Plant time of the last sensor sample [s].
     last_time_s: f64,
 }
 
 impl<W: Write + Seek> Recorder<W> {
-    /// A recording into `w`, zstd-compressed in the calling thread (no compression threads:
-    /// the recorder stays on the core it was given).
+    /// A recording of the default loop into `w` (see [`with_channels`](Self::with_channels)).
     pub fn new(w: W) -> Result<Self, RecordError> {
+        Self::with_channels(w, &channels_of(&Topology::default_loop()))
+    }
+
+    /// A recording of `channels` into `w`, zstd-compressed in the calling thread (no
+    /// compression threads: the recorder stays on the core it was given). The first channel
+    /// is the driver's: its samples also give the run's events.
+    pub fn with_channels(w: W, channels: &[SampleChannel]) -> Result<Self, RecordError> {
         let mut mcap = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_threads(0)
@@ -110,68 +157,88 @@ impl<W: Write + Seek> Recorder<W> {
             let id = mcap.add_schema(name, "jsonschema", &schema)?;
             mcap.add_channel(id, topic, "json", &meta)
         };
-        let channels = [
-            channel(SENSOR_TOPIC, "arm.SensorSample", schema_of::<SensorMsg>())?,
-            channel(
-                ESTIMATE_TOPIC,
-                "arm.StateEstimate",
-                schema_of::<EstimateMsg>(),
-            )?,
-            channel(
-                COMMAND_TOPIC,
-                "arm.TorqueCommand",
-                schema_of::<CommandMsg>(),
-            )?,
-            channel(EVENT_TOPIC, "arm.Event", schema_of::<EventMsg>())?,
-        ];
+        let ids = channels
+            .iter()
+            .map(|c| match c.contract {
+                Contract::SensorSample => {
+                    channel(&c.topic, "arm.SensorSample", schema_of::<SensorMsg>())
+                }
+                Contract::StateEstimate => {
+                    channel(&c.topic, "arm.StateEstimate", schema_of::<EstimateMsg>())
+                }
+                Contract::TorqueCommand => {
+                    channel(&c.topic, "arm.TorqueCommand", schema_of::<CommandMsg>())
+                }
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let event_channel = channel(EVENT_TOPIC, "arm.Event", schema_of::<EventMsg>())?;
         Ok(Self {
             mcap,
             chunk_fill: 0,
-            channels,
+            channels: ids,
+            specs: channels.to_vec(),
+            event_channel,
             buf: Vec::with_capacity(4096),
             events: Vec::new(),
             sensor_events: SensorEvents::default(),
-            gaps: [
-                Gaps::new(SENSOR_TOPIC),
-                Gaps::new(ESTIMATE_TOPIC),
-                Gaps::new(COMMAND_TOPIC),
-            ],
+            gaps: channels.iter().map(|c| Gaps::new(&c.topic)).collect(),
+            messages: vec![0; channels.len()],
             counts: RecordCounts::default(),
             last_time_s: 0.0,
         })
     }
 
-    /// Records a sensor sample and the events it reveals; the driver's final sample (no
-    /// measurement, only `FLAG_STOPPING`) is an event only, at the last tick's time.
-    pub fn sensor(&mut self, s: &SensorSample) -> Result<(), RecordError> {
-        self.sensor_events.on_sample(s, &mut self.events);
-        if s.header.has(SensorSample::FLAG_STOPPING) {
-            return self.flush_events(self.last_time_s);
+    /// The sample channels, in the order given.
+    pub fn sample_channels(&self) -> &[SampleChannel] {
+        &self.specs
+    }
+
+    /// Records a sensor sample on sample channel `ch`. On the driver's channel (the first)
+    /// it also gives the events it reveals, and the driver's final sample (no measurement,
+    /// only `FLAG_STOPPING`) is an event only, at the last tick's time.
+    pub fn sensor_on(&mut self, ch: usize, s: &SensorSample) -> Result<(), RecordError> {
+        if ch == 0 {
+            self.sensor_events.on_sample(s, &mut self.events);
+            if s.header.has(SensorSample::FLAG_STOPPING) {
+                return self.flush_events(self.last_time_s);
+            }
         }
         let (seq, t) = (s.header.seq, s.sim_time_s);
-        self.gaps[0].on_seq(seq, &mut self.events);
-        self.put(0, seq, t, s.t_publish_ns, &SensorMsg::of(s))?;
+        self.sample(ch, seq, t, s.t_publish_ns, &SensorMsg::of(s))?;
+        if ch == 0 {
+            self.last_time_s = t;
+        }
         self.counts.sensor += 1;
-        self.last_time_s = t;
         self.flush_events(t)
     }
 
-    /// Records a state estimate.
-    pub fn estimate(&mut self, e: &StateEstimate) -> Result<(), RecordError> {
+    /// Records a state estimate on sample channel `ch`.
+    pub fn estimate_on(&mut self, ch: usize, e: &StateEstimate) -> Result<(), RecordError> {
         let (seq, t) = (e.header.seq, e.sim_time_s);
-        self.gaps[1].on_seq(seq, &mut self.events);
-        self.put(1, seq, t, e.t_publish_ns, &EstimateMsg::of(e))?;
+        self.sample(ch, seq, t, e.t_publish_ns, &EstimateMsg::of(e))?;
         self.counts.estimate += 1;
         self.flush_events(t)
     }
 
-    /// Records a torque command.
-    pub fn command(&mut self, c: &TorqueCommand) -> Result<(), RecordError> {
+    /// Records a torque command on sample channel `ch`.
+    pub fn command_on(&mut self, ch: usize, c: &TorqueCommand) -> Result<(), RecordError> {
         let (seq, t) = (c.header.seq, c.sim_time_s);
-        self.gaps[2].on_seq(seq, &mut self.events);
-        self.put(2, seq, t, c.t_publish_ns, &CommandMsg::of(c))?;
+        self.sample(ch, seq, t, c.t_publish_ns, &CommandMsg::of(c))?;
         self.counts.command += 1;
         self.flush_events(t)
+    }
+
+    fn sample<M: Serialize>(
+        &mut self,
+        ch: usize,
+        seq: u64,
+        t: f64,
+        publish_ns: u64,
+        msg: &M,
+    ) -> Result<(), RecordError> {
+        self.gaps[ch].on_seq(seq, &mut self.events);
+        self.messages[ch] += 1;
+        self.put(self.channels[ch], seq, t, publish_ns, msg)
     }
 
     /// Records a live parameter change as a `param_change` event at the cycle it took
@@ -186,7 +253,7 @@ impl<W: Write + Seek> Recorder<W> {
                 c.header.seq, c.header.param_epoch
             ),
         };
-        self.put(3, e.cycle, c.sim_time_s, 0, &e)?;
+        self.put(self.event_channel, e.cycle, c.sim_time_s, 0, &e)?;
         self.counts.events += 1;
         self.counts.param_changes += 1;
         Ok(())
@@ -200,7 +267,30 @@ impl<W: Write + Seek> Recorder<W> {
     /// What was recorded so far.
     pub fn counts(&self) -> RecordCounts {
         let mut c = self.counts.clone();
-        c.missing = [0, 1, 2].map(|i| self.gaps[i].missing);
+        let kinds = [
+            Contract::SensorSample,
+            Contract::StateEstimate,
+            Contract::TorqueCommand,
+        ];
+        c.missing = kinds.map(|k| {
+            self.specs
+                .iter()
+                .zip(&self.gaps)
+                .filter(|(s, _)| s.contract == k)
+                .map(|(_, g)| g.missing)
+                .sum()
+        });
+        c.channels = self
+            .specs
+            .iter()
+            .zip(&self.gaps)
+            .zip(&self.messages)
+            .map(|((s, g), &messages)| ChannelCounts {
+                topic: s.topic.clone(),
+                messages,
+                missing: g.missing,
+            })
+            .collect();
         c
     }
 
@@ -218,7 +308,7 @@ impl<W: Write + Seek> Recorder<W> {
                 events::FINAL_SAMPLE => self.counts.final_sample = true,
                 _ => {}
             }
-            self.put(3, e.cycle, sim_time_s, 0, e)?;
+            self.put(self.event_channel, e.cycle, sim_time_s, 0, e)?;
             self.counts.events += 1;
         }
         self.events = events;
@@ -228,7 +318,7 @@ impl<W: Write + Seek> Recorder<W> {
 
     fn put<M: Serialize>(
         &mut self,
-        ch: usize,
+        channel_id: u16,
         seq: u64,
         sim_time_s: f64,
         publish_ns: u64,
@@ -238,7 +328,7 @@ impl<W: Write + Seek> Recorder<W> {
         serde_json::to_writer(&mut self.buf, msg)?;
         let log_time = (sim_time_s.max(0.0) * 1e9).round() as u64;
         let header = MessageHeader {
-            channel_id: self.channels[ch],
+            channel_id,
             // MCAP's sequence is 32 bits; the tick wraps there (49 days at 1 kHz).
             sequence: seq as u32,
             log_time,
@@ -299,7 +389,7 @@ mod tests {
                 sim_time_s: k as f64 * 1e-3,
                 ..SensorSample::default()
             };
-            rec.sensor(&s).unwrap();
+            rec.sensor_on(0, &s).unwrap();
             k += 1;
         }
         let bytes = out.0.borrow().get_ref().clone();
@@ -343,14 +433,14 @@ mod tests {
                 ..SensorSample::default()
             };
             s.link_pos_rad[0] = k as f64 * 0.5;
-            rec.sensor(&s).unwrap();
+            rec.sensor_on(0, &s).unwrap();
             if k != 2 {
                 let e = StateEstimate {
                     header: SampleHeader::new(2, k),
                     sim_time_s: s.sim_time_s,
                     ..StateEstimate::default()
                 };
-                rec.estimate(&e).unwrap();
+                rec.estimate_on(1, &e).unwrap();
             }
         }
         // The driver's final sample: a bare header.
@@ -359,7 +449,7 @@ mod tests {
             ..SensorSample::default()
         };
         last.header.set(SensorSample::FLAG_STOPPING, true);
-        rec.sensor(&last).unwrap();
+        rec.sensor_on(0, &last).unwrap();
         let counts = rec.counts();
         assert_eq!((counts.sensor, counts.estimate, counts.command), (4, 3, 0));
         assert_eq!(counts.missing, [0, 1, 0]);

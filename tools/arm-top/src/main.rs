@@ -9,11 +9,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use arm_ipc::{
-    create_node, list_peers, onlooker_subscriber, parse_domain, pin_to_cpu, stop_requested,
+    create_node, list_peers, onlooker_subscriber_at, parse_domain, pin_to_cpu, stop_requested,
     PeerState,
 };
+use arm_schema::Topology;
 use arm_stage::params::PARAM_NODE_PREFIX;
-use arm_top::model::Model;
+use arm_top::model::{Labels, Model};
 use arm_top::procs::CpuReader;
 use arm_top::view::{draw, Header};
 use clap::Parser;
@@ -31,19 +32,35 @@ struct Args {
     /// Core to run on (default: the last core, which the default placement leaves to helpers).
     #[arg(long)]
     cpu: Option<usize>,
+    /// The loop's topology (as given to `arm-launch --topology`): which services are watched
+    /// and what the spans are called. Default: the default loop.
+    #[arg(long, value_name = "FILE")]
+    topology: Option<std::path::PathBuf>,
     /// Refresh period [ms]: the window of the rates and percentiles.
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=10_000))]
     refresh_ms: u64,
 }
 
-fn subscriber<T: Contract>(node: &iceoryx2::node::Node<Ipc>) -> Result<Subscriber<Ipc, T, ()>> {
-    onlooker_subscriber::<T>(node).with_context(|| format!("subscribing to {}", T::SERVICE))
+fn subscriber<T: Contract>(
+    node: &iceoryx2::node::Node<Ipc>,
+    service: &str,
+) -> Result<Subscriber<Ipc, T, ()>> {
+    // Leaked once per service at start-up: endpoint errors name services as `&'static str`.
+    let service: &'static str = Box::leak(service.to_owned().into_boxed_str());
+    onlooker_subscriber_at::<T>(node, service).with_context(|| format!("subscribing to {service}"))
 }
+
+/// The three watched services' subscribers.
+type Subs<'a> = (
+    &'a Subscriber<Ipc, SensorSample, ()>,
+    &'a Subscriber<Ipc, StateEstimate, ()>,
+    &'a Subscriber<Ipc, TorqueCommand, ()>,
+);
 
 fn drain<T: Contract>(sub: &Subscriber<Ipc, T, ()>, mut put: impl FnMut(&T)) -> Result<()> {
     while let Some(s) = sub
         .receive()
-        .map_err(|e| anyhow::anyhow!("receiving {}: {e:?}", T::SERVICE))?
+        .map_err(|e| anyhow::anyhow!("receiving a sample: {e:?}"))?
     {
         put(&s);
     }
@@ -56,11 +73,23 @@ fn main() -> Result<()> {
     // Pinning is a courtesy to the loop; the monitor works anywhere.
     let _ = pin_to_cpu(a.cpu.or(last_core));
     let (node, _) = create_node(&a.domain, "arm-top").context("creating the node")?;
-    let sensor = subscriber::<SensorSample>(&node)?;
-    let estimate = subscriber::<StateEstimate>(&node)?;
-    let command = subscriber::<TorqueCommand>(&node)?;
+    let topology = match &a.topology {
+        Some(p) => Topology::load(p)?,
+        None => Topology::default_loop(),
+    };
+    let labels = Labels::of(&topology);
+    let [s, e, c] = &labels.channels;
+    let sensor = subscriber::<SensorSample>(&node, s)?;
+    let estimate = subscriber::<StateEstimate>(&node, e)?;
+    let command = subscriber::<TorqueCommand>(&node, c)?;
     let mut terminal = ratatui::try_init().context("opening the terminal")?;
-    let result = watch(&a, &node, &sensor, &estimate, &command, &mut terminal);
+    let result = watch(
+        &a,
+        &node,
+        (&sensor, &estimate, &command),
+        labels,
+        &mut terminal,
+    );
     ratatui::restore();
     result
 }
@@ -72,12 +101,11 @@ fn core_count() -> usize {
 fn watch(
     a: &Args,
     node: &iceoryx2::node::Node<Ipc>,
-    sensor: &Subscriber<Ipc, SensorSample, ()>,
-    estimate: &Subscriber<Ipc, StateEstimate, ()>,
-    command: &Subscriber<Ipc, TorqueCommand, ()>,
+    (sensor, estimate, command): Subs<'_>,
+    labels: Labels,
     terminal: &mut ratatui::DefaultTerminal,
 ) -> Result<()> {
-    let mut model = Model::new();
+    let mut model = Model::with_labels(labels);
     let mut cpu = CpuReader::new();
     let (t0, refresh) = (Instant::now(), Duration::from_millis(a.refresh_ms));
     let mut window_start = Instant::now();

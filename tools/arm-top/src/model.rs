@@ -7,17 +7,52 @@
 
 use arm_record::events::{self, Gaps, SensorEvents};
 use arm_record::messages::EventMsg;
+use arm_schema::Topology;
 use hdrhistogram::Histogram;
 use shared_types::{SensorSample, StateEstimate, TorqueCommand};
 
-/// The spans shown, in order.
-pub const HOPS: [&str; 5] = [
-    "driver → estimator",
-    "estimator compute",
-    "estimator → controller",
-    "controller compute",
-    "sensor → command",
-];
+/// What the screen calls the three channels and the five spans, from the loop's topology.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Labels {
+    /// The services watched: the driver's output, the estimate the commanding stage reads,
+    /// the command the driver applies ([`Topology::watched_services`]).
+    pub channels: [String; 3],
+    /// The spans, in order: driver → the estimate's publisher, its compute, it → the
+    /// commanding stage, that stage's compute, sensor → command.
+    pub hops: [String; 5],
+}
+
+impl Labels {
+    /// The labels of loop `t`.
+    pub fn of(t: &Topology) -> Self {
+        let channels = t.watched_services().map(str::to_owned);
+        let publisher = |service: &str| {
+            t.roles()
+                .iter()
+                .find(|r| r.output.service == service)
+                .map_or_else(|| service.to_owned(), |r| r.name.clone())
+        };
+        let (est, cmd) = (publisher(&channels[1]), publisher(&channels[2]));
+        let driver = &t.driver().name;
+        Self {
+            hops: [
+                format!("{driver} → {est}"),
+                format!("{est} compute"),
+                format!("{est} → {cmd}"),
+                format!("{cmd} compute"),
+                "sensor → command".to_owned(),
+            ],
+            channels,
+        }
+    }
+}
+
+impl Default for Labels {
+    /// The default loop's.
+    fn default() -> Self {
+        Self::of(&Topology::default_loop())
+    }
+}
 
 /// The driver as the sensor samples show it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -81,7 +116,7 @@ pub struct Snapshot {
     pub window_s: f64,
     /// Sensor, estimate and command: what the window received.
     pub windows: [Window; 3],
-    /// [`HOPS`] over the last window.
+    /// The spans of [`Labels::hops`] over the last window.
     pub spans: [Option<Span>; 5],
     /// Deadline misses since attaching.
     pub deadline_misses: u64,
@@ -91,6 +126,8 @@ pub struct Snapshot {
     pub driver: DriverState,
     /// The newest tick seen.
     pub last_seq: Option<u64>,
+    /// The channels' and spans' names.
+    pub labels: Labels,
 }
 
 /// The monitor's state between refreshes.
@@ -109,6 +146,7 @@ pub struct Model {
     misses: u64,
     driver: DriverState,
     last_seq: Option<u64>,
+    labels: Labels,
 }
 
 impl Default for Model {
@@ -118,8 +156,13 @@ impl Default for Model {
 }
 
 impl Model {
-    /// Nothing seen yet.
+    /// Nothing seen yet, of the default loop.
     pub fn new() -> Self {
+        Self::with_labels(Labels::default())
+    }
+
+    /// Nothing seen yet, of the loop `labels` name.
+    pub fn with_labels(labels: Labels) -> Self {
         // 1 ns .. 10 s at 3 significant digits; the bounds are valid constants.
         let hist =
             || Histogram::new_with_bounds(1, 10_000_000_000, 3).unwrap_or_else(|_| unreachable!());
@@ -130,15 +173,12 @@ impl Model {
             last: [None; 3],
             missing0: [0; 3],
             events: SensorEvents::default(),
-            gaps: [
-                Gaps::new("arm/sensor"),
-                Gaps::new("arm/estimate"),
-                Gaps::new("arm/command"),
-            ],
+            gaps: [0, 1, 2].map(|i| Gaps::new(&labels.channels[i])),
             scratch: Vec::new(),
             misses: 0,
             driver: DriverState::Waiting,
             last_seq: None,
+            labels,
         }
     }
 
@@ -232,6 +272,7 @@ impl Model {
             missing: [0, 1, 2].map(|i| self.gaps[i].missing),
             driver: self.driver,
             last_seq: self.last_seq,
+            labels: self.labels.clone(),
         };
         for h in &mut self.hists {
             h.reset();
@@ -245,8 +286,34 @@ impl Model {
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)]
     use super::*;
     use shared_types::{SampleHeader, NO_COMMAND_SEQ};
+
+    #[test]
+    fn the_labels_follow_the_topology() {
+        let d = Labels::default();
+        assert_eq!(d.channels, ["arm/sensor", "arm/estimate", "arm/command"]);
+        assert_eq!(d.hops[0], "driver → estimator");
+        assert_eq!(d.hops[2], "estimator → controller");
+        // A filter between estimator and controller: the controller reads the filter's
+        // estimates, so those are the ones watched.
+        let t = Topology::from_toml(include_str!("../../../config/topology-filter.toml")).unwrap();
+        let f = Labels::of(&t);
+        assert_eq!(
+            f.channels,
+            ["arm/sensor", "arm/estimate/filtered", "arm/command"]
+        );
+        assert_eq!(
+            f.hops[..4],
+            [
+                "driver → filter",
+                "filter compute",
+                "filter → controller",
+                "controller compute"
+            ]
+        );
+    }
 
     fn cycle(m: &mut Model, k: u64, safe: bool, applied: u64, est_ns: u64) {
         let mut s = SensorSample {

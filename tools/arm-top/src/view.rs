@@ -6,7 +6,7 @@ use ratatui::text::Line;
 use ratatui::widgets::{Block, Borders, Paragraph, Row, Table};
 use ratatui::Frame;
 
-use crate::model::{Snapshot, HOPS};
+use crate::model::Snapshot;
 use crate::procs::ProcCpu;
 
 /// What the title line says.
@@ -52,7 +52,7 @@ pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
 
 /// The sample rates per channel, over the last window.
 fn draw_rates(f: &mut Frame<'_>, s: &Snapshot, rates: Rect) {
-    let names = ["arm/sensor", "arm/estimate", "arm/command"];
+    let names = &s.labels.channels;
     // The rate with what it is computed from: the window's samples over its length, and
     // the seqs they cover (received + absent = their number).
     let window_ms = format!("{:.1}", s.window_s * 1e3);
@@ -102,7 +102,7 @@ fn draw_rates(f: &mut Frame<'_>, s: &Snapshot, rates: Rect) {
 
 /// The hop and loop latencies of the last second.
 fn draw_hops(f: &mut Frame<'_>, s: &Snapshot, hops: Rect) {
-    let hop_rows = HOPS.iter().zip(s.spans).map(|(name, sp)| {
+    let hop_rows = s.labels.hops.iter().zip(s.spans).map(|(name, sp)| {
         Row::new([
             name.to_string(),
             num(sp.map(|x| x.p50_us), 1),
@@ -175,7 +175,7 @@ fn draw_cpu(f: &mut Frame<'_>, procs: &[ProcCpu], cpu: Rect) {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use crate::model::{DriverState, Span, Window};
+    use crate::model::{DriverState, Labels, Span, Window};
     use ratatui::backend::TestBackend;
     use ratatui::Terminal;
 
@@ -209,6 +209,7 @@ mod tests {
             missing: [0, 2, 0],
             driver: DriverState::Safe,
             last_seq: Some(4711),
+            labels: Labels::default(),
         };
         let procs = [ProcCpu {
             name: "arm-estimator".into(),
