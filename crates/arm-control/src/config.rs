@@ -317,6 +317,10 @@ pub struct Scenario {
     /// Safety limits of plant and driver.
     #[serde(default)]
     pub safety: SafetyConfig,
+    /// Motion: limits, tolerances and goals (`[motion]`); without it the arm holds the set
+    /// point.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motion: Option<crate::goal::MotionConfig>,
     /// Settings of particular drivers (`[driver.udp]`), read by those drivers only.
     #[serde(
         default,
@@ -513,6 +517,21 @@ impl Scenario {
         .unwrap_or_else(|_| vec![f64::INFINITY; self.n()])
     }
 
+    /// The drive's torque per joint [N m] (n entries): the smallest of the driver's
+    /// `safety.torque_limit_nm` and the actuator's `[plant.actuator] torque_limit_nm`.
+    pub fn drive_torque_limit(&self) -> Vec<f64> {
+        let mut t = self.torque_limit();
+        let a = &self.plant.actuator.torque_limit_nm;
+        if !a.is_empty() {
+            if let Ok(a) = expand_per_link("plant.actuator.torque_limit_nm", a, self.n()) {
+                for (t, a) in t.iter_mut().zip(a) {
+                    *t = t.min(a);
+                }
+            }
+        }
+        t
+    }
+
     /// Per-link position limits [rad] (n entries).
     pub fn position_limit(&self) -> Vec<f64> {
         expand_per_link(
@@ -627,6 +646,26 @@ impl Scenario {
         self.safety.validate(n)?;
         if let Some(udp) = &self.driver.udp {
             udp.validate()?;
+        }
+        self.validate_motion(&speeds)
+    }
+
+    /// `[motion]`: its limits against the arm's, and every goal's shape (what a goal asks
+    /// for is the planner's to judge).
+    fn validate_motion(&self, ndo_speeds: &[f64]) -> Result<(), ConfigError> {
+        let Some(m) = &self.motion else {
+            return Ok(());
+        };
+        let n = self.n();
+        m.limits(
+            n,
+            &self.drive_torque_limit(),
+            &self.position_limit(),
+            ndo_speeds,
+        )?;
+        for (i, g) in m.goals.iter().enumerate() {
+            g.check_shape(n, &format!("motion.goal[{i}]"))
+                .map_err(ConfigError::Motion)?;
         }
         Ok(())
     }

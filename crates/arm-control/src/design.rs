@@ -329,51 +329,93 @@ fn ndo_gain_warnings(
     Ok(warnings)
 }
 
+/// The LQR and observer gains of one linearisation (A, B_u) at state `x`: what
+/// [`Design::new`] computes at the operating point, and what a schedule along a path computes
+/// at each of its points.
+#[derive(Debug, Clone)]
+pub struct PointGains {
+    /// LQR gain (motor-torque convention, see the module docs).
+    pub K: Mat<f64>,
+    /// Relative residual of its Riccati solution.
+    pub lqr_residual: f64,
+    /// Continuous observer gain Gᵀ.
+    pub L: Mat<f64>,
+    /// Discrete observer matrices.
+    pub observer: ObserverMatrices,
+    /// Disturbance input map E at `x`.
+    pub E_f: Mat<f64>,
+}
+
+/// The gains of the scenario's weights for the linearisation (A, B_u) of `model` at `x`.
+#[allow(non_snake_case)] // the paper's symbols
+pub fn gains_at(
+    s: &Scenario,
+    model: &ArmModel,
+    x: &[f64],
+    A: &Mat<f64>,
+    B_u: &Mat<f64>,
+) -> Result<PointGains, DesignError> {
+    let n = s.n();
+    let ns = 4 * n;
+    let dt = s.dt();
+    let gear = model.gear_ratio();
+    let B_tau = Mat::<f64>::from_fn(ns, n, |r, c| B_u[(r, c)] * gear[c]);
+    let q = diag(&s.lqr.q_diag);
+    let r = diag(&s.lqr.r_diag);
+    let design = s.lqr.design;
+    let lqr = match design {
+        LqrDesign::Continuous => linalg::care(A.as_ref(), B_tau.as_ref(), q.as_ref(), r.as_ref()),
+        LqrDesign::Discrete => {
+            let (ad, bd) = linalg::zoh(A.as_ref(), B_tau.as_ref(), dt);
+            linalg::dare(ad.as_ref(), bd.as_ref(), q.as_ref(), r.as_ref())
+        }
+    }
+    .map_err(|source| DesignError::Lqr { design, source })?;
+    let K = lqr.K;
+    // Observer: lqr(Aᵀ, Cᵀ, W, V) gives G (2n x 4n); the observer gain is Gᵀ.
+    let p = 2 * n;
+    let ct = Mat::<f64>::from_fn(ns, p, |r, c| if r == c { 1.0 } else { 0.0 });
+    let w = diag(&s.observer.w_diag);
+    let v = diag(&s.observer.v_diag);
+    let obs = linalg::care(A.transpose(), ct.as_ref(), w.as_ref(), v.as_ref())
+        .map_err(DesignError::Observer)?;
+    let L = obs.K.transpose().to_owned();
+    // Stability of what was designed, stated rather than assumed.
+    check_lqr_stable(design, A, &B_tau, &K, dt)?;
+    let e_f = disturbance_input(model, x);
+    let observer = discretize_observer(
+        A,
+        B_u,
+        &L,
+        s.observer.use_disturbance_estimate.then_some(&e_f),
+        dt,
+    );
+    Ok(PointGains {
+        K,
+        lqr_residual: lqr.residual,
+        L,
+        observer,
+        E_f: e_f,
+    })
+}
+
 impl Design {
     /// Designs everything for a validated scenario.
     pub fn new(s: &Scenario) -> Result<Self, DesignError> {
         let n = s.n();
-        let ns = 4 * n;
         let dt = s.dt();
         let model = ArmModel::new(&s.arm);
         let mut x_op = [0.0; MAX_STATES];
         let mut u_op = [0.0; MAX_LINKS];
         model.equilibrium(&s.setpoint(), &mut x_op, &mut u_op);
         let (A, B_u) = linearize(&model, &x_op);
-        let gear = model.gear_ratio();
-        let B_tau = Mat::<f64>::from_fn(ns, n, |r, c| B_u[(r, c)] * gear[c]);
-        let q = diag(&s.lqr.q_diag);
-        let r = diag(&s.lqr.r_diag);
-        let design = s.lqr.design;
-        let lqr = match design {
-            LqrDesign::Continuous => {
-                linalg::care(A.as_ref(), B_tau.as_ref(), q.as_ref(), r.as_ref())
-            }
-            LqrDesign::Discrete => {
-                let (ad, bd) = linalg::zoh(A.as_ref(), B_tau.as_ref(), dt);
-                linalg::dare(ad.as_ref(), bd.as_ref(), q.as_ref(), r.as_ref())
-            }
-        }
-        .map_err(|source| DesignError::Lqr { design, source })?;
-        let K = lqr.K;
-        // Observer: lqr(Aᵀ, Cᵀ, W, V) gives G (2n x 4n); the observer gain is Gᵀ.
-        let p = 2 * n;
-        let ct = Mat::<f64>::from_fn(ns, p, |r, c| if r == c { 1.0 } else { 0.0 });
-        let w = diag(&s.observer.w_diag);
-        let v = diag(&s.observer.v_diag);
-        let obs = linalg::care(A.transpose(), ct.as_ref(), w.as_ref(), v.as_ref())
-            .map_err(DesignError::Observer)?;
-        let L = obs.K.transpose().to_owned();
-        // Stability of what was designed, stated rather than assumed.
-        check_lqr_stable(design, &A, &B_tau, &K, dt)?;
-        let e_f = disturbance_input(&model, &x_op);
-        let observer = discretize_observer(
-            &A,
-            &B_u,
-            &L,
-            s.observer.use_disturbance_estimate.then_some(&e_f),
-            dt,
-        );
+        let PointGains {
+            K,
+            lqr_residual,
+            L,
+            observer,
+            E_f: e_f,
+        } = gains_at(s, &model, &x_op, &A, &B_u)?;
         let speeds = s.max_joint_speed();
         let ndo_c_bound_paper = paper_bound(&model, &speeds);
         let ndo_c_bound_tight = tight_bound(&model, &speeds);
@@ -388,7 +430,7 @@ impl Design {
             A,
             B_u,
             lqr_gain: K,
-            lqr_residual: lqr.residual,
+            lqr_residual,
             observer_gain: L,
             observer,
             E_f: e_f,

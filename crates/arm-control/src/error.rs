@@ -48,6 +48,10 @@ pub enum ConfigError {
         /// Smallest eigenvalue found.
         min_eigenvalue: f64,
     },
+    /// A `[[motion.goal]]` that is not a goal (no waypoints, wrong lengths, times out of
+    /// order).
+    #[error("{0}")]
+    Motion(String),
     /// A text field longer than allowed.
     #[error("{field} is {len} characters long; at most {max} are allowed")]
     TooLong {

@@ -91,6 +91,77 @@ impl StateObserver {
         self.dy_prev[..2 * n].copy_from_slice(&dy[..2 * n]);
     }
 
+    /// Records the first measurement y_0 about the reference `x_ref` (4n) of its cycle
+    /// (tracking: the deviation coordinates move with the reference).
+    pub fn start_about(&mut self, y0: &[f64], x_ref: &[f64]) {
+        for i in 0..2 * self.n {
+            self.dy_prev[i] = y0[i] - x_ref[i];
+        }
+    }
+
+    /// One update in deviation coordinates about a moving reference: as [`Self::step`], with
+    /// x_op replaced by the reference state `x_ref` of cycle k, u_op by the reference torque
+    /// `u_ref_prev` of cycle k − 1, and the matrix a blend of two design points:
+    /// `(1 − alpha) w[0] z[0] + alpha w[1] z[1]`, where z differs between them only in the
+    /// NDO estimate `f_prev[p]` (each point's disturbance input is exact at its own
+    /// posture). `alpha = 0` uses `w[0]` alone.
+    #[inline]
+    pub fn step_about(
+        &mut self,
+        y: &[f64],
+        u_prev: &[f64],
+        f_prev: [&[f64]; 2],
+        (x_ref, u_ref_prev): (&[f64], &[f64]),
+        w: [&[f64]; 2],
+        alpha: f64,
+    ) {
+        let n = self.n;
+        let ns = 4 * n;
+        let z = &mut self.z;
+        z[..ns].copy_from_slice(&self.dx[..ns]);
+        for i in 0..n {
+            z[ns + i] = u_prev[i] - u_ref_prev[i];
+        }
+        let mut dy = [0.0; 2 * MAX_LINKS];
+        for i in 0..2 * n {
+            dy[i] = y[i] - x_ref[i];
+            z[ns + n + i] = self.dy_prev[i];
+            z[ns + 3 * n + i] = dy[i];
+        }
+        let cols = self.cols;
+        let f0 = ns + 5 * n;
+        let fc = self.f_cols;
+        let mut out = [0.0; MAX_STATES];
+        for (p, weight) in [(0, 1.0 - alpha), (1, alpha)] {
+            if weight == 0.0 && p == 1 {
+                break;
+            }
+            z[f0..f0 + fc].copy_from_slice(&f_prev[p][..fc]);
+            for (r, o) in out[..ns].iter_mut().enumerate() {
+                let row = &w[p][r * cols..(r + 1) * cols];
+                let mut acc = 0.0;
+                for (a, b) in row.iter().zip(&z[..cols]) {
+                    acc += a * b;
+                }
+                *o = if p == 0 && alpha == 0.0 {
+                    acc
+                } else {
+                    *o + weight * acc
+                };
+            }
+        }
+        self.dx[..ns].copy_from_slice(&out[..ns]);
+        self.dy_prev[..2 * n].copy_from_slice(&dy[..2 * n]);
+    }
+
+    /// The estimate x̂_k = x_ref + δx̂ about the reference `x_ref` (4n) into `out`.
+    #[inline]
+    pub fn estimate_about(&self, x_ref: &[f64], out: &mut [f64; MAX_STATES]) {
+        for i in 0..4 * self.n {
+            out[i] = self.dx[i] + x_ref[i];
+        }
+    }
+
     /// Takes over `old`'s estimate (a live change swapped in a new design): the same x̂ and
     /// y_{k−1}, re-expressed about this design's operating point. Allocates nothing.
     pub fn take_state_from(&mut self, old: &StateObserver) {

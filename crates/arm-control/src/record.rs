@@ -35,6 +35,8 @@ pub struct CycleRecord {
     pub dq_l: [f64; MAX_LINKS],
     /// True motor speeds [rad/s].
     pub dq_a: [f64; MAX_LINKS],
+    /// Link reference q_d(t_k) [rad] the controller tracked (runs with `[motion]`).
+    pub qd: [f64; MAX_LINKS],
 }
 
 impl Default for CycleRecord {
@@ -54,6 +56,7 @@ impl Default for CycleRecord {
             u: z,
             dq_l: z,
             dq_a: z,
+            qd: z,
         }
     }
 }
@@ -67,6 +70,8 @@ pub struct RunRecord {
     pub rate_hz: f64,
     /// Whether NDO compensation was on.
     pub ndo: bool,
+    /// Whether the run tracked a motion reference (`run.csv` then has `qd` columns).
+    pub reference: bool,
     /// One record per cycle.
     pub records: Vec<CycleRecord>,
 }
@@ -89,6 +94,31 @@ impl RunRecord {
             }
         }
         out
+    }
+
+    /// Per link: RMS and largest |q_L − q_d| [rad] over `t0 <= t <= t1` (NaN when a sample
+    /// there is not finite).
+    pub fn tracking_error(&self, t0: f64, t1: f64) -> (Vec<f64>, Vec<f64>) {
+        let n = self.n;
+        let (mut sq, mut max, mut count) = (vec![0.0f64; n], vec![0.0f64; n], 0usize);
+        for r in self.records.iter().filter(|r| r.t >= t0 && r.t <= t1) {
+            for i in 0..n {
+                let e = (r.q_l[i] - r.qd[i]).abs();
+                if e.is_finite() && !max[i].is_nan() {
+                    max[i] = max[i].max(e);
+                    sq[i] += e * e;
+                } else {
+                    max[i] = f64::NAN;
+                    sq[i] = f64::NAN;
+                }
+            }
+            count += 1;
+        }
+        let rms = sq
+            .iter()
+            .map(|s| (s / count.max(1) as f64).sqrt())
+            .collect();
+        (rms, max)
     }
 
     /// Per channel (links then motors): RMS of f - f_hat over the last `window_s` seconds.
@@ -134,6 +164,7 @@ mod tests {
             n: 2,
             rate_hz: 1.0,
             ndo: true,
+            reference: false,
             records,
         }
     }

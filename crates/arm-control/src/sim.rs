@@ -7,9 +7,11 @@
 
 use crate::config::Scenario;
 use crate::design::{Design, DesignError};
+use crate::motion::{MotionError, Tracking};
 use crate::record::{CycleRecord, RunRecord};
 use crate::stack::{Controller, Estimator, Plant};
 use shared_types::MAX_LINKS;
+use std::sync::Arc;
 
 /// Fills the plant-side fields of a record: t, seq, the *measured* positions (what the
 /// simulated driver publishes and logs, so a multi-process run writes the same run.csv), the
@@ -31,18 +33,45 @@ pub fn plant_fields(plant: &Plant, r: &mut CycleRecord) {
     r.f_a[..n].copy_from_slice(&f[n..2 * n]);
 }
 
-/// Runs the scenario with NDO compensation on or off (the NDO runs and reports either way).
-pub fn simulate(s: &Scenario, ndo: bool) -> Result<RunRecord, DesignError> {
-    let d = Design::new(s)?;
-    Ok(simulate_with(s, &d, ndo))
+/// Why a scenario cannot be simulated.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// Its design failed.
+    #[error(transparent)]
+    Design(#[from] DesignError),
+    /// Its motion was refused.
+    #[error(transparent)]
+    Motion(#[from] MotionError),
 }
 
-/// Runs the scenario on an existing design.
+/// Runs the scenario with NDO compensation on or off (the NDO runs and reports either way).
+pub fn simulate(s: &Scenario, ndo: bool) -> Result<RunRecord, SimError> {
+    let d = Design::new(s)?;
+    let tracking = Tracking::of_scenario(s, &d)?.map(Arc::new);
+    Ok(simulate_tracking(s, &d, tracking, ndo))
+}
+
+/// Runs the scenario on an existing design, without its motion.
 pub fn simulate_with(s: &Scenario, d: &Design, ndo: bool) -> RunRecord {
+    simulate_tracking(s, d, None, ndo)
+}
+
+/// Runs the scenario on an existing design and its motion (`None`: holding the set point).
+pub fn simulate_tracking(
+    s: &Scenario,
+    d: &Design,
+    tracking: Option<Arc<Tracking>>,
+    ndo: bool,
+) -> RunRecord {
     let n = s.n();
     let mut plant = Plant::new(s);
     let mut est = Estimator::new(d, s);
     let mut ctl = Controller::new(d, ndo);
+    let reference = tracking.is_some();
+    if let Some(t) = tracking {
+        est = est.with_tracking(t.clone());
+        ctl = ctl.with_tracking(t);
+    }
     let cycles = s.cycles();
     let mut records = Vec::with_capacity(cycles as usize);
     let mut u_prev = [0.0; MAX_LINKS];
@@ -53,13 +82,19 @@ pub fn simulate_with(s: &Scenario, d: &Design, ndo: bool) -> RunRecord {
         let mut y = [0.0; 2 * MAX_LINKS];
         y[..n].copy_from_slice(&r.q_l[..n]);
         y[n..2 * n].copy_from_slice(&r.q_a[..n]);
-        let e = est.step(&y[..2 * n], &u_prev[..n]);
+        let k = plant.cycle();
+        let e = est.step_at(k, &y[..2 * n], &u_prev[..n]);
         r.dq_l_hat[..n].copy_from_slice(&e.x_tilde[2 * n..3 * n]);
         r.dq_a_hat[..n].copy_from_slice(&e.x_tilde[3 * n..4 * n]);
         r.fhat_l[..n].copy_from_slice(&e.f_hat[..n]);
         r.fhat_a[..n].copy_from_slice(&e.f_hat[n..2 * n]);
-        let c = ctl.step(&e.x_tilde, &e.f_hat);
+        let c = *ctl.step_at(k, &e.x_tilde, &e.f_hat);
         r.u[..n].copy_from_slice(&c.u[..n]);
+        if reference {
+            for j in 0..n {
+                r.qd[j] = ctl.reference().r.q[j][0];
+            }
+        }
         plant.step(&c.u[..n]);
         // What the drive reports it applied (its own torque limit), as the driver SDK does.
         plant.accepted_torque(&c.u[..n], &mut u_prev[..n]);
@@ -69,6 +104,7 @@ pub fn simulate_with(s: &Scenario, d: &Design, ndo: bool) -> RunRecord {
         n,
         rate_hz: s.timing.rate_hz,
         ndo,
+        reference,
         records,
     }
 }

@@ -10,11 +10,13 @@ use crate::config::Scenario;
 use crate::design::Design;
 use crate::disturbance::Profile;
 use crate::model::{ArmModel, Rk4};
+use crate::motion::{RefNow, Tracking};
 use crate::ndo::Ndo;
 use crate::observer::StateObserver;
 use crate::realism::{Actuator, Encoders, Friction};
 use crate::MAX_STATES;
 use shared_types::MAX_LINKS;
+use std::sync::Arc;
 
 /// Simulated actual arm: RK4 substeps per period, torque held, disturbances applied, and the
 /// configured encoders, friction and actuator of [`crate::realism`] (each skipped when off).
@@ -158,6 +160,11 @@ pub struct Estimator {
     m_scratch: crate::model::SmallMat,
     /// Whether the observer takes f̂ (`observer.use_disturbance_estimate`).
     feeds_f_hat: bool,
+    /// The reference it estimates about, with its gains along the path (motion).
+    tracking: Option<Arc<Tracking>>,
+    /// The reference of the current cycle, and the torque reference of the last one.
+    now: RefNow,
+    u_ref_prev: [f64; MAX_LINKS],
     /// Number of cycles whose input was replaced by the last good one.
     pub invalid_inputs: u64,
 }
@@ -186,8 +193,22 @@ impl Estimator {
             },
             m_scratch: [[0.0; MAX_LINKS]; MAX_LINKS],
             feeds_f_hat: d.observer.f_cols > 0,
+            tracking: None,
+            now: RefNow::default(),
+            u_ref_prev: d.u_op,
             invalid_inputs: 0,
         }
+    }
+
+    /// This estimator observing about the reference of `t` (see [`Self::step_at`]).
+    pub fn with_tracking(mut self, t: Arc<Tracking>) -> Self {
+        self.tracking = Some(t);
+        self
+    }
+
+    /// The reference of the last cycle stepped with [`Self::step_at`].
+    pub fn reference(&self) -> &RefNow {
+        &self.now
     }
 
     /// The observer's model is linear about q_op, where a link torque f accelerates the links by
@@ -196,6 +217,12 @@ impl Estimator {
     /// Without it the loop with the f̂-fed observer loses stability far from q_op (at the
     /// paper's x(0) already for c ≈ 90, against c ≈ 320 at q_op; see `tuning`).
     fn at_op_point(&mut self, f: &mut [f64; 2 * MAX_LINKS]) {
+        let m_op = self.m_op;
+        self.at_point(&m_op, f);
+    }
+
+    /// [`Self::at_op_point`] for a design point whose M is `m_op`.
+    fn at_point(&mut self, m_op: &crate::model::SmallMat, f: &mut [f64; 2 * MAX_LINKS]) {
         let n = self.n;
         let m = &mut self.m_scratch;
         self.model.mass_matrix(&self.y_good[..n], m);
@@ -203,7 +230,7 @@ impl Estimator {
         z[..n].copy_from_slice(&f[..n]);
         crate::model::cholesky_solve(n, m, &mut z);
         for i in 0..n {
-            f[i] = (0..n).map(|c| self.m_op[i][c] * z[c]).sum();
+            f[i] = (0..n).map(|c| m_op[i][c] * z[c]).sum();
         }
     }
 
@@ -220,11 +247,57 @@ impl Estimator {
         self.y_good = old.y_good;
         self.u_good = old.u_good;
         self.invalid_inputs = old.invalid_inputs;
+        self.tracking = old.tracking.clone();
+        self.now = old.now;
+        self.u_ref_prev = old.u_ref_prev;
     }
 
-    /// One cycle with measurement `y` = [q_L; q_a] (2n) at t_k and the torque `u_prev` (n)
-    /// applied over [t_{k−1}, t_k). The first call initialises (x̂ = x̂(0), f̂ = 0).
-    pub fn step(&mut self, y: &[f64], u_prev: &[f64]) -> &Estimate {
+    /// Cycle `k` (the driver's tick): [`Self::step`] about the reference of that cycle when
+    /// tracking, else `step` itself.
+    pub fn step_at(&mut self, k: u64, y: &[f64], u_prev: &[f64]) -> &Estimate {
+        let Some(tr) = self.tracking.clone() else {
+            return self.step(y, u_prev);
+        };
+        if !self.take_input(y, u_prev) {
+            return &self.last;
+        }
+        let n = self.n;
+        tr.at(k, &mut self.now);
+        let (x_ref, blend) = (self.now.r.x, self.now.blend);
+        if self.started {
+            let sched = tr.schedule();
+            let (p0, p1) = (
+                sched.point(blend.i),
+                sched.point((blend.i + 1).min(sched.points().len() - 1)),
+            );
+            let (mut f0, mut f1) = (self.last.f_hat, self.last.f_hat);
+            if self.feeds_f_hat {
+                self.at_point(&p0.m_op, &mut f0);
+                if blend.alpha > 0.0 {
+                    self.at_point(&p1.m_op, &mut f1);
+                }
+            }
+            self.observer.step_about(
+                &self.y_good[..2 * n],
+                &self.u_good[..n],
+                [&f0, &f1],
+                (&x_ref, &self.u_ref_prev),
+                [&p0.w, &p1.w],
+                blend.alpha,
+            );
+        } else {
+            self.observer.start_about(&self.y_good[..2 * n], &x_ref);
+        }
+        self.u_ref_prev = self.now.r.u;
+        self.started = true;
+        let e = &mut self.last;
+        self.observer.estimate_about(&x_ref, &mut e.x_hat);
+        self.finish_step();
+        &self.last
+    }
+
+    /// Takes a cycle's input if it is finite (else counts and flags it): whether it did.
+    fn take_input(&mut self, y: &[f64], u_prev: &[f64]) -> bool {
         let n = self.n;
         let bad = y[..2 * n]
             .iter()
@@ -234,10 +307,32 @@ impl Estimator {
             // Degrade, don't propagate: keep the last estimate, count, flag.
             self.invalid_inputs += 1;
             self.last.invalid_input = true;
-            return &self.last;
+            return false;
         }
         self.y_good[..2 * n].copy_from_slice(&y[..2 * n]);
         self.u_good[..n].copy_from_slice(&u_prev[..n]);
+        true
+    }
+
+    /// x̃ from the measurement and x̂'s speeds, then the NDO.
+    fn finish_step(&mut self) {
+        let n = self.n;
+        let e = &mut self.last;
+        e.x_tilde[..2 * n].copy_from_slice(&self.y_good[..2 * n]);
+        let (pos, vel) = e.x_tilde.split_at_mut(2 * n);
+        vel[..2 * n].copy_from_slice(&e.x_hat[2 * n..4 * n]);
+        self.ndo
+            .step(pos, &vel[..2 * n], &self.u_good[..n], &mut e.f_hat);
+        e.invalid_input = false;
+    }
+
+    /// One cycle with measurement `y` = [q_L; q_a] (2n) at t_k and the torque `u_prev` (n)
+    /// applied over [t_{k−1}, t_k). The first call initialises (x̂ = x̂(0), f̂ = 0).
+    pub fn step(&mut self, y: &[f64], u_prev: &[f64]) -> &Estimate {
+        let n = self.n;
+        if !self.take_input(y, u_prev) {
+            return &self.last;
+        }
         if self.started {
             // f̂_{k−1}: the estimate of the last good cycle.
             let mut f_in = self.last.f_hat;
@@ -252,12 +347,7 @@ impl Estimator {
         self.started = true;
         let e = &mut self.last;
         self.observer.estimate(&mut e.x_hat);
-        e.x_tilde[..2 * n].copy_from_slice(&self.y_good[..2 * n]);
-        let (pos, vel) = e.x_tilde.split_at_mut(2 * n);
-        vel[..2 * n].copy_from_slice(&e.x_hat[2 * n..4 * n]);
-        self.ndo
-            .step(pos, &vel[..2 * n], &self.u_good[..n], &mut e.f_hat);
-        e.invalid_input = false;
+        self.finish_step();
         &self.last
     }
 }
@@ -284,6 +374,9 @@ pub struct Controller {
     /// Whether the NDO estimate is subtracted (eq. 19).
     pub compensation: bool,
     last: Command,
+    /// The reference it tracks, with its gains along the path (motion).
+    tracking: Option<Arc<Tracking>>,
+    now: RefNow,
     /// Number of cycles whose estimate was not finite.
     pub invalid_inputs: u64,
 }
@@ -313,8 +406,83 @@ impl Controller {
                 u_c: [0.0; MAX_LINKS],
                 invalid_input: false,
             },
+            tracking: None,
+            now: RefNow::default(),
             invalid_inputs: 0,
         }
+    }
+
+    /// This controller tracking the reference of `t` (see [`Self::step_at`]).
+    pub fn with_tracking(mut self, t: Arc<Tracking>) -> Self {
+        self.tracking = Some(t);
+        self
+    }
+
+    /// The reference of the last cycle stepped with [`Self::step_at`] (the hold at the set
+    /// point without motion).
+    pub fn reference(&self) -> &RefNow {
+        &self.now
+    }
+
+    /// Whether it tracks a reference.
+    pub fn is_tracking(&self) -> bool {
+        self.tracking.is_some()
+    }
+
+    /// Cycle `k` (the driver's tick) on x̃ (4n) and f̂ (2n): when tracking,
+    /// `u = u_d + N (−K(t) (x̃ − x_d))` with the reference and gains of cycle k, minus f̂ as in
+    /// eq. (19); else [`Self::step`].
+    #[inline]
+    pub fn step_at(&mut self, k: u64, x_tilde: &[f64], f_hat: &[f64]) -> &Command {
+        let Some(tr) = self.tracking.clone() else {
+            return self.step(x_tilde, f_hat);
+        };
+        let n = self.n;
+        let ns = 4 * n;
+        if x_tilde[..ns]
+            .iter()
+            .chain(&f_hat[..2 * n])
+            .any(|v| !v.is_finite())
+        {
+            self.invalid_inputs += 1;
+            self.last.invalid_input = true;
+            return &self.last;
+        }
+        tr.at(k, &mut self.now);
+        let sched = tr.schedule();
+        let b = self.now.blend;
+        let (k0, k1) = (
+            &sched.point(b.i).k,
+            &sched.point((b.i + 1).min(sched.points().len() - 1)).k,
+        );
+        let mut e = [0.0; MAX_STATES];
+        for i in 0..ns {
+            e[i] = x_tilde[i] - self.now.r.x[i];
+        }
+        let c = &mut self.last;
+        for r in 0..n {
+            let dot = |k: &[f64]| -> f64 {
+                let row = &k[r * ns..(r + 1) * ns];
+                let mut tau = 0.0;
+                for (a, b) in row.iter().zip(&e[..ns]) {
+                    tau -= a * b;
+                }
+                tau
+            };
+            let tau = if b.alpha == 0.0 {
+                dot(k0)
+            } else {
+                (1.0 - b.alpha) * dot(k0) + b.alpha * dot(k1)
+            };
+            c.u_c[r] = self.now.r.u[r] + self.gear[r] * tau;
+            c.u[r] = if self.compensation {
+                c.u_c[r] - f_hat[r] - f_hat[n + r]
+            } else {
+                c.u_c[r]
+            };
+        }
+        c.invalid_input = false;
+        &self.last
     }
 
     /// Takes over `old`'s last command and counts when a live change swaps this controller (a
@@ -322,6 +490,8 @@ impl Controller {
     pub fn take_state_from(&mut self, old: &Controller) {
         self.last = old.last;
         self.invalid_inputs = old.invalid_inputs;
+        self.tracking = old.tracking.clone();
+        self.now = old.now;
     }
 
     /// One cycle on x̃ (4n) and f̂ (2n).

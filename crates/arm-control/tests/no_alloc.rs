@@ -5,9 +5,11 @@
 
 use arm_control::config::Scenario;
 use arm_control::design::Design;
+use arm_control::motion::Tracking;
 use arm_control::stack::{Controller, Estimator, Plant};
 use arm_loop_alloc::{loop_thread_allocations, mark_loop_thread, LoopCounting};
 use shared_types::MAX_LINKS;
+use std::sync::Arc;
 
 /// Counts per thread: another thread of the test process (the harness's main thread, when it
 /// first blocks for the result) may allocate while a window is open, on a host that delays
@@ -35,7 +37,12 @@ fn realistic() -> Scenario {
 // One test: the allocator's counters are global, a second test running alongside would count.
 #[test]
 fn plant_estimator_and_controller_steps_do_not_allocate() {
-    for s in [Scenario::paper_two_link(), realistic()] {
+    let tracking = Scenario::load(Some(
+        &std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../../config/paper_tracking.toml"),
+    ))
+    .unwrap();
+    for s in [Scenario::paper_two_link(), realistic(), tracking] {
         cycles_do_not_allocate(s);
     }
 }
@@ -46,14 +53,25 @@ fn cycles_do_not_allocate(s: Scenario) {
     let mut plant = Plant::new(&s);
     let mut est = Estimator::new(&d, &s);
     let mut ctl = Controller::new(&d, true);
+    // With motion: the reference, its feed-forward and the scheduled gains on every cycle.
+    if let Some(t) = Tracking::of_scenario(&s, &d).unwrap() {
+        let t = Arc::new(t);
+        est = est.with_tracking(t.clone());
+        ctl = ctl.with_tracking(t);
+        // Into the moving part of the path (its first move starts at 3 s).
+        for _ in 0..3500 {
+            plant.step(&[0.0, 0.0]);
+        }
+    }
     let mut u = [0.0; MAX_LINKS];
     let mut y = [0.0; 2 * MAX_LINKS];
     let mut f = [0.0; 2 * MAX_LINKS];
     let mut cycle = |plant: &mut Plant, est: &mut Estimator, ctl: &mut Controller| {
         plant.measure(&mut y);
         plant.disturbance(&mut f);
-        let e = est.step(&y[..2 * n], &u[..n]);
-        let c = ctl.step(&e.x_tilde, &e.f_hat);
+        let k = plant.cycle();
+        let e = est.step_at(k, &y[..2 * n], &u[..n]);
+        let c = ctl.step_at(k, &e.x_tilde, &e.f_hat);
         u = c.u;
         plant.step(&u[..n]);
     };

@@ -8,7 +8,8 @@
 //! ```
 //!
 //! (one line, no spaces) — the columns the paper's figures need, then the sample sequence
-//! number and the true speeds. Every `f64` is written as the shortest decimal string that
+//! number and the true speeds; a run that tracked a motion reference adds `,qd1..qdn`, the
+//! link reference. Every `f64` is written as the shortest decimal string that
 //! parses back to the same bits (Ryu: `1.0`, `0.001`, `1e-7`, `-0.0`, `NaN`, `inf`), so equal
 //! numbers always give equal bytes and [`read_run_csv`] restores a [`RunRecord`] exactly
 //! (except NaN payloads). Lines end with `\n`.
@@ -34,6 +35,7 @@ enum Field {
     U,
     DqL,
     DqA,
+    Qd,
 }
 
 impl Field {
@@ -50,6 +52,7 @@ impl Field {
             Field::U => &r.u,
             Field::DqL => &r.dq_l,
             Field::DqA => &r.dq_a,
+            Field::Qd => &r.qd,
         }
     }
 
@@ -66,6 +69,7 @@ impl Field {
             Field::U => &mut r.u,
             Field::DqL => &mut r.dq_l,
             Field::DqA => &mut r.dq_a,
+            Field::Qd => &mut r.qd,
         }
     }
 }
@@ -86,6 +90,9 @@ const MAIN_GROUPS: [(&str, &str, Field); 9] = [
 
 /// Column groups after `seq`.
 const EXTRA_GROUPS: [(&str, &str, Field); 2] = [("dqL", "", Field::DqL), ("dqa", "", Field::DqA)];
+
+/// The reference's column group, last, in runs with motion.
+const REFERENCE_GROUP: [(&str, &str, Field); 1] = [("qd", "", Field::Qd)];
 
 /// Why `run.csv` could not be read.
 #[derive(Debug, thiserror::Error)]
@@ -148,6 +155,13 @@ pub fn csv_header(n: usize) -> String {
     h
 }
 
+/// The header of a run with a motion reference: [`csv_header`] and `qd1..qdn`.
+pub fn csv_header_with_reference(n: usize) -> String {
+    let mut h = csv_header(n);
+    push_group(&mut h, &REFERENCE_GROUP, n);
+    h
+}
+
 /// Writes `run` as `run.csv` to `path` (created or truncated). See the [module docs](self).
 ///
 /// Fails with `InvalidInput` if `run.n` is 0 or above [`MAX_LINKS`].
@@ -162,7 +176,12 @@ pub fn write_run_csv(path: &Path, run: &RunRecord) -> io::Result<()> {
 pub fn write_run_csv_to<W: Write>(w: &mut W, run: &RunRecord) -> io::Result<()> {
     let n = run.n;
     check_n(n)?;
-    w.write_all(csv_header(n).as_bytes())?;
+    let header = if run.reference {
+        csv_header_with_reference(n)
+    } else {
+        csv_header(n)
+    };
+    w.write_all(header.as_bytes())?;
     w.write_all(b"\n")?;
     let mut num = zmij::Buffer::new();
     let mut int = itoa_buf::Buffer::new();
@@ -176,7 +195,12 @@ pub fn write_run_csv_to<W: Write>(w: &mut W, run: &RunRecord) -> io::Result<()> 
         }
         w.write_all(b",")?;
         w.write_all(int.format(r.seq))?;
-        for (_, _, field) in &EXTRA_GROUPS {
+        let tail: &[(&str, &str, Field)] = if run.reference {
+            &[EXTRA_GROUPS[0], EXTRA_GROUPS[1], REFERENCE_GROUP[0]]
+        } else {
+            &EXTRA_GROUPS
+        };
+        for (_, _, field) in tail {
             for &x in &field.get(r)[..n] {
                 w.write_all(b",")?;
                 w.write_all(num.format(x).as_bytes())?;
@@ -219,7 +243,7 @@ enum Target {
     Arr(Field, usize),
 }
 
-fn layout(n: usize, with_extra: bool) -> Vec<Target> {
+fn layout(n: usize, with_extra: bool, with_reference: bool) -> Vec<Target> {
     let mut v = vec![Target::T];
     for (_, _, f) in &MAIN_GROUPS {
         v.extend((0..n).map(|i| Target::Arr(*f, i)));
@@ -230,17 +254,27 @@ fn layout(n: usize, with_extra: bool) -> Vec<Target> {
             v.extend((0..n).map(|i| Target::Arr(*f, i)));
         }
     }
+    if with_reference {
+        v.extend((0..n).map(|i| Target::Arr(Field::Qd, i)));
+    }
     v
 }
 
-/// Recognises the header: returns (n, whether the `seq,dqL..,dqa..` columns are present).
-fn parse_header(header: &str) -> Result<(usize, bool), CsvError> {
+/// Recognises the header: (n, whether the `seq,dqL..,dqa..` columns are present, whether
+/// the `qd..` ones are).
+fn parse_header(header: &str) -> Result<(usize, bool, bool), CsvError> {
     let cols = header.split(',').count();
+    if cols >= 14 && (cols - 2).is_multiple_of(12) {
+        let n = (cols - 2) / 12;
+        if n <= MAX_LINKS && header == csv_header_with_reference(n) {
+            return Ok((n, true, true));
+        }
+    }
     // With the extra columns: 11 n + 2; without (older files): 9 n + 1.
     if cols >= 13 && (cols - 2).is_multiple_of(11) {
         let n = (cols - 2) / 11;
         if n <= MAX_LINKS && header == csv_header(n) {
-            return Ok((n, true));
+            return Ok((n, true, false));
         }
     }
     if cols >= 10 && (cols - 1).is_multiple_of(9) {
@@ -248,7 +282,7 @@ fn parse_header(header: &str) -> Result<(usize, bool), CsvError> {
         let mut base = String::from("t");
         push_group(&mut base, &MAIN_GROUPS, n);
         if n <= MAX_LINKS && header == base {
-            return Ok((n, false));
+            return Ok((n, false, false));
         }
     }
     let shown: String = header.chars().take(120).collect();
@@ -275,8 +309,8 @@ pub fn parse_run_csv(text: &str) -> Result<RunRecord, CsvError> {
     let header = lines
         .next()
         .ok_or_else(|| CsvError::Header("empty file".into()))?;
-    let (n, with_extra) = parse_header(header)?;
-    let targets = layout(n, with_extra);
+    let (n, with_extra, reference) = parse_header(header)?;
+    let targets = layout(n, with_extra, reference);
     let mut records = Vec::with_capacity(text.len() / (targets.len() * 12).max(1));
     for (idx, line) in lines.enumerate() {
         if line.is_empty() {
@@ -318,6 +352,7 @@ pub fn parse_run_csv(text: &str) -> Result<RunRecord, CsvError> {
         n,
         rate_hz,
         ndo: false,
+        reference,
         records,
     })
 }
@@ -406,6 +441,7 @@ mod tests {
             n,
             rate_hz: 1000.0,
             ndo: false,
+            reference: false,
             records,
         }
     }
@@ -489,6 +525,7 @@ mod tests {
             n: 17,
             rate_hz: 1.0,
             ndo: true,
+            reference: false,
             records: vec![],
         };
         assert!(write_run_csv_to(&mut Vec::new(), &run).is_err());
@@ -507,7 +544,7 @@ mod tests {
                     *x = *it.next().unwrap_or(&0.0);
                 }
             }
-            let run = RunRecord { n: 2, rate_hz: 0.0, ndo: false, records: vec![r] };
+            let run = RunRecord { n: 2, rate_hz: 0.0, ndo: false, reference: false, records: vec![r] };
             let mut out = Vec::new();
             write_run_csv_to(&mut out, &run).unwrap();
             let back = parse_run_csv(std::str::from_utf8(&out).unwrap()).unwrap();

@@ -858,6 +858,7 @@ mod tests {
             n,
             rate_hz: rate,
             ndo,
+            reference: false,
             records,
         }
     }

@@ -412,6 +412,7 @@ mod tests {
             n: 2,
             rate_hz: 100.0,
             ndo: true,
+            reference: false,
             records,
         }
     }

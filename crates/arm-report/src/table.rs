@@ -353,6 +353,7 @@ mod tests {
             n: 2,
             rate_hz: 1000.0,
             ndo,
+            reference: false,
             records: Vec::new(),
         };
         let design = DesignInfo {

@@ -78,6 +78,8 @@ pub struct ControllerRow {
     pub u: [f64; MAX_LINKS],
     /// LQR part u_c (n) [N m].
     pub u_c: [f64; MAX_LINKS],
+    /// Link reference q_d it tracked (n) [rad]: the set point without motion.
+    pub qd: [f64; MAX_LINKS],
     /// Compute time of the controller step [ns].
     pub compute_ns: u64,
 }
@@ -88,6 +90,7 @@ impl ControllerRow {
         let mut h = String::from("seq");
         push_columns(&mut h, &["u", "u_c"], n);
         h.push_str(",compute_ns");
+        push_columns(&mut h, &["qd"], n);
         h
     }
 
@@ -97,6 +100,7 @@ impl ControllerRow {
         out.push_str(itoa::Buffer::new().format(r.seq));
         push_values(out, r.u[..n].iter().chain(&r.u_c[..n]));
         push_ints(out, [r.compute_ns]);
+        push_values(out, r.qd[..n].iter());
     }
 }
 

@@ -16,12 +16,14 @@ use anyhow::{Context, Result};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::live::{listing, LiveParam};
+use arm_control::motion::Tracking;
 use arm_control::stack::Controller;
 use arm_schema::Role;
 use arm_stage::params::{ParamSet, Prepared};
 use arm_stage::records::ControllerRow;
 use arm_stage::Stage;
 use shared_types::{SampleHeader, StateEstimate, TorqueCommand, MAX_LINKS};
+use std::sync::Arc;
 use tracing::{info, warn};
 
 /// NDO compensation switch (`--ndo on|off`).
@@ -83,6 +85,8 @@ pub struct ControllerTask {
     injections: Vec<Injection>,
     /// What it was built from, where live changes start.
     params: ControllerParams,
+    /// The set point, logged as the reference when there is no motion.
+    setpoint: [f64; MAX_LINKS],
 }
 
 /// The controller's live parameters: the scenario (with the compensation setting it runs)
@@ -91,6 +95,17 @@ pub struct ControllerTask {
 pub struct ControllerParams {
     scenario: Scenario,
     design: Design,
+    /// The scenario's motion, which every controller it builds tracks.
+    tracking: Option<Arc<Tracking>>,
+}
+
+/// The controller of `d`, tracking `tracking`'s reference if there is one.
+fn build(d: &Design, compensation: bool, tracking: Option<&Arc<Tracking>>) -> Controller {
+    let ctl = Controller::new(d, compensation);
+    match tracking {
+        Some(t) => ctl.with_tracking(t.clone()),
+        None => ctl,
+    }
 }
 
 /// What the controller's loop swaps in for a live change: the controller of the new design
@@ -110,7 +125,11 @@ impl ParamSet for ControllerParams {
 
     fn prepare(&self, name: &str, value: &str) -> Result<Prepared<Self>, String> {
         let c = LiveParam::change(&self.scenario, name, value).map_err(|e| e.to_string())?;
-        let ctl = Controller::new(&c.design, c.scenario.ndo.compensation);
+        let ctl = build(
+            &c.design,
+            c.scenario.ndo.compensation,
+            self.tracking.as_ref(),
+        );
         Ok(Prepared {
             notes: String::new(),
             tuning: Box::new(ControllerTuning {
@@ -123,6 +142,7 @@ impl ParamSet for ControllerParams {
             next: Self {
                 scenario: c.scenario,
                 design: c.design,
+                tracking: self.tracking.clone(),
             },
         })
     }
@@ -140,7 +160,21 @@ impl ControllerTask {
         rearm: bool,
         injections: Vec<Injection>,
     ) -> Self {
-        let ctl = Controller::new(d, compensation);
+        Self::tracking(s, d, None, compensation, rearm, injections)
+    }
+
+    /// [`Self::new`], tracking the reference of `tracking` (the scenario's motion).
+    pub fn tracking(
+        s: &Scenario,
+        d: &Design,
+        tracking: Option<Arc<Tracking>>,
+        compensation: bool,
+        rearm: bool,
+        injections: Vec<Injection>,
+    ) -> Self {
+        let ctl = build(d, compensation, tracking.as_ref());
+        let mut setpoint = [0.0; MAX_LINKS];
+        setpoint[..d.n].copy_from_slice(&d.x_op[..d.n]);
         let mut scenario = s.clone();
         scenario.ndo.compensation = compensation;
         Self {
@@ -154,7 +188,9 @@ impl ControllerTask {
             params: ControllerParams {
                 scenario,
                 design: d.clone(),
+                tracking,
             },
+            setpoint,
         }
     }
 
@@ -166,8 +202,24 @@ impl ControllerTask {
         let compensation = options.ndo.map_or(s.ndo.compensation, |v| v == OnOff::On);
         let injections = parse_injections(&options.inject_invalid_for_test)?;
         let rearm = options.rearm;
-        info!(n = s.n(), compensation, rearm, "controller designed");
-        Ok(Self::new(&s, &d, compensation, rearm, injections))
+        let tracking = Tracking::of_scenario(&s, &d)
+            .context("planning the scenario's motion")?
+            .map(Arc::new);
+        info!(
+            n = s.n(),
+            compensation,
+            rearm,
+            goals = tracking.as_ref().map_or(0, |t| t.goals().len()),
+            "controller designed"
+        );
+        Ok(Self::tracking(
+            &s,
+            &d,
+            tracking,
+            compensation,
+            rearm,
+            injections,
+        ))
     }
 
     /// Whether the NDO compensation is on.
@@ -208,7 +260,7 @@ impl Stage for ControllerTask {
         // A flagged estimate is not computed with at all; the maths refuses a non-finite one
         // (and would hold its last command), and an overflow shows in the result.
         let invalid = e.header.has(StateEstimate::FLAG_INVALID_INPUT) || {
-            let c = self.ctl.step(&x_tilde[..4 * n], &f_hat[..2 * n]);
+            let c = self.ctl.step_at(k, &x_tilde[..4 * n], &f_hat[..2 * n]);
             o.torque_nm[..n].copy_from_slice(&c.u[..n]);
             o.u_c_nm[..n].copy_from_slice(&c.u_c[..n]);
             c.invalid_input || c.u[..n].iter().chain(&c.u_c[..n]).any(|v| !v.is_finite())
@@ -246,8 +298,14 @@ impl Stage for ControllerTask {
             seq: k,
             u: [0.0; MAX_LINKS],
             u_c: [0.0; MAX_LINKS],
+            qd: self.setpoint,
             compute_ns: 0,
         };
+        if self.ctl.is_tracking() {
+            for j in 0..n {
+                row.qd[j] = self.ctl.reference().r.q[j][0];
+            }
+        }
         row.u[..n].copy_from_slice(&o.torque_nm[..n]);
         row.u_c[..n].copy_from_slice(&o.u_c_nm[..n]);
         row

@@ -10,11 +10,13 @@
 //! so that no reader takes a held estimate for a fresh one, and it is counted.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
 use arm_control::live::{listing, LiveParam};
+use arm_control::motion::Tracking;
 use arm_control::stack::{Estimate, Estimator};
 use arm_schema::Role;
 use arm_stage::params::{ParamSet, Prepared};
@@ -48,6 +50,17 @@ pub struct EstimatorTask {
 pub struct EstimatorParams {
     scenario: Scenario,
     design: Design,
+    /// The scenario's motion, which every estimator it builds observes about.
+    tracking: Option<Arc<Tracking>>,
+}
+
+/// The estimator of `d` for `s`, observing about `tracking`'s reference if there is one.
+fn build(d: &Design, s: &Scenario, tracking: Option<&Arc<Tracking>>) -> Estimator {
+    let est = Estimator::new(d, s);
+    match tracking {
+        Some(t) => est.with_tracking(t.clone()),
+        None => est,
+    }
 }
 
 /// What the estimator's loop swaps in for a live change: the estimator of the new design and
@@ -77,7 +90,7 @@ impl ParamSet for EstimatorParams {
 
     fn prepare(&self, name: &str, value: &str) -> Result<Prepared<Self>, String> {
         let c = LiveParam::change(&self.scenario, name, value).map_err(|e| e.to_string())?;
-        let est = Estimator::new(&c.design, &c.scenario);
+        let est = build(&c.design, &c.scenario, self.tracking.as_ref());
         Ok(Prepared {
             notes: new_warnings(&self.design, &c.design),
             tuning: Box::new(EstimatorTuning {
@@ -90,15 +103,22 @@ impl ParamSet for EstimatorParams {
             next: Self {
                 scenario: c.scenario,
                 design: c.design,
+                tracking: self.tracking.clone(),
             },
         })
     }
 }
 
 impl EstimatorTask {
-    /// The estimator of design `d`, starting from the scenario's x̂(0).
+    /// The estimator of design `d`, starting from the scenario's x̂(0), holding the set
+    /// point (see [`Self::tracking`] for a scenario's motion).
     pub fn new(d: &Design, s: &Scenario) -> Self {
-        let est = Estimator::new(d, s);
+        Self::tracking(d, s, None)
+    }
+
+    /// [`Self::new`], observing about the reference of `tracking` (the scenario's motion).
+    pub fn tracking(d: &Design, s: &Scenario, tracking: Option<Arc<Tracking>>) -> Self {
+        let est = build(d, s, tracking.as_ref());
         Self {
             n: d.n,
             fresh: est.clone(),
@@ -110,6 +130,7 @@ impl EstimatorTask {
             params: EstimatorParams {
                 scenario: s.clone(),
                 design: d.clone(),
+                tracking,
             },
         }
     }
@@ -122,8 +143,16 @@ impl EstimatorTask {
         for w in &d.warnings {
             warn!("{w}");
         }
-        info!(n = s.n(), c = d.ndo_c, "estimator designed");
-        Ok(Self::new(&d, &s))
+        let tracking = Tracking::of_scenario(&s, &d)
+            .context("planning the scenario's motion")?
+            .map(Arc::new);
+        info!(
+            n = s.n(),
+            c = d.ndo_c,
+            goals = tracking.as_ref().map_or(0, |t| t.goals().len()),
+            "estimator designed"
+        );
+        Ok(Self::tracking(&d, &s, tracking))
     }
 }
 
@@ -171,7 +200,9 @@ impl Stage for EstimatorTask {
             );
             y[0] = f64::NAN;
         }
-        let e = *self.est.step(&y[..2 * n], &smp.applied_torque_nm[..n]);
+        let e = *self
+            .est
+            .step_at(smp.header.seq, &y[..2 * n], &smp.applied_torque_nm[..n]);
         // A held estimate (invalid input) or one that came out non-finite: not an estimate.
         let invalid = e.invalid_input
             || e.x_tilde[..4 * n]

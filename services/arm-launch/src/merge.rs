@@ -48,6 +48,7 @@ pub fn merge(
         n: s.n(),
         rate_hz: s.timing.rate_hz,
         ndo,
+        reference: s.motion.is_some(),
         records,
     };
     let mut summary = Summary::from_run(&run, &s.name, info);
@@ -138,13 +139,19 @@ impl Logs {
         let ecol = opt_col(eh, "dqL_hat1")?;
         let est_compute = opt_col(eh, "compute_ns")?;
         let ctl_compute = opt_col(ch, "compute_ns")?;
+        let ctl_qd = opt_col(ch, "qd1")?;
         let est = by_seq(erows);
         let ctl = by_seq(crows);
         let mut records = Vec::with_capacity(prows.len());
         for p in prows {
             let seq = p[0] as u64;
             let e = est.get(&seq).copied();
-            records.push(record(p, &cols, e.map(|e| &e[ecol..]), n));
+            let mut r = record(p, &cols, e.map(|e| &e[ecol..]), n);
+            match ctl.get(&seq) {
+                Some(c) => r.qd[..n].copy_from_slice(&c[ctl_qd..ctl_qd + n]),
+                None => r.qd[..n].fill(f64::NAN),
+            }
+            records.push(r);
             let ec = e.map_or(-1.0, |e| e[est_compute]);
             let cc = ctl.get(&seq).map_or(-1.0, |c| c[ctl_compute]);
             let l = &p[cols.lat..cols.lat + 4];
@@ -541,6 +548,7 @@ mod tests {
                 seq: k,
                 u: [-1.25; shared_types::MAX_LINKS],
                 u_c: [-1.0; shared_types::MAX_LINKS],
+                qd: [0.5; shared_types::MAX_LINKS],
                 compute_ns: 600 + k,
             };
             ControllerRow::format(&r, &mut ctl);
@@ -591,6 +599,7 @@ mod tests {
             n: 2,
             rate_hz: 10.0,
             ndo: true,
+            reference: false,
             records,
         };
         let design = DesignInfo {

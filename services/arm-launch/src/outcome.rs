@@ -113,6 +113,7 @@ mod tests {
             n: 2,
             rate_hz: 1000.0,
             ndo: true,
+            reference: false,
             records: vec![Default::default(); 10],
         };
         let s = Summary::from_run(&run, "x", &DesignInfo::default());

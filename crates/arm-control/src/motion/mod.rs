@@ -1,0 +1,452 @@
+//! Motion: the reference a flexible-joint arm follows, and the gains along it.
+//!
+//! - [`segment`]: snap-continuous (degree-9) segments;
+//! - [`flat`]: the flatness feed-forward that turns a link reference into the state and
+//!   torque references of the nominal model;
+//! - [`plan`]: the trajectory and the planner (limits, torque budget, refusals);
+//! - [`schedule`]: LQR and observer designs along the path.
+//!
+//! [`Tracking`] puts them together for a run: built off the loop from the scenario's
+//! `[motion]` goals, evaluated on the loop per cycle ([`Tracking::at`], allocation-free).
+//! The estimator and the controller each build the same one from the same scenario, so
+//! their references agree bit for bit without being sent.
+
+pub mod flat;
+pub mod plan;
+pub mod schedule;
+pub mod segment;
+
+use crate::config::Scenario;
+use crate::design::{Design, DesignError};
+use crate::goal::Limits;
+use flat::{FeedForward, RefPoint};
+use plan::{PlannedGoal, Planner, Refusal, Trajectory};
+use schedule::{Blend, Schedule};
+
+/// Why a scenario's motion cannot run.
+#[derive(Debug, thiserror::Error)]
+pub enum MotionError {
+    /// A `[motion]` value is invalid.
+    #[error(transparent)]
+    Config(#[from] crate::error::ConfigError),
+    /// A goal of the scenario was refused.
+    #[error("motion.goal[{index}] (at {at_s} s): {why}")]
+    Refused {
+        /// Its index in `[[motion.goal]]`.
+        index: usize,
+        /// Its time.
+        at_s: f64,
+        /// The planner's reason.
+        why: Refusal,
+    },
+    /// A design along the path failed.
+    #[error("motion.goal[{index}]: designing the gains along its path failed: {source}")]
+    Design {
+        /// The goal.
+        index: usize,
+        /// Why.
+        source: DesignError,
+    },
+}
+
+/// A goal of the run as planned.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GoalRun {
+    /// Its index in the scenario.
+    pub index: usize,
+    /// A cancel.
+    pub cancel: bool,
+    /// The plan.
+    pub planned: PlannedGoal,
+    /// When a later goal took over before this one's end [s].
+    pub preempted_at: Option<f64>,
+}
+
+/// The reference and gains of one run.
+#[derive(Debug, Clone)]
+pub struct Tracking {
+    dt: f64,
+    traj: Trajectory,
+    sched: Schedule,
+    ff: FeedForward,
+    limits: Limits,
+    goals: Vec<GoalRun>,
+}
+
+/// The reference at one cycle and where its gains come from.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RefNow {
+    /// The reference.
+    pub r: RefPoint,
+    /// The gains' blend.
+    pub blend: Blend,
+}
+
+impl Tracking {
+    /// The motion of scenario `s` (`None` without `[motion]`) on its set point's design `d`:
+    /// every goal planned at its cycle, preempting the one before, the gains designed along
+    /// each path. Design-time: allocates.
+    pub fn of_scenario(s: &Scenario, d: &Design) -> Result<Option<Self>, MotionError> {
+        let Some(m) = &s.motion else {
+            return Ok(None);
+        };
+        let n = s.n();
+        let limits = m.limits(
+            n,
+            &s.drive_torque_limit(),
+            &s.position_limit(),
+            &s.max_joint_speed(),
+        )?;
+        let ff = FeedForward::new(d.model.clone(), m.feed_forward);
+        // The budget is the torque the arm needs, whether the controller feeds it forward or
+        // leaves it to the feedback: planned with the feed-forward on either way, so that a
+        // run without it follows the same path. Checked at the loop's own sampling or every
+        // 2 ms, whichever is coarser: the feed-forward is smooth well below that.
+        let planner = Planner::new(
+            limits.clone(),
+            FeedForward::new(d.model.clone(), true),
+            s.dt().max(2e-3),
+        );
+        let mut traj = Trajectory::hold(&s.setpoint());
+        let mut sched = Schedule::fixed(d);
+        let mut goals: Vec<GoalRun> = Vec::with_capacity(m.goals.len());
+        for (index, g) in m.goals.iter().enumerate() {
+            // The cycle the goal is given at.
+            let start = (g.at_s * s.timing.rate_hz).ceil() * s.dt();
+            let planned = planner
+                .plan(g, start, &traj)
+                .map_err(|why| MotionError::Refused {
+                    index,
+                    at_s: g.at_s,
+                    why,
+                })?;
+            if let Some(prev) = goals.last_mut() {
+                if prev.planned.end > start {
+                    prev.preempted_at = Some(start);
+                }
+            }
+            traj = traj.spliced(start, planned.segments.clone());
+            if m.schedule_step_s > 0.0 {
+                let points =
+                    Schedule::along(s, &ff, &traj, (start, planned.end), m.schedule_step_s)
+                        .map_err(|source| MotionError::Design { index, source })?;
+                sched = sched.spliced(start, points);
+            }
+            goals.push(GoalRun {
+                index,
+                cancel: g.cancel,
+                planned,
+                preempted_at: None,
+            });
+        }
+        Ok(Some(Self {
+            dt: s.dt(),
+            traj,
+            sched,
+            ff,
+            limits,
+            goals,
+        }))
+    }
+
+    /// The reference and blend at cycle `k` (t = k dt, the driver's time) into `out`.
+    /// Allocates nothing.
+    #[inline]
+    pub fn at(&self, k: u64, out: &mut RefNow) {
+        let t = k as f64 * self.dt;
+        let traj = &self.traj;
+        self.ff.at(t, |t, o| traj.eval(t, o), &mut out.r);
+        out.blend = self.sched.blend(t);
+    }
+
+    /// The gains along the path.
+    pub fn schedule(&self) -> &Schedule {
+        &self.sched
+    }
+
+    /// The link reference.
+    pub fn trajectory(&self) -> &Trajectory {
+        &self.traj
+    }
+
+    /// The limits and tolerances.
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
+    /// The goals as planned.
+    pub fn goals(&self) -> &[GoalRun] {
+        &self.goals
+    }
+
+    /// From the first move's start to the last goal's end [s] (`None` without goals).
+    pub fn motion_span(&self) -> Option<(f64, f64)> {
+        Some((
+            self.goals.first()?.planned.start,
+            self.goals.last()?.planned.end,
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::goal::{GoalSpec, Waypoint};
+    use crate::model::tests::random_arm;
+    use crate::model::ArmModel;
+    use crate::motion::segment::{JointState, DERIVS};
+    use crate::MAX_STATES;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use shared_types::MAX_LINKS;
+
+    fn limits(n: usize) -> Limits {
+        Limits {
+            soft_min: vec![-2.5; n],
+            soft_max: vec![2.5; n],
+            vel: vec![1.0; n],
+            acc: vec![3.0; n],
+            jerk: vec![20.0; n],
+            torque: vec![500.0; n],
+            reserve: vec![0.0; n],
+            path_tolerance: vec![f64::INFINITY; n],
+            goal_tolerance: vec![0.01; n],
+            goal_time: 1.0,
+            ndo_speed: vec![1.2; n],
+        }
+    }
+
+    fn to(points: &[&[f64]]) -> GoalSpec {
+        GoalSpec {
+            at_s: 0.0,
+            waypoints: points
+                .iter()
+                .map(|q| Waypoint {
+                    q_rad: q.to_vec(),
+                    t_s: None,
+                    vel_rad_s: None,
+                })
+                .collect(),
+            cancel: false,
+        }
+    }
+
+    fn planner(model: &ArmModel) -> Planner {
+        Planner::new(
+            limits(model.n()),
+            FeedForward::new(model.clone(), true),
+            1e-3,
+        )
+    }
+
+    /// The feed-forward is exact: ẋ_d (central differences of x_d) = f(x_d, u_d, 0) of the
+    /// full nonlinear model, on random arms with gravity and payload. At a segment join the
+    /// 5th derivative of q_d jumps, so there the feed-forward's own central difference of τ
+    /// is off by O(FD_STEP_S) (a fraction of a mN m); the check samples between joins.
+    #[test]
+    fn the_reference_satisfies_the_nonlinear_model() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for n in [1, 2, 3, 5] {
+            let model = ArmModel::new(&random_arm(&mut rng, n));
+            let p = planner(&model);
+            let a: Vec<f64> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            let b: Vec<f64> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            let traj0 = Trajectory::hold(&vec![0.0; n]);
+            let g = p.plan(&to(&[&a, &b]), 0.5, &traj0).unwrap();
+            let traj = traj0.spliced(0.5, g.segments.clone());
+            let ff = p.feed_forward();
+            let x_at = |t: f64| {
+                let mut r = RefPoint::default();
+                ff.at(t, |t, o| traj.eval(t, o), &mut r);
+                r
+            };
+            let h = 1e-4;
+            let mut worst = 0.0f64;
+            for k in 0..40 {
+                let t = 0.5 + (g.end - 0.5) * (k as f64 + 0.5) / 40.0;
+                let (m, c, pl) = (x_at(t - h), x_at(t), x_at(t + h));
+                let mut f = [0.0; MAX_STATES];
+                model.derivative(&c.x[..4 * n], &c.u[..n], &[0.0; 2 * MAX_LINKS], &mut f);
+                for i in 0..4 * n {
+                    let fd = (pl.x[i] - m.x[i]) / (2.0 * h);
+                    worst = worst.max((fd - f[i]).abs() / (1.0 + f[i].abs()));
+                }
+            }
+            assert!(
+                worst < 1e-5,
+                "n = {n}: ẋ_d and f(x_d, u_d) differ by {worst}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_path_is_snap_continuous_inside_its_limits_and_planned_the_same_twice() {
+        let model = ArmModel::new(&random_arm(&mut ChaCha8Rng::seed_from_u64(9), 2));
+        let p = planner(&model);
+        let goal = to(&[&[0.5, -0.4], &[1.2, 0.3], &[-0.2, 0.0]]);
+        let hold = Trajectory::hold(&[0.0, 0.0]);
+        let g = p.plan(&goal, 1.0, &hold).unwrap();
+        assert_eq!(g, p.plan(&goal, 1.0, &hold).unwrap(), "deterministic");
+        assert_eq!(g.segments.len(), 3);
+        let traj = hold.spliced(1.0, g.segments.clone());
+        // Continuity of all five derivatives at every joint of segments, and at the ends.
+        let mut a = [[0.0; DERIVS]; 2];
+        let mut b = [[0.0; DERIVS]; 2];
+        for t in g.segments.iter().map(|s| s.t0).chain([g.end]) {
+            traj.eval(t - 1e-9, &mut a);
+            traj.eval(t + 1e-9, &mut b);
+            for j in 0..2 {
+                for d in 0..DERIVS {
+                    assert!((a[j][d] - b[j][d]).abs() < 1e-5, "t = {t}, joint {j}, d{d}");
+                }
+            }
+        }
+        // Dense check of the limits (the planner checks at 256 points per segment).
+        let l = limits(2);
+        for k in 0..=20_000 {
+            let t = 1.0 + (g.end - 1.0) * k as f64 / 20_000.0;
+            traj.eval(t, &mut a);
+            for j in 0..2 {
+                assert!(a[j][1].abs() <= l.vel[j] * 1.001, "vel {} at {t}", a[j][1]);
+                assert!(a[j][2].abs() <= l.acc[j] * 1.001, "acc {} at {t}", a[j][2]);
+                assert!(
+                    a[j][3].abs() <= l.jerk[j] * 1.001,
+                    "jerk {} at {t}",
+                    a[j][3]
+                );
+            }
+        }
+        // Shortest: one limit is reached on some segment (within 1 %).
+        let peak = g.peak_vel.iter().cloned().fold(0.0, f64::max);
+        assert!(peak <= 1.0 + 1e-3);
+        // The goal ends at the last waypoint, at rest.
+        traj.eval(g.end + 5.0, &mut a);
+        assert_eq!([a[0][0], a[1][0]], [-0.2, 0.0]);
+        assert!(a.iter().all(|s| s[1..].iter().all(|&d| d == 0.0)));
+    }
+
+    #[test]
+    fn a_preempting_goal_continues_every_derivative_and_a_cancel_brakes_to_rest() {
+        let model = ArmModel::new(&random_arm(&mut ChaCha8Rng::seed_from_u64(11), 2));
+        let p = planner(&model);
+        let hold = Trajectory::hold(&[0.0, 0.0]);
+        let first = p.plan(&to(&[&[1.5, -1.0]]), 0.0, &hold).unwrap();
+        let traj = hold.spliced(0.0, first.segments.clone());
+        let t_splice = 0.45 * first.end;
+        let mut before = [[0.0; DERIVS]; 2];
+        traj.eval(t_splice, &mut before);
+        assert!(before[0][1].abs() > 0.1, "moving at the splice");
+        for goal in [
+            to(&[&[-0.5, 0.5]]),
+            GoalSpec {
+                cancel: true,
+                ..to(&[])
+            },
+        ] {
+            let g = p
+                .plan(&goal, t_splice, &traj)
+                .unwrap_or_else(|e| panic!("cancel {}: {e}", goal.cancel));
+            let spliced = traj.spliced(t_splice, g.segments.clone());
+            let (mut a, mut b) = ([[0.0; DERIVS]; 2], [[0.0; DERIVS]; 2]);
+            spliced.eval(t_splice - 1e-9, &mut a);
+            spliced.eval(t_splice + 1e-9, &mut b);
+            for j in 0..2 {
+                for d in 0..DERIVS {
+                    assert!((a[j][d] - before[j][d]).abs() < 1e-5);
+                    assert!((b[j][d] - before[j][d]).abs() < 1e-5, "joint {j} d{d}");
+                }
+            }
+            if goal.cancel {
+                // Rest at its end, short of the old goal, never back past the splice point.
+                spliced.eval(g.end, &mut a);
+                for j in 0..2 {
+                    assert!(a[j][1..].iter().all(|v| v.abs() < 1e-9));
+                    let dir = before[j][1].signum();
+                    assert!((a[j][0] - before[j][0]) * dir >= 0.0);
+                    assert!((a[j][0] - first.goal[j]) * dir < 0.0, "stops short");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn goals_outside_the_limits_are_refused_with_the_reason() {
+        let model = ArmModel::new(&random_arm(&mut ChaCha8Rng::seed_from_u64(13), 2));
+        let p = planner(&model);
+        let hold = Trajectory::hold(&[0.0, 0.0]);
+        // A waypoint beyond the soft limit.
+        match p.plan(&to(&[&[0.0, 2.7]]), 0.0, &hold) {
+            Err(Refusal::SoftLimit { joint: 1, .. }) => {}
+            other => panic!("{other:?}"),
+        }
+        // Timed too fast: 1 rad in 1 s peaks at 2.46 rad/s, above the NDO's speed bound.
+        let mut fast = to(&[&[1.0, 0.0]]);
+        fast.waypoints[0].t_s = Some(1.0);
+        let e = p.plan(&fast, 0.0, &hold).unwrap_err();
+        assert!(
+            matches!(e, Refusal::NdoSpeed { joint: 0, bound, .. } if bound == 1.2),
+            "{e}"
+        );
+        assert!(e.to_string().contains("ndo.max_joint_speed_rad_s"), "{e}");
+        // Timed within the NDO bound but above the planner's speed limit (acceleration and
+        // jerk limits wide, so that speed is the one exceeded).
+        let mut wide = limits(2);
+        (wide.acc, wide.jerk) = (vec![100.0; 2], vec![1000.0; 2]);
+        let p = Planner::new(wide, FeedForward::new(model.clone(), true), 1e-3);
+        fast.waypoints[0].t_s = Some(2.2);
+        let e = p.plan(&fast, 0.0, &hold).unwrap_err();
+        assert!(matches!(e, Refusal::Limit { what: "vel", .. }), "{e}");
+        // The torque budget: a small drive on the paper's (horizontal) arm, where only
+        // the inertial torque needs it.
+        let mut l = limits(2);
+        l.torque = vec![0.5; 2];
+        let paper = ArmModel::new(&crate::config::Scenario::paper_two_link().arm);
+        let weak = Planner::new(l, FeedForward::new(paper, true), 1e-3);
+        fast.waypoints[0].t_s = Some(4.0);
+        let e = weak.plan(&fast, 0.0, &hold).unwrap_err();
+        assert!(matches!(e, Refusal::Torque { joint: 0, .. }), "{e}");
+        assert!(
+            e.to_string().contains("would fit"),
+            "timed: the stretch that fits, {e}"
+        );
+        // Untimed, the same goal is slowed down until it fits.
+        let slow = weak.plan(&to(&[&[1.0, 0.0]]), 0.0, &hold).unwrap();
+        assert!(slow.slowdown > 1.0);
+        assert!(
+            slow.peak_torque.iter().all(|&u| u <= 0.5),
+            "{:?}",
+            slow.peak_torque
+        );
+    }
+
+    #[test]
+    fn the_schedule_blends_linearly_between_its_points() {
+        let s = crate::config::Scenario::paper_two_link();
+        let d = Design::new(&s).unwrap();
+        let mut sched = Schedule::fixed(&d);
+        let p = planner(&d.model);
+        let hold = Trajectory::hold(&[0.0, 0.0]);
+        let g = p.plan(&to(&[&[0.5, 0.5]]), 1.0, &hold).unwrap();
+        let traj = hold.spliced(1.0, g.segments.clone());
+        let ff = FeedForward::new(d.model.clone(), true);
+        let points = Schedule::along(&s, &ff, &traj, (1.0, g.end), 0.25).unwrap();
+        // The first point, at rest at the set point, is the set point's own design.
+        assert_eq!(points[0].k, sched.point(0).k);
+        assert_eq!(points[0].w, sched.point(0).w);
+        sched = sched.spliced(1.0, points);
+        assert_eq!(sched.blend(0.5), Blend { i: 0, alpha: 0.0 });
+        let (t1, t2) = (sched.point(2).t, sched.point(3).t);
+        let b = sched.blend(0.75 * t1 + 0.25 * t2);
+        assert_eq!(b.i, 2);
+        assert!((b.alpha - 0.25).abs() < 1e-12);
+        let last = sched.points().len() - 1;
+        assert_eq!(
+            sched.blend(g.end + 10.0),
+            Blend {
+                i: last,
+                alpha: 0.0
+            }
+        );
+        let _: [JointState; MAX_LINKS] = [[0.0; DERIVS]; MAX_LINKS];
+    }
+}
