@@ -198,6 +198,17 @@ impl LiveParam {
     /// Validates `name = value` on `s` as the config file is validated, and designs the result.
     pub fn change(s: &Scenario, name: &str, value: &str) -> Result<Change, LiveError> {
         let param = Self::parse(name)?;
+        if param == Self::LqrSetpoint && s.motion.is_some() {
+            // The motion's reference starts from the set point and holds its own goals; a
+            // step of the set point under it would jump the reference.
+            return Err(LiveError::BadValue {
+                name: param.name(),
+                value: value.into(),
+                expected: "no live change while the scenario has [motion]: give the arm a \
+                           goal instead"
+                    .into(),
+            });
+        }
         let scenario = param.set(s, value)?;
         scenario.validate()?;
         // A config file may regulate beyond the limits on purpose (the driver's

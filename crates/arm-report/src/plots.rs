@@ -567,7 +567,7 @@ fn draw_panel(
 
 /// Paper figure number of channel `i` (0-based) in a figure family, only for n = 2.
 fn fig_no(n: usize, first: usize, i: usize) -> String {
-    if n == 2 {
+    if n == 2 && first > 0 {
         format!("Fig. {}: ", first + i)
     } else {
         String::new()
@@ -600,7 +600,9 @@ fn check_run(run: &RunRecord, what: &str) -> Result<(), PlotError> {
 ///   estimates either way);
 /// * `fig08-09_link_angles.png`: q_L,i with NDO solid, without dashed (Fig. 8-9);
 /// * `fig10-13_velocities.png`: true vs estimated link and motor speeds (Fig. 10-13);
-/// * `fig14-15_torques.png`: u_i with vs without NDO (Fig. 14-15).
+/// * `fig14-15_torques.png`: u_i with vs without NDO (Fig. 14-15);
+/// * with a motion reference (`RunRecord::reference`): `tracking.png`, q_d against q_L per
+///   link, and `tracking_error.png`, q_L − q_d per link, with NDO solid, without dashed.
 ///
 /// Figures with one subplot per channel show at most [`MAX_SUBPLOTS`] channels.
 pub fn plot_runs(
@@ -660,6 +662,15 @@ pub fn plot_runs_marked(
         (14, "control input of motor", "u_", "N m"),
         |c, i| c.u[i],
     )?);
+    if primary.reference {
+        written.push(figs.tracking()?);
+        written.push(figs.on_off(
+            "tracking_error.png",
+            "Tracking error q_L - q_d, with NDO (solid) and without NDO (dashed)",
+            (0, "tracking error of link", "e_", "rad"),
+            |c, i| c.q_l[i] - c.qd[i],
+        )?);
+    }
     Ok(written)
 }
 
@@ -757,6 +768,40 @@ impl Figures<'_> {
             .collect();
         let (stops, suffix) = &self.stops;
         let title = capped_title(format!("{title}{suffix}"), shown, self.n);
+        draw_figure(&path, &title, &panels, stops)?;
+        Ok(path)
+    }
+
+    /// The reference q_d against the link angle q_L, a subplot per link.
+    fn tracking(&self) -> Result<PathBuf, PlotError> {
+        let path = self.out_dir.join("tracking.png");
+        let shown = self.n.min(MAX_SUBPLOTS);
+        let reference = self.on.or(self.off);
+        let panels: Vec<Panel> = (0..shown)
+            .map(|i| {
+                let mut s = Vec::new();
+                if let Some(r) = reference {
+                    s.push(series("reference q_d", GREEN_, true, r, |c| c.qd[i]));
+                }
+                if let Some(r) = self.on {
+                    s.push(series("with NDO", BLUE_, false, r, |c| c.q_l[i]));
+                }
+                if let Some(r) = self.off {
+                    s.push(series("without NDO", ORANGE_, true, r, |c| c.q_l[i]));
+                }
+                Panel {
+                    caption: format!("link {}", i + 1),
+                    y_desc: format!("q_L{} [rad]", i + 1),
+                    series: s,
+                }
+            })
+            .collect();
+        let (stops, suffix) = &self.stops;
+        let title = capped_title(
+            format!("Tracking: reference q_d and link angles q_L{suffix}"),
+            shown,
+            self.n,
+        );
         draw_figure(&path, &title, &panels, stops)?;
         Ok(path)
     }

@@ -222,6 +222,10 @@ pub struct Summary {
     /// effect at, in order; the gains and bounds above are those the run started with.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub param_changes: Vec<ParamChangeRecord>,
+    /// How the arm followed its motion reference, and each goal's result (runs with
+    /// `[motion]` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tracking: Option<TrackingSummary>,
     /// Live parameter changes committed but never applied (the run ended before their cycle,
     /// or a change before them made them invalid), with the reason.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -286,6 +290,142 @@ impl From<&arm_control::design::Design> for DesignInfo {
     }
 }
 
+/// The motion of a run, judged on its records: `tracking_*_rad` per link from the first
+/// goal's start to the last goal's end, and every goal's result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrackingSummary {
+    /// Start of the first goal [s].
+    pub from_s: f64,
+    /// End of the last goal's reference [s].
+    pub to_s: f64,
+    /// RMS of |q_L − q_d| per link over the span [rad].
+    #[serde(deserialize_with = "vec_f64_or_nan")]
+    pub tracking_rms_rad: Vec<f64>,
+    /// Largest |q_L − q_d| per link over the span [rad].
+    #[serde(deserialize_with = "vec_f64_or_nan")]
+    pub tracking_max_rad: Vec<f64>,
+    /// The goals in the order given.
+    pub goals: Vec<GoalResult>,
+}
+
+/// One goal: as planned, and how it ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GoalResult {
+    /// Its index in `[[motion.goal]]`.
+    pub index: usize,
+    /// A cancel.
+    pub cancel: bool,
+    /// Its reference's start and end [s].
+    pub start_s: f64,
+    /// When its reference reached the goal [s].
+    pub end_s: f64,
+    /// The goal [rad].
+    pub goal_rad: Vec<f64>,
+    /// The factor its timing was stretched by to fit the torque budget.
+    pub slowdown: f64,
+    /// Peak reference speed per joint [rad/s].
+    pub peak_vel_rad_s: Vec<f64>,
+    /// Peak feed-forward torque per joint [N m].
+    pub peak_torque_nm: Vec<f64>,
+    /// `succeeded`, `preempted`, `path_tolerance_exceeded`, `goal_tolerance_missed` or
+    /// `unfinished` (the run ended first).
+    pub result: String,
+    /// What happened: which joint, by how much, when.
+    pub detail: String,
+}
+
+impl TrackingSummary {
+    /// The motion `t` of `run`, judged on the run's records.
+    pub fn of(run: &RunRecord, t: &arm_control::motion::Tracking) -> Option<Self> {
+        let (from_s, to_s) = t.motion_span()?;
+        let (rms, max) = run.tracking_error(from_s, to_s);
+        let goals = t.goals().iter().map(|g| goal_result(run, t, g)).collect();
+        Some(Self {
+            from_s,
+            to_s,
+            tracking_rms_rad: rms,
+            tracking_max_rad: max,
+            goals,
+        })
+    }
+}
+
+/// Whether goal `g` held its path tolerance and reached its goal tolerance in time.
+fn goal_result(
+    run: &RunRecord,
+    t: &arm_control::motion::Tracking,
+    g: &arm_control::motion::GoalRun,
+) -> GoalResult {
+    let (n, l, p) = (run.n, t.limits(), &g.planned);
+    let end = g.preempted_at.unwrap_or(p.end);
+    let path = run
+        .records
+        .iter()
+        .filter(|r| r.t >= p.start && r.t < end)
+        .find_map(|r| {
+            (0..n)
+                .find(|&j| (r.q_l[j] - r.qd[j]).abs() > l.path_tolerance[j])
+                .map(|j| (r.t, j, (r.q_l[j] - r.qd[j]).abs()))
+        });
+    let (result, detail) = if let Some((at, j, e)) = path {
+        (
+            "path_tolerance_exceeded",
+            format!(
+                "joint {j} was {e:.4} rad off its reference at t = {at:.3} s (tolerance {})",
+                l.path_tolerance[j]
+            ),
+        )
+    } else if let Some(at) = g.preempted_at {
+        ("preempted", format!("by the next goal at t = {at:.3} s"))
+    } else {
+        let deadline = p.end + l.goal_time;
+        let inside = |r: &&arm_control::record::CycleRecord| {
+            (0..n).all(|j| (r.q_l[j] - p.goal[j]).abs() <= l.goal_tolerance[j])
+        };
+        let window = || {
+            run.records
+                .iter()
+                .filter(|r| r.t >= p.end && r.t <= deadline)
+        };
+        match window().find(inside) {
+            Some(r) => (
+                "succeeded",
+                format!("inside the goal tolerance at t = {:.3} s", r.t),
+            ),
+            None if run.records.last().is_none_or(|r| r.t < deadline) => (
+                "unfinished",
+                format!("the run ended before t = {deadline:.3} s"),
+            ),
+            None => {
+                let last = window().next_back().copied().unwrap_or_default();
+                let (j, e) = (0..n)
+                    .map(|j| (j, (last.q_l[j] - p.goal[j]).abs()))
+                    .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+                (
+                    "goal_tolerance_missed",
+                    format!(
+                        "joint {j} was {e:.4} rad from the goal at t = {deadline:.3} s \
+                         (tolerance {})",
+                        l.goal_tolerance[j]
+                    ),
+                )
+            }
+        }
+    };
+    GoalResult {
+        index: g.index,
+        cancel: g.cancel,
+        start_s: p.start,
+        end_s: p.end,
+        goal_rad: p.goal.clone(),
+        slowdown: p.slowdown,
+        peak_vel_rad_s: p.peak_vel.clone(),
+        peak_torque_nm: p.peak_torque.clone(),
+        result: result.to_owned(),
+        detail,
+    }
+}
+
 impl Summary {
     /// Summary of an in-process run: run statistics from `run`, gains and bounds from
     /// `design`; multi-process keys empty (fill them in afterwards if needed).
@@ -322,6 +462,7 @@ impl Summary {
             completed: true,
             host: None,
             param_changes: Vec::new(),
+            tracking: None,
             param_unapplied: Vec::new(),
             warnings: design.warnings.clone(),
         };

@@ -10,14 +10,15 @@ use std::sync::Arc;
 use anyhow::{bail, Context, Result};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
+use arm_control::motion::Tracking;
 use arm_control::record::RunRecord;
-use arm_control::sim::simulate_with;
+use arm_control::sim::simulate_tracking;
 use arm_ipc::preflight::HostJitter;
 use arm_ipc::{CpuTimes, RunMode};
 use arm_record::RecordCounts;
 use arm_report::csv::write_run_csv;
 use arm_report::plots::{plot_runs_marked, SafeStopMark, SafeStops};
-use arm_report::summary::{write_summary, DesignInfo, Summary};
+use arm_report::summary::{write_summary, DesignInfo, Summary, TrackingSummary};
 use arm_report::table::results_table;
 use arm_schema::Topology;
 
@@ -49,6 +50,8 @@ struct Launch {
     _lock: Option<DomainLock>,
     /// The gain is outside the sampled loop's window, allowed by the scenario: for the summary.
     gain_warning: Option<String>,
+    /// The scenario's motion as the stages plan it (`None` without `[motion]`).
+    tracking: Option<Arc<Tracking>>,
 }
 
 /// One NDO setting's result.
@@ -120,6 +123,11 @@ impl Launch {
             }
         };
         let design = Design::new(&scenario).context("designing controller, observer and NDO")?;
+        // Planned here too, before anything starts: a goal the stages would refuse is the
+        // scenario's error, and the summary judges the run against the same plan.
+        let tracking = Tracking::of_scenario(&scenario, &design)
+            .with_context(|| format!("config {}", config_path.display()))?
+            .map(Arc::new);
         let topology = args.topology()?;
         // One launch per domain, taken before anything of the domain is touched; then what
         // a launch that was killed left behind (its processes are gone: the lock says so).
@@ -188,19 +196,40 @@ impl Launch {
             script,
             _lock: lock,
             gain_warning,
+            tracking,
         })
     }
 
     /// The run of one NDO setting, its logs in `dir`.
     fn setting(&self, dir: &std::path::Path, ndo: bool) -> Result<Setting> {
-        if self.args.in_process {
-            let run = simulate_with(&self.scenario, &self.design, ndo);
+        let setting = if self.args.in_process {
+            let run = simulate_tracking(&self.scenario, &self.design, self.tracking.clone(), ndo);
             let mut s = Summary::from_run(&run, &self.scenario.name, &self.info);
             s.mode = Some("in-process".into());
             s.warnings.extend(self.gain_warning.clone());
-            return Ok(Setting::Ran(run, Box::new(s), RunEnd::Clean));
+            Setting::Ran(run, Box::new(s), RunEnd::Clean)
+        } else {
+            self.processes(dir, ndo)?
+        };
+        Ok(self.with_tracking(setting))
+    }
+
+    /// A completed run with motion: its tracking and goal results, and its steady-state
+    /// error taken about the last goal (where the arm ends), not the start's set point.
+    fn with_tracking(&self, setting: Setting) -> Setting {
+        let Some(t) = &self.tracking else {
+            return setting;
+        };
+        let Setting::Ran(run, mut s, end) = setting else {
+            return setting;
+        };
+        if s.completed {
+            s.tracking = TrackingSummary::of(&run, t);
+            if let Some(last) = t.goals().last() {
+                s.set_setpoint(&run, &last.planned.goal);
+            }
         }
-        self.processes(dir, ndo)
+        Setting::Ran(run, s, end)
     }
 
     /// Three processes for one NDO setting, supervised, then merged.
