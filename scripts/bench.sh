@@ -16,6 +16,9 @@
 #   and this one's, K alternating pairs of N cycles in one run with the host jitter of the
 #   same run → bench/results/ab.json + .md (both sides and the median of per-pair
 #   differences).
+#        scripts/bench.sh motion [--pairs K]
+#   the loop following config/paper_tracking.toml's path against the same arm regulating
+#   (the file without [motion]), same build, in pairs → bench/results/motion.{json,md}.
 # `target/release/arm-bench run --help` (or `ab --help`) lists every option. The wake-path
 # experiment is not here: `cargo run -p wake-floor --release -- run`.
 set -euo pipefail
@@ -23,6 +26,17 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh >&2
 cargo build --release --quiet -p arm-launch -p arm-driver-sim -p arm-estimator -p arm-controller -p bench \
     -p arm-record -p arm-top
+if [[ "${1:-}" == motion ]]; then
+    # The loop with a trajectory running against the same arm regulating, in pairs in one
+    # run: config/paper_tracking.toml, and the same file without its [motion] section.
+    shift
+    regulation=$(mktemp --suffix=.toml)
+    sed '/^\[motion\]/,$d' config/paper_tracking.toml > "$regulation"
+    exec "${CARGO_TARGET_DIR:-target}/release/arm-bench" ab --a "${CARGO_TARGET_DIR:-target}/release" \
+        --b "${CARGO_TARGET_DIR:-target}/release" --config-a "$regulation" \
+        --config-b config/paper_tracking.toml --cycles 35000 --pairs 3 \
+        --out bench/results/motion.json "$@"
+fi
 if [[ "${1:-}" == ab ]]; then
     shift
     exec "${CARGO_TARGET_DIR:-target}/release/arm-bench" ab "$@"

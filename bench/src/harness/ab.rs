@@ -3,7 +3,9 @@
 //! binaries in `--pairs` pairs in one run, the order alternating (A B, B A, A B, ...) so that
 //! a host that drifts over minutes does not favour one side; the host jitter is measured in
 //! the same run. Each side's `arm-launch` starts the loop's processes from its own folder
-//! and runs its own built-in paper scenario.
+//! and runs its own built-in paper scenario, or the scenario file `--config-a` / `--config-b`
+//! gives it (the same build with two scenarios: the loop with a trajectory running against
+//! regulation, say).
 //! Writes the JSON report (entries `ab_a`, `ab_b`, their medians and the median of the
 //! per-pair differences in `ab`) and one Markdown table next to it.
 
@@ -38,6 +40,12 @@ pub struct AbArgs {
     /// own built-in scenario, so that an older build is not handed a file it cannot read).
     #[arg(long, default_value_t = 10_000)]
     pub cycles: u64,
+    /// Side A's scenario file (default: its built-in paper scenario).
+    #[arg(long, value_name = "FILE")]
+    pub config_a: Option<PathBuf>,
+    /// Side B's scenario file.
+    #[arg(long, value_name = "FILE")]
+    pub config_b: Option<PathBuf>,
     /// Pairs: each runs A and B once.
     #[arg(long, default_value_t = 5)]
     pub pairs: u32,
@@ -86,10 +94,17 @@ fn run_args(a: &AbArgs) -> Result<RunArgs> {
 pub fn run_ab(args: AbArgs) -> Result<()> {
     check_binaries(&args.a)?;
     check_binaries(&args.b)?;
-    let longest = Scenario::paper_two_link().cycles();
+    let mut longest = u64::MAX;
+    for cfg in [&args.config_a, &args.config_b] {
+        let s = match cfg {
+            Some(p) => Scenario::from_file(p).with_context(|| format!("{}", p.display()))?,
+            None => Scenario::paper_two_link(),
+        };
+        longest = longest.min(s.cycles());
+    }
     if args.cycles == 0 || args.cycles > longest {
         bail!(
-            "--cycles {}: 1 to {longest}, the built-in paper scenario's length",
+            "--cycles {}: 1 to {longest}, the shorter scenario's length",
             args.cycles
         );
     }
@@ -106,6 +121,12 @@ pub fn run_ab(args: AbArgs) -> Result<()> {
         let order = if i % 2 == 0 { ["a", "b"] } else { ["b", "a"] };
         for side in order {
             h.bin_dir = if side == "a" { &args.a } else { &args.b }.clone();
+            h.config = if side == "a" {
+                &args.config_a
+            } else {
+                &args.config_b
+            }
+            .clone();
             h.pairing = Some(i);
             h.ab_side = Some(side);
             let done = h.closed_loop(LoopRun {
@@ -139,12 +160,14 @@ fn settings(a: &AbArgs) -> serde_json::Map<String, serde_json::Value> {
         "mode": "ab",
         "a": a.a.display().to_string(),
         "b": a.b.display().to_string(),
+        "config_a": a.config_a.as_ref().map(|p| p.display().to_string()),
+        "config_b": a.config_b.as_ref().map(|p| p.display().to_string()),
         "cycles": a.cycles,
         "pairs": a.pairs,
         "rate_hz": DEFAULT_RATE_HZ,
         "domain": a.domain,
         "order": "pair i runs A then B for even i, B then A for odd i",
-        "what": "arm-launch of each folder with its own defaults (built-in paper scenario, wait strategy, placement, real-time priorities), --mode realtime --ndo on --no-record --cycles N",
+        "what": "arm-launch of each folder with its own defaults (built-in paper scenario unless config_a / config_b, wait strategy, placement, real-time priorities), --mode realtime --ndo on --no-record --cycles N",
     });
     match v {
         serde_json::Value::Object(m) => m,

@@ -161,6 +161,8 @@ impl Harness {
                 toml::to_string(&sc).context("serialising the scenario")?,
             )?;
             args.extend(["--config".to_owned(), cfg.display().to_string()]);
+        } else if let Some(cfg) = &self.config {
+            args.extend(["--config".to_owned(), cfg.display().to_string()]);
         }
         Ok(args
             .into_iter()

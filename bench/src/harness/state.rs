@@ -31,6 +31,8 @@ pub(super) struct Harness {
     pub(super) pairing: Option<u32>,
     /// Set while the A/B step runs a side: `a` or `b`.
     pub(super) ab_side: Option<&'static str>,
+    /// The scenario file the launcher-default runs get (`None`: the launcher's built-in one).
+    pub(super) config: Option<PathBuf>,
 }
 
 impl Harness {
@@ -81,6 +83,7 @@ impl Harness {
             failures: 0,
             pairing: None,
             ab_side: None,
+            config: None,
         };
         h.announce();
         Ok(h)

@@ -116,3 +116,139 @@ fn three_links_track_within_their_tolerances_through_the_processes() {
         t.goals
     );
 }
+
+/// `config/paper_tracking.toml` with its goals replaced by `goals` (TOML) and `duration_s`.
+fn tracking_with(dir: &Path, duration_s: f64, goals: &str) -> PathBuf {
+    let text = std::fs::read_to_string(config("paper_tracking.toml")).unwrap();
+    let head = &text[..text.find("[[motion.goal]]").unwrap()];
+    let head = head.replace("duration_s = 40.0", &format!("duration_s = {duration_s}"));
+    let p = dir.join("scenario.toml");
+    std::fs::write(&p, format!("{head}{goals}")).unwrap();
+    p
+}
+
+/// Column `name` of a `run.csv`.
+fn column(csv: &str, name: &str) -> Vec<f64> {
+    let mut lines = csv.lines();
+    let i = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .position(|h| h == name)
+        .unwrap();
+    lines
+        .map(|l| l.split(',').nth(i).unwrap().parse().unwrap())
+        .collect()
+}
+
+#[test]
+fn a_preempting_goal_and_a_cancel_keep_speed_and_acceleration_continuous_then_hold() {
+    let _one = serial();
+    let d = tmp("tracking_preempt");
+    let cfg = tracking_with(
+        &d,
+        30.0,
+        "[[motion.goal]]\nat_s = 3.0\nwaypoints = [ { q_rad = [0.5, 0.2] } ]\n\
+         [[motion.goal]]\nat_s = 6.0\nwaypoints = [ { q_rad = [1.3, 1.2] } ]\n\
+         [[motion.goal]]\nat_s = 15.0\ncancel = true\n",
+    );
+    let out = d.join("out");
+    launch(
+        &cfg,
+        &out,
+        &[
+            "--mode",
+            "lockstep",
+            "--domain",
+            "sys_trk_pre",
+            "--ndo",
+            "on",
+        ],
+    );
+    let run = out.join("ndo_on");
+    let s = read_summary(&run.join("summary.json")).unwrap();
+    let goals = s.tracking.unwrap().goals;
+    let results: Vec<&str> = goals.iter().map(|g| g.result.as_str()).collect();
+    assert_eq!(
+        results,
+        ["preempted", "preempted", "succeeded"],
+        "{goals:#?}"
+    );
+    let csv = std::fs::read_to_string(run.join("run.csv")).unwrap();
+    let dt = 1e-3;
+    for j in ["qd1", "qd2"] {
+        let q = column(&csv, j);
+        let v: Vec<f64> = q.windows(2).map(|w| (w[1] - w[0]) / dt).collect();
+        let a: Vec<f64> = v.windows(2).map(|w| (w[1] - w[0]) / dt).collect();
+        // Moving at both splices (a jump there would be of the order of the speed itself).
+        for k in [6000usize, 15000] {
+            assert!(v[k].abs() > 0.02, "{j} still at cycle {k}: {}", v[k]);
+            // From one cycle to the next, speed changes by at most max_acc dt and
+            // acceleration by at most max_jerk dt (2 rad/s², 10 rad/s³), at the splices as
+            // everywhere.
+            for i in k - 3..k + 3 {
+                assert!(
+                    (v[i + 1] - v[i]).abs() <= 2.0 * dt * 1.05,
+                    "{j}: speed steps at {i}"
+                );
+                assert!(
+                    (a[i + 1] - a[i]).abs() <= 10.0 * dt * 1.05,
+                    "{j}: acceleration steps at {i}"
+                );
+            }
+        }
+        // The cancel ends at rest and holds.
+        let end = (goals[2].end_s / dt) as usize + 1;
+        assert!(end + 1000 < q.len());
+        assert!(
+            q[end..].iter().all(|&x| x == q[end]),
+            "{j} holds after the cancel"
+        );
+    }
+    // Held under control: the arm stays at the hold within the goal tolerance.
+    let (ql, qd) = (column(&csv, "qL1"), column(&csv, "qd1"));
+    let tail = ql.len() - 2000..ql.len();
+    assert!(tail.clone().all(|k| (ql[k] - qd[k]).abs() < 0.02));
+}
+
+#[test]
+fn goals_beyond_the_soft_limits_the_speed_bound_or_the_drive_are_refused_before_the_run() {
+    let d = tmp("tracking_refused");
+    let cases = [
+        ("{ q_rad = [0.5, 3.2] }", "soft limits"),
+        (
+            "{ q_rad = [0.5, 0.2], t_s = 1.0 }",
+            "ndo.max_joint_speed_rad_s",
+        ),
+        ("{ q_rad = [0.5, 0.2], t_s = 4.0 }", "drive torque"),
+    ];
+    for (i, (waypoint, reason)) in cases.iter().enumerate() {
+        let dir = d.join(format!("case{i}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = tracking_with(
+            &dir,
+            10.0,
+            &format!("[[motion.goal]]\nat_s = 3.0\nwaypoints = [ {waypoint} ]\n"),
+        );
+        let out = dir.join("out");
+        let o = launcher_in(
+            &bin_dir(),
+            &cfg,
+            &out,
+            &["--mode", "lockstep", "--domain", "sys_trk_ref"],
+        )
+        .args(["--no-plots", "--no-record"])
+        .output()
+        .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{waypoint}: {err}");
+        assert!(
+            err.contains("motion.goal[0]") && err.contains(reason),
+            "{waypoint}: {err}"
+        );
+        assert!(
+            !out.join("ndo_on/driver.log").exists(),
+            "refused before the run"
+        );
+    }
+}

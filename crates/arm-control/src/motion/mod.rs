@@ -370,6 +370,34 @@ mod tests {
     }
 
     #[test]
+    fn waypoint_times_count_from_the_goal_start_and_speeds_are_passed_through() {
+        let model = ArmModel::new(&crate::config::Scenario::paper_two_link().arm);
+        let p = planner(&model);
+        let hold = Trajectory::hold(&[0.0, 0.0]);
+        let mut goal = to(&[&[0.3, 0.0], &[0.6, 0.2], &[0.0, 0.0]]);
+        goal.waypoints[1].t_s = Some(5.0);
+        goal.waypoints[1].vel_rad_s = Some(vec![0.1, 0.0]);
+        let g = p.plan(&goal, 2.0, &hold).unwrap();
+        let traj = hold.spliced(2.0, g.segments.clone());
+        // The timed waypoint at 2 + 5 s, at its speed.
+        let at = g.segments[1].t1();
+        assert!((at - 7.0).abs() < 1e-12, "{at}");
+        let mut s = [[0.0; DERIVS]; 2];
+        traj.eval(at, &mut s);
+        assert!(
+            (s[0][0] - 0.6).abs() < 1e-9 && (s[0][1] - 0.1).abs() < 1e-9,
+            "{s:?}"
+        );
+        // A time the limits cannot meet after the untimed first segment.
+        goal.waypoints[1].t_s = Some(0.5);
+        let e = p.plan(&goal, 2.0, &hold).unwrap_err();
+        assert!(
+            e.to_string().contains("before the previous waypoint"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn goals_outside_the_limits_are_refused_with_the_reason() {
         let model = ArmModel::new(&random_arm(&mut ChaCha8Rng::seed_from_u64(13), 2));
         let p = planner(&model);

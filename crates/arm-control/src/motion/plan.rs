@@ -6,11 +6,12 @@
 //! derivatives: a goal that preempts another continues position, velocity, acceleration,
 //! jerk and snap) to its waypoint (at rest unless the waypoint gives a speed). Its duration is
 //! the waypoint's time if given, else the shortest one (to 0.01 %) whose speed, acceleration
-//! and jerk stay inside the limits and whose positions stay inside the soft limits, checked
-//! at [`CHECKS`] points per segment. A goal without given times that needs more torque than
-//! the budget (`|u_d| + reserve <= drive torque` per joint) is slowed down as a whole until it
-//! fits; a goal with given times is refused instead, with the slow-down that would fit: its
-//! times are the user's contract. A peak link speed above `ndo.max_joint_speed_rad_s` is
+//! and jerk stay inside the limits and whose positions stay inside the soft limits (checked
+//! at [`CHECKS`] points per segment), and whose feed-forward fits the torque budget
+//! (`|u_d| + reserve <= drive torque` per joint, at [`TORQUE_CHECKS`] points). The whole plan
+//! is checked against the budget again, finer; an untimed goal that fails there is slowed down
+//! as a whole until it fits. A goal with given times is refused instead, with the slow-down
+//! that would fit: its times are the user's contract. A peak link speed above `ndo.max_joint_speed_rad_s` is
 //! refused rather than the NDO's gain bound recomputed, because the gain, its bound and the
 //! sampled loop's window were designed for that speed before the run.
 
@@ -230,7 +231,16 @@ enum Violation {
         peak: f64,
         limit: f64,
     },
+    Torque {
+        joint: usize,
+        need: f64,
+        t: f64,
+    },
 }
+
+/// Points per segment at which the torque budget is checked while timing it (the whole plan
+/// is checked again every `budget_step`).
+pub const TORQUE_CHECKS: usize = 64;
 
 /// Plans goals for one arm. Design-time code: allocates, runs off the loop.
 #[derive(Debug, Clone)]
@@ -275,7 +285,7 @@ impl Planner {
         let mut s0 = [[0.0; DERIVS]; MAX_LINKS];
         current.eval(start, &mut s0[..self.n]);
         let mut targets = self.targets(goal, &s0)?;
-        let timed = targets.iter().any(|t| t.time.is_some());
+        let timed = targets.iter().any(|t| t.at.is_some());
         let moving = s0[..self.n]
             .iter()
             .any(|s| s[1..].iter().any(|&d| d != 0.0));
@@ -287,7 +297,33 @@ impl Planner {
             }
         }
         let mut slowdown = 1.0;
-        let mut planned = self.timed(&targets, start, &s0, 1.0)?;
+        let mut planned = match self.timed(&targets, start, &s0, 1.0) {
+            Err(Refusal::Torque {
+                joint,
+                need,
+                t,
+                reserve,
+                limit,
+                ..
+            }) => {
+                let hint = self
+                    .fitting_slowdown(current, &targets, start, &s0)
+                    .map_or(String::new(), |f| {
+                        format!("; its times stretched {f:.2}x would fit")
+                    });
+                return Err(Refusal::Torque {
+                    joint,
+                    need,
+                    t,
+                    reserve,
+                    limit,
+                    hint,
+                });
+            }
+            r => r?,
+        };
+        // The segments were timed with the budget checked at their own points; the whole
+        // plan is checked again, finer.
         let over = self.budget(current, &planned);
         if let Some(over) = over {
             if timed {
@@ -305,9 +341,24 @@ impl Planner {
                 })?;
             planned = self.timed(&targets, start, &s0, slowdown)?;
         }
+        // How much the torque budget slowed the goal: against its timing by the joint limits
+        // alone.
+        if !timed {
+            let free = self.without_budget();
+            if let Ok(k) = free.timed(&targets, start, &s0, 1.0) {
+                slowdown = (planned.end - start) / (k.end - start).max(f64::MIN_POSITIVE);
+            }
+        }
         planned.slowdown = slowdown;
         self.peaks(current, &mut planned);
         Ok(planned)
+    }
+
+    /// This planner with an unlimited drive: the timing by the joint limits alone.
+    fn without_budget(&self) -> Self {
+        let mut free = self.clone();
+        free.limits.torque.fill(f64::INFINITY);
+        free
     }
 
     /// The goal's waypoints as segment ends; a cancel stops where braking takes it.
@@ -316,7 +367,6 @@ impl Planner {
             return Ok(vec![Target::brake(&s0[..self.n])]);
         }
         let last = goal.waypoints.len() - 1;
-        let mut prev_t = 0.0;
         let mut out = Vec::with_capacity(goal.waypoints.len());
         for (i, w) in goal.waypoints.iter().enumerate() {
             let v = w.vel_rad_s.clone().unwrap_or_else(|| vec![0.0; self.n]);
@@ -339,24 +389,20 @@ impl Planner {
                     });
                 }
             }
-            let time = w.t_s.map(|t| {
-                let d = t - prev_t;
-                prev_t = t;
-                d
-            });
             out.push(Target {
                 end: (0..self.n)
                     .map(|j| [w.q_rad[j], v[j], 0.0, 0.0, 0.0])
                     .collect(),
-                time,
+                at: w.t_s,
                 brake: false,
             });
         }
         Ok(out)
     }
 
-    /// Segments through `targets` from `s0` at `start`, untimed ones at their shortest
-    /// feasible duration times `stretch`.
+    /// Segments through `targets` from `s0` at `start`: untimed ones at their shortest
+    /// feasible duration times `stretch`, timed ones to reach their waypoint at its time
+    /// (times `stretch`) after `start`.
     fn timed(
         &self,
         targets: &[Target],
@@ -368,13 +414,23 @@ impl Planner {
         let mut from: Vec<JointState> = s0[..self.n].to_vec();
         let mut t = start;
         for (i, target) in targets.iter().enumerate() {
-            let d = match target.time {
-                Some(d) => d,
+            let d = match target.at {
+                Some(at) => {
+                    let d = at * stretch - (t - start);
+                    if d <= 0.0 {
+                        return Err(Refusal::Shape(format!(
+                            "goal.waypoints: a waypoint's t_s = {at} s comes before the \
+                             previous waypoint can be reached ({:.3} s)",
+                            t - start
+                        )));
+                    }
+                    d
+                }
                 None => {
                     let end = |d: f64| target.end_after(&from, d);
-                    self.shortest(t, &from, &end, i)?
+                    self.shortest(t, &from, &end, i)? * stretch
                 }
-            } * stretch;
+            };
             let end = target.end_after(&from, d);
             let seg = Segment::new(t, d, &from, &end);
             if let Some(v) = self.violation(&seg) {
@@ -476,6 +532,29 @@ impl Planner {
                             limit,
                         });
                     }
+                }
+            }
+        }
+        self.torque_violation(seg)
+    }
+
+    /// The first point of `seg` where |u_d| + reserve exceeds the drive torque.
+    fn torque_violation(&self, seg: &Segment) -> Option<Violation> {
+        let l = &self.limits;
+        if l.torque.iter().all(|t| t.is_infinite()) {
+            return None;
+        }
+        let mut r = RefPoint::default();
+        for k in 0..=TORQUE_CHECKS {
+            let t = seg.t0 + (k as f64 / TORQUE_CHECKS as f64) * seg.duration;
+            self.ff.at(t, |t, o| seg.eval(t, o), &mut r);
+            for j in 0..self.n {
+                if r.u[j].abs() + l.reserve[j] > l.torque[j] {
+                    return Some(Violation::Torque {
+                        joint: j,
+                        need: r.u[j].abs(),
+                        t,
+                    });
                 }
             }
         }
@@ -594,8 +673,8 @@ impl Over {
 struct Target {
     /// End states (n).
     end: Vec<JointState>,
-    /// Its duration if the goal gives it [s].
-    time: Option<f64>,
+    /// When the goal says to be there [s after the goal's start].
+    at: Option<f64>,
     /// A cancel's stop: the end is where braking from the start takes each joint.
     brake: bool,
 }
@@ -605,7 +684,7 @@ impl Target {
     fn brake(from: &[JointState]) -> Self {
         Self {
             end: from.iter().map(|s| [s[0], 0.0, 0.0, 0.0, 0.0]).collect(),
-            time: None,
+            at: None,
             brake: true,
         }
     }
@@ -652,6 +731,10 @@ fn describe(v: &Violation) -> String {
             peak,
             limit,
         } => format!("joint {joint} needs {what} {peak:.4} > {limit}"),
+        Violation::Torque { joint, need, t } => format!(
+            "joint {joint} needs {need:.2} N m of feed-forward at t = {t:.3} s, beyond the \
+             drive torque less the reserve"
+        ),
     }
 }
 
@@ -682,6 +765,14 @@ impl Planner {
                 what,
                 peak,
                 limit,
+            },
+            Violation::Torque { joint, need, t } => Refusal::Torque {
+                joint,
+                need,
+                t,
+                reserve: l.reserve[joint],
+                limit: l.torque[joint],
+                hint: String::new(),
             },
         }
     }
