@@ -162,6 +162,17 @@ impl StateObserver {
         }
     }
 
+    /// Re-expresses the estimate and the last measurement about a new reference: the
+    /// deviations were about `from` (4n), they are about `to` from now on (the same x̂).
+    pub fn rebase(&mut self, from: &[f64], to: &[f64]) {
+        for i in 0..4 * self.n {
+            self.dx[i] += from[i] - to[i];
+        }
+        for i in 0..2 * self.n {
+            self.dy_prev[i] += from[i] - to[i];
+        }
+    }
+
     /// Takes over `old`'s estimate (a live change swapped in a new design): the same x̂ and
     /// y_{k−1}, re-expressed about this design's operating point. Allocates nothing.
     pub fn take_state_from(&mut self, old: &StateObserver) {

@@ -10,7 +10,7 @@ use crate::config::Scenario;
 use crate::design::Design;
 use crate::disturbance::Profile;
 use crate::model::{ArmModel, Rk4};
-use crate::motion::{RefNow, Tracking};
+use crate::motion::{Monitor, RefNow, Tracking};
 use crate::ndo::Ndo;
 use crate::observer::StateObserver;
 use crate::realism::{Actuator, Encoders, Friction};
@@ -165,6 +165,8 @@ pub struct Estimator {
     /// The reference of the current cycle, and the torque reference of the last one.
     now: RefNow,
     u_ref_prev: [f64; MAX_LINKS],
+    /// The path-tolerance watch.
+    monitor: Monitor,
     /// Number of cycles whose input was replaced by the last good one.
     pub invalid_inputs: u64,
 }
@@ -196,6 +198,7 @@ impl Estimator {
             tracking: None,
             now: RefNow::default(),
             u_ref_prev: d.u_op,
+            monitor: Monitor::default(),
             invalid_inputs: 0,
         }
     }
@@ -250,6 +253,7 @@ impl Estimator {
         self.tracking = old.tracking.clone();
         self.now = old.now;
         self.u_ref_prev = old.u_ref_prev;
+        self.monitor = old.monitor;
     }
 
     /// Cycle `k` (the driver's tick): [`Self::step`] about the reference of that cycle when
@@ -262,7 +266,12 @@ impl Estimator {
             return &self.last;
         }
         let n = self.n;
-        tr.at(k, &mut self.now);
+        let before = self.now.r.x;
+        if tr.at_measured(k, &self.y_good[..n], &mut self.monitor, &mut self.now) && self.started {
+            // Aborted this cycle: the deviations move to the hold's coordinates.
+            self.observer.rebase(&before, &self.now.r.x);
+            self.u_ref_prev = self.now.r.u;
+        }
         let (x_ref, blend) = (self.now.r.x, self.now.blend);
         if self.started {
             let sched = tr.schedule();
@@ -377,6 +386,8 @@ pub struct Controller {
     /// The reference it tracks, with its gains along the path (motion).
     tracking: Option<Arc<Tracking>>,
     now: RefNow,
+    /// The path-tolerance watch (the estimator's twin: same angles, same decision).
+    monitor: Monitor,
     /// Number of cycles whose estimate was not finite.
     pub invalid_inputs: u64,
 }
@@ -408,8 +419,14 @@ impl Controller {
             },
             tracking: None,
             now: RefNow::default(),
+            monitor: Monitor::default(),
             invalid_inputs: 0,
         }
+    }
+
+    /// The motion's abort, if its path tolerance was exceeded.
+    pub fn monitor(&self) -> &Monitor {
+        &self.monitor
     }
 
     /// This controller tracking the reference of `t` (see [`Self::step_at`]).
@@ -448,7 +465,7 @@ impl Controller {
             self.last.invalid_input = true;
             return &self.last;
         }
-        tr.at(k, &mut self.now);
+        tr.at_measured(k, &x_tilde[..n], &mut self.monitor, &mut self.now);
         let sched = tr.schedule();
         let b = self.now.blend;
         let (k0, k1) = (
@@ -492,6 +509,7 @@ impl Controller {
         self.invalid_inputs = old.invalid_inputs;
         self.tracking = old.tracking.clone();
         self.now = old.now;
+        self.monitor = old.monitor;
     }
 
     /// One cycle on x̃ (4n) and f̂ (2n).

@@ -306,6 +306,22 @@ pub struct TrackingSummary {
     pub tracking_max_rad: Vec<f64>,
     /// The goals in the order given.
     pub goals: Vec<GoalResult>,
+    /// The abort on a path tolerance, if one happened.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub aborted: Option<AbortSummary>,
+}
+
+/// An abort on a path tolerance: the arm held where it was, under control.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AbortSummary {
+    /// When [s].
+    pub t_s: f64,
+    /// The joint beyond its tolerance (0-based).
+    pub joint: usize,
+    /// How far it was from its reference [rad].
+    pub error_rad: f64,
+    /// Where the arm held since [rad].
+    pub hold_rad: Vec<f64>,
 }
 
 /// One goal: as planned, and how it ended.
@@ -327,7 +343,8 @@ pub struct GoalResult {
     pub peak_vel_rad_s: Vec<f64>,
     /// Peak feed-forward torque per joint [N m].
     pub peak_torque_nm: Vec<f64>,
-    /// `succeeded`, `preempted`, `path_tolerance_exceeded`, `goal_tolerance_missed` or
+    /// `succeeded`, `preempted`, `aborted` (its path tolerance: see `aborted`), `not_started`
+    /// (an abort came first), `path_tolerance_exceeded`, `goal_tolerance_missed` or
     /// `unfinished` (the run ended first).
     pub result: String,
     /// What happened: which joint, by how much, when.
@@ -339,13 +356,33 @@ impl TrackingSummary {
     pub fn of(run: &RunRecord, t: &arm_control::motion::Tracking) -> Option<Self> {
         let (from_s, to_s) = t.motion_span()?;
         let (rms, max) = run.tracking_error(from_s, to_s);
-        let goals = t.goals().iter().map(|g| goal_result(run, t, g)).collect();
+        // The stages' own decision, replayed on the angles they were given.
+        let (mut m, mut now) = (arm_control::motion::Monitor::default(), Default::default());
+        for r in &run.records {
+            t.at_measured(r.seq, &r.q_l[..run.n], &mut m, &mut now);
+            if m.aborted.is_some() {
+                break;
+            }
+        }
+        let rate = run.rate_hz;
+        let aborted = m.aborted.map(|a| AbortSummary {
+            t_s: a.cycle as f64 / rate,
+            joint: a.joint,
+            error_rad: a.error,
+            hold_rad: a.hold[..run.n].to_vec(),
+        });
+        let goals = t
+            .goals()
+            .iter()
+            .map(|g| goal_result(run, t, g, aborted.as_ref()))
+            .collect();
         Some(Self {
             from_s,
             to_s,
             tracking_rms_rad: rms,
             tracking_max_rad: max,
             goals,
+            aborted,
         })
     }
 }
@@ -355,9 +392,40 @@ fn goal_result(
     run: &RunRecord,
     t: &arm_control::motion::Tracking,
     g: &arm_control::motion::GoalRun,
+    aborted: Option<&AbortSummary>,
 ) -> GoalResult {
     let (n, l, p) = (run.n, t.limits(), &g.planned);
     let end = g.preempted_at.unwrap_or(p.end);
+    let outcome = |result: &str, detail: String| GoalResult {
+        index: g.index,
+        cancel: g.cancel,
+        start_s: p.start,
+        end_s: p.end,
+        goal_rad: p.goal.clone(),
+        slowdown: p.slowdown,
+        peak_vel_rad_s: p.peak_vel.clone(),
+        peak_torque_nm: p.peak_torque.clone(),
+        result: result.to_owned(),
+        detail,
+    };
+    if let Some(a) = aborted {
+        if a.t_s < p.start {
+            return outcome(
+                "not_started",
+                format!("the motion was aborted at t = {:.3} s, before it", a.t_s),
+            );
+        }
+        if a.t_s < end {
+            return outcome(
+                "aborted",
+                format!(
+                    "joint {} was {:.4} rad off its reference at t = {:.3} s (tolerance {}); \
+                     the arm held at {:?} under control",
+                    a.joint, a.error_rad, a.t_s, l.path_tolerance[a.joint], a.hold_rad
+                ),
+            );
+        }
+    }
     let path = run
         .records
         .iter()
@@ -412,18 +480,7 @@ fn goal_result(
             }
         }
     };
-    GoalResult {
-        index: g.index,
-        cancel: g.cancel,
-        start_s: p.start,
-        end_s: p.end,
-        goal_rad: p.goal.clone(),
-        slowdown: p.slowdown,
-        peak_vel_rad_s: p.peak_vel.clone(),
-        peak_torque_nm: p.peak_torque.clone(),
-        result: result.to_owned(),
-        detail,
-    }
+    outcome(result, detail)
 }
 
 impl Summary {

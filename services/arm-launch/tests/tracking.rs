@@ -252,3 +252,74 @@ fn goals_beyond_the_soft_limits_the_speed_bound_or_the_drive_are_refused_before_
         );
     }
 }
+
+#[test]
+fn a_path_tolerance_abort_holds_the_arm_where_it_was_under_control() {
+    let _one = serial();
+    let d = tmp("tracking_abort");
+    let text = std::fs::read_to_string(config("paper_tracking.toml")).unwrap();
+    let head = &text[..text.find("[[motion.goal]]").unwrap()];
+    // A tolerance the moving arm exceeds, and a second goal that must then not start.
+    let head = head
+        .replace("duration_s = 40.0", "duration_s = 20.0")
+        .replace("path_tolerance_rad = [0.1]", "path_tolerance_rad = [0.01]");
+    let cfg = d.join("scenario.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{head}[[motion.goal]]\nat_s = 3.0\nwaypoints = [ {{ q_rad = [0.5, 0.2] }} ]\n\
+             [[motion.goal]]\nat_s = 14.0\nwaypoints = [ {{ q_rad = [1.0, 1.0] }} ]\n"
+        ),
+    )
+    .unwrap();
+    let out = d.join("out");
+    launch(
+        &cfg,
+        &out,
+        &[
+            "--mode",
+            "lockstep",
+            "--domain",
+            "sys_trk_abort",
+            "--ndo",
+            "on",
+        ],
+    );
+    let run = out.join("ndo_on");
+    let s = read_summary(&run.join("summary.json")).unwrap();
+    let t = s.tracking.unwrap();
+    let a = t.aborted.clone().expect("the motion aborted");
+    assert!(
+        a.error_rad > 0.01 && a.t_s >= 3.0 && a.t_s < t.goals[0].end_s,
+        "{a:?}"
+    );
+    let results: Vec<&str> = t.goals.iter().map(|g| g.result.as_str()).collect();
+    assert_eq!(results, ["aborted", "not_started"], "{:#?}", t.goals);
+    assert!(
+        t.goals[0].detail.contains(&format!("joint {}", a.joint)),
+        "{}",
+        t.goals[0].detail
+    );
+    // From the abort's cycle on the reference is where the arm was measured then, held.
+    let csv = std::fs::read_to_string(run.join("run.csv")).unwrap();
+    let k = (a.t_s * 1000.0).round() as usize;
+    for j in 0..2 {
+        let (ql, qd) = (
+            column(&csv, &format!("qL{}", j + 1)),
+            column(&csv, &format!("qd{}", j + 1)),
+        );
+        assert_eq!(qd[k], ql[k], "held at the measured angle");
+        assert!(qd[k..].iter().all(|&x| x == qd[k]));
+        assert!(qd[k - 1] != qd[k], "moving before");
+        // Held under control, not let go: within 0.02 rad over the last 3 s, with torque.
+        let tail = ql.len() - 3000..ql.len();
+        assert!(
+            tail.clone().all(|i| (ql[i] - qd[i]).abs() < 0.02),
+            "joint {j} holds"
+        );
+    }
+    // The NDO compensating link 1's constant 10 N m (plus its sines): torque on, not zero.
+    let u1 = column(&csv, "u1");
+    let mean = u1[u1.len() - 3000..].iter().sum::<f64>() / 3000.0;
+    assert!(mean < -5.0, "mean torque on joint 1 while holding: {mean}");
+}

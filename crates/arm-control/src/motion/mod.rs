@@ -22,6 +22,7 @@ use crate::goal::Limits;
 use flat::{FeedForward, RefPoint};
 use plan::{PlannedGoal, Planner, Refusal, Trajectory};
 use schedule::{Blend, Schedule};
+use shared_types::MAX_LINKS;
 
 /// Why a scenario's motion cannot run.
 #[derive(Debug, thiserror::Error)]
@@ -71,6 +72,28 @@ pub struct Tracking {
     ff: FeedForward,
     limits: Limits,
     goals: Vec<GoalRun>,
+}
+
+/// What one stage knows of a run's motion beyond the plan: whether it was aborted.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Monitor {
+    /// The abort, once a running goal's path tolerance was exceeded.
+    pub aborted: Option<Abort>,
+}
+
+/// A motion aborted on its path tolerance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Abort {
+    /// The cycle it happened at.
+    pub cycle: u64,
+    /// The first joint found beyond its tolerance.
+    pub joint: usize,
+    /// How far it was from its reference [rad].
+    pub error: f64,
+    /// Where the arm holds since (the measured link angles at the abort) [rad].
+    pub hold: [f64; MAX_LINKS],
+    /// The gains in force at the abort, kept while holding.
+    pub blend: Blend,
 }
 
 /// The reference at one cycle and where its gains come from.
@@ -157,6 +180,51 @@ impl Tracking {
         let traj = &self.traj;
         self.ff.at(t, |t, o| traj.eval(t, o), &mut out.r);
         out.blend = self.sched.blend(t);
+    }
+
+    /// [`Self::at`] with the path tolerance watched: `q` (n) are the link angles measured at
+    /// cycle `k`. While a goal runs, a joint further than `motion.path_tolerance_rad` from the
+    /// reference aborts the motion: from that cycle on the reference is the hold where the
+    /// arm was measured (the static equilibrium there, under control, with the gains in force
+    /// at the abort), and later goals do not start. The estimator and the controller see the
+    /// same angles, so they decide at the same cycle without being told. Whether this cycle
+    /// aborted. Allocates nothing.
+    #[inline]
+    pub fn at_measured(&self, k: u64, q: &[f64], m: &mut Monitor, out: &mut RefNow) -> bool {
+        if let Some(a) = &m.aborted {
+            self.ff.hold(&a.hold[..self.traj.n()], &mut out.r);
+            out.r.t = k as f64 * self.dt;
+            out.blend = a.blend;
+            return false;
+        }
+        self.at(k, out);
+        let t = out.r.t;
+        let running = self.goals.iter().any(|g| {
+            let end = g.preempted_at.unwrap_or(g.planned.end);
+            g.planned.start <= t && t < end
+        });
+        if !running {
+            return false;
+        }
+        let n = self.traj.n();
+        let Some((joint, error)) = (0..n)
+            .map(|j| (j, (q[j] - out.r.q[j][0]).abs()))
+            .find(|&(j, e)| e > self.limits.path_tolerance[j])
+        else {
+            return false;
+        };
+        let mut hold = [0.0; MAX_LINKS];
+        hold[..n].copy_from_slice(&q[..n]);
+        m.aborted = Some(Abort {
+            cycle: k,
+            joint,
+            error,
+            hold,
+            blend: out.blend,
+        });
+        self.ff.hold(&q[..n], &mut out.r);
+        out.r.t = t;
+        true
     }
 
     /// The gains along the path.
@@ -445,6 +513,44 @@ mod tests {
             "{:?}",
             slow.peak_torque
         );
+    }
+
+    #[test]
+    fn a_path_tolerance_abort_holds_where_the_arm_was_and_starts_no_later_goal() {
+        let mut s = crate::config::Scenario::paper_two_link();
+        s.motion = Some(
+            toml::from_str(
+                "soft_min_rad = [-3.0]\nsoft_max_rad = [3.0]\nmax_vel_rad_s = [1.0]\n\
+                 max_acc_rad_s2 = [2.0]\nmax_jerk_rad_s3 = [10.0]\npath_tolerance_rad = [0.05]\n\
+                 [[goal]]\nat_s = 1.0\nwaypoints = [ { q_rad = [0.5, 0.5] } ]\n\
+                 [[goal]]\nat_s = 9.0\nwaypoints = [ { q_rad = [0.0, 0.0] } ]\n",
+            )
+            .unwrap(),
+        );
+        s.validate().unwrap();
+        let d = Design::new(&s).unwrap();
+        let t = Tracking::of_scenario(&s, &d).unwrap().unwrap();
+        let (mut m, mut now) = (Monitor::default(), RefNow::default());
+        // Before the goal an error is no abort; following the reference is none either.
+        assert!(!t.at_measured(500, &[0.3, 0.0], &mut m, &mut now));
+        t.at(1500, &mut now);
+        let on_path = [now.r.q[0][0] + 0.04, now.r.q[1][0]];
+        assert!(!t.at_measured(1500, &on_path, &mut m, &mut now));
+        // 0.06 rad off on joint 1: aborted, held there.
+        t.at(1600, &mut now);
+        let off = [now.r.q[0][0], now.r.q[1][0] - 0.06];
+        assert!(t.at_measured(1600, &off, &mut m, &mut now));
+        let a = m.aborted.unwrap();
+        assert_eq!((a.cycle, a.joint), (1600, 1));
+        let mut hold = RefNow::default();
+        for k in [1601, 5000, 9500, 20_000] {
+            assert!(!t.at_measured(k, &[0.0, 0.0], &mut m, &mut hold));
+            assert_eq!([hold.r.q[0][0], hold.r.q[1][0]], off, "cycle {k}");
+            assert!(hold.r.q[..2]
+                .iter()
+                .all(|q| q[1..].iter().all(|&d| d == 0.0)));
+            assert_eq!(hold.blend, a.blend);
+        }
     }
 
     #[test]

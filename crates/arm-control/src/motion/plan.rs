@@ -80,10 +80,11 @@ impl Trajectory {
         }
         let s = &self.segments[i - 1];
         let end = self.ends[i - 1];
-        if i == self.segments.len() && t >= end {
-            // The final hold, at the last segment's goal exactly (at rest, by construction:
-            // the last segment of a goal ends at rest and is never cut short without a
-            // successor).
+        if t >= end {
+            // Past this segment's end and before the next goal's start (or the final hold):
+            // at its goal exactly, at rest by construction (a goal's last segment ends at
+            // rest, and a segment cut short by a later goal is followed by that goal's at
+            // once, which the search above would have found).
             for j in 0..self.n {
                 out[j] = [s.end()[j][0], 0.0, 0.0, 0.0, 0.0];
             }
