@@ -90,6 +90,21 @@ fn run_args(a: &AbArgs) -> Result<RunArgs> {
         .run)
 }
 
+/// A scenario file as the table names it: its `name` (a temporary copy has no telling path).
+fn scenario_label(path: &str) -> String {
+    match Scenario::from_file(Path::new(path)) {
+        Ok(s) => {
+            let motion = if s.motion.as_ref().is_some_and(|m| !m.goals.is_empty()) {
+                "with its [motion] goals"
+            } else {
+                "regulating"
+            };
+            format!("scenario {} {motion}", s.name)
+        }
+        Err(_) => format!("scenario {path}"),
+    }
+}
+
 /// Runs the A/B comparison and writes its report.
 pub fn run_ab(args: AbArgs) -> Result<()> {
     check_binaries(&args.a)?;
@@ -147,7 +162,19 @@ pub fn run_ab(args: AbArgs) -> Result<()> {
     h.report.machine.load_avg_end = host::read_loadavg();
     h.report.machine.host_steal_pct = host::steal_pct(steal0, host::read_steal());
     h.report.total_wall_s = t0.elapsed().as_secs_f64();
-    h.report.ab = Some(summary(&h.report.runs, &args.a, &args.b));
+    let side = |dir: &Path, cfg: &Option<PathBuf>| match cfg {
+        Some(c) => PathBuf::from(format!(
+            "{}, {}",
+            dir.display(),
+            scenario_label(&c.display().to_string())
+        )),
+        None => dir.to_path_buf(),
+    };
+    h.report.ab = Some(summary(
+        &h.report.runs,
+        &side(&args.a, &args.config_a),
+        &side(&args.b, &args.config_b),
+    ));
     let md = write(&h.report, &args.out)?;
     h.tidy();
     println!("{md}");
@@ -264,11 +291,15 @@ pub fn markdown(rep: &Report) -> String {
     s.push_str("| row | binaries | runs | p50 | p99 | p99.99 | max | misses | CPU % |\n");
     s.push_str("|---|---|---|---|---|---|---|---|---|\n");
     for r in &rep.runs {
-        let dir = r
+        let mut dir = r
             .extra
             .get("bin_dir")
             .and_then(|d| d.as_str())
-            .unwrap_or("");
+            .unwrap_or("")
+            .to_owned();
+        if let Some(c) = r.extra.get("config").and_then(|c| c.as_str()) {
+            dir = format!("{dir}, {}", scenario_label(c));
+        }
         let row = match r.name.as_str() {
             names::AB_A | names::AB_B => format!("{} #{}", &r.name[3..], r.pair.unwrap_or(0)),
             names::HOST_JITTER => "host jitter".into(),

@@ -137,6 +137,10 @@ impl Harness {
             run.pair = self.pairing;
             run.extra
                 .insert("bin_dir".into(), self.bin_dir.display().to_string().into());
+            if let Some(c) = &self.config {
+                run.extra
+                    .insert("config".into(), c.display().to_string().into());
+            }
         } else if let Some(i) = self.pairing {
             run.name = names::paired(&run.name).to_owned();
             run.pair = Some(i);
