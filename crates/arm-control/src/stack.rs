@@ -456,13 +456,7 @@ impl Controller {
         };
         let n = self.n;
         let ns = 4 * n;
-        if x_tilde[..ns]
-            .iter()
-            .chain(&f_hat[..2 * n])
-            .any(|v| !v.is_finite())
-        {
-            self.invalid_inputs += 1;
-            self.last.invalid_input = true;
+        if self.refuses(x_tilde, f_hat) {
             return &self.last;
         }
         tr.at_measured(k, &x_tilde[..n], &mut self.monitor, &mut self.now);
@@ -512,18 +506,28 @@ impl Controller {
         self.monitor = old.monitor;
     }
 
+    /// Whether x̃ (4n) or f̂ (2n) holds a non-finite value: then counted and flagged, and
+    /// the last command stands.
+    #[inline]
+    fn refuses(&mut self, x_tilde: &[f64], f_hat: &[f64]) -> bool {
+        let n = self.n;
+        let bad = x_tilde[..4 * n]
+            .iter()
+            .chain(&f_hat[..2 * n])
+            .any(|v| !v.is_finite());
+        if bad {
+            self.invalid_inputs += 1;
+            self.last.invalid_input = true;
+        }
+        bad
+    }
+
     /// One cycle on x̃ (4n) and f̂ (2n).
     #[inline]
     pub fn step(&mut self, x_tilde: &[f64], f_hat: &[f64]) -> &Command {
         let n = self.n;
         let ns = 4 * n;
-        if x_tilde[..ns]
-            .iter()
-            .chain(&f_hat[..2 * n])
-            .any(|v| !v.is_finite())
-        {
-            self.invalid_inputs += 1;
-            self.last.invalid_input = true;
+        if self.refuses(x_tilde, f_hat) {
             return &self.last;
         }
         let mut e = [0.0; MAX_STATES];
