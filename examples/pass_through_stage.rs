@@ -95,7 +95,9 @@ impl Stage for PassThrough {
         NoParams
     }
 
-    fn retune(&mut self, _tuning: &mut ()) {}
+    fn retune(&mut self, _tuning: &mut (), _k: u64) -> Result<(), &'static str> {
+        Ok(())
+    }
 
     fn upstream_epoch(input: &StateEstimate) -> Option<u32> {
         Some(input.header.param_epoch)

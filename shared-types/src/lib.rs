@@ -39,6 +39,8 @@
 pub const MAX_LINKS: usize = 16;
 
 #[cfg(feature = "ipc")]
+pub mod motion;
+#[cfg(feature = "ipc")]
 pub mod params;
 #[cfg(feature = "ipc")]
 pub mod samples;

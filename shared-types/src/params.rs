@@ -37,8 +37,8 @@ pub const PARAMS_WAKE_SERVICE: &str = "arm/params/wake";
 
 /// Bytes of a parameter name.
 pub const PARAM_NAME_LEN: usize = 32;
-/// Bytes of a parameter value.
-pub const PARAM_VALUE_LEN: usize = 96;
+/// Bytes of a parameter value (a goal's waypoints travel as one).
+pub const PARAM_VALUE_LEN: usize = 1024;
 /// Bytes of a response's text (a listing or a refusal's reason).
 pub const PARAM_TEXT_LEN: usize = 1024;
 
@@ -70,7 +70,7 @@ impl ParamOp {
 
 /// A request on `arm/params`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("arm::ParamRequest@v4")]
+#[type_name("arm::ParamRequest@v5")]
 #[repr(C)]
 pub struct ParamRequest {
     /// [`CONTRACT_VERSION`] of the client.
@@ -115,7 +115,7 @@ pub mod status {
 
 /// A stage's answer on `arm/params`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("arm::ParamResponse@v4")]
+#[type_name("arm::ParamResponse@v5")]
 #[repr(C)]
 pub struct ParamResponse {
     /// [`CONTRACT_VERSION`] of the stage.
@@ -128,8 +128,9 @@ pub struct ParamResponse {
     pub epoch: u32,
     /// The epoch in effect on the stage's loop.
     pub applied_epoch: u32,
-    /// Explicit padding; 0.
-    pub _pad: u32,
+    /// The last epoch the loop declined at its cycle (0: none): a change valid only at its
+    /// own cycle (a goal) that reached the loop later, or whose basis the loop no longer had.
+    pub declined_epoch: u32,
     /// The cycle at which `applied_epoch` took effect (0 for the start configuration).
     pub applied_cycle: u64,
     /// The last cycle the stage's loop computed ([`NEXT_CYCLE`]: none yet).
@@ -151,7 +152,7 @@ impl Default for ParamResponse {
             status: status::OK,
             epoch: 0,
             applied_epoch: 0,
-            _pad: 0,
+            declined_epoch: 0,
             applied_cycle: 0,
             cycle: NEXT_CYCLE,
             text: [0; PARAM_TEXT_LEN],
@@ -161,7 +162,7 @@ impl Default for ParamResponse {
 
 /// A change that took effect, published on `arm/params/changes` by the estimator.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("arm::ParamChange@v4")]
+#[type_name("arm::ParamChange@v5")]
 #[repr(C)]
 pub struct ParamChange {
     /// `seq` = the cycle it took effect at, `param_epoch` = its epoch.

@@ -13,7 +13,7 @@
 //! - an event service (`arm/sensor/wake`, ...) on which the publisher notifies after each
 //!   send, so a subscriber can sleep in the kernel instead of spinning.
 //!
-//! A peer built against another contract version uses another type name (`@v5` against `@v4`) and gets
+//! A peer built against another contract version uses another type name (`@v6` against `@v5`) and gets
 //! [`ServiceOpenError::ContractMismatch`] at open, whose text says so.
 
 use core::fmt::Debug;
@@ -169,19 +169,19 @@ impl_contract!(
     SensorSample,
     SENSOR_SERVICE,
     SENSOR_WAKE_SERVICE,
-    "arm::SensorSample@v4"
+    "arm::SensorSample@v5"
 );
 impl_contract!(
     StateEstimate,
     ESTIMATE_SERVICE,
     ESTIMATE_WAKE_SERVICE,
-    "arm::StateEstimate@v4"
+    "arm::StateEstimate@v5"
 );
 impl_contract!(
     TorqueCommand,
     COMMAND_SERVICE,
     COMMAND_WAKE_SERVICE,
-    "arm::TorqueCommand@v4"
+    "arm::TorqueCommand@v5"
 );
 
 /// Failure to open (or create) one of the contract's services.
@@ -196,7 +196,7 @@ pub enum ServiceOpenError {
     ContractMismatch {
         /// Service name.
         service: &'static str,
-        /// The type name this process expects, e.g. `arm::SensorSample@v4`.
+        /// The type name this process expects, e.g. `arm::SensorSample@v5`.
         expected: &'static str,
     },
     /// The service exists with a QoS this process does not accept, i.e. it was created by a
@@ -611,7 +611,7 @@ mod tests {
         let text = err.to_string();
         assert!(
             text.contains(
-                "peer speaks a different contract version (expected arm::SensorSample@v4)"
+                "peer speaks a different contract version (expected arm::SensorSample@v5)"
             ),
             "{text}"
         );

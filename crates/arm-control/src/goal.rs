@@ -272,3 +272,133 @@ impl GoalSpec {
         Ok(())
     }
 }
+
+/// The name a live goal travels under on `arm/params` (`arm-move to`, `path`, `cancel`).
+pub const GOAL_PARAM: &str = "motion.goal";
+
+/// The text form of a goal, as a live change carries it (`arm-move`, `--param-script`):
+/// `cancel`, or waypoints separated by `;`, each `q1,q2,…` with an optional `@t` (seconds
+/// after the goal starts) and `~v1,v2,…` (its speed), e.g. `0.5,0.2@2;0,0`. Numbers are
+/// written in Rust's shortest round-trip form, so both stages parse the same bits.
+impl GoalSpec {
+    /// The goal as text (`at_s` is not part of it: a live goal's cycle travels beside it).
+    pub fn to_text(&self) -> String {
+        if self.cancel {
+            return "cancel".into();
+        }
+        let list = |v: &[f64]| {
+            v.iter()
+                .map(|x| x.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        self.waypoints
+            .iter()
+            .map(|w| {
+                let mut s = list(&w.q_rad);
+                if let Some(t) = w.t_s {
+                    s.push_str(&format!("@{t}"));
+                }
+                if let Some(v) = &w.vel_rad_s {
+                    s.push('~');
+                    s.push_str(&list(v));
+                }
+                s
+            })
+            .collect::<Vec<_>>()
+            .join(";")
+    }
+
+    /// Parses [`Self::to_text`]'s form; the reason names the part that is wrong.
+    pub fn from_text(text: &str) -> Result<Self, String> {
+        let text = text.trim();
+        if text == "cancel" {
+            return Ok(Self {
+                at_s: 0.0,
+                waypoints: Vec::new(),
+                cancel: true,
+            });
+        }
+        let numbers = |part: &str, what: &str| -> Result<Vec<f64>, String> {
+            part.split(',')
+                .map(|x| {
+                    x.trim()
+                        .parse::<f64>()
+                        .map_err(|_| format!("{what} {x:?} of {part:?} is not a number"))
+                })
+                .collect()
+        };
+        let mut waypoints = Vec::new();
+        for w in text.split(';').map(str::trim).filter(|w| !w.is_empty()) {
+            let (rest, vel) = match w.split_once('~') {
+                Some((r, v)) => (r, Some(numbers(v, "speed")?)),
+                None => (w, None),
+            };
+            let (q, t) = match rest.split_once('@') {
+                Some((q, t)) => {
+                    let t = t
+                        .trim()
+                        .parse::<f64>()
+                        .map_err(|_| format!("time {t:?} of waypoint {w:?} is not a number"))?;
+                    (q, Some(t))
+                }
+                None => (rest, None),
+            };
+            waypoints.push(Waypoint {
+                q_rad: numbers(q, "angle")?,
+                t_s: t,
+                vel_rad_s: vel,
+            });
+        }
+        if waypoints.is_empty() {
+            return Err(format!(
+                "{text:?}: no waypoints (a goal is `q1,q2[@t][~v1,v2]` separated by `;`, or \
+                 `cancel`)"
+            ));
+        }
+        Ok(Self {
+            at_s: 0.0,
+            waypoints,
+            cancel: false,
+        })
+    }
+}
+
+#[cfg(test)]
+mod text_tests {
+    use super::*;
+
+    #[test]
+    fn a_goal_survives_its_text_bit_for_bit_and_bad_text_is_named() {
+        let g = GoalSpec {
+            at_s: 0.0,
+            waypoints: vec![
+                Waypoint {
+                    q_rad: vec![0.1 + 0.2, -1.0 / 3.0],
+                    t_s: Some(2.5),
+                    vel_rad_s: Some(vec![0.1, 0.0]),
+                },
+                Waypoint {
+                    q_rad: vec![0.0, 1e-300],
+                    t_s: None,
+                    vel_rad_s: None,
+                },
+            ],
+            cancel: false,
+        };
+        let text = g.to_text();
+        assert_eq!(GoalSpec::from_text(&text).unwrap(), g, "{text}");
+        let cancel = GoalSpec::from_text(" cancel ").unwrap();
+        assert!(cancel.cancel && cancel.waypoints.is_empty());
+        assert_eq!(cancel.to_text(), "cancel");
+        for (bad, says) in [
+            ("", "no waypoints"),
+            ("0.5,x", "angle \"x\""),
+            ("0.5,0.2@soon", "time \"soon\""),
+            ("0.5,0.2~fast", "speed \"fast\""),
+        ] {
+            let e = GoalSpec::from_text(bad).unwrap_err();
+            assert!(e.contains(says), "{bad:?}: {e}");
+        }
+    }
+}

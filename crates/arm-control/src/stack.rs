@@ -214,6 +214,28 @@ impl Estimator {
         &self.now
     }
 
+    /// The goals' watch: the abort, the last cycle's goal events.
+    pub fn monitor(&self) -> &Monitor {
+        &self.monitor
+    }
+
+    /// The motion it observes about.
+    pub fn tracking(&self) -> Option<&Arc<Tracking>> {
+        self.tracking.as_ref()
+    }
+
+    /// Swaps in the motion `t` at a cycle boundary (a live goal took effect); `t` gets the
+    /// old one back, to be dropped off the loop. `resume`: the goal was planned from the
+    /// abort's hold, so the motion runs again. The reference is continuous across the swap
+    /// (the new motion continues the old at its start), so the observer keeps its
+    /// coordinates. Allocates nothing.
+    pub fn swap_tracking(&mut self, t: &mut Option<Arc<Tracking>>, resume: bool) {
+        std::mem::swap(&mut self.tracking, t);
+        if resume {
+            self.monitor.resume();
+        }
+    }
+
     /// The observer's model is linear about q_op, where a link torque f accelerates the links by
     /// M(q_op)⁻¹ f; the arm at the measured posture q is accelerated by M(q)⁻¹ f. So f̂_1 enters
     /// as the equivalent torque M(q_op) M(q)⁻¹ f̂_1, which makes E f̂ exact at every posture.
@@ -444,6 +466,19 @@ impl Controller {
     /// Whether it tracks a reference.
     pub fn is_tracking(&self) -> bool {
         self.tracking.is_some()
+    }
+
+    /// The motion it tracks.
+    pub fn tracking(&self) -> Option<&Arc<Tracking>> {
+        self.tracking.as_ref()
+    }
+
+    /// [`Estimator::swap_tracking`]'s twin.
+    pub fn swap_tracking(&mut self, t: &mut Option<Arc<Tracking>>, resume: bool) {
+        std::mem::swap(&mut self.tracking, t);
+        if resume {
+            self.monitor.resume();
+        }
     }
 
     /// Cycle `k` (the driver's tick) on x̃ (4n) and f̂ (2n): when tracking,

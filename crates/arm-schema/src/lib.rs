@@ -15,7 +15,7 @@ pub mod topology;
 
 pub use config::{OverLimit, SafeAction, SafetyConfig};
 pub use summary::{
-    DriverSummary, Fault, HostJitter, LatencySummary, LoopCost, ParamChangeRecord, Role, SafeStop,
-    StageSummary, StopReason, UnappliedChangeRecord,
+    DriverSummary, Fault, HostJitter, LatencySummary, LoopCost, ParamChangeRecord,
+    RefusedChangeRecord, Role, SafeStop, StageSummary, StopReason, UnappliedChangeRecord,
 };
 pub use topology::{Contract, RoleKind, RoleSpec, Topology, TopologyError};

@@ -327,6 +327,9 @@ pub struct StageSummary {
     /// or the stage dropped them (with the reason).
     #[serde(default)]
     pub param_unapplied: Vec<UnappliedChangeRecord>,
+    /// Clients' live changes refused before anything changed.
+    #[serde(default)]
+    pub param_refused: Vec<RefusedChangeRecord>,
 }
 
 /// A live parameter change that was committed but did not take effect.
@@ -341,6 +344,19 @@ pub struct UnappliedChangeRecord {
     /// Its value.
     pub value: String,
     /// Why it did not take effect.
+    pub reason: String,
+}
+
+/// A client's live change refused at its `Prepare` (nothing changed).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RefusedChangeRecord {
+    /// The loop's cycle when it was refused (`None`: before the first).
+    pub cycle: Option<u64>,
+    /// The parameter.
+    pub name: String,
+    /// The value asked for.
+    pub value: String,
+    /// Why it was refused.
     pub reason: String,
 }
 

@@ -26,7 +26,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use arm_schema::{ParamChangeRecord, Role, UnappliedChangeRecord};
+use arm_schema::{ParamChangeRecord, RefusedChangeRecord, Role, UnappliedChangeRecord};
 use crossbeam_channel::{bounded, Receiver, Sender};
 use iceoryx2::prelude::Node;
 use shared_types::params::{
@@ -64,11 +64,28 @@ pub trait ParamSet: Send + 'static {
     type Tuning: Send + 'static;
     /// The current values, `name = value` per line.
     fn listing(&self) -> String;
-    /// `name = value` applied to these values: the values after it and what the loop swaps
-    /// in, or why it is refused.
-    fn prepare(&self, name: &str, value: &str) -> Result<Prepared<Self>, String>
+    /// `name = value` taking effect at cycle `at_cycle`, applied to these values: the values
+    /// after it and what the loop swaps in, or why it is refused.
+    fn prepare(&self, name: &str, value: &str, at_cycle: u64) -> Result<Prepared<Self>, String>
     where
         Self: Sized;
+
+    /// A client's `name = value` was refused with `why` while the loop was at `cycle` (for
+    /// the stage's own record of refusals; chain checks of waiting changes do not call it).
+    fn refused(&self, name: &str, value: &str, cycle: Option<u64>, why: &str) {
+        let _ = (name, value, cycle, why);
+    }
+
+    /// `name = value` was committed as `epoch`, to take effect at `at_cycle`.
+    fn committed(&self, epoch: u32, at_cycle: u64, name: &str, value: &str) {
+        let _ = (epoch, at_cycle, name, value);
+    }
+
+    /// The loop declined `name = value` (`epoch`) at `cycle` with `why`
+    /// ([`crate::Stage::retune`]); these values stay in force.
+    fn declined(&self, epoch: u32, cycle: u64, name: &str, value: &str, why: &str) {
+        let _ = (epoch, cycle, name, value, why);
+    }
 }
 
 /// The live parameters of a stage that has none (a pass-through filter): every change is
@@ -83,7 +100,7 @@ impl ParamSet for NoParams {
         String::new()
     }
 
-    fn prepare(&self, name: &str, _value: &str) -> Result<Prepared<Self>, String> {
+    fn prepare(&self, name: &str, _value: &str, _at: u64) -> Result<Prepared<Self>, String> {
         Err(format!("{name}: this stage has no live parameters"))
     }
 }
@@ -103,6 +120,9 @@ pub struct Prepared<P: ParamSet> {
     pub value: String,
     /// Anything the user should know (a gain below the paper's bound, say), or empty.
     pub notes: String,
+    /// Valid only at its own cycle (a goal planned from the reference there): refused once
+    /// that cycle has passed, declined by the loop if it arrives later.
+    pub exact_cycle: bool,
 }
 
 /// A committed change on its way to the loop.
@@ -117,6 +137,8 @@ pub struct Scheduled<T> {
     pub base: u32,
     /// Which build of the change this is (a change is rebuilt when one is scheduled before it).
     ticket: u64,
+    /// Valid only at `at_cycle` ([`Prepared::exact_cycle`]).
+    pub exact_cycle: bool,
     /// What the loop swaps in; after the swap it holds what was swapped out.
     pub tuning: T,
 }
@@ -135,12 +157,14 @@ enum ToLoop<T> {
 /// What the loop sends back to the server thread.
 #[derive(Debug)]
 enum FromLoop<T> {
-    /// A change took effect; `_old` is what the loop swapped out, dropped by the thread.
+    /// A change took effect (or, `declined` saying why, the loop kept what it had and only
+    /// its epoch moved on); `_old` is what the loop swapped out, dropped by the thread.
     Applied {
         epoch: u32,
         ticket: u64,
         cycle: u64,
         sim_time_s: f64,
+        declined: Option<&'static str>,
         _old: T,
     },
     /// A build the loop no longer holds (replaced, cancelled, or its change applied already).
@@ -153,6 +177,8 @@ struct LoopStatus {
     cycle: AtomicU64,
     epoch: AtomicU32,
     applied_cycle: AtomicU64,
+    /// The last epoch the loop declined (0: none).
+    declined_epoch: AtomicU32,
 }
 
 /// The loop's end of a stage's live parameters.
@@ -296,16 +322,28 @@ impl<T> LoopSide<T> {
     }
 
     /// `s` took effect at cycle `k` (driver time `sim_time_s`); `s.tuning` now holds the old
-    /// state, which goes back to the thread to be dropped there.
-    pub fn applied(&mut self, s: Scheduled<T>, k: u64, sim_time_s: f64) {
+    /// state, which goes back to the thread to be dropped there. `declined`: the stage kept
+    /// its state instead, for that reason; the epoch moves on all the same, so that the
+    /// changes after it (built on this epoch) still apply in order.
+    pub fn applied(
+        &mut self,
+        s: Scheduled<T>,
+        k: u64,
+        sim_time_s: f64,
+        declined: Option<&'static str>,
+    ) {
         self.epoch = s.epoch;
         self.status.epoch.store(s.epoch, Ordering::Relaxed);
         self.status.applied_cycle.store(k, Ordering::Relaxed);
+        if declined.is_some() {
+            self.status.declined_epoch.store(s.epoch, Ordering::Relaxed);
+        }
         let _ = self.back.try_send(FromLoop::Applied {
             epoch: s.epoch,
             ticket: s.ticket,
             cycle: k,
             sim_time_s,
+            declined,
             _old: s.tuning,
         });
     }
@@ -334,6 +372,19 @@ struct Records {
     dropped: Vec<UnappliedChangeRecord>,
     /// Changes committed and waiting, as of the thread's last round.
     waiting: Vec<UnappliedChangeRecord>,
+    /// Clients' changes refused at their `Prepare`.
+    refused: Vec<RefusedChangeRecord>,
+}
+
+/// What a stage's parameter thread recorded over a run.
+#[derive(Debug, Default, Clone)]
+pub struct ParamRecords {
+    /// Changes applied, in order.
+    pub applied: Vec<ParamChangeRecord>,
+    /// Changes committed but not applied (dropped ones first, then those still waiting).
+    pub unapplied: Vec<UnappliedChangeRecord>,
+    /// Clients' changes refused at their `Prepare`.
+    pub refused: Vec<RefusedChangeRecord>,
 }
 
 /// The server could not start.
@@ -369,6 +420,7 @@ impl ParamServer {
             cycle: AtomicU64::new(NEXT_CYCLE),
             epoch: AtomicU32::new(0),
             applied_cycle: AtomicU64::new(0),
+            declined_epoch: AtomicU32::new(0),
         });
         let stop = Arc::new(AtomicBool::new(false));
         let records = Arc::new(Mutex::new(Records::default()));
@@ -387,6 +439,7 @@ impl ParamServer {
             retired: Vec::new(),
             next_epoch: 1,
             next_ticket: 1,
+            last_declined: None,
         };
         let domain = domain.to_owned();
         let handle = std::thread::Builder::new()
@@ -412,7 +465,13 @@ impl ParamServer {
 
     /// [`Self::finish`], and the changes committed but not applied (dropped ones first, then
     /// those still waiting for their cycle).
-    pub fn finish_with_unapplied(mut self) -> (Vec<ParamChangeRecord>, Vec<UnappliedChangeRecord>) {
+    pub fn finish_with_unapplied(self) -> (Vec<ParamChangeRecord>, Vec<UnappliedChangeRecord>) {
+        let r = self.finish_all();
+        (r.applied, r.unapplied)
+    }
+
+    /// Stops the thread and returns everything it recorded.
+    pub fn finish_all(mut self) -> ParamRecords {
         self.stop.store(true, Ordering::SeqCst);
         if let Some(h) = self.handle.take() {
             let _ = h.join();
@@ -420,7 +479,11 @@ impl ParamServer {
         let r = self.records.lock().map(|r| r.clone()).unwrap_or_default();
         let mut unapplied = r.dropped;
         unapplied.extend(r.waiting);
-        (r.applied, unapplied)
+        ParamRecords {
+            applied: r.applied,
+            unapplied,
+            refused: r.refused,
+        }
     }
 }
 
@@ -444,6 +507,8 @@ struct Planned<P> {
     base: u32,
     /// The build the loop holds.
     ticket: u64,
+    /// Valid only at its cycle.
+    exact_cycle: bool,
     /// The values after it.
     params: P,
 }
@@ -480,6 +545,8 @@ struct Thread<P: ParamSet> {
     retired: Vec<Retired<P>>,
     next_epoch: u32,
     next_ticket: u64,
+    /// The listing's line on the last change the loop declined.
+    last_declined: Option<String>,
 }
 
 fn role_code(role: Role) -> u32 {
@@ -584,7 +651,7 @@ impl<P: ParamSet> Thread<P> {
     ) {
         let mut out_of_plan = false;
         while let Ok(msg) = self.back.try_recv() {
-            let (epoch, ticket, cycle, sim_time_s) = match msg {
+            let (epoch, ticket, cycle, sim_time_s, declined) = match msg {
                 FromLoop::Dropped { ticket, .. } => {
                     self.retired.retain(|r| r.ticket != ticket);
                     continue;
@@ -594,14 +661,20 @@ impl<P: ParamSet> Thread<P> {
                     ticket,
                     cycle,
                     sim_time_s,
+                    declined,
                     ..
-                } => (epoch, ticket, cycle, sim_time_s),
+                } => (epoch, ticket, cycle, sim_time_s, declined),
             };
             let Some(i) = self.plan.iter().position(|m| m.epoch == epoch) else {
                 continue;
             };
             out_of_plan |= i != 0;
             let m = self.plan.remove(i);
+            if let Some(why) = declined {
+                self.record_declined(m, cycle, why);
+                out_of_plan = true;
+                continue;
+            }
             let (previous, params) = if m.ticket == ticket {
                 (m.previous, m.params)
             } else if let Some(j) = self.retired.iter().position(|r| r.ticket == ticket) {
@@ -648,6 +721,36 @@ impl<P: ParamSet> Thread<P> {
         }
     }
 
+    /// The loop declined `m` at `cycle`: the values in force stay, its epoch is the base of
+    /// what follows, and every change planned on top of it is rebuilt on those values.
+    fn record_declined(&mut self, m: Planned<P>, cycle: u64, why: &str) {
+        self.in_force_epoch = m.epoch;
+        for later in &mut self.plan {
+            if later.base == m.epoch {
+                later.base = STALE_BASE;
+            }
+        }
+        warn!(
+            epoch = m.epoch,
+            cycle, "{} = {} declined by the loop at cycle {cycle}: {why}", m.name, m.value
+        );
+        self.in_force
+            .declined(m.epoch, cycle, &m.name, &m.value, why);
+        self.last_declined = Some(format!(
+            "{DECLINED_TAG}{} at cycle {cycle}: {why}\n",
+            m.epoch
+        ));
+        if let Ok(mut r) = self.records.lock() {
+            r.dropped.push(UnappliedChangeRecord {
+                epoch: m.epoch,
+                at_cycle: m.at_cycle,
+                name: m.name,
+                value: m.value,
+                reason: format!("declined by the loop at cycle {cycle}: {why}"),
+            });
+        }
+    }
+
     /// Rebuilds every planned change whose base is no longer the change before it (one was
     /// scheduled before it, or the loop applied changes in another order than planned), and
     /// sends the rebuilds; a change that is no longer valid on its new base is cancelled and
@@ -669,7 +772,11 @@ impl<P: ParamSet> Thread<P> {
             } else {
                 &self.plan[i - 1].params
             };
-            let rebuilt = on.prepare(&self.plan[i].name, &self.plan[i].value);
+            let rebuilt = on.prepare(
+                &self.plan[i].name,
+                &self.plan[i].value,
+                self.plan[i].at_cycle,
+            );
             match rebuilt {
                 Ok(p) => {
                     let ticket = self.next_ticket;
@@ -680,6 +787,7 @@ impl<P: ParamSet> Thread<P> {
                         at_cycle: m.at_cycle,
                         base,
                         ticket,
+                        exact_cycle: m.exact_cycle,
                         tuning: p.tuning,
                     };
                     if self.schedule.try_send(ToLoop::Replace(s)).is_err() {
@@ -729,9 +837,13 @@ impl<P: ParamSet> Thread<P> {
         self.plan.partition_point(|m| m.at_cycle <= at_cycle)
     }
 
-    /// The listing in force and the changes waiting, one `# pending:` line each.
+    /// The listing in force, the changes waiting (one `# pending:` line each) and the last
+    /// change the loop declined.
     fn listing(&self) -> String {
         let mut out = self.in_force.listing();
+        if let Some(d) = &self.last_declined {
+            out.push_str(d);
+        }
         for m in &self.plan {
             out.push_str(&format!(
                 "# pending: {} = {} from cycle {} (epoch {})\n",
@@ -748,6 +860,7 @@ impl<P: ParamSet> Thread<P> {
             applied_epoch: self.status.epoch.load(Ordering::Relaxed),
             applied_cycle: self.status.applied_cycle.load(Ordering::Relaxed),
             cycle: self.status.cycle.load(Ordering::Relaxed),
+            declined_epoch: self.status.declined_epoch.load(Ordering::Relaxed),
             ..ParamResponse::default()
         };
         if req.contract_version != CONTRACT_VERSION {
@@ -826,7 +939,17 @@ impl<P: ParamSet> Thread<P> {
             );
             return;
         }
-        match self.prepare(&text(&req.name), &text(&req.value), req.at_cycle) {
+        let (name, value) = (text(&req.name), text(&req.value));
+        match self.prepare(&name, &value, req.at_cycle) {
+            Ok(p) if p.exact_cycle && self.passed(req.at_cycle) => {
+                let why = format!(
+                    "its cycle {} has passed (the loop is at {}): give it a later one",
+                    req.at_cycle,
+                    self.status.cycle.load(Ordering::Relaxed)
+                );
+                self.record_refused(&name, &value, &why);
+                refuse(r, &why);
+            }
             Ok(p) => {
                 r.epoch = self.next_epoch;
                 let mut msg = format!("{} = {} (was {})", p.name, p.value, p.previous);
@@ -842,7 +965,30 @@ impl<P: ParamSet> Thread<P> {
                     since: Instant::now(),
                 });
             }
-            Err(why) => refuse(r, &why),
+            Err(why) => {
+                self.record_refused(&name, &value, &why);
+                refuse(r, &why);
+            }
+        }
+    }
+
+    /// Whether the loop computed cycle `at` already.
+    fn passed(&self, at: u64) -> bool {
+        let now = self.status.cycle.load(Ordering::Relaxed);
+        now != NEXT_CYCLE && now >= at
+    }
+
+    fn record_refused(&self, name: &str, value: &str, why: &str) {
+        let now = self.status.cycle.load(Ordering::Relaxed);
+        let cycle = (now != NEXT_CYCLE).then_some(now);
+        self.in_force.refused(name, value, cycle, why);
+        if let Ok(mut r) = self.records.lock() {
+            r.refused.push(RefusedChangeRecord {
+                cycle,
+                name: name.to_owned(),
+                value: value.to_owned(),
+                reason: why.to_owned(),
+            });
         }
     }
 
@@ -868,11 +1014,11 @@ impl<P: ParamSet> Thread<P> {
         } else {
             &self.plan[at - 1].params
         };
-        let p = on.prepare(name, value)?;
+        let p = on.prepare(name, value, at_cycle)?;
         let mut chain = None::<P>;
         for m in &self.plan[at..] {
             let base = chain.as_ref().unwrap_or(&p.next);
-            match base.prepare(&m.name, &m.value) {
+            match base.prepare(&m.name, &m.value, m.at_cycle) {
                 Ok(next) => chain = Some(next.next),
                 Err(why) => {
                     return Err(format!(
@@ -889,6 +1035,13 @@ impl<P: ParamSet> Thread<P> {
     /// Sends a prepared change to the loop in its place of the plan, and rebuilds the ones
     /// after it.
     fn commit(&mut self, o: Outstanding<P>) -> Result<(), String> {
+        if o.prepared.exact_cycle && self.passed(o.at_cycle) {
+            return Err(format!(
+                "its cycle {} passed before the commit (the loop is at {}): give it a later one",
+                o.at_cycle,
+                self.status.cycle.load(Ordering::Relaxed)
+            ));
+        }
         let at = self.slot(o.at_cycle);
         // The new change and a rebuild of each one after it.
         let needed = 1 + self.plan.len() - at;
@@ -908,6 +1061,7 @@ impl<P: ParamSet> Thread<P> {
             name,
             previous,
             value,
+            exact_cycle,
             ..
         } = o.prepared;
         let s = Scheduled {
@@ -915,11 +1069,13 @@ impl<P: ParamSet> Thread<P> {
             at_cycle: o.at_cycle,
             base,
             ticket,
+            exact_cycle,
             tuning,
         };
         if self.schedule.try_send(ToLoop::Insert(s)).is_err() {
             return Err("too many changes waiting for their cycle".into());
         }
+        self.in_force.committed(o.epoch, o.at_cycle, &name, &value);
         self.plan.insert(
             at,
             Planned {
@@ -930,6 +1086,7 @@ impl<P: ParamSet> Thread<P> {
                 previous,
                 base,
                 ticket,
+                exact_cycle,
                 params: next,
             },
         );
@@ -953,6 +1110,8 @@ pub struct Answer {
     pub applied_epoch: u32,
     /// The cycle that epoch took effect at.
     pub applied_cycle: u64,
+    /// The last epoch its loop declined (0: none).
+    pub declined_epoch: u32,
     /// Its loop's last cycle (`None`: none yet).
     pub cycle: Option<u64>,
     /// The listing, a change's description, or the reason of a refusal.
@@ -972,6 +1131,7 @@ impl Answer {
             epoch: r.epoch,
             applied_epoch: r.applied_epoch,
             applied_cycle: r.applied_cycle,
+            declined_epoch: r.declined_epoch,
             cycle: (r.cycle != NEXT_CYCLE).then_some(r.cycle),
             text: text(&r.text),
         })
@@ -1017,6 +1177,13 @@ impl std::fmt::Debug for ParamClient {
         f.debug_struct("ParamClient").finish_non_exhaustive()
     }
 }
+
+/// A planned change's base after the change it was built on was declined: rebuilt on the
+/// values in force by the next resync (no epoch is this).
+const STALE_BASE: u32 = u32::MAX;
+
+/// How the listing starts its line on a declined change (`# declined: epoch 3 at …`).
+const DECLINED_TAG: &str = "# declined: epoch ";
 
 /// Both stages that hold live parameters.
 const STAGES: [Role; 2] = [Role::Estimator, Role::Controller];
@@ -1130,6 +1297,28 @@ impl ParamClient {
         value: &str,
         at_cycle: Option<u64>,
     ) -> Result<SetOutcome, ParamClientError> {
+        self.set_inner(name, value, at_cycle, false)
+    }
+
+    /// [`Self::set`] for a change valid only at its own cycle (a goal): both stages must
+    /// describe what they prepared alike (the same plan on the same basis), else it is
+    /// aborted on both; the loop may still decline it at its cycle, which is an error here.
+    pub fn set_exact(
+        &self,
+        name: &str,
+        value: &str,
+        at_cycle: u64,
+    ) -> Result<SetOutcome, ParamClientError> {
+        self.set_inner(name, value, Some(at_cycle), true)
+    }
+
+    fn set_inner(
+        &self,
+        name: &str,
+        value: &str,
+        at_cycle: Option<u64>,
+        agree: bool,
+    ) -> Result<SetOutcome, ParamClientError> {
         let mut req = ParamRequest::new(ParamOp::Prepare);
         put_text(&mut req.name, name);
         if !put_text(&mut req.value, value) {
@@ -1159,7 +1348,8 @@ impl ParamClient {
         let refusals: Vec<&Answer> = answers.iter().filter(|a| !a.ok).collect();
         let epochs: Vec<u32> = answers.iter().filter(|a| a.ok).map(|a| a.epoch).collect();
         let complete = answers.len() == STAGES.len();
-        if !complete || !refusals.is_empty() || epochs.windows(2).any(|w| w[0] != w[1]) {
+        let differ = agree && answers.windows(2).any(|w| w[0].text != w[1].text);
+        if !complete || !refusals.is_empty() || epochs.windows(2).any(|w| w[0] != w[1]) || differ {
             self.abort(&answers);
             if let Some(r) = refusals.first() {
                 // Both stages validate with the same rules: one reason says it.
@@ -1172,6 +1362,13 @@ impl ParamClient {
                 return Err(ParamClientError::NoAnswer(format!(
                     "{name} = {value}: not every stage answered within {:?}; nothing changed",
                     self.timeout
+                )));
+            }
+            if differ {
+                return Err(ParamClientError::Refused(format!(
+                    "{name} = {value}: the stages planned it differently ({:?} against {:?}: \
+                     one of them saw the motion abort first); nothing changed, try again",
+                    answers[0].text, answers[1].text
                 )));
             }
             return Err(ParamClientError::Refused(format!(
@@ -1233,6 +1430,18 @@ impl ParamClient {
         let deadline = Instant::now() + self.timeout;
         while Instant::now() < deadline {
             let answers = self.get()?;
+            if let Some(a) = answers.iter().find(|a| a.declined_epoch == epoch) {
+                let tag = format!("{DECLINED_TAG}{epoch} ");
+                let why = a
+                    .text
+                    .lines()
+                    .find_map(|l| l.strip_prefix(&tag))
+                    .unwrap_or("see its log");
+                return Err(ParamClientError::Refused(format!(
+                    "epoch {epoch} was declined by the {} ({why}); nothing changed",
+                    a.role.as_str(),
+                )));
+            }
             if answers.iter().all(|a| a.applied_epoch >= epoch) {
                 let cycles: Vec<u64> = answers
                     .iter()
@@ -1272,6 +1481,7 @@ mod tests {
             cycle: AtomicU64::new(NEXT_CYCLE),
             epoch: AtomicU32::new(0),
             applied_cycle: AtomicU64::new(0),
+            declined_epoch: AtomicU32::new(0),
         });
         (stx, brx, LoopSide::new(srx, btx, status))
     }
@@ -1282,6 +1492,7 @@ mod tests {
             at_cycle,
             base,
             ticket: u64::from(tuning),
+            exact_cycle: false,
             tuning,
         }
     }
@@ -1301,7 +1512,7 @@ mod tests {
         let mut c = s.due(10, None).unwrap();
         assert_eq!((c.epoch, c.tuning), (2, 200), "the near one first");
         c.tuning = 7; // the old state
-        s.applied(c, 10, 0.01);
+        s.applied(c, 10, 0.01, None);
         assert_eq!(s.epoch(), 2);
         // The replaced build came back to be dropped, then the applied change.
         match back.try_recv().unwrap() {
@@ -1321,7 +1532,7 @@ mod tests {
             (1, 101),
             "the rebuilt far change at its cycle"
         );
-        s.applied(c, 1_000_000, 1000.0);
+        s.applied(c, 1_000_000, 1000.0, None);
         assert!(s.due(1_000_001, None).is_none());
         assert_eq!(s.status.applied_cycle.load(Ordering::Relaxed), 1_000_000);
     }
@@ -1334,7 +1545,7 @@ mod tests {
         tx.send(ToLoop::Replace(change(1, 5, 0, 11))).unwrap();
         let c = s.due(51, None).unwrap();
         assert_eq!(c.tuning, 11);
-        s.applied(c, 51, 0.0);
+        s.applied(c, 51, 0.0, None);
         tx.send(ToLoop::Insert(change(2, 60, 1, 20))).unwrap();
         tx.send(ToLoop::Cancel(2)).unwrap();
         assert!(s.due(100, None).is_none());
@@ -1371,7 +1582,7 @@ mod tests {
         assert!(s.due(50, Some(0)).is_none(), "the cycle does not matter");
         let c = s.due(51, Some(2)).unwrap();
         assert_eq!(c.epoch, 2, "the one the upstream stage switched to");
-        s.applied(c, 51, 0.0);
+        s.applied(c, 51, 0.0, None);
         assert!(s.due(52, Some(2)).is_none());
         assert!(
             s.due(53, Some(1)).is_none(),

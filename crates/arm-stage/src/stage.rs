@@ -141,10 +141,17 @@ pub trait Stage {
     /// The values it runs with now: where the chain of live changes starts.
     fn params(&self) -> Self::Params;
 
-    /// Swaps a prepared change in, at a cycle boundary; `tuning` gets the old state back (to
-    /// be dropped off the loop). Must not allocate, and must carry the state over (the
-    /// estimate, the last command), so that nothing jumps at the switch.
-    fn retune(&mut self, tuning: &mut <Self::Params as ParamSet>::Tuning);
+    /// Swaps a prepared change in before cycle `k`; `tuning` gets the old state back (to be
+    /// dropped off the loop). Must not allocate, and must carry the state over (the
+    /// estimate, the last command), so that nothing jumps at the switch. A change whose
+    /// basis the stage no longer has (a goal planned on a reference the loop left since) is
+    /// declined with the reason, and the stage keeps what it has; every stage must decide
+    /// alike from what it saw, so that they stay at the same values.
+    fn retune(
+        &mut self,
+        tuning: &mut <Self::Params as ParamSet>::Tuning,
+        k: u64,
+    ) -> Result<(), &'static str>;
 
     /// When changes take effect: `None` at their cycle (the estimator, fed by the driver);
     /// `Some(epoch)` of the input for a stage that follows its upstream stage's changes
@@ -625,8 +632,15 @@ impl<S: Stage> StageRunner<S> {
         }
         // Live changes take effect here, between two cycles.
         while let Some(mut change) = self.retune.due(k, S::upstream_epoch(input)) {
-            self.task.retune(&mut change.tuning);
-            self.retune.applied(change, k, input.sim_time_s());
+            let outcome = if change.exact_cycle && change.at_cycle != k {
+                // Both stages see the same k here (the controller takes the change with the
+                // first estimate of its epoch, the estimator's k), so both decline.
+                Err("it reached the loop after its cycle")
+            } else {
+                self.task.retune(&mut change.tuning, k)
+            };
+            self.retune
+                .applied(change, k, input.sim_time_s(), outcome.err());
         }
         self.cycle(input, t_rx, k);
         self.retune.cycle_done(k);
@@ -788,7 +802,7 @@ impl<S: Stage> StageRunner<S> {
             self.retune.unknown_epochs(),
         );
         // After the meter: joining the thread and copying its records allocates.
-        let (param_changes, param_unapplied) = self.params.finish_with_unapplied();
+        let records = self.params.finish_all();
         let summary = StageSummary {
             role: self.names.role.clone(),
             cycles: c.cycles,
@@ -803,8 +817,9 @@ impl<S: Stage> StageRunner<S> {
             samples_without_wakeup: self.rx.unwoken(),
             counters,
             process,
-            param_changes,
-            param_unapplied,
+            param_changes: records.applied,
+            param_unapplied: records.unapplied,
+            param_refused: records.refused,
         };
         if let Some(dir) = &self.log_dir {
             let path = dir.join(&self.names.summary);

@@ -15,7 +15,9 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
+use arm_control::goal::GOAL_PARAM;
 use arm_control::live::{listing, LiveParam};
+use arm_control::motion::live::{goal_listing, prepare_goal, previous_goal, AbortCell, Swap};
 use arm_control::motion::Tracking;
 use arm_control::stack::Controller;
 use arm_schema::Role;
@@ -87,6 +89,8 @@ pub struct ControllerTask {
     params: ControllerParams,
     /// The set point, logged as the reference when there is no motion.
     setpoint: [f64; MAX_LINKS],
+    /// The abort the loop last told its parameter thread of (its cycle).
+    told_abort: Option<u64>,
 }
 
 /// The controller's live parameters: the scenario (with the compensation setting it runs)
@@ -95,8 +99,12 @@ pub struct ControllerTask {
 pub struct ControllerParams {
     scenario: Scenario,
     design: Design,
-    /// The scenario's motion, which every controller it builds tracks.
+    /// The motion in force, which every controller it builds tracks.
     tracking: Option<Arc<Tracking>>,
+    /// The last live goal's text (empty: none yet).
+    goal: String,
+    /// Where the loop holds after an abort, and which motion it runs.
+    abort: Arc<AbortCell>,
 }
 
 /// The controller of `d`, tracking `tracking`'s reference if there is one.
@@ -111,19 +119,50 @@ fn build(d: &Design, compensation: bool, tracking: Option<&Arc<Tracking>>) -> Co
 /// What the controller's loop swaps in for a live change: the controller of the new design
 /// and a fresh copy for [`Stage::reset`], built off the loop.
 #[derive(Debug)]
-pub struct ControllerTuning {
-    ctl: Controller,
-    fresh: Controller,
+pub enum ControllerTuning {
+    /// A new design.
+    Design {
+        /// The controller of it.
+        ctl: Controller,
+        /// A fresh copy.
+        fresh: Controller,
+    },
+    /// A live goal: a new motion.
+    Motion(Swap),
 }
 
 impl ParamSet for ControllerParams {
     type Tuning = Box<ControllerTuning>;
 
     fn listing(&self) -> String {
-        listing(&self.scenario, &self.design)
+        let mut out = listing(&self.scenario, &self.design);
+        out.push_str(&goal_listing(self.tracking.as_deref(), &self.goal));
+        out
     }
 
-    fn prepare(&self, name: &str, value: &str) -> Result<Prepared<Self>, String> {
+    fn prepare(&self, name: &str, value: &str, at_cycle: u64) -> Result<Prepared<Self>, String> {
+        if name == GOAL_PARAM {
+            let (p, text) = prepare_goal(
+                &self.scenario,
+                self.tracking.as_deref(),
+                &self.abort,
+                value,
+                at_cycle,
+            )?;
+            return Ok(Prepared {
+                notes: p.description,
+                tuning: Box::new(ControllerTuning::Motion(p.swap)),
+                name: GOAL_PARAM.to_owned(),
+                previous: previous_goal(&self.goal),
+                value: text.clone(),
+                exact_cycle: true,
+                next: Self {
+                    tracking: Some(p.tracking),
+                    goal: text,
+                    ..self.clone()
+                },
+            });
+        }
         let c = LiveParam::change(&self.scenario, name, value).map_err(|e| e.to_string())?;
         let ctl = build(
             &c.design,
@@ -132,17 +171,18 @@ impl ParamSet for ControllerParams {
         );
         Ok(Prepared {
             notes: String::new(),
-            tuning: Box::new(ControllerTuning {
+            tuning: Box::new(ControllerTuning::Design {
                 fresh: ctl.clone(),
                 ctl,
             }),
             name: c.param.name().to_owned(),
             previous: c.previous,
             value: c.value,
+            exact_cycle: false,
             next: Self {
                 scenario: c.scenario,
                 design: c.design,
-                tracking: self.tracking.clone(),
+                ..self.clone()
             },
         })
     }
@@ -189,9 +229,19 @@ impl ControllerTask {
                 scenario,
                 design: d.clone(),
                 tracking,
+                goal: String::new(),
+                abort: AbortCell::shared(),
             },
             setpoint,
+            told_abort: None,
         }
+        .with_generation()
+    }
+
+    fn with_generation(self) -> Self {
+        let g = self.params.tracking.as_ref().map_or(0, |t| t.generation());
+        self.params.abort.set_generation(g);
+        self
     }
 
     /// Loads the scenario (`None`: the paper's) and designs the LQR, with `options` (`--ndo`
@@ -265,6 +315,13 @@ impl Stage for ControllerTask {
             o.u_c_nm[..n].copy_from_slice(&c.u_c[..n]);
             c.invalid_input || c.u[..n].iter().chain(&c.u_c[..n]).any(|v| !v.is_finite())
         };
+        let aborted = self.ctl.monitor().aborted.map(|a| a.cycle);
+        if aborted != self.told_abort {
+            self.params
+                .abort
+                .publish(self.ctl.monitor().aborted.as_ref());
+            self.told_abort = aborted;
+        }
         if invalid {
             self.invalid += 1;
             o.torque_nm[..n].fill(f64::NAN);
@@ -333,10 +390,28 @@ impl Stage for ControllerTask {
         self.params.clone()
     }
 
-    fn retune(&mut self, t: &mut Box<ControllerTuning>) {
-        t.ctl.take_state_from(&self.ctl);
-        std::mem::swap(&mut self.ctl, &mut t.ctl);
-        std::mem::swap(&mut self.fresh, &mut t.fresh);
+    fn retune(&mut self, t: &mut Box<ControllerTuning>, _k: u64) -> Result<(), &'static str> {
+        match &mut **t {
+            ControllerTuning::Design { ctl, fresh } => {
+                ctl.take_state_from(&self.ctl);
+                std::mem::swap(&mut self.ctl, ctl);
+                std::mem::swap(&mut self.fresh, fresh);
+            }
+            ControllerTuning::Motion(swap) => {
+                swap.check(self.ctl.tracking().map(|t| &**t), self.ctl.monitor())?;
+                let resume = swap.resumes();
+                self.ctl.swap_tracking(&mut swap.next, resume);
+                self.fresh.swap_tracking(&mut swap.fresh, false);
+                self.params
+                    .abort
+                    .set_generation(self.ctl.tracking().map_or(0, |t| t.generation()));
+                if resume {
+                    self.params.abort.publish(None);
+                    self.told_abort = None;
+                }
+            }
+        }
+        Ok(())
     }
 
     /// The controller changes with the estimator: at the first estimate computed with a

@@ -9,19 +9,25 @@
 //! published flagged [`StateEstimate::FLAG_INVALID_INPUT`] with NaN in place of every value,
 //! so that no reader takes a held estimate for a fresh one, and it is counted.
 
+pub mod events;
+
 use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
+use arm_control::goal::GOAL_PARAM;
 use arm_control::live::{listing, LiveParam};
+use arm_control::motion::live::{goal_listing, prepare_goal, previous_goal, AbortCell, Swap};
 use arm_control::motion::Tracking;
 use arm_control::stack::{Estimate, Estimator};
 use arm_schema::Role;
 use arm_stage::params::{ParamSet, Prepared};
 use arm_stage::records::EstimatorRow;
 use arm_stage::Stage;
+use events::{EventMsg, EventTx};
+use shared_types::motion::MotionEventKind;
 use shared_types::{SampleHeader, SensorSample, StateEstimate, MAX_LINKS};
 use tracing::{info, warn};
 
@@ -42,6 +48,8 @@ pub struct EstimatorTask {
     ndo_resets_logged: u64,
     /// What it was built from, where live changes start.
     params: EstimatorParams,
+    /// The abort the loop last told its parameter thread of (its cycle).
+    told_abort: Option<u64>,
 }
 
 /// The estimator's live parameters: the scenario and design it runs (every live parameter
@@ -50,8 +58,15 @@ pub struct EstimatorTask {
 pub struct EstimatorParams {
     scenario: Scenario,
     design: Design,
-    /// The scenario's motion, which every estimator it builds observes about.
+    /// The motion in force (the scenario's, then with each live goal), which every estimator
+    /// it builds observes about.
     tracking: Option<Arc<Tracking>>,
+    /// The last live goal's text (empty: none yet).
+    goal: String,
+    /// Where the loop holds after an abort, and which motion it runs.
+    abort: Arc<AbortCell>,
+    /// Goal events to `arm/motion` (`None`: not published, e.g. in tests).
+    events: Option<EventTx>,
 }
 
 /// The estimator of `d` for `s`, observing about `tracking`'s reference if there is one.
@@ -66,9 +81,16 @@ fn build(d: &Design, s: &Scenario, tracking: Option<&Arc<Tracking>>) -> Estimato
 /// What the estimator's loop swaps in for a live change: the estimator of the new design and
 /// a fresh copy of it for [`Stage::reset`], both built off the loop.
 #[derive(Debug)]
-pub struct EstimatorTuning {
-    est: Estimator,
-    fresh: Estimator,
+pub enum EstimatorTuning {
+    /// A new design.
+    Design {
+        /// The estimator of it.
+        est: Estimator,
+        /// A fresh copy.
+        fresh: Estimator,
+    },
+    /// A live goal: a new motion.
+    Motion(Swap),
 }
 
 /// Warnings of `new` that `old` did not have (a gain below the paper's bound, say).
@@ -85,27 +107,89 @@ impl ParamSet for EstimatorParams {
     type Tuning = Box<EstimatorTuning>;
 
     fn listing(&self) -> String {
-        listing(&self.scenario, &self.design)
+        let mut out = listing(&self.scenario, &self.design);
+        out.push_str(&goal_listing(self.tracking.as_deref(), &self.goal));
+        out
     }
 
-    fn prepare(&self, name: &str, value: &str) -> Result<Prepared<Self>, String> {
+    fn prepare(&self, name: &str, value: &str, at_cycle: u64) -> Result<Prepared<Self>, String> {
+        if name == GOAL_PARAM {
+            let (p, text) = prepare_goal(
+                &self.scenario,
+                self.tracking.as_deref(),
+                &self.abort,
+                value,
+                at_cycle,
+            )?;
+            return Ok(Prepared {
+                notes: p.description,
+                tuning: Box::new(EstimatorTuning::Motion(p.swap)),
+                name: GOAL_PARAM.to_owned(),
+                previous: previous_goal(&self.goal),
+                value: text.clone(),
+                exact_cycle: true,
+                next: Self {
+                    tracking: Some(p.tracking),
+                    goal: text,
+                    ..self.clone()
+                },
+            });
+        }
         let c = LiveParam::change(&self.scenario, name, value).map_err(|e| e.to_string())?;
         let est = build(&c.design, &c.scenario, self.tracking.as_ref());
         Ok(Prepared {
             notes: new_warnings(&self.design, &c.design),
-            tuning: Box::new(EstimatorTuning {
+            tuning: Box::new(EstimatorTuning::Design {
                 fresh: est.clone(),
                 est,
             }),
             name: c.param.name().to_owned(),
             previous: c.previous,
             value: c.value,
+            exact_cycle: false,
             next: Self {
                 scenario: c.scenario,
                 design: c.design,
-                tracking: self.tracking.clone(),
+                ..self.clone()
             },
         })
+    }
+
+    fn refused(&self, name: &str, value: &str, cycle: Option<u64>, why: &str) {
+        if name == GOAL_PARAM {
+            self.event(MotionEventKind::Refused, cycle.unwrap_or(0), 0, || {
+                format!("{value}: {why}")
+            });
+        }
+    }
+
+    fn committed(&self, epoch: u32, at_cycle: u64, name: &str, value: &str) {
+        if name == GOAL_PARAM {
+            self.event(MotionEventKind::Accepted, at_cycle, epoch, || {
+                value.to_owned()
+            });
+        }
+    }
+
+    fn declined(&self, epoch: u32, cycle: u64, name: &str, value: &str, why: &str) {
+        if name == GOAL_PARAM {
+            self.event(MotionEventKind::Declined, cycle, epoch, || {
+                format!("{value}: {why}")
+            });
+        }
+    }
+}
+
+impl EstimatorParams {
+    fn event(&self, kind: MotionEventKind, cycle: u64, epoch: u32, text: impl FnOnce() -> String) {
+        if let Some(tx) = &self.events {
+            tx.send(EventMsg::Change {
+                kind,
+                cycle,
+                epoch,
+                text: text(),
+            });
+        }
     }
 }
 
@@ -131,8 +215,63 @@ impl EstimatorTask {
                 scenario: s.clone(),
                 design: d.clone(),
                 tracking,
+                goal: String::new(),
+                abort: AbortCell::shared(),
+                events: None,
             },
+            told_abort: None,
         }
+        .with_generation()
+    }
+
+    fn with_generation(self) -> Self {
+        let g = self.est.tracking().map_or(0, |t| t.generation());
+        self.params.abort.set_generation(g);
+        self
+    }
+
+    /// Tells the parameter thread of a new abort and the event channel of the cycle's goal
+    /// events. Allocation-free (the events' motion is shared, not copied).
+    #[inline]
+    fn after_watch(&mut self, smp: &SensorSample) {
+        let m = self.est.monitor();
+        let aborted = m.aborted.map(|a| a.cycle);
+        if aborted != self.told_abort {
+            self.params.abort.publish(m.aborted.as_ref());
+            self.told_abort = aborted;
+        }
+        if let (Some(tx), Some(t)) = (&self.params.events, self.est.tracking()) {
+            for event in m.events() {
+                tx.send(EventMsg::Goal {
+                    k: smp.header.seq,
+                    t_s: smp.sim_time_s,
+                    event,
+                    tracking: t.clone(),
+                });
+            }
+        }
+    }
+
+    /// Publishes the goal events on `domain`'s `arm/motion` (the process does; tests that
+    /// run the task in process need not). Announces the scenario's goals as accepted.
+    pub fn with_motion_events(mut self, domain: &str) -> Result<Self> {
+        let Some(t) = self.params.tracking.clone() else {
+            return Ok(self);
+        };
+        let tx = events::spawn(domain).context("starting the motion event thread")?;
+        for g in t.goals() {
+            tx.send(EventMsg::Change {
+                kind: MotionEventKind::Accepted,
+                cycle: (g.planned.start / t.dt()).round() as u64,
+                epoch: 0,
+                text: format!(
+                    "goal {} of the scenario: t = {:.3} .. {:.3} s, to {:?}",
+                    g.index, g.planned.start, g.planned.end, g.planned.goal
+                ),
+            });
+        }
+        self.params.events = Some(tx);
+        Ok(self)
     }
 
     /// Loads the scenario (`None`: the paper's), designs observer and NDO, logs the design's
@@ -203,6 +342,7 @@ impl Stage for EstimatorTask {
         let e = *self
             .est
             .step_at(smp.header.seq, &y[..2 * n], &smp.applied_torque_nm[..n]);
+        self.after_watch(smp);
         // A held estimate (invalid input) or one that came out non-finite: not an estimate.
         let invalid = e.invalid_input
             || e.x_tilde[..4 * n]
@@ -284,10 +424,28 @@ impl Stage for EstimatorTask {
         self.params.clone()
     }
 
-    fn retune(&mut self, t: &mut Box<EstimatorTuning>) {
-        t.est.take_state_from(&self.est);
-        std::mem::swap(&mut self.est, &mut t.est);
-        std::mem::swap(&mut self.fresh, &mut t.fresh);
+    fn retune(&mut self, t: &mut Box<EstimatorTuning>, _k: u64) -> Result<(), &'static str> {
+        match &mut **t {
+            EstimatorTuning::Design { est, fresh } => {
+                est.take_state_from(&self.est);
+                std::mem::swap(&mut self.est, est);
+                std::mem::swap(&mut self.fresh, fresh);
+            }
+            EstimatorTuning::Motion(swap) => {
+                swap.check(self.est.tracking().map(|t| &**t), self.est.monitor())?;
+                let resume = swap.resumes();
+                self.est.swap_tracking(&mut swap.next, resume);
+                self.fresh.swap_tracking(&mut swap.fresh, false);
+                self.params
+                    .abort
+                    .set_generation(self.est.tracking().map_or(0, |t| t.generation()));
+                if resume {
+                    self.params.abort.publish(None);
+                    self.told_abort = None;
+                }
+            }
+        }
+        Ok(())
     }
 }
 

@@ -35,6 +35,8 @@ fn main() -> std::process::ExitCode {
         StageOptions::new(a.driver_timeout_s, a.on_driver_loss).with_names(a.names.clone());
     stage_main(&a.common, options, || -> anyhow::Result<EstimatorTask> {
         let injections = parse_injections(&a.inject_invalid_for_test)?;
-        Ok(EstimatorTask::from_config(a.common.config.as_deref())?.with_injections(injections))
+        EstimatorTask::from_config(a.common.config.as_deref())?
+            .with_injections(injections)
+            .with_motion_events(&a.common.domain)
     })
 }

@@ -497,6 +497,7 @@ mod tests {
             process: cost(if role == Role::Estimator { 20.0 } else { 30.0 }),
             param_changes: Vec::new(),
             param_unapplied: Vec::new(),
+            param_refused: Vec::new(),
         }
     }
 

@@ -12,13 +12,14 @@
 //! their references agree bit for bit without being sent.
 
 pub mod flat;
+pub mod live;
 pub mod plan;
 pub mod schedule;
 pub mod segment;
 
 use crate::config::Scenario;
 use crate::design::{Design, DesignError};
-use crate::goal::Limits;
+use crate::goal::{GoalSpec, Limits};
 use flat::{FeedForward, RefPoint};
 use plan::{PlannedGoal, Planner, Refusal, Trajectory};
 use schedule::{Blend, Schedule};
@@ -53,8 +54,11 @@ pub enum MotionError {
 /// A goal of the run as planned.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GoalRun {
-    /// Its index in the scenario.
+    /// Its number in the run: the scenario's goals first (their index in `[[motion.goal]]`),
+    /// then the live ones in the order they took effect.
     pub index: usize,
+    /// Given while the loop ran (`arm-move`, a script), not by the scenario.
+    pub live: bool,
     /// A cancel.
     pub cancel: bool,
     /// The plan.
@@ -72,13 +76,90 @@ pub struct Tracking {
     ff: FeedForward,
     limits: Limits,
     goals: Vec<GoalRun>,
+    /// Goals a later one replaced before they started (a live goal replaces everything
+    /// planned from its start on), with the number of the goal that replaced them.
+    superseded: Vec<(GoalRun, usize)>,
+    planner: Planner,
+    /// `motion.schedule_step_s`.
+    schedule_step: f64,
+    /// The number the next goal gets.
+    next_index: usize,
 }
 
-/// What one stage knows of a run's motion beyond the plan: whether it was aborted.
+/// What happened to one of the run's goals at a cycle (see [`Monitor::events`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GoalEvent {
+    /// Its reference started.
+    Started {
+        /// [`GoalRun::index`].
+        goal: usize,
+    },
+    /// A later goal took over before it ended.
+    Preempted {
+        /// The goal.
+        goal: usize,
+        /// The goal that took over.
+        by: usize,
+    },
+    /// Every joint was inside its goal tolerance within the goal time after the reference
+    /// reached the goal.
+    Succeeded {
+        /// The goal.
+        goal: usize,
+    },
+    /// Not inside the goal tolerance by the end of the goal time.
+    GoalToleranceMissed {
+        /// The goal.
+        goal: usize,
+        /// The joint furthest out (0-based).
+        joint: usize,
+        /// How far it was from the goal [rad].
+        error: f64,
+    },
+    /// A joint left its path tolerance: the arm holds where it was.
+    Aborted {
+        /// The goal.
+        goal: usize,
+        /// The joint (0-based).
+        joint: usize,
+        /// How far it was from its reference [rad].
+        error: f64,
+    },
+}
+
+/// Most goal events one cycle can have (a goal preempted, the next started, one judged).
+pub const EVENTS_PER_CYCLE: usize = 4;
+
+/// What one stage knows of a run's motion beyond the plan: which goals started and were
+/// judged, and whether the motion was aborted.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Monitor {
     /// The abort, once a running goal's path tolerance was exceeded.
     pub aborted: Option<Abort>,
+    /// Goals (positions in [`Tracking::goals`]) whose reference started.
+    started: usize,
+    /// Goals judged (succeeded, missed, preempted or aborted), from the first.
+    judged: usize,
+    /// The events of the last cycle watched.
+    events: [Option<GoalEvent>; EVENTS_PER_CYCLE],
+}
+
+impl Monitor {
+    /// The events of the last cycle [`Tracking::at_measured`] watched.
+    pub fn events(&self) -> impl Iterator<Item = GoalEvent> + '_ {
+        self.events.iter().flatten().copied()
+    }
+
+    fn push(&mut self, e: GoalEvent) {
+        if let Some(slot) = self.events.iter_mut().find(|s| s.is_none()) {
+            *slot = Some(e);
+        }
+    }
+
+    /// The motion runs again after an abort: a goal planned from the hold took effect.
+    pub fn resume(&mut self) {
+        self.aborted = None;
+    }
 }
 
 /// A motion aborted on its path tolerance.
@@ -130,46 +211,110 @@ impl Tracking {
             FeedForward::new(d.model.clone(), true),
             s.dt().max(2e-3),
         );
-        let mut traj = Trajectory::hold(&s.setpoint());
-        let mut sched = Schedule::fixed(d);
-        let mut goals: Vec<GoalRun> = Vec::with_capacity(m.goals.len());
+        let mut t = Self {
+            dt: s.dt(),
+            traj: Trajectory::hold(&s.setpoint()),
+            sched: Schedule::fixed(d),
+            ff,
+            limits,
+            goals: Vec::with_capacity(m.goals.len()),
+            superseded: Vec::new(),
+            planner,
+            schedule_step: m.schedule_step_s,
+            next_index: 0,
+        };
         for (index, g) in m.goals.iter().enumerate() {
             // The cycle the goal is given at.
-            let start = (g.at_s * s.timing.rate_hz).ceil() * s.dt();
-            let planned = planner
-                .plan(g, start, &traj)
-                .map_err(|why| MotionError::Refused {
+            let k = (g.at_s * s.timing.rate_hz).ceil() as u64;
+            t.push_goal(s, g, k, false).map_err(|e| match e {
+                MotionError::Refused { why, .. } => MotionError::Refused {
                     index,
                     at_s: g.at_s,
                     why,
-                })?;
-            if let Some(prev) = goals.last_mut() {
-                if prev.planned.end > start {
-                    prev.preempted_at = Some(start);
-                }
-            }
-            traj = traj.spliced(start, planned.segments.clone());
-            if m.schedule_step_s > 0.0 {
-                let points =
-                    Schedule::along(s, &ff, &traj, (start, planned.end), m.schedule_step_s)
-                        .map_err(|source| MotionError::Design { index, source })?;
-                sched = sched.spliced(start, points);
-            }
-            goals.push(GoalRun {
-                index,
-                cancel: g.cancel,
-                planned,
-                preempted_at: None,
-            });
+                },
+                other => other,
+            })?;
         }
-        Ok(Some(Self {
-            dt: s.dt(),
-            traj,
-            sched,
-            ff,
-            limits,
-            goals,
-        }))
+        Ok(Some(t))
+    }
+
+    /// This motion with `goal` taking effect at cycle `k` (a live goal): it replaces what was
+    /// planned from then on, continuing the reference in force there. `aborted`: the abort
+    /// the loop holds at (then the goal starts from that hold, at rest, with the gains held
+    /// there). Design-time: allocates; refused with the planner's reason.
+    pub fn with_goal(
+        &self,
+        s: &Scenario,
+        goal: &GoalSpec,
+        k: u64,
+        aborted: Option<&Abort>,
+    ) -> Result<Self, MotionError> {
+        let mut t = self.clone();
+        if let Some(a) = aborted {
+            let n = t.traj.n();
+            let at = a.cycle as f64 * t.dt;
+            // Goals that had not started by the abort never will.
+            let (kept, gone): (Vec<_>, Vec<_>) =
+                t.goals.drain(..).partition(|g| g.planned.start <= at);
+            t.goals = kept;
+            let by = t.next_index;
+            t.superseded.extend(gone.into_iter().map(|g| (g, by)));
+            t.traj = Trajectory::hold(&a.hold[..n]);
+            t.sched = t.sched.held(at, a.blend);
+        }
+        t.push_goal(s, goal, k, true)?;
+        Ok(t)
+    }
+
+    /// Plans `g` at cycle `k` on the reference as it is and splices it in.
+    fn push_goal(
+        &mut self,
+        s: &Scenario,
+        g: &GoalSpec,
+        k: u64,
+        live: bool,
+    ) -> Result<(), MotionError> {
+        let start = k as f64 * self.dt;
+        let index = self.next_index;
+        let planned =
+            self.planner
+                .plan(g, start, &self.traj)
+                .map_err(|why| MotionError::Refused {
+                    index,
+                    at_s: start,
+                    why,
+                })?;
+        let (kept, gone): (Vec<_>, Vec<_>) =
+            self.goals.drain(..).partition(|p| p.planned.start < start);
+        self.goals = kept;
+        self.superseded.extend(gone.into_iter().map(|p| (p, index)));
+        if let Some(prev) = self.goals.last_mut() {
+            if prev.planned.end > start {
+                prev.preempted_at = Some(start);
+            }
+        }
+        let traj = self.traj.spliced(start, planned.segments.clone());
+        let sched = if self.schedule_step > 0.0 {
+            let points =
+                Schedule::along(s, &self.ff, &traj, (start, planned.end), self.schedule_step)
+                    .map_err(|source| MotionError::Design { index, source })?;
+            Some(self.sched.spliced(start, points))
+        } else {
+            None
+        };
+        self.traj = traj;
+        if let Some(sched) = sched {
+            self.sched = sched;
+        }
+        self.goals.push(GoalRun {
+            index,
+            live,
+            cancel: g.cancel,
+            planned,
+            preempted_at: None,
+        });
+        self.next_index += 1;
+        Ok(())
     }
 
     /// The reference and blend at cycle `k` (t = k dt, the driver's time) into `out`.
@@ -182,15 +327,18 @@ impl Tracking {
         out.blend = self.sched.blend(t);
     }
 
-    /// [`Self::at`] with the path tolerance watched: `q` (n) are the link angles measured at
-    /// cycle `k`. While a goal runs, a joint further than `motion.path_tolerance_rad` from the
-    /// reference aborts the motion: from that cycle on the reference is the hold where the
-    /// arm was measured (the static equilibrium there, under control, with the gains in force
-    /// at the abort), and later goals do not start. The estimator and the controller see the
-    /// same angles, so they decide at the same cycle without being told. Whether this cycle
-    /// aborted. Allocates nothing.
+    /// [`Self::at`] with the goals watched: `q` (n) are the link angles measured at cycle `k`.
+    /// The cycle's goal events go to `m` ([`Monitor::events`]): a goal's reference starting,
+    /// a goal preempted by the next, a goal judged at its end (inside its goal tolerance
+    /// within the goal time, or not). While a goal runs, a joint further than
+    /// `motion.path_tolerance_rad` from the reference aborts the motion: from that cycle on
+    /// the reference is the hold where the arm was measured (the static equilibrium there,
+    /// under control, with the gains in force at the abort), and later goals do not start.
+    /// The estimator and the controller see the same angles, so they decide at the same
+    /// cycle without being told. Whether this cycle aborted. Allocates nothing.
     #[inline]
     pub fn at_measured(&self, k: u64, q: &[f64], m: &mut Monitor, out: &mut RefNow) -> bool {
+        m.events = [None; EVENTS_PER_CYCLE];
         if let Some(a) = &m.aborted {
             self.ff.hold(&a.hold[..self.traj.n()], &mut out.r);
             out.r.t = k as f64 * self.dt;
@@ -199,6 +347,8 @@ impl Tracking {
         }
         self.at(k, out);
         let t = out.r.t;
+        let n = self.traj.n();
+        self.watch_goals(t, q, m);
         let running = self.goals.iter().any(|g| {
             let end = g.preempted_at.unwrap_or(g.planned.end);
             g.planned.start <= t && t < end
@@ -206,7 +356,6 @@ impl Tracking {
         if !running {
             return false;
         }
-        let n = self.traj.n();
         let Some((joint, error)) = (0..n)
             .map(|j| (j, (q[j] - out.r.q[j][0]).abs()))
             .find(|&(j, e)| e > self.limits.path_tolerance[j])
@@ -222,9 +371,65 @@ impl Tracking {
             hold,
             blend: out.blend,
         });
+        if let Some(g) = m.started.checked_sub(1).map(|i| &self.goals[i]) {
+            m.push(GoalEvent::Aborted {
+                goal: g.index,
+                joint,
+                error,
+            });
+        }
+        m.judged = m.started;
         self.ff.hold(&q[..n], &mut out.r);
         out.r.t = t;
         true
+    }
+
+    /// Starts, preempts and judges the goals at time `t` (see [`Self::at_measured`]).
+    #[inline]
+    fn watch_goals(&self, t: f64, q: &[f64], m: &mut Monitor) {
+        while let Some(g) = self.goals.get(m.started).filter(|g| g.planned.start <= t) {
+            if m.judged < m.started {
+                m.push(GoalEvent::Preempted {
+                    goal: self.goals[m.judged].index,
+                    by: g.index,
+                });
+                m.judged = m.started;
+            }
+            m.push(GoalEvent::Started { goal: g.index });
+            m.started += 1;
+        }
+        if m.judged == m.started {
+            return;
+        }
+        let g = &self.goals[m.judged];
+        let p = &g.planned;
+        if g.preempted_at.is_some() || t < p.end {
+            return;
+        }
+        let n = self.traj.n();
+        let (joint, error) =
+            (0..n)
+                .map(|j| (j, (q[j] - p.goal[j]).abs()))
+                .fold((0, f64::NEG_INFINITY), |a, b| {
+                    if b.1 - self.limits.goal_tolerance[b.0] > a.1 - self.limits.goal_tolerance[a.0]
+                    {
+                        b
+                    } else {
+                        a
+                    }
+                });
+        if error <= self.limits.goal_tolerance[joint] {
+            m.push(GoalEvent::Succeeded { goal: g.index });
+        } else if t > p.end + self.limits.goal_time {
+            m.push(GoalEvent::GoalToleranceMissed {
+                goal: g.index,
+                joint,
+                error,
+            });
+        } else {
+            return;
+        }
+        m.judged += 1;
     }
 
     /// The gains along the path.
@@ -242,9 +447,35 @@ impl Tracking {
         &self.limits
     }
 
-    /// The goals as planned.
+    /// The goals as planned (those in force: see [`Self::superseded`]).
     pub fn goals(&self) -> &[GoalRun] {
         &self.goals
+    }
+
+    /// Goals a later one replaced before they started, each with the number of the goal
+    /// that replaced it.
+    pub fn superseded(&self) -> &[(GoalRun, usize)] {
+        &self.superseded
+    }
+
+    /// The goal numbered `index` (in force or superseded).
+    pub fn goal(&self, index: usize) -> Option<&GoalRun> {
+        self.goals
+            .iter()
+            .chain(self.superseded.iter().map(|(g, _)| g))
+            .find(|g| g.index == index)
+    }
+
+    /// The cycle period [s].
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    /// Which motion this is in the run's history of goals: the number of goals planned into
+    /// it. Both stages apply the same goals, so the same motion has the same generation on
+    /// both.
+    pub fn generation(&self) -> u64 {
+        self.next_index as u64
     }
 
     /// From the first move's start to the last goal's end [s] (`None` without goals).
@@ -582,5 +813,137 @@ mod tests {
             }
         );
         let _: [JointState; MAX_LINKS] = [[0.0; DERIVS]; MAX_LINKS];
+    }
+
+    /// The paper's arm with a `[motion]` whose first goal (0.5, 0.5) starts at 1 s.
+    fn moving(path_tolerance: f64) -> (crate::config::Scenario, Tracking) {
+        let mut s = crate::config::Scenario::paper_two_link();
+        s.motion = Some(
+            toml::from_str(&format!(
+                "soft_min_rad = [-3.0]\nsoft_max_rad = [3.0]\nmax_vel_rad_s = [1.0]\n\
+                 max_acc_rad_s2 = [2.0]\nmax_jerk_rad_s3 = [10.0]\n\
+                 path_tolerance_rad = [{path_tolerance}]\ngoal_time_s = 0.5\n\
+                 [[goal]]\nat_s = 1.0\nwaypoints = [ {{ q_rad = [0.5, 0.5] }} ]\n"
+            ))
+            .unwrap(),
+        );
+        s.validate().unwrap();
+        let d = Design::new(&s).unwrap();
+        let t = Tracking::of_scenario(&s, &d).unwrap().unwrap();
+        (s, t)
+    }
+
+    /// Watches cycles `from..to` of `t` with the arm exactly on its reference; the events.
+    fn follow(t: &Tracking, m: &mut Monitor, from: u64, to: u64) -> Vec<(u64, GoalEvent)> {
+        let mut out = Vec::new();
+        let mut now = RefNow::default();
+        for k in from..to {
+            let mut r = RefNow::default();
+            t.at(k, &mut r);
+            let q = [r.r.q[0][0], r.r.q[1][0]];
+            t.at_measured(k, &q, m, &mut now);
+            out.extend(m.events().map(|e| (k, e)));
+        }
+        out
+    }
+
+    #[test]
+    fn a_live_goal_continues_the_reference_and_every_goal_event_is_reported_once() {
+        let (s, t) = moving(1.0);
+        let mut m = Monitor::default();
+        let k = 1800;
+        let mut events = follow(&t, &mut m, 0, k);
+        assert_eq!(events, [(1000, GoalEvent::Started { goal: 0 })]);
+        let live = t
+            .with_goal(&s, &GoalSpec::from_text("-0.2,0.1").unwrap(), k, None)
+            .unwrap();
+        assert_eq!(live.generation(), t.generation() + 1);
+        let g = live.goals().last().unwrap();
+        assert!(g.live && g.index == 1);
+        assert_eq!(live.goals()[0].preempted_at, Some(k as f64 * 1e-3));
+        // Position, velocity, acceleration, jerk and snap continue at the splice.
+        let (mut a, mut b) = ([[0.0; DERIVS]; 2], [[0.0; DERIVS]; 2]);
+        let ts = k as f64 * 1e-3;
+        t.trajectory().eval(ts, &mut a);
+        live.trajectory().eval(ts, &mut b);
+        assert!(a[0][1].abs() > 0.1, "moving at the splice");
+        for j in 0..2 {
+            for d in 0..DERIVS {
+                assert!((a[j][d] - b[j][d]).abs() < 1e-9, "joint {j} d{d}");
+            }
+        }
+        let end = (g.planned.end / 1e-3).ceil() as u64;
+        events = follow(&live, &mut m, k, end + 10);
+        assert_eq!(
+            events,
+            [
+                (k, GoalEvent::Preempted { goal: 0, by: 1 }),
+                (k, GoalEvent::Started { goal: 1 }),
+                (end, GoalEvent::Succeeded { goal: 1 }),
+            ]
+        );
+        // A goal replaces what was planned after its start: a later scenario goal too.
+        let later = live
+            .with_goal(&s, &GoalSpec::from_text("0,0").unwrap(), end + 5000, None)
+            .unwrap();
+        let replaced = later
+            .with_goal(&s, &GoalSpec::from_text("0.1,0").unwrap(), end + 100, None)
+            .unwrap();
+        assert_eq!(replaced.superseded().len(), 1);
+        assert_eq!(replaced.superseded()[0].0.index, 2);
+        assert_eq!(replaced.goals().last().unwrap().index, 3);
+    }
+
+    #[test]
+    fn a_goal_after_an_abort_starts_from_the_hold_and_a_stale_goal_is_declined() {
+        let (s, t) = moving(0.05);
+        let mut m = Monitor::default();
+        let mut now = RefNow::default();
+        follow(&t, &mut m, 0, 1500);
+        t.at(1500, &mut now);
+        let off = [now.r.q[0][0] - 0.06, now.r.q[1][0]];
+        assert!(t.at_measured(1500, &off, &mut m, &mut now));
+        let ev: Vec<_> = m.events().collect();
+        assert!(
+            matches!(ev[..], [GoalEvent::Aborted { goal: 0, joint: 0, error }] if error > 0.05),
+            "{ev:?}"
+        );
+        let a = m.aborted.unwrap();
+        // Planned on the motion without the abort: the loop declines it.
+        let blind = live::plan(&s, &t, "0.2,0.2", 2000, None).unwrap();
+        assert!(blind.swap.check(Some(&t), &m).is_err());
+        // Planned from the hold: accepted; it starts at rest at the hold.
+        let p = live::plan(&s, &t, "0.2,0.2", 2000, Some(a)).unwrap();
+        assert_eq!(p.swap.check(Some(&t), &m), Ok(()));
+        assert!(p
+            .description
+            .contains("from the hold of the abort at cycle 1500"));
+        let mut st = [[0.0; DERIVS]; 2];
+        p.tracking.trajectory().eval(2.0, &mut st);
+        assert_eq!([st[0][0], st[1][0]], off);
+        assert!(st.iter().all(|j| j[1..].iter().all(|&d| d == 0.0)));
+        // Until it starts, the gains are those held at the abort.
+        let b = p.tracking.schedule().blend(1.9);
+        let held = t.schedule().blend(1.5);
+        assert_eq!(p.tracking.schedule().point(b.i).k, {
+            let (p0, p1) = (t.schedule().point(held.i), t.schedule().point(held.i + 1));
+            p0.k.iter()
+                .zip(&p1.k)
+                .map(|(x, y)| (1.0 - held.alpha) * x + held.alpha * y)
+                .collect::<Vec<_>>()
+        });
+        // On a motion the loop no longer runs (another generation): declined.
+        assert!(p.swap.check(Some(&p.tracking), &m).is_err());
+        // The loop resumes: the goal runs and is judged.
+        m.resume();
+        let events = follow(&p.tracking, &mut m, 2000, 2001);
+        assert_eq!(events, [(2000, GoalEvent::Started { goal: 1 })]);
+        // The cell hands the abort over whole.
+        let cell = live::AbortCell::default();
+        assert_eq!(cell.read(), None);
+        cell.publish(Some(&a));
+        assert_eq!(cell.read(), Some(a));
+        cell.publish(None);
+        assert_eq!(cell.read(), None);
     }
 }

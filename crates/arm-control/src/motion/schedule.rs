@@ -153,7 +153,22 @@ impl Schedule {
     /// The gains in force at `t` as a point at `t`: a point itself (same id), or a blend of
     /// two (a new id).
     fn held_at(&self, t: f64) -> GainPoint {
-        let b = self.blend(t);
+        self.held_of(self.blend(t), t)
+    }
+
+    /// The gains of the blend `b` of this schedule's points, alone, as a point at `t`: what a
+    /// motion stopped there holds (an abort), before the next goal is spliced in.
+    pub fn held(&self, t: f64, b: Blend) -> Self {
+        Self {
+            n: self.n,
+            cols: self.cols,
+            f_cols: self.f_cols,
+            points: vec![self.held_of(b, t)],
+        }
+    }
+
+    /// The gains of blend `b` as a point at `t`.
+    fn held_of(&self, b: Blend, t: f64) -> GainPoint {
         let p = &self.points[b.i];
         if b.alpha == 0.0 {
             return GainPoint { t, ..p.clone() };
