@@ -32,5 +32,6 @@
 
 pub mod csv;
 pub mod plots;
+pub mod replay;
 pub mod summary;
 pub mod table;

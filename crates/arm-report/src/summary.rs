@@ -6,6 +6,7 @@ use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::Path;
 
+use arm_control::motion::{Abort, Tracking};
 use arm_control::record::RunRecord;
 use serde::{Deserialize, Deserializer, Serialize};
 
@@ -230,6 +231,9 @@ pub struct Summary {
     /// or a change before them made them invalid), with the reason.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub param_unapplied: Vec<arm_schema::UnappliedChangeRecord>,
+    /// Clients' live changes refused before anything changed (the estimator's record).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub param_refused: Vec<arm_schema::RefusedChangeRecord>,
     /// Human-readable warnings (design and run).
     #[serde(default)]
     pub warnings: Vec<String>,
@@ -306,9 +310,13 @@ pub struct TrackingSummary {
     pub tracking_max_rad: Vec<f64>,
     /// The goals in the order given.
     pub goals: Vec<GoalResult>,
-    /// The abort on a path tolerance, if one happened.
+    /// The last abort on a path tolerance, if one happened.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub aborted: Option<AbortSummary>,
+    /// Every goal event, in cycle order (accepted, refused, declined, started, preempted,
+    /// succeeded, goal_tolerance_missed, aborted).
+    #[serde(default)]
+    pub events: Vec<GoalEventRecord>,
 }
 
 /// An abort on a path tolerance: the arm held where it was, under control.
@@ -327,8 +335,12 @@ pub struct AbortSummary {
 /// One goal: as planned, and how it ended.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GoalResult {
-    /// Its index in `[[motion.goal]]`.
+    /// Its number in the run: the scenario's goals first (their index in `[[motion.goal]]`),
+    /// then the live ones in the order they took effect.
     pub index: usize,
+    /// Given while the loop ran (`arm-move`, a script).
+    #[serde(default)]
+    pub live: bool,
     /// A cancel.
     pub cancel: bool,
     /// Its reference's start and end [s].
@@ -344,38 +356,109 @@ pub struct GoalResult {
     /// Peak feed-forward torque per joint [N m].
     pub peak_torque_nm: Vec<f64>,
     /// `succeeded`, `preempted`, `aborted` (its path tolerance: see `aborted`), `not_started`
-    /// (an abort came first), `path_tolerance_exceeded`, `goal_tolerance_missed` or
-    /// `unfinished` (the run ended first).
+    /// (an abort came first), `superseded` (a later goal replaced it before it started),
+    /// `path_tolerance_exceeded`, `goal_tolerance_missed` or `unfinished` (the run ended
+    /// first).
     pub result: String,
     /// What happened: which joint, by how much, when.
     pub detail: String,
 }
 
+/// One goal event of a run, in `summary.json` (the same as on `/arm/motion` in `run.mcap`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GoalEventRecord {
+    /// The cycle it happened at (accepted: the cycle the goal took effect at; refused: the
+    /// loop's cycle then, if it ran).
+    pub cycle: Option<u64>,
+    /// `accepted`, `refused`, `declined`, `started`, `preempted`, `succeeded`,
+    /// `goal_tolerance_missed` or `aborted`.
+    pub event: String,
+    /// The goal's number (absent for a refused or declined live goal).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal: Option<usize>,
+    /// What happened, or the goal.
+    pub detail: String,
+}
+
+impl GoalEventRecord {
+    /// The record of a watch event at cycle `k` of motion `t`.
+    pub fn of_watch(k: u64, e: &arm_control::motion::GoalEvent, t: &Tracking) -> Self {
+        use arm_control::motion::GoalEvent as E;
+        let l = t.limits();
+        let (event, goal, detail) = match *e {
+            E::Started { goal } => ("started", goal, String::new()),
+            E::Preempted { goal, by } => ("preempted", goal, format!("by goal {by}")),
+            E::Succeeded { goal } => ("succeeded", goal, String::new()),
+            E::GoalToleranceMissed { goal, joint, error } => (
+                "goal_tolerance_missed",
+                goal,
+                format!(
+                    "joint {joint} was {error:.4} rad from the goal (tolerance {})",
+                    l.goal_tolerance[joint]
+                ),
+            ),
+            E::Aborted { goal, joint, error } => (
+                "aborted",
+                goal,
+                format!(
+                    "joint {joint} was {error:.4} rad off its reference (path tolerance {}); \
+                     held there under control",
+                    l.path_tolerance[joint]
+                ),
+            ),
+        };
+        Self {
+            cycle: Some(k),
+            event: event.into(),
+            goal: Some(goal),
+            detail,
+        }
+    }
+}
+
 impl TrackingSummary {
-    /// The motion `t` of `run`, judged on the run's records.
-    pub fn of(run: &RunRecord, t: &arm_control::motion::Tracking) -> Option<Self> {
+    /// The motion of `run` as its stages ran it (`r`, [`crate::replay`]), judged on the run's
+    /// records; `changes`: the live goals' accepted, declined and refused events.
+    pub fn of(
+        run: &RunRecord,
+        r: &crate::replay::Replay,
+        changes: Vec<GoalEventRecord>,
+    ) -> Option<Self> {
+        let t = &r.tracking;
         let (from_s, to_s) = t.motion_span()?;
         let (rms, max) = run.tracking_error(from_s, to_s);
-        // The stages' own decision, replayed on the angles they were given.
-        let (mut m, mut now) = (arm_control::motion::Monitor::default(), Default::default());
-        for r in &run.records {
-            t.at_measured(r.seq, &r.q_l[..run.n], &mut m, &mut now);
-            if m.aborted.is_some() {
-                break;
-            }
-        }
         let rate = run.rate_hz;
-        let aborted = m.aborted.map(|a| AbortSummary {
+        let aborted = r.aborts.last().map(|(a, _)| AbortSummary {
             t_s: a.cycle as f64 / rate,
             joint: a.joint,
             error_rad: a.error,
             hold_rad: a.hold[..run.n].to_vec(),
         });
-        let goals = t
+        let mut goals: Vec<GoalResult> = t
             .goals()
             .iter()
-            .map(|g| goal_result(run, t, g, aborted.as_ref()))
+            .map(|g| goal_result(run, t, g, &r.aborts))
+            .chain(t.superseded().iter().map(|(g, by)| {
+                let mut res = goal_result(run, t, g, &[]);
+                res.result = "superseded".into();
+                res.detail = format!("replaced by goal {by} before it started");
+                res
+            }))
             .collect();
+        goals.sort_by_key(|g| g.index);
+        let mut events = changes;
+        events.extend(
+            r.events
+                .iter()
+                .map(|(k, e)| GoalEventRecord::of_watch(*k, e, t)),
+        );
+        events.extend(r.unplanned.iter().map(|(k, why)| GoalEventRecord {
+            cycle: Some(*k),
+            event: "replay_failed".into(),
+            goal: None,
+            detail: format!("the live goal could not be planned again from the records: {why}"),
+        }));
+        events.sort_by_key(|e| e.cycle.unwrap_or(0));
         Some(Self {
             from_s,
             to_s,
@@ -383,6 +466,7 @@ impl TrackingSummary {
             tracking_max_rad: max,
             goals,
             aborted,
+            events,
         })
     }
 }
@@ -390,14 +474,17 @@ impl TrackingSummary {
 /// Whether goal `g` held its path tolerance and reached its goal tolerance in time.
 fn goal_result(
     run: &RunRecord,
-    t: &arm_control::motion::Tracking,
+    t: &Tracking,
     g: &arm_control::motion::GoalRun,
-    aborted: Option<&AbortSummary>,
+    aborts: &[(Abort, Option<u64>)],
 ) -> GoalResult {
     let (n, l, p) = (run.n, t.limits(), &g.planned);
     let end = g.preempted_at.unwrap_or(p.end);
+    let rate = run.rate_hz;
+    let at = |c: u64| c as f64 / rate;
     let outcome = |result: &str, detail: String| GoalResult {
         index: g.index,
+        live: g.live,
         cancel: g.cancel,
         start_s: p.start,
         end_s: p.end,
@@ -408,23 +495,35 @@ fn goal_result(
         result: result.to_owned(),
         detail,
     };
-    if let Some(a) = aborted {
-        if a.t_s < p.start {
-            return outcome(
-                "not_started",
-                format!("the motion was aborted at t = {:.3} s, before it", a.t_s),
-            );
-        }
-        if a.t_s < end {
-            return outcome(
-                "aborted",
-                format!(
-                    "joint {} was {:.4} rad off its reference at t = {:.3} s (tolerance {}); \
-                     the arm held at {:?} under control",
-                    a.joint, a.error_rad, a.t_s, l.path_tolerance[a.joint], a.hold_rad
-                ),
-            );
-        }
+    // An abort before its start that no goal resumed from before it: it never started.
+    if let Some((a, _)) = aborts
+        .iter()
+        .find(|(a, resumed)| at(a.cycle) < p.start && resumed.is_none_or(|c| at(c) > p.start))
+    {
+        return outcome(
+            "not_started",
+            format!(
+                "the motion was aborted at t = {:.3} s, before it",
+                at(a.cycle)
+            ),
+        );
+    }
+    if let Some((a, _)) = aborts
+        .iter()
+        .find(|(a, _)| p.start <= at(a.cycle) && at(a.cycle) < end)
+    {
+        return outcome(
+            "aborted",
+            format!(
+                "joint {} was {:.4} rad off its reference at t = {:.3} s (tolerance {}); the \
+                 arm held at {:?} under control",
+                a.joint,
+                a.error,
+                at(a.cycle),
+                l.path_tolerance[a.joint],
+                &a.hold[..n]
+            ),
+        );
     }
     let path = run
         .records
@@ -521,6 +620,7 @@ impl Summary {
             param_changes: Vec::new(),
             tracking: None,
             param_unapplied: Vec::new(),
+            param_refused: Vec::new(),
             warnings: design.warnings.clone(),
         };
         s.set_setpoint(run, &setpoint);

@@ -153,6 +153,9 @@ fn run(
         if stopping {
             return;
         }
+        // Hands the history to subscribers that connected since (`arm-move status`).
+        let _ =
+            iceoryx2::port::update_connections::UpdateConnections::update_connections(&publisher);
         std::thread::sleep(POLL);
     }
 }

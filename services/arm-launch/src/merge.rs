@@ -264,12 +264,14 @@ fn add_process_summaries(
     };
     let mut changes = Vec::new();
     let mut unapplied = Vec::new();
+    let mut refused = Vec::new();
     for stage in topology.stages() {
         let file = &stage.summary;
         match read_summary_file::<StageSummary>(dir, file) {
             Ok(Some(st)) => {
                 changes.push(st.param_changes.clone());
                 unapplied.push(st.param_unapplied.clone());
+                refused.push(st.param_refused.clone());
                 add_stage(summary, &stage.name, file, st);
             }
             Ok(None) => summary
@@ -281,6 +283,8 @@ fn add_process_summaries(
         }
     }
     add_param_changes(summary, &changes);
+    // Both stages refuse alike; the estimator's list (the first stage) says it.
+    summary.param_refused = refused.into_iter().next().unwrap_or_default();
     if let Some(i) = summary.invalid_inputs.filter(|i| i.any()) {
         summary
             .warnings

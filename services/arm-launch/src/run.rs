@@ -10,6 +10,7 @@ use std::sync::Arc;
 use anyhow::{bail, Context, Result};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
+use arm_control::goal::GOAL_PARAM;
 use arm_control::motion::Tracking;
 use arm_control::record::RunRecord;
 use arm_control::sim::simulate_tracking;
@@ -18,7 +19,8 @@ use arm_ipc::{CpuTimes, RunMode};
 use arm_record::RecordCounts;
 use arm_report::csv::write_run_csv;
 use arm_report::plots::{plot_runs_marked, SafeStopMark, SafeStops};
-use arm_report::summary::{write_summary, DesignInfo, Summary, TrackingSummary};
+use arm_report::replay::replay;
+use arm_report::summary::{write_summary, DesignInfo, GoalEventRecord, Summary, TrackingSummary};
 use arm_report::table::results_table;
 use arm_schema::Topology;
 
@@ -224,8 +226,15 @@ impl Launch {
             return setting;
         };
         if s.completed {
-            s.tracking = TrackingSummary::of(&run, t);
-            if let Some(last) = t.goals().last() {
+            let live: Vec<(u64, String)> = s
+                .param_changes
+                .iter()
+                .filter(|c| c.name == GOAL_PARAM)
+                .map(|c| (c.cycle, c.value.clone()))
+                .collect();
+            let r = replay(&run, t, &self.scenario, &live);
+            s.tracking = TrackingSummary::of(&run, &r, goal_changes(&s));
+            if let Some(last) = r.tracking.goals().last() {
                 s.set_setpoint(&run, &last.planned.goal);
             }
         }
@@ -389,4 +398,39 @@ fn report_safe_stops(summaries: &[Summary], code: i32) {
             );
         }
     }
+}
+
+/// The live goals' accepted, declined and refused events of a run's summary.
+fn goal_changes(s: &Summary) -> Vec<GoalEventRecord> {
+    let accepted = s
+        .param_changes
+        .iter()
+        .filter(|c| c.name == GOAL_PARAM)
+        .map(|c| GoalEventRecord {
+            cycle: Some(c.cycle),
+            event: "accepted".into(),
+            goal: None,
+            detail: format!("{} (epoch {})", c.value, c.epoch),
+        });
+    let declined = s
+        .param_unapplied
+        .iter()
+        .filter(|c| c.name == GOAL_PARAM)
+        .map(|c| GoalEventRecord {
+            cycle: Some(c.at_cycle),
+            event: "declined".into(),
+            goal: None,
+            detail: format!("{}: {}", c.value, c.reason),
+        });
+    let refused = s
+        .param_refused
+        .iter()
+        .filter(|c| c.name == GOAL_PARAM)
+        .map(|c| GoalEventRecord {
+            cycle: c.cycle,
+            event: "refused".into(),
+            goal: None,
+            detail: format!("{}: {}", c.value, c.reason),
+        });
+    accepted.chain(declined).chain(refused).collect()
 }

@@ -15,7 +15,11 @@
 //! ```
 //!
 //! Values may be written as TOML strings (`"0.2,0"`), numbers, booleans (compensation) or
-//! arrays of numbers. The whole script is validated against the scenario when the launcher
+//! arrays of numbers. A goal is the change `motion.goal` (the scenario needs a `[motion]`),
+//! its value a posture (`[0.5, 0.2]`) or a path in `arm-move`'s text form
+//! (`"0.5,0.2@2;0,0"`: waypoints separated by `;`, `@t` seconds after the goal starts); it
+//! takes over at its cycle like an `arm-move` goal, and is planned and checked here first with
+//! the same planner. The whole script is validated against the scenario when the launcher
 //! starts, before any process: change after change with the rules `arm-param` gets (the NDO
 //! gain inside the sampled loop's window included), every cycle inside the run, and no more
 //! changes than a stage holds waiting (`arm_stage::params::SCHEDULE_DEPTH`).
@@ -25,7 +29,10 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use arm_control::config::Scenario;
+use arm_control::design::Design;
+use arm_control::goal::GOAL_PARAM;
 use arm_control::live::LiveParam;
+use arm_control::motion::{live, Tracking};
 use arm_stage::params::{ParamClient, SCHEDULE_DEPTH};
 use serde::Deserialize;
 
@@ -102,6 +109,7 @@ impl ParamScript {
         }
         let mut s = s.clone();
         let mut last = 0;
+        let mut motion: Option<Tracking> = None;
         for (i, c) in self.change.iter().enumerate() {
             if c.at_cycle >= cycles {
                 bail!(
@@ -120,6 +128,26 @@ impl ParamScript {
             }
             last = c.at_cycle;
             let v = c.value_text()?;
+            if c.name == GOAL_PARAM {
+                let t = match motion.take() {
+                    Some(t) => t,
+                    None => {
+                        let d = Design::new(&s).context("designing the scenario")?;
+                        Tracking::of_scenario(&s, &d)?.with_context(|| {
+                            format!(
+                                "change {}: {GOAL_PARAM} needs a [motion] section in the \
+                                 scenario (its limits and tolerances)",
+                                i + 1
+                            )
+                        })?
+                    }
+                };
+                let p = live::plan(&s, &t, &v, c.at_cycle, None).map_err(|why| {
+                    anyhow::anyhow!("change {} ({GOAL_PARAM} = {v}): {why}", i + 1)
+                })?;
+                motion = Some((*p.tracking).clone());
+                continue;
+            }
             s = LiveParam::change(&s, &c.name, &v)
                 .with_context(|| format!("change {} ({} = {v})", i + 1, c.name))?
                 .scenario;
@@ -135,9 +163,12 @@ impl ParamScript {
         let client = ParamClient::open(domain, "arm-param-launch", STAGES_READY)?;
         for c in &self.change {
             let v = c.value_text()?;
-            let out = client
-                .set(&c.name, &v, Some(c.at_cycle))
-                .with_context(|| format!("{} = {v} at cycle {}", c.name, c.at_cycle))?;
+            let out = if c.name == GOAL_PARAM {
+                client.set_exact(&c.name, &v, c.at_cycle)
+            } else {
+                client.set(&c.name, &v, Some(c.at_cycle))
+            }
+            .with_context(|| format!("{} = {v} at cycle {}", c.name, c.at_cycle))?;
             eprintln!(
                 "arm-launch: {} at cycle {} (epoch {})",
                 out.description, c.at_cycle, out.epoch

@@ -24,6 +24,7 @@ use arm_record::{channels_of, Recorder, COUNTS_FILE};
 use arm_schema::{Contract as Kind, Topology};
 use clap::Parser;
 use iceoryx2::port::subscriber::Subscriber;
+use shared_types::motion::open_motion_service;
 use shared_types::params::open_param_changes_service;
 use shared_types::{
     Contract, Ipc, SensorSample, StateEstimate, TorqueCommand, RECORDER_BUFFER_SIZE,
@@ -150,6 +151,11 @@ fn run(a: &Args) -> Result<()> {
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("subscribing to arm/params/changes: {e:?}"))?;
+    let motion = open_motion_service(&node)
+        .context("opening arm/motion")?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("subscribing to arm/motion: {e:?}"))?;
     let file = File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let mut rec = Recorder::with_channels(BufWriter::with_capacity(1 << 20, file), &channels)?;
     if let Some(r) = &a.ready_file {
@@ -173,6 +179,12 @@ fn run(a: &Args) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("receiving arm/params/changes: {e:?}"))?
         {
             rec.param_change(&c)?;
+        }
+        while let Some(e) = motion
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving arm/motion: {e:?}"))?
+        {
+            rec.motion_event(&e)?;
         }
         if got > 0 {
             last_new = Instant::now();

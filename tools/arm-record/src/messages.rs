@@ -203,6 +203,54 @@ pub struct EventMsg {
     pub detail: String,
 }
 
+/// A goal event, on `/arm/motion` (see `shared_types::motion`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[schemars(rename = "arm.MotionEvent", deny_unknown_fields)]
+pub struct MotionMsg {
+    /// The cycle it happened at (an acceptance: the cycle the goal takes effect at; a
+    /// refusal: the loop's cycle then).
+    pub cycle: u64,
+    /// `accepted`, `refused`, `declined`, `started`, `preempted`, `succeeded`,
+    /// `goal_tolerance_missed` or `aborted`.
+    pub kind: String,
+    /// The goal's number in the run (absent for a refusal).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub goal: Option<u32>,
+    /// The joint concerned (0-based), if one is.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub joint: Option<u32>,
+    /// How far it was off [rad].
+    pub error_rad: f64,
+    /// The goal's reference span [s] (0 when unknown).
+    pub start_s: f64,
+    /// When its reference reaches the goal [s].
+    pub end_s: f64,
+    /// The live change's epoch (accepted, declined), else 0.
+    pub param_epoch: u32,
+    /// The goal, or the reason.
+    pub detail: String,
+}
+
+impl MotionMsg {
+    /// The message of an event sample.
+    pub fn of(e: &shared_types::motion::MotionEvent) -> Self {
+        use shared_types::motion::{MotionEventKind, NONE};
+        let some = |v: u32| (v != NONE).then_some(v);
+        Self {
+            cycle: e.header.seq,
+            kind: MotionEventKind::from_u32(e.kind)
+                .map_or_else(|| format!("unknown({})", e.kind), |k| k.as_str().to_owned()),
+            goal: some(e.goal),
+            joint: some(e.joint),
+            error_rad: e.error_rad,
+            start_s: e.start_s,
+            end_s: e.end_s,
+            param_epoch: e.header.param_epoch,
+            detail: shared_types::params::text(&e.text),
+        }
+    }
+}
+
 /// The JSON schema of `T`, as the MCAP schema record's data.
 pub fn schema_of<T: JsonSchema>() -> Vec<u8> {
     let schema = schemars::schema_for!(T);

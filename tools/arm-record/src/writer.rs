@@ -35,6 +35,8 @@ pub const ESTIMATE_TOPIC: &str = "/arm/estimate";
 pub const COMMAND_TOPIC: &str = "/arm/command";
 /// Events (see [`crate::events`]).
 pub const EVENT_TOPIC: &str = "/arm/events";
+/// Goal events (`arm/motion`).
+pub const MOTION_TOPIC: &str = "/arm/motion";
 
 /// One sample channel of a recording: a service of the loop and what it carries.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -101,6 +103,9 @@ pub struct RecordCounts {
     /// Live parameter changes recorded (`param_change` events).
     #[serde(default)]
     pub param_changes: u64,
+    /// Goal events recorded (`/arm/motion`).
+    #[serde(default)]
+    pub motion_events: u64,
     /// The recorder's CPU from subscribing to the closed file [% of one core] (set by the
     /// process, 0 in the library).
     #[serde(default)]
@@ -120,6 +125,7 @@ pub struct Recorder<W: Write + Seek> {
     channels: Vec<u16>,
     specs: Vec<SampleChannel>,
     event_channel: u16,
+    motion_channel: u16,
     buf: Vec<u8>,
     events: Vec<EventMsg>,
     sensor_events: SensorEvents,
@@ -172,12 +178,18 @@ impl<W: Write + Seek> Recorder<W> {
             })
             .collect::<Result<Vec<_>, _>>()?;
         let event_channel = channel(EVENT_TOPIC, "arm.Event", schema_of::<EventMsg>())?;
+        let motion_channel = channel(
+            MOTION_TOPIC,
+            "arm.MotionEvent",
+            schema_of::<crate::messages::MotionMsg>(),
+        )?;
         Ok(Self {
             mcap,
             chunk_fill: 0,
             channels: ids,
             specs: channels.to_vec(),
             event_channel,
+            motion_channel,
             buf: Vec::with_capacity(4096),
             events: Vec::new(),
             sensor_events: SensorEvents::default(),
@@ -256,6 +268,23 @@ impl<W: Write + Seek> Recorder<W> {
         self.put(self.event_channel, e.cycle, c.sim_time_s, 0, &e)?;
         self.counts.events += 1;
         self.counts.param_changes += 1;
+        Ok(())
+    }
+
+    /// Records a goal event on `/arm/motion`, at its cycle's time (a refusal, which has no
+    /// cycle of its own, at the last sensor sample's).
+    pub fn motion_event(
+        &mut self,
+        e: &shared_types::motion::MotionEvent,
+    ) -> Result<(), RecordError> {
+        let m = crate::messages::MotionMsg::of(e);
+        let t = if e.sim_time_s > 0.0 {
+            e.sim_time_s
+        } else {
+            self.last_time_s
+        };
+        self.put(self.motion_channel, m.cycle, t, 0, &m)?;
+        self.counts.motion_events += 1;
         Ok(())
     }
 

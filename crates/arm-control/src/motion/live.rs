@@ -100,9 +100,9 @@ pub fn plan(
         .collect::<Vec<_>>()
         .join(", ");
     let mut description = format!(
-        "goal {} {} from t = {:.3} s to {:.3} s, to [{}], peak speed [{peak}] rad/s",
+        "goal {}{} from t = {:.3} s to {:.3} s, to [{}], peak speed [{peak}] rad/s",
         g.index,
-        if g.cancel { "(cancel)" } else { "" },
+        if g.cancel { " (cancel)" } else { "" },
         p.start,
         p.end,
         p.goal
@@ -175,6 +175,7 @@ pub fn goal_listing(tracking: Option<&Tracking>, goal: &str) -> String {
         return String::new();
     };
     let mut out = format!("{GOAL_PARAM} = {}\n", previous_goal(goal));
+    out.push_str(&format!("{CYCLE_TAG}{}\n", t.dt()));
     for g in t.goals().iter().rev().take(3).rev() {
         out.push_str(&format!(
             "# goal {}{}: t = {:.3} .. {:.3} s, to {:?}\n",
@@ -187,6 +188,9 @@ pub fn goal_listing(tracking: Option<&Tracking>, goal: &str) -> String {
     }
     out
 }
+
+/// The listing's line giving the cycle period, which `arm-move` converts times with.
+pub const CYCLE_TAG: &str = "# motion.cycle_s = ";
 
 /// No abort, in [`AbortCell`]'s cycle.
 const NO_ABORT: u64 = u64::MAX;
