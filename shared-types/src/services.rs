@@ -533,7 +533,7 @@ mod tests {
 
     /// What a peer built against the next contract version would send on `arm/sensor`.
     #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-    #[type_name("arm::SensorSample@v5")]
+    #[type_name("arm::SensorSample@v6")]
     #[repr(C)]
     struct SensorSampleNext {
         header: SampleHeader,
@@ -585,14 +585,14 @@ mod tests {
         let err = open_sample_service_named::<SensorSampleNext>(
             &node,
             SENSOR_SERVICE,
-            "arm::SensorSample@v5",
+            "arm::SensorSample@v6",
         )
         .map(|_| ())
         .unwrap_err();
         assert!(err.is_contract_mismatch(), "{err:?}");
         let text = err.to_string();
         assert!(text.contains("contract version"), "{text}");
-        assert!(text.contains("expected arm::SensorSample@v5"), "{text}");
+        assert!(text.contains("expected arm::SensorSample@v6"), "{text}");
         assert!(text.contains(SENSOR_SERVICE), "{text}");
     }
 
@@ -602,7 +602,7 @@ mod tests {
         let _next = open_sample_service_named::<SensorSampleNext>(
             &node,
             SENSOR_SERVICE,
-            "arm::SensorSample@v5",
+            "arm::SensorSample@v6",
         )
         .unwrap();
 
@@ -621,7 +621,7 @@ mod tests {
     fn same_size_type_with_another_version_name_is_still_refused() {
         // Only the type name differs: proves the check is on the name, not just the layout.
         #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-        #[type_name("arm::TorqueCommand@v5")]
+        #[type_name("arm::TorqueCommand@v6")]
         #[repr(C)]
         struct SameLayoutNext(TorqueCommand);
         assert_eq!(
@@ -634,7 +634,7 @@ mod tests {
         let err = open_sample_service_named::<SameLayoutNext>(
             &node,
             COMMAND_SERVICE,
-            "arm::TorqueCommand@v5",
+            "arm::TorqueCommand@v6",
         )
         .map(|_| ())
         .unwrap_err();

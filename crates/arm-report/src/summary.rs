@@ -480,8 +480,6 @@ fn goal_result(
 ) -> GoalResult {
     let (n, l, p) = (run.n, t.limits(), &g.planned);
     let end = g.preempted_at.unwrap_or(p.end);
-    let rate = run.rate_hz;
-    let at = |c: u64| c as f64 / rate;
     let outcome = |result: &str, detail: String| GoalResult {
         index: g.index,
         live: g.live,
@@ -495,35 +493,8 @@ fn goal_result(
         result: result.to_owned(),
         detail,
     };
-    // An abort before its start that no goal resumed from before it: it never started.
-    if let Some((a, _)) = aborts
-        .iter()
-        .find(|(a, resumed)| at(a.cycle) < p.start && resumed.is_none_or(|c| at(c) > p.start))
-    {
-        return outcome(
-            "not_started",
-            format!(
-                "the motion was aborted at t = {:.3} s, before it",
-                at(a.cycle)
-            ),
-        );
-    }
-    if let Some((a, _)) = aborts
-        .iter()
-        .find(|(a, _)| p.start <= at(a.cycle) && at(a.cycle) < end)
-    {
-        return outcome(
-            "aborted",
-            format!(
-                "joint {} was {:.4} rad off its reference at t = {:.3} s (tolerance {}); the \
-                 arm held at {:?} under control",
-                a.joint,
-                a.error,
-                at(a.cycle),
-                l.path_tolerance[a.joint],
-                &a.hold[..n]
-            ),
-        );
+    if let Some((result, detail)) = abort_outcome(aborts, p, end, run.rate_hz, l, n) {
+        return outcome(result, detail);
     }
     let path = run
         .records
@@ -580,6 +551,50 @@ fn goal_result(
         }
     };
     outcome(result, detail)
+}
+
+/// What an abort of `aborts` decides for the goal planned `p` that runs until `end`: not
+/// started (an abort before it that no goal resumed from) or aborted (one while it ran).
+fn abort_outcome(
+    aborts: &[(Abort, Option<u64>)],
+    p: &arm_control::motion::plan::PlannedGoal,
+    end: f64,
+    rate: f64,
+    l: &arm_control::goal::Limits,
+    n: usize,
+) -> Option<(&'static str, String)> {
+    let at = |c: u64| c as f64 / rate;
+    // An abort before its start that no goal resumed from before it: it never started.
+    if let Some((a, _)) = aborts
+        .iter()
+        .find(|(a, resumed)| at(a.cycle) < p.start && resumed.is_none_or(|c| at(c) > p.start))
+    {
+        return Some((
+            "not_started",
+            format!(
+                "the motion was aborted at t = {:.3} s, before it",
+                at(a.cycle)
+            ),
+        ));
+    }
+    if let Some((a, _)) = aborts
+        .iter()
+        .find(|(a, _)| p.start <= at(a.cycle) && at(a.cycle) < end)
+    {
+        return Some((
+            "aborted",
+            format!(
+                "joint {} was {:.4} rad off its reference at t = {:.3} s (tolerance {}); the \
+                 arm held at {:?} under control",
+                a.joint,
+                a.error,
+                at(a.cycle),
+                l.path_tolerance[a.joint],
+                &a.hold[..n]
+            ),
+        ));
+    }
+    None
 }
 
 impl Summary {

@@ -118,6 +118,9 @@ fn build(d: &Design, compensation: bool, tracking: Option<&Arc<Tracking>>) -> Co
 
 /// What the controller's loop swaps in for a live change: the controller of the new design
 /// and a fresh copy for [`Stage::reset`], built off the loop.
+// It always travels boxed (the stage's `Tuning` is a `Box` of it), so the variants' sizes
+// cost nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum ControllerTuning {
     /// A new design.

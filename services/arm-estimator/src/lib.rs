@@ -80,6 +80,9 @@ fn build(d: &Design, s: &Scenario, tracking: Option<&Arc<Tracking>>) -> Estimato
 
 /// What the estimator's loop swaps in for a live change: the estimator of the new design and
 /// a fresh copy of it for [`Stage::reset`], both built off the loop.
+// It always travels boxed (the stage's `Tuning` is a `Box` of it), so the variants' sizes
+// cost nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum EstimatorTuning {
     /// A new design.

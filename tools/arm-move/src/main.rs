@@ -266,7 +266,7 @@ fn status(a: &Args) -> Result<(), Failure> {
 
 /// The span of the last `# goal` line of the listing.
 fn last_span(listing: &str) -> Option<(f64, f64)> {
-    let l = listing.lines().filter(|l| l.starts_with("# goal")).last()?;
+    let l = listing.lines().rfind(|l| l.starts_with("# goal"))?;
     let span = l.split("t = ").nth(1)?;
     let (a, rest) = span.split_once(" .. ")?;
     let b = rest.split_once(" s")?.0;
