@@ -415,10 +415,15 @@ impl Stage for EstimatorTask {
     }
 
     fn counters(&self) -> std::collections::BTreeMap<String, u64> {
-        std::collections::BTreeMap::from([(
+        let mut c = std::collections::BTreeMap::from([(
             "ndo_resets".to_owned(),
             self.ndo_resets_before + self.est.ndo_resets(),
-        )])
+        )]);
+        if let Some(tx) = &self.params.events {
+            // Goal events the channel had no room for (never expected: it holds 256).
+            c.insert("motion_events_lost".to_owned(), tx.lost());
+        }
+        c
     }
 
     type Params = EstimatorParams;

@@ -249,6 +249,24 @@ fn a_scripted_goal_gives_the_same_bytes_twice_and_an_infeasible_one_is_refused_u
         "{:?}",
         t.events
     );
+    // The goal was swapped in and its events sent on the loops without an allocation of
+    // theirs (iceoryx2's measured per-loan allocations aside; a few dozen once at start).
+    for role in ["estimator", "controller"] {
+        let text = std::fs::read_to_string(a.join(format!("ndo_on/{role}_summary.json"))).unwrap();
+        let st: arm_schema::StageSummary = serde_json::from_str(&text).unwrap();
+        let c = &st.process;
+        let own = c.loop_thread_allocs as i64 - c.allocs_in_iceoryx2_loan as i64;
+        assert!(c.alloc_counting && (0..150).contains(&own), "{role}: {c:?}");
+        assert!(c.own_allocs_per_cycle < 0.05, "{role}: {c:?}");
+        if role == "estimator" {
+            assert_eq!(
+                st.counters.get("motion_events_lost"),
+                Some(&0),
+                "{:?}",
+                st.counters
+            );
+        }
+    }
     // Outside the soft limits: refused before any process, with the change and the reason.
     std::fs::write(
         &script,

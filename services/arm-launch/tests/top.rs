@@ -177,6 +177,82 @@ fn arm_top_shows_the_running_loop_in_a_terminal_and_detaches_on_q() {
     keep_screen(&dir);
 }
 
+#[test]
+fn arm_top_shows_the_active_goal_and_its_progress() {
+    let _turn = serial();
+    let dir = tmp("top-motion");
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/paper_tracking.toml");
+    let cfg = dir.join("tracking.toml");
+    let text = std::fs::read_to_string(src).unwrap();
+    std::fs::write(&cfg, text.replace("duration_s = 40.0", "duration_s = 9.0")).unwrap();
+    let out = dir.join("out");
+    let domain = "sys_top_motion";
+    let quick = [
+        "--ndo",
+        "on",
+        "--no-plots",
+        "--no-preflight",
+        "--domain",
+        domain,
+    ];
+    let mut run = launcher_in(&bin_dir(), &cfg, &out, &quick)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let session = format!("armtopm{}", std::process::id());
+    let cmd = format!("{} --domain {domain}", bin_dir().join("arm-top").display());
+    let st = tmux(&[
+        "new-session",
+        "-d",
+        "-s",
+        &session,
+        "-x",
+        "160",
+        "-y",
+        "32",
+        &cmd,
+    ]);
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    // The scenario's goal starts at 3 s and runs for longer than the run: running, with a
+    // progress that grows.
+    let progress = |screen: &str| -> Option<f64> {
+        let line = screen
+            .lines()
+            .find(|l| l.contains("motion: goal 0 running"))?;
+        line.split(" · ")
+            .nth(1)?
+            .split(" %")
+            .next()?
+            .trim()
+            .parse()
+            .ok()
+    };
+    let mut screen = String::new();
+    let seen = arm_testkit::poll_until(Duration::from_secs(60), || {
+        screen = pane(&session);
+        progress(&screen).is_some()
+    });
+    assert!(seen, "no running goal on the screen:\n{screen}");
+    let first = progress(&screen).unwrap();
+    let mut later = String::new();
+    let grew = arm_testkit::poll_until(Duration::from_secs(30), || {
+        later = pane(&session);
+        progress(&later).is_some_and(|p| p > first)
+    });
+    assert!(grew, "the progress stayed at {first} %:\n{later}");
+    assert!(
+        later.contains("last: cycle 3000: goal 0 started"),
+        "{later}"
+    );
+    tmux(&["kill-session", "-t", &session]);
+    assert!(run.wait().unwrap().success());
+}
+
 /// `ARM_TOP_SCREEN=<file>` keeps the captured screen (docs/live-tools.md shows one).
 fn keep_screen(dir: &Path) {
     if let Ok(to) = std::env::var("ARM_TOP_SCREEN") {

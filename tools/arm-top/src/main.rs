@@ -2,8 +2,8 @@
 //! sample services as an onlooker (subscriber ports named `onlooker`, queues of its own, no
 //! doorbell: the driver neither waits for it nor starts on it, and no publisher ever waits
 //! for it), shows per second the sample rates, the hop latencies from the samples' stamps,
-//! deadline misses, absent samples, the driver's state and each process's CPU, and detaches
-//! on `q`.
+//! deadline misses, absent samples, the driver's state, each process's CPU and, with motion,
+//! the active goal and its progress (from `arm/motion`), and detaches on `q`.
 
 use std::time::{Duration, Instant};
 
@@ -20,6 +20,7 @@ use arm_top::view::{draw, Header};
 use clap::Parser;
 use iceoryx2::port::subscriber::Subscriber;
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyModifiers};
+use shared_types::motion::{open_motion_service, MotionEvent};
 use shared_types::{Contract, Ipc, SensorSample, StateEstimate, TorqueCommand};
 
 /// Live monitor of an arm control loop.
@@ -55,6 +56,7 @@ type Subs<'a> = (
     &'a Subscriber<Ipc, SensorSample, ()>,
     &'a Subscriber<Ipc, StateEstimate, ()>,
     &'a Subscriber<Ipc, TorqueCommand, ()>,
+    &'a Subscriber<Ipc, MotionEvent, ()>,
 );
 
 fn drain<T: Contract>(sub: &Subscriber<Ipc, T, ()>, mut put: impl FnMut(&T)) -> Result<()> {
@@ -82,11 +84,16 @@ fn main() -> Result<()> {
     let sensor = subscriber::<SensorSample>(&node, s)?;
     let estimate = subscriber::<StateEstimate>(&node, e)?;
     let command = subscriber::<TorqueCommand>(&node, c)?;
+    let motion = open_motion_service(&node)
+        .context("opening arm/motion")?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("subscribing to arm/motion: {e:?}"))?;
     let mut terminal = ratatui::try_init().context("opening the terminal")?;
     let result = watch(
         &a,
         &node,
-        (&sensor, &estimate, &command),
+        (&sensor, &estimate, &command, &motion),
         labels,
         &mut terminal,
     );
@@ -101,7 +108,7 @@ fn core_count() -> usize {
 fn watch(
     a: &Args,
     node: &iceoryx2::node::Node<Ipc>,
-    (sensor, estimate, command): Subs<'_>,
+    (sensor, estimate, command, motion): Subs<'_>,
     labels: Labels,
     terminal: &mut ratatui::DefaultTerminal,
 ) -> Result<()> {
@@ -114,6 +121,12 @@ fn watch(
         drain(sensor, |s| model.sensor(s))?;
         drain(estimate, |e| model.estimate(e))?;
         drain(command, |c| model.command(c))?;
+        while let Some(e) = motion
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving arm/motion: {e:?}"))?
+        {
+            model.motion_event(&e);
+        }
         let window = window_start.elapsed();
         if window >= refresh {
             window_start = Instant::now();

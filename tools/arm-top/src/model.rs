@@ -9,6 +9,8 @@ use arm_record::events::{self, Gaps, SensorEvents};
 use arm_record::messages::EventMsg;
 use arm_schema::Topology;
 use hdrhistogram::Histogram;
+use shared_types::motion::{MotionEvent, MotionEventKind, NONE};
+use shared_types::params::text;
 use shared_types::{SensorSample, StateEstimate, TorqueCommand};
 
 /// What the screen calls the three channels and the five spans, from the loop's topology.
@@ -128,6 +130,19 @@ pub struct Snapshot {
     pub last_seq: Option<u64>,
     /// The channels' and spans' names.
     pub labels: Labels,
+    /// The active goal and its progress, then the last goal event (`None`: no goal events
+    /// seen, e.g. a run without `[motion]`).
+    pub motion: Option<String>,
+}
+
+/// The goal the monitor last saw start, and what happened since.
+#[derive(Debug, Clone, PartialEq)]
+struct ActiveGoal {
+    goal: u32,
+    start_s: f64,
+    end_s: f64,
+    /// `running`, or how it ended.
+    state: String,
 }
 
 /// The monitor's state between refreshes.
@@ -147,6 +162,10 @@ pub struct Model {
     driver: DriverState,
     last_seq: Option<u64>,
     labels: Labels,
+    active: Option<ActiveGoal>,
+    last_event: Option<String>,
+    /// The newest sensor sample's arm time [s].
+    time_s: f64,
 }
 
 impl Default for Model {
@@ -179,7 +198,66 @@ impl Model {
             driver: DriverState::Waiting,
             last_seq: None,
             labels,
+            active: None,
+            last_event: None,
+            time_s: 0.0,
         }
+    }
+
+    /// A goal event of `arm/motion`.
+    pub fn motion_event(&mut self, e: &MotionEvent) {
+        let Some(kind) = MotionEventKind::from_u32(e.kind) else {
+            return;
+        };
+        let detail = text(&e.text);
+        let mut line = if e.goal == NONE {
+            format!("{} {detail}", kind.as_str())
+        } else {
+            format!("goal {} {} {detail}", e.goal, kind.as_str())
+        };
+        line.truncate(line.trim_end().len());
+        self.last_event = Some(format!("cycle {}: {line}", e.header.seq));
+        match kind {
+            MotionEventKind::Started => {
+                self.active = Some(ActiveGoal {
+                    goal: e.goal,
+                    start_s: e.start_s,
+                    end_s: e.end_s,
+                    state: "running".into(),
+                });
+            }
+            MotionEventKind::Preempted
+            | MotionEventKind::Succeeded
+            | MotionEventKind::GoalToleranceMissed
+            | MotionEventKind::Aborted => {
+                if let Some(a) = self.active.as_mut().filter(|a| a.goal == e.goal) {
+                    a.state = kind.as_str().into();
+                }
+            }
+            MotionEventKind::Accepted | MotionEventKind::Refused | MotionEventKind::Declined => {}
+        }
+    }
+
+    /// The motion line of the screen.
+    fn motion_line(&self) -> Option<String> {
+        let last = self.last_event.as_ref()?;
+        let Some(a) = &self.active else {
+            return Some(format!("motion: no goal running · last: {last}"));
+        };
+        let span = a.end_s - a.start_s;
+        let progress = if span > 0.0 {
+            ((self.time_s - a.start_s) / span).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        Some(format!(
+            "motion: goal {} {} · {:.0} % of its reference (t {:.2} .. {:.2} s) · last: {last}",
+            a.goal,
+            a.state,
+            100.0 * progress,
+            a.start_s,
+            a.end_s
+        ))
     }
 
     /// A sensor sample.
@@ -206,6 +284,7 @@ impl Model {
         }
         self.count(0, s.header.seq);
         self.last_seq = Some(s.header.seq);
+        self.time_s = s.sim_time_s;
     }
 
     /// A state estimate.
@@ -273,6 +352,7 @@ impl Model {
             driver: self.driver,
             last_seq: self.last_seq,
             labels: self.labels.clone(),
+            motion: self.motion_line(),
         };
         for h in &mut self.hists {
             h.reset();
@@ -398,5 +478,53 @@ mod tests {
         last.header.set(SensorSample::FLAG_STOPPING, true);
         m.sensor(&last);
         assert_eq!(m.roll(1.0).driver, DriverState::Stopped);
+    }
+
+    #[test]
+    fn the_motion_line_shows_the_running_goal_its_progress_and_the_last_event() {
+        let mut m = Model::new();
+        assert_eq!(m.roll(1.0).motion, None, "no goal events: no line");
+        let ev = |kind: MotionEventKind, goal: u32, seq: u64, detail: &str| {
+            let mut e = MotionEvent {
+                header: SampleHeader::new(2, seq),
+                kind: kind as u32,
+                goal,
+                start_s: 4.0,
+                end_s: 8.0,
+                ..MotionEvent::default()
+            };
+            shared_types::params::put_text(&mut e.text, detail);
+            e
+        };
+        m.motion_event(&ev(
+            MotionEventKind::Accepted,
+            NONE,
+            4000,
+            "1,1.2 (epoch 1)",
+        ));
+        m.motion_event(&ev(MotionEventKind::Started, 1, 4000, ""));
+        let mut s = SensorSample {
+            header: SampleHeader::new(2, 5000),
+            sim_time_s: 5.0,
+            ..SensorSample::default()
+        };
+        m.sensor(&s);
+        let line = m.roll(1.0).motion.unwrap();
+        assert_eq!(
+            line,
+            "motion: goal 1 running · 25 % of its reference (t 4.00 .. 8.00 s) · last: cycle \
+             4000: goal 1 started"
+        );
+        m.motion_event(&ev(MotionEventKind::Refused, NONE, 5100, "3.5,0: outside"));
+        m.motion_event(&ev(MotionEventKind::Succeeded, 1, 8200, ""));
+        s.header.seq = 8300;
+        s.sim_time_s = 8.3;
+        m.sensor(&s);
+        let line = m.roll(1.0).motion.unwrap();
+        assert!(
+            line.starts_with("motion: goal 1 succeeded · 100 %")
+                && line.ends_with("goal 1 succeeded"),
+            "{line}"
+        );
     }
 }

@@ -24,8 +24,9 @@ fn num(v: Option<f64>, prec: usize) -> String {
 
 /// Draws the whole screen.
 pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
-    let [title, rates, hops, faults, cpu, help] = Layout::vertical([
+    let [title, motion, rates, hops, faults, cpu, help] = Layout::vertical([
         Constraint::Length(1),
+        Constraint::Length(u16::from(s.motion.is_some())),
         Constraint::Length(5),
         Constraint::Length(8),
         Constraint::Length(3),
@@ -43,6 +44,9 @@ pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
         .style(Style::default().add_modifier(Modifier::BOLD)),
         title,
     );
+    if let Some(m) = &s.motion {
+        f.render_widget(Paragraph::new(m.as_str()), motion);
+    }
     draw_rates(f, s, rates);
     draw_hops(f, s, hops);
     draw_faults(f, s, faults);
@@ -210,6 +214,7 @@ mod tests {
             driver: DriverState::Safe,
             last_seq: Some(4711),
             labels: Labels::default(),
+            motion: Some("motion: goal 1 running · 25 % of its reference".into()),
         };
         let procs = [ProcCpu {
             name: "arm-estimator".into(),
@@ -244,6 +249,7 @@ mod tests {
             "estimate 2",
             "arm-estimator",
             "2.5",
+            "goal 1 running · 25 %",
         ] {
             assert!(text.contains(want), "{want:?} missing in\n{text}");
         }
