@@ -85,6 +85,15 @@ fn main() -> ExitCode {
                 value,
                 at_cycle,
             } => {
+                if name == "motion.goal" {
+                    // A goal is planned for one exact cycle and both stages must agree on
+                    // the plan: that is arm-move's protocol, not a plain change's.
+                    return Err(ParamClientError::Refused(
+                        "goals are given with arm-move (to, path, cancel), which starts them \
+                         at a cycle both stages can plan for"
+                            .into(),
+                    ));
+                }
                 let out = client.set(name, value, *at_cycle)?;
                 match out.cycle {
                     Some(c) => println!(
