@@ -285,6 +285,8 @@ impl Estimator {
             return self.step(y, u_prev);
         };
         if !self.take_input(y, u_prev) {
+            // Not watched: the last cycle's goal events are not this one's.
+            self.monitor.clear_events();
             return &self.last;
         }
         let n = self.n;
@@ -492,6 +494,7 @@ impl Controller {
         let n = self.n;
         let ns = 4 * n;
         if self.refuses(x_tilde, f_hat) {
+            self.monitor.clear_events();
             return &self.last;
         }
         tr.at_measured(k, &x_tilde[..n], &mut self.monitor, &mut self.now);

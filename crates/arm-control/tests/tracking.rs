@@ -95,3 +95,40 @@ fn a_scenario_goal_that_cannot_be_planned_refuses_the_scenario_with_the_reason()
         "{e}"
     );
 }
+
+/// Each goal event is reported at the one cycle it happened, by both stages alike; a cycle
+/// whose input was refused (a NaN reading) reports none, not the last cycle's again.
+#[test]
+fn each_goal_event_is_reported_once_by_both_stages_even_around_a_refused_input() {
+    use arm_control::stack::{Controller, Estimator, Plant};
+    let s = shipped("paper_tracking.toml");
+    let d = Design::new(&s).unwrap();
+    let t = Arc::new(Tracking::of_scenario(&s, &d).unwrap().unwrap());
+    let n = s.n();
+    let mut plant = Plant::new(&s);
+    let mut est = Estimator::new(&d, &s).with_tracking(t.clone());
+    let mut ctl = Controller::new(&d, true).with_tracking(t);
+    let mut u = [0.0; 16];
+    let (mut from_est, mut from_ctl) = (Vec::new(), Vec::new());
+    // The first goal starts at 3 s; a NaN reading comes at the cycle right after.
+    for k in 0..3200u64 {
+        let x = plant.state();
+        let mut y = [0.0; 32];
+        y[..n].copy_from_slice(&x[..n]);
+        y[n..2 * n].copy_from_slice(&x[n..2 * n]);
+        if k == 3001 {
+            y[0] = f64::NAN;
+        }
+        let e = *est.step_at(k, &y[..2 * n], &u[..n]);
+        from_est.extend(est.monitor().events().map(|ev| (k, ev)));
+        if !e.invalid_input {
+            let c = ctl.step_at(k, &e.x_tilde[..4 * n], &e.f_hat[..2 * n]);
+            u[..n].copy_from_slice(&c.u[..n]);
+            from_ctl.extend(ctl.monitor().events().map(|ev| (k, ev)));
+        }
+        plant.step(&u[..n]);
+    }
+    let started = arm_control::motion::GoalEvent::Started { goal: 0 };
+    assert_eq!(from_est, [(3000, started)]);
+    assert_eq!(from_ctl, from_est);
+}

@@ -156,6 +156,11 @@ impl Monitor {
         }
     }
 
+    /// A cycle the watch did not see (its input was refused): no events of its own.
+    pub fn clear_events(&mut self) {
+        self.events = [None; EVENTS_PER_CYCLE];
+    }
+
     /// The motion runs again after an abort: a goal planned from the hold took effect.
     pub fn resume(&mut self) {
         self.aborted = None;
