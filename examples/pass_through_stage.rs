@@ -95,7 +95,7 @@ impl Stage for PassThrough {
         NoParams
     }
 
-    fn retune(&mut self, _tuning: &mut (), _k: u64) -> Result<(), &'static str> {
+    fn retune(&mut self, _tuning: &mut ()) -> Result<(), &'static str> {
         Ok(())
     }
 

@@ -141,8 +141,8 @@ pub trait Stage {
     /// The values it runs with now: where the chain of live changes starts.
     fn params(&self) -> Self::Params;
 
-    /// Swaps a prepared change in before cycle `k`; `tuning` gets the old state back (to be
-    /// dropped off the loop). Must not allocate, and must carry the state over (the
+    /// Swaps a prepared change in, at a cycle boundary; `tuning` gets the old state back (to
+    /// be dropped off the loop). Must not allocate, and must carry the state over (the
     /// estimate, the last command), so that nothing jumps at the switch. A change whose
     /// basis the stage no longer has (a goal planned on a reference the loop left since) is
     /// declined with the reason, and the stage keeps what it has; every stage must decide
@@ -150,7 +150,6 @@ pub trait Stage {
     fn retune(
         &mut self,
         tuning: &mut <Self::Params as ParamSet>::Tuning,
-        k: u64,
     ) -> Result<(), &'static str>;
 
     /// When changes take effect: `None` at their cycle (the estimator, fed by the driver);
@@ -637,7 +636,7 @@ impl<S: Stage> StageRunner<S> {
                 // first estimate of its epoch, the estimator's k), so both decline.
                 Err("it reached the loop after its cycle")
             } else {
-                self.task.retune(&mut change.tuning, k)
+                self.task.retune(&mut change.tuning)
             };
             self.retune
                 .applied(change, k, input.sim_time_s(), outcome.err());

@@ -393,7 +393,7 @@ impl Stage for ControllerTask {
         self.params.clone()
     }
 
-    fn retune(&mut self, t: &mut Box<ControllerTuning>, _k: u64) -> Result<(), &'static str> {
+    fn retune(&mut self, t: &mut Box<ControllerTuning>) -> Result<(), &'static str> {
         match &mut **t {
             ControllerTuning::Design { ctl, fresh } => {
                 ctl.take_state_from(&self.ctl);

@@ -432,7 +432,7 @@ impl Stage for EstimatorTask {
         self.params.clone()
     }
 
-    fn retune(&mut self, t: &mut Box<EstimatorTuning>, _k: u64) -> Result<(), &'static str> {
+    fn retune(&mut self, t: &mut Box<EstimatorTuning>) -> Result<(), &'static str> {
         match &mut **t {
             EstimatorTuning::Design { est, fresh } => {
                 est.take_state_from(&self.est);

@@ -29,7 +29,7 @@ fn retune_and_the_next_step_allocate_nothing() {
     let m = LoopMeter::start();
     for t in &mut tunings {
         smp.header.seq += 1;
-        task.retune(t, smp.header.seq).unwrap();
+        task.retune(t).unwrap();
         task.step(&smp, &mut o);
     }
     let cost = m.finish(2, 0);
@@ -66,7 +66,7 @@ fn a_live_goal_swapped_in_and_the_steps_along_it_allocate_nothing() {
     }
     let m = LoopMeter::start();
     smp.header.seq = at;
-    task.retune(&mut goal, at).unwrap();
+    task.retune(&mut goal).unwrap();
     for k in at..at + 200 {
         smp.header.seq = k;
         smp.sim_time_s = k as f64 * 1e-3;
