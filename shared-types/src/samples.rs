@@ -211,6 +211,9 @@ pub struct TorqueCommand {
     pub torque_nm: [f64; MAX_LINKS],
     /// The LQR part `u_c` \[N m\] of `torque_nm` (eq. (47)), for logging the compensation's share.
     pub u_c_nm: [f64; MAX_LINKS],
+    /// The link reference `q_d` \[rad\] the command tracks at this cycle: the motion's
+    /// reference, or the set point when the arm regulates. For the record; a driver ignores it.
+    pub reference_rad: [f64; MAX_LINKS],
 }
 
 impl TorqueCommand {
@@ -276,7 +279,8 @@ const _: () = {
     assert!(offset_of!(TorqueCommand, compute_ns) == 72);
     assert!(offset_of!(TorqueCommand, torque_nm) == 80);
     assert!(offset_of!(TorqueCommand, u_c_nm) == 80 + A);
-    assert!(size_of::<TorqueCommand>() == 80 + 2 * A); // 336
+    assert!(offset_of!(TorqueCommand, reference_rad) == 80 + 2 * A);
+    assert!(size_of::<TorqueCommand>() == 80 + 3 * A); // 464
 };
 
 #[cfg(test)]

@@ -366,6 +366,7 @@ impl Stage for ControllerTask {
                 row.qd[j] = self.ctl.reference().r.q[j][0];
             }
         }
+        o.reference_rad[..n].copy_from_slice(&row.qd[..n]);
         row.u[..n].copy_from_slice(&o.torque_nm[..n]);
         row.u_c[..n].copy_from_slice(&o.u_c_nm[..n]);
         row

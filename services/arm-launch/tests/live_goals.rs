@@ -174,6 +174,21 @@ fn arm_move_refuses_moves_cancels_and_every_event_is_recorded() {
     for k in ["accepted", "refused", "started", "preempted", "succeeded"] {
         assert!(kinds.iter().any(|x| x == k), "{k} missing from {kinds:?}");
     }
+    // The recording has the reference, equal to run.csv's.
+    let bytes = std::fs::read(run_dir.join("run.mcap")).unwrap();
+    let recorded: std::collections::HashMap<u64, Vec<f64>> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/arm/command")
+        .map(|m| {
+            let j: Value = serde_json::from_slice(&m.data).unwrap();
+            let q = j["reference_rad"].as_array().unwrap();
+            (
+                j["seq"].as_u64().unwrap(),
+                q.iter().map(|v| v.as_f64().unwrap()).collect(),
+            )
+        })
+        .collect();
     // The reference never jumps: no step between cycles beyond what the speed limit moves
     // it in one, at the splices too.
     let rows = csv_rows(&run_dir.join("run.csv"));
@@ -189,6 +204,11 @@ fn arm_move_refuses_moves_cancels_and_every_event_is_recorded() {
             .find(|r| r["t"] >= k as f64 * 1e-3 - 1e-9)
             .unwrap()
     };
+    for k in [moved, cancelled, cancelled + 700] {
+        let r = row(k);
+        let seq = (r["t"] * 1e3).round() as u64;
+        assert_eq!(recorded[&seq], [r["qd1"], r["qd2"]], "cycle {seq}");
+    }
     // Held at rest at the cancel's end, short of the move's goal.
     let last = rows.last().unwrap();
     let (qd1, qd2) = (last["qd1"], last["qd2"]);

@@ -166,6 +166,8 @@ pub struct CommandMsg<'a> {
     pub torque_nm: &'a [f64],
     /// Its LQR part u_c [N m] (eq. 47).
     pub u_c_nm: &'a [f64],
+    /// The link reference q_d it tracks [rad] (the set point when regulating).
+    pub reference_rad: &'a [f64],
 }
 
 impl<'a> CommandMsg<'a> {
@@ -186,6 +188,7 @@ impl<'a> CommandMsg<'a> {
             t_publish_ns: c.t_publish_ns,
             torque_nm: &c.torque_nm[..n],
             u_c_nm: &c.u_c_nm[..n],
+            reference_rad: &c.reference_rad[..n],
         }
     }
 }
