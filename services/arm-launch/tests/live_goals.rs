@@ -122,6 +122,14 @@ fn arm_move_refuses_moves_cancels_and_every_event_is_recorded() {
         "{}",
         said(&o)
     );
+    // A non-finite angle: refused by the stages' own check, nothing changes.
+    let o = arm_move(domain, &["to", "nan,0"]);
+    assert_eq!(o.status.code(), Some(2), "{}", said(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("needs 2 finite angles"),
+        "{}",
+        said(&o)
+    );
     // A move, then a cancel while it runs.
     let o = arm_move(domain, &["to", "1.0,1.2"]);
     assert!(o.status.success(), "{}", said(&o));
@@ -161,11 +169,12 @@ fn arm_move_refuses_moves_cancels_and_every_event_is_recorded() {
     assert_eq!(at("started", g2), [Some(cancelled)]);
     assert_eq!(at("succeeded", g2).len(), 1);
     let refused: Vec<_> = t.events.iter().filter(|e| e.event == "refused").collect();
-    assert_eq!(refused.len(), 1);
+    assert_eq!(refused.len(), 2);
     assert!(
         refused[0].detail.starts_with("3.5,0: joint 0"),
         "{refused:?}"
     );
+    assert!(refused[1].detail.starts_with("NaN,0: "), "{refused:?}");
     // The same events went to run.mcap as they happened.
     let kinds: Vec<String> = motion_messages(&run_dir.join("run.mcap"))
         .iter()
