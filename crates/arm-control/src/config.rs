@@ -284,6 +284,7 @@ impl From<arm_schema::config::FieldError> for ConfigError {
                 n,
                 expected,
             },
+            e @ FieldError::Invalid { .. } => ConfigError::Parse(e.to_string()),
         }
     }
 }
@@ -646,6 +647,9 @@ impl Scenario {
         self.safety.validate(n)?;
         if let Some(udp) = &self.driver.udp {
             udp.validate()?;
+        }
+        if let Some(ecat) = &self.driver.ethercat {
+            ecat.validate(n)?;
         }
         self.validate_motion(&speeds)
     }

@@ -119,6 +119,15 @@ pub enum FieldError {
         /// Length expected.
         expected: usize,
     },
+    /// A value that is not one of the accepted forms.
+    Invalid {
+        /// Field path.
+        field: String,
+        /// The offending value, as written.
+        value: String,
+        /// What is accepted.
+        expected: &'static str,
+    },
 }
 
 impl std::fmt::Display for FieldError {
@@ -138,6 +147,11 @@ impl std::fmt::Display for FieldError {
                 f,
                 "{field} has {len} entries but arm.n_links = {n} needs {expected}"
             ),
+            FieldError::Invalid {
+                field,
+                value,
+                expected,
+            } => write!(f, "{field} = {value:?} is invalid: expected {expected}"),
         }
     }
 }
@@ -292,12 +306,15 @@ pub struct DriverSections {
     /// `[driver.udp]`: the UDP bridge's link to the robot controller.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub udp: Option<UdpLinkConfig>,
+    /// `[driver.ethercat]`: the EtherCAT driver's bus, drives and unit scaling.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ethercat: Option<crate::ethercat::EthercatConfig>,
 }
 
 impl DriverSections {
     /// True when no driver section is given (the scenario serialises without `[driver]`).
     pub fn is_empty(&self) -> bool {
-        self.udp.is_none()
+        self.udp.is_none() && self.ethercat.is_none()
     }
 }
 

@@ -6,10 +6,12 @@
 //!
 //! - [`MAX_LINKS`]: the largest arm the stack supports (sample arrays are sized by it).
 //! - [`config`]: the scenario sections a driver needs (safety limits and actions).
+//! - [`ethercat`]: `[driver.ethercat]`, the EtherCAT driver's bus and unit scaling.
 //! - [`summary`]: the per-process summary JSON files, their faults, stop reasons and roles.
 //! - [`topology`]: the loop's processes as data (`config/topology.toml`).
 
 pub mod config;
+pub mod ethercat;
 pub mod summary;
 pub mod topology;
 
