@@ -143,6 +143,8 @@ impl Command {
 pub enum Goal {
     /// OPERATION ENABLED (resetting a fault on the way).
     Enabled,
+    /// SWITCHED ON: ready, high voltage, no torque (a drive waiting for the loop to start).
+    SwitchedOn,
     /// A stop through QUICK STOP ACTIVE (the drive's quick stop function removes torque),
     /// ending in SWITCH ON DISABLED; a faulted drive stays faulted.
     QuickStop,
@@ -171,6 +173,14 @@ impl Enabler {
                 State::SwitchedOn | State::OperationEnabled => Command::EnableOperation,
                 // Leaving a quick stop goes through SWITCH ON DISABLED (transition 12).
                 State::QuickStopActive => Command::DisableVoltage,
+            },
+            Goal::SwitchedOn => match state {
+                State::Fault if self.last & 0x80 != 0 => Command::DisableVoltage,
+                State::Fault => Command::FaultReset,
+                State::SwitchOnDisabled => Command::Shutdown,
+                State::ReadyToSwitchOn | State::SwitchedOn => Command::SwitchOn,
+                State::OperationEnabled => Command::DisableOperation,
+                _ => Command::DisableVoltage,
             },
             Goal::QuickStop => match state {
                 State::OperationEnabled | State::QuickStopActive => Command::QuickStop,
@@ -306,7 +316,7 @@ mod tests {
                 0x0200,
                 0x0400,
                 0x0800,
-                0xFF00 & !0x0000,
+                0xFF00,
             ] {
                 let w = s.statusword_bits() | (extra & !0x006F);
                 assert_eq!(State::from_statusword(w), s, "{s} with {extra:#06x}");
@@ -347,6 +357,22 @@ mod tests {
             }
             assert_eq!(d.error_code, 0, "{start}");
         }
+    }
+
+    #[test]
+    fn the_enabler_parks_a_drive_switched_on_and_enables_it_in_one_step() {
+        let mut d = DriveMachine::new();
+        let mut m = Enabler::default();
+        d.fault(0x2310);
+        for _ in 0..6 {
+            d.controlword(m.controlword(d.statusword(false), Goal::SwitchedOn));
+        }
+        assert_eq!(d.state(), State::SwitchedOn);
+        assert!(!d.state().torque_on());
+        d.controlword(m.controlword(d.statusword(false), Goal::Enabled));
+        assert_eq!(d.state(), State::OperationEnabled, "one controlword from SWITCHED ON");
+        d.controlword(m.controlword(d.statusword(false), Goal::SwitchedOn));
+        assert_eq!(d.state(), State::SwitchedOn, "disable operation");
     }
 
     #[test]

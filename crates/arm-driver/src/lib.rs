@@ -169,6 +169,15 @@ pub enum DriverError {
         #[source]
         source: Option<Box<dyn std::error::Error + Send + Sync>>,
     },
+    /// A fault of the hardware the driver can name (e.g. `fieldbus_frame_lost`): the safe
+    /// stop records it under that name instead of `driver_fault`.
+    #[error("{context}")]
+    Named {
+        /// Which fault.
+        fault: Fault,
+        /// What happened, in words.
+        context: String,
+    },
 }
 
 impl DriverError {
@@ -180,6 +189,22 @@ impl DriverError {
         DriverError::Fault {
             context: context.into(),
             source: Some(source.into()),
+        }
+    }
+
+    /// A named hardware fault (see [`Fault`]'s `fieldbus_*`).
+    pub fn named(fault: Fault, context: impl Into<String>) -> Self {
+        DriverError::Named {
+            fault,
+            context: context.into(),
+        }
+    }
+
+    /// The fault the safe stop records for this error: the named one, else `driver_fault`.
+    pub fn fault_kind(&self) -> Fault {
+        match self {
+            DriverError::Named { fault, .. } => *fault,
+            _ => Fault::DriverFault,
         }
     }
 
@@ -240,6 +265,14 @@ pub trait Driver {
     /// disturbance (an NDO would otherwise wind up against the limit). Default: all of it.
     fn accepted_torque(&self, commanded: &[f64], out: &mut [f64]) {
         out.copy_from_slice(commanded);
+    }
+
+    /// Called every few milliseconds while the SDK waits for the estimator and controller to
+    /// connect, before the first tick: hardware that must see traffic to stay up (a
+    /// fieldbus's process-data watchdog, a drive's communication timeout) gets it here.
+    /// An error ends the start-up. Default: nothing.
+    fn idle(&mut self) -> Result<(), DriverError> {
+        Ok(())
     }
 
     /// Called once when the SDK enters the safe state, as soon as it decides to (it does not

@@ -111,6 +111,10 @@ fn wait_for_peers(
                 args.common.domain
             );
         }
+        if let Err(e) = driver.idle() {
+            let _ = driver.shutdown();
+            return Err(anyhow::Error::new(e).context("keeping the hardware up before the loop"));
+        }
         std::thread::sleep(Duration::from_millis(2));
     }
     Ok(())

@@ -669,7 +669,8 @@ impl<'p> Loop<'p> {
 /// The driver's own `what` failed at tick `k`: the safe state now, and the loop ends with
 /// the error (its chain in the safe stop's detail too).
 fn driver_fault<D: Driver>(g: &mut ExitGuard<'_, D>, k: u64, what: &str, e: DriverError) -> End {
+    let fault = e.fault_kind();
     let e = anyhow::Error::new(e);
-    g.enter(Fault::DriverFault, k, None, format!("{what}: {e:#}"));
+    g.enter(fault, k, None, format!("{what}: {e:#}"));
     End::fault(e.context(format!("{what} at tick {k}")))
 }

@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::FieldError;
+use crate::field::FieldError;
 
 /// How the drives' cycle is tied to the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -145,7 +145,28 @@ fn parse_object(s: &str) -> Option<(u16, u8)> {
     ))
 }
 
+/// The sections of a scenario file this module reads; serde ignores the others.
+#[derive(Deserialize)]
+struct ScenarioFile {
+    #[serde(default)]
+    driver: DriverFile,
+}
+
+/// `[driver]`, of which only `ethercat` (the other drivers' sections are theirs to check).
+#[derive(Default, Deserialize)]
+struct DriverFile {
+    ethercat: Option<EthercatConfig>,
+}
+
 impl EthercatConfig {
+    /// `[driver.ethercat]` of a scenario file's text (`None` if absent; not yet validated:
+    /// [`validate`](Self::validate) needs the arm's joint count).
+    pub fn from_scenario_toml(text: &str) -> Result<Option<Self>, String> {
+        let f: ScenarioFile =
+            toml::from_str(text).map_err(|e| format!("invalid [driver] section: {e}"))?;
+        Ok(f.driver.ethercat)
+    }
+
     fn default_watchdog_ms() -> f64 {
         100.0
     }

@@ -12,6 +12,7 @@
 
 pub mod config;
 pub mod ethercat;
+mod field;
 pub mod summary;
 pub mod topology;
 

@@ -83,6 +83,17 @@ pub enum Fault {
     /// A sensor reading was non-finite (NaN, ±inf) or implausible (a position jump beyond
     /// what `safety.speed_limit_rad_s` allows between two readings).
     SensorInvalid,
+    /// Fieldbus: a process-data frame did not come back within the frame timeout.
+    FieldbusFrameLost,
+    /// Fieldbus: a frame came back with another working counter than the bus's devices
+    /// give (a device missing, not in OP, or not exchanging its process data).
+    FieldbusWorkingCounter,
+    /// Fieldbus: a device left OP (its AL state dropped, e.g. on its own watchdog).
+    FieldbusStateLost,
+    /// Fieldbus: a drive reported a fault (CiA 402 FAULT; its error code in the detail).
+    FieldbusDriveFault,
+    /// Fieldbus: the network interface is down (no carrier, or taken down).
+    FieldbusLinkDown,
 }
 
 impl Fault {
@@ -113,6 +124,11 @@ impl Fault {
             Fault::NoFirstCommand => "no_first_command",
             Fault::DriverFault => "driver_fault",
             Fault::SensorInvalid => "sensor_invalid",
+            Fault::FieldbusFrameLost => "fieldbus_frame_lost",
+            Fault::FieldbusWorkingCounter => "fieldbus_working_counter",
+            Fault::FieldbusStateLost => "fieldbus_state_lost",
+            Fault::FieldbusDriveFault => "fieldbus_drive_fault",
+            Fault::FieldbusLinkDown => "fieldbus_link_down",
         }
     }
 }

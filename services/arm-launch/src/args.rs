@@ -110,11 +110,14 @@ pub struct Args {
     #[arg(long, default_value = "arm", value_parser = arm_ipc::parse_domain)]
     pub domain: String,
     /// The driver on the arm's side: `sim` (the simulated arm, `arm-driver-sim`), `udp` (the UDP
-    /// bridge `arm-driver-udp` to the robot controller at `--driver-addr`) or the path of any
-    /// executable speaking the driver contract (it gets the same arguments as `arm-driver-sim`).
+    /// bridge `arm-driver-udp` to the robot controller at `--driver-addr`), `ethercat` (CiA 402
+    /// drives on the EtherCAT bus at `--driver-addr IFACE` or `[driver.ethercat] interface`,
+    /// `arm-driver-ethercat`) or the path of any executable speaking the driver contract (it
+    /// gets the same arguments as `arm-driver-sim`).
     #[arg(long, default_value = "sim")]
     pub driver: String,
-    /// For `--driver udp`: the robot controller's UDP address (e.g. 127.0.0.1:30200).
+    /// For `--driver udp`: the robot controller's UDP address (e.g. 127.0.0.1:30200). For
+    /// `--driver ethercat`: the bus's network interface (e.g. eth1).
     #[arg(long, value_name = "ADDR")]
     pub driver_addr: Option<String>,
     /// Extra argument passed to the driver (repeatable).

@@ -261,6 +261,13 @@ fn driver_command(
             common.extend(["--robot-addr".into(), addr.clone()]);
             bin_dir.join("arm-driver-udp")
         }
+        "ethercat" => {
+            // The bus's interface: --driver-addr, else the scenario's [driver.ethercat].
+            if let Some(iface) = &args.driver_addr {
+                common.extend(["--interface".into(), iface.clone()]);
+            }
+            bin_dir.join("arm-driver-ethercat")
+        }
         path => PathBuf::from(path),
     };
     common.extend(args.driver_args.iter().cloned());

@@ -1,0 +1,125 @@
+//! `arm-driver-ethercat`: CiA 402 servo drives on EtherCAT in cyclic synchronous torque mode,
+//! as a driver of the driver SDK (ethercrab as the MainDevice). Runs in place of
+//! `arm-driver-sim`; estimator and controller do not change.
+//!
+//! ```text
+//! arm-driver-ethercat [--interface IFACE] [SDK options]
+//! ```
+//!
+//! The bus, the drives' positions and the unit scaling come from the scenario's
+//! `[driver.ethercat]` (docs/ethercat.md). The raw socket needs `CAP_NET_RAW`.
+
+mod arm;
+mod bus;
+mod startup;
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use arm_cia402::scaling::Scaling;
+use arm_driver::{driver_main, DriverArgs, DriverConfig};
+use arm_ipc::RunMode;
+use arm_schema::ethercat::{EthercatConfig, SyncMode};
+use clap::Parser;
+
+arm_ipc::counting_allocator!();
+
+/// EtherCAT driver for CiA 402 drives (cyclic synchronous torque).
+#[derive(Debug, Parser)]
+#[command(name = "arm-driver-ethercat", version)]
+struct Args {
+    #[command(flatten)]
+    driver: DriverArgs,
+    /// The network interface of the bus, instead of `[driver.ethercat] interface`.
+    #[arg(long, value_name = "IFACE")]
+    interface: Option<String>,
+}
+
+impl AsRef<DriverArgs> for Args {
+    fn as_ref(&self) -> &DriverArgs {
+        &self.driver
+    }
+}
+
+fn open(args: &Args, config: &DriverConfig) -> Result<arm::EthercatArm> {
+    let d = &args.driver;
+    let text = match &d.common.config {
+        Some(p) => std::fs::read_to_string(p)
+            .with_context(|| format!("cannot read config {}", p.display()))?,
+        None => arm_schema::config::PAPER_TWO_LINK_TOML.to_owned(),
+    };
+    let ecat = EthercatConfig::from_scenario_toml(&text)
+        .map_err(anyhow::Error::msg)?
+        .unwrap_or_default();
+    ecat.validate(config.n())
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let interface = args
+        .interface
+        .clone()
+        .or_else(|| ecat.interface.clone())
+        .context("no interface: pass --interface or set [driver.ethercat] interface")?;
+    let lockstep = d.common.mode == RunMode::Lockstep;
+    let period = config.period();
+    let mut frame_timeout = match ecat.frame_timeout_us {
+        Some(us) => Duration::from_secs_f64(us * 1e-6),
+        None => period / 2,
+    };
+    if lockstep {
+        // No deadline in lockstep but a stalled bus: as long as the SDK's stall timeout.
+        frame_timeout = frame_timeout.max(Duration::from_secs_f64(d.stall_timeout_s.max(0.0)));
+    }
+    let joints = ecat
+        .joints(config.n())
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let timeouts = ethercrab::Timeouts {
+        pdu: Duration::from_millis(100),
+        ..Default::default()
+    };
+    let mut bus = bus::Bus::open(&interface, timeouts)
+        .with_context(|| format!("opening the EtherCAT bus on {interface}"))?;
+    // Lockstep has no wall-clock rate for SYNC0 to follow.
+    let sync = if lockstep { SyncMode::Sm } else { ecat.sync };
+    let plan = startup::Plan {
+        joints: &joints,
+        sync,
+        period,
+        watchdog_ms: ecat.watchdog_ms,
+        timeout: Duration::from_secs_f64(ecat.startup_timeout_ms * 1e-3),
+    };
+    let (group, infos) = startup::bring_up(&mut bus, &plan)?;
+    let list = joints
+        .iter()
+        .zip(&infos)
+        .map(|(j, info)| {
+            arm::Joint::new(
+                info,
+                Scaling {
+                    motor_counts_per_rev: j.motor_counts_per_rev,
+                    link_counts_per_rev: j.link_counts_per_rev,
+                    gear_ratio: j.gear_ratio,
+                    rated_torque_nm: info.rated_torque_nm,
+                    motor_zero_counts: j.motor_zero_counts,
+                    link_zero_counts: j.link_zero_counts,
+                },
+            )
+        })
+        .collect();
+    // A drive takes a few of its cycles from SWITCHED ON (or from a quick stop) to OPERATION
+    // ENABLED; 100 ms of ticks is generous for a real one.
+    let grace = ((0.1 / config.dt()).ceil() as u64).max(8);
+    let mut arm = arm::EthercatArm::new(bus, group, list, frame_timeout, grace);
+    arm.walk(arm_cia402::state::Goal::SwitchedOn, period, plan.timeout)
+        .context("readying the drives (CiA 402: to SWITCHED ON)")?;
+    tracing::info!(
+        %interface,
+        drives = config.n(),
+        distributed_clocks = arm.dc(),
+        frame_timeout_us = frame_timeout.as_secs_f64() * 1e6,
+        "bus in OP, drives SWITCHED ON (enabled at the first tick)"
+    );
+    Ok(arm)
+}
+
+fn main() {
+    driver_main::<Args, _>(open);
+}
