@@ -47,6 +47,10 @@ pub struct EthercatConfig {
     /// One entry per joint, in joint order (1 entry: the same for every joint).
     #[serde(default = "EthercatConfig::default_joints")]
     pub joint: Vec<EthercatJoint>,
+    /// The scenario's `[arm] gear_ratio` (1 or n entries), the joints' default gear; filled in
+    /// by whoever reads the scenario.
+    #[serde(skip)]
+    pub arm_gear_ratio: Vec<f64>,
 }
 
 /// One joint's drive: where it is on the bus and how its units scale.
@@ -64,9 +68,9 @@ pub struct EthercatJoint {
     #[serde(default = "EthercatJoint::default_link_counts")]
     pub link_counts_per_rev: u32,
     /// Motor revolutions per link revolution (0x6091); the model's motor angle is the motor
-    /// shaft's angle divided by it.
-    #[serde(default = "EthercatJoint::default_gear")]
-    pub gear_ratio: f64,
+    /// shaft's angle divided by it. Default: the joint's `[arm] gear_ratio`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gear_ratio: Option<f64>,
     /// Motor rated torque [N m, motor side] (0x6076), the unit of the per-mille target and
     /// actual torques. Absent: read from the drive.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -89,7 +93,7 @@ impl Default for EthercatJoint {
             subdevice: None,
             motor_counts_per_rev: Self::default_motor_counts(),
             link_counts_per_rev: Self::default_link_counts(),
-            gear_ratio: Self::default_gear(),
+            gear_ratio: None,
             rated_torque_nm: None,
             motor_zero_counts: 0,
             link_zero_counts: 0,
@@ -107,6 +111,7 @@ impl Default for EthercatConfig {
             watchdog_ms: Self::default_watchdog_ms(),
             startup_timeout_ms: Self::default_startup_timeout_ms(),
             joint: Self::default_joints(),
+            arm_gear_ratio: Vec::new(),
         }
     }
 }
@@ -117,9 +122,6 @@ impl EthercatJoint {
     }
     fn default_link_counts() -> u32 {
         1 << 19
-    }
-    fn default_gear() -> f64 {
-        1.0
     }
     fn default_link_object() -> String {
         "0x60E4:01".to_owned()
@@ -150,6 +152,15 @@ fn parse_object(s: &str) -> Option<(u16, u8)> {
 struct ScenarioFile {
     #[serde(default)]
     driver: DriverFile,
+    #[serde(default)]
+    arm: ArmFile,
+}
+
+/// `[arm]`, of which only the gear ratios.
+#[derive(Default, Deserialize)]
+struct ArmFile {
+    #[serde(default)]
+    gear_ratio: Vec<f64>,
 }
 
 /// `[driver]`, of which only `ethercat` (the other drivers' sections are theirs to check).
@@ -164,7 +175,20 @@ impl EthercatConfig {
     pub fn from_scenario_toml(text: &str) -> Result<Option<Self>, String> {
         let f: ScenarioFile =
             toml::from_str(text).map_err(|e| format!("invalid [driver] section: {e}"))?;
-        Ok(f.driver.ethercat)
+        Ok(f.driver.ethercat.map(|mut e| {
+            e.arm_gear_ratio = f.arm.gear_ratio;
+            e
+        }))
+    }
+
+    /// The section of a scenario's text, or its defaults when absent (the `[arm]` gear ratios
+    /// filled in either way).
+    pub fn from_scenario_toml_or_default(text: &str) -> Result<Self, String> {
+        let f: ScenarioFile =
+            toml::from_str(text).map_err(|e| format!("invalid [driver] section: {e}"))?;
+        let mut e = f.driver.ethercat.unwrap_or_default();
+        e.arm_gear_ratio = f.arm.gear_ratio;
+        Ok(e)
     }
 
     fn default_watchdog_ms() -> f64 {
@@ -206,6 +230,12 @@ impl EthercatConfig {
             }
             seen.push(pos);
             j.subdevice = Some(pos);
+            let arm_gear = match self.arm_gear_ratio.as_slice() {
+                [g] => Some(*g),
+                g => g.get(i).copied(),
+            };
+            let gear = j.gear_ratio.or(arm_gear).unwrap_or(1.0);
+            j.gear_ratio = Some(gear);
             for (name, v) in [
                 ("motor_counts_per_rev", j.motor_counts_per_rev),
                 ("link_counts_per_rev", j.link_counts_per_rev),
@@ -218,10 +248,10 @@ impl EthercatConfig {
                     });
                 }
             }
-            if !(j.gear_ratio.is_finite() && (1e-3..=1e4).contains(&j.gear_ratio.abs())) {
+            if !(gear.is_finite() && (1e-3..=1e4).contains(&gear.abs())) {
                 return Err(FieldError::OutOfRange {
                     field: field("gear_ratio"),
-                    value: j.gear_ratio,
+                    value: gear,
                     allowed: "1e-3..=1e4 in magnitude (negative: the motor turns the other way)",
                 });
             }
@@ -294,6 +324,25 @@ mod tests {
             [Some(0), Some(1), Some(2)]
         );
         assert_eq!(j[0].link_object().expect("default"), (0x60E4, 1));
+        assert_eq!(j[0].gear_ratio, Some(1.0), "no [arm] gear: 1");
+    }
+
+    #[test]
+    fn the_gear_defaults_to_the_arms() {
+        let text = "[arm]\ngear_ratio = [3.0, 5.0]\n[driver.ethercat]\n[[driver.ethercat.joint]]\n";
+        let c = EthercatConfig::from_scenario_toml(text)
+            .expect("parses")
+            .expect("present");
+        let j = c.joints(2).expect("valid");
+        assert_eq!((j[0].gear_ratio, j[1].gear_ratio), (Some(3.0), Some(5.0)));
+        let text = "[arm]\ngear_ratio = [3.0]\n[driver.ethercat]\n[[driver.ethercat.joint]]\ngear_ratio = -2.0\n";
+        let c = EthercatConfig::from_scenario_toml(text)
+            .expect("parses")
+            .expect("present");
+        assert_eq!(c.joints(2).expect("valid")[1].gear_ratio, Some(-2.0));
+        let c = EthercatConfig::from_scenario_toml_or_default("[arm]\ngear_ratio = [3.0]\n")
+            .expect("parses");
+        assert_eq!(c.joints(2).expect("valid")[1].gear_ratio, Some(3.0));
     }
 
     #[test]

@@ -73,6 +73,8 @@ pub struct EthercatArm {
     enable_grace_ticks: u64,
     /// The last tick read.
     k: u64,
+    /// Lockstep: the period [s] (the arm's time is the ticks').
+    pub lockstep_dt: Option<f64>,
     started: Instant,
     dc_start_ns: Option<u64>,
     rtt: hdrhistogram::Histogram<u64>,
@@ -108,6 +110,7 @@ impl EthercatArm {
             enabling_since: None,
             enable_grace_ticks,
             k: 0,
+            lockstep_dt: None,
             started: Instant::now(),
             dc_start_ns: None,
             rtt: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000_000, 3)
@@ -401,12 +404,18 @@ impl Driver for EthercatArm {
         if all_enabled {
             self.enabling_since = None;
         }
-        out.arm_time_s = match e.dc_time_ns {
-            Some(t) => {
+        // The arm's time since tick 0: the bus's (the DC reference clock) when it has one;
+        // in lockstep the ticks' (the drives' cycle is the frame); else the host's.
+        if k == 0 {
+            self.started = Instant::now();
+        }
+        out.arm_time_s = match (e.dc_time_ns, self.lockstep_dt) {
+            (_, Some(dt)) => k as f64 * dt,
+            (Some(t), None) => {
                 let t0 = *self.dc_start_ns.get_or_insert(t);
                 t.saturating_sub(t0) as f64 * 1e-9
             }
-            None => self.started.elapsed().as_secs_f64(),
+            (None, None) => self.started.elapsed().as_secs_f64(),
         };
         out.has_truth = false;
         Ok(())

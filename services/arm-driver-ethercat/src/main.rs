@@ -48,9 +48,7 @@ fn open(args: &Args, config: &DriverConfig) -> Result<arm::EthercatArm> {
             .with_context(|| format!("cannot read config {}", p.display()))?,
         None => arm_schema::config::PAPER_TWO_LINK_TOML.to_owned(),
     };
-    let ecat = EthercatConfig::from_scenario_toml(&text)
-        .map_err(anyhow::Error::msg)?
-        .unwrap_or_default();
+    let ecat = EthercatConfig::from_scenario_toml_or_default(&text).map_err(anyhow::Error::msg)?;
     ecat.validate(config.n())
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let interface = args
@@ -96,7 +94,7 @@ fn open(args: &Args, config: &DriverConfig) -> Result<arm::EthercatArm> {
                 Scaling {
                     motor_counts_per_rev: j.motor_counts_per_rev,
                     link_counts_per_rev: j.link_counts_per_rev,
-                    gear_ratio: j.gear_ratio,
+                    gear_ratio: j.gear_ratio.unwrap_or(1.0),
                     rated_torque_nm: info.rated_torque_nm,
                     motor_zero_counts: j.motor_zero_counts,
                     link_zero_counts: j.link_zero_counts,
@@ -108,6 +106,7 @@ fn open(args: &Args, config: &DriverConfig) -> Result<arm::EthercatArm> {
     // ENABLED; 100 ms of ticks is generous for a real one.
     let grace = ((0.1 / config.dt()).ceil() as u64).max(8);
     let mut arm = arm::EthercatArm::new(bus, group, list, frame_timeout, grace);
+    arm.lockstep_dt = lockstep.then(|| config.dt());
     arm.walk(arm_cia402::state::Goal::SwitchedOn, period, plan.timeout)
         .context("readying the drives (CiA 402: to SWITCHED ON)")?;
     tracing::info!(

@@ -162,16 +162,18 @@ impl Emu {
                 self.stats.torque_after_watchdog_nm += u_i.abs();
             }
         }
+        if self.in_session && self.armed {
+            self.plant.step(&u[..self.n]);
+            self.session_cycles += 1;
+        }
+        // The brakes release at the end of the cycle in which every drive became enabled:
+        // the arm moves from the next cycle on.
         if !self.armed && self.drives.iter().all(Drive::torque_on) {
             self.armed = true;
             tracing::info!(
                 session = self.stats.sessions,
                 "every drive enabled: brakes released"
             );
-        }
-        if self.in_session && self.armed {
-            self.plant.step(&u[..self.n]);
-            self.session_cycles += 1;
         }
         let mut y = [0.0; 2 * MAX_LINKS];
         self.plant.measure(&mut y);
@@ -247,7 +249,8 @@ impl Emu {
 fn build(args: &Args) -> Result<Emu> {
     let scenario = Scenario::load(args.config.as_deref()).context("loading the scenario")?;
     let n = scenario.n();
-    let ecat = scenario.driver.ethercat.clone().unwrap_or_default();
+    let mut ecat = scenario.driver.ethercat.clone().unwrap_or_default();
+    ecat.arm_gear_ratio = scenario.arm.gear_ratio.clone();
     let joints = ecat.joints(n).map_err(|e| anyhow::anyhow!("{e}"))?;
     if args.fault_joint >= n {
         bail!(
@@ -275,7 +278,7 @@ fn build(args: &Args) -> Result<Emu> {
         let scaling = Scaling {
             motor_counts_per_rev: j.motor_counts_per_rev,
             link_counts_per_rev: j.link_counts_per_rev,
-            gear_ratio: j.gear_ratio,
+            gear_ratio: j.gear_ratio.unwrap_or(1.0),
             rated_torque_nm: j.rated_torque_nm.unwrap_or(DEFAULT_RATED_TORQUE_NM),
             motor_zero_counts: j.motor_zero_counts,
             link_zero_counts: j.link_zero_counts,
@@ -345,6 +348,7 @@ fn run(args: &Args) -> Result<Stats> {
         "emulated CiA 402 drives answering"
     );
     let mut buf = vec![0u8; 2048];
+    let mut request = vec![0u8; 2048];
     let mut next = monotonic_ns() + emu.period_ns;
     while !stop.load(Ordering::Relaxed) {
         let now = monotonic_ns();
@@ -355,13 +359,23 @@ fn run(args: &Args) -> Result<Stats> {
         if let Some(len) = sock.recv(&mut buf, wait).context("receiving")? {
             emu.stats.frames += 1;
             let t = monotonic_ns();
+            request[..len].copy_from_slice(&buf[..len]);
             if emu.chain.process_frame(&mut buf[..len], t) {
-                sock.send(&buf[..len]).context("answering a frame")?;
-                emu.stats.frames_answered += 1;
                 let pd = emu.after_frame();
                 if pd && emu.mode == Mode::Lockstep {
+                    // Lockstep: the frame's outputs move the arm one period before the frame's
+                    // inputs are read (the frame passes again, its reply carrying the new
+                    // inputs): the simulated driver's timing, where the torque of tick k acts
+                    // over [k, k+1) and tick k+1 reads its result. A real bus cannot do this
+                    // (its frames carry the inputs latched at the drives' last cycle); realtime
+                    // mode is the real bus.
                     emu.cycle(t);
+                    buf[..len].copy_from_slice(&request[..len]);
+                    emu.chain.process_frame(&mut buf[..len], t);
+                    emu.after_frame();
                 }
+                sock.send(&buf[..len]).context("answering a frame")?;
+                emu.stats.frames_answered += 1;
             } else {
                 emu.stats.frames_ignored += 1;
             }
