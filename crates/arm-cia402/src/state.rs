@@ -309,15 +309,7 @@ mod tests {
     #[test]
     fn every_state_round_trips_through_its_statusword_with_any_other_bits() {
         for s in ALL {
-            for extra in [
-                0u16,
-                0x0010,
-                0x0080,
-                0x0200,
-                0x0400,
-                0x0800,
-                0xFF00,
-            ] {
+            for extra in [0u16, 0x0010, 0x0080, 0x0200, 0x0400, 0x0800, 0xFF00] {
                 let w = s.statusword_bits() | (extra & !0x006F);
                 assert_eq!(State::from_statusword(w), s, "{s} with {extra:#06x}");
             }
@@ -370,7 +362,11 @@ mod tests {
         assert_eq!(d.state(), State::SwitchedOn);
         assert!(!d.state().torque_on());
         d.controlword(m.controlword(d.statusword(false), Goal::Enabled));
-        assert_eq!(d.state(), State::OperationEnabled, "one controlword from SWITCHED ON");
+        assert_eq!(
+            d.state(),
+            State::OperationEnabled,
+            "one controlword from SWITCHED ON"
+        );
         d.controlword(m.controlword(d.statusword(false), Goal::SwitchedOn));
         assert_eq!(d.state(), State::SwitchedOn, "disable operation");
     }

@@ -287,6 +287,18 @@ pub trait Driver {
         Ok(())
     }
 
+    /// The actuators' torque resolution per joint \[N m\] for `driver_summary.json`: what
+    /// [`accepted_torque`](Driver::accepted_torque) rounds to. Default: none (exact).
+    fn torque_step_nm(&self) -> Vec<f64> {
+        Vec::new()
+    }
+
+    /// The most torque each joint's actuator applies \[N m\], for `driver_summary.json`.
+    /// Default: none (no limit but `safety.torque_limit_nm`).
+    fn torque_peak_nm(&self) -> Vec<f64> {
+        Vec::new()
+    }
+
     /// Driver-specific counters for `driver_summary.json` (e.g. rejected datagrams), read
     /// once at the end.
     fn counters(&self) -> Vec<(&'static str, u64)> {

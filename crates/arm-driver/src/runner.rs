@@ -266,6 +266,8 @@ fn close<D: Driver>(
         commands_without_wakeup: lp.cmd_rx.unwoken(),
         driver_counters: g.driver.counters(),
         has_truth: lp.reading.has_truth,
+        torque_step_nm: g.driver.torque_step_nm(),
+        torque_peak_nm: g.driver.torque_peak_nm(),
     }
     .summary())
 }

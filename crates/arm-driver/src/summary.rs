@@ -77,6 +77,8 @@ pub struct Record<'a> {
     pub commands_without_wakeup: u64,
     pub driver_counters: Vec<(&'static str, u64)>,
     pub has_truth: bool,
+    pub torque_step_nm: Vec<f64>,
+    pub torque_peak_nm: Vec<f64>,
 }
 
 impl Record<'_> {
@@ -120,6 +122,8 @@ impl Record<'_> {
                 .map(|(k, v)| (k.to_owned(), v))
                 .collect(),
             has_truth: self.has_truth,
+            torque_step_nm: self.torque_step_nm,
+            torque_peak_nm: self.torque_peak_nm,
             stop_reason: self.stop_reason,
         }
     }

@@ -33,7 +33,8 @@ pub struct EthercatConfig {
     #[serde(default)]
     pub sync: SyncMode,
     /// Longest wait for a process-data frame to come back [µs] before the tick is a
-    /// `fieldbus_frame_lost` fault. Default: half a period at the configured rate.
+    /// `fieldbus_frame_lost` fault. Default: one period at the configured rate (the frame is
+    /// lost when it is not back before the next one would leave).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub frame_timeout_us: Option<f64>,
     /// The drives' process-data watchdog [ms] (ESC register 0x0420): a drive that receives

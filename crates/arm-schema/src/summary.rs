@@ -458,6 +458,14 @@ pub struct DriverSummary {
     /// Whether the driver knows the true state and disturbance (simulators): without it,
     /// disturbance-estimation errors cannot be computed.
     pub has_truth: bool,
+    /// The actuators' torque resolution per joint \[N m\] (a drive's per-mille step): the
+    /// applied torque is the command rounded to it. Empty: exact.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub torque_step_nm: Vec<f64>,
+    /// The most torque each joint's actuator applies \[N m\] (a drive's max torque), beyond
+    /// which it saturates below `safety.torque_limit_nm`. Empty: no limit but the safety one.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub torque_peak_nm: Vec<f64>,
     /// Why the loop ended (`completed`, `signal`, `command_stall`, `no_first_command`,
     /// `driver_fault`).
     pub stop_reason: StopReason,
@@ -494,6 +502,8 @@ impl DriverSummary {
             commands_without_wakeup: 0,
             driver_counters: BTreeMap::new(),
             has_truth: false,
+            torque_step_nm: Vec::new(),
+            torque_peak_nm: Vec::new(),
             stop_reason: StopReason::Completed,
         }
     }

@@ -158,8 +158,10 @@ impl EthercatArm {
                     Fault::FieldbusFrameLost,
                     format!(
                         "no process-data frame back from the bus on {} within {waited:?} \
-                         (frame timeout {timeout:?})",
-                        self.bus.interface()
+                         (frame timeout {timeout:?}; {} frames sent, {} received)",
+                        self.bus.interface(),
+                        self.bus.frames_sent,
+                        self.bus.frames_received
                     ),
                 ))
             }
@@ -303,6 +305,54 @@ impl EthercatArm {
 }
 
 impl EthercatArm {
+    /// The bus's counters and the process-data round trip's quantiles.
+    pub fn bus_counters(&self) -> Vec<(&'static str, u64)> {
+        let q = |p: f64| {
+            if self.rtt.is_empty() {
+                0
+            } else {
+                self.rtt.value_at_quantile(p)
+            }
+        };
+        vec![
+            ("pd_exchanges", self.exchanges),
+            ("pd_round_trip_p50_ns", q(0.5)),
+            ("pd_round_trip_p99_ns", q(0.99)),
+            ("pd_round_trip_p9999_ns", q(0.9999)),
+            ("pd_round_trip_max_ns", self.rtt.max()),
+            ("frames_sent", self.bus.frames_sent),
+            ("frames_received", self.bus.frames_received),
+            ("frames_stray", self.bus.frames_stray),
+            ("distributed_clocks", u64::from(self.dc())),
+        ]
+    }
+
+    /// `n` exchanges one period apart with the drives held SWITCHED ON (no loop, no torque):
+    /// the bus's round trip alone, for the benchmark. Starts the histogram afresh.
+    pub fn round_trips(&mut self, n: u64, period: Duration) -> Result<(), DriverError> {
+        self.rtt.reset();
+        self.exchanges = 0;
+        let start = Instant::now();
+        for i in 0..n {
+            let due = start + period * (i as u32 + 1);
+            if let Some(d) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(d);
+            }
+            self.idle_exchange()?;
+        }
+        Ok(())
+    }
+
+    /// One exchange holding the drives where the goal is (before the loop: SWITCHED ON).
+    fn idle_exchange(&mut self) -> Result<(), DriverError> {
+        self.write_outputs(None)?;
+        self.checked_exchange()?;
+        for i in 0..self.joints.len() {
+            self.joints[i].statusword = self.inputs(i)?.statusword;
+        }
+        Ok(())
+    }
+
     /// Every drive's outputs for the next exchange: the controlword that leads it to the goal,
     /// and `torque_nm` (zero without, and in a quick stop).
     fn write_outputs(&mut self, torque_nm: Option<&[f64]>) -> Result<(), DriverError> {
@@ -468,34 +518,25 @@ impl Driver for EthercatArm {
 
     fn idle(&mut self) -> Result<(), DriverError> {
         // Before the loop: keep the drives' watchdog fed and hold them SWITCHED ON.
-        self.write_outputs(None)?;
-        let e = self.checked_exchange()?;
-        let _ = e;
-        for i in 0..self.joints.len() {
-            self.joints[i].statusword = self.inputs(i)?.statusword;
-        }
-        Ok(())
+        self.idle_exchange()
     }
 
     fn counters(&self) -> Vec<(&'static str, u64)> {
-        let q = |p: f64| {
-            if self.rtt.is_empty() {
-                0
-            } else {
-                self.rtt.value_at_quantile(p)
-            }
-        };
-        vec![
-            ("pd_exchanges", self.exchanges),
-            ("pd_round_trip_p50_ns", q(0.5)),
-            ("pd_round_trip_p99_ns", q(0.99)),
-            ("pd_round_trip_p9999_ns", q(0.9999)),
-            ("pd_round_trip_max_ns", self.rtt.max()),
-            ("frames_sent", self.bus.frames_sent),
-            ("frames_received", self.bus.frames_received),
-            ("frames_stray", self.bus.frames_stray),
-            ("distributed_clocks", u64::from(self.dc())),
-        ]
+        self.bus_counters()
+    }
+
+    fn torque_step_nm(&self) -> Vec<f64> {
+        self.joints
+            .iter()
+            .map(|j| j.scaling.torque_step_nm())
+            .collect()
+    }
+
+    fn torque_peak_nm(&self) -> Vec<f64> {
+        self.joints
+            .iter()
+            .map(|j| j.scaling.torque_nm(j.max_permille).abs())
+            .collect()
     }
 
     fn shutdown(&mut self) -> Result<(), DriverError> {

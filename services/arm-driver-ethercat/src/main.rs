@@ -33,6 +33,11 @@ struct Args {
     /// The network interface of the bus, instead of `[driver.ethercat] interface`.
     #[arg(long, value_name = "IFACE")]
     interface: Option<String>,
+    /// Benchmark instead of a run: bring the bus up, make N process-data exchanges one period
+    /// apart (drives held SWITCHED ON, no torque), print the round trip's quantiles as one
+    /// JSON line and exit.
+    #[arg(long, value_name = "N")]
+    round_trips: Option<u64>,
 }
 
 impl AsRef<DriverArgs> for Args {
@@ -60,7 +65,7 @@ fn open(args: &Args, config: &DriverConfig) -> Result<arm::EthercatArm> {
     let period = config.period();
     let mut frame_timeout = match ecat.frame_timeout_us {
         Some(us) => Duration::from_secs_f64(us * 1e-6),
-        None => period / 2,
+        None => period,
     };
     if lockstep {
         // No deadline in lockstep but a stalled bus: as long as the SDK's stall timeout.
@@ -85,7 +90,7 @@ fn open(args: &Args, config: &DriverConfig) -> Result<arm::EthercatArm> {
         timeout: Duration::from_secs_f64(ecat.startup_timeout_ms * 1e-3),
     };
     let (group, infos) = startup::bring_up(&mut bus, &plan)?;
-    let list = joints
+    let list: Vec<arm::Joint> = joints
         .iter()
         .zip(&infos)
         .map(|(j, info)| {
@@ -102,6 +107,20 @@ fn open(args: &Args, config: &DriverConfig) -> Result<arm::EthercatArm> {
             )
         })
         .collect();
+    for (i, (j, info)) in list.iter().zip(&infos).enumerate() {
+        let peak = j.scaling.torque_nm(j.max_permille).abs();
+        let limit = config.torque_limit()[i];
+        if limit > peak {
+            tracing::warn!(
+                joint = i,
+                drive_peak_nm = peak,
+                safety_limit_nm = limit,
+                drive = %info.name,
+                "the drive saturates below safety.torque_limit_nm: commands beyond its peak \
+                 are applied at the peak (and reported so)"
+            );
+        }
+    }
     // A drive takes a few of its cycles from SWITCHED ON (or from a quick stop) to OPERATION
     // ENABLED; 100 ms of ticks is generous for a real one.
     let grace = ((0.1 / config.dt()).ceil() as u64).max(8);
@@ -119,6 +138,32 @@ fn open(args: &Args, config: &DriverConfig) -> Result<arm::EthercatArm> {
     Ok(arm)
 }
 
+/// `--round-trips N`: the bus alone, measured.
+fn round_trips(args: &Args, n: u64) -> Result<()> {
+    let config =
+        DriverConfig::load(args.driver.common.config.as_deref()).context("loading the scenario")?;
+    let mut arm = open(args, &config)?;
+    arm.round_trips(n, config.period())
+        .context("exchanging process data")?;
+    let fields: Vec<String> = arm
+        .bus_counters()
+        .iter()
+        .map(|(k, v)| format!("\"{k}\":{v}"))
+        .collect();
+    println!("{{{}}}", fields.join(","));
+    arm_driver::Driver::shutdown(&mut arm).context("shutting the drives down")?;
+    Ok(())
+}
+
 fn main() {
+    let args = Args::parse();
+    if let Some(n) = args.round_trips {
+        arm_ipc::init_tracing();
+        if let Err(e) = round_trips(&args, n) {
+            eprintln!("arm-driver-ethercat: error: {e:#}");
+            std::process::exit(1);
+        }
+        return;
+    }
     driver_main::<Args, _>(open);
 }

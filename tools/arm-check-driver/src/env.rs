@@ -14,16 +14,43 @@ pub enum DriverKind {
     Sim,
     /// `arm-driver-udp` bridging to `arm-robot-emu`, which the checker starts per session.
     Udp,
+    /// `arm-driver-ethercat` on the bus of `arm-ecat-emu`, which the checker starts per
+    /// session in the network namespace of the emulated bus.
+    Ethercat(EcatNet),
     /// Any executable speaking the driver contract.
     Path(PathBuf),
 }
 
+/// The emulated EtherCAT bus a checker run uses (`scripts/ecat-net.sh up` made it).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EcatNet {
+    /// The driver's interface.
+    pub master: String,
+    /// The emulator's interface, inside `netns`.
+    pub emu: String,
+    /// The network namespace of the emulator's end.
+    pub netns: String,
+}
+
+impl EcatNet {
+    /// The network `scripts/ecat-net.sh up --name NAME` makes.
+    pub fn named(name: &str) -> Self {
+        Self {
+            master: format!("ecm-{name}"),
+            emu: format!("ece-{name}"),
+            netns: format!("arm-ecat-{name}"),
+        }
+    }
+}
+
 impl DriverKind {
-    /// `sim`, `udp`, or anything else as a path.
-    pub fn parse(s: &str) -> Self {
+    /// `sim`, `udp`, `ethercat` (on the network `ecat_net` names), or anything else as a
+    /// path.
+    pub fn parse(s: &str, ecat_net: &str) -> Self {
         match s {
             "sim" => Self::Sim,
             "udp" => Self::Udp,
+            "ethercat" => Self::Ethercat(EcatNet::named(ecat_net)),
             p => Self::Path(PathBuf::from(p)),
         }
     }
@@ -33,6 +60,7 @@ impl DriverKind {
         match self {
             Self::Sim => bin_dir.join("arm-driver-sim"),
             Self::Udp => bin_dir.join("arm-driver-udp"),
+            Self::Ethercat(_) => bin_dir.join("arm-driver-ethercat"),
             Self::Path(p) => p.clone(),
         }
     }
@@ -40,6 +68,8 @@ impl DriverKind {
 
 /// Binary name of the robot emulator the UDP driver talks to.
 pub const ROBOT_EMU: &str = "arm-robot-emu";
+/// Binary name of the emulated EtherCAT drives.
+pub const ECAT_EMU: &str = "arm-ecat-emu";
 
 /// What every session of one checker run shares.
 #[derive(Debug, Clone)]
@@ -50,7 +80,8 @@ pub struct Env {
     pub bin_dir: PathBuf,
     /// Extra arguments for the driver (`--driver-arg`).
     pub driver_args: Vec<String>,
-    /// Extra arguments for the robot emulator of `DriverKind::Udp` (`--robot-arg`).
+    /// Extra arguments for the emulator of `DriverKind::Udp` or `DriverKind::Ethercat`
+    /// (`--robot-arg`).
     pub robot_args: Vec<String>,
     /// Parent of the session directories.
     pub work_dir: PathBuf,

@@ -11,7 +11,7 @@ use anyhow::{bail, Context, Result};
 use arm_check_driver::clauses::ClauseResult;
 use arm_check_driver::record::SessionRecord;
 use arm_check_driver::report::{passes, table, timing_note, Report};
-use arm_check_driver::session::{run_session, DriverKind, Env, SessionSpec, ROBOT_EMU};
+use arm_check_driver::session::{run_session, DriverKind, Env, SessionSpec, ECAT_EMU, ROBOT_EMU};
 use arm_check_driver::suite::{clause, evaluate, sessions, Clause, SuiteOptions, CLAUSES};
 use arm_control::config::Scenario;
 use arm_control::design::Design;
@@ -25,12 +25,19 @@ use shared_types::CONTRACT_VERSION;
 #[command(name = "arm-check-driver", version)]
 struct Args {
     /// Driver under test: `sim` (arm-driver-sim), `udp` (arm-driver-udp bridging to
-    /// arm-robot-emu, which the checker starts), or the path of any executable that speaks
+    /// arm-robot-emu, which the checker starts), `ethercat` (arm-driver-ethercat on the
+    /// emulated drives of arm-ecat-emu, which the checker starts in the network of
+    /// `--ecat-net`), or the path of any executable that speaks
     /// the driver contract. It gets `--config --domain --log-dir --mode realtime --wait
     /// event --cycles N` and the --driver-arg values; SIGINT/SIGTERM go to its pid, so a
     /// wrapper script must `exec` the driver.
-    #[arg(long, default_value = "sim", value_name = "sim|udp|PATH")]
+    #[arg(long, default_value = "sim", value_name = "sim|udp|ethercat|PATH")]
     driver: String,
+
+    /// `--driver ethercat`: the name of the emulated bus's network (`scripts/ecat-net.sh up
+    /// --name NAME`: the driver on ecm-NAME, the drives on ece-NAME in netns arm-ecat-NAME).
+    #[arg(long, value_name = "NAME", default_value = "chk")]
+    ecat_net: String,
 
     /// Directory of arm-driver-sim, arm-driver-udp and arm-robot-emu (default: this executable's).
     #[arg(long, value_name = "DIR")]
@@ -45,7 +52,7 @@ struct Args {
     #[arg(long = "driver-arg", value_name = "ARG", allow_hyphen_values = true)]
     driver_args: Vec<String>,
 
-    /// Extra argument passed to the robot emulator (`--driver udp` only; e.g.
+    /// Extra argument passed to the emulator (`--driver udp` or `ethercat`; e.g.
     /// `--robot-arg=--rt-priority --robot-arg=30` gives it a real-time clock); repeat for
     /// several.
     #[arg(long = "robot-arg", value_name = "ARG", allow_hyphen_values = true)]
@@ -217,10 +224,12 @@ fn environment(args: &Args) -> Result<(Env, bool)> {
         Some(d) => d.clone(),
         None => executable_dir()?,
     };
-    let driver = DriverKind::parse(&args.driver);
+    let driver = DriverKind::parse(&args.driver, &args.ecat_net);
     let mut needed = vec![driver.executable(&bin_dir)];
-    if driver == DriverKind::Udp {
-        needed.push(bin_dir.join(ROBOT_EMU));
+    match &driver {
+        DriverKind::Udp => needed.push(bin_dir.join(ROBOT_EMU)),
+        DriverKind::Ethercat(_) => needed.push(bin_dir.join(ECAT_EMU)),
+        _ => {}
     }
     if let Some(p) = needed.iter().find(|p| !p.is_file()) {
         bail!(

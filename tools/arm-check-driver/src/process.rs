@@ -1,5 +1,5 @@
-//! The processes of a session: the driver under test and, for the UDP driver, the robot
-//! emulator, each a [`Proc`] that is killed and reaped on drop so none outlives the checker.
+//! The processes of a session: the driver under test and, for the UDP and EtherCAT drivers,
+//! their emulator, each a [`Proc`] that is killed and reaped on drop so none outlives the checker.
 
 use std::fs;
 use std::io::{BufRead, BufReader, Write as _};
@@ -14,7 +14,7 @@ use arm_ipc::monotonic_ns;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 
-use crate::env::{DriverKind, Env, ROBOT_EMU};
+use crate::env::{DriverKind, EcatNet, Env, ECAT_EMU, ROBOT_EMU};
 use crate::record::ExitInfo;
 
 /// A child process killed (SIGKILL) and reaped on drop unless it is gone already, so no
@@ -110,16 +110,40 @@ fn exit_info(status: ExitStatus, killed_by_checker: bool) -> ExitInfo {
 /// stdout line (`listening 127.0.0.1:PORT`); the rest of its output goes to `robot-emu.log`.
 pub fn start_emulator(env: &Env, dir: &Path, config: &Path) -> Result<(Proc, String)> {
     let exe = env.bin_dir.join(ROBOT_EMU);
-    let err_log = fs::File::create(dir.join("robot-emu.log"))?;
-    let mut proc = Proc::spawn(
-        Command::new(&exe)
-            .args(["--bind", "127.0.0.1:0", "--mode", "realtime", "--config"])
-            .arg(config)
-            .args(&env.robot_args)
-            .stdout(Stdio::piped())
-            .stderr(err_log.try_clone()?),
-    )
-    .with_context(|| format!("starting {} (build it, or pass --bin-dir)", exe.display()))?;
+    let mut cmd = Command::new(&exe);
+    cmd.args(["--bind", "127.0.0.1:0", "--mode", "realtime", "--config"])
+        .arg(config)
+        .args(&env.robot_args);
+    start_announced(env, dir, &exe, cmd, "robot-emu.log", "listening ")
+}
+
+/// Starts `arm-ecat-emu` on `net`'s emulator end (inside its network namespace), waiting for
+/// its `answering IFACE` line; its output goes to `ecat-emu.log`.
+pub fn start_ecat_emulator(env: &Env, dir: &Path, config: &Path, net: &EcatNet) -> Result<Proc> {
+    let exe = env.bin_dir.join(ECAT_EMU);
+    let mut cmd = Command::new("ip");
+    cmd.args(["netns", "exec", &net.netns])
+        .arg(&exe)
+        .args(["--interface", &net.emu, "--mode", "realtime", "--config"])
+        .arg(config)
+        .args(&env.robot_args);
+    let (proc, _) = start_announced(env, dir, &exe, cmd, "ecat-emu.log", "answering ")?;
+    Ok(proc)
+}
+
+/// Starts `cmd` (the emulator `exe`) and returns it with the rest of its first stdout line,
+/// which must start with `prefix`; the rest of its output goes to `dir/log_name`.
+fn start_announced(
+    env: &Env,
+    dir: &Path,
+    exe: &Path,
+    mut cmd: Command,
+    log_name: &str,
+    prefix: &str,
+) -> Result<(Proc, String)> {
+    let err_log = fs::File::create(dir.join(log_name))?;
+    let mut proc = Proc::spawn(cmd.stdout(Stdio::piped()).stderr(err_log.try_clone()?))
+        .with_context(|| format!("starting {} (build it, or pass --bin-dir)", exe.display()))?;
     let stdout = proc.child.stdout.take().context("emulator stdout")?;
     let (tx, rx) = mpsc::channel();
     let mut log = err_log;
@@ -132,12 +156,13 @@ pub fn start_emulator(env: &Env, dir: &Path, config: &Path) -> Result<(Proc, Str
             let _ = writeln!(log, "{l}");
         }
     });
+    let want = prefix.trim();
     let first = match rx.recv_timeout(env.connect_timeout) {
         Ok(Some(l)) => l,
         Ok(None) => {
             let st = proc.stop(Duration::from_millis(500));
             bail!(
-                "{} closed stdout without printing `listening ADDR` ({})",
+                "{} closed stdout without printing `{want} ...` ({}; see {log_name})",
                 exe.display(),
                 st.map_or("still running".to_owned(), |s| s.to_string())
             );
@@ -145,32 +170,27 @@ pub fn start_emulator(env: &Env, dir: &Path, config: &Path) -> Result<(Proc, Str
         Err(_) => {
             proc.stop(Duration::from_millis(500));
             bail!(
-                "{} printed no `listening ADDR` line within {:?}",
+                "{} printed no `{want} ...` line within {:?}",
                 exe.display(),
                 env.connect_timeout
             );
         }
     };
-    let addr = first
+    let rest = first
         .trim()
-        .strip_prefix("listening ")
+        .strip_prefix(prefix)
         .map(str::trim)
         .filter(|a| !a.is_empty())
-        .with_context(|| {
-            format!(
-                "{}: expected `listening ADDR`, got {first:?}",
-                exe.display()
-            )
-        })?
+        .with_context(|| format!("{}: expected `{want} ...`, got {first:?}", exe.display()))?
         .to_owned();
-    Ok((proc, addr))
+    Ok((proc, rest))
 }
 
 /// The driver under test and, for the UDP driver, its robot emulator.
 pub struct DriverProcs {
     /// The driver.
     pub driver: Proc,
-    /// The robot emulator (`DriverKind::Udp` only).
+    /// The emulator (`DriverKind::Udp` and `DriverKind::Ethercat` only).
     pub emulator: Option<Proc>,
 }
 
@@ -199,10 +219,17 @@ pub fn start_driver(
         cycles.to_string(),
     ];
     let mut emulator = None;
-    if env.driver == DriverKind::Udp {
-        let (emu, addr) = start_emulator(env, dir, config)?;
-        emulator = Some(emu);
-        args.extend(["--robot-addr".into(), addr]);
+    match &env.driver {
+        DriverKind::Udp => {
+            let (emu, addr) = start_emulator(env, dir, config)?;
+            emulator = Some(emu);
+            args.extend(["--robot-addr".into(), addr]);
+        }
+        DriverKind::Ethercat(net) => {
+            emulator = Some(start_ecat_emulator(env, dir, config, net)?);
+            args.extend(["--interface".into(), net.master.clone()]);
+        }
+        _ => {}
     }
     args.extend(env.driver_args.iter().cloned());
     let exe = env.driver.executable(&env.bin_dir);

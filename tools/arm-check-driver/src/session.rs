@@ -26,7 +26,7 @@ use shared_types::{
     SampleHeader, SensorSample, StateEstimate, TorqueCommand, CONTRACT_VERSION, MAX_LINKS,
 };
 
-pub use crate::env::{DriverKind, Env, ROBOT_EMU};
+pub use crate::env::{DriverKind, EcatNet, Env, ECAT_EMU, ROBOT_EMU};
 use crate::plan::{CmdKind, Plan, Reply};
 use crate::process::{start_driver, Proc};
 use crate::record::{count_csv_rows, read_summary, Seen, Sent, SessionRecord, Stall};

@@ -19,7 +19,8 @@
 //!
 //! Each bring-up of the bus from INIT is a new session: the arm starts again from x(0) (like
 //! `arm-robot-emu`'s sessions), so `arm-launch --ndo both` runs twice on one emulator.
-//! Runs until SIGINT/SIGTERM; then writes its counters and events (`--stats`).
+//! Prints one line on stdout, `answering IFACE`, once it answers; runs until SIGINT/SIGTERM,
+//! then writes its counters and events (one JSON line on stderr, and `--stats FILE`).
 
 mod drive;
 
@@ -71,6 +72,11 @@ struct Args {
     /// Run SCHED_FIFO at this priority (1-99; 0: ordinary scheduling), as a drive's clock.
     #[arg(long, value_name = "N", default_value_t = 0)]
     rt_priority: u8,
+    /// Pin to this CPU. On the driver's CPU at a priority above the loop's, the emulated drives
+    /// answer a frame as soon as it is sent, as hardware does; on another vCPU the answer
+    /// waits until the host runs that vCPU (docs/ethercat.md, "Timing").
+    #[arg(long, value_name = "N")]
+    cpu: Option<usize>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
@@ -315,19 +321,26 @@ const DEFAULT_RATED_TORQUE_NM: f64 = 5.0;
 /// When the next cycle is due after `now`: the next SYNC0 if the master configured
 /// distributed clocks, else one period after the last.
 fn next_cycle(emu: &Emu, last: u64, now: u64) -> u64 {
+    let free_run = last + emu.period_ns;
     let sd = &emu.chain.devices[0];
-    match sd.sync0() {
-        Some(s) if s.cycle_ns > 0 => {
-            let sys = sd.system_time_ns(now);
-            let cycle = u64::from(s.cycle_ns);
-            let next_sys = if sys < s.start_ns {
-                s.start_ns
-            } else {
-                s.start_ns + ((sys - s.start_ns) / cycle + 1) * cycle
-            };
-            now + (next_sys - sys)
-        }
-        _ => last + emu.period_ns,
+    let Some(s) = sd.sync0().filter(|s| s.cycle_ns > 0) else {
+        return free_run;
+    };
+    // The registers are the master's to write: any value, so checked arithmetic, and a SYNC0
+    // more than a second away is taken as not (yet) meant.
+    let sys = sd.system_time_ns(now);
+    let cycle = u64::from(s.cycle_ns);
+    let next_sys = if sys < s.start_ns {
+        Some(s.start_ns)
+    } else {
+        ((sys - s.start_ns) / cycle)
+            .checked_add(1)
+            .and_then(|c| c.checked_mul(cycle))
+            .and_then(|d| d.checked_add(s.start_ns))
+    };
+    match next_sys.map(|t| t - sys) {
+        Some(wait) if wait <= 1_000_000_000 => now.saturating_add(wait),
+        _ => free_run,
     }
 }
 
@@ -339,7 +352,15 @@ fn run(args: &Args) -> Result<Stats> {
     }
     let sock = RawSocket::open(&args.interface, ETHERTYPE_ETHERCAT)
         .with_context(|| format!("opening {}", args.interface))?;
+    arm_ipc::pin_to_cpu(args.cpu).context("pinning")?;
     arm_ipc::set_realtime_priority(Some(args.rt_priority));
+    {
+        // The one line on stdout: the drives answer from now on (what a test waits for).
+        use std::io::Write;
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "answering {}", args.interface).context("writing to stdout")?;
+        out.flush().context("flushing stdout")?;
+    }
     tracing::info!(
         interface = %args.interface,
         drives = emu.n,

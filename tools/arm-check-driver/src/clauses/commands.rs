@@ -66,6 +66,7 @@ pub fn commands_applied(rec: &SessionRecord) -> ClauseResult {
     ClauseResult::new("commands_applied", limit).judged_on(rec, |mut r| {
         let ix = Index::new(rec);
         let n = rec.n;
+        let act = Actuators::of(rec);
         let mut t = Tally::default();
         if let Some(s0) = ix.sample(0).filter(|s0| s0.applied().is_some()) {
             r.first(&mut t.violations, || {
@@ -84,7 +85,7 @@ pub fn commands_applied(rec: &SessionRecord) -> ClauseResult {
             |c, next| {
                 next.applied() == Some(c.seq)
                     && !next.safe()
-                    && (0..n).all(|i| torque_eq(next.applied_torque_nm[i], c.torque_nm[i]))
+                    && (0..n).all(|i| act.applied_eq(i, next.applied_torque_nm[i], c.torque_nm[i]))
             },
             |c, next| {
                 format!(
@@ -185,6 +186,7 @@ pub fn clamps_over_limit(rec: &SessionRecord) -> ClauseResult {
         let ix = Index::new(rec);
         let n = rec.n;
         let lim = &rec.torque_limit;
+        let act = Actuators::of(rec);
         let mut t = Tally::default();
         let over = rec.sent.iter().filter(|c| c.kind == CmdKind::OverLimit);
         let total = judge_each(
@@ -196,7 +198,7 @@ pub fn clamps_over_limit(rec: &SessionRecord) -> ClauseResult {
                 next.applied() == Some(c.seq)
                     && (0..n).all(|i| {
                         let clamped = c.torque_nm[i].clamp(-lim[i], lim[i]);
-                        torque_eq(next.applied_torque_nm[i], clamped)
+                        act.applied_eq(i, next.applied_torque_nm[i], clamped)
                     })
             },
             |c, next| {
@@ -218,6 +220,38 @@ pub fn clamps_over_limit(rec: &SessionRecord) -> ClauseResult {
         let excuses = t.excused() > 0;
         conclude(r, rec, &t, true, measured, excuses)
     })
+}
+
+/// What the driver's summary says its actuators do to a torque: round it to a step (a drive's
+/// per-mille unit) and saturate at a peak below the safety limit. A command counts as applied
+/// as sent when the applied torque is the command so rounded and saturated.
+struct Actuators {
+    step: Vec<f64>,
+    peak: Vec<f64>,
+}
+
+impl Actuators {
+    fn of(rec: &SessionRecord) -> Self {
+        match &rec.summary {
+            Ok(s) => Self {
+                step: s.torque_step_nm.clone(),
+                peak: s.torque_peak_nm.clone(),
+            },
+            Err(_) => Self {
+                step: Vec::new(),
+                peak: Vec::new(),
+            },
+        }
+    }
+
+    /// `applied` is `commanded` as joint `i`'s actuator takes it.
+    fn applied_eq(&self, i: usize, applied: f64, commanded: f64) -> bool {
+        let peak = self.peak.get(i).copied().unwrap_or(f64::INFINITY);
+        let want = commanded.clamp(-peak, peak);
+        let step = self.step.get(i).copied().unwrap_or(0.0);
+        (applied - want).abs() <= step / 2.0 + 1e-9 * want.abs().max(1.0)
+            || torque_eq(applied, want)
+    }
 }
 
 #[cfg(test)]
