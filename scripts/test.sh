@@ -22,3 +22,6 @@ fi
 # System tests start the real binaries; build them once up front.
 cargo build --workspace --bins --examples
 cargo test --workspace -- --test-threads=2
+# The EtherCAT driver against its emulated drives over a veth pair, every behavioural clause
+# of the driver contract (needs root for the network namespace; CI has it).
+bash scripts/check-driver.sh --driver ethercat --timing report

@@ -24,6 +24,11 @@ use ethercrab::SubDeviceState;
 use crate::bus::{Bus, BusError};
 use crate::startup::{Cyclic, DriveInfo};
 
+/// How long an exchange outside the loop (start-up, before the first tick, shutdown) may take:
+/// no tick waits for it, the drives' watchdog (100 ms by default) is what bounds it, and the
+/// process may not be pinned or real-time yet.
+const OUTSIDE_LOOP_TIMEOUT: Duration = Duration::from_millis(50);
+
 /// One joint's drive.
 pub struct Joint {
     /// Position on the bus.
@@ -176,8 +181,8 @@ impl EthercatArm {
     }
 
     /// The tick's exchange and its checks.
-    fn checked_exchange(&mut self) -> Result<Exchanged, DriverError> {
-        let e = self.exchange(self.frame_timeout)?;
+    fn checked_exchange(&mut self, timeout: Duration) -> Result<Exchanged, DriverError> {
+        let e = self.exchange(timeout)?;
         if e.wkc != self.expected_wkc {
             return Err(DriverError::named(
                 Fault::FieldbusWorkingCounter,
@@ -275,7 +280,7 @@ impl EthercatArm {
                     format!("the drives did not reach {goal:?} within {limit:?}: {states:?}"),
                 ));
             }
-            self.checked_exchange()?;
+            self.checked_exchange(OUTSIDE_LOOP_TIMEOUT)?;
             for i in 0..self.joints.len() {
                 self.joints[i].statusword = self.inputs(i)?.statusword;
             }
@@ -346,7 +351,7 @@ impl EthercatArm {
     /// One exchange holding the drives where the goal is (before the loop: SWITCHED ON).
     fn idle_exchange(&mut self) -> Result<(), DriverError> {
         self.write_outputs(None)?;
-        self.checked_exchange()?;
+        self.checked_exchange(OUTSIDE_LOOP_TIMEOUT)?;
         for i in 0..self.joints.len() {
             self.joints[i].statusword = self.inputs(i)?.statusword;
         }
@@ -437,7 +442,7 @@ impl Driver for EthercatArm {
             self.enabling_since = Some(0);
             self.write_outputs(None)?;
         }
-        let e = self.checked_exchange()?;
+        let e = self.checked_exchange(self.frame_timeout)?;
         let mut all_enabled = true;
         for i in 0..self.joints.len() {
             let inp = self.inputs(i)?;

@@ -74,8 +74,14 @@ fn open(args: &Args, config: &DriverConfig) -> Result<arm::EthercatArm> {
     let joints = ecat
         .joints(config.n())
         .map_err(|e| anyhow::anyhow!("{e}"))?;
+    // ethercrab's defaults (10 ms for an EEPROM read, 30 ms for a PDU) assume a master that
+    // is never descheduled; start-up here tolerates a host that pauses the machine for tens of
+    // milliseconds. The cyclic exchange has its own deadline (the frame timeout).
     let timeouts = ethercrab::Timeouts {
-        pdu: Duration::from_millis(100),
+        pdu: Duration::from_millis(200),
+        eeprom: Duration::from_millis(200),
+        mailbox_echo: Duration::from_millis(500),
+        mailbox_response: Duration::from_millis(2000),
         ..Default::default()
     };
     let mut bus = bus::Bus::open(&interface, timeouts)
