@@ -131,9 +131,9 @@ fn lockstep_through_the_bus_equals_the_simulated_driver() {
     require_bins();
     let _s = serial();
     let dir = tmp("ecat-lockstep");
-    let cfg = scenario_with(&*dir, 20.0, &[]);
+    let cfg = scenario_with(&dir, 20.0, &[]);
     let net = Net::up("tls");
-    let mut drives = net.drives(&cfg, &*dir, &["--mode", "lockstep"]);
+    let mut drives = net.drives(&cfg, &dir, &["--mode", "lockstep"]);
     let ecat = dir.join("ecat");
     let st = launch(&net, &cfg, &ecat, "ecatls", &["--mode", "lockstep"])
         .status()
@@ -196,9 +196,9 @@ fn fault_run(
 ) -> (PathBuf, serde_json::Value, arm_testkit::TmpDir) {
     require_bins();
     let dir = tmp(&format!("ecat-{name}"));
-    let cfg = scenario_with(&*dir, 4.0, &[]);
+    let cfg = scenario_with(&dir, 4.0, &[]);
     let net = Net::up(name);
-    let mut drives = net.drives(&cfg, &*dir, drive_args);
+    let mut drives = net.drives(&cfg, &dir, drive_args);
     let out = dir.join("run");
     let mut cmd = launch(&net, &cfg, &out, &format!("ecat{name}"), &[]);
     let log = std::fs::File::create(dir.join("launcher.log")).expect("log");
