@@ -4,6 +4,8 @@
 
 mod common;
 
+// ethercrab's timers run on this clock (no `std` build of ethercrab).
+use arm_ecat_clock as _;
 use arm_ecat_esc::AlState;
 use common::{chain, Pump};
 use ethercrab::error::{CoeAbortCode, Error, MailboxError};

@@ -3,6 +3,8 @@
 
 mod common;
 
+// ethercrab's timers run on this clock (no `std` build of ethercrab).
+use arm_ecat_clock as _;
 use common::{chain, Pump};
 use ethercrab::error::Error;
 use ethercrab::subdevice_group::DcConfiguration;

@@ -59,11 +59,13 @@ pub fn bring_up(bus: &mut Bus, plan: &Plan<'_>) -> Result<(Cyclic, Vec<DriveInfo
     let md = bus.md;
     let mut group: Group<PreOp> = bus
         .run(
-            md.init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercrab::std::ethercat_now),
+            md.init_single_group::<MAX_SUBDEVICES, MAX_PDI>(arm_ecat_clock::ethercat_now),
             plan.timeout,
         )
         .context("discovering the bus")?
-        .with_context(|| format!("initialising the EtherCAT bus on {}", bus.interface()))?;
+        .map_err(|e| {
+            anyhow::anyhow!("initialising the EtherCAT bus on {}: {e}", bus.interface())
+        })?;
     let found = group.len();
     let needed = plan
         .joints
@@ -80,7 +82,7 @@ pub fn bring_up(bus: &mut Bus, plan: &Plan<'_>) -> Result<(Cyclic, Vec<DriveInfo
     let mut infos = Vec::with_capacity(plan.joints.len());
     for (i, j) in plan.joints.iter().enumerate() {
         let pos = j.subdevice.unwrap_or(i);
-        let sd = group.subdevice(md, pos)?;
+        let sd = sdo(group.subdevice(md, pos), "the joint's SubDevice")?;
         let info = bus
             .run(
                 configure_drive(&sd, i, pos, j, plan.watchdog_ms),
@@ -120,7 +122,7 @@ pub fn bring_up(bus: &mut Bus, plan: &Plan<'_>) -> Result<(Cyclic, Vec<DriveInfo
         let g = bus
             .run(group.into_op(md), plan.timeout)
             .context("PRE-OP → OP")?
-            .context("PRE-OP → SAFE-OP → OP")?;
+            .map_err(|e| anyhow::anyhow!("PRE-OP → SAFE-OP → OP: {e}"))?;
         Cyclic::Sm(g)
     };
     check_images(bus, &cyclic, plan)?;
@@ -139,16 +141,21 @@ fn into_op_dc(bus: &mut Bus, group: Group<PreOp>, plan: &Plan<'_>) -> Result<Cyc
     };
     let g = bus
         .run(group.into_pre_op_pdi(md), plan.timeout)
-        .context("PRE-OP with process data")??;
+        .context("PRE-OP with process data")?
+        .map_err(|e| anyhow::anyhow!("PRE-OP with process data: {e}"))?;
     let g = bus
         .run(g.configure_dc_sync(md, conf), plan.timeout)
-        .context("configuring SYNC0")??;
+        .context("configuring SYNC0")?
+        .map_err(|e| anyhow::anyhow!("configuring SYNC0: {e}"))?;
     let g: Group<Op, HasDc> = bus
         .run(g.request_into_op(md), plan.timeout)
-        .context("requesting OP")??;
+        .context("requesting OP")?
+        .map_err(|e| anyhow::anyhow!("requesting OP: {e}"))?;
     let deadline = std::time::Instant::now() + plan.timeout;
     loop {
-        let r = bus.run(g.tx_rx_dc(md), plan.timeout)??;
+        let r = bus
+            .run(g.tx_rx_dc(md), plan.timeout)?
+            .map_err(|e| anyhow::anyhow!("exchanging process data: {e}"))?;
         if r.all_op() {
             return Ok(Cyclic::Dc(g));
         }
@@ -166,12 +173,12 @@ fn check_images(bus: &Bus, cyclic: &Cyclic, plan: &Plan<'_>) -> Result<()> {
         let pos = j.subdevice.unwrap_or(i);
         let (inputs, outputs) = match cyclic {
             Cyclic::Sm(g) => {
-                let sd = g.subdevice(bus.md, pos)?;
+                let sd = sdo(g.subdevice(bus.md, pos), "the joint's SubDevice")?;
                 let io = sd.io_raw();
                 (io.inputs().len(), io.outputs().len())
             }
             Cyclic::Dc(g) => {
-                let sd = g.subdevice(bus.md, pos)?;
+                let sd = sdo(g.subdevice(bus.md, pos), "the joint's SubDevice")?;
                 let io = sd.io_raw();
                 (io.inputs().len(), io.outputs().len())
             }
