@@ -205,14 +205,10 @@ impl EthercatArm {
     /// Reads joint `i`'s inputs from the process image.
     fn inputs(&self, i: usize) -> Result<Inputs, DriverError> {
         let pos = self.joints[i].position;
-        let decoded = match &self.group {
-            Cyclic::Sm(g) => g
-                .subdevice(self.bus.md, pos)
-                .map(|sd| Inputs::decode(sd.io_raw().inputs())),
-            Cyclic::Dc(g) => g
-                .subdevice(self.bus.md, pos)
-                .map(|sd| Inputs::decode(sd.io_raw().inputs())),
-        };
+        let decoded = self
+            .group
+            .subdevice(self.bus.md, pos)
+            .map(|sd| Inputs::decode(sd.io_raw().inputs()));
         match decoded {
             Ok(Ok(i)) => Ok(i),
             Ok(Err(e)) => Err(DriverError::fault(format!("joint {i}'s inputs"), e)),
@@ -223,14 +219,10 @@ impl EthercatArm {
     /// Writes joint `i`'s outputs into the process image.
     fn set_outputs(&self, i: usize, out: Outputs) -> Result<(), DriverError> {
         let pos = self.joints[i].position;
-        let r = match &self.group {
-            Cyclic::Sm(g) => g
-                .subdevice(self.bus.md, pos)
-                .map(|sd| out.encode(sd.io_raw_mut().outputs())),
-            Cyclic::Dc(g) => g
-                .subdevice(self.bus.md, pos)
-                .map(|sd| out.encode(sd.io_raw_mut().outputs())),
-        };
+        let r = self
+            .group
+            .subdevice(self.bus.md, pos)
+            .map(|sd| out.encode(sd.io_raw_mut().outputs()));
         match r {
             Ok(Ok(())) => Ok(()),
             Ok(Err(e)) => Err(DriverError::fault(format!("joint {i}'s outputs"), e)),
@@ -280,10 +272,7 @@ impl EthercatArm {
                     format!("the drives did not reach {goal:?} within {limit:?}: {states:?}"),
                 ));
             }
-            self.checked_exchange(OUTSIDE_LOOP_TIMEOUT)?;
-            for i in 0..self.joints.len() {
-                self.joints[i].statusword = self.inputs(i)?.statusword;
-            }
+            self.exchange_statuswords()?;
             std::thread::sleep(period);
         }
     }
@@ -293,18 +282,10 @@ impl EthercatArm {
         let pos = self.joints[i].position;
         let md = self.bus.md;
         let limit = Duration::from_millis(50);
-        let r = match &self.group {
-            Cyclic::Sm(g) => {
-                let sd = g.subdevice(md, pos).ok()?;
-                self.bus
-                    .run(sd.sdo_read::<u16>(arm_cia402::obj::ERROR_CODE, 0), limit)
-            }
-            Cyclic::Dc(g) => {
-                let sd = g.subdevice(md, pos).ok()?;
-                self.bus
-                    .run(sd.sdo_read::<u16>(arm_cia402::obj::ERROR_CODE, 0), limit)
-            }
-        };
+        let sd = self.group.subdevice(md, pos).ok()?;
+        let r = self
+            .bus
+            .run(sd.sdo_read::<u16>(arm_cia402::obj::ERROR_CODE, 0), limit);
         r.ok()?.ok()
     }
 }
@@ -351,6 +332,11 @@ impl EthercatArm {
     /// One exchange holding the drives where the goal is (before the loop: SWITCHED ON).
     fn idle_exchange(&mut self) -> Result<(), DriverError> {
         self.write_outputs(None)?;
+        self.exchange_statuswords()
+    }
+
+    /// One exchange outside the loop, and every drive's statusword from it.
+    fn exchange_statuswords(&mut self) -> Result<(), DriverError> {
         self.checked_exchange(OUTSIDE_LOOP_TIMEOUT)?;
         for i in 0..self.joints.len() {
             self.joints[i].statusword = self.inputs(i)?.statusword;

@@ -8,7 +8,7 @@ use anyhow::{bail, ensure, Context, Result};
 use arm_cia402::{obj, pdo};
 use arm_schema::ethercat::{EthercatJoint, SyncMode};
 use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op, PreOp};
-use ethercrab::{DcSync, DefaultLock, SubDeviceGroup, SubDeviceRef};
+use ethercrab::{DcSync, DefaultLock, MainDevice, SubDeviceGroup, SubDevicePdi, SubDeviceRef};
 
 use crate::bus::Bus;
 
@@ -25,6 +25,22 @@ pub enum Cyclic {
     Sm(Group<Op>),
     /// SYNC0 at the loop's period.
     Dc(Group<Op, HasDc>),
+}
+
+impl Cyclic {
+    /// The SubDevice at bus position `pos`, with its share of the process image (the same
+    /// for either kind of group).
+    pub fn subdevice<'m, 'g>(
+        &'g self,
+        md: &'m MainDevice<'m>,
+        pos: usize,
+    ) -> Result<SubDeviceRef<'m, SubDevicePdi<'g, MAX_PDI, DefaultLock>>, ethercrab::error::Error>
+    {
+        match self {
+            Cyclic::Sm(g) => g.subdevice(md, pos),
+            Cyclic::Dc(g) => g.subdevice(md, pos),
+        }
+    }
 }
 
 /// What start-up learnt about one joint's drive.
@@ -171,18 +187,9 @@ fn into_op_dc(bus: &mut Bus, group: Group<PreOp>, plan: &Plan<'_>) -> Result<Cyc
 fn check_images(bus: &Bus, cyclic: &Cyclic, plan: &Plan<'_>) -> Result<()> {
     for (i, j) in plan.joints.iter().enumerate() {
         let pos = j.subdevice.unwrap_or(i);
-        let (inputs, outputs) = match cyclic {
-            Cyclic::Sm(g) => {
-                let sd = sdo(g.subdevice(bus.md, pos), "the joint's SubDevice")?;
-                let io = sd.io_raw();
-                (io.inputs().len(), io.outputs().len())
-            }
-            Cyclic::Dc(g) => {
-                let sd = sdo(g.subdevice(bus.md, pos), "the joint's SubDevice")?;
-                let io = sd.io_raw();
-                (io.inputs().len(), io.outputs().len())
-            }
-        };
+        let sd = sdo(cyclic.subdevice(bus.md, pos), "the joint's SubDevice")?;
+        let io = sd.io_raw();
+        let (inputs, outputs) = (io.inputs().len(), io.outputs().len());
         ensure!(
             inputs == pdo::TX_LEN && outputs == pdo::RX_LEN,
             "joint {i}'s drive maps {inputs} input and {outputs} output bytes; the CST layout \
