@@ -42,6 +42,26 @@ else
     exit 1
 fi
 
+# The bridge's tests use clients that are not ours: eclipse-zenoh (Python) and Foxglove's
+# ws-protocol client (node, pinned by tools/arm-bridge/clients/package-lock.json).
+ZENOH_PY_VERSION=1.10.2   # the same zenoh release as the bridge's crate
+if python3 -c "import importlib.metadata as m; assert m.version('eclipse-zenoh') == '$ZENOH_PY_VERSION'" >/dev/null 2>&1; then
+    log "python eclipse-zenoh: already installed"
+else
+    log "installing python eclipse-zenoh==$ZENOH_PY_VERSION"
+    python3 -m pip install --quiet "eclipse-zenoh==$ZENOH_PY_VERSION"
+fi
+clients="$(dirname "$0")/../tools/arm-bridge/clients"
+if ! command -v npm >/dev/null 2>&1; then
+    log "no node/npm: install Node.js 20 or later by hand (the bridge's Foxglove test needs it)" >&2
+    exit 1
+elif [[ -d "$clients/node_modules/@foxglove/ws-protocol" ]]; then
+    log "node clients: already installed"
+else
+    log "installing the node clients (npm ci in tools/arm-bridge/clients)"
+    npm ci --prefix "$clients" --no-audit --no-fund --loglevel=error
+fi
+
 if ((${#missing[@]} == 0)); then
     log "nothing to install"
     exit 0

@@ -6,7 +6,9 @@
 //! - [`services`]: the service names, their QoS and the `open_*` helpers, so no process spells
 //!   a name or sets a QoS by hand, plus [`check_header`];
 //! - [`params`]: the live-parameter services `arm/params` (request-response) and
-//!   `arm/params/changes`.
+//!   `arm/params/changes`;
+//! - [`remote`] (feature `remote`): the contract beyond one machine, zenoh key expressions
+//!   and the JSON of remote parameter requests (`arm-bridge`, `arm-param --connect`).
 //!
 //! ```
 //! use shared_types::{check_header, SensorSample, SampleHeader, MAX_LINKS};
@@ -42,6 +44,8 @@ pub const MAX_LINKS: usize = 16;
 pub mod motion;
 #[cfg(feature = "ipc")]
 pub mod params;
+#[cfg(feature = "remote")]
+pub mod remote;
 #[cfg(feature = "ipc")]
 pub mod samples;
 #[cfg(feature = "ipc")]

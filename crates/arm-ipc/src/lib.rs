@@ -76,7 +76,7 @@ pub use endpoint::{
 pub use host::CpuTimes;
 pub use latency::{LatencyRecorder, LatencySummary};
 pub use launch::Placement;
-pub use logging::{init_tracing, process_name};
+pub use logging::{init_tracing, init_tracing_with, process_name};
 pub use meter::{LoopCost, LoopMeter};
 pub use node::{check_domain_files, Untrusted};
 pub use node::{

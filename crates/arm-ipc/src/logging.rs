@@ -5,8 +5,10 @@ use std::fmt;
 use tracing::{Event, Subscriber};
 use tracing_subscriber::fmt::format::Writer;
 use tracing_subscriber::fmt::{FmtContext, FormatEvent, FormatFields};
+use tracing_subscriber::layer::SubscriberExt;
 use tracing_subscriber::registry::LookupSpan;
-use tracing_subscriber::EnvFilter;
+use tracing_subscriber::util::SubscriberInitExt;
+use tracing_subscriber::{EnvFilter, Layer, Registry};
 
 /// Prefixes every line with the process name, so the interleaved stderr of driver, estimator
 /// and controller stays readable.
@@ -48,16 +50,30 @@ pub fn process_name() -> String {
 ///
 /// Calling it again (e.g. from several tests) is harmless.
 pub fn init_tracing() {
+    init_tracing_with("info", None);
+}
+
+/// [`init_tracing`] with another default filter (`RUST_LOG` still wins) and, optionally, one
+/// more layer that sees events under its own filter (the bridge counts the refusals zenoh
+/// logs at trace level without printing them).
+pub fn init_tracing_with(
+    default_filter: &str,
+    extra: Option<Box<dyn Layer<Registry> + Send + Sync>>,
+) {
     crate::parent::die_with_launcher();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default_filter));
     let format = WithProcessName {
         name: process_name(),
         inner: tracing_subscriber::fmt::format().with_target(false),
     };
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    let printed = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
         .event_format(format)
+        .with_filter(filter);
+    let _ = tracing_subscriber::registry()
+        .with(extra)
+        .with(printed)
         .try_init();
 }

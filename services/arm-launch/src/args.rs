@@ -132,6 +132,13 @@ pub struct Args {
     /// Do not start the recorder (`arm-record`, which writes `run.mcap`).
     #[arg(long)]
     pub no_record: bool,
+    /// Also start `arm-bridge` for each run: the loop on zenoh (loopback by default) and
+    /// Foxglove's live WebSocket, stats in `bridge.json` (docs/beyond-one-machine.md).
+    #[arg(long)]
+    pub bridge: bool,
+    /// Extra argument passed to the bridge (repeatable), e.g. `--bridge-arg=--rate=100`.
+    #[arg(long = "bridge-arg", allow_hyphen_values = true, requires = "bridge")]
+    pub bridge_args: Vec<String>,
     /// Stop each run after this many cycles, at least 1 (default: the scenario's duration).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub cycles: Option<u64>,

@@ -318,6 +318,11 @@ impl Launch {
         if let Some(note) = ended.peer_note {
             s.warnings.push(note);
         }
+        if let Some(note) = ended.onlookers {
+            // The bridge only looks on: its end is reported, never the run's failure.
+            eprintln!("arm-launch: {}", note.lines().next().unwrap_or(""));
+            s.warnings.push(format!("onlooker: {note}"));
+        }
         s.warnings.extend(self.gain_warning.clone());
         if !self.args.no_record {
             if let Some(w) = recording_warning(dir, ended.recorder) {

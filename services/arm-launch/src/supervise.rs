@@ -47,6 +47,8 @@ pub struct Outcome {
     pub failure: Option<String>,
     /// What went wrong with the recording (the run itself is unaffected).
     pub recorder: Option<String>,
+    /// What went wrong with another onlooker (the bridge; the run itself is unaffected).
+    pub onlookers: Option<String>,
     /// The failure was the estimator's or the controller's while the driver ran: the
     /// driver's safe stop, if it has one, is the run's end.
     pub peer_failed: bool,
@@ -79,6 +81,12 @@ pub fn supervise(
         match start_recorder(args, &bin_dir, dir, pins.spare_core()) {
             Ok(child) => onlookers.push(child),
             Err(e) => recorder_note = Some(format!("no recording: {e:#}")),
+        }
+    }
+    if args.bridge {
+        match start_bridge(args, &bin_dir, config, dir, pins.spare_core()) {
+            Ok(child) => onlookers.push(child),
+            Err(e) => eprintln!("arm-launch: no bridge: {e:#}"),
         }
     }
     let driver = topology.driver();
@@ -157,25 +165,65 @@ fn start_recorder(
     dir: &Path,
     cpu: Option<usize>,
 ) -> Result<(String, Child)> {
-    let ready = dir.join("record.ready");
+    let a: Vec<String> = vec![
+        "--out".into(),
+        dir.join(RECORDING_FILE).display().to_string(),
+    ];
+    start_onlooker(args, bin_dir, dir, cpu, ("recorder", "arm-record"), a)
+}
+
+/// Starts `arm-bridge` for this run (stats in `dir/bridge.json`), like the recorder: an
+/// onlooker that never fails the run.
+fn start_bridge(
+    args: &Args,
+    bin_dir: &Path,
+    config: &Path,
+    dir: &Path,
+    cpu: Option<usize>,
+) -> Result<(String, Child)> {
+    let config = fs::canonicalize(config).unwrap_or_else(|_| config.to_path_buf());
+    let mut a: Vec<String> = vec![
+        "--stats".into(),
+        dir.join(BRIDGE_STATS_FILE).display().to_string(),
+        "--config".into(),
+        config.display().to_string(),
+    ];
+    a.extend(args.bridge_args.iter().cloned());
+    start_onlooker(args, bin_dir, dir, cpu, ("bridge", "arm-bridge"), a)
+}
+
+/// The bridge's stats in a run's folder.
+pub const BRIDGE_STATS_FILE: &str = "bridge.json";
+
+/// Starts onlooker `exe` as `name` with `extra` arguments (and the domain, topology, core
+/// and a ready file) and waits until it has subscribed. One that exits or does not get ready
+/// is stopped, and the run goes on without it.
+fn start_onlooker(
+    args: &Args,
+    bin_dir: &Path,
+    dir: &Path,
+    cpu: Option<usize>,
+    (name, exe): (&str, &str),
+    extra: Vec<String>,
+) -> Result<(String, Child)> {
+    let ready = dir.join(format!("{name}.ready"));
     let _ = fs::remove_file(&ready);
     let mut a: Vec<String> = vec![
         "--domain".into(),
         args.domain.clone(),
-        "--out".into(),
-        dir.join(RECORDING_FILE).display().to_string(),
         "--ready-file".into(),
         ready.display().to_string(),
     ];
+    a.extend(extra);
     if let Some(c) = cpu {
         a.extend(["--cpu".into(), c.to_string()]);
     }
     if let Some(t) = &args.topology {
-        // Absolute, like the binaries' paths: the recorder records the same loop.
+        // Absolute, like the binaries' paths: the onlooker watches the same loop.
         let t = fs::canonicalize(t).unwrap_or_else(|_| t.clone());
         a.extend(["--topology".into(), t.display().to_string()]);
     }
-    let (name, mut child) = spawn(dir, "recorder", bin_dir.join("arm-record"), a)?;
+    let (name, mut child) = spawn(dir, name, bin_dir.join(exe), a)?;
     let t0 = Instant::now();
     while !ready.exists() {
         let exited = child.try_wait()?;
@@ -186,8 +234,8 @@ fn start_recorder(
                 || format!("not subscribed after {} s", RECORDER_READY.as_secs()),
                 |st| format!("exited ({st})"),
             );
-            let tail = log_tail(&dir.join("recorder.log"), 4);
-            anyhow::bail!("the recorder {why}:\n{tail}");
+            let tail = log_tail(&dir.join(format!("{name}.log")), 4);
+            anyhow::bail!("the {name} {why}:\n{tail}");
         }
         std::thread::sleep(Duration::from_millis(5));
     }
@@ -330,6 +378,13 @@ struct PeerFailure {
     since: Instant,
 }
 
+/// What the onlookers' ends say: the recorder's, and the others'.
+#[derive(Debug, Default)]
+struct OnlookerNotes {
+    recorder: Vec<String>,
+    others: Vec<String>,
+}
+
 /// The running processes of one run and what became of them.
 struct Watch {
     children: Vec<(String, Child)>,
@@ -413,10 +468,12 @@ impl Watch {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        let recorder = self.stop_onlookers(dir)?;
+        let notes = self.stop_onlookers(dir)?;
+        let join = |v: Vec<String>| (!v.is_empty()).then(|| v.join("\n"));
         Ok(Outcome {
             failure: self.failure,
-            recorder,
+            recorder: join(notes.recorder),
+            onlookers: join(notes.others),
             peer_failed: self.peer.is_some(),
             peer_note: self.peer_note,
         })
@@ -456,8 +513,8 @@ impl Watch {
     /// Lets the onlookers finish what they saw (SIGINT; the recorder drains its queues and
     /// closes its file), killing any that takes longer than [`STOP_GRACE`]. What went wrong,
     /// if anything.
-    fn stop_onlookers(&mut self, dir: &Path) -> Result<Option<String>> {
-        let mut notes = Vec::new();
+    fn stop_onlookers(&mut self, dir: &Path) -> Result<OnlookerNotes> {
+        let mut notes = OnlookerNotes::default();
         for (name, child) in &mut self.onlookers {
             let mut st = child.try_wait()?;
             if st.is_none() {
@@ -468,20 +525,27 @@ impl Watch {
                     st = child.try_wait()?;
                 }
             }
+            let mut note = None;
             let st = match st {
                 Some(st) => st,
                 None => {
                     let _ = child.kill();
-                    notes.push(format!("{name} did not stop within {STOP_GRACE:?}; killed"));
+                    note = Some(format!("{name} did not stop within {STOP_GRACE:?}; killed"));
                     child.wait()?
                 }
             };
-            if !st.success() {
+            if !st.success() && note.is_none() {
                 let tail = log_tail(&dir.join(format!("{name}.log")), 4);
-                notes.push(format!("{name} failed ({st}):\n{tail}"));
+                note = Some(format!("{name} failed ({st}):\n{tail}"));
             }
+            let to = if name == "recorder" {
+                &mut notes.recorder
+            } else {
+                &mut notes.others
+            };
+            to.extend(note);
         }
-        Ok((!notes.is_empty()).then(|| notes.join("\n")))
+        Ok(notes)
     }
 
     /// Records the processes that exited or were stopped; the first to fail becomes the

@@ -15,13 +15,25 @@
 //! cycle waits (at most 16 per stage); waiting changes take effect in cycle order, whatever
 //! order they were set in, and `get` lists them as `# pending:` under the values in force.
 //! Exit code 1: the loop did not answer (not running on this `--domain`?).
+//!
+//! From another machine, through the loop's `arm-bridge` (started with an access file that
+//! lists this user under `command`):
+//!
+//! ```text
+//! arm-param --connect tcp/cell1:7447 --user operator --password-file ~/.arm-pw set ndo.c 30
+//! ```
+//!
+//! The change takes the same path as a local one: the bridge forwards it to `arm/params`,
+//! where the stages validate, schedule and stamp it.
 
 use std::process::ExitCode;
 use std::time::Duration;
 
 use arm_ipc::parse_domain;
-use arm_stage::params::{ParamClient, ParamClientError};
+use arm_remote::client::{listing_of, Remote, RemoteParams};
+use arm_stage::params::{ParamClient, ParamClientError, SetOutcome};
 use clap::{Parser, Subcommand};
+use shared_types::remote::StageListing;
 
 /// Reads and changes the live parameters of a running arm control loop.
 #[derive(Debug, Parser)]
@@ -33,6 +45,8 @@ struct Args {
     /// How long to wait for the stages' answers [s].
     #[arg(long, default_value_t = 3.0)]
     timeout_s: f64,
+    #[command(flatten)]
+    remote: Remote,
     #[command(subcommand)]
     command: Command,
 }
@@ -55,28 +69,64 @@ enum Command {
     },
 }
 
+/// The loop's parameters: on this machine, or through a bridge.
+enum Client {
+    Local(Box<ParamClient>),
+    Remote(RemoteParams),
+}
+
+impl Client {
+    fn open(a: &Args) -> Result<Self, ParamClientError> {
+        let timeout = Duration::from_secs_f64(a.timeout_s);
+        if a.remote.connect.is_some() {
+            return RemoteParams::open(&a.remote, &a.domain, timeout).map(Self::Remote);
+        }
+        let name = format!("arm-param-{}", std::process::id());
+        ParamClient::open(&a.domain, &name, timeout).map(|c| Self::Local(Box::new(c)))
+    }
+
+    fn get(&self) -> Result<Vec<StageListing>, ParamClientError> {
+        match self {
+            Self::Local(c) => Ok(c.get()?.iter().map(listing_of).collect()),
+            Self::Remote(c) => c.get(),
+        }
+    }
+
+    fn set(
+        &self,
+        name: &str,
+        value: &str,
+        at_cycle: Option<u64>,
+    ) -> Result<SetOutcome, ParamClientError> {
+        match self {
+            Self::Local(c) => c.set(name, value, at_cycle),
+            Self::Remote(c) => c.set(name, value, at_cycle, false),
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let a = Args::parse();
     if !(a.timeout_s.is_finite() && a.timeout_s > 0.0 && a.timeout_s <= 600.0) {
         eprintln!("arm-param: --timeout-s must be in (0, 600]");
         return ExitCode::from(2);
     }
-    let name = format!("arm-param-{}", std::process::id());
     let run = || -> Result<(), ParamClientError> {
-        let client = ParamClient::open(&a.domain, &name, Duration::from_secs_f64(a.timeout_s))?;
+        let client = Client::open(&a)?;
         match &a.command {
             Command::Get => {
                 let answers = client.get()?;
-                print!("{}", answers[0].text);
+                let first = answers
+                    .first()
+                    .ok_or_else(|| ParamClientError::NoAnswer("no stage answered".into()))?;
+                print!("{}", first.text);
                 for s in &answers {
                     let at = s
                         .cycle
                         .map_or_else(|| "no cycle yet".to_owned(), |c| format!("at cycle {c}"));
                     println!(
                         "# {}: {at}, parameter epoch {} (since cycle {})",
-                        s.role.as_str(),
-                        s.applied_epoch,
-                        s.applied_cycle
+                        s.role, s.applied_epoch, s.applied_cycle
                     );
                 }
             }

@@ -21,7 +21,7 @@ use std::io::{Seek, Write};
 use arm_schema::topology::{Contract, Topology};
 use mcap::records::MessageHeader;
 use serde::{Deserialize, Serialize};
-use shared_types::params::{text, ParamChange};
+use shared_types::params::ParamChange;
 use shared_types::{SensorSample, StateEstimate, TorqueCommand};
 
 use crate::events::{self, Gaps, SensorEvents};
@@ -256,15 +256,7 @@ impl<W: Write + Seek> Recorder<W> {
     /// Records a live parameter change as a `param_change` event at the cycle it took
     /// effect.
     pub fn param_change(&mut self, c: &ParamChange) -> Result<(), RecordError> {
-        let (name, value, previous) = (text(&c.name), text(&c.value), text(&c.previous));
-        let e = EventMsg {
-            cycle: c.header.seq,
-            kind: events::PARAM_CHANGE.to_owned(),
-            detail: format!(
-                "{name} = {value} (was {previous}) from cycle {}, parameter epoch {}",
-                c.header.seq, c.header.param_epoch
-            ),
-        };
+        let e = EventMsg::param_change(c);
         self.put(self.event_channel, e.cycle, c.sim_time_s, 0, &e)?;
         self.counts.events += 1;
         self.counts.param_changes += 1;

@@ -4,6 +4,9 @@
 //! for it), shows per second the sample rates, the hop latencies from the samples' stamps,
 //! deadline misses, absent samples, the driver's state, each process's CPU and, with motion,
 //! the active goal and its progress (from `arm/motion`), and detaches on `q`.
+//!
+//! `--connect tcp/HOST:7447` shows the same screen from another machine: the loop's
+//! `arm-bridge` computes the window there and publishes it on `arm/<domain>/summary`.
 
 use std::time::{Duration, Instant};
 
@@ -40,6 +43,8 @@ struct Args {
     /// Refresh period [ms]: the window of the rates and percentiles.
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=10_000))]
     refresh_ms: u64,
+    #[command(flatten)]
+    remote: arm_remote::Remote,
 }
 
 fn subscriber<T: Contract>(
@@ -71,6 +76,9 @@ fn drain<T: Contract>(sub: &Subscriber<Ipc, T, ()>, mut put: impl FnMut(&T)) -> 
 
 fn main() -> Result<()> {
     let a = Args::parse();
+    if a.remote.connect.is_some() {
+        return remote(&a);
+    }
     let last_core = core_count().checked_sub(1).filter(|&c| c > 0);
     // Pinning is a courtesy to the loop; the monitor works anywhere.
     let _ = pin_to_cpu(a.cpu.or(last_core));
@@ -151,14 +159,71 @@ fn watch(
             return Ok(());
         }
         // The keyboard, at most 20 ms: the queues hold a second of samples.
-        if event::poll(Duration::from_millis(20))? {
-            if let Event::Key(k) = event::read()? {
-                let ctrl_c =
-                    k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
-                if k.code == KeyCode::Char('q') || k.code == KeyCode::Esc || ctrl_c {
-                    return Ok(());
-                }
-            }
+        if quit_key(Duration::from_millis(20))? {
+            return Ok(());
         }
     }
+}
+
+/// `--connect`: the bridge's summaries, drawn as they arrive.
+fn remote(a: &Args) -> Result<()> {
+    use shared_types::remote::{key, Leaf, REMOTE_VERSION};
+    use zenoh::Wait;
+    let endpoint = a.remote.connect.clone().unwrap_or_default();
+    let session = a.remote.open()?;
+    let sub = session
+        .declare_subscriber(key(&a.domain, Leaf::Summary))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to the summaries: {e}"))?;
+    let mut terminal = ratatui::try_init().context("opening the terminal")?;
+    let t0 = Instant::now();
+    let mut last: Option<arm_top::summary::Summary> = None;
+    let waiting = Model::new().roll(1.0);
+    let result = (|| -> Result<()> {
+        loop {
+            let mut fresh = false;
+            while let Ok(Some(sample)) = sub.try_recv() {
+                let got: Result<arm_top::summary::Summary, _> =
+                    serde_json::from_slice(&sample.payload().to_bytes());
+                if let Ok(s) = got.as_ref() {
+                    if s.version != REMOTE_VERSION {
+                        anyhow::bail!(
+                            "the bridge speaks remote contract version {}, this arm-top \
+                             {REMOTE_VERSION}",
+                            s.version
+                        );
+                    }
+                }
+                last = got.ok().or(last.take());
+                fresh = true;
+            }
+            if fresh || last.is_none() {
+                let header = Header {
+                    domain: format!("{} via {endpoint}", a.domain),
+                    attached_s: t0.elapsed().as_secs_f64(),
+                };
+                let (snap, procs) = last
+                    .as_ref()
+                    .map_or((&waiting, &[][..]), |s| (&s.snapshot, &s.procs[..]));
+                terminal.draw(|f| draw(f, &header, snap, procs))?;
+            }
+            if stop_requested() || quit_key(Duration::from_millis(50))? {
+                return Ok(());
+            }
+        }
+    })();
+    ratatui::restore();
+    result
+}
+
+/// Whether `q`, Esc or Ctrl-C was pressed within `wait`.
+fn quit_key(wait: Duration) -> Result<bool> {
+    if event::poll(wait)? {
+        if let Event::Key(k) = event::read()? {
+            let ctrl_c =
+                k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+            return Ok(k.code == KeyCode::Char('q') || k.code == KeyCode::Esc || ctrl_c);
+        }
+    }
+    Ok(false)
 }

@@ -14,7 +14,7 @@ use shared_types::params::text;
 use shared_types::{SensorSample, StateEstimate, TorqueCommand};
 
 /// What the screen calls the three channels and the five spans, from the loop's topology.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Labels {
     /// The services watched: the driver's output, the estimate the commanding stage reads,
     /// the command the driver applies ([`Topology::watched_services`]).
@@ -57,7 +57,7 @@ impl Default for Labels {
 }
 
 /// The driver as the sensor samples show it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum DriverState {
     /// No sample seen yet.
     Waiting,
@@ -85,7 +85,7 @@ impl DriverState {
 }
 
 /// p50 / p99 / max of one span [µs] (`None`: no sample in the window).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Span {
     /// Median.
     pub p50_us: f64,
@@ -96,7 +96,7 @@ pub struct Span {
 }
 
 /// What one channel's rate is computed from: the samples of the window.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Window {
     /// Samples received.
     pub samples: u64,
@@ -109,7 +109,7 @@ pub struct Window {
 }
 
 /// One refresh of the screen.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Snapshot {
     /// Samples per second on sensor, estimate and command over the last window: each
     /// channel's `windows[i].samples / window_s`.

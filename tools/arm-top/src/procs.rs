@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 
 /// One process's CPU over the last window.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ProcCpu {
     /// iceoryx2 node name (`arm-estimator`, `arm-driver-sim`, ...).
     pub name: String,

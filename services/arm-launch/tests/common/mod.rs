@@ -12,13 +12,14 @@ use arm_schema::{DriverSummary, Role, StageSummary};
 pub use arm_testkit::serial;
 
 /// The services every test here runs.
-const SERVICES: [&str; 6] = [
+const SERVICES: [&str; 7] = [
     "arm-driver-sim",
     "arm-estimator",
     "arm-controller",
     "arm-record",
     "arm-top",
     "arm-param",
+    "arm-bridge",
 ];
 
 /// Folder of the service binaries (built if missing; `scripts/test.sh` builds them first).
