@@ -81,7 +81,7 @@ impl MotionEventKind {
 
 /// One goal event on `arm/motion`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("arm::MotionEvent@v5")]
+#[type_name("arm::MotionEvent@v6")]
 #[repr(C)]
 pub struct MotionEvent {
     /// `seq` = the cycle it happened at (for a refusal, the loop's cycle then; for an

@@ -70,7 +70,7 @@ impl ParamOp {
 
 /// A request on `arm/params`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("arm::ParamRequest@v5")]
+#[type_name("arm::ParamRequest@v6")]
 #[repr(C)]
 pub struct ParamRequest {
     /// [`CONTRACT_VERSION`] of the client.
@@ -84,6 +84,11 @@ pub struct ParamRequest {
     pub role: u32,
     /// `Commit`: the first cycle the change may take effect at ([`NEXT_CYCLE`]: the next).
     pub at_cycle: u64,
+    /// Chosen by the client per request and echoed in the answer: a client takes only the
+    /// answers to its own requests. iceoryx2 gives a new client the connection slot of one
+    /// that exited, with request numbers counted from the same start, so a stage's late answer
+    /// to a client that gave up would otherwise answer the next client's request.
+    pub nonce: u64,
     /// `Prepare`: the parameter's name, e.g. `ndo.c`.
     pub name: [u8; PARAM_NAME_LEN],
     /// `Prepare`: its new value as text, e.g. `30` or `0.2,0`.
@@ -99,6 +104,7 @@ impl ParamRequest {
             epoch: 0,
             role: 0,
             at_cycle: NEXT_CYCLE,
+            nonce: 0,
             name: [0; PARAM_NAME_LEN],
             value: [0; PARAM_VALUE_LEN],
         }
@@ -115,7 +121,7 @@ pub mod status {
 
 /// A stage's answer on `arm/params`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("arm::ParamResponse@v5")]
+#[type_name("arm::ParamResponse@v6")]
 #[repr(C)]
 pub struct ParamResponse {
     /// [`CONTRACT_VERSION`] of the stage.
@@ -135,6 +141,8 @@ pub struct ParamResponse {
     pub applied_cycle: u64,
     /// The last cycle the stage's loop computed ([`NEXT_CYCLE`]: none yet).
     pub cycle: u64,
+    /// The request's [`ParamRequest::nonce`].
+    pub nonce: u64,
     /// `Get`: the values, one `name = value` per line. `REFUSED`: the reason.
     pub text: [u8; PARAM_TEXT_LEN],
 }
@@ -155,6 +163,7 @@ impl Default for ParamResponse {
             declined_epoch: 0,
             applied_cycle: 0,
             cycle: NEXT_CYCLE,
+            nonce: 0,
             text: [0; PARAM_TEXT_LEN],
         }
     }
@@ -162,7 +171,7 @@ impl Default for ParamResponse {
 
 /// A change that took effect, published on `arm/params/changes` by the estimator.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("arm::ParamChange@v5")]
+#[type_name("arm::ParamChange@v6")]
 #[repr(C)]
 pub struct ParamChange {
     /// `seq` = the cycle it took effect at, `param_epoch` = its epoch.
@@ -278,13 +287,15 @@ pub fn open_param_changes_service(
 const _: () = {
     use core::mem::{offset_of, size_of};
     assert!(offset_of!(ParamRequest, at_cycle) == 16);
-    assert!(offset_of!(ParamRequest, name) == 24);
-    assert!(offset_of!(ParamRequest, value) == 24 + PARAM_NAME_LEN);
-    assert!(size_of::<ParamRequest>() == 24 + PARAM_NAME_LEN + PARAM_VALUE_LEN);
+    assert!(offset_of!(ParamRequest, nonce) == 24);
+    assert!(offset_of!(ParamRequest, name) == 32);
+    assert!(offset_of!(ParamRequest, value) == 32 + PARAM_NAME_LEN);
+    assert!(size_of::<ParamRequest>() == 32 + PARAM_NAME_LEN + PARAM_VALUE_LEN);
     assert!(offset_of!(ParamResponse, applied_cycle) == 24);
     assert!(offset_of!(ParamResponse, cycle) == 32);
-    assert!(offset_of!(ParamResponse, text) == 40);
-    assert!(size_of::<ParamResponse>() == 40 + PARAM_TEXT_LEN);
+    assert!(offset_of!(ParamResponse, nonce) == 40);
+    assert!(offset_of!(ParamResponse, text) == 48);
+    assert!(size_of::<ParamResponse>() == 48 + PARAM_TEXT_LEN);
     assert!(offset_of!(ParamChange, sim_time_s) == 24);
     assert!(offset_of!(ParamChange, name) == 32);
     assert!(size_of::<ParamChange>() == 32 + PARAM_NAME_LEN + 2 * PARAM_VALUE_LEN);

@@ -8,7 +8,7 @@
 //!   a mismatched peer would be undefined behaviour on read.
 //! - Padding is explicit (none left today) and the layout is pinned by `const` size/offset assertions,
 //!   so a field change that moves bytes fails the build instead of corrupting a peer.
-//! - The iceoryx2 type name carries the contract version (`arm::SensorSample@v5`). A peer that
+//! - The iceoryx2 type name carries the contract version (`arm::SensorSample@v6`). A peer that
 //!   speaks another version fails when it opens the service (`IncompatibleTypes`), instead of
 //!   silently reading garbage. Bump [`CONTRACT_VERSION`] *and* every `@vN` together.
 //! - Units are in the field names (`_rad`, `_rad_s`, `_nm`, `_s`, `_ns`); the paper's symbols
@@ -27,8 +27,8 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::MAX_LINKS;
 
 /// Version of this wire contract. It is written into every [`SampleHeader`] and spelled into
-/// every type name (`@v5`); both must change together.
-pub const CONTRACT_VERSION: u32 = 5;
+/// every type name (`@v6`); both must change together.
+pub const CONTRACT_VERSION: u32 = 6;
 
 /// Sequence number meaning "no command": used in [`SensorSample::applied_cmd_seq`] while the
 /// plant applies its safe-state torque rather than a controller's command.
@@ -36,7 +36,7 @@ pub const NO_COMMAND_SEQ: u64 = u64::MAX;
 
 /// Common first field of every sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("arm::SampleHeader@v5")]
+#[type_name("arm::SampleHeader@v6")]
 #[repr(C)]
 pub struct SampleHeader {
     /// Wire contract version the writer was built with; must equal [`CONTRACT_VERSION`].
@@ -95,7 +95,7 @@ impl Default for SampleHeader {
 /// Published on `arm/sensor`. It reports the state at `t_k` and the torque that was applied
 /// over `[t_{k-1}, t_k)`, so the estimator can run its prediction with the true input.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("arm::SensorSample@v5")]
+#[type_name("arm::SensorSample@v6")]
 #[repr(C)]
 pub struct SensorSample {
     /// `seq` = tick `k`; flags are `SensorSample::FLAG_*`.
@@ -141,7 +141,7 @@ impl SensorSample {
 ///
 /// Published on `arm/estimate`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("arm::StateEstimate@v5")]
+#[type_name("arm::StateEstimate@v6")]
 #[repr(C)]
 pub struct StateEstimate {
     /// `seq` = the [`SensorSample`] `seq` this answers; flags are `StateEstimate::FLAG_*`.
@@ -187,7 +187,7 @@ impl StateEstimate {
 ///
 /// Published on `arm/command`. The plant applies it over `[t_k, t_{k+1})`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("arm::TorqueCommand@v5")]
+#[type_name("arm::TorqueCommand@v6")]
 #[repr(C)]
 pub struct TorqueCommand {
     /// `seq` = the [`SensorSample`] `seq` this answers; flags are `TorqueCommand::FLAG_*`.

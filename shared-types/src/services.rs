@@ -13,7 +13,7 @@
 //! - an event service (`arm/sensor/wake`, ...) on which the publisher notifies after each
 //!   send, so a subscriber can sleep in the kernel instead of spinning.
 //!
-//! A peer built against another contract version uses another type name (`@v6` against `@v5`) and gets
+//! A peer built against another contract version uses another type name (`@v7` against `@v6`) and gets
 //! [`ServiceOpenError::ContractMismatch`] at open, whose text says so.
 
 use core::fmt::Debug;
@@ -169,19 +169,19 @@ impl_contract!(
     SensorSample,
     SENSOR_SERVICE,
     SENSOR_WAKE_SERVICE,
-    "arm::SensorSample@v5"
+    "arm::SensorSample@v6"
 );
 impl_contract!(
     StateEstimate,
     ESTIMATE_SERVICE,
     ESTIMATE_WAKE_SERVICE,
-    "arm::StateEstimate@v5"
+    "arm::StateEstimate@v6"
 );
 impl_contract!(
     TorqueCommand,
     COMMAND_SERVICE,
     COMMAND_WAKE_SERVICE,
-    "arm::TorqueCommand@v5"
+    "arm::TorqueCommand@v6"
 );
 
 /// Failure to open (or create) one of the contract's services.
@@ -196,7 +196,7 @@ pub enum ServiceOpenError {
     ContractMismatch {
         /// Service name.
         service: &'static str,
-        /// The type name this process expects, e.g. `arm::SensorSample@v5`.
+        /// The type name this process expects, e.g. `arm::SensorSample@v6`.
         expected: &'static str,
     },
     /// The service exists with a QoS this process does not accept, i.e. it was created by a
@@ -533,7 +533,7 @@ mod tests {
 
     /// What a peer built against the next contract version would send on `arm/sensor`.
     #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-    #[type_name("arm::SensorSample@v6")]
+    #[type_name("arm::SensorSample@v7")]
     #[repr(C)]
     struct SensorSampleNext {
         header: SampleHeader,
@@ -585,14 +585,14 @@ mod tests {
         let err = open_sample_service_named::<SensorSampleNext>(
             &node,
             SENSOR_SERVICE,
-            "arm::SensorSample@v6",
+            "arm::SensorSample@v7",
         )
         .map(|_| ())
         .unwrap_err();
         assert!(err.is_contract_mismatch(), "{err:?}");
         let text = err.to_string();
         assert!(text.contains("contract version"), "{text}");
-        assert!(text.contains("expected arm::SensorSample@v6"), "{text}");
+        assert!(text.contains("expected arm::SensorSample@v7"), "{text}");
         assert!(text.contains(SENSOR_SERVICE), "{text}");
     }
 
@@ -602,7 +602,7 @@ mod tests {
         let _next = open_sample_service_named::<SensorSampleNext>(
             &node,
             SENSOR_SERVICE,
-            "arm::SensorSample@v6",
+            "arm::SensorSample@v7",
         )
         .unwrap();
 
@@ -611,7 +611,7 @@ mod tests {
         let text = err.to_string();
         assert!(
             text.contains(
-                "peer speaks a different contract version (expected arm::SensorSample@v5)"
+                "peer speaks a different contract version (expected arm::SensorSample@v6)"
             ),
             "{text}"
         );
@@ -621,7 +621,7 @@ mod tests {
     fn same_size_type_with_another_version_name_is_still_refused() {
         // Only the type name differs: proves the check is on the name, not just the layout.
         #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-        #[type_name("arm::TorqueCommand@v6")]
+        #[type_name("arm::TorqueCommand@v7")]
         #[repr(C)]
         struct SameLayoutNext(TorqueCommand);
         assert_eq!(
@@ -634,7 +634,7 @@ mod tests {
         let err = open_sample_service_named::<SameLayoutNext>(
             &node,
             COMMAND_SERVICE,
-            "arm::TorqueCommand@v6",
+            "arm::TorqueCommand@v7",
         )
         .map(|_| ())
         .unwrap_err();

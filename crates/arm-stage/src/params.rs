@@ -861,6 +861,7 @@ impl<P: ParamSet> Thread<P> {
             applied_cycle: self.status.applied_cycle.load(Ordering::Relaxed),
             cycle: self.status.cycle.load(Ordering::Relaxed),
             declined_epoch: self.status.declined_epoch.load(Ordering::Relaxed),
+            nonce: req.nonce,
             ..ParamResponse::default()
         };
         if req.contract_version != CONTRACT_VERSION {
@@ -1170,6 +1171,9 @@ pub struct ParamClient {
     client: iceoryx2::port::client::Client<Ipc, ParamRequest, (), ParamResponse, ()>,
     wake: iceoryx2::port::notifier::Notifier<Ipc>,
     timeout: Duration,
+    /// The next request's [`ParamRequest::nonce`]: unique to this client (its pid and start
+    /// time in the high bits), counting per request.
+    nonce: AtomicU64,
 }
 
 impl std::fmt::Debug for ParamClient {
@@ -1208,21 +1212,27 @@ impl ParamClient {
             .notifier_builder()
             .create()
             .map_err(|e| ParamClientError::Setup(format!("arm/params/wake notifier: {e:?}")))?;
+        let started = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        let base = (u64::from(std::process::id()) << 40) ^ (started << 20);
         Ok(Self {
             _node: node,
             client,
             wake,
             timeout,
+            nonce: AtomicU64::new(base),
         })
     }
 
     /// Sends `req` and collects the stages' answers until both answered or the timeout
     /// passed (then what arrived). A `Get` is sent again while it reached fewer servers
     /// than there are stages: a server connects to a new client when it next polls.
-    fn collect(&self, req: ParamRequest) -> Result<Vec<Answer>, ParamClientError> {
+    fn collect(&self, mut req: ParamRequest) -> Result<Vec<Answer>, ParamClientError> {
         let deadline = Instant::now() + self.timeout;
         let mut answers: Vec<Answer> = Vec::new();
         loop {
+            req.nonce = self.nonce.fetch_add(1, Ordering::Relaxed);
             let pending = self
                 .client
                 .send_copy(req)
@@ -1233,6 +1243,10 @@ impl ParamClient {
             answers.clear();
             loop {
                 while let Ok(Some(resp)) = pending.receive() {
+                    if resp.nonce != req.nonce {
+                        // A late answer to another client's request (see the nonce's doc).
+                        continue;
+                    }
                     if let Some(a) = Answer::of(&resp) {
                         if !answers.iter().any(|b| b.role == a.role) {
                             answers.push(a);

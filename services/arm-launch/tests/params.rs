@@ -569,3 +569,59 @@ fn arm_param_without_a_running_loop_says_so() {
         "{err}"
     );
 }
+
+/// A client that gave up on a slow answer must not hand that answer to the next client: a
+/// stage's late reply to a timed-out `Prepare` (here a refusal that takes seconds to
+/// compute) arrived at the next `arm-param`'s request and refused a valid change with the
+/// other value's reason. Each request now carries a nonce its answer must echo.
+#[test]
+fn a_late_answer_to_a_client_that_gave_up_never_answers_the_next_one() {
+    let _turn = serial();
+    let dir = tmp("param-late");
+    let cfg = scenario_with(&dir, 20.0, &[]);
+    let out = dir.join("out");
+    let domain = "sys_param_late";
+    let mut run = launcher_in(
+        &bin_dir(),
+        &cfg,
+        &out,
+        &[
+            "--domain",
+            domain,
+            "--ndo",
+            "on",
+            "--no-plots",
+            "--no-preflight",
+            "--no-record",
+        ],
+    )
+    .stdout(Stdio::null())
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
+    let up = arm_testkit::poll_until(Duration::from_secs(30), || {
+        arm_param(domain, &["--timeout-s", "0.5", "get"])
+            .status
+            .success()
+    });
+    assert!(up, "the loop never answered");
+    // Out of the window: the refusal scans the gain window, which outlasts 0.2 s.
+    let gave_up = arm_param(domain, &["--timeout-s", "0.2", "set", "ndo.c", "1e308"]);
+    assert_eq!(gave_up.status.code(), Some(1), "{}", out_text(&gave_up));
+    let next = arm_param(domain, &["--timeout-s", "30", "set", "ndo.c", "30"]);
+    assert!(next.status.success(), "{}", out_text(&next));
+    assert!(
+        out_text(&next).contains("ndo.c = 30 (was 10)"),
+        "{}",
+        out_text(&next)
+    );
+    let _ = nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(run.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    );
+    let _ = run.wait();
+    let est = stage_summary(&out.join("ndo_on"), Role::Estimator);
+    let refused: Vec<&str> = est.param_refused.iter().map(|r| r.value.as_str()).collect();
+    assert_eq!(refused, ["1e308"], "{:?}", est.param_refused);
+    assert_eq!(est.param_changes.len(), 1, "{:?}", est.param_changes);
+}
