@@ -82,6 +82,9 @@ pub fn domain_keys(domain: &str) -> String {
 pub struct ParamQuery {
     /// [`REMOTE_VERSION`] of the sender.
     pub version: u32,
+    /// How long the bridge may wait for the loop's stages [ms]: less than the sender waits
+    /// for the reply, so that it hears the loop's answer, or that there was none.
+    pub timeout_ms: u32,
     /// What is asked.
     pub op: ParamOp,
 }

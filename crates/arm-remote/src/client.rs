@@ -156,8 +156,14 @@ impl RemoteParams {
     }
 
     fn ask(&self, op: ParamOp) -> Result<ParamReply, ParamClientError> {
+        // The bridge's share of the wait: the rest covers the network and the reply.
+        let for_loop = self
+            .timeout
+            .mul_f64(0.8)
+            .saturating_sub(Duration::from_millis(50));
         let query = ParamQuery {
             version: REMOTE_VERSION,
+            timeout_ms: u32::try_from(for_loop.as_millis()).unwrap_or(u32::MAX),
             op,
         };
         let payload =

@@ -216,7 +216,13 @@ fn read(p: &Path) -> String {
 
 /// `arm-param` in the remote namespace through the bridge, with `creds` (user, password
 /// file) if any.
-fn remote_param(net: &Net, domain: &str, creds: Option<(&str, &Path)>, args: &[&str]) -> Output {
+fn remote_param(
+    net: &Net,
+    domain: &str,
+    creds: Option<(&str, &Path)>,
+    timeout_s: &str,
+    args: &[&str],
+) -> Output {
     let mut c = Command::new("ip");
     c.args(net.exec()).arg(bin_dir().join("arm-param")).args([
         "--domain",
@@ -224,7 +230,7 @@ fn remote_param(net: &Net, domain: &str, creds: Option<(&str, &Path)>, args: &[&
         "--connect",
         &net.endpoint(),
         "--timeout-s",
-        "3",
+        timeout_s,
     ]);
     if let Some((user, pw)) = creds {
         c.args(["--user", user, "--password-file"]).arg(pw);
@@ -286,7 +292,7 @@ fn remote_arm_param_needs_credentials_and_a_command_user_and_then_acts_like_a_lo
         ("a telemetry-only user", Some(("viewer", &viewer))),
     ];
     for (what, creds) in attempts {
-        let o = remote_param(&net, domain, creds, &set);
+        let o = remote_param(&net, domain, creds, "3", &set);
         assert!(
             !o.status.success(),
             "{what}: a remote set went through: {}",
@@ -299,6 +305,7 @@ fn remote_arm_param_needs_credentials_and_a_command_user_and_then_acts_like_a_lo
         &net,
         domain,
         Some(("operator", &op)),
+        "20",
         &["set", "ndo.c", "1e308"],
     );
     assert_eq!(
@@ -307,7 +314,7 @@ fn remote_arm_param_needs_credentials_and_a_command_user_and_then_acts_like_a_lo
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    let o = remote_param(&net, domain, Some(("operator", &op)), &set);
+    let o = remote_param(&net, domain, Some(("operator", &op)), "20", &set);
     let said = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(
         o.status.success(),
@@ -320,7 +327,7 @@ fn remote_arm_param_needs_credentials_and_a_command_user_and_then_acts_like_a_lo
         .and_then(|r| r.split_whitespace().next())
         .and_then(|c| c.parse().ok())
         .unwrap_or_else(|| panic!("no cycle in {said:?}"));
-    let o = remote_param(&net, domain, Some(("operator", &op)), &["get"]);
+    let o = remote_param(&net, domain, Some(("operator", &op)), "20", &["get"]);
     assert!(
         String::from_utf8_lossy(&o.stdout).contains("ndo.c = 30"),
         "{o:?}"

@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use arm_bridge::outlet::{LiveOut, Outlet, ZenohOut};
-use arm_bridge::params::{answer, Verdict};
+use arm_bridge::params::{answer, loop_wait, Verdict};
 use arm_bridge::scene::Arm;
 use arm_bridge::BridgeStats;
 use arm_ipc::{
@@ -154,10 +154,6 @@ struct ParamCounts {
     refused: AtomicU64,
 }
 
-/// How long the bridge waits for the stages; below a remote tool's default timeout, so the
-/// tool hears the loop's answer (or that there was none) rather than its own timeout.
-const LOOP_ANSWER: Duration = Duration::from_secs(2);
-
 /// Serves `arm/<domain>/params` until `stop`: each query is decided by [`answer`] and, if
 /// sound, forwarded to the loop over its own `arm/params` service. A client is opened per
 /// request, as `arm-param` does: one opened before the stages' servers existed would not
@@ -177,7 +173,8 @@ fn serve_params(
         n += 1;
         let name = format!("{PARAM_NODE_PREFIX}-bridge-{}-{n}", std::process::id());
         let payload = q.payload().map(|p| p.to_bytes());
-        let (reply, verdict) = match ParamClient::open(&domain, &name, LOOP_ANSWER) {
+        let wait = loop_wait(payload.as_deref());
+        let (reply, verdict) = match ParamClient::open(&domain, &name, wait) {
             Ok(client) => answer(payload.as_deref(), commands, &client),
             Err(e) => (
                 shared_types::remote::ParamReply::Failed {

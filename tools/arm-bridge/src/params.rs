@@ -40,6 +40,15 @@ impl LoopParams for ParamClient {
     }
 }
 
+/// How long the bridge waits for the stages on behalf of a query with `payload`: what the
+/// query allows (`timeout_ms`), within [0.1 s, 60 s]; 2 s when it does not say.
+pub fn loop_wait(payload: Option<&[u8]>) -> std::time::Duration {
+    let asked = payload
+        .and_then(|p| serde_json::from_slice::<ParamQuery>(p).ok())
+        .map_or(2000, |q| q.timeout_ms);
+    std::time::Duration::from_millis(u64::from(asked.clamp(100, 60_000)))
+}
+
 /// What became of a request.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {
@@ -189,6 +198,7 @@ mod tests {
     fn q(op: ParamOp) -> Vec<u8> {
         serde_json::to_vec(&ParamQuery {
             version: REMOTE_VERSION,
+            timeout_ms: 1000,
             op,
         })
         .unwrap()
@@ -211,7 +221,7 @@ mod tests {
         assert!(matches!(r, ParamReply::Refused { ref reason, .. } if reason.contains("--access")));
         assert_eq!(answer(Some(b"{"), true, &seen).1, Verdict::RefusedByBridge);
         assert_eq!(answer(None, true, &seen).1, Verdict::RefusedByBridge);
-        let old = br#"{"version":0,"op":"get"}"#;
+        let old = br#"{"version":0,"timeout_ms":100,"op":"get"}"#;
         let (r, _) = answer(Some(old), true, &seen);
         assert!(
             matches!(r, ParamReply::Refused { ref reason, .. } if reason.contains("version 0"))
@@ -227,6 +237,25 @@ mod tests {
             Verdict::RefusedByBridge
         );
         assert!(seen.0.borrow().is_empty());
+    }
+
+    #[test]
+    fn the_bridge_waits_for_the_loop_within_what_the_query_allows() {
+        let wait = |ms: u32| {
+            loop_wait(Some(
+                &serde_json::to_vec(&ParamQuery {
+                    version: REMOTE_VERSION,
+                    timeout_ms: ms,
+                    op: ParamOp::Get,
+                })
+                .unwrap(),
+            ))
+        };
+        assert_eq!(wait(2500).as_millis(), 2500);
+        assert_eq!(wait(0).as_millis(), 100);
+        assert_eq!(wait(u32::MAX).as_millis(), 60_000);
+        assert_eq!(loop_wait(Some(b"junk")).as_millis(), 2000);
+        assert_eq!(loop_wait(None).as_millis(), 2000);
     }
 
     #[test]
