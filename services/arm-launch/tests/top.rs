@@ -259,3 +259,113 @@ fn keep_screen(dir: &Path) {
         std::fs::copy(dir.join("screen.txt"), to).unwrap();
     }
 }
+
+/// `arm-top --connect` from another network namespace (a second host, through a veth pair)
+/// shows the run as the local monitor does: the loop's bridge computes the window on the
+/// loop's machine and publishes it on zenoh.
+#[test]
+fn arm_top_connected_through_the_bridge_shows_the_same_screen_from_another_host() {
+    let _turn = serial();
+    let dir = tmp("top-connect");
+    let cfg = scenario_with(&dir, 8.0, &[]);
+    let out = dir.join("out");
+    let domain = "sys_top_connect";
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let net = format!("t{}", std::process::id() % 100_000);
+    let up = Command::new("bash")
+        .arg(root.join("scripts/remote-net.sh"))
+        .args(["up", "--name", &net, "--subnet", "13"])
+        .output()
+        .unwrap();
+    assert!(
+        up.status.success(),
+        "{}",
+        String::from_utf8_lossy(&up.stderr)
+    );
+    let down = || {
+        let _ = Command::new("bash")
+            .arg(root.join("scripts/remote-net.sh"))
+            .args(["down", "--name", &net])
+            .status();
+    };
+    let endpoint = "tcp/10.77.13.1:7447";
+    let quick = [
+        "--ndo",
+        "on",
+        "--no-plots",
+        "--no-preflight",
+        "--domain",
+        domain,
+        "--bridge",
+        "--bridge-arg=--no-foxglove",
+    ];
+    let listen = format!("--bridge-arg=--listen={endpoint}");
+    let mut args = quick.to_vec();
+    args.push(&listen);
+    let mut run = launcher_in(&bin_dir(), &cfg, &out, &args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let session = format!("armtopc{}", std::process::id());
+    let top = bin_dir().join("arm-top");
+    let cmd = format!(
+        "ip netns exec arm-remote-{net} {} --domain {domain} --connect {endpoint}",
+        top.display()
+    );
+    let st = tmux(&[
+        "new-session",
+        "-d",
+        "-s",
+        &session,
+        "-x",
+        "100",
+        "-y",
+        "32",
+        &cmd,
+    ]);
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let mut screen = String::new();
+    let steady = arm_testkit::poll_until(Duration::from_secs(60), || {
+        screen = pane(&session);
+        let flowing = CHANNELS.iter().all(|c| rate_row(&screen, c).is_some());
+        flowing && cpu(&screen, "arm-estimator").is_some()
+    });
+    tmux(&["send-keys", "-t", &session, "q"]);
+    let gone = arm_testkit::poll_until(Duration::from_secs(10), || {
+        !tmux(&["has-session", "-t", &session]).status.success()
+    });
+    if !gone {
+        tmux(&["kill-session", "-t", &session]);
+    }
+    let st = run.wait().unwrap();
+    down();
+    assert!(
+        steady,
+        "no samples on every channel and CPU on the remote screen:\n{screen}"
+    );
+    for c in CHANNELS {
+        let r = rate_row(&screen, c).unwrap();
+        assert_rate_is_what_the_samples_say(c, &r, &screen);
+        assert!(
+            r.rate_hz > 900.0 && r.rate_hz < 1100.0,
+            "{c}: {r:?}\n{screen}"
+        );
+    }
+    let via = format!("via {endpoint}");
+    for want in [
+        via.as_str(),
+        "driver: running",
+        "sensor → command",
+        "arm-estimator",
+        "arm-bridge",
+    ] {
+        assert!(screen.contains(want), "{want:?} missing in\n{screen}");
+    }
+    assert!(gone, "arm-top --connect did not exit on q");
+    assert!(st.success(), "the run went on to its end: {st}");
+}

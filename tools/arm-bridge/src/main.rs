@@ -347,7 +347,6 @@ fn pump(
     );
     let (mut window_start, mut last_new) = (Instant::now(), Instant::now());
     let mut logged = (0, 0);
-    let me = std::process::id() as i32;
     loop {
         let stopping = stop_requested();
         let mut got = 0u64;
@@ -377,7 +376,8 @@ fn pump(
             let peers: Vec<(String, i32)> = list_peers(node.config())
                 .unwrap_or_default()
                 .into_iter()
-                .filter(|p| p.state == PeerState::Alive && p.pid != me)
+                // The bridge's own CPU is part of what a remote viewer wants to see.
+                .filter(|p| p.state == PeerState::Alive)
                 .filter(|p| !p.name.starts_with(PARAM_NODE_PREFIX))
                 .map(|p| (p.name, p.pid))
                 .collect();

@@ -165,55 +165,69 @@ fn watch(
     }
 }
 
-/// `--connect`: the bridge's summaries, drawn as they arrive.
+/// `--connect`: the bridge's summaries, drawn as they arrive. Until the bridge answers (not
+/// started yet, restarted), the screen says so and the connection is tried again.
 fn remote(a: &Args) -> Result<()> {
+    let mut terminal = ratatui::try_init().context("opening the terminal")?;
+    let result = remote_screen(a, &mut terminal);
+    ratatui::restore();
+    result
+}
+
+fn remote_screen(a: &Args, terminal: &mut ratatui::DefaultTerminal) -> Result<()> {
     use shared_types::remote::{key, Leaf, REMOTE_VERSION};
     use zenoh::Wait;
     let endpoint = a.remote.connect.clone().unwrap_or_default();
-    let session = a.remote.open()?;
+    let t0 = Instant::now();
+    let waiting = Model::new().roll(1.0);
+    let header = |note: &str| Header {
+        domain: format!("{} via {endpoint}{note}", a.domain),
+        attached_s: t0.elapsed().as_secs_f64(),
+    };
+    let session = loop {
+        match a.remote.open() {
+            Ok(s) => break s,
+            Err(e) => {
+                let note = format!(" (no bridge yet: {e})");
+                terminal.draw(|f| draw(f, &header(&note), &waiting, &[]))?;
+                if stop_requested() || quit_key(Duration::from_millis(500))? {
+                    return Ok(());
+                }
+            }
+        }
+    };
     let sub = session
         .declare_subscriber(key(&a.domain, Leaf::Summary))
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to the summaries: {e}"))?;
-    let mut terminal = ratatui::try_init().context("opening the terminal")?;
-    let t0 = Instant::now();
     let mut last: Option<arm_top::summary::Summary> = None;
-    let waiting = Model::new().roll(1.0);
-    let result = (|| -> Result<()> {
-        loop {
-            let mut fresh = false;
-            while let Ok(Some(sample)) = sub.try_recv() {
-                let got: Result<arm_top::summary::Summary, _> =
-                    serde_json::from_slice(&sample.payload().to_bytes());
-                if let Ok(s) = got.as_ref() {
-                    if s.version != REMOTE_VERSION {
-                        anyhow::bail!(
-                            "the bridge speaks remote contract version {}, this arm-top \
-                             {REMOTE_VERSION}",
-                            s.version
-                        );
-                    }
+    loop {
+        let mut fresh = false;
+        while let Ok(Some(sample)) = sub.try_recv() {
+            let got: Result<arm_top::summary::Summary, _> =
+                serde_json::from_slice(&sample.payload().to_bytes());
+            if let Ok(s) = got.as_ref() {
+                if s.version != REMOTE_VERSION {
+                    anyhow::bail!(
+                        "the bridge speaks remote contract version {}, this arm-top \
+                         {REMOTE_VERSION}",
+                        s.version
+                    );
                 }
-                last = got.ok().or(last.take());
-                fresh = true;
             }
-            if fresh || last.is_none() {
-                let header = Header {
-                    domain: format!("{} via {endpoint}", a.domain),
-                    attached_s: t0.elapsed().as_secs_f64(),
-                };
-                let (snap, procs) = last
-                    .as_ref()
-                    .map_or((&waiting, &[][..]), |s| (&s.snapshot, &s.procs[..]));
-                terminal.draw(|f| draw(f, &header, snap, procs))?;
-            }
-            if stop_requested() || quit_key(Duration::from_millis(50))? {
-                return Ok(());
-            }
+            last = got.ok().or(last.take());
+            fresh = true;
         }
-    })();
-    ratatui::restore();
-    result
+        if fresh || last.is_none() {
+            let (snap, procs) = last
+                .as_ref()
+                .map_or((&waiting, &[][..]), |s| (&s.snapshot, &s.procs[..]));
+            terminal.draw(|f| draw(f, &header(""), snap, procs))?;
+        }
+        if stop_requested() || quit_key(Duration::from_millis(50))? {
+            return Ok(());
+        }
+    }
 }
 
 /// Whether `q`, Esc or Ctrl-C was pressed within `wait`.
