@@ -110,14 +110,15 @@ fn launch(cfg: &Path, out: &Path, domain: &str, bridge: &[String]) -> Command {
     c
 }
 
-/// The lines a listener wrote: (receipt ns, message).
-fn listened(path: &Path) -> Vec<(u64, serde_json::Value)> {
+/// The lines a listener wrote on `key`: (receipt ns, message).
+fn listened(path: &Path, key: &str) -> Vec<(u64, serde_json::Value)> {
     std::fs::read_to_string(path)
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
         .lines()
-        .map(|l| {
-            let (rx, body) = l.split_once(' ').unwrap();
-            (rx.parse().unwrap(), serde_json::from_str(body).unwrap())
+        .filter_map(|l| {
+            let mut f = l.splitn(3, ' ');
+            let (rx, k, body) = (f.next()?, f.next()?, f.next()?);
+            (k == key).then(|| (rx.parse().unwrap(), serde_json::from_str(body).unwrap()))
         })
         .collect()
 }
@@ -173,7 +174,7 @@ fn a_zenoh_client_on_another_host_gets_the_sensor_at_the_rate_with_run_csv_value
     );
     let st = listener.wait_for(Duration::from_secs(30));
     assert!(st.success(), "{}", read(&dir.join("listener.err")));
-    let got = listened(&heard);
+    let got = listened(&heard, &format!("arm/{domain}/sensor"));
     let csv: HashMap<u64, HashMap<String, f64>> = csv_rows(&out.join("ndo_on/run.csv"))
         .into_iter()
         .map(|r| (r["seq"] as u64, r))

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """A zenoh client that is not ours (eclipse-zenoh, the project's Python package): subscribes
-to a bridge's key and writes every sample as one line, `<CLOCK_MONOTONIC ns at receipt>
-<payload>`, the payload as received. The test suite compares the lines with run.csv; the
+to a bridge's key (or key expression, `arm/arm/**`) and writes every sample as one line,
+`<CLOCK_MONOTONIC ns at receipt> <key> <payload>`, the payload as received. The test suite compares the lines with run.csv; the
 bridge benchmark computes latency (receipt minus the sample's own t_publish_ns, the same
 monotonic clock: network namespaces share it) and loss (gaps in seq).
 
@@ -60,7 +60,7 @@ def main():
         rx = time.monotonic_ns()
         body = sample.payload.to_bytes().decode()
         with lock:
-            lines.append(f"{rx} {body}\n")
+            lines.append(f"{rx} {sample.key_expr} {body}\n")
             last[0] = time.monotonic()
 
     sub = session.declare_subscriber(a.key, on_sample)
