@@ -17,7 +17,7 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh >&2
 cargo build --release --quiet -p arm-launch -p arm-driver-sim -p arm-estimator -p arm-controller \
     -p arm-driver-udp -p arm-robot-emu -p arm-record -p arm-top -p arm-param \
-    -p arm-driver-ethercat -p arm-ecat-emu
+    -p arm-driver-ethercat -p arm-ecat-emu -p arm-bridge
 # Where cargo put the build: a CARGO_TARGET_DIR shared with other checkouts, or ./target.
 bin="${CARGO_TARGET_DIR:-target}/release"
 

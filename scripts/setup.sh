@@ -59,7 +59,7 @@ elif [[ -d "$clients/node_modules/@foxglove/ws-protocol" ]]; then
     log "node clients: already installed"
 else
     log "installing the node clients (npm ci in tools/arm-bridge/clients)"
-    npm ci --prefix "$clients" --no-audit --no-fund --loglevel=error
+    npm ci --prefix "$clients" --omit=dev --no-audit --no-fund --loglevel=error
 fi
 
 if ((${#missing[@]} == 0)); then

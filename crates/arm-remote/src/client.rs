@@ -221,3 +221,62 @@ pub fn listing_of(a: &Answer) -> StageListing {
         applied_cycle: a.applied_cycle,
     }
 }
+
+/// The loop's live parameters as a tool reaches them: on this machine over `arm/params`, or
+/// through a bridge with `--connect` (what `arm-param` and `arm-move` use).
+pub enum Params {
+    /// This machine's shared memory.
+    Local(Box<arm_stage::params::ParamClient>),
+    /// A bridge.
+    Remote(RemoteParams),
+}
+
+impl Params {
+    /// Through `remote` if it names a bridge, else locally as node `node_name`.
+    pub fn open(
+        remote: &Remote,
+        domain: &str,
+        node_name: &str,
+        timeout: Duration,
+    ) -> Result<Self, ParamClientError> {
+        if remote.connect.is_some() {
+            return RemoteParams::open(remote, domain, timeout).map(Self::Remote);
+        }
+        arm_stage::params::ParamClient::open(domain, node_name, timeout)
+            .map(|c| Self::Local(Box::new(c)))
+    }
+
+    /// Both stages' listings, estimator first.
+    pub fn get(&self) -> Result<Vec<StageListing>, ParamClientError> {
+        match self {
+            Self::Local(c) => Ok(c.get()?.iter().map(listing_of).collect()),
+            Self::Remote(c) => c.get(),
+        }
+    }
+
+    /// `name = value` from `at_cycle` (none: the next cycle).
+    pub fn set(
+        &self,
+        name: &str,
+        value: &str,
+        at_cycle: Option<u64>,
+    ) -> Result<SetOutcome, ParamClientError> {
+        match self {
+            Self::Local(c) => c.set(name, value, at_cycle),
+            Self::Remote(c) => c.set(name, value, at_cycle, false),
+        }
+    }
+
+    /// `name = value` at `at_cycle` only, both stages planning it alike (a goal).
+    pub fn set_exact(
+        &self,
+        name: &str,
+        value: &str,
+        at_cycle: u64,
+    ) -> Result<SetOutcome, ParamClientError> {
+        match self {
+            Self::Local(c) => c.set_exact(name, value, at_cycle),
+            Self::Remote(c) => c.set(name, value, Some(at_cycle), true),
+        }
+    }
+}

@@ -328,6 +328,29 @@ fn remote_arm_param_needs_credentials_and_a_command_user_and_then_acts_like_a_lo
         .and_then(|r| r.split_whitespace().next())
         .and_then(|c| c.parse().ok())
         .unwrap_or_else(|| panic!("no cycle in {said:?}"));
+    // Goals take the same way (arm-move --connect); this scenario has no [motion], and the
+    // stages' refusal comes back through the bridge.
+    let o = Command::new("ip")
+        .args(net.exec())
+        .arg(bin_dir().join("arm-move"))
+        .args([
+            "--domain",
+            domain,
+            "--connect",
+            &net.endpoint(),
+            "--user",
+            "operator",
+        ])
+        .arg("--password-file")
+        .arg(&op)
+        .args(["to", "0.2,0.1"])
+        .output()
+        .unwrap();
+    let why = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.code() == Some(2) && why.contains("has no motion"),
+        "{o:?}"
+    );
     let o = remote_param(&net, domain, Some(("operator", &op)), "20", &["get"]);
     assert!(
         String::from_utf8_lossy(&o.stdout).contains("ndo.c = 30"),

@@ -310,6 +310,27 @@ fn run(a: &Args, refusals: &Arc<Refusals>) -> Result<()> {
     result
 }
 
+/// Subscribers of the loop's parameter changes and goal events.
+#[allow(clippy::type_complexity)]
+fn event_subscribers(
+    node: &iceoryx2::node::Node<Ipc>,
+) -> Result<(
+    Subscriber<Ipc, shared_types::params::ParamChange, ()>,
+    Subscriber<Ipc, shared_types::motion::MotionEvent, ()>,
+)> {
+    let changes = open_param_changes_service(node)
+        .context("opening arm/params/changes")?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("subscribing to arm/params/changes: {e:?}"))?;
+    let motion = open_motion_service(node)
+        .context("opening arm/motion")?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("subscribing to arm/motion: {e:?}"))?;
+    Ok((changes, motion))
+}
+
 /// The onlooker's loop: drains the loop's queues into the outlet until the run ends.
 fn pump(
     a: &Args,
@@ -324,16 +345,7 @@ fn pump(
     let sensor = subscriber::<SensorSample>(&node, s)?;
     let estimate = subscriber::<StateEstimate>(&node, e)?;
     let command = subscriber::<TorqueCommand>(&node, c)?;
-    let changes = open_param_changes_service(&node)
-        .context("opening arm/params/changes")?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscribing to arm/params/changes: {e:?}"))?;
-    let motion = open_motion_service(&node)
-        .context("opening arm/motion")?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscribing to arm/motion: {e:?}"))?;
+    let (changes, motion) = event_subscribers(&node)?;
     if let Some(r) = &a.ready_file {
         std::fs::write(r, b"").with_context(|| format!("writing {}", r.display()))?;
     }
@@ -373,27 +385,18 @@ fn pump(
         if window_start.elapsed() >= Duration::from_secs(1) {
             let dt = window_start.elapsed().as_secs_f64();
             window_start = Instant::now();
-            let peers: Vec<(String, i32)> = list_peers(node.config())
-                .unwrap_or_default()
-                .into_iter()
-                // The bridge's own CPU is part of what a remote viewer wants to see.
-                .filter(|p| p.state == PeerState::Alive)
-                .filter(|p| !p.name.starts_with(PARAM_NODE_PREFIX))
-                .map(|p| (p.name, p.pid))
-                .collect();
-            let summary = Summary {
-                version: REMOTE_VERSION,
-                domain: a.domain.clone(),
-                attached_s: t0.elapsed().as_secs_f64(),
-                snapshot: model.roll(dt),
-                procs: cpu.read(&peers, dt),
-                refused: Refused {
-                    denied_messages: refusals.denied(),
-                    sessions: refusals.sessions(),
-                    requests: counts.refused.load(Ordering::Relaxed),
-                },
+            let refused = Refused {
+                denied_messages: refusals.denied(),
+                sessions: refusals.sessions(),
+                requests: counts.refused.load(Ordering::Relaxed),
             };
-            out.summary(&summary);
+            let window = Window {
+                node: &node,
+                domain: &a.domain,
+                attached_s: t0.elapsed().as_secs_f64(),
+                dt,
+            };
+            out.summary(&window.summary(&mut model, &mut cpu, refused));
             let now = (refusals.denied(), refusals.sessions());
             if now != logged {
                 warn!(
@@ -422,12 +425,46 @@ fn pump(
         cpu_pct: meter.finish(0, 0).cpu_pct,
         run_s: t0.elapsed().as_secs_f64(),
     };
+    write_stats(a, &stats)
+}
+
+fn write_stats(a: &Args, stats: &BridgeStats) -> Result<()> {
     info!(?stats, "bridge stopped");
     if let Some(p) = &a.stats {
-        std::fs::write(p, serde_json::to_vec_pretty(&stats)?)
+        std::fs::write(p, serde_json::to_vec_pretty(stats)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
+}
+
+/// One summary window of the domain.
+struct Window<'a> {
+    node: &'a iceoryx2::node::Node<Ipc>,
+    domain: &'a str,
+    attached_s: f64,
+    dt: f64,
+}
+
+impl Window<'_> {
+    /// What `arm-top` would show for the window, with the domain's processes' CPU.
+    fn summary(&self, model: &mut Model, cpu: &mut CpuReader, refused: Refused) -> Summary {
+        let peers: Vec<(String, i32)> = list_peers(self.node.config())
+            .unwrap_or_default()
+            .into_iter()
+            // The bridge's own CPU is part of what a remote viewer wants to see.
+            .filter(|p| p.state == PeerState::Alive)
+            .filter(|p| !p.name.starts_with(PARAM_NODE_PREFIX))
+            .map(|p| (p.name, p.pid))
+            .collect();
+        Summary {
+            version: REMOTE_VERSION,
+            domain: self.domain.to_owned(),
+            attached_s: self.attached_s,
+            snapshot: model.roll(self.dt),
+            procs: cpu.read(&peers, self.dt),
+            refused,
+        }
+    }
 }
 
 /// Receives every queued sample of `sub` into `put`; how many there were.

@@ -282,7 +282,7 @@ impl Outlet {
 
     /// A live parameter change that took effect (never decimated).
     pub fn param_change(&mut self, c: &ParamChange) {
-        self.send(Leaf::Events, &EventMsg::param_change(c));
+        self.send(Leaf::Events, &arm_record::events::param_change(c));
     }
 
     /// A goal event (never decimated).

@@ -15,6 +15,10 @@
 //! cycle, continuing position, velocity and acceleration. What happens to goals is announced
 //! on `arm/motion` (and recorded in `run.mcap`); `status` shows the last of it. Exit code 1:
 //! the loop did not answer.
+//!
+//! `--connect tcp/HOST:7447 --user NAME --password-file FILE` gives goals from another machine
+//! through the loop's `arm-bridge` (a user its access file lists under `command`); `status`
+//! then shows the goals and the loop's time, and the events are on `arm-top --connect`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -23,11 +27,13 @@ use std::time::{Duration, Instant};
 use arm_control::goal::{GoalSpec, Waypoint, GOAL_PARAM};
 use arm_control::motion::live::CYCLE_TAG;
 use arm_ipc::parse_domain;
-use arm_stage::params::{Answer, ParamClient, ParamClientError, PARAM_NODE_PREFIX};
+use arm_remote::client::{Params, Remote};
+use arm_stage::params::{ParamClientError, PARAM_NODE_PREFIX};
 use clap::{Parser, Subcommand};
 use serde::Deserialize;
 use shared_types::motion::{open_motion_service, MotionEventKind, NONE};
 use shared_types::params::{text, PARAM_VALUE_LEN};
+use shared_types::remote::StageListing;
 
 /// Gives a running arm control loop goals.
 #[derive(Debug, Parser)]
@@ -39,6 +45,8 @@ struct Args {
     /// How long to wait for the stages' answers [s].
     #[arg(long, default_value_t = 5.0)]
     timeout_s: f64,
+    #[command(flatten)]
+    remote: Remote,
     #[command(subcommand)]
     command: Command,
 }
@@ -143,7 +151,7 @@ fn run(a: &Args) -> Result<(), Failure> {
             value.len()
         )));
     }
-    let client = ParamClient::open(&a.domain, &node_name(), timeout(a))?;
+    let client = Params::open(&a.remote, &a.domain, &node_name(), timeout(a))?;
     let (cycle_s, now) = loop_time(&client.get()?)?;
     let at = match start.at_s {
         Some(t) if t.is_finite() && t >= 0.0 => (t / cycle_s).ceil() as u64,
@@ -213,7 +221,7 @@ fn path(file: &PathBuf) -> Result<GoalSpec, Failure> {
 }
 
 /// The loop's cycle period (from the listing) and its latest cycle.
-fn loop_time(answers: &[Answer]) -> Result<(f64, u64), Failure> {
+fn loop_time(answers: &[StageListing]) -> Result<(f64, u64), Failure> {
     let cycle_s = answers
         .iter()
         .find_map(|a| {
@@ -234,7 +242,7 @@ fn loop_time(answers: &[Answer]) -> Result<(f64, u64), Failure> {
 
 /// `status`: the motion lines of the listing, the loop's time, the last events.
 fn status(a: &Args) -> Result<(), Failure> {
-    let client = ParamClient::open(&a.domain, &node_name(), timeout(a))?;
+    let client = Params::open(&a.remote, &a.domain, &node_name(), timeout(a))?;
     let answers = client.get()?;
     let (cycle_s, now) = loop_time(&answers)?;
     println!("loop at cycle {now} (t = {:.3} s)", now as f64 * cycle_s);
@@ -253,6 +261,10 @@ fn status(a: &Args) -> Result<(), Failure> {
             1.0
         };
         println!("last goal: {:.0} % of its reference", 100.0 * progress);
+    }
+    if a.remote.connect.is_some() {
+        println!("goal events: arm-top --connect shows them live (arm/<domain>/motion)");
+        return Ok(());
     }
     let events = recent_events(&a.domain).map_err(|e| Failure(1, e))?;
     if events.is_empty() {

@@ -30,10 +30,9 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use arm_ipc::parse_domain;
-use arm_remote::client::{listing_of, Remote, RemoteParams};
-use arm_stage::params::{ParamClient, ParamClientError, SetOutcome};
+use arm_remote::client::{Params, Remote};
+use arm_stage::params::ParamClientError;
 use clap::{Parser, Subcommand};
-use shared_types::remote::StageListing;
 
 /// Reads and changes the live parameters of a running arm control loop.
 #[derive(Debug, Parser)]
@@ -69,42 +68,6 @@ enum Command {
     },
 }
 
-/// The loop's parameters: on this machine, or through a bridge.
-enum Client {
-    Local(Box<ParamClient>),
-    Remote(RemoteParams),
-}
-
-impl Client {
-    fn open(a: &Args) -> Result<Self, ParamClientError> {
-        let timeout = Duration::from_secs_f64(a.timeout_s);
-        if a.remote.connect.is_some() {
-            return RemoteParams::open(&a.remote, &a.domain, timeout).map(Self::Remote);
-        }
-        let name = format!("arm-param-{}", std::process::id());
-        ParamClient::open(&a.domain, &name, timeout).map(|c| Self::Local(Box::new(c)))
-    }
-
-    fn get(&self) -> Result<Vec<StageListing>, ParamClientError> {
-        match self {
-            Self::Local(c) => Ok(c.get()?.iter().map(listing_of).collect()),
-            Self::Remote(c) => c.get(),
-        }
-    }
-
-    fn set(
-        &self,
-        name: &str,
-        value: &str,
-        at_cycle: Option<u64>,
-    ) -> Result<SetOutcome, ParamClientError> {
-        match self {
-            Self::Local(c) => c.set(name, value, at_cycle),
-            Self::Remote(c) => c.set(name, value, at_cycle, false),
-        }
-    }
-}
-
 fn main() -> ExitCode {
     let a = Args::parse();
     if !(a.timeout_s.is_finite() && a.timeout_s > 0.0 && a.timeout_s <= 600.0) {
@@ -112,7 +75,13 @@ fn main() -> ExitCode {
         return ExitCode::from(2);
     }
     let run = || -> Result<(), ParamClientError> {
-        let client = Client::open(&a)?;
+        let name = format!("arm-param-{}", std::process::id());
+        let client = Params::open(
+            &a.remote,
+            &a.domain,
+            &name,
+            Duration::from_secs_f64(a.timeout_s),
+        )?;
         match &a.command {
             Command::Get => {
                 let answers = client.get()?;

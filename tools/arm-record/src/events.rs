@@ -125,6 +125,20 @@ impl Gaps {
     }
 }
 
+/// The `param_change` event of a live parameter change, at the cycle it took effect.
+pub fn param_change(c: &shared_types::params::ParamChange) -> EventMsg {
+    use shared_types::params::text;
+    let (name, value, previous) = (text(&c.name), text(&c.value), text(&c.previous));
+    event(
+        c.header.seq,
+        PARAM_CHANGE,
+        format!(
+            "{name} = {value} (was {previous}) from cycle {}, parameter epoch {}",
+            c.header.seq, c.header.param_epoch
+        ),
+    )
+}
+
 fn event(cycle: u64, kind: &str, detail: String) -> EventMsg {
     EventMsg {
         cycle,

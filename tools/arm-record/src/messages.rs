@@ -206,22 +206,6 @@ pub struct EventMsg {
     pub detail: String,
 }
 
-impl EventMsg {
-    /// The `param_change` event of a live parameter change, at the cycle it took effect.
-    pub fn param_change(c: &shared_types::params::ParamChange) -> Self {
-        use shared_types::params::text;
-        let (name, value, previous) = (text(&c.name), text(&c.value), text(&c.previous));
-        Self {
-            cycle: c.header.seq,
-            kind: crate::events::PARAM_CHANGE.to_owned(),
-            detail: format!(
-                "{name} = {value} (was {previous}) from cycle {}, parameter epoch {}",
-                c.header.seq, c.header.param_epoch
-            ),
-        }
-    }
-}
-
 /// A goal event, on `/arm/motion` (see `shared_types::motion`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[schemars(rename = "arm.MotionEvent", deny_unknown_fields)]

@@ -256,7 +256,7 @@ impl<W: Write + Seek> Recorder<W> {
     /// Records a live parameter change as a `param_change` event at the cycle it took
     /// effect.
     pub fn param_change(&mut self, c: &ParamChange) -> Result<(), RecordError> {
-        let e = EventMsg::param_change(c);
+        let e = events::param_change(c);
         self.put(self.event_channel, e.cycle, c.sim_time_s, 0, &e)?;
         self.counts.events += 1;
         self.counts.param_changes += 1;

@@ -12,7 +12,7 @@ use arm_schema::{DriverSummary, Role, StageSummary};
 pub use arm_testkit::serial;
 
 /// The services every test here runs.
-const SERVICES: [&str; 7] = [
+const SERVICES: [&str; 8] = [
     "arm-driver-sim",
     "arm-estimator",
     "arm-controller",
@@ -20,6 +20,7 @@ const SERVICES: [&str; 7] = [
     "arm-top",
     "arm-param",
     "arm-bridge",
+    "arm-move",
 ];
 
 /// Folder of the service binaries (built if missing; `scripts/test.sh` builds them first).
