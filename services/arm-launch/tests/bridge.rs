@@ -141,6 +141,7 @@ fn a_zenoh_client_on_another_host_gets_the_sensor_at_the_rate_with_run_csv_value
     let out = dir.join("out");
     let domain = "sys_bridge_zenoh";
     let heard = dir.join("sensor.lines");
+    let alive = dir.join("alive.txt");
     let mut py: Vec<String> = net.exec();
     py.extend(
         [
@@ -156,6 +157,10 @@ fn a_zenoh_client_on_another_host_gets_the_sensor_at_the_rate_with_run_csv_value
             "2",
             "--max-s",
             "90",
+            "--alive",
+            &format!("arm/{domain}/bridge"),
+            "--alive-out",
+            alive.to_str().unwrap(),
         ]
         .map(String::from),
     );
@@ -209,6 +214,8 @@ fn a_zenoh_client_on_another_host_gets_the_sensor_at_the_rate_with_run_csv_value
         stats["forwarded"]["decimated"].as_u64().unwrap() > 0,
         "{stats}"
     );
+    // The bridge's liveliness token, as another host's zenoh sees it.
+    assert_eq!(read(&alive).trim(), format!("arm/{domain}/bridge"));
 }
 
 fn read(p: &Path) -> String {

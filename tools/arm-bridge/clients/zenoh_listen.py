@@ -7,8 +7,10 @@ monotonic clock: network namespaces share it) and loss (gaps in seq).
 
 Usage: zenoh_listen.py --connect tcp/10.77.0.1:7447 --key arm/arm/sensor --out FILE
                        [--user U --password-file F] [--idle-s 2] [--max-s 120]
+                       [--alive KEY --alive-out FILE]
 Prints "subscribed" once the subscriber is declared. Connecting is retried until the bridge
-answers (or --max-s passes); it stops --idle-s after the last sample.
+answers (or --max-s passes); it stops --idle-s after the last sample. With --alive, it asks
+zenoh's liveliness for KEY once connected and writes the live tokens' keys to --alive-out.
 """
 import argparse
 import json
@@ -41,6 +43,8 @@ def main():
     p.add_argument("--password-file")
     p.add_argument("--idle-s", type=float, default=2.0)
     p.add_argument("--max-s", type=float, default=120.0)
+    p.add_argument("--alive")
+    p.add_argument("--alive-out")
     a = p.parse_args()
     t0 = time.monotonic()
     session = None
@@ -65,6 +69,10 @@ def main():
 
     sub = session.declare_subscriber(a.key, on_sample)
     print("subscribed", flush=True)
+    if a.alive:
+        alive = [str(r.ok.key_expr) for r in session.liveliness().get(a.alive) if r.ok]
+        with open(a.alive_out, "w") as f:
+            f.writelines(k + "\n" for k in alive)
     while True:
         time.sleep(0.05)
         now = time.monotonic()
