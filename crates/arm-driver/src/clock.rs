@@ -49,6 +49,8 @@ pub struct TickClock {
     pub stall_total_ns: u64,
     /// The tick timer; `None` where the kernel offers none (the loop then sleeps).
     timer: Option<TickTimer>,
+    /// Anchored on a grid other drivers share ([`start_on_grid`](Self::start_on_grid)).
+    on_grid: bool,
 }
 
 impl TickClock {
@@ -64,6 +66,7 @@ impl TickClock {
             stalls: 0,
             stall_total_ns: 0,
             timer: TickTimer::new(),
+            on_grid: false,
         }
     }
 
@@ -86,6 +89,37 @@ impl TickClock {
     /// like lockstep), so start-up page faults are not deadline misses.
     pub fn start_at(&mut self, t0: Instant) {
         self.start = t0;
+    }
+
+    /// Anchors the schedule on a grid other drivers share, tick k due at
+    /// `epoch_ns + k · period` (`CLOCK_MONOTONIC`), instead of at tick 0's end: every driver
+    /// given the same grid ticks at the same instants. Called after tick 0; if that ended after
+    /// tick 1 was due, the ticks go to the grid's next instants, numbered that many periods
+    /// behind it, and that count is returned (0: on the grid).
+    pub fn start_on_grid(&mut self, epoch_ns: u64) -> u64 {
+        let now = arm_ipc::monotonic_ns();
+        let late = match now.checked_sub(epoch_ns) {
+            // Tick 1 is due at epoch + period: late when that has passed.
+            Some(past) if past >= self.period_ns => past / self.period_ns,
+            _ => 0,
+        };
+        let at = epoch_ns.saturating_add(late.saturating_mul(self.period_ns));
+        self.start_at(arm_ipc::instant_at_monotonic(at));
+        self.on_grid = true;
+        late
+    }
+
+    /// Where tick `k` is scheduled against grid instant `k + late` of
+    /// [`start_on_grid`](Self::start_on_grid) [ns] (host stalls excused and overruns move it).
+    pub fn grid_offset_ns(&self, epoch_ns: u64, late: u64, k: u64) -> i64 {
+        let due = u128::from(epoch_ns) + u128::from(self.period_ns) * u128::from(late + k);
+        (i128::from(arm_ipc::monotonic_at_instant(self.at(k))) - due as i128) as i64
+    }
+
+    /// Whether the schedule is on a shared grid: then it is never moved by excused stalls
+    /// (see the driver loop) and an overrun skips to the grid's next instant.
+    pub fn on_grid(&self) -> bool {
+        self.on_grid
     }
 
     /// Moves the schedule by `stolen`, host time the simulated arm did not live through (and
@@ -132,7 +166,14 @@ impl TickClock {
     /// there and an overrun counted).
     pub fn next_after(&mut self, k: u64, now: Instant) -> Instant {
         let next = self.at(k + 1);
-        if now > next + self.period {
+        if now > next + self.period && self.on_grid {
+            // On a shared grid the schedule skips to the grid's latest instant instead, so
+            // that its phase against the other arms holds.
+            self.overruns += 1;
+            let behind = ((now - next).as_nanos() / u128::from(self.period_ns.max(1))) as u64;
+            self.start += periods(self.period_ns, behind);
+            self.at(k + 1)
+        } else if now > next + self.period {
             self.overruns += 1;
             self.start = now
                 .checked_sub(periods(self.period_ns, k + 1))
@@ -223,6 +264,42 @@ mod tests {
         TickClock::spin_until(c.sleep_to_spin(1));
         assert!(Instant::now() >= c.at(2));
         assert_eq!(armed(&c), Some(c.wake_after(2)));
+    }
+
+    #[test]
+    fn drivers_on_one_grid_tick_at_its_instants_and_a_late_start_skips_to_the_next() {
+        let p = Duration::from_millis(1);
+        let now = arm_ipc::monotonic_ns();
+        // Due in the future: tick k at epoch + k periods, on the grid.
+        let epoch = now + 20_000_000;
+        let mut c = TickClock::new(p, Duration::ZERO);
+        assert_eq!(c.start_on_grid(epoch), 0);
+        let at3 = arm_ipc::monotonic_at_instant(c.at(3));
+        assert!(
+            at3.abs_diff(epoch + 3_000_000) < 100_000,
+            "{at3} vs {}",
+            epoch + 3_000_000
+        );
+        assert!(c.grid_offset_ns(epoch, 0, 3).abs() < 100_000);
+        // An excused stall moves this driver off the grid by as much.
+        c.excuse(Duration::from_micros(250));
+        let off = c.grid_offset_ns(epoch, 0, 3);
+        assert!((off - 250_000).abs() < 100_000, "{off}");
+        // Tick 1 was due 5.5 periods ago: the ticks take the next instants, 5 periods behind
+        // the grid's numbering, still on its phase.
+        let epoch = arm_ipc::monotonic_ns() - 6_500_000;
+        let mut c = TickClock::new(p, Duration::ZERO);
+        assert_eq!(c.start_on_grid(epoch), 6);
+        assert!(c.grid_offset_ns(epoch, 6, 1).abs() < 100_000);
+        assert!(c.at(1) > Instant::now());
+        // Descheduled 3.4 periods past tick 2: tick 2 goes to the grid's instant before now,
+        // whole periods later, and the grid's phase holds.
+        let now = c.at(2) + Duration::from_micros(3400);
+        let next = c.next_after(1, now);
+        assert_eq!(next, c.at(2));
+        assert!(next <= now && now - next < p, "{:?}", now - next);
+        assert_eq!(c.grid_offset_ns(epoch, 6, 2).rem_euclid(1_000_000) / 1000 % 1000, 0);
+        assert_eq!(c.overruns, 1);
     }
 
     #[test]

@@ -56,6 +56,14 @@ pub struct DriverArgs {
     /// estimator a wasted wake-up per tick (and loses nothing).
     #[arg(long)]
     pub wake_ahead: bool,
+    /// Host clock, real time: tick k at `NS + k · period` on `CLOCK_MONOTONIC` instead of a
+    /// period after tick 0's end, so that drivers given grids of one epoch (a launch of
+    /// several arms; their phases folded in) tick at instants known to each other. If tick 0
+    /// ends after tick 1 was due, the ticks go to the grid's next instants; the summary's
+    /// `tick_grid` says by how many periods, and how far the schedule was off the grid at the
+    /// end.
+    #[arg(long, value_name = "NS")]
+    pub epoch_ns: Option<u64>,
     /// Test hook: stamp samples with this contract version to exercise the peers' refusal.
     #[arg(long, hide = true)]
     pub contract_version_for_test: Option<u32>,
@@ -157,6 +165,7 @@ fn setup(driver: &impl Driver, config: &DriverConfig, args: &DriverArgs) -> Setu
             driver.arm_time(),
         ),
         wake_ahead: args.wake_ahead,
+        epoch_ns: args.epoch_ns,
         alloc_per_tick_for_test: args.common.alloc_per_cycle_for_test,
     }
 }
@@ -268,6 +277,7 @@ fn close<D: Driver>(
         has_truth: lp.reading.has_truth,
         torque_step_nm: g.driver.torque_step_nm(),
         torque_peak_nm: g.driver.torque_peak_nm(),
+        tick_grid: lp.tick_grid(g.cycles),
     }
     .summary())
 }

@@ -38,6 +38,10 @@ pub struct Latencies {
     pub hops: [LatencyRecorder; 4],
     /// How late each tick started (after the host schedule, or the estimated hardware tick).
     pub tick_late: LatencyRecorder,
+    /// Real time: tick 0 was answered. Its hops are not in the histograms: tick 0 waits
+    /// for the stages' first step (like lockstep, no deadline), so its latency is the
+    /// start-up's, not the loop's.
+    pub first_tick: bool,
 }
 
 impl Latencies {
@@ -51,12 +55,13 @@ impl Latencies {
                 LatencyRecorder::new()?,
             ],
             tick_late: LatencyRecorder::new()?,
+            first_tick: false,
         })
     }
 
     /// Ticks with an answer in time.
     fn answered(&self) -> u64 {
-        self.hops[3].count()
+        self.hops[3].count() + u64::from(self.first_tick)
     }
 }
 
@@ -79,6 +84,7 @@ pub struct Record<'a> {
     pub has_truth: bool,
     pub torque_step_nm: Vec<f64>,
     pub torque_peak_nm: Vec<f64>,
+    pub tick_grid: Option<arm_schema::TickGrid>,
 }
 
 impl Record<'_> {
@@ -124,6 +130,7 @@ impl Record<'_> {
             has_truth: self.has_truth,
             torque_step_nm: self.torque_step_nm,
             torque_peak_nm: self.torque_peak_nm,
+            tick_grid: self.tick_grid,
             stop_reason: self.stop_reason,
         }
     }

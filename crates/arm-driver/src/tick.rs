@@ -34,6 +34,10 @@ use crate::{ArmTime, Clock, Driver, DriverError, SensorReading};
 /// did not run the process (wake-up latency on this machine class is far below this).
 const HOST_STALL_SLACK: Duration = Duration::from_micros(300);
 
+/// On a shared tick grid, how long before the grid's start tick 0 runs \[ns\]: time for
+/// the stages' first step (cold caches, first page touches), less than their peer timeout.
+const GRID_TICK0_LEAD_NS: u64 = 250_000_000;
+
 /// How the loop ended.
 pub struct End {
     /// Why.
@@ -81,6 +85,8 @@ pub struct Setup {
     /// Ring the estimator's doorbell when the spin to the next tick starts
     /// (`DriverArgs::wake_ahead`).
     pub wake_ahead: bool,
+    /// The shared tick grid's epoch (`DriverArgs::epoch_ns`).
+    pub epoch_ns: Option<u64>,
     /// Test hook: allocate once per tick (`--alloc-per-cycle-for-test`).
     pub alloc_per_tick_for_test: bool,
 }
@@ -130,6 +136,8 @@ pub struct Loop<'p> {
     u_accepted: [f64; MAX_LINKS],
     /// Peak duration of [`Self::settle`], decaying: whether it fits in the spin.
     settle_cost: Duration,
+    /// On the shared tick grid: how many periods behind its numbering the ticks run.
+    grid_late: Option<u64>,
     /// The tick's log row. Cleared after it is logged and filled from the reading once the
     /// command is in, so that neither is between sample k's publish and command k.
     row: DriverRow,
@@ -161,6 +169,7 @@ impl<'p> Loop<'p> {
             applied_seq: NO_COMMAND_SEQ,
             u_accepted: [0.0; MAX_LINKS],
             settle_cost: Duration::ZERO,
+            grid_late: None,
             row: DriverRow::zeroed(set_n),
         }
     }
@@ -173,6 +182,18 @@ impl<'p> Loop<'p> {
             }
         }
         End::stop(StopReason::Completed)
+    }
+
+    /// Where `ticks` ticks fell on the shared grid (`None` without one, or before tick 1).
+    pub fn tick_grid(&self, ticks: u64) -> Option<arm_schema::TickGrid> {
+        let (epoch_ns, late) = (self.set.epoch_ns?, self.grid_late?);
+        let last = ticks.checked_sub(1)?;
+        Some(arm_schema::TickGrid {
+            epoch_ns,
+            period_ns: self.clock.period_ns(),
+            late_start_periods: late,
+            end_offset_ns: self.clock.grid_offset_ns(epoch_ns, late, last),
+        })
     }
 
     fn realtime(&self) -> bool {
@@ -189,6 +210,16 @@ impl<'p> Loop<'p> {
             // Before the command wait, whose end is this timer's instant (`clock` docs). The
             // previous tick armed it already unless the schedule moved since.
             self.clock.arm(k);
+        }
+        if k == 0 && self.realtime() && self.set.clock == Clock::Host {
+            if let Some(e) = self.set.epoch_ns {
+                // On a shared grid, tick 0 waits until shortly before the grid's first
+                // period: the stages then idle from their first sample to the grid's start
+                // for less than their peer timeout, instead of looking for the driver's
+                // liveness (a scan of every domain's files) when the first ticks are due.
+                let at = arm_ipc::instant_at_monotonic(e.saturating_sub(GRID_TICK0_LEAD_NS));
+                std::thread::sleep(at.saturating_duration_since(Instant::now()));
+            }
         }
         let mut t = self.read(g, k)?;
         if self.set.alloc_per_tick_for_test {
@@ -214,7 +245,10 @@ impl<'p> Loop<'p> {
         }
         if self.realtime() && self.set.clock == Clock::Host {
             if k == 0 {
-                self.clock.start_at(Instant::now());
+                match self.set.epoch_ns {
+                    Some(e) => self.grid_late = Some(self.clock.start_on_grid(e)),
+                    None => self.clock.start_at(Instant::now()),
+                }
             }
             // The loop spins through the last `tick_spin` before the next tick (the timer's
             // wake-up margin): the rest of this tick done there takes the spin's place
@@ -263,7 +297,14 @@ impl<'p> Loop<'p> {
         // this process is not the arm's, so it moves the schedule (and this tick's deadline)
         // instead of eating the peers' period; the peers on its core lost that time too.
         // Bounded by the clock's re-anchoring, which takes over past a whole period.
-        let sim_clock = rt && host && self.set.arm_time == ArmTime::DriverTicks && k > 0;
+        // On a grid several arms share, the grid is the arms' common time (as a hardware
+        // clock is): a stall is not excused, the late tick keeps its deadline, and a miss it
+        // causes is the host's (`host_late`).
+        let sim_clock = rt
+            && host
+            && self.set.arm_time == ArmTime::DriverTicks
+            && k > 0
+            && !self.clock.on_grid();
         if sim_clock && late > HOST_STALL_SLACK {
             self.clock.excuse(late);
         }
@@ -632,10 +673,14 @@ impl<'p> Loop<'p> {
         if let Some(late) = t.late_ns {
             self.lat.tick_late.record(late);
         }
-        if let Some(l) = t.hops {
-            for (r, v) in self.lat.hops.iter_mut().zip(l) {
-                r.record(v);
+        match t.hops {
+            Some(_) if k == 0 && self.realtime() => self.lat.first_tick = true,
+            Some(l) => {
+                for (r, v) in self.lat.hops.iter_mut().zip(l) {
+                    r.record(v);
+                }
             }
+            None => {}
         }
         if let Some(l) = self.log.as_mut() {
             let (r, row) = (&self.reading, &mut self.row);

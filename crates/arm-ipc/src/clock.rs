@@ -21,6 +21,30 @@ pub fn monotonic_ns() -> u64 {
     }
 }
 
+/// The [`Instant`](std::time::Instant) of `CLOCK_MONOTONIC` reading `ns`, for schedules
+/// another process gave as a raw clock value (`Instant` has no constructor from one). Off
+/// by the few nanoseconds between the two reads it is computed from.
+pub fn instant_at_monotonic(ns: u64) -> std::time::Instant {
+    use std::time::Duration;
+    let (then, now) = (std::time::Instant::now(), monotonic_ns());
+    if ns >= now {
+        then + Duration::from_nanos(ns - now)
+    } else {
+        then.checked_sub(Duration::from_nanos(now - ns))
+            .unwrap_or(then)
+    }
+}
+
+/// The `CLOCK_MONOTONIC` reading of `t` [ns] (the inverse of [`instant_at_monotonic`]).
+pub fn monotonic_at_instant(t: std::time::Instant) -> u64 {
+    let (then, now) = (std::time::Instant::now(), monotonic_ns());
+    if t >= then {
+        now.saturating_add((t - then).as_nanos() as u64)
+    } else {
+        now.saturating_sub((then - t).as_nanos() as u64)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -42,5 +66,25 @@ mod tests {
         assert!(dt >= 20_000_000, "{dt}");
         assert!(dt >= (c - b).as_nanos() as u64, "{dt} vs inner {:?}", c - b);
         assert!(dt <= (d - a).as_nanos() as u64, "{dt} vs outer {:?}", d - a);
+    }
+
+    #[test]
+    fn instants_and_clock_readings_convert_both_ways() {
+        use std::time::{Duration, Instant};
+        let now = monotonic_ns();
+        let later = instant_at_monotonic(now + 5_000_000);
+        let d = later - Instant::now();
+        assert!(
+            d <= Duration::from_millis(5) && d >= Duration::from_millis(4),
+            "{d:?}"
+        );
+        let back = monotonic_at_instant(later);
+        assert!(
+            back.abs_diff(now + 5_000_000) < 200_000,
+            "{back} vs {}",
+            now + 5_000_000
+        );
+        let past = monotonic_at_instant(Instant::now() - Duration::from_millis(3));
+        assert!(monotonic_ns() - past >= 3_000_000);
     }
 }

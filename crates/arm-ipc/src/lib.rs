@@ -67,7 +67,7 @@ pub use args::{
     parse_domain, parse_kind_at_cycle, CommonArgs, RunMode, WaitConfig, WaitStrategy,
     MAX_DOMAIN_LEN,
 };
-pub use clock::monotonic_ns;
+pub use clock::{instant_at_monotonic, monotonic_at_instant, monotonic_ns};
 pub use csv_log::{CsvLog, CsvLogError, CsvLogStats, CsvRecord};
 pub use endpoint::{
     doorbell_name, onlooker_subscriber, onlooker_subscriber_at, EndpointOpenError, RecvError,

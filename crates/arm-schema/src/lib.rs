@@ -19,6 +19,6 @@ pub mod topology;
 pub use config::{OverLimit, SafeAction, SafetyConfig};
 pub use summary::{
     DriverSummary, Fault, HostJitter, LatencySummary, LoopCost, ParamChangeRecord,
-    RefusedChangeRecord, Role, SafeStop, StageSummary, StopReason, UnappliedChangeRecord,
+    RefusedChangeRecord, Role, SafeStop, StageSummary, StopReason, TickGrid, UnappliedChangeRecord,
 };
 pub use topology::{Contract, RoleKind, RoleSpec, Topology, TopologyError};

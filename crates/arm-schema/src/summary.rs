@@ -466,9 +466,29 @@ pub struct DriverSummary {
     /// which it saturates below `safety.torque_limit_nm`. Empty: no limit but the safety one.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub torque_peak_nm: Vec<f64>,
+    /// The shared tick grid of a launch of several arms (`--epoch-ns`), and where this
+    /// driver's ticks fell on it (`None`: the driver anchored its own schedule).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tick_grid: Option<TickGrid>,
     /// Why the loop ended (`completed`, `signal`, `command_stall`, `no_first_command`,
     /// `driver_fault`).
     pub stop_reason: StopReason,
+}
+
+/// A driver's ticks against the grid several arms share: tick k of every arm is due at
+/// `epoch_ns + k · period` (plus the arm's phase, folded into its `epoch_ns`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TickGrid {
+    /// Tick 0's instant on the grid, `CLOCK_MONOTONIC` \[ns\].
+    pub epoch_ns: u64,
+    /// The grid's period \[ns\].
+    pub period_ns: u64,
+    /// Periods the driver's ticks are behind the grid's numbering because tick 0 ended
+    /// after tick 1 was due (0: tick k ran at grid instant k).
+    pub late_start_periods: u64,
+    /// The driver's schedule against the grid at its last tick \[ns\]: what excused host
+    /// stalls and overruns moved it by (0: still on the grid).
+    pub end_offset_ns: i64,
 }
 
 impl DriverSummary {
@@ -504,6 +524,7 @@ impl DriverSummary {
             has_truth: false,
             torque_step_nm: Vec::new(),
             torque_peak_nm: Vec::new(),
+            tick_grid: None,
             stop_reason: StopReason::Completed,
         }
     }
