@@ -51,12 +51,34 @@ struct Args {
     /// Core to run on (keep it off the loop's core).
     #[arg(long)]
     cpu: Option<usize>,
+    /// Put every topic under this prefix (`/arm1/arm/sensor`, ...): one arm of a launch of
+    /// several (`arm-launch --arms`).
+    #[arg(long, value_name = "PREFIX", default_value = "", value_parser = parse_prefix)]
+    topic_prefix: String,
     /// How often the queues are drained [ms]; at most the queue's length in periods.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=500))]
     poll_ms: u64,
     /// After the driver's final sample, stop once nothing arrived for this long [ms].
     #[arg(long, default_value_t = 300)]
     linger_ms: u64,
+}
+
+/// A topic prefix: empty, or `/` and a name of letters, digits, `-`, `_` (no trailing `/`).
+fn parse_prefix(s: &str) -> Result<String, String> {
+    let name = s.strip_prefix('/').unwrap_or(s);
+    if s.is_empty() {
+        return Ok(String::new());
+    }
+    if name.is_empty()
+        || !name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        return Err(format!(
+            "`{s}`: a topic prefix is `/` and letters, digits, `-` or `_`"
+        ));
+    }
+    Ok(format!("/{name}"))
 }
 
 fn main() -> ExitCode {
@@ -139,7 +161,10 @@ fn run(a: &Args) -> Result<()> {
         Some(p) => Topology::load(p)?,
         None => Topology::default_loop(),
     };
-    let channels = channels_of(&topology);
+    let mut channels = channels_of(&topology);
+    for c in &mut channels {
+        c.topic = format!("{}{}", a.topic_prefix, c.topic);
+    }
     let (node, _) = create_node(&a.domain, "arm-record").context("creating the node")?;
     let subs = topology
         .roles()
@@ -157,7 +182,11 @@ fn run(a: &Args) -> Result<()> {
         .create()
         .map_err(|e| anyhow::anyhow!("subscribing to arm/motion: {e:?}"))?;
     let file = File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let mut rec = Recorder::with_channels(BufWriter::with_capacity(1 << 20, file), &channels)?;
+    let mut rec = Recorder::with_prefix(
+        BufWriter::with_capacity(1 << 20, file),
+        &channels,
+        &a.topic_prefix,
+    )?;
     if let Some(r) = &a.ready_file {
         fs::write(r, b"").with_context(|| format!("writing {}", r.display()))?;
     }

@@ -146,6 +146,18 @@ impl<W: Write + Seek> Recorder<W> {
     /// compression threads: the recorder stays on the core it was given). The first channel
     /// is the driver's: its samples also give the run's events.
     pub fn with_channels(w: W, channels: &[SampleChannel]) -> Result<Self, RecordError> {
+        Self::with_prefix(w, channels, "")
+    }
+
+    /// Like [`with_channels`](Self::with_channels), every topic (the events' and the goal
+    /// events' too) under `prefix` (e.g. `/arm1`: one arm of several, whose recordings can
+    /// then be viewed side by side without their topics colliding). The sample channels'
+    /// topics are taken as given: prefix them the same way.
+    pub fn with_prefix(
+        w: W,
+        channels: &[SampleChannel],
+        prefix: &str,
+    ) -> Result<Self, RecordError> {
         let mut mcap = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_threads(0)
@@ -177,9 +189,13 @@ impl<W: Write + Seek> Recorder<W> {
                 }
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let event_channel = channel(EVENT_TOPIC, "arm.Event", schema_of::<EventMsg>())?;
+        let event_channel = channel(
+            &format!("{prefix}{EVENT_TOPIC}"),
+            "arm.Event",
+            schema_of::<EventMsg>(),
+        )?;
         let motion_channel = channel(
-            MOTION_TOPIC,
+            &format!("{prefix}{MOTION_TOPIC}"),
             "arm.MotionEvent",
             schema_of::<crate::messages::MotionMsg>(),
         )?;
