@@ -103,6 +103,50 @@ fn row(q: String, run: String, ours: String, paper: &str, ok: String) -> Row {
 /// with our value, the paper's and whether they agree. Design rows (gain bounds, c, LQR gain)
 /// are printed once per scenario.
 pub fn results_table(summaries: &[Summary]) -> String {
+    render(&table_rows(summaries))
+}
+
+/// One arm's part of [`results_table_grouped`].
+#[derive(Debug, Clone)]
+pub struct ArmGroup {
+    /// The arm's name.
+    pub name: String,
+    /// What its heading row says about it (domain, core, ...).
+    pub heading: String,
+    /// Rows of its own before its runs' (quantity, run, ours).
+    pub rows: Vec<[String; 3]>,
+    /// Its runs' summaries.
+    pub summaries: Vec<Summary>,
+}
+
+/// The results table of several arms run together: a row group per arm (a heading row with
+/// its name and [`ArmGroup::heading`], its own rows, then its runs' rows as
+/// [`results_table`] has them), in one table with one set of column widths.
+pub fn results_table_grouped(groups: &[ArmGroup]) -> String {
+    let mut rows: Vec<Row> = Vec::new();
+    for g in groups {
+        rows.push(row(
+            format!("── arm {} ──", g.name),
+            g.heading.clone(),
+            String::new(),
+            "",
+            String::new(),
+        ));
+        for [q, run, ours] in &g.rows {
+            rows.push(row(
+                q.clone(),
+                run.clone(),
+                ours.clone(),
+                "-",
+                String::new(),
+            ));
+        }
+        rows.extend(table_rows(&g.summaries));
+    }
+    render(&rows)
+}
+
+fn table_rows(summaries: &[Summary]) -> Vec<Row> {
     let mut rows: Vec<Row> = Vec::new();
     steady_state_rows(summaries, &mut rows);
     design_rows(summaries, &mut rows);
@@ -114,7 +158,7 @@ pub fn results_table(summaries: &[Summary]) -> String {
     for s in summaries {
         unapplied_rows(s, &mut rows);
     }
-    render(&rows)
+    rows
 }
 
 /// Live changes committed but never applied: one row each, so that none goes unseen.
@@ -397,6 +441,38 @@ mod tests {
         // All lines equally wide.
         let widths: Vec<usize> = t.lines().map(|l| l.chars().count()).collect();
         assert!(widths.windows(2).all(|w| w[0] == w[1]));
+    }
+
+    #[test]
+    fn several_arms_get_a_row_group_each_in_one_table() {
+        let a = vec![summary(true, [0.0123, 0.0045])];
+        let b = vec![summary(true, [0.0321, 0.0054]), summary(false, [0.2, 0.3])];
+        let group = |name: &str, heading: &str, summaries| ArmGroup {
+            name: name.into(),
+            heading: heading.into(),
+            rows: vec![["tick grid".into(), "NDO on".into(), "on the grid".into()]],
+            summaries,
+        };
+        let t = results_table_grouped(&[
+            group("arm0", "domain arm0, core 0", a),
+            group("arm1", "domain arm1, core 1", b),
+        ]);
+        let lines: Vec<&str> = t.lines().collect();
+        let head = |name: &str| {
+            lines
+                .iter()
+                .position(|l| l.contains(&format!("arm {name} ")))
+        };
+        let (h0, h1) = (head("arm0").unwrap(), head("arm1").unwrap());
+        assert!(h0 < h1 && lines[h1].contains("domain arm1, core 1"), "{t}");
+        // Each arm's own figures sit in its group, and each group has its design rows.
+        let pos = |needle: &str| lines.iter().position(|l| l.contains(needle)).unwrap();
+        assert!(pos("0.0123") > h0 && pos("0.0123") < h1, "{t}");
+        assert!(pos("0.0321") > h1, "{t}");
+        assert_eq!(t.matches("LQR gain K").count(), 2);
+        assert_eq!(t.matches("on the grid").count(), 2);
+        let widths: Vec<usize> = lines.iter().map(|l| l.chars().count()).collect();
+        assert!(widths.windows(2).all(|w| w[0] == w[1]), "{t}");
     }
 
     #[test]
