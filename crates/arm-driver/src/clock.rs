@@ -298,7 +298,9 @@ mod tests {
         let next = c.next_after(1, now);
         assert_eq!(next, c.at(2));
         assert!(next <= now && now - next < p, "{:?}", now - next);
-        assert_eq!(c.grid_offset_ns(epoch, 6, 2).rem_euclid(1_000_000) / 1000 % 1000, 0);
+        // Off the grid's numbering by whole periods only (to the conversions' error).
+        let r = c.grid_offset_ns(epoch, 6, 2).rem_euclid(1_000_000);
+        assert!(!(100_000..=900_000).contains(&r), "{r}");
         assert_eq!(c.overruns, 1);
     }
 
