@@ -43,7 +43,7 @@ Exit status:
 ///
 /// Exits 0 only when every run completed without a safe stop; 3 when a run ended in the
 /// safe state, 1 when a process failed, 130 on Ctrl-C (see `EXIT_CODES`, printed by --help).
-#[derive(Debug, Parser)]
+#[derive(Debug, Clone, Parser)]
 #[command(name = "arm-launch", version, after_help = EXIT_CODES)]
 pub struct Args {
     /// Scenario file (default: config/paper_two_link.toml, built in).
@@ -158,6 +158,48 @@ pub struct Args {
         allow_negative_numbers = true
     )]
     pub preflight_s: f64,
+    /// Run K arms of the scenario at once, each its own domain (`<domain>0`, `<domain>1`,
+    /// ...), processes and results (`<out>/arm0`, ...); see docs/several-arms.md.
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u32).range(1..=64),
+          conflicts_with_all = ["arms_from", "in_process", "bridge", "pins", "cpu_driver",
+                                "cpu_estimator", "cpu_controller"])]
+    pub arms: Option<u32>,
+    /// One arm per scenario file (repeat: `--arm a.toml --arm b.toml`), run at once like
+    /// `--arms`.
+    #[arg(long = "arm", value_name = "FILE",
+          conflicts_with_all = ["config", "in_process", "bridge", "pins", "cpu_driver",
+                                "cpu_estimator", "cpu_controller"])]
+    pub arms_from: Vec<PathBuf>,
+    /// Several arms: `staggered` spreads the ticks of the arms sharing a core evenly over
+    /// the period; `aligned` has every arm tick at the same instants.
+    #[arg(long, value_enum, default_value_t = TickPhase::Staggered)]
+    pub tick_phase: TickPhase,
+    /// Several arms: how long after the launch of their processes the arms' first period
+    /// starts, on the grid they share [s]; long enough for every arm to be up.
+    #[arg(long, value_name = "SECONDS", value_parser = parse_start_margin)]
+    pub start_margin_s: Option<f64>,
+    /// One arm of a launch of several (set by that launch): its name, which prefixes its
+    /// recording's topics.
+    #[arg(long, hide = true, value_name = "NAME")]
+    pub arm_name: Option<String>,
+    /// The host jitter measured by the launch of several arms (JSON), instead of a preflight.
+    #[arg(long, hide = true, value_name = "FILE")]
+    pub host_jitter_from: Option<PathBuf>,
+}
+
+/// Where the ticks of arms that share a core fall.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TickPhase {
+    Staggered,
+    Aligned,
+}
+
+/// `--start-margin-s`: seconds in [0.1, 60].
+fn parse_start_margin(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (0.1..=60.0).contains(&v) => Ok(v),
+        _ => Err(format!("`{s}`: a number of seconds from 0.1 to 60")),
+    }
 }
 
 /// `--preflight-s`: a number of seconds in (0, 60].
@@ -183,6 +225,11 @@ fn parse_preflight_s(s: &str) -> Result<f64, String> {
 }
 
 impl Args {
+    /// Whether this is a launch of several arms (`--arms` or `--arm`).
+    pub fn several_arms(&self) -> bool {
+        self.arms.is_some() || !self.arms_from.is_empty()
+    }
+
     /// `--topology` (or the default loop), checked as a whole, and checked against the
     /// priorities and pins asked for: every role's step must fit above `--rt-priority`, and
     /// `--pin` must name roles of the table.

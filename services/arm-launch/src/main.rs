@@ -15,11 +15,15 @@
 //! One launch per domain ([`lock`]); the processes it starts die with it
 //! (`arm_ipc::parent`).
 //!
+//! Several arms at once (`--arms K`, `--arm FILE ...`): [`fleet`] starts one launch like
+//! this per arm, on a tick grid they share.
+//!
 //! Modules: [`args`] (command line), [`placement`] (cores and priorities), [`preflight`],
 //! [`script`] (`--param-script`), [`supervise`] (the processes of one run), [`merge`] (their logs and summaries into the
 //! run's results), [`outcome`] (how a run ended, the exit code), [`run`] (the sequence).
 
 mod args;
+mod fleet;
 mod lock;
 mod merge;
 mod outcome;
@@ -33,7 +37,16 @@ use clap::Parser;
 
 fn main() {
     let args = args::Args::parse();
-    match run::run(args) {
+    if args.arm_name.is_some() {
+        // One arm of a launch of several: it goes when that launch goes.
+        arm_ipc::parent::die_with_launcher();
+    }
+    let result = if args.several_arms() {
+        fleet::run(&args)
+    } else {
+        run::run(args)
+    };
+    match result {
         Ok(code) => std::process::exit(code),
         Err(e) => {
             eprintln!("arm-launch: error: {e:#}");

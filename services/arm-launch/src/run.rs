@@ -97,7 +97,7 @@ pub fn run(args: Args) -> Result<i32> {
         }
     }
     if !launch.args.no_plots {
-        plot(&launch.args, &runs, &summaries);
+        plot(&launch.args.out, &runs, &summaries);
     }
     println!("{}", results_table(&summaries));
     let code = exit_code(&ends);
@@ -177,7 +177,10 @@ impl Launch {
                 .context("installing the Ctrl-C handler")?;
         }
         // Once, before the first real-time run: lockstep and in-process runs have no deadlines.
-        let jitter = if !args.in_process
+        let jitter = if let Some(f) = &args.host_jitter_from {
+            // One arm of several: the launch measured the host for all of them.
+            Some(read_host_jitter(f)?)
+        } else if !args.in_process
             && args.mode == RunMode::Realtime
             && !args.no_preflight
             && !stop.load(Ordering::SeqCst)
@@ -368,8 +371,14 @@ fn recording_warning(dir: &std::path::Path, trouble: Option<String>) -> Option<S
     })
 }
 
-/// The paper's figures of the runs, a safe stop marked where a run had one.
-fn plot(args: &Args, runs: &[RunRecord], summaries: &[Summary]) {
+/// The host jitter a launch of several arms measured for them (`--host-jitter-from`).
+fn read_host_jitter(path: &std::path::Path) -> Result<HostJitter> {
+    let text = fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_slice(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// The paper's figures of the runs into `<out>/plots`, a safe stop marked where a run had one.
+pub fn plot(out: &std::path::Path, runs: &[RunRecord], summaries: &[Summary]) {
     let on = runs.iter().find(|r| r.ndo);
     let off = runs.iter().find(|r| !r.ndo);
     let mut stops = SafeStops::default();
@@ -382,7 +391,7 @@ fn plot(args: &Args, runs: &[RunRecord], summaries: &[Summary]) {
         }
     }
     if runs.iter().any(|r| !r.records.is_empty()) {
-        let dir = args.out.join("plots");
+        let dir = out.join("plots");
         match plot_runs_marked(&dir, on, off, &stops) {
             Ok(files) => eprintln!("arm-launch: {} plots in {}", files.len(), dir.display()),
             Err(e) => eprintln!("arm-launch: plots not written: {e}"),

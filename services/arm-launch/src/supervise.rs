@@ -165,10 +165,14 @@ fn start_recorder(
     dir: &Path,
     cpu: Option<usize>,
 ) -> Result<(String, Child)> {
-    let a: Vec<String> = vec![
+    let mut a: Vec<String> = vec![
         "--out".into(),
         dir.join(RECORDING_FILE).display().to_string(),
     ];
+    if let Some(name) = &args.arm_name {
+        // One arm of several: its topics are its own when recordings are viewed together.
+        a.extend(["--topic-prefix".into(), format!("/{name}")]);
+    }
     start_onlooker(args, bin_dir, dir, cpu, ("recorder", "arm-record"), a)
 }
 
