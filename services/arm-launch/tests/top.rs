@@ -369,3 +369,126 @@ fn arm_top_connected_through_the_bridge_shows_the_same_screen_from_another_host(
     assert!(gone, "arm-top --connect did not exit on q");
     assert!(st.success(), "the run went on to its end: {st}");
 }
+
+/// The lines of arm `name` on a screen of several: from the line naming it to the line
+/// before the next that names one of `others`.
+fn arm_section<'a>(screen: &'a str, name: &str, others: &[&str]) -> Option<String> {
+    let lines: Vec<&'a str> = screen.lines().collect();
+    let start = lines.iter().position(|l| l.contains(name))?;
+    let end = lines[start + 1..]
+        .iter()
+        .position(|l| others.iter().any(|o| *o != name && l.contains(o)))
+        .map_or(lines.len(), |i| start + 1 + i);
+    Some(lines[start..end].join("\n"))
+}
+
+/// The CPU of process `name` in a panel's `name cpu · name cpu` line, if it shows a number.
+fn inline_cpu(section: &str, name: &str) -> Option<f64> {
+    let at = section.find(&format!("{name} "))? + name.len();
+    section[at..].split_whitespace().next()?.parse().ok()
+}
+
+/// `arm-top --launch DIR` on a launch of two arms (`arm-launch --arms 2`), each in its own
+/// domain on its own core: one panel per arm, named as `arms.json` names it, each with its
+/// own rates.
+#[test]
+fn arm_top_of_a_launch_shows_every_arm_in_a_panel_of_its_own() {
+    let _turn = serial();
+    let dir = tmp("top-launch");
+    let cfg = scenario_with(&dir, 6.0, &[]);
+    // One launch of two arms (`--arms 2`, domain base `topa`): each in its own domain on
+    // its own core, listed in the launch's arms.json, which arm-top reads.
+    let arms = [("arm0", "topa0"), ("arm1", "topa1")];
+    let names = arms.map(|(n, _)| n);
+    let launch = dir.join("launch");
+    let args = [
+        "--arms",
+        "2",
+        "--domain",
+        "topa",
+        "--mode",
+        "realtime",
+        "--ndo",
+        "on",
+        "--no-plots",
+        "--no-record",
+        "--no-preflight",
+    ];
+    let mut run = launcher_in(&bin_dir(), &cfg, &launch, &args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    assert!(
+        arm_testkit::poll_until(Duration::from_secs(30), || launch
+            .join("arms.json")
+            .exists()),
+        "no arms.json"
+    );
+    let session = format!("armtopl{}", std::process::id());
+    let top = bin_dir().join("arm-top");
+    let cmd = format!("{} --launch {}", top.display(), launch.display());
+    let st = tmux(&[
+        "new-session",
+        "-d",
+        "-s",
+        &session,
+        "-x",
+        "100",
+        "-y",
+        "32",
+        &cmd,
+    ]);
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    // A steady screen (two captures agree) on which both arms' sensors flow through a whole
+    // window (not the first, which the loop started during) and the CPU has been read twice.
+    let flowing = |screen: &str| {
+        names.iter().all(|n| {
+            arm_section(screen, n, &names).is_some_and(|s| {
+                rate_row(&s, "arm/sensor").is_some_and(|r| r.seqs.0 > 0)
+                    && inline_cpu(&s, "arm-estimator").is_some()
+            })
+        })
+    };
+    let mut screen = String::new();
+    let steady = arm_testkit::poll_until(Duration::from_secs(60), || {
+        screen = pane(&session);
+        std::thread::sleep(Duration::from_millis(100));
+        pane(&session) == screen && flowing(&screen)
+    });
+    std::fs::write(dir.join("screen.txt"), &screen).unwrap();
+    tmux(&["send-keys", "-t", &session, "q"]);
+    let gone = arm_testkit::poll_until(Duration::from_secs(10), || {
+        !tmux(&["has-session", "-t", &session]).status.success()
+    });
+    if !gone {
+        tmux(&["kill-session", "-t", &session]);
+    }
+    let done = run.wait().unwrap();
+    assert!(steady, "not both arms' sensors on the screen:\n{screen}");
+    for (name, domain) in arms {
+        let s = arm_section(&screen, name, &names).unwrap();
+        let title = s.lines().next().unwrap();
+        assert!(title.contains(&format!("domain {domain}")), "{screen}");
+        assert!(s.contains("driver: running"), "{name}:\n{screen}");
+        for p in ["arm-estimator", "arm-controller", "arm-driver-sim"] {
+            let cpu = inline_cpu(&s, p);
+            assert!(cpu.is_some_and(|c| c < 100.0), "{name}: {p}\n{screen}");
+        }
+        let r = rate_row(&s, "arm/sensor").unwrap();
+        assert_rate_is_what_the_samples_say(name, &r, &screen);
+        assert!(
+            r.rate_hz > 900.0 && r.rate_hz < 1100.0,
+            "{name}: {r:?}\n{screen}"
+        );
+    }
+    assert!(gone, "arm-top --launch did not exit on q");
+    assert!(done.success(), "both arms' runs went on to their end: {done}");
+    if let Ok(to) = std::env::var("ARM_TOP_LAUNCH_SCREEN") {
+        std::fs::copy(dir.join("screen.txt"), to).unwrap();
+    }
+}

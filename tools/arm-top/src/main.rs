@@ -1,45 +1,59 @@
-//! `arm-top`: a live, read-only monitor of a running loop. It attaches to the domain's three
-//! sample services as an onlooker (subscriber ports named `onlooker`, queues of its own, no
-//! doorbell: the driver neither waits for it nor starts on it, and no publisher ever waits
-//! for it), shows per second the sample rates, the hop latencies from the samples' stamps,
-//! deadline misses, absent samples, the driver's state, each process's CPU and, with motion,
-//! the active goal and its progress (from `arm/motion`), and detaches on `q`.
+//! `arm-top`: a live, read-only monitor of running loops. It attaches to each watched
+//! domain's sample services as an onlooker (subscriber ports named `onlooker`, queues of its
+//! own, no doorbell: the driver neither waits for it nor starts on it, and no publisher ever
+//! waits for it), shows per second the sample rates, the hop latencies from the samples'
+//! stamps, deadline misses, absent samples, the driver's state, each process's CPU and, with
+//! motion, the active goal and its progress (from `arm/motion`), and detaches on `q`.
 //!
-//! `--connect tcp/HOST:7447` shows the same screen from another machine: the loop's
+//! One domain (`--domain NAME`, the default `arm`) gets the full screen ([`view`]); several
+//! (`--domain` again, or `--launch DIR`: every arm of the launch's `arms.json`) one panel per
+//! arm ([`panels`]), each domain with its own node, subscribers, model and processes.
+//!
+//! `--connect tcp/HOST:7447` shows the one-domain screen from another machine: the loop's
 //! `arm-bridge` computes the window there and publishes it on `arm/<domain>/summary`.
+//!
+//! [`view`]: arm_top::view
+//! [`panels`]: arm_top::panels
 
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use arm_ipc::{
     create_node, list_peers, onlooker_subscriber_at, parse_domain, pin_to_cpu, stop_requested,
     PeerState,
 };
 use arm_schema::Topology;
 use arm_stage::params::PARAM_NODE_PREFIX;
-use arm_top::model::{Labels, Model};
-use arm_top::procs::CpuReader;
+use arm_top::arms::{self, Arm};
+use arm_top::model::{Labels, Model, Snapshot};
+use arm_top::panels::{draw_arms, ArmView};
+use arm_top::procs::{CpuReader, ProcCpu};
 use arm_top::view::{draw, Header};
 use clap::Parser;
+use iceoryx2::node::Node;
 use iceoryx2::port::subscriber::Subscriber;
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyModifiers};
 use shared_types::motion::{open_motion_service, MotionEvent};
 use shared_types::{Contract, Ipc, SensorSample, StateEstimate, TorqueCommand};
 
-/// Live monitor of an arm control loop.
+/// Live monitor of arm control loops.
 #[derive(Debug, Parser)]
 #[command(name = "arm-top", version)]
 struct Args {
-    /// iceoryx2 domain of the run to watch.
+    /// iceoryx2 domain of a run to watch (repeatable: one panel per domain).
     #[arg(long, value_name = "NAME", default_value = "arm", value_parser = parse_domain)]
-    domain: String,
+    domain: Vec<String>,
+    /// Watch every arm of a launch: the arms (names and domains) listed in `DIR/arms.json`.
+    #[arg(long, value_name = "DIR", conflicts_with = "domain")]
+    launch: Option<PathBuf>,
     /// Core to run on (default: the last core, which the default placement leaves to helpers).
     #[arg(long)]
     cpu: Option<usize>,
     /// The loop's topology (as given to `arm-launch --topology`): which services are watched
-    /// and what the spans are called. Default: the default loop.
+    /// and what the spans are called. Default: the default loop. The same for every arm.
     #[arg(long, value_name = "FILE")]
-    topology: Option<std::path::PathBuf>,
+    topology: Option<PathBuf>,
     /// Refresh period [ms]: the window of the rates and percentiles.
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=10_000))]
     refresh_ms: u64,
@@ -47,22 +61,29 @@ struct Args {
     remote: arm_remote::Remote,
 }
 
-fn subscriber<T: Contract>(
-    node: &iceoryx2::node::Node<Ipc>,
-    service: &str,
-) -> Result<Subscriber<Ipc, T, ()>> {
+/// The arms to watch: `--launch`'s, else `--domain`'s; one alone with `--connect`.
+fn arms_of(a: &Args) -> Result<Vec<Arm>> {
+    let arms = match &a.launch {
+        Some(dir) => arms::from_launch(dir)?,
+        None => arms::from_domains(&a.domain)?,
+    };
+    if a.remote.connect.is_some() && arms.len() > 1 {
+        let domains: Vec<&str> = arms.iter().map(|x| x.domain.as_str()).collect();
+        bail!(
+            "--connect watches one domain through its bridge, but {} were given ({}): run \
+             one arm-top --connect per domain",
+            arms.len(),
+            domains.join(", ")
+        );
+    }
+    Ok(arms)
+}
+
+fn subscriber<T: Contract>(node: &Node<Ipc>, service: &str) -> Result<Subscriber<Ipc, T, ()>> {
     // Leaked once per service at start-up: endpoint errors name services as `&'static str`.
     let service: &'static str = Box::leak(service.to_owned().into_boxed_str());
     onlooker_subscriber_at::<T>(node, service).with_context(|| format!("subscribing to {service}"))
 }
-
-/// The three watched services' subscribers.
-type Subs<'a> = (
-    &'a Subscriber<Ipc, SensorSample, ()>,
-    &'a Subscriber<Ipc, StateEstimate, ()>,
-    &'a Subscriber<Ipc, TorqueCommand, ()>,
-    &'a Subscriber<Ipc, MotionEvent, ()>,
-);
 
 fn drain<T: Contract>(sub: &Subscriber<Ipc, T, ()>, mut put: impl FnMut(&T)) -> Result<()> {
     while let Some(s) = sub
@@ -74,37 +95,104 @@ fn drain<T: Contract>(sub: &Subscriber<Ipc, T, ()>, mut put: impl FnMut(&T)) -> 
     Ok(())
 }
 
+/// One watched domain: its node and ports, its model and its last window.
+struct Watched {
+    arm: Arm,
+    // The ports before the node: fields drop in order, and ports go before their node.
+    sensor: Subscriber<Ipc, SensorSample, ()>,
+    estimate: Subscriber<Ipc, StateEstimate, ()>,
+    command: Subscriber<Ipc, TorqueCommand, ()>,
+    motion: Subscriber<Ipc, MotionEvent, ()>,
+    node: Node<Ipc>,
+    model: Model,
+    cpu: CpuReader,
+    snap: Snapshot,
+    procs: Vec<ProcCpu>,
+}
+
+impl Watched {
+    /// Attaches to `arm`'s domain.
+    fn attach(arm: Arm, labels: &Labels) -> Result<Self> {
+        let d = arm.domain.clone();
+        let (node, _) =
+            create_node(&d, "arm-top").with_context(|| format!("creating the node in {d}"))?;
+        let [s, e, c] = &labels.channels;
+        let in_domain = || format!("in domain {d}");
+        let sensor = subscriber::<SensorSample>(&node, s).with_context(in_domain)?;
+        let estimate = subscriber::<StateEstimate>(&node, e).with_context(in_domain)?;
+        let command = subscriber::<TorqueCommand>(&node, c).with_context(in_domain)?;
+        let motion = open_motion_service(&node)
+            .with_context(|| format!("opening arm/motion in domain {d}"))?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("subscribing to arm/motion in domain {d}: {e:?}"))?;
+        let mut model = Model::with_labels(labels.clone());
+        Ok(Self {
+            arm,
+            sensor,
+            estimate,
+            command,
+            motion,
+            node,
+            snap: model.roll(0.0),
+            model,
+            cpu: CpuReader::new(),
+            procs: Vec::new(),
+        })
+    }
+
+    /// Takes what the ports hold into the model.
+    fn drain(&mut self) -> Result<()> {
+        let m = &mut self.model;
+        drain(&self.sensor, |s| m.sensor(s))?;
+        drain(&self.estimate, |e| m.estimate(e))?;
+        drain(&self.command, |c| m.command(c))?;
+        while let Some(e) = self
+            .motion
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving arm/motion: {e:?}"))?
+        {
+            m.motion_event(&e);
+        }
+        Ok(())
+    }
+
+    /// Ends the window of `dt` seconds: its snapshot and the domain's processes' CPU.
+    fn roll(&mut self, dt: f64) {
+        self.snap = self.model.roll(dt);
+        let me = std::process::id() as i32;
+        let peers: Vec<(String, i32)> = list_peers(self.node.config())
+            .unwrap_or_default()
+            .into_iter()
+            .filter(|p| p.state == PeerState::Alive && p.pid != me)
+            // A stage's parameter server is a node of the stage's process.
+            .filter(|p| !p.name.starts_with(PARAM_NODE_PREFIX))
+            .map(|p| (p.name, p.pid))
+            .collect();
+        self.procs = self.cpu.read(&peers, dt);
+    }
+}
+
 fn main() -> Result<()> {
     let a = Args::parse();
+    let arms = arms_of(&a)?;
     if a.remote.connect.is_some() {
-        return remote(&a);
+        return remote(&a, &arms[0].domain);
     }
     let last_core = core_count().checked_sub(1).filter(|&c| c > 0);
     // Pinning is a courtesy to the loop; the monitor works anywhere.
     let _ = pin_to_cpu(a.cpu.or(last_core));
-    let (node, _) = create_node(&a.domain, "arm-top").context("creating the node")?;
     let topology = match &a.topology {
         Some(p) => Topology::load(p)?,
         None => Topology::default_loop(),
     };
     let labels = Labels::of(&topology);
-    let [s, e, c] = &labels.channels;
-    let sensor = subscriber::<SensorSample>(&node, s)?;
-    let estimate = subscriber::<StateEstimate>(&node, e)?;
-    let command = subscriber::<TorqueCommand>(&node, c)?;
-    let motion = open_motion_service(&node)
-        .context("opening arm/motion")?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscribing to arm/motion: {e:?}"))?;
+    let mut watched = arms
+        .into_iter()
+        .map(|arm| Watched::attach(arm, &labels))
+        .collect::<Result<Vec<_>>>()?;
     let mut terminal = ratatui::try_init().context("opening the terminal")?;
-    let result = watch(
-        &a,
-        &node,
-        (&sensor, &estimate, &command, &motion),
-        labels,
-        &mut terminal,
-    );
+    let result = watch(&a, &mut watched, &mut terminal);
     ratatui::restore();
     result
 }
@@ -113,47 +201,23 @@ fn core_count() -> usize {
     std::thread::available_parallelism().map_or(1, usize::from)
 }
 
-fn watch(
-    a: &Args,
-    node: &iceoryx2::node::Node<Ipc>,
-    (sensor, estimate, command, motion): Subs<'_>,
-    labels: Labels,
-    terminal: &mut ratatui::DefaultTerminal,
-) -> Result<()> {
-    let mut model = Model::with_labels(labels);
-    let mut cpu = CpuReader::new();
+fn watch(a: &Args, arms: &mut [Watched], terminal: &mut ratatui::DefaultTerminal) -> Result<()> {
     let (t0, refresh) = (Instant::now(), Duration::from_millis(a.refresh_ms));
     let mut window_start = Instant::now();
-    let me = std::process::id() as i32;
     loop {
-        drain(sensor, |s| model.sensor(s))?;
-        drain(estimate, |e| model.estimate(e))?;
-        drain(command, |c| model.command(c))?;
-        while let Some(e) = motion
-            .receive()
-            .map_err(|e| anyhow::anyhow!("receiving arm/motion: {e:?}"))?
-        {
-            model.motion_event(&e);
+        for w in arms.iter_mut() {
+            w.drain()?;
         }
         let window = window_start.elapsed();
         if window >= refresh {
             window_start = Instant::now();
+            // One window for all arms: their rates are over the same time.
             let dt = window.as_secs_f64();
-            let snap = model.roll(dt);
-            let peers: Vec<(String, i32)> = list_peers(node.config())
-                .unwrap_or_default()
-                .into_iter()
-                .filter(|p| p.state == PeerState::Alive && p.pid != me)
-                // A stage's parameter server is a node of the stage's process.
-                .filter(|p| !p.name.starts_with(PARAM_NODE_PREFIX))
-                .map(|p| (p.name, p.pid))
-                .collect();
-            let procs = cpu.read(&peers, dt);
-            let header = Header {
-                domain: a.domain.clone(),
-                attached_s: t0.elapsed().as_secs_f64(),
-            };
-            terminal.draw(|f| draw(f, &header, &snap, &procs))?;
+            for w in arms.iter_mut() {
+                w.roll(dt);
+            }
+            let attached_s = t0.elapsed().as_secs_f64();
+            terminal.draw(|f| screen(f, attached_s, arms))?;
         }
         if stop_requested() {
             return Ok(());
@@ -165,23 +229,45 @@ fn watch(
     }
 }
 
+/// One arm: the one-arm screen as it always was; several: a panel each.
+fn screen(f: &mut ratatui::Frame<'_>, attached_s: f64, arms: &[Watched]) {
+    if let [w] = arms {
+        let header = Header {
+            domain: w.arm.domain.clone(),
+            attached_s,
+        };
+        draw(f, &header, &w.snap, &w.procs);
+        return;
+    }
+    let views: Vec<ArmView<'_>> = arms
+        .iter()
+        .map(|w| ArmView {
+            name: &w.arm.name,
+            domain: &w.arm.domain,
+            snap: &w.snap,
+            procs: &w.procs,
+        })
+        .collect();
+    draw_arms(f, attached_s, &views);
+}
+
 /// `--connect`: the bridge's summaries, drawn as they arrive. Until the bridge answers (not
 /// started yet, restarted), the screen says so and the connection is tried again.
-fn remote(a: &Args) -> Result<()> {
+fn remote(a: &Args, domain: &str) -> Result<()> {
     let mut terminal = ratatui::try_init().context("opening the terminal")?;
-    let result = remote_screen(a, &mut terminal);
+    let result = remote_screen(a, domain, &mut terminal);
     ratatui::restore();
     result
 }
 
-fn remote_screen(a: &Args, terminal: &mut ratatui::DefaultTerminal) -> Result<()> {
+fn remote_screen(a: &Args, domain: &str, terminal: &mut ratatui::DefaultTerminal) -> Result<()> {
     use shared_types::remote::{key, Leaf, REMOTE_VERSION};
     use zenoh::Wait;
     let endpoint = a.remote.connect.clone().unwrap_or_default();
     let t0 = Instant::now();
     let waiting = Model::new().roll(1.0);
     let header = |note: &str| Header {
-        domain: format!("{} via {endpoint}{note}", a.domain),
+        domain: format!("{domain} via {endpoint}{note}"),
         attached_s: t0.elapsed().as_secs_f64(),
     };
     let session = loop {
@@ -197,7 +283,7 @@ fn remote_screen(a: &Args, terminal: &mut ratatui::DefaultTerminal) -> Result<()
         }
     };
     let sub = session
-        .declare_subscriber(key(&a.domain, Leaf::Summary))
+        .declare_subscriber(key(domain, Leaf::Summary))
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to the summaries: {e}"))?;
     let mut last: Option<arm_top::summary::Summary> = None;

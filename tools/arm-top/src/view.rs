@@ -1,4 +1,6 @@
-//! The screen: one [`Snapshot`] and the processes' CPU as ratatui tables.
+//! The screen of one arm: its [`Snapshot`] and its processes' CPU as ratatui tables. The
+//! rate rows' cells are shared with the screen of several arms ([`crate::panels`]), so both
+//! show a channel's row alike.
 
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Modifier, Style};
@@ -18,7 +20,7 @@ pub struct Header {
     pub attached_s: f64,
 }
 
-fn num(v: Option<f64>, prec: usize) -> String {
+pub(crate) fn num(v: Option<f64>, prec: usize) -> String {
     v.map_or_else(|| "-".to_owned(), |x| format!("{x:.prec$}"))
 }
 
@@ -54,18 +56,19 @@ pub fn draw(f: &mut Frame<'_>, h: &Header, s: &Snapshot, procs: &[ProcCpu]) {
     f.render_widget(Paragraph::new("q quits (read-only)"), help);
 }
 
-/// The sample rates per channel, over the last window.
-fn draw_rates(f: &mut Frame<'_>, s: &Snapshot, rates: Rect) {
-    let names = &s.labels.channels;
+/// The cells of each channel's rate row: name, rate [Hz], samples, absent, window [ms], the
+/// seqs covered (`a..=b`).
+pub(crate) fn rate_cells(s: &Snapshot) -> Vec<[String; 6]> {
     // The rate with what it is computed from: the window's samples over its length, and
     // the seqs they cover (received + absent = their number).
     let window_ms = format!("{:.1}", s.window_s * 1e3);
-    let rate_rows = names
+    s.labels
+        .channels
         .iter()
         .zip(s.rates_hz)
         .zip(s.windows)
         .map(|((n, r), w)| {
-            Row::new([
+            [
                 n.to_string(),
                 format!("{r:.0}"),
                 w.samples.to_string(),
@@ -73,8 +76,14 @@ fn draw_rates(f: &mut Frame<'_>, s: &Snapshot, rates: Rect) {
                 window_ms.clone(),
                 w.seqs
                     .map_or_else(|| "-".to_owned(), |(a, b)| format!("{a}..={b}")),
-            ])
-        });
+            ]
+        })
+        .collect()
+}
+
+/// The sample rates per channel, over the last window.
+fn draw_rates(f: &mut Frame<'_>, s: &Snapshot, rates: Rect) {
+    let rate_rows = rate_cells(s).into_iter().map(Row::new);
     f.render_widget(
         Table::new(
             rate_rows,
