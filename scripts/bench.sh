@@ -19,6 +19,11 @@
 #        scripts/bench.sh motion [--pairs K]
 #   the loop following config/paper_tracking.toml's path against the same arm regulating
 #   (the file without [motion]), same build, in pairs → bench/results/motion.{json,md}.
+#        scripts/bench.sh arms [--cycles N] [--ks 1,2,4,...] [--links ...] [--rates ...]
+#   several arms on this machine: one `arm-launch --arms K` per K (1 kHz, paper arm, default
+#   placement), growing K up to the first that misses the goal (per arm: misses not caused
+#   by the host < 1e-4, p99.99 < 1 ms), staggered and aligned ticks; then the same for
+#   2/4/7/16 links and 2/5/10 kHz → bench/results/arms.{json,md} (bench/arms/sweep.py).
 # `target/release/arm-bench run --help` (or `ab --help`) lists every option. The wake-path
 # experiment is not here: `cargo run -p wake-floor --release -- run`.
 set -euo pipefail
@@ -36,6 +41,14 @@ if [[ "${1:-}" == motion ]]; then
         --b "${CARGO_TARGET_DIR:-target}/release" --config-a "$regulation" \
         --config-b config/paper_tracking.toml --cycles 35000 --pairs 3 \
         --out bench/results/motion.json "$@"
+fi
+if [[ "${1:-}" == arms ]]; then
+    shift
+    work=$(mktemp -d)
+    trap 'rm -rf "$work"' EXIT
+    python3 bench/arms/sweep.py --bin "${CARGO_TARGET_DIR:-target}/release" --work "$work" \
+        --out bench/results/arms.json "$@"
+    exit
 fi
 if [[ "${1:-}" == ab ]]; then
     shift

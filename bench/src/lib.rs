@@ -44,3 +44,4 @@ pub mod run;
 pub mod stats;
 pub mod topology;
 pub mod uds;
+pub mod witness;

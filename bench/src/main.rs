@@ -8,7 +8,9 @@
 //! arm-bench uds-stage --role a|b|c ...             Unix-domain-socket ring stage
 //! arm-bench floor-stage --role a|b|c --id ID       futex floor ring stage
 //! arm-bench jitter --seconds S                     host-jitter meter, one thread per core
+//! arm-bench witness --seconds S --result F         host-pause witness next to a run
 //! arm-bench in-process --n N --cycles C            control-cycle compute, in process
+//! arm-bench scenario --n N --rate HZ --out FILE    the closed-loop runs' scenario, as TOML
 //! arm-bench sim --cycles C                         in-process simulator throughput
 //! arm-bench alloc-probe --domain D --result F      allocations per call of cycle operations
 //! ```
@@ -16,7 +18,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use bench::{compute, floor, harness, jitter, probe, ring, role, uds};
+use bench::{compute, floor, harness, jitter, probe, ring, role, uds, witness};
 use clap::{Parser, Subcommand};
 
 // Counts heap allocations (one relaxed atomic add each) so that every role can report its
@@ -51,8 +53,13 @@ enum Cmd {
     FloorStage(floor::FloorArgs),
     /// Host-jitter meter.
     Jitter(jitter::JitterArgs),
+    /// Host-pause witness next to a run (one SCHED_FIFO 99 thread per core).
+    Witness(witness::WitnessArgs),
     /// In-process control-cycle compute for one n.
     InProcess(InProcessArgs),
+    /// Writes the scenario the closed-loop runs use for n links at a rate (TOML), for the
+    /// several-arms sweep (`scripts/bench.sh arms`).
+    Scenario(ScenarioArgs),
     /// In-process simulator throughput (paper scenario).
     Sim(SimArgs),
     /// Heap allocations per call of the operations a service cycle performs.
@@ -73,6 +80,33 @@ struct InProcessArgs {
     /// Result file (JSON); printed to stdout if omitted.
     #[arg(long)]
     result: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+struct ScenarioArgs {
+    /// Links.
+    #[arg(long, default_value_t = 2)]
+    n: usize,
+    /// Control rate [Hz].
+    #[arg(long, default_value_t = 1000.0)]
+    rate: f64,
+    /// Duration [s].
+    #[arg(long, default_value_t = 10.0)]
+    duration_s: f64,
+    /// The file to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `arm-bench scenario`: the closed-loop runs' scenario (`compute::loop_scenario`) at a
+/// rate, with a watchdog of a second's worth of periods, like the harness's own runs.
+fn write_scenario(a: &ScenarioArgs) -> Result<()> {
+    let mut sc = compute::loop_scenario(a.n);
+    sc.timing.rate_hz = a.rate;
+    sc.timing.duration_s = a.duration_s;
+    sc.safety.command_timeout_periods = (a.rate as u32).max(2);
+    std::fs::write(&a.out, toml::to_string(&sc)?)?;
+    Ok(())
 }
 
 #[derive(Debug, clap::Args)]
@@ -114,10 +148,12 @@ fn main() {
         Cmd::UdsStage(a) => uds::run_uds(&a),
         Cmd::FloorStage(a) => floor::run_floor(&a),
         Cmd::Jitter(a) => jitter::run_jitter(&a),
+        Cmd::Witness(a) => witness::run_witness(&a),
         Cmd::InProcess(a) => role::pin(a.cpu)
             .and_then(|()| compute::measure(a.n, a.cycles))
             .and_then(|r| emit(&a.result, &r)),
         Cmd::AllocProbe(a) => probe::run_probe(&a),
+        Cmd::Scenario(a) => write_scenario(&a),
         Cmd::Sim(a) => role::pin(a.cpu)
             .and_then(|()| compute::simulate(a.cycles, a.min_s))
             .and_then(|r| emit(&a.result, &r)),

@@ -1,0 +1,407 @@
+"""Several arms on one machine (scripts/bench.sh arms): `arm-launch --arms K` for growing K
+until the first K that fails the goal, at 1 kHz with the paper's arm, then the same for the
+links per arm (n = 2, 4, 7, 16) and for the rate (1, 2, 5, 10 kHz). Every K is one launch of
+the product as users run it (default placement: each arm's processes on one core, arms
+alternating cores, staggered ticks; the recorder on), realtime, NDO on.
+
+Per K and arm: the loop latency (sample published -> command received by the driver)
+p50 / p99 / p99.99 / max, deadline misses and those on ticks the host started late, CPU of
+the arm's three loop processes and of its recorder; per K: the launch's own host-jitter
+preflight over both cores and the steal during the run. A K fails when an arm's run did
+not complete, or an arm's misses not caused by the host reach 1e-4 of its cycles, or an
+arm's p99.99 reaches 1 ms.
+
+Writes JSON (the raw figures) and Markdown (the tables, knees and causes).
+"""
+import argparse
+import csv
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+GOAL_MISS_RATIO = 1e-4
+GOAL_P9999_NS = 1_000_000
+
+
+def run_k(bins, work, k, n, rate, cycles, phase, extra):
+    """One launch of k arms; its figures."""
+    out = work / f"n{n}-r{int(rate)}-k{k}-{phase}"
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    cfg = out / "scenario.toml"
+    subprocess.run(
+        [str(bins / "arm-bench"), "scenario", "--n", str(n), "--rate", str(rate),
+         "--duration-s", str(cycles / rate), "--out", str(cfg)],
+        check=True,
+    )
+    if n == 2 and rate == 1000:
+        # The paper's own arm and watchdog, as the main job runs it.
+        cfg = None
+    cmd = [str(bins / "arm-launch"), "--arms", str(k), "--ndo", "on", "--no-plots",
+           "--cycles", str(cycles), "--out", str(out), "--domain", "benchk",
+           "--tick-phase", phase] + (["--config", str(cfg)] if cfg else []) + extra
+    # The host-pause witness on both cores, for the whole launch.
+    seconds = 4 + 1.0 + 0.25 * k + cycles / rate + 0.05 * k
+    witness = subprocess.Popen(
+        [str(bins / "arm-bench"), "witness", "--seconds", f"{seconds:.1f}",
+         "--result", str(out / "witness.json")],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.monotonic()
+    with open(out / "launch.log", "w") as log:
+        code = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT).returncode
+    wall = time.monotonic() - t0
+    witness.wait()
+    gaps = {}
+    if (out / "witness.json").exists():
+        for c in json.loads((out / "witness.json").read_text())["per_core"]:
+            gaps[c["cpu"]] = [(g["due_ns"], g["due_ns"] + g["late_ns"]) for g in c["gaps"]]
+    arms = json.loads((out / "arms.json").read_text())["arms"] if (out / "arms.json").exists() else []
+    jitter_f = out / "host_jitter.json"
+    jitter = json.loads(jitter_f.read_text()) if jitter_f.exists() else None
+    per_arm = [arm_figures(Path(a["out"]) / "ndo_on", a, gaps) for a in arms]
+    steal = [a["steal_pct"] for a in per_arm if a.get("steal_pct") is not None]
+    res = {
+        "k": k, "n": n, "rate_hz": rate, "cycles": cycles, "tick_phase": phase,
+        "exit_code": code, "wall_s": round(wall, 1), "arms": per_arm,
+        "host": None if jitter is None else {
+            "preflight_p99_us": jitter["late_p99_ns"] / 1e3,
+            "preflight_p9999_us": jitter["late_p9999_ns"] / 1e3,
+            "preflight_max_us": jitter["late_max_ns"] / 1e3,
+            "witness_gaps": {c: len(v) for c, v in gaps.items()},
+            "witness_max_us": max((b - a for v in gaps.values() for a, b in v), default=0) / 1e3,
+            "steal_pct_during_run": max(steal) if steal else None,
+        },
+    }
+    res["verdict"] = verdict(res)
+    return res
+
+
+def witnessed(run, d, gaps):
+    """The arm's misses the driver did not put on the host, during which the witness on
+    the arm's core saw the core not run at all (its interval [t_k - period, t_k+1])."""
+    grid = d.get("tick_grid")
+    if not grid or not gaps:
+        return 0
+    period, late = grid["period_ns"], grid["late_start_periods"]
+    n = 0
+    with open(run / "timing.csv") as f:
+        for r in csv.DictReader(f):
+            flags = int(r["flags"])
+            if not flags & 1 or flags & 8:
+                continue
+            t = grid["epoch_ns"] + (late + int(r["seq"])) * period
+            lo, hi = t - period, t + period
+            n += any(a < hi and b > lo for a, b in gaps)
+    return n
+
+
+def arm_figures(run, arm, gaps):
+    """One arm's figures from its run folder."""
+    f = {"name": arm["name"], "core": arm["core"], "phase_ns": arm["phase_ns"]}
+    try:
+        s = json.loads((run / "summary.json").read_text())
+        d = json.loads((run / "driver_summary.json").read_text())
+    except (OSError, ValueError) as e:
+        f["error"] = f"no summary: {e}"
+        return f
+    lat = d["latency_ns"]["loop"]
+    procs = s.get("processes") or {}
+    rec = run / "record.json"
+    grid = d.get("tick_grid") or {}
+    f.update({
+        "completed": s["completed"],
+        "safe_stop": None if not s.get("safe_stop") else s["safe_stop"]["fault"],
+        "cycles": d["cycles"],
+        "p50_us": lat["p50_ns"] / 1e3, "p99_us": lat["p99_ns"] / 1e3,
+        "p9999_us": lat["p9999_ns"] / 1e3, "max_us": lat["max_ns"] / 1e3,
+        "misses": d["deadline_misses"], "misses_host": d["deadline_misses_host"],
+        "misses_witnessed": witnessed(run, d, gaps.get(arm["core"], [])),
+        "cpu_loop_pct": sum(p["cpu_pct"] for p in procs.values()),
+        "cpu_by_process": {r: round(p["cpu_pct"], 2) for r, p in procs.items()},
+        "cpu_recorder_pct": json.loads(rec.read_text())["cpu_pct"] if rec.exists() else None,
+        "steal_pct": (s.get("host") or {}).get("steal_pct_during_run"),
+        "late_start_periods": grid.get("late_start_periods"),
+        "end_offset_us": None if "end_offset_ns" not in grid else grid["end_offset_ns"] / 1e3,
+    })
+    return f
+
+
+def verdict(r):
+    why = []
+    if len(r["arms"]) != r["k"]:
+        why.append(f"{len(r['arms'])} of {r['k']} arms reported")
+    for a in r["arms"]:
+        if "error" in a:
+            why.append(f"{a['name']}: {a['error']}")
+            continue
+        if not a["completed"]:
+            why.append(f"{a['name']}: did not complete ({a['safe_stop'] or 'no safe stop'})")
+        own = a["misses"] - a["misses_host"] - a["misses_witnessed"]
+        if own >= GOAL_MISS_RATIO * max(a["cycles"], 1):
+            why.append(f"{a['name']}: {own} misses not caused by the host")
+        if a["p9999_us"] * 1e3 >= GOAL_P9999_NS:
+            why.append(f"{a['name']}: p99.99 {a['p9999_us']:.0f} us")
+    return {"ok": not why, "why": why}
+
+
+def sweep(bins, work, n, rate, ks, cycles, phase, extra, log):
+    rows = []
+    for k in ks:
+        r = run_k(bins, work, k, n, rate, cycles, phase, extra)
+        rows.append(r)
+        worst = max((a.get("p9999_us", 0) for a in r["arms"]), default=0)
+        log(f"n={n} rate={rate:.0f} k={k}: {'ok' if r['verdict']['ok'] else 'FAIL'} "
+            f"worst p99.99 {worst:.0f} us {'; '.join(r['verdict']['why'][:3])}")
+        if not r["verdict"]["ok"]:
+            break
+    return rows
+
+
+def compute_per_cycle(bins, n):
+    """The control cycle's compute in process (estimator + controller work, no IPC)."""
+    p = subprocess.run([str(bins / "arm-bench"), "in-process", "--n", str(n), "--cycles", "50000",
+                        "--cpu", "1"], capture_output=True, text=True, check=True)
+    st = json.loads(p.stdout)["stats"]
+    return {"n": n, "p50_us": st["p50_ns"] / 1e3, "p99_us": st["p99_ns"] / 1e3}
+
+
+def lockstep(bins, work, cycles, log):
+    """Lockstep throughput: one arm in its default (yield, one core), one arm with yield
+    spread over both cores, and k arms side by side (each on its core) as a parameter sweep
+    would run them; cycles per second from each driver's loop wall time."""
+    rows = []
+    variants = [("one arm, default (yield, same core)", ["--placement", "same-core"], None),
+                ("one arm, yield spread over both cores", ["--placement", "spread"], None)]
+    variants += [(f"{k} arms side by side, default each", [], k) for k in (2, 4)]
+    for name, extra, k in variants:
+        out = work / ("lockstep-" + name.split(",")[0].replace(" ", "-"))
+        shutil.rmtree(out, ignore_errors=True)
+        base = [str(bins / "arm-launch"), "--mode", "lockstep", "--ndo", "on", "--no-plots",
+                "--no-record", "--cycles", str(cycles), "--out", str(out), "--domain", "benchl"]
+        cmd = base + (["--arms", str(k)] if k else []) + extra
+        with open(work / "lockstep.log", "a") as f:
+            code = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode
+        runs = sorted(out.glob("arm*/ndo_on")) if k else [out / "ndo_on"]
+        per = []
+        for r in runs:
+            d = json.loads((r / "driver_summary.json").read_text())
+            per.append(d["cycles"] / d["process"]["wall_s"])
+        rows.append({"variant": name, "arms": k or 1, "exit_code": code,
+                     "cycles_per_s_each": [round(x) for x in per],
+                     "cycles_per_s_total": round(sum(per))})
+        log(f"lockstep {name}: {round(sum(per))} cycles/s")
+    return rows
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--bin", required=True, type=Path)
+    ap.add_argument("--work", required=True, type=Path)
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--cycles", type=int, default=20000)
+    ap.add_argument("--ks", default="1,2,4,6,8,10,12,14,16")
+    ap.add_argument("--links", default="2,4,7,16")
+    ap.add_argument("--rates", default="1000,2000,5000,10000")
+    ap.add_argument("--section-cycles", type=int, default=10000,
+                    help="cycles per arm in the links and rate sections (at their rate)")
+    ap.add_argument("--phases", default="staggered,aligned",
+                    help="tick phases compared at 1 kHz, n = 2")
+    ap.add_argument("--lockstep-only", action="store_true",
+                    help="only the lockstep section, added to an existing --out report")
+    a = ap.parse_args()
+    ks = [int(x) for x in a.ks.split(",")]
+    log = lambda m: print(f"bench arms: {m}", file=sys.stderr, flush=True)  # noqa: E731
+    if a.lockstep_only:
+        report = json.loads(a.out.read_text())
+        report["lockstep"] = lockstep(a.bin, a.work, 100000, log)
+        a.out.write_text(json.dumps(report, indent=1))
+        a.out.with_suffix(".md").write_text(render(report))
+        print(a.out.with_suffix(".md").read_text())
+        return
+    report = {"goal": {"miss_ratio_not_host": GOAL_MISS_RATIO, "p9999_us": GOAL_P9999_NS / 1e3},
+              "machine": machine(), "cycles": a.cycles, "arms": {}, "links": [], "rates": []}
+    for phase in a.phases.split(","):
+        report["arms"][phase] = sweep(a.bin, a.work, 2, 1000.0, ks, a.cycles, phase, [], log)
+    for n in [int(x) for x in a.links.split(",") if int(x) != 2]:
+        report["links"].append(
+            {"n": n, "compute": compute_per_cycle(a.bin, n),
+             "runs": sweep(a.bin, a.work, n, 1000.0, ks, a.section_cycles, "staggered", [], log)})
+    report["links"].insert(0, {"n": 2, "compute": compute_per_cycle(a.bin, 2), "runs": None})
+    for rate in [float(x) for x in a.rates.split(",") if float(x) != 1000.0]:
+        cycles = int(a.section_cycles * rate / 1000.0)
+        report["rates"].append(
+            {"rate_hz": rate,
+             "runs": sweep(a.bin, a.work, 2, rate, ks, cycles, "staggered", [], log)})
+    report["lockstep"] = lockstep(a.bin, a.work, 100000, log)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(report, indent=1))
+    md = a.out.with_suffix(".md")
+    md.write_text(render(report))
+    log(f"wrote {a.out} and {md}")
+    print(md.read_text())
+
+
+def worst(r, key):
+    return max((a[key] for a in r["arms"] if key in a), default=float("nan"))
+
+
+def core_loads(r):
+    """Per core: arms on it, and their loop and recorder CPU [% of a core]."""
+    loads = {}
+    for a in r["arms"]:
+        if "error" in a:
+            continue
+        c = loads.setdefault(a["core"], {"arms": 0, "loop": 0.0, "recorders": 0.0})
+        c["arms"] += 1
+        c["loop"] += a["cpu_loop_pct"]
+        c["recorders"] += a["cpu_recorder_pct"] or 0.0
+    return loads
+
+
+def row(r, lead):
+    arms = [a for a in r["arms"] if "error" not in a]
+    cyc = sum(a["cycles"] for a in arms) or 1
+    own = sum(a["misses"] - a["misses_host"] - a["misses_witnessed"] for a in arms)
+    host = sum(a["misses_host"] + a["misses_witnessed"] for a in arms)
+    ratio = max(((a["misses"] - a["misses_host"] - a["misses_witnessed"]) / max(a["cycles"], 1)
+                 for a in arms), default=0)
+    cpu = statistics.mean(a["cpu_loop_pct"] for a in arms) if arms else float("nan")
+    rec = [a["cpu_recorder_pct"] for a in arms if a["cpu_recorder_pct"] is not None]
+    per_core = max((c["arms"] for c in core_loads(r).values()), default=0)
+    h = r["host"] or {}
+    cells = lead + [
+        str(r["k"]), str(per_core),
+        f"{worst(r, 'p50_us'):.1f}", f"{worst(r, 'p99_us'):.1f}", f"{worst(r, 'p9999_us'):.1f}",
+        f"{worst(r, 'max_us'):.0f}",
+        f"{own} / {host}", f"{ratio:.1e}" if ratio else "0",
+        f"{cpu:.2f}", f"{statistics.mean(rec):.2f}" if rec else "–",
+        f"{h.get('preflight_p9999_us', float('nan')):.0f} / {h.get('preflight_max_us', float('nan')):.0f}",
+        f"{sum(h.get('witness_gaps', {}).values())} / {h.get('witness_max_us', float('nan')):.0f}",
+        "–" if h.get("steal_pct_during_run") is None else f"{h['steal_pct_during_run']:.2f}",
+        "ok" if r["verdict"]["ok"] else "**fails**: " + "; ".join(r["verdict"]["why"][:2]),
+    ]
+    del cyc
+    return "| " + " | ".join(cells) + " |"
+
+
+HEAD = ("k | arms per core | p50 | p99 | p99.99 | max | misses not host / host (all arms) | "
+        "worst arm's misses not host per cycle | CPU per arm [%] | recorder per arm [%] | "
+        "host preflight p99.99 / max | witness: core pauses > 200 µs / longest | steal [%] | "
+        "verdict")
+
+
+def knee(rows):
+    """The first k whose worst p99.99 is over twice k = 1's, or that fails; and why."""
+    if not rows:
+        return None
+    base = worst(rows[0], "p9999_us")
+    for r in rows[1:]:
+        if not r["verdict"]["ok"] or worst(r, "p9999_us") > 2 * base:
+            return {"k": r["k"], "cause": cause(r, base)}
+    return {"k": None, "cause": f"none up to k = {rows[-1]['k']}: every k met the goal"}
+
+
+def cause(r, base):
+    loads = core_loads(r)
+    busiest = max(loads.values(), key=lambda c: c["loop"] + c["recorders"]) if loads else None
+    h = r["host"] or {}
+    parts = []
+    if busiest:
+        parts.append(f"busiest core {busiest['loop'] + busiest['recorders']:.0f} % loaded "
+                     f"({busiest['arms']} arms: loops {busiest['loop']:.0f} %, recorders "
+                     f"{busiest['recorders']:.0f} %)")
+    w = worst(r, "p9999_us")
+    hp = h.get("preflight_p9999_us")
+    load = busiest["loop"] + busiest["recorders"] if busiest else 0
+    stopped = [a["name"] for a in r["arms"] if not a.get("completed", False)]
+    if load >= 70:
+        parts.append("the core is nearly saturated: the arms' hand-offs and the host's pauses "
+                     "no longer fit between the ticks"
+                     + (f" ({', '.join(stopped[:4])} stopped safe)" if stopped else ""))
+    elif hp is not None and w <= 1.5 * hp:
+        parts.append(f"worst p99.99 {w:.0f} µs is within 1.5x of the host's own p99.99 "
+                     f"({hp:.0f} µs): host pauses")
+    else:
+        parts.append(f"worst p99.99 {w:.0f} µs against {base:.0f} µs for one arm"
+                     + (f" and the host's {hp:.0f} µs" if hp is not None else "")
+                     + ": the arms' hand-offs queue behind each other on a core")
+    if not r["verdict"]["ok"]:
+        parts.append("fails: " + "; ".join(r["verdict"]["why"][:3]))
+    return "; ".join(parts)
+
+
+def section(title, rows, lead_head="", lead=()):
+    out = [f"### {title}", ""]
+    out.append("| " + (lead_head + " | " if lead_head else "") + HEAD + " |")
+    out.append("|" + "---|" * (HEAD.count("|") + 1 + (1 if lead_head else 0)))
+    for r in rows:
+        out.append(row(r, list(lead)))
+    k = knee(rows)
+    if k:
+        out += ["", f"Knee: {'k = ' + str(k['k']) if k['k'] else 'none'}. {k['cause']}."]
+    return out + [""]
+
+
+def render(rep):
+    m = rep["machine"]
+    out = [
+        "# Several arms on one machine",
+        "",
+        f"{m['cores']} × {m['cpu']}, kernel {m['kernel']}, commit {m['commit']}, {m['date']}. "
+        "`scripts/bench.sh arms`: one `arm-launch --arms K` per row (release, realtime, NDO on, "
+        "default placement: each arm's driver, estimator and controller on one core, arms "
+        "alternating cores, recorder on the other core). Latencies in µs over every arm's "
+        "cycles, the worst arm's figure shown (loop: sample published → command received by "
+        "the driver). CPU: the arm's three loop processes, % of one core. Host: the launch's "
+        "own preflight over both cores just before the arms started; the witness "
+        "(`arm-bench witness`: one SCHED_FIFO 99 thread per core waking every 1 ms, above "
+        "every loop process) during the run, its wake-ups later than 200 µs, when the core ran "
+        "nothing at all; and the steal during the run. A miss is the host's when its driver "
+        "found its own tick or wait late (the driver's count), or when the witness saw its "
+        "core stop during that tick. Goal per arm: misses not caused by the host < 1e-4 of "
+        "its cycles, p99.99 < 1 ms.",
+        "",
+    ]
+    for phase, rows in rep["arms"].items():
+        out += section(f"Arms at 1 kHz, two links, {phase} ticks ({rep['cycles']} cycles per arm)",
+                       rows)
+    comp = {c["n"]: c["compute"] for c in rep["links"]}
+    out += ["### Links per arm at 1 kHz", "",
+            "| n | compute per cycle in process p50 / p99 [µs] |", "|---|---|"]
+    for n, c in sorted(comp.items()):
+        out.append(f"| {n} | {c['p50_us']:.2f} / {c['p99_us']:.2f} |")
+    out.append("")
+    for c in rep["links"]:
+        if c["runs"]:
+            out += section(f"{c['n']} links per arm, 1 kHz, staggered", c["runs"])
+    for r in rep["rates"]:
+        out += section(f"{r['rate_hz'] / 1000:.0f} kHz, two links, staggered", r["runs"])
+    if rep.get("lockstep"):
+        out += ["### Lockstep throughput (paper scenario, 100,000 cycles per arm)", "",
+                "| variant | cycles/s per arm | cycles/s, all arms |", "|---|---|---|"]
+        for r in rep["lockstep"]:
+            each = ", ".join(f"{x:,}" for x in r["cycles_per_s_each"])
+            out.append(f"| {r['variant']} | {each} | {r['cycles_per_s_total']:,} |")
+        out.append("")
+    return "\n".join(out) + "\n"
+
+
+def machine():
+    cpu = ""
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("model name"):
+            cpu = line.split(":", 1)[1].strip()
+            break
+    rev = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                         text=True).stdout.strip()
+    return {"cpu": cpu, "cores": os.cpu_count(), "kernel": os.uname().release, "commit": rev,
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+
+
+if __name__ == "__main__":
+    main()
