@@ -131,6 +131,13 @@ def arm_figures(run, arm, gaps):
     return f
 
 
+def own_misses(a):
+    """Misses neither the driver nor the witness put on the host. The driver's host count
+    also covers misses its rows do not flag (a late return from its wait), so the witness's
+    can overlap it: never below 0."""
+    return max(0, a["misses"] - a["misses_host"] - a["misses_witnessed"])
+
+
 def verdict(r):
     why = []
     if len(r["arms"]) != r["k"]:
@@ -141,7 +148,7 @@ def verdict(r):
             continue
         if not a["completed"]:
             why.append(f"{a['name']}: did not complete ({a['safe_stop'] or 'no safe stop'})")
-        own = a["misses"] - a["misses_host"] - a["misses_witnessed"]
+        own = own_misses(a)
         if own >= GOAL_MISS_RATIO * max(a["cycles"], 1):
             why.append(f"{a['name']}: {own} misses not caused by the host")
         if a["p9999_us"] * 1e3 >= GOAL_P9999_NS:
@@ -211,11 +218,18 @@ def main():
                     help="cycles per arm in the links and rate sections (at their rate)")
     ap.add_argument("--phases", default="staggered,aligned",
                     help="tick phases compared at 1 kHz, n = 2")
+    ap.add_argument("--render-only", action="store_true",
+                    help="rewrite the Markdown of an existing --out report")
     ap.add_argument("--lockstep-only", action="store_true",
                     help="only the lockstep section, added to an existing --out report")
     a = ap.parse_args()
     ks = [int(x) for x in a.ks.split(",")]
     log = lambda m: print(f"bench arms: {m}", file=sys.stderr, flush=True)  # noqa: E731
+    if a.render_only:
+        report = json.loads(a.out.read_text())
+        a.out.with_suffix(".md").write_text(render(report))
+        print(a.out.with_suffix(".md").read_text())
+        return
     if a.lockstep_only:
         report = json.loads(a.out.read_text())
         report["lockstep"] = lockstep(a.bin, a.work, 100000, log)
@@ -266,10 +280,9 @@ def core_loads(r):
 def row(r, lead):
     arms = [a for a in r["arms"] if "error" not in a]
     cyc = sum(a["cycles"] for a in arms) or 1
-    own = sum(a["misses"] - a["misses_host"] - a["misses_witnessed"] for a in arms)
-    host = sum(a["misses_host"] + a["misses_witnessed"] for a in arms)
-    ratio = max(((a["misses"] - a["misses_host"] - a["misses_witnessed"]) / max(a["cycles"], 1)
-                 for a in arms), default=0)
+    own = sum(own_misses(a) for a in arms)
+    host = sum(a["misses"] for a in arms) - own
+    ratio = max((own_misses(a) / max(a["cycles"], 1) for a in arms), default=0)
     cpu = statistics.mean(a["cpu_loop_pct"] for a in arms) if arms else float("nan")
     rec = [a["cpu_recorder_pct"] for a in arms if a["cpu_recorder_pct"] is not None]
     per_core = max((c["arms"] for c in core_loads(r).values()), default=0)
@@ -299,6 +312,9 @@ def knee(rows):
     """The first k whose worst p99.99 is over twice k = 1's, or that fails; and why."""
     if not rows:
         return None
+    if not rows[0]["verdict"]["ok"]:
+        return {"k": 1, "cause": "one arm already misses the goal: " + "; ".join(
+            rows[0]["verdict"]["why"][:2])}
     base = worst(rows[0], "p9999_us")
     for r in rows[1:]:
         if not r["verdict"]["ok"] or worst(r, "p9999_us") > 2 * base:

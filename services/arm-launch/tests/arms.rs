@@ -56,7 +56,7 @@ fn a_killed_controller_stops_its_own_arm_and_the_other_runs_on_clean() {
     let _turn = serial();
     let d = tmp("arms_kill");
     let cfg = scenario_with(&d, 6.0, &[]);
-    let out = &d.join("out");
+    let out = d.join("out");
     let mut launch = launcher_in(&bin_dir(), &cfg, &out, &[]);
     launch.args([
         "--arms",
@@ -146,9 +146,9 @@ fn a_killed_controller_stops_its_own_arm_and_the_other_runs_on_clean() {
 fn bad_arms_are_refused_before_anything_runs() {
     let d = tmp("arms_bad");
     let cfg = scenario_with(&d, 1.0, &[]);
-    let bad = &d.join("bad.toml");
+    let bad = d.join("bad.toml");
     std::fs::write(&bad, "[arm]\nn_links = 0\n").unwrap();
-    let out = &d.join("out");
+    let out = d.join("out");
     let run = |extra: &[&str]| {
         let mut c = launcher_in(&bin_dir(), &cfg, &out, &[]);
         c.args(["--domain", "armbad", "--no-preflight"]).args(extra);

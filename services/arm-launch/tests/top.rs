@@ -487,7 +487,10 @@ fn arm_top_of_a_launch_shows_every_arm_in_a_panel_of_its_own() {
         );
     }
     assert!(gone, "arm-top --launch did not exit on q");
-    assert!(done.success(), "both arms' runs went on to their end: {done}");
+    assert!(
+        done.success(),
+        "both arms' runs went on to their end: {done}"
+    );
     if let Ok(to) = std::env::var("ARM_TOP_LAUNCH_SCREEN") {
         std::fs::copy(dir.join("screen.txt"), to).unwrap();
     }
