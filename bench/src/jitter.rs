@@ -122,17 +122,22 @@ fn over_count(h: &Histogram<u64>, t: u64) -> u64 {
         .sum()
 }
 
-/// Runs the meter on the requested cores and writes the result.
-pub fn run_jitter(args: &JitterArgs) -> Result<()> {
-    let cpus = if args.cpus.is_empty() {
+/// `cpus`, or every core of the machine when empty.
+pub fn cores_or_all(cpus: &[usize]) -> Vec<usize> {
+    if cpus.is_empty() {
         core_affinity::get_core_ids()
             .unwrap_or_default()
             .iter()
             .map(|c| c.id)
             .collect()
     } else {
-        args.cpus.clone()
-    };
+        cpus.to_vec()
+    }
+}
+
+/// Runs the meter on the requested cores and writes the result.
+pub fn run_jitter(args: &JitterArgs) -> Result<()> {
+    let cpus = cores_or_all(&args.cpus);
     let dur = Duration::from_secs_f64(args.seconds);
     let meter = Meter::start();
     let handles: Vec<_> = cpus

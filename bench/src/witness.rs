@@ -98,15 +98,7 @@ fn watch(cpu: usize, a: &WitnessArgs) -> Result<CoreWitness> {
 
 /// Runs the witness on the requested cores and writes the result.
 pub fn run_witness(a: &WitnessArgs) -> Result<()> {
-    let cpus = if a.cpus.is_empty() {
-        core_affinity::get_core_ids()
-            .unwrap_or_default()
-            .iter()
-            .map(|c| c.id)
-            .collect()
-    } else {
-        a.cpus.clone()
-    };
+    let cpus = crate::jitter::cores_or_all(&a.cpus);
     let handles: Vec<_> = cpus
         .iter()
         .map(|&cpu| {

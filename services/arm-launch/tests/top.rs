@@ -16,6 +16,27 @@ fn tmux(args: &[&str]) -> std::process::Output {
     Command::new("tmux").args(args).output().unwrap()
 }
 
+/// Runs `cmd` in a new detached tmux session `session`, `width` x 32.
+fn open_pane(session: &str, width: u16, cmd: &str) {
+    let width = width.to_string();
+    let st = tmux(&[
+        "new-session",
+        "-d",
+        "-s",
+        session,
+        "-x",
+        &width,
+        "-y",
+        "32",
+        cmd,
+    ]);
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+}
+
 fn pane(session: &str) -> String {
     String::from_utf8_lossy(&tmux(&["capture-pane", "-p", "-t", session]).stdout).into_owned()
 }
@@ -103,22 +124,7 @@ fn arm_top_shows_the_running_loop_in_a_terminal_and_detaches_on_q() {
     let session = format!("armtop{}", std::process::id());
     let top = bin_dir().join("arm-top");
     let cmd = format!("{} --domain {domain}", top.display());
-    let st = tmux(&[
-        "new-session",
-        "-d",
-        "-s",
-        &session,
-        "-x",
-        "100",
-        "-y",
-        "32",
-        &cmd,
-    ]);
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    open_pane(&session, 100, &cmd);
     // Refreshed once a second; the first windows may start before the loop does, and a
     // process's CPU needs two reads. A screen is read when two captures agree (not in the
     // middle of a redraw).
@@ -202,22 +208,7 @@ fn arm_top_shows_the_active_goal_and_its_progress() {
         .unwrap();
     let session = format!("armtopm{}", std::process::id());
     let cmd = format!("{} --domain {domain}", bin_dir().join("arm-top").display());
-    let st = tmux(&[
-        "new-session",
-        "-d",
-        "-s",
-        &session,
-        "-x",
-        "160",
-        "-y",
-        "32",
-        &cmd,
-    ]);
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    open_pane(&session, 160, &cmd);
     // The scenario's goal starts at 3 s and runs for longer than the run: running, with a
     // progress that grows.
     let progress = |screen: &str| -> Option<f64> {
@@ -313,22 +304,7 @@ fn arm_top_connected_through_the_bridge_shows_the_same_screen_from_another_host(
         "ip netns exec arm-remote-{net} {} --domain {domain} --connect {endpoint}",
         top.display()
     );
-    let st = tmux(&[
-        "new-session",
-        "-d",
-        "-s",
-        &session,
-        "-x",
-        "100",
-        "-y",
-        "32",
-        &cmd,
-    ]);
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    open_pane(&session, 100, &cmd);
     let mut screen = String::new();
     let steady = arm_testkit::poll_until(Duration::from_secs(60), || {
         screen = pane(&session);
@@ -428,22 +404,7 @@ fn arm_top_of_a_launch_shows_every_arm_in_a_panel_of_its_own() {
     let session = format!("armtopl{}", std::process::id());
     let top = bin_dir().join("arm-top");
     let cmd = format!("{} --launch {}", top.display(), launch.display());
-    let st = tmux(&[
-        "new-session",
-        "-d",
-        "-s",
-        &session,
-        "-x",
-        "100",
-        "-y",
-        "32",
-        &cmd,
-    ]);
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    open_pane(&session, 100, &cmd);
     // A steady screen (two captures agree) on which both arms' sensors flow through a whole
     // window (not the first, which the loop started during) and the CPU has been read twice.
     let flowing = |screen: &str| {

@@ -59,14 +59,7 @@ pub struct ArmView<'a> {
 }
 
 /// The panels' column header (the one-arm screen's).
-const PANEL_HEADER: [&str; 6] = [
-    "channel",
-    "rate [Hz]",
-    "samples",
-    "absent",
-    "window [ms]",
-    "seq",
-];
+const PANEL_HEADER: [&str; 6] = crate::view::RATE_HEADER;
 /// The compact layout's, shorter.
 const COMPACT_HEADER: [&str; 6] = ["channel", "Hz", "n", "abs", "ms", "seq"];
 /// Lines of a panel at least: its title, three rate rows, one line of misses and CPU.

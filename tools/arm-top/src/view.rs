@@ -20,6 +20,16 @@ pub struct Header {
     pub attached_s: f64,
 }
 
+/// The rates table's column names (the rows are [`rate_cells`]).
+pub(crate) const RATE_HEADER: [&str; 6] = [
+    "channel",
+    "rate [Hz]",
+    "samples",
+    "absent",
+    "window [ms]",
+    "seq",
+];
+
 pub(crate) fn num(v: Option<f64>, prec: usize) -> String {
     v.map_or_else(|| "-".to_owned(), |x| format!("{x:.prec$}"))
 }
@@ -96,14 +106,7 @@ fn draw_rates(f: &mut Frame<'_>, s: &Snapshot, rates: Rect) {
                 Constraint::Length(24),
             ],
         )
-        .header(Row::new([
-            "channel",
-            "rate [Hz]",
-            "samples",
-            "absent",
-            "window [ms]",
-            "seq",
-        ]))
+        .header(Row::new(RATE_HEADER))
         .block(
             Block::default()
                 .borders(Borders::TOP)
