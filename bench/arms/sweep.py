@@ -205,6 +205,67 @@ def lockstep(bins, work, cycles, log):
     return rows
 
 
+# One-arm launches and bare rings at 1 kHz, alternating, for the CPU floor.
+FLOOR_PAIRS = 3
+
+
+def ring(bins, work, name, wait, cores, rate_hz, cycles, prios=(0, 0, 0), wake_ahead=False):
+    """The bare three-process iceoryx2 ring (`arm-bench ring-stage`: the loop's services,
+    payloads, doorbell and wait, forwarding only, no computing or logging) on `cores` (A, B,
+    C) at `prios`: its cycles per second (wall time of the head) and its CPU, the three
+    processes together in % of one core."""
+    out = work / ("ring-" + name)
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    dom = f"benchr{os.getpid()}"
+    stage = lambda r, c, p: [str(bins / "arm-bench"), "ring-stage", "--role", r,  # noqa: E731
+                             "--domain", dom, "--wait", wait, "--cpu", str(c),
+                             "--rt-priority", str(p), "--result", str(out / f"{r}.json")]
+    with open(out / "stages.log", "w") as f:
+        rest = [subprocess.Popen(stage(r, cores[i], prios[i]), stdout=f, stderr=subprocess.STDOUT)
+                for i, r in ((1, "b"), (2, "c"))]
+        time.sleep(0.5)
+        head = stage("a", cores[0], prios[0]) + ["--rate-hz", str(rate_hz), "--cycles",
+                                                  str(cycles), "--max-s", "120"]
+        head += ["--wake-ahead"] if wake_ahead else []
+        code = subprocess.run(head, stdout=f, stderr=subprocess.STDOUT).returncode
+        for r in rest:
+            r.wait(timeout=60)
+    res = {r: json.loads((out / f"{r}.json").read_text()) for r in "abc"}
+    a = res["a"]
+    return {"exit_code": code, "cycles": a["cycles"],
+            "cycles_per_s": a["cycles"] / a["cost"]["wall_s"],
+            "cpu_pct": sum(res[r]["cost"]["cpu_pct"] for r in "abc"),
+            "p50_us": a["loop_ns"]["p50_ns"] / 1e3}
+
+
+def floors(bins, work, log):
+    """What the loop's three processes cost with no work at all, measured in this run: the
+    bare ring paced at 1 kHz as one arm runs (futex doorbell, one core, the launcher's
+    SCHED_FIFO steps 20/21/22, the driver's ring ahead) for the CPU per arm; unpaced as
+    lockstep runs (yield, ordinary scheduling), on one core and spread, for lockstep's
+    ceiling; and the simulator in process (no hand-offs)."""
+    f = {"pairs_1khz": []}
+    for i in range(FLOOR_PAIRS):
+        # Alternating, so that a host that changes over minutes moves both alike.
+        arm = run_k(bins, work, 1, 2, 1000.0, 20000, "staggered", [])["arms"][0]
+        bare = ring(bins, work, f"1khz-{i}", "futex", (0, 0, 0), 1000, 20000, (22, 20, 21), True)
+        f["pairs_1khz"].append({"arm_cpu_pct": arm.get("cpu_loop_pct"),
+                                "arm_cpu_by_process": arm.get("cpu_by_process"),
+                                "ring_cpu_pct": bare["cpu_pct"], "ring_p50_us": bare["p50_us"],
+                                "arm_p50_us": arm.get("p50_us")})
+    f["lockstep_one_core"] = ring(bins, work, "ls-one", "yield", (0, 0, 0), 0, 200000)
+    f["lockstep_spread"] = ring(bins, work, "ls-spread", "yield", (0, 1, 0), 0, 200000)
+    p = subprocess.run([str(bins / "arm-bench"), "sim", "--cycles", "100000", "--cpu", "0"],
+                       capture_output=True, text=True, check=True)
+    f["in_process_cycles_per_s"] = json.loads(p.stdout)["cycles_per_s"]
+    ring_cpu = statistics.median(x["ring_cpu_pct"] for x in f["pairs_1khz"])
+    log(f"floors: ring at 1 kHz {ring_cpu:.2f} % CPU; unpaced ring "
+        f"{f['lockstep_one_core']['cycles_per_s']:.0f} / {f['lockstep_spread']['cycles_per_s']:.0f} "
+        f"cycles/s; in process {f['in_process_cycles_per_s']:.0f}")
+    return f
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--bin", required=True, type=Path)
@@ -233,6 +294,8 @@ def main():
     if a.lockstep_only:
         report = json.loads(a.out.read_text())
         report["lockstep"] = lockstep(a.bin, a.work, 100000, log)
+        report["floors"] = floors(a.bin, a.work, log)
+        report["lockstep_machine"] = machine()
         a.out.write_text(json.dumps(report, indent=1))
         a.out.with_suffix(".md").write_text(render(report))
         print(a.out.with_suffix(".md").read_text())
@@ -252,6 +315,7 @@ def main():
             {"rate_hz": rate,
              "runs": sweep(a.bin, a.work, 2, rate, ks, cycles, "staggered", [], log)})
     report["lockstep"] = lockstep(a.bin, a.work, 100000, log)
+    report["floors"] = floors(a.bin, a.work, log)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(report, indent=1))
     md = a.out.with_suffix(".md")
@@ -404,7 +468,52 @@ def render(rep):
             each = ", ".join(f"{x:,}" for x in r["cycles_per_s_each"])
             out.append(f"| {r['variant']} | {each} | {r['cycles_per_s_total']:,} |")
         out.append("")
+    if rep.get("floors"):
+        out += floors_section(rep)
     return "\n".join(out) + "\n"
+
+
+def floors_section(rep):
+    """The floor tables: one arm against the bare ring at 1 kHz, and lockstep's ceiling."""
+    f, m = rep["floors"], rep.get("lockstep_machine") or rep["machine"]
+    pairs = f["pairs_1khz"]
+    med = lambda key: statistics.median(x[key] for x in pairs if x[key] is not None)  # noqa: E731
+    arm, bare = med("arm_cpu_pct"), med("ring_cpu_pct")
+    out = ["### The floor: the three processes with no work, same run", "",
+           f"Commit {m['commit']}, {m['date']}. The bare ring is `arm-bench ring-stage`: three "
+           "processes with the loop's services, payloads, doorbell and wait strategy that only "
+           "forward the samples (no simulation, estimation, control, checks or logs). At 1 kHz "
+           "it runs as one arm does (futex doorbell, all on core 0, SCHED_FIFO 22/20/21, the "
+           "driver's ring ahead), alternating with a one-arm launch; CPU of the three "
+           "processes in % of one core.", "",
+           "| pair | one arm: CPU of its loop (driver / estimator / controller) | bare ring: CPU "
+           "| one arm: loop p50 [µs] | bare ring: p50 [µs] |", "|---|---|---|---|---|"]
+    for i, x in enumerate(pairs):
+        by = x.get("arm_cpu_by_process") or {}
+        parts = " / ".join(f"{by[r]:.2f}" for r in ("driver", "estimator", "controller") if r in by)
+        out.append(f"| {i + 1} | {x['arm_cpu_pct']:.2f} ({parts}) | {x['ring_cpu_pct']:.2f} | "
+                   f"{x['arm_p50_us']:.1f} | {x['ring_p50_us']:.1f} |")
+    out += [f"| **median** | **{arm:.2f}** | **{bare:.2f}** | {med('arm_p50_us'):.1f} | "
+            f"{med('ring_p50_us'):.1f} |", "",
+            f"The hand-offs alone (timer wake, three doorbell wakes and context switches, "
+            f"iceoryx2's loan, send and receive) cost {bare:.2f} % of a core at 1 kHz, "
+            f"{100 * bare / arm:.0f} % of the arm's {arm:.2f} %; everything the arm computes, "
+            f"checks and logs costs the other {arm - bare:.2f} points.", ""]
+    ls = next((r for r in rep.get("lockstep") or [] if r["arms"] == 1), None)
+    one, spread = f["lockstep_one_core"], f["lockstep_spread"]
+    out += ["| unpaced, as fast as it goes | cycles/s |", "|---|---|"]
+    if ls:
+        out.append(f"| lockstep, {ls['variant']} (above) | {ls['cycles_per_s_total']:,} |")
+    out += [f"| bare ring, yield, ordinary scheduling, one core | {one['cycles_per_s']:,.0f} |",
+            f"| bare ring, yield, spread over both cores (A, C on 0, B on 1) | "
+            f"{spread['cycles_per_s']:,.0f} |",
+            f"| simulator in process (no hand-offs) | {f['in_process_cycles_per_s']:,.0f} |", ""]
+    if ls:
+        out += [f"Lockstep reaches {100 * ls['cycles_per_s_total'] / one['cycles_per_s']:.0f} % "
+                f"of the bare ring on its core. Three processes that hand a sample on per stage "
+                f"cannot cycle faster than the bare ring: that is lockstep's floor here; the "
+                f"in-process simulator does without the hand-offs.", ""]
+    return out
 
 
 def machine():

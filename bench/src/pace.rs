@@ -33,7 +33,7 @@ impl Pacer {
         Self {
             period,
             start: Instant::now(),
-            timer: period.and_then(|_| TickTimer::new()),
+            timer: period.and_then(|p| TickTimer::new().map(|t| t.with_period(p))),
             overruns: 0,
         }
     }

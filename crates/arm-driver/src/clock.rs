@@ -15,7 +15,9 @@
 //! never the earliest, so the kernel reprograms the clock-event device neither when the wait
 //! starts nor when the command cancels it; after the command the driver sleeps on the timer
 //! already armed. On a VM each reprogramming traps to the hypervisor, so the two saved
-//! shorten the loop (`docs/design/wake-path.md`, "One kernel timer per tick").
+//! shorten the loop (`docs/design/wake-path.md`, "One kernel timer per tick"). The timer is
+//! periodic: while the schedule holds, the kernel re-arms it at each expiry and the loop
+//! makes no `timerfd_settime` at all; only a schedule that moves re-arms it.
 //!
 //! [`Clock::Host`]: crate::Clock::Host
 //! [`ArmTime::DriverTicks`]: crate::ArmTime::DriverTicks
@@ -65,7 +67,7 @@ impl TickClock {
             overruns: 0,
             stalls: 0,
             stall_total_ns: 0,
-            timer: TickTimer::new(),
+            timer: TickTimer::new().map(|t| t.with_period(period)),
             on_grid: false,
         }
     }
@@ -204,8 +206,9 @@ impl TickClock {
                 std::thread::sleep(wake - now);
             }
         }
-        // The next tick's timer, armed here where the loop only spins: its syscall is then
-        // neither in the tick's start nor in a hop.
+        // The next tick's timer: the periodic timer is armed for it already unless the
+        // schedule moved; a re-arming is done here, where the loop only spins, so its syscall
+        // is neither in the tick's start nor in a hop.
         self.arm(k + 1);
         next
     }

@@ -11,6 +11,12 @@
 //!
 //! A timerfd, not `clock_nanosleep`: it is armed before the sleep. No crate wraps this
 //! pattern; the timer itself is `nix`'s `TimerFd`.
+//!
+//! A paced loop's timer is periodic ([`TickTimer::with_period`]): the kernel re-arms it at
+//! each expiry, in the timer interrupt that already reprograms the clock-event device, so a
+//! loop whose schedule holds makes no `timerfd_settime` per tick and no second
+//! reprogramming (a trap each on a VM). Only a schedule that moves (an excused stall, an
+//! overrun) re-arms it.
 
 use std::os::fd::{AsFd, AsRawFd};
 use std::time::{Duration, Instant};
@@ -31,7 +37,8 @@ const ORDER_MARGIN: Duration = Duration::from_micros(2);
 /// the arm. A tenth keeps the default 50 µs up to 2 kHz.
 pub const MAX_TICK_SPIN_SHARE: u32 = 10;
 
-/// The tick timer: a one-shot timerfd on `CLOCK_MONOTONIC` (the clock of [`Instant`]).
+/// The tick timer: a timerfd on `CLOCK_MONOTONIC` (the clock of [`Instant`]), one-shot or
+/// periodic.
 #[derive(Debug)]
 pub struct TickTimer {
     fd: TimerFd,
@@ -40,8 +47,11 @@ pub struct TickTimer {
     epoch: (Instant, Duration),
     /// How much later than the tick timer a wait for the same instant ends.
     margin: Duration,
-    /// The instant the timer is armed for, until it is waited for.
+    /// The instant the timer is armed for, until it is waited for (periodic: its next
+    /// expiry).
     armed: Option<Instant>,
+    /// The period of a periodic timer.
+    period: Option<Duration>,
 }
 
 impl TickTimer {
@@ -64,26 +74,37 @@ impl TickTimer {
             epoch: (at, ts),
             margin: ORDER_MARGIN.max(gap + Duration::from_micros(1)),
             armed: None,
+            period: None,
         })
+    }
+
+    /// Makes every later [`arm`](Self::arm) periodic: the timer expires at the armed instant
+    /// and every `period` after it until re-armed, and a sleep on one expiry leaves it armed
+    /// for the next. A zero period stays one-shot.
+    pub fn with_period(mut self, period: Duration) -> Self {
+        self.period = (!period.is_zero()).then_some(period);
+        self
     }
 
     /// Arms the timer for `at` (replacing any earlier arming); `false` if the kernel refused.
     pub fn arm(&mut self, at: Instant) -> bool {
         let (e, ts) = self.epoch;
-        let abs = ts + at.saturating_duration_since(e);
+        let first = TimeSpec::from_duration(ts + at.saturating_duration_since(e));
+        let expiration = match self.period {
+            Some(p) => Expiration::IntervalDelayed(first, TimeSpec::from_duration(p)),
+            None => Expiration::OneShot(first),
+        };
         let ok = self
             .fd
-            .set(
-                Expiration::OneShot(TimeSpec::from_duration(abs)),
-                TimerSetTimeFlags::TFD_TIMER_ABSTIME,
-            )
+            .set(expiration, TimerSetTimeFlags::TFD_TIMER_ABSTIME)
             .is_ok();
         self.armed = ok.then_some(at);
         ok
     }
 
     /// Sleeps until the timer armed for `at` expires (at once if it has); `false` if it is
-    /// not armed for `at`.
+    /// not armed for `at`. A periodic timer is then armed for its next expiry: `at` plus as
+    /// many periods as expired, one unless the sleep came later than the next.
     pub fn sleep_until(&mut self, at: Instant) -> bool {
         if self.armed != Some(at) {
             return false;
@@ -93,10 +114,17 @@ impl TickTimer {
         // The stop signals' handlers restart the read (SA_RESTART, `crate::stop`), so the
         // sleep lasts to the timer, at most a period; a signal whose handler does not restart
         // it ends the sleep early only if it was a stop, else it sleeps on.
-        while nix::unistd::read(self.fd.as_fd().as_raw_fd(), &mut expirations)
-            == Err(nix::errno::Errno::EINTR)
-            && !crate::stop_requested()
-        {}
+        let read = loop {
+            match nix::unistd::read(self.fd.as_fd().as_raw_fd(), &mut expirations) {
+                Err(nix::errno::Errno::EINTR) if !crate::stop_requested() => {}
+                r => break r,
+            }
+        };
+        if let (Ok(8), Some(p)) = (read, self.period) {
+            let n = u64::from_ne_bytes(expirations).max(1);
+            let ahead = Duration::from_nanos((p.as_nanos() as u64).saturating_mul(n));
+            self.armed = at.checked_add(ahead);
+        }
         true
     }
 
@@ -153,5 +181,41 @@ mod tests {
             .recv_timeout(Duration::from_secs(60))
             .expect("the timer still armed for the first instant: re-arming did not replace it");
         assert!(slept && at >= b);
+    }
+
+    #[test]
+    fn a_periodic_timer_stays_armed_for_its_next_expiry_and_counts_the_ones_slept_through() {
+        let p = Duration::from_millis(2);
+        let mut t = TickTimer::new().expect("timerfd").with_period(p);
+        let at = Instant::now() + Duration::from_millis(1);
+        assert!(t.arm(at));
+        assert!(t.sleep_until(at));
+        assert!(Instant::now() >= at);
+        // Armed for the next expiry without another arming, so the loop's `arm` for that
+        // instant makes no syscall, and a wait for it ends just after it.
+        let next = at + p;
+        assert_eq!(t.armed(), Some(next));
+        assert!(t.wait_deadline(next) > next);
+        assert!(t.sleep_until(next));
+        assert!(Instant::now() >= next);
+        // Slept on late, past two more expiries: the next one after those is armed (the
+        // count is the kernel's, so however late the host ran this, armed is in the future
+        // of the last expiry the read consumed).
+        let due = next + p;
+        std::thread::sleep(Duration::from_millis(5));
+        let late = Instant::now();
+        assert!(t.sleep_until(due));
+        let armed = t.armed().expect("still armed");
+        assert!(armed > late, "{:?} before the read", late - armed);
+        let periods = (armed - due).as_nanos() / p.as_nanos();
+        assert_eq!((armed - due).as_nanos() % p.as_nanos(), 0);
+        assert!(periods >= 2, "{periods} periods ahead");
+        // A zero period is one-shot.
+        let mut one = TickTimer::new()
+            .expect("timerfd")
+            .with_period(Duration::ZERO);
+        let at = Instant::now() + Duration::from_millis(1);
+        assert!(one.arm(at) && one.sleep_until(at));
+        assert_eq!(one.armed(), None);
     }
 }
