@@ -125,6 +125,8 @@ def arm_figures(run, arm, gaps):
         "cpu_by_process": {r: round(p["cpu_pct"], 2) for r, p in procs.items()},
         "cpu_recorder_pct": json.loads(rec.read_text())["cpu_pct"] if rec.exists() else None,
         "steal_pct": (s.get("host") or {}).get("steal_pct_during_run"),
+        "tick_late_p50_us": d["latency_ns"]["tick_late"]["p50_ns"] / 1e3,
+        "tick_late_p99_us": d["latency_ns"]["tick_late"]["p99_ns"] / 1e3,
         "late_start_periods": grid.get("late_start_periods"),
         "end_offset_us": None if "end_offset_ns" not in grid else grid["end_offset_ns"] / 1e3,
     })
@@ -266,6 +268,63 @@ def floors(bins, work, log):
     return f
 
 
+def ab(before, after, work, ks, pairs, cycles, log):
+    """Cost per arm of two builds side by side: for each k, `pairs` launches of each build,
+    alternating which goes first, same scenario, same placement."""
+    rows = []
+    for k in ks:
+        for i in range(pairs):
+            order = [("before", before), ("after", after)]
+            for side, bins in order if i % 2 == 0 else order[::-1]:
+                r = run_k(bins, work / side, k, 2, 1000.0, cycles, "staggered", [])
+                arms = [a for a in r["arms"] if "error" not in a]
+                row = {"k": k, "pair": i, "side": side, "bins": str(bins),
+                       "exit_code": r["exit_code"], "verdict": r["verdict"],
+                       "cpu_per_arm_pct": statistics.mean(a["cpu_loop_pct"] for a in arms),
+                       "recorder_per_arm_pct": statistics.mean(
+                           a["cpu_recorder_pct"] for a in arms if a["cpu_recorder_pct"] is not None),
+                       "p50_us": max(a["p50_us"] for a in arms),
+                       "p9999_us": max(a["p9999_us"] for a in arms),
+                       "misses_not_host": sum(own_misses(a) for a in arms),
+                       "tick_late_p50_us": statistics.median(a["tick_late_p50_us"] for a in arms),
+                       "tick_late_p99_us": max(a["tick_late_p99_us"] for a in arms),
+                       "host": r["host"]}
+                rows.append(row)
+                log(f"ab k={k} pair {i} {side}: {row['cpu_per_arm_pct']:.2f} % per arm")
+    return rows
+
+
+def render_ab(rep):
+    m = rep["machine"]
+    out = ["# Cost per arm: two builds side by side", "",
+           f"{m['cores']} × {m['cpu']}, kernel {m['kernel']}, {m['date']}. `scripts/bench.sh arms "
+           f"--ab-before DIR`: `arm-launch --arms K` (release, realtime, NDO on, default "
+           f"placement, recorder on, {rep['cycles']} cycles per arm at 1 kHz) from each folder "
+           "of binaries, alternating which runs first. CPU per arm: the mean over the arms of "
+           "their three loop processes, % of one core; latencies in µs, the worst arm's; tick "
+           "late: how late the driver's tick began (p50 the arms' median, p99 the worst arm's).",
+           "", f"before: `{rep['before']}`; after: `{rep['after']}`.", "",
+           "| k | pair | build | CPU per arm [%] | recorder per arm [%] | p50 | p99.99 | misses "
+           "not host | tick late p50 / p99 | host preflight p99.99 | verdict |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rep["runs"]:
+        h = r["host"] or {}
+        out.append(f"| {r['k']} | {r['pair'] + 1} | {r['side']} | {r['cpu_per_arm_pct']:.2f} | "
+                   f"{r['recorder_per_arm_pct']:.2f} | {r['p50_us']:.1f} | {r['p9999_us']:.0f} | "
+                   f"{r['misses_not_host']} | {r['tick_late_p50_us']:.1f} / "
+                   f"{r['tick_late_p99_us']:.0f} | {h.get('preflight_p9999_us', float('nan')):.0f} | "
+                   f"{r['verdict']['ok'] and 'ok' or 'fails'} |")
+    out += ["", "| k | build | CPU per arm, median [%] | p99.99, median | tick late p50, median |",
+            "|---|---|---|---|---|"]
+    for k in sorted({r["k"] for r in rep["runs"]}):
+        for side in ("before", "after"):
+            rs = [r for r in rep["runs"] if r["k"] == k and r["side"] == side]
+            med = lambda key: statistics.median(r[key] for r in rs)  # noqa: E731
+            out.append(f"| {k} | {side} | **{med('cpu_per_arm_pct'):.2f}** | "
+                       f"{med('p9999_us'):.0f} | {med('tick_late_p50_us'):.1f} |")
+    return "\n".join(out) + "\n"
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--bin", required=True, type=Path)
@@ -283,12 +342,30 @@ def main():
                     help="rewrite the Markdown of an existing --out report")
     ap.add_argument("--lockstep-only", action="store_true",
                     help="only the lockstep section, added to an existing --out report")
+    ap.add_argument("--update", action="store_true",
+                    help="re-measure only the --phases given (and, with --links 2, lockstep "
+                         "and the floors) in an existing --out report, keeping the rest")
+    ap.add_argument("--ab-before", type=Path,
+                    help="only the cost per arm of this folder's binaries against --bin's, "
+                         "side by side (writes --out)")
+    ap.add_argument("--ab-ks", default="1,8")
+    ap.add_argument("--ab-pairs", type=int, default=3)
     a = ap.parse_args()
     ks = [int(x) for x in a.ks.split(",")]
     log = lambda m: print(f"bench arms: {m}", file=sys.stderr, flush=True)  # noqa: E731
+    a.work.mkdir(parents=True, exist_ok=True)
     if a.render_only:
         report = json.loads(a.out.read_text())
         a.out.with_suffix(".md").write_text(render(report))
+        print(a.out.with_suffix(".md").read_text())
+        return
+    if a.ab_before:
+        report = {"machine": machine(), "cycles": a.cycles, "before": str(a.ab_before),
+                  "after": str(a.bin),
+                  "runs": ab(a.ab_before, a.bin, a.work, [int(x) for x in a.ab_ks.split(",")],
+                             a.ab_pairs, a.cycles, log)}
+        a.out.write_text(json.dumps(report, indent=1))
+        a.out.with_suffix(".md").write_text(render_ab(report))
         print(a.out.with_suffix(".md").read_text())
         return
     if a.lockstep_only:
@@ -302,8 +379,27 @@ def main():
         return
     report = {"goal": {"miss_ratio_not_host": GOAL_MISS_RATIO, "p9999_us": GOAL_P9999_NS / 1e3},
               "machine": machine(), "cycles": a.cycles, "arms": {}, "links": [], "rates": []}
+    if a.update and a.out.exists():
+        # Re-measure the sections asked for; keep the others, each with its own stamp.
+        old = json.loads(a.out.read_text())
+        stamps = old.setdefault("stamps", {})
+        for key in list(old["arms"]):
+            stamps.setdefault(f"arms/{key}", old["machine"])
+        stamps.setdefault("links", old["machine"])
+        stamps.setdefault("rates", old["machine"])
+        report = old
     for phase in a.phases.split(","):
         report["arms"][phase] = sweep(a.bin, a.work, 2, 1000.0, ks, a.cycles, phase, [], log)
+        report.setdefault("stamps", {})[f"arms/{phase}"] = machine()
+    if a.update and not any(int(x) != 2 for x in a.links.split(",")):
+        report["lockstep"] = lockstep(a.bin, a.work, 100000, log)
+        report["floors"] = floors(a.bin, a.work, log)
+        report["lockstep_machine"] = machine()
+        a.out.write_text(json.dumps(report, indent=1))
+        a.out.with_suffix(".md").write_text(render(report))
+        print(a.out.with_suffix(".md").read_text())
+        return
+    report["links"], report["rates"] = [], []
     for n in [int(x) for x in a.links.split(",") if int(x) != 2]:
         report["links"].append(
             {"n": n, "compute": compute_per_cycle(a.bin, n),
@@ -447,9 +543,12 @@ def render(rep):
         "its cycles, p99.99 < 1 ms.",
         "",
     ]
+    stamps = rep.get("stamps") or {}
+    stamp = lambda key: (f" (commit {stamps[key]['commit']}, {stamps[key]['date']})"  # noqa: E731
+                         if key in stamps and stamps[key] != rep["machine"] else "")
     for phase, rows in rep["arms"].items():
-        out += section(f"Arms at 1 kHz, two links, {phase} ticks ({rep['cycles']} cycles per arm)",
-                       rows)
+        out += section(f"Arms at 1 kHz, two links, {phase} ticks ({rep['cycles']} cycles per arm)"
+                       + stamp(f"arms/{phase}"), rows)
     comp = {c["n"]: c["compute"] for c in rep["links"]}
     out += ["### Links per arm at 1 kHz", "",
             "| n | compute per cycle in process p50 / p99 [µs] |", "|---|---|"]
@@ -458,9 +557,11 @@ def render(rep):
     out.append("")
     for c in rep["links"]:
         if c["runs"]:
-            out += section(f"{c['n']} links per arm, 1 kHz, staggered", c["runs"])
+            out += section(f"{c['n']} links per arm, 1 kHz, staggered" + stamp("links"),
+                           c["runs"])
     for r in rep["rates"]:
-        out += section(f"{r['rate_hz'] / 1000:.0f} kHz, two links, staggered", r["runs"])
+        out += section(f"{r['rate_hz'] / 1000:.0f} kHz, two links, staggered" + stamp("rates"),
+                       r["runs"])
     if rep.get("lockstep"):
         out += ["### Lockstep throughput (paper scenario, 100,000 cycles per arm)", "",
                 "| variant | cycles/s per arm | cycles/s, all arms |", "|---|---|---|"]

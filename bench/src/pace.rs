@@ -4,15 +4,15 @@
 //! `start + (k+1) period`; after a stall of more than a period the schedule is re-anchored
 //! (an overrun) instead of firing catch-up ticks; the tick is held by sleeping until
 //! [`TICK_SPIN_MARGIN`] (at most a tenth of the period) before it and yielding through the
-//! rest, on a tick timer armed
-//! before the cycle's answer is awaited ([`Pacer::arm`], [`arm_ipc::TickTimer`]), as the
-//! driver does.
+//! rest, on a periodic tick timer armed before the cycle's answer is awaited
+//! ([`Pacer::arm`], [`arm_ipc::TickTimer`]), the spin learnt from the timer's wake-up
+//! latency ([`arm_ipc::SpinTracker`]), as the driver does.
 
 use std::time::{Duration, Instant};
 
-use arm_ipc::{TickTimer, MAX_TICK_SPIN_SHARE};
+use arm_ipc::{SpinTracker, TickTimer, MAX_TICK_SPIN_SHARE};
 
-/// The tail of each period spent yielding instead of sleeping (the driver's value).
+/// The most of each period's tail spent yielding instead of sleeping (the driver's value).
 pub const TICK_SPIN_MARGIN: Duration = Duration::from_micros(50);
 
 /// Paces a loop at a fixed rate, or not at all (`rate_hz == 0`: back to back).
@@ -22,6 +22,8 @@ pub struct Pacer {
     start: Instant,
     /// The tick timer (`None` unpaced, or where the kernel offers none: then it sleeps).
     timer: Option<TickTimer>,
+    /// The spin before each tick.
+    spin: SpinTracker,
     /// Times the schedule was re-anchored after the loop fell more than a period behind.
     pub overruns: u64,
 }
@@ -34,16 +36,20 @@ impl Pacer {
             period,
             start: Instant::now(),
             timer: period.and_then(|p| TickTimer::new().map(|t| t.with_period(p))),
+            spin: SpinTracker::new(
+                period.map_or(Duration::ZERO, |p| {
+                    TICK_SPIN_MARGIN.min(p / MAX_TICK_SPIN_SHARE)
+                }),
+                true,
+            ),
             overruns: 0,
         }
     }
 
-    /// The spin before each tick: [`TICK_SPIN_MARGIN`], at most [`MAX_TICK_SPIN_SHARE`] of the
-    /// period, as the driver's.
+    /// The spin before each tick: at most [`TICK_SPIN_MARGIN`] and [`MAX_TICK_SPIN_SHARE`] of
+    /// the period, learnt as the driver's.
     fn spin(&self) -> Duration {
-        self.period.map_or(Duration::ZERO, |p| {
-            TICK_SPIN_MARGIN.min(p / MAX_TICK_SPIN_SHARE)
-        })
+        self.spin.spin()
     }
 
     /// Whether the loop is paced.
@@ -108,6 +114,8 @@ impl Pacer {
             if !slept {
                 std::thread::sleep(wake - now);
             }
+            self.spin
+                .observe(Instant::now().saturating_duration_since(wake));
         }
         // The next cycle's timer, armed while only spinning (the driver does the same).
         self.arm(k + 1);

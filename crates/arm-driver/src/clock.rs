@@ -24,7 +24,7 @@
 
 use std::time::{Duration, Instant};
 
-use arm_ipc::{TickTimer, MAX_TICK_SPIN_SHARE};
+use arm_ipc::{SpinTracker, TickTimer, MAX_TICK_SPIN_SHARE};
 
 const NANOS_PER_SEC: u128 = 1_000_000_000;
 
@@ -41,8 +41,9 @@ pub struct TickClock {
     start: Instant,
     period: Duration,
     period_ns: u64,
-    /// The tail of each period spent yielding instead of sleeping.
-    spin: Duration,
+    /// The tail of each period spent yielding instead of sleeping, learnt from the timer's
+    /// wake-up latency ([`SpinTracker`]).
+    spin: SpinTracker,
     /// Times the schedule was re-anchored after an overrun.
     pub overruns: u64,
     /// Host stalls excused (the schedule moved by them).
@@ -57,19 +58,27 @@ pub struct TickClock {
 
 impl TickClock {
     /// A schedule of `period`, anchored now (re-anchored by [`start_at`](Self::start_at)),
-    /// spinning through the last `spin` of each period, at most [`MAX_TICK_SPIN_SHARE`] of it.
+    /// spinning through the last `spin` of each period at most, and at most
+    /// [`MAX_TICK_SPIN_SHARE`] of it; the spin learns how much of that the timer's wake-up
+    /// leaves ([`SpinTracker`]) unless [`fixed_spin`](Self::fixed_spin) is called.
     pub fn new(period: Duration, spin: Duration) -> Self {
         Self {
             start: Instant::now(),
             period,
             period_ns: period.as_nanos() as u64,
-            spin: spin.min(period / MAX_TICK_SPIN_SHARE),
+            spin: SpinTracker::new(spin.min(period / MAX_TICK_SPIN_SHARE), true),
             overruns: 0,
             stalls: 0,
             stall_total_ns: 0,
             timer: TickTimer::new().map(|t| t.with_period(period)),
             on_grid: false,
         }
+    }
+
+    /// Keeps the spin at its configured length instead of learning it.
+    pub fn fixed_spin(mut self) -> Self {
+        self.spin = SpinTracker::new(self.spin.max(), false);
+        self
     }
 
     /// The period.
@@ -141,7 +150,7 @@ impl TickClock {
     /// before tick `k + 1`.
     pub fn wake_after(&self, k: u64) -> Instant {
         let next = self.at(k + 1);
-        next.checked_sub(self.spin).unwrap_or(next)
+        next.checked_sub(self.spin.spin()).unwrap_or(next)
     }
 
     /// Arms the tick timer for [`wake_after(k)`](Self::wake_after) unless it already is (the
@@ -186,18 +195,19 @@ impl TickClock {
         }
     }
 
-    /// The tail of each period the loop spins through instead of sleeping.
+    /// The tail of each period the loop spins through instead of sleeping, now.
     pub fn spin(&self) -> Duration {
-        self.spin
+        self.spin.spin()
     }
 
     /// Holds the loop until the spin before tick `k + 1`: sleeps most of the remaining
     /// period and arms that tick's timer. Returns when tick `k + 1` begins; the loop then
     /// yields to it ([`spin_until`](Self::spin_until): the margin covers the timer's wake-up
-    /// latency, at its own length in CPU per period, less whatever work the loop does there).
+    /// latency, and what the wake-up leaves of it costs CPU, less whatever work the loop does
+    /// there). How late the timer woke is what the spin learns from.
     pub fn sleep_to_spin(&mut self, k: u64) -> Instant {
         let next = self.next_after(k, Instant::now());
-        let wake = next.checked_sub(self.spin).unwrap_or(next);
+        let wake = next.checked_sub(self.spin.spin()).unwrap_or(next);
         let now = Instant::now();
         if wake > now {
             // On the armed timer if the schedule still holds; a re-anchored one sleeps.
@@ -205,6 +215,9 @@ impl TickClock {
             if !slept {
                 std::thread::sleep(wake - now);
             }
+            // How late the timer woke the loop: what the spin is there to cover.
+            self.spin
+                .observe(Instant::now().saturating_duration_since(wake));
         }
         // The next tick's timer: the periodic timer is armed for it already unless the
         // schedule moved; a re-arming is done here, where the loop only spins, so its syscall

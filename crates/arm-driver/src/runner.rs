@@ -43,11 +43,15 @@ pub struct DriverArgs {
     /// Stop after this many cycles (default: the scenario's duration).
     #[arg(long)]
     pub cycles: Option<u64>,
-    /// Host clock: the tail of each period the driver spins (yielding) instead of sleeping
-    /// through, so the tick starts on time despite the timer's wake-up latency [µs], at most
-    /// a tenth of the period; costs about this much CPU per period.
+    /// Host clock: the most of each period's tail the driver spins (yielding) instead of
+    /// sleeping through, so the tick starts on time despite the timer's wake-up latency [µs],
+    /// at most a tenth of the period. The driver learns how much of it the timer's wake-up
+    /// leaves (enough for 9 ticks in 10) and spins only that, unless `--tick-spin-fixed`.
     #[arg(long, value_name = "US", default_value_t = 50)]
     pub tick_spin_us: u64,
+    /// Host clock: spin the whole `--tick-spin-us` before every tick instead of learning it.
+    #[arg(long)]
+    pub tick_spin_fixed: bool,
     /// Host clock: ring the estimator's doorbell when the spin to the tick starts, ahead of
     /// the sample, so that the sample's own ring makes no syscall and the wake-up leaves the
     /// sample's path. Right only when the estimator shares this core at a lower SCHED_FIFO
@@ -217,7 +221,10 @@ pub fn run_driver<D: Driver>(
         n,
         "driver running"
     );
-    let clock = TickClock::new(config.period(), Duration::from_micros(args.tick_spin_us));
+    let mut clock = TickClock::new(config.period(), Duration::from_micros(args.tick_spin_us));
+    if args.tick_spin_fixed {
+        clock = clock.fixed_spin();
+    }
     let watchdog = Watchdog::new(timeout_periods, set.arm_time, clock.period_ns());
     let safety = Safety::new(config.safety().safe_action);
     // From here on, every way out ends in the final sample and `shutdown`.

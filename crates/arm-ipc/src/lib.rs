@@ -11,7 +11,7 @@
 //!   [`WaitStrategy`] (`busy`, `yield`, `event`, `spin-block`) implemented by [`Waiter`];
 //! - [`stop_requested`] / [`sleep_or_stop`]: SIGINT/SIGTERM, latched for everyone;
 //! - [`LatencyRecorder`], [`CsvLog`] (and [`csv_row`], the cells of its rows),
-//!   [`monotonic_ns`], [`pin_to_cpu`], [`TickTimer`], [`LoopMeter`];
+//!   [`monotonic_ns`], [`pin_to_cpu`], [`TickTimer`], [`SpinTracker`], [`LoopMeter`];
 //! - [`preflight::measure`]: the host's wake-up jitter before a real-time run;
 //! - [`launch`]: the launcher's default placement and wait (read by the benchmarks too).
 //!
@@ -58,6 +58,7 @@ pub mod node;
 pub mod parent;
 pub mod preflight;
 pub mod stop;
+pub mod tick_spin;
 pub mod tick_timer;
 
 pub use affinity::{
@@ -86,4 +87,5 @@ pub use node::{
 };
 pub use preflight::{HostJitter, PreflightError};
 pub use stop::{request_stop, stop_requested};
+pub use tick_spin::SpinTracker;
 pub use tick_timer::{TickTimer, MAX_TICK_SPIN_SHARE};
