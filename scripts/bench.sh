@@ -23,7 +23,10 @@
 #   several arms on this machine: one `arm-launch --arms K` per K (1 kHz, paper arm, default
 #   placement), growing K up to the first that misses the goal (per arm: misses not caused
 #   by the host < 1e-4, p99.99 < 1 ms), staggered and aligned ticks; then the same for
-#   2/4/7/16 links and 2/5/10 kHz → bench/results/arms.{json,md} (bench/arms/sweep.py).
+#   2/4/7/16 links and 2/5/10 kHz, lockstep throughput and the floors (the bare ring) →
+#   bench/results/arms.{json,md} (bench/arms/sweep.py). `arms --ab-before DIR`: CPU per arm
+#   of DIR's binaries against this build, side by side → bench/results/arms-ab.{json,md};
+#   `arms --update --phases staggered --links 2 --rates 1000`: re-measure only those.
 # `target/release/arm-bench run --help` (or `ab --help`) lists every option. The wake-path
 # experiment is not here: `cargo run -p wake-floor --release -- run`.
 set -euo pipefail

@@ -360,6 +360,9 @@ def main():
         print(a.out.with_suffix(".md").read_text())
         return
     if a.ab_before:
+        if a.out.name == "arms.json":
+            # scripts/bench.sh passes the scale report's path: the comparison goes next to it.
+            a.out = a.out.with_name("arms-ab.json")
         report = {"machine": machine(), "cycles": a.cycles, "before": str(a.ab_before),
                   "after": str(a.bin),
                   "runs": ab(a.ab_before, a.bin, a.work, [int(x) for x in a.ab_ks.split(",")],
@@ -563,7 +566,9 @@ def render(rep):
         out += section(f"{r['rate_hz'] / 1000:.0f} kHz, two links, staggered" + stamp("rates"),
                        r["runs"])
     if rep.get("lockstep"):
-        out += ["### Lockstep throughput (paper scenario, 100,000 cycles per arm)", "",
+        lm = rep.get("lockstep_machine")
+        when = f" (commit {lm['commit']}, {lm['date']})" if lm and lm != rep["machine"] else ""
+        out += ["### Lockstep throughput (paper scenario, 100,000 cycles per arm)" + when, "",
                 "| variant | cycles/s per arm | cycles/s, all arms |", "|---|---|---|"]
         for r in rep["lockstep"]:
             each = ", ".join(f"{x:,}" for x in r["cycles_per_s_each"])
