@@ -152,9 +152,13 @@ fn a_killed_recorder_leaves_a_recording_that_reads_to_its_last_complete_chunk() 
     );
 
     let bytes = std::fs::read(&mcap_path).unwrap();
-    assert!(
-        !bytes.windows(8).any(|w| w == u64::MAX.to_le_bytes()),
-        "no placeholder length in the file"
+    // Record by record, as a streaming reader goes: the compressed chunk data may hold
+    // eight 0xFF bytes in a row by chance.
+    let walk = arm_record::writer::walk_records(&bytes);
+    assert!(walk.chunks >= 1, "{walk:?}");
+    assert_eq!(
+        walk.placeholders, 0,
+        "no placeholder length in the file: {walk:?}"
     );
     let rust = read_rust(&bytes);
     let (python, end) = read_python(&mcap_path);

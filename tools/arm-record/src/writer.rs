@@ -386,6 +386,63 @@ impl<W: Write + Seek> Recorder<W> {
     }
 }
 
+/// The records of an MCAP file as a streaming reader walks them: from after the magic, by
+/// each record's length, to the last record that is whole (a killed recorder's partial tail
+/// is not walked). For checking what a recorder left on disk.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RecordWalk {
+    /// Whole records walked.
+    pub records: usize,
+    /// Chunk records among them.
+    pub chunks: usize,
+    /// Lengths left at the writer's placeholder (`u64::MAX`): a record length, or a chunk's
+    /// length of its compressed records. A file with one does not stream.
+    pub placeholders: usize,
+}
+
+/// Walks `bytes` (an MCAP file) record by record; see [`RecordWalk`]. Scanning the raw bytes
+/// for the placeholder instead would also find it inside compressed chunk data, where zstd
+/// writes eight 0xFF bytes in a row now and then.
+pub fn walk_records(bytes: &[u8]) -> RecordWalk {
+    const MAGIC: usize = 8;
+    const CHUNK: u8 = 0x06;
+    let u64_at = |i: usize| {
+        bytes
+            .get(i..i + 8)
+            .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])))
+    };
+    let mut w = RecordWalk::default();
+    let mut i = MAGIC;
+    while let (Some(&op), Some(len)) = (bytes.get(i), u64_at(i + 1)) {
+        let body = i + 9;
+        if len == u64::MAX {
+            w.placeholders += 1;
+            break;
+        }
+        let Some(end) = usize::try_from(len).ok().and_then(|l| body.checked_add(l)) else {
+            break;
+        };
+        if end > bytes.len() {
+            break;
+        }
+        w.records += 1;
+        if op == CHUNK {
+            w.chunks += 1;
+            // Start and end time, uncompressed size, CRC; then the compression's name
+            // (u32 length and bytes); then the records' length.
+            let name_at = body + 28;
+            let name_len = bytes.get(name_at..name_at + 4).map_or(0, |b| {
+                u32::from_le_bytes(b.try_into().unwrap_or([0; 4])) as usize
+            });
+            if u64_at(name_at + 4 + name_len) == Some(u64::MAX) {
+                w.placeholders += 1;
+            }
+        }
+        i = end;
+    }
+    w
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -453,10 +510,44 @@ mod tests {
             Some(n as u32 - 1),
             "in order, none lost before the cut"
         );
-        assert!(
-            !bytes.windows(8).any(|w| w == u64::MAX.to_le_bytes()),
-            "no placeholder length in the file"
-        );
+        let walk = walk_records(&bytes);
+        assert!(walk.chunks > 0, "{walk:?}");
+        assert_eq!(walk.placeholders, 0, "no placeholder length in the file");
+    }
+
+    #[test]
+    fn the_walk_finds_placeholder_lengths_and_not_0xff_runs_in_chunk_data() {
+        let magic = b"\x89MCAP0\r\n".to_vec();
+        let chunk = |records_len: u64, data: &[u8]| {
+            let mut body = Vec::new();
+            body.extend_from_slice(&[0u8; 28]); // times, uncompressed size, CRC
+            body.extend_from_slice(&4u32.to_le_bytes());
+            body.extend_from_slice(b"zstd");
+            body.extend_from_slice(&records_len.to_le_bytes());
+            body.extend_from_slice(data);
+            let mut r = vec![0x06];
+            r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+            r.extend_from_slice(&body);
+            r
+        };
+        let ff = [0xFFu8; 12];
+        // Eight 0xFF bytes inside the data, and a cut tail: no placeholder.
+        let mut ok = magic.clone();
+        ok.extend(chunk(ff.len() as u64, &ff));
+        ok.extend(chunk(ff.len() as u64, &ff));
+        ok.truncate(ok.len() - 5);
+        let w = walk_records(&ok);
+        assert_eq!((w.records, w.chunks, w.placeholders), (1, 1, 0), "{w:?}");
+        // The chunk's records length left at the placeholder.
+        let mut bad = magic.clone();
+        bad.extend(chunk(u64::MAX, &ff));
+        assert_eq!(walk_records(&bad).placeholders, 1);
+        // The record's own length left at the placeholder.
+        let mut bad = magic;
+        bad.push(0x06);
+        bad.extend_from_slice(&u64::MAX.to_le_bytes());
+        bad.extend_from_slice(&ff);
+        assert_eq!(walk_records(&bad).placeholders, 1);
     }
 
     #[test]
