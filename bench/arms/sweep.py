@@ -325,6 +325,20 @@ def render_ab(rep):
     return "\n".join(out) + "\n"
 
 
+def measure_lockstep(report, bins, work, log):
+    """Lockstep throughput and the floors, in one go, stamped."""
+    report["lockstep"] = lockstep(bins, work, 100000, log)
+    report["floors"] = floors(bins, work, log)
+    report["lockstep_machine"] = machine()
+
+
+def write_report(out, report, render_md):
+    """The report as JSON at `out`, its Markdown next to it (printed too)."""
+    out.write_text(json.dumps(report, indent=1))
+    out.with_suffix(".md").write_text(render_md(report))
+    print(out.with_suffix(".md").read_text())
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--bin", required=True, type=Path)
@@ -367,18 +381,12 @@ def main():
                   "after": str(a.bin),
                   "runs": ab(a.ab_before, a.bin, a.work, [int(x) for x in a.ab_ks.split(",")],
                              a.ab_pairs, a.cycles, log)}
-        a.out.write_text(json.dumps(report, indent=1))
-        a.out.with_suffix(".md").write_text(render_ab(report))
-        print(a.out.with_suffix(".md").read_text())
+        write_report(a.out, report, render_ab)
         return
     if a.lockstep_only:
         report = json.loads(a.out.read_text())
-        report["lockstep"] = lockstep(a.bin, a.work, 100000, log)
-        report["floors"] = floors(a.bin, a.work, log)
-        report["lockstep_machine"] = machine()
-        a.out.write_text(json.dumps(report, indent=1))
-        a.out.with_suffix(".md").write_text(render(report))
-        print(a.out.with_suffix(".md").read_text())
+        measure_lockstep(report, a.bin, a.work, log)
+        write_report(a.out, report, render)
         return
     report = {"goal": {"miss_ratio_not_host": GOAL_MISS_RATIO, "p9999_us": GOAL_P9999_NS / 1e3},
               "machine": machine(), "cycles": a.cycles, "arms": {}, "links": [], "rates": []}
@@ -395,12 +403,8 @@ def main():
         report["arms"][phase] = sweep(a.bin, a.work, 2, 1000.0, ks, a.cycles, phase, [], log)
         report.setdefault("stamps", {})[f"arms/{phase}"] = machine()
     if a.update and not any(int(x) != 2 for x in a.links.split(",")):
-        report["lockstep"] = lockstep(a.bin, a.work, 100000, log)
-        report["floors"] = floors(a.bin, a.work, log)
-        report["lockstep_machine"] = machine()
-        a.out.write_text(json.dumps(report, indent=1))
-        a.out.with_suffix(".md").write_text(render(report))
-        print(a.out.with_suffix(".md").read_text())
+        measure_lockstep(report, a.bin, a.work, log)
+        write_report(a.out, report, render)
         return
     report["links"], report["rates"] = [], []
     for n in [int(x) for x in a.links.split(",") if int(x) != 2]:
