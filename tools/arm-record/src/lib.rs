@@ -1,10 +1,12 @@
 //! `arm-record` as a library: the recording's messages and schemas ([`messages`]), the events
-//! derived from the samples ([`events`]) and the MCAP writer ([`writer`]). The process
+//! derived from the samples ([`events`]), the MCAP writer ([`writer`]) and the sleep between
+//! drains ([`pace`]). The process
 //! (`main.rs`) subscribes to every sample service of the loop's topology and feeds this; tests read a
 //! recording back without any IPC.
 
 pub mod events;
 pub mod messages;
+pub mod pace;
 pub mod writer;
 
 pub use writer::{

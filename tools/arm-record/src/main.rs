@@ -2,7 +2,8 @@
 //! of the loop's topology (`arm/sensor`, `arm/estimate` and `arm/command` in the default
 //! loop) with queues of its own ([`RECORDER_BUFFER_SIZE`]: a second of samples at 1 kHz), and
 //! to `arm/params/changes` (the live parameter changes as they took effect), drains them
-//! every few milliseconds and writes `run.mcap` (see [`arm_record`]).
+//! (every few dozen milliseconds at 1 kHz, without pause in lockstep: [`arm_record::pace`])
+//! and writes `run.mcap` (see [`arm_record`]).
 //!
 //! It never slows the loop: no publisher waits for a subscriber (safe overflow), the recorder
 //! neither rings nor waits on the loop's doorbells (a second waiter would make every ring
@@ -20,6 +21,7 @@ use arm_ipc::{
     create_node, init_tracing, onlooker_subscriber_at, parse_domain, pin_to_cpu,
     raise_ordinary_priority, stop_requested, LoopMeter,
 };
+use arm_record::pace::DrainPace;
 use arm_record::{channels_of, Recorder, COUNTS_FILE};
 use arm_schema::{Contract as Kind, Topology};
 use clap::Parser;
@@ -55,9 +57,13 @@ struct Args {
     /// several (`arm-launch --arms`).
     #[arg(long, value_name = "PREFIX", default_value = "", value_parser = parse_prefix)]
     topic_prefix: String,
-    /// How often the queues are drained [ms]; at most the queue's length in periods.
+    /// Shortest sleep between two drains of the queues [ms]. The recorder sleeps longer, up
+    /// to `--poll-max-ms`, while its queues fill slowly, and not at all while they fill.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=500))]
     poll_ms: u64,
+    /// Longest sleep between two drains [ms] (at least `--poll-ms`).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..=500))]
+    poll_max_ms: u64,
     /// After the driver's final sample, stop once nothing arrived for this long [ms].
     #[arg(long, default_value_t = 300)]
     linger_ms: u64,
@@ -192,16 +198,22 @@ fn run(a: &Args) -> Result<()> {
     }
     info!(out = %a.out.display(), buffer = RECORDER_BUFFER_SIZE, "recording");
     let meter = LoopMeter::start();
-    let (poll, linger) = (
+    let mut pace = DrainPace::new(
         Duration::from_millis(a.poll_ms),
-        Duration::from_millis(a.linger_ms),
+        Duration::from_millis(a.poll_max_ms),
     );
-    let mut last_new = Instant::now();
+    let linger = Duration::from_millis(a.linger_ms);
+    let (mut last_new, mut after_sleep) = (Instant::now(), false);
+    let mut last_drain = Instant::now();
     loop {
         let stopping = stop_requested();
-        let mut got = 0;
+        let since = last_drain.elapsed();
+        last_drain = Instant::now();
+        let (mut got, mut fullest) = (0, 0);
         for (ch, sub) in subs.iter().enumerate() {
-            got += sub.drain(ch, &mut rec)?;
+            let n = sub.drain(ch, &mut rec)?;
+            got += n;
+            fullest = fullest.max(n);
         }
         while let Some(c) = changes
             .receive()
@@ -222,11 +234,15 @@ fn run(a: &Args) -> Result<()> {
         if stopping || (rec.saw_final_sample() && last_new.elapsed() > linger) {
             break;
         }
-        // Sleep only when idle: a lockstep loop publishes tens of thousands of samples a
-        // second, and a recorder that slept between full drains would let its queues overflow.
-        if got == 0 {
-            std::thread::sleep(poll);
-        }
+        // A lockstep loop publishes tens of thousands of samples a second: while the
+        // drains find the queues filling, there is no sleep between them (`pace`).
+        after_sleep = match pace.next(fullest as usize, RECORDER_BUFFER_SIZE, since, after_sleep) {
+            Some(sleep) => {
+                std::thread::sleep(sleep);
+                true
+            }
+            None => false,
+        };
     }
     let mut counts = rec.finish()?;
     counts.cpu_pct = meter.finish(0, 0).cpu_pct;
