@@ -2,12 +2,12 @@
 //!
 //! Each wake-up of a vCPU that halted between drains costs the recorder more than the few
 //! samples it then finds, so it sleeps long while its queues fill slowly (a 1 kHz loop wakes
-//! it a few dozen times a second instead of hundreds) and not at all while a drain finds
-//! them filling (a lockstep loop). A sleep is bounded by the fastest rate the queues have
-//! filled at so far: at that rate it fills at most a sixteenth of a queue (twice that once,
-//! while the rate is first measured), so the rest absorbs a host pause. Until the first
-//! samples the rate is unknown, and it sleeps the shortest: a lockstep loop starts at full
-//! speed.
+//! it a few dozen times a second instead of hundreds) and not at all while a drain finds them
+//! filling; a loop faster than the shortest sleep allows (lockstep) is drained until a drain
+//! finds nothing. A sleep is bounded by the fastest rate the queues have filled at so far: at
+//! that rate it fills at most a sixteenth of a queue (twice that once, while the rate is first
+//! measured), so the rest absorbs a host pause. Until the first samples the rate is unknown,
+//! and it sleeps the shortest: a lockstep loop starts at full speed.
 
 use std::time::Duration;
 
@@ -56,8 +56,18 @@ impl DrainPace {
             self.sleep = (self.sleep / 2).max(self.min);
             return None;
         }
+        let sixteenth = (capacity / BUSY) as f64;
+        if batch > 0
+            && self
+                .fastest
+                .is_some_and(|rate| rate * self.min.as_secs_f64() > sixteenth)
+        {
+            // Faster than even the shortest sleep allows (lockstep): drain until a drain
+            // finds nothing.
+            return None;
+        }
         let longest = self.fastest.map_or(self.min, |rate| {
-            Duration::from_secs_f64((capacity / BUSY) as f64 / rate).clamp(self.min, self.max)
+            Duration::from_secs_f64(sixteenth / rate).clamp(self.min, self.max)
         });
         // Only a drain after a sleep says how slowly the queues fill: one at once after
         // another finds them empty at any rate.
@@ -143,6 +153,8 @@ mod tests {
         let mut pace = DrainPace::new(Duration::from_millis(5), Duration::from_millis(50));
         let ms = Duration::from_millis;
         assert_eq!(pace.next(225, CAP, ms(5), true), None);
+        // A few samples found at once after: drained until none is left.
+        assert_eq!(pace.next(10, CAP, Duration::from_micros(300), false), None);
         // The loop pauses (a lockstep stall): the sleep stays the shortest.
         for _ in 0..20 {
             assert_eq!(pace.next(0, CAP, ms(5), true), Some(ms(5)));
