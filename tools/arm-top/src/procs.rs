@@ -1,5 +1,6 @@
 //! CPU of the domain's processes: the nodes iceoryx2 lists for the domain give names and
-//! pids, `/proc/<pid>/stat` their CPU time; the share is the difference between two reads.
+//! pids, each process's CPU-time clock their CPU time; the share is the difference between
+//! two reads.
 
 use std::collections::HashMap;
 
@@ -23,6 +24,14 @@ pub fn stat_ticks(stat: &str) -> Option<u64> {
     let utime: u64 = f.nth(11)?.parse().ok()?;
     let stime: u64 = f.next()?.parse().ok()?;
     Some(utime + stime)
+}
+
+/// CPU time of process `pid` [ns] from its CPU-time clock. `/proc/<pid>/stat` counts clock
+/// ticks (10 ms): a stage using under 1 % of a core read 0 ticks in some 1 s windows.
+fn clock_ns(pid: i32) -> Option<u64> {
+    let clock = nix::time::clock_getcpuclockid(nix::unistd::Pid::from_raw(pid)).ok()?;
+    let t = nix::time::clock_gettime(clock).ok()?;
+    Some(u64::try_from(t.tv_sec()).ok()? * 1_000_000_000 + u64::try_from(t.tv_nsec()).ok()?)
 }
 
 /// Reads the CPU of the processes named each window.
@@ -57,16 +66,18 @@ impl CpuReader {
         let out = peers
             .iter()
             .map(|(name, pid)| {
-                let ticks = std::fs::read_to_string(format!("/proc/{pid}/stat"))
-                    .ok()
-                    .and_then(|s| stat_ticks(&s));
-                let cpu_pct = match (ticks, self.last.get(pid)) {
+                // The clock ticks only where the clock cannot be read.
+                let ns = clock_ns(*pid).or_else(|| {
+                    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+                    Some((stat_ticks(&s)? as f64 * 1e9 / self.ticks_per_s) as u64)
+                });
+                let cpu_pct = match (ns, self.last.get(pid)) {
                     (Some(t), Some(&t0)) if window_s > 0.0 => {
-                        Some(100.0 * t.saturating_sub(t0) as f64 / self.ticks_per_s / window_s)
+                        Some(100.0 * t.saturating_sub(t0) as f64 * 1e-9 / window_s)
                     }
                     _ => None,
                 };
-                if let Some(t) = ticks {
+                if let Some(t) = ns {
                     now.insert(*pid, t);
                 }
                 ProcCpu {
@@ -113,5 +124,21 @@ mod tests {
         let pct = r.read(&me, t.elapsed().as_secs_f64())[0].cpu_pct.unwrap();
         // At most the two threads of this test binary, plus a tick's rounding.
         assert!(pct > 0.0 && pct < 210.0, "{pct}");
+    }
+
+    #[test]
+    fn less_cpu_than_a_clock_tick_is_read_as_more_than_none() {
+        let mut r = CpuReader::new();
+        let me = vec![("me".to_owned(), std::process::id() as i32)];
+        r.read(&me, 1.0);
+        // 3 ms of CPU, under the 10 ms a clock tick of /proc/<pid>/stat counts.
+        let t = std::time::Instant::now();
+        let mut x = 0u64;
+        while t.elapsed() < std::time::Duration::from_millis(3) {
+            x = std::hint::black_box(x.wrapping_add(1));
+        }
+        let pct = r.read(&me, 1.0)[0].cpu_pct.unwrap();
+        // 3 ms in a window taken as 1 s, if the host ran this thread for most of them.
+        assert!((0.1..210.0).contains(&pct), "{pct}");
     }
 }
