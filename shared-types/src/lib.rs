@@ -7,6 +7,9 @@
 //!   a name or sets a QoS by hand, plus [`check_header`];
 //! - [`params`]: the live-parameter services `arm/params` (request-response) and
 //!   `arm/params/changes`;
+//! - [`motion`]: the goal events `arm/motion`;
+//! - [`record`]: the recorder's progress `arm/record/progress`, which a lockstep driver waits
+//!   for;
 //! - [`remote`] (feature `remote`): the contract beyond one machine, zenoh key expressions
 //!   and the JSON of remote parameter requests (`arm-bridge`, `arm-param --connect`).
 //!
@@ -44,6 +47,8 @@ pub const MAX_LINKS: usize = 16;
 pub mod motion;
 #[cfg(feature = "ipc")]
 pub mod params;
+#[cfg(feature = "ipc")]
+pub mod record;
 #[cfg(feature = "remote")]
 pub mod remote;
 #[cfg(feature = "ipc")]
@@ -61,6 +66,7 @@ pub use services::{
     open_sample_service, open_sample_service_at, open_wake_service, open_wake_service_at,
     sensor_service, sensor_wake_service, Contract, ContractError, Ipc, SampleQos, SampleService,
     ServiceOpenError, WakeQos, WakeService, COMMAND_SERVICE, COMMAND_WAKE_SERVICE,
-    ESTIMATE_SERVICE, ESTIMATE_WAKE_SERVICE, ONLOOKER_PORT, RECORDER_BUFFER_SIZE, SAMPLE_QOS,
-    SENSOR_SERVICE, SENSOR_WAKE_SERVICE, STAGE_BUFFER_SIZE, WAKE_QOS,
+    ESTIMATE_SERVICE, ESTIMATE_WAKE_SERVICE, EVENT_BUFFER_SIZE, ONLOOKER_PORT,
+    RECORDER_BUFFER_SIZE, SAMPLE_QOS, SENSOR_SERVICE, SENSOR_WAKE_SERVICE, STAGE_BUFFER_SIZE,
+    WAKE_QOS,
 };

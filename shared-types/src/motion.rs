@@ -10,7 +10,7 @@ use iceoryx2::prelude::{ServiceName, ZeroCopySend};
 use iceoryx2::service::port_factory::publish_subscribe;
 
 use crate::samples::SampleHeader;
-use crate::services::{Ipc, ServiceOpenError};
+use crate::services::{Ipc, ServiceOpenError, EVENT_BUFFER_SIZE};
 
 /// Publish-subscribe service of the goal events.
 pub const MOTION_SERVICE: &str = "arm/motion";
@@ -129,7 +129,7 @@ impl Default for MotionEvent {
 pub type MotionService = publish_subscribe::PortFactory<Ipc, MotionEvent, ()>;
 
 /// Opens (or creates) `arm/motion`: one publisher (the estimator), a history of
-/// [`MOTION_HISTORY`] events for late subscribers, queues of 64.
+/// [`MOTION_HISTORY`] events for late subscribers, queues of [`EVENT_BUFFER_SIZE`].
 pub fn open_motion_service(node: &Node<Ipc>) -> Result<MotionService, ServiceOpenError> {
     let name =
         ServiceName::new(MOTION_SERVICE).map_err(|source| ServiceOpenError::InvalidName {
@@ -139,7 +139,7 @@ pub fn open_motion_service(node: &Node<Ipc>) -> Result<MotionService, ServiceOpe
     node.service_builder(&name)
         .publish_subscribe::<MotionEvent>()
         .history_size(MOTION_HISTORY)
-        .subscriber_max_buffer_size(64)
+        .subscriber_max_buffer_size(EVENT_BUFFER_SIZE)
         .subscriber_max_borrowed_samples(2)
         .enable_safe_overflow(true)
         .max_publishers(1)

@@ -25,7 +25,7 @@ use iceoryx2::prelude::{ServiceName, ZeroCopySend};
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
 use crate::samples::{SampleHeader, CONTRACT_VERSION};
-use crate::services::{Ipc, ServiceOpenError};
+use crate::services::{Ipc, ServiceOpenError, EVENT_BUFFER_SIZE};
 
 /// Request-response service of the live parameters.
 pub const PARAMS_SERVICE: &str = "arm/params";
@@ -263,14 +263,15 @@ pub fn open_params_wake_service(
         })
 }
 
-/// Opens (or creates) `arm/params/changes`: one publisher (the estimator), queues of 64.
+/// Opens (or creates) `arm/params/changes`: one publisher (the estimator), queues of
+/// [`EVENT_BUFFER_SIZE`].
 pub fn open_param_changes_service(
     node: &Node<Ipc>,
 ) -> Result<ParamChangesService, ServiceOpenError> {
     node.service_builder(&name(PARAM_CHANGES_SERVICE)?)
         .publish_subscribe::<ParamChange>()
         .history_size(0)
-        .subscriber_max_buffer_size(64)
+        .subscriber_max_buffer_size(EVENT_BUFFER_SIZE)
         .subscriber_max_borrowed_samples(2)
         .enable_safe_overflow(true)
         .max_publishers(1)

@@ -103,6 +103,11 @@ pub const STAGE_BUFFER_SIZE: usize = 16;
 /// Queue of the recorder's subscribers: one second of samples at 1 kHz.
 pub const RECORDER_BUFFER_SIZE: usize = SAMPLE_QOS.subscriber_max_buffer_size;
 
+/// Queue of a subscriber to an event service (`arm/params/changes`, `arm/motion`): events
+/// come a few per live change or goal, and the recorder drains them with the samples, at
+/// least once per sixteenth of this at the rate they have come (`arm_record::pace`).
+pub const EVENT_BUFFER_SIZE: usize = 64;
+
 /// Port name of a subscriber that only looks on (the recorder, a monitor) and never answers.
 /// The driver starts its loop once a subscriber *without* this name (the estimator, or a
 /// driver checker) is connected: an onlooker that subscribed first must not make it send

@@ -67,6 +67,7 @@ mod gate;
 mod guard;
 mod peers;
 pub mod phase;
+mod recorder;
 mod row;
 mod runner;
 mod safety;

@@ -20,6 +20,7 @@ use crate::config::DriverConfig;
 use crate::gate::CommandGate;
 use crate::guard::ExitGuard;
 use crate::peers::PeerWatch;
+use crate::recorder::RecorderWait;
 use crate::safety::Safety;
 use crate::sensor::SensorCheck;
 use crate::summary::{self, Latencies, Record};
@@ -68,6 +69,13 @@ pub struct DriverArgs {
     /// end.
     #[arg(long, value_name = "NS")]
     pub epoch_ns: Option<u64>,
+    /// Lockstep: publish a cycle only while the recorder (`arm-record`) has taken all but
+    /// half a queue of the samples before it (`arm/record/progress`), so that a recorder
+    /// whose core pauses loses nothing; a recorder that does not move for
+    /// `--stall-timeout-s` is left behind with a warning. Ignored in real time, where the
+    /// loop never waits on an onlooker. `arm-launch` sets it for a recorded lockstep run.
+    #[arg(long)]
+    pub await_recorder: bool,
     /// Test hook: stamp samples with this contract version to exercise the peers' refusal.
     #[arg(long, hide = true)]
     pub contract_version_for_test: Option<u32>,
@@ -201,6 +209,14 @@ pub fn run_driver<D: Driver>(
     }
     let mut cmd_rx = SampleRx::<TorqueCommand>::open(&node, args.common.wait_config())
         .context("opening arm/command")?;
+    let recorder = match (args.await_recorder, args.common.mode) {
+        (true, arm_ipc::RunMode::Lockstep) => Some(RecorderWait::open(&node)?),
+        (true, arm_ipc::RunMode::Realtime) => {
+            info!("--await-recorder is for lockstep; in real time the loop waits on no onlooker");
+            None
+        }
+        (false, _) => None,
+    };
     let log = open_log(args, n)?;
     let lat = Latencies::new()?;
     wait_for_peers(driver, &sensor_tx, &cmd_rx, args)?;
@@ -231,6 +247,7 @@ pub fn run_driver<D: Driver>(
     let mut g = ExitGuard::new(driver, &mut sensor_tx, safety, watchdog, n);
     let peers = PeerWatch::start(node.config())?;
     let mut lp = Loop::new(set, &mut cmd_rx, clock, peers, log, lat);
+    lp.recorder = recorder;
     arm_ipc::set_realtime_priority(Some(args.common.rt_priority));
     let meter = LoopMeter::start();
     let end = lp.run(&mut g, cycles);
@@ -285,6 +302,7 @@ fn close<D: Driver>(
         torque_step_nm: g.driver.torque_step_nm(),
         torque_peak_nm: g.driver.torque_peak_nm(),
         tick_grid: lp.tick_grid(g.cycles),
+        recorder_wait: lp.recorder.as_ref().map(RecorderWait::summary),
     }
     .summary())
 }

@@ -85,6 +85,7 @@ pub struct Record<'a> {
     pub torque_step_nm: Vec<f64>,
     pub torque_peak_nm: Vec<f64>,
     pub tick_grid: Option<arm_schema::TickGrid>,
+    pub recorder_wait: Option<arm_schema::RecorderWait>,
 }
 
 impl Record<'_> {
@@ -131,6 +132,7 @@ impl Record<'_> {
             torque_step_nm: self.torque_step_nm,
             torque_peak_nm: self.torque_peak_nm,
             tick_grid: self.tick_grid,
+            recorder_wait: self.recorder_wait,
             stop_reason: self.stop_reason,
         }
     }

@@ -26,6 +26,7 @@ use crate::gate::{Admission, CommandGate};
 use crate::guard::ExitGuard;
 use crate::peers::PeerWatch;
 use crate::phase::TickPhase;
+use crate::recorder::{Go, RecorderWait};
 use crate::sensor::SensorCheck;
 use crate::summary::{Counters, Latencies};
 use crate::{ArmTime, Clock, Driver, DriverError, SensorReading};
@@ -129,6 +130,8 @@ pub struct Loop<'p> {
     pub lat: Latencies,
     pub counters: Counters,
     pub reading: SensorReading,
+    /// Lockstep with a recorder: its progress, which each tick waits for.
+    pub recorder: Option<RecorderWait>,
     /// The torque in force, and the command it came from.
     u_applied: [f64; MAX_LINKS],
     applied_seq: u64,
@@ -165,6 +168,7 @@ impl<'p> Loop<'p> {
             lat,
             counters: Counters::default(),
             reading: SensorReading::default(),
+            recorder: None,
             u_applied: [0.0; MAX_LINKS],
             applied_seq: NO_COMMAND_SEQ,
             u_accepted: [0.0; MAX_LINKS],
@@ -206,6 +210,11 @@ impl<'p> Loop<'p> {
 
     /// Tick `k`; `Err` ends the loop.
     fn tick<D: Driver>(&mut self, g: &mut ExitGuard<'_, D>, k: u64) -> Result<(), End> {
+        if let Some(w) = &mut self.recorder {
+            if w.before(k, self.set.stall) == Go::Stop {
+                return Err(End::stop(StopReason::Signal));
+            }
+        }
         if self.realtime() && self.set.clock == Clock::Host && k > 0 {
             // Before the command wait, whose end is this timer's instant (`clock` docs). The
             // previous tick armed it already unless the schedule moved since.

@@ -18,7 +18,7 @@ pub mod topology;
 
 pub use config::{OverLimit, SafeAction, SafetyConfig};
 pub use summary::{
-    DriverSummary, Fault, HostJitter, LatencySummary, LoopCost, ParamChangeRecord,
+    DriverSummary, Fault, HostJitter, LatencySummary, LoopCost, ParamChangeRecord, RecorderWait,
     RefusedChangeRecord, Role, SafeStop, StageSummary, StopReason, TickGrid, UnappliedChangeRecord,
 };
 pub use topology::{Contract, RoleKind, RoleSpec, Topology, TopologyError};

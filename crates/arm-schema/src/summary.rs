@@ -470,9 +470,26 @@ pub struct DriverSummary {
     /// driver's ticks fell on it (`None`: the driver anchored its own schedule).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tick_grid: Option<TickGrid>,
+    /// How a lockstep driver waited for the recorder (`--await-recorder`; `None`: it did
+    /// not, as in real time).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recorder_wait: Option<RecorderWait>,
     /// Why the loop ended (`completed`, `signal`, `command_stall`, `no_first_command`,
     /// `driver_fault`).
     pub stop_reason: StopReason,
+}
+
+/// A lockstep driver's waits for the recorder: it publishes a cycle only while the recorder
+/// has taken all but half a queue of the samples before it (`arm/record/progress`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RecorderWait {
+    /// Ticks that waited for the recorder.
+    pub waits: u64,
+    /// Time spent waiting, in all \[ms\].
+    pub waited_ms: f64,
+    /// The recorder did not move for the stall timeout, and the driver went on without it
+    /// (the recording then misses samples, and says where).
+    pub left_behind: bool,
 }
 
 /// A driver's ticks against the grid several arms share: tick k of every arm is due at
@@ -525,6 +542,7 @@ impl DriverSummary {
             torque_step_nm: Vec::new(),
             torque_peak_nm: Vec::new(),
             tick_grid: None,
+            recorder_wait: None,
             stop_reason: StopReason::Completed,
         }
     }

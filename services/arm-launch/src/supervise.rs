@@ -77,9 +77,13 @@ pub fn supervise(
     let mut children: Vec<(String, Child)> = Vec::new();
     let mut recorder_note = None;
     let mut onlookers = Vec::new();
+    let mut recording = false;
     if !args.no_record {
         match start_recorder(args, &bin_dir, dir, pins.spare_core()) {
-            Ok(child) => onlookers.push(child),
+            Ok(child) => {
+                onlookers.push(child);
+                recording = true;
+            }
             Err(e) => recorder_note = Some(format!("no recording: {e:#}")),
         }
     }
@@ -113,6 +117,10 @@ pub fn supervise(
     drv_args.extend(role_args(driver, ndo));
     if wake_ahead(args, &pins) {
         drv_args.push("--wake-ahead".into());
+    }
+    if recording && args.mode == RunMode::Lockstep {
+        // No deadline to keep: the loop waits for the recorder rather than outrun its queues.
+        drv_args.push("--await-recorder".into());
     }
     let (driver_exe, driver_args) = driver_command(args, driver, &bin_dir, drv_args)?;
     children.push(spawn(dir, &driver.name, driver_exe, driver_args)?);

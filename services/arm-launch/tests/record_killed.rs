@@ -12,43 +12,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 mod common;
-use common::{bin_dir, launcher_in, scenario_with, serial, tmp};
-
-/// The `arm-record` child of `parent`, from `/proc`.
-fn child_named(parent: u32, name: &str) -> Option<u32> {
-    std::fs::read_dir("/proc").ok()?.find_map(|e| {
-        let pid: u32 = e.ok()?.file_name().to_str()?.parse().ok()?;
-        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-        let (head, tail) = stat.rsplit_once(')')?;
-        let comm = head.split_once('(')?.1;
-        let mut f = tail.split_whitespace();
-        let state = f.next()?;
-        let ppid: u32 = f.next()?.parse().ok()?;
-        // A killed child stays a zombie until the launcher reaps it.
-        (comm == name && ppid == parent && state != "Z").then_some(pid)
-    })
-}
-
-/// The launcher, stopped (SIGTERM, then SIGKILL) if the test fails before it does.
-struct Launch(std::process::Child);
-
-impl Drop for Launch {
-    fn drop(&mut self) {
-        if let Ok(None) = self.0.try_wait() {
-            let _ = Command::new("kill")
-                .args(["-TERM", &self.0.id().to_string()])
-                .status();
-            for _ in 0..300 {
-                if let Ok(Some(_)) = self.0.try_wait() {
-                    return;
-                }
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-}
+use common::{bin_dir, child_named, launcher_in, scenario_with, serial, tmp, Launch};
 
 /// Messages per topic, read with the Rust crate's streaming reader: to the end of the data,
 /// or to where a file without its end stops.

@@ -101,6 +101,11 @@ impl Gaps {
         }
     }
 
+    /// The last sample's `seq`, if any came.
+    pub fn last(&self) -> Option<u64> {
+        self.last
+    }
+
     /// Notes sample `seq`; a gap before it is appended to `out`. A sequence that starts again
     /// (a restarted driver counts from 0) is no gap.
     pub fn on_seq(&mut self, seq: u64, out: &mut Vec<EventMsg>) {

@@ -5,8 +5,12 @@
 //! (every few dozen milliseconds at 1 kHz, without pause in lockstep: [`arm_record::pace`])
 //! and writes `run.mcap` (see [`arm_record`]).
 //!
-//! It never slows the loop: no publisher waits for a subscriber (safe overflow), the recorder
-//! neither rings nor waits on the loop's doorbells (a second waiter would make every ring
+//! After each drain it publishes through which cycle it has every channel's samples
+//! (`arm/record/progress`, [`shared_types::record`]): a lockstep driver, which has no
+//! deadline, waits for it rather than outrun the recorder's queues.
+//!
+//! It never slows a real-time loop: no publisher waits for a subscriber (safe overflow), the
+//! recorder neither rings nor waits on the loop's doorbells (a second waiter would make every ring
 //! wake a process on the other core), it runs at ordinary priority on the core the launcher
 //! gives it, and JSON, zstd and the file are its own thread's work.
 
@@ -21,15 +25,16 @@ use arm_ipc::{
     create_node, init_tracing, onlooker_subscriber_at, parse_domain, pin_to_cpu,
     raise_ordinary_priority, stop_requested, LoopMeter,
 };
-use arm_record::pace::DrainPace;
+use arm_record::pace::{fullest, DrainPace};
 use arm_record::{channels_of, Recorder, COUNTS_FILE};
 use arm_schema::{Contract as Kind, Topology};
 use clap::Parser;
 use iceoryx2::port::subscriber::Subscriber;
 use shared_types::motion::open_motion_service;
 use shared_types::params::open_param_changes_service;
+use shared_types::record::{open_record_progress_service, RecordProgress};
 use shared_types::{
-    Contract, Ipc, SensorSample, StateEstimate, TorqueCommand, RECORDER_BUFFER_SIZE,
+    Contract, Ipc, SampleHeader, SensorSample, StateEstimate, TorqueCommand, RECORDER_BUFFER_SIZE,
 };
 use tracing::{error, info, warn};
 
@@ -187,6 +192,11 @@ fn run(a: &Args) -> Result<()> {
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("subscribing to arm/motion: {e:?}"))?;
+    let progress = open_record_progress_service(&node)
+        .context("opening arm/record/progress")?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("publishing arm/record/progress: {e:?}"))?;
     let file = File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let mut rec = Recorder::with_prefix(
         BufWriter::with_capacity(1 << 20, file),
@@ -205,30 +215,53 @@ fn run(a: &Args) -> Result<()> {
     let linger = Duration::from_millis(a.linger_ms);
     let (mut last_new, mut after_sleep) = (Instant::now(), false);
     let mut last_drain = Instant::now();
+    let (mut published, mut progress_failures) = (None, 0u64);
     loop {
         let stopping = stop_requested();
         let since = last_drain.elapsed();
         last_drain = Instant::now();
-        let (mut got, mut fullest) = (0, 0);
+        let (mut got, mut batch) = (0, 0);
         for (ch, sub) in subs.iter().enumerate() {
             let n = sub.drain(ch, &mut rec)?;
             got += n;
-            fullest = fullest.max(n);
+            batch = batch.max(n);
         }
+        let (mut param_events, mut goal_events) = (0, 0);
         while let Some(c) = changes
             .receive()
             .map_err(|e| anyhow::anyhow!("receiving arm/params/changes: {e:?}"))?
         {
             rec.param_change(&c)?;
+            param_events += 1;
         }
         while let Some(e) = motion
             .receive()
             .map_err(|e| anyhow::anyhow!("receiving arm/motion: {e:?}"))?
         {
             rec.motion_event(&e)?;
+            goal_events += 1;
         }
+        let batch = fullest(batch as usize, usize::max(param_events, goal_events));
         if got > 0 {
             last_new = Instant::now();
+        }
+        let through = rec.recorded_through();
+        if through != published {
+            if let Some(seq) = through {
+                let sent = progress.send_copy(RecordProgress {
+                    header: SampleHeader::new(0, seq),
+                });
+                if let Err(e) = sent {
+                    // A lockstep driver then waits for its stall timeout and goes on
+                    // without the recorder: reported there; the recording stays whole
+                    // until then.
+                    progress_failures += 1;
+                    if progress_failures == 1 {
+                        warn!("cannot publish arm/record/progress: {e:?}");
+                    }
+                }
+            }
+            published = through;
         }
         // Stopped (the launcher, Ctrl-C): the queues were drained once more above.
         if stopping || (rec.saw_final_sample() && last_new.elapsed() > linger) {
@@ -236,7 +269,7 @@ fn run(a: &Args) -> Result<()> {
         }
         // A lockstep loop publishes tens of thousands of samples a second: while the
         // drains find the queues filling, there is no sleep between them (`pace`).
-        after_sleep = match pace.next(fullest as usize, RECORDER_BUFFER_SIZE, since, after_sleep) {
+        after_sleep = match pace.next(batch, RECORDER_BUFFER_SIZE, since, after_sleep) {
             Some(sleep) => {
                 std::thread::sleep(sleep);
                 true

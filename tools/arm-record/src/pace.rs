@@ -11,9 +11,19 @@
 
 use std::time::Duration;
 
+use shared_types::{EVENT_BUFFER_SIZE, RECORDER_BUFFER_SIZE};
+
 /// A drain that found more than `capacity / BUSY` samples in a queue drains again at once,
 /// and no sleep is longer than `capacity / BUSY` samples at the fastest rate seen.
 const BUSY: usize = 16;
+
+/// The fullest queue a drain found, at the sample queues' scale: `samples` of the fullest
+/// sample queue (of `RECORDER_BUFFER_SIZE`), `events` of the fullest event queue (of the
+/// shorter `EVENT_BUFFER_SIZE`), so that a burst of events paces the drains as a sample queue
+/// filling as far would.
+pub fn fullest(samples: usize, events: usize) -> usize {
+    samples.max(events * RECORDER_BUFFER_SIZE / EVENT_BUFFER_SIZE)
+}
 
 /// The recorder's sleep between drains, between a shortest and a longest.
 #[derive(Debug, Clone, Copy)]
@@ -113,6 +123,22 @@ mod tests {
             }
         }
         (f64::from(late_sleeps) / (secs / 2.0), worst, last)
+    }
+
+    #[test]
+    fn events_count_at_the_sample_queues_scale() {
+        assert_eq!(fullest(3, 0), 3);
+        // A sixteenth of an event queue is a sixteenth of a sample queue: past it, a drain
+        // again at once, as for samples.
+        let sixteenth = EVENT_BUFFER_SIZE / BUSY;
+        assert_eq!(fullest(0, sixteenth), RECORDER_BUFFER_SIZE / BUSY);
+        let mut pace = DrainPace::new(Duration::from_millis(5), Duration::from_millis(50));
+        let at = |e| fullest(0, e);
+        let since = Duration::from_millis(50);
+        assert!(pace
+            .next(at(sixteenth + 1), RECORDER_BUFFER_SIZE, since, true)
+            .is_none());
+        assert_eq!(fullest(10, 1), RECORDER_BUFFER_SIZE / EVENT_BUFFER_SIZE);
     }
 
     #[test]

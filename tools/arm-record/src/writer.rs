@@ -296,6 +296,12 @@ impl<W: Write + Seek> Recorder<W> {
         Ok(())
     }
 
+    /// The last cycle every sample channel has delivered (`None` until each has one): what
+    /// the recorder publishes on `arm/record/progress`.
+    pub fn recorded_through(&self) -> Option<u64> {
+        self.gaps.iter().map(Gaps::last).min().flatten()
+    }
+
     /// Whether the driver's final sample has been seen.
     pub fn saw_final_sample(&self) -> bool {
         self.counts.final_sample
