@@ -29,9 +29,10 @@ use arm_record::pace::{fullest, DrainPace};
 use arm_record::{channels_of, Recorder, COUNTS_FILE};
 use arm_schema::{Contract as Kind, Topology};
 use clap::Parser;
+use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use shared_types::motion::open_motion_service;
-use shared_types::params::open_param_changes_service;
+use shared_types::motion::{open_motion_service, MotionEvent};
+use shared_types::params::{open_param_changes_service, ParamChange};
 use shared_types::record::{open_record_progress_service, RecordProgress};
 use shared_types::{
     Contract, Ipc, SampleHeader, SensorSample, StateEstimate, TorqueCommand, RECORDER_BUFFER_SIZE,
@@ -160,6 +161,107 @@ fn drain<T: Contract>(
     Ok(n)
 }
 
+/// The recorder's iceoryx2 ports.
+struct Ports {
+    subs: Vec<Sub>,
+    changes: Subscriber<Ipc, ParamChange, ()>,
+    motion: Subscriber<Ipc, MotionEvent, ()>,
+    progress: Publisher<Ipc, RecordProgress, ()>,
+    /// The progress last published.
+    published: Option<u64>,
+    progress_failures: u64,
+}
+
+impl Ports {
+    /// Subscribes to every role's output of `topology` and to the event services, and
+    /// publishes the progress.
+    fn open(node: &iceoryx2::node::Node<Ipc>, topology: &Topology) -> Result<Self> {
+        let subs = topology
+            .roles()
+            .iter()
+            .map(|r| Sub::open(node, &r.output.service, r.output.contract))
+            .collect::<Result<Vec<_>>>()?;
+        let changes = open_param_changes_service(node)
+            .context("opening arm/params/changes")?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("subscribing to arm/params/changes: {e:?}"))?;
+        let motion = open_motion_service(node)
+            .context("opening arm/motion")?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("subscribing to arm/motion: {e:?}"))?;
+        let progress = open_record_progress_service(node)
+            .context("opening arm/record/progress")?
+            .publisher_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("publishing arm/record/progress: {e:?}"))?;
+        Ok(Self {
+            subs,
+            changes,
+            motion,
+            progress,
+            published: None,
+            progress_failures: 0,
+        })
+    }
+
+    /// Records every queued sample and event into `rec`: how many samples there were, and
+    /// the fullest queue at the sample queues' scale (`pace::fullest`).
+    fn drain<W: std::io::Write + std::io::Seek>(
+        &self,
+        rec: &mut Recorder<W>,
+    ) -> Result<(u64, usize)> {
+        let (mut got, mut batch) = (0, 0);
+        for (ch, sub) in self.subs.iter().enumerate() {
+            let n = sub.drain(ch, rec)?;
+            got += n;
+            batch = batch.max(n);
+        }
+        let (mut param_events, mut goal_events) = (0, 0);
+        while let Some(c) = self
+            .changes
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving arm/params/changes: {e:?}"))?
+        {
+            rec.param_change(&c)?;
+            param_events += 1;
+        }
+        while let Some(e) = self
+            .motion
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving arm/motion: {e:?}"))?
+        {
+            rec.motion_event(&e)?;
+            goal_events += 1;
+        }
+        Ok((
+            got,
+            fullest(batch as usize, usize::max(param_events, goal_events)),
+        ))
+    }
+
+    /// Publishes through which cycle the recording has every channel, if that moved.
+    fn publish_progress(&mut self, through: Option<u64>) {
+        if through == self.published {
+            return;
+        }
+        self.published = through;
+        let Some(seq) = through else { return };
+        let sent = self.progress.send_copy(RecordProgress {
+            header: SampleHeader::new(0, seq),
+        });
+        if let Err(e) = sent {
+            // A lockstep driver then waits for its stall timeout and goes on without the
+            // recorder: reported there; the recording stays whole until then.
+            self.progress_failures += 1;
+            if self.progress_failures == 1 {
+                warn!("cannot publish arm/record/progress: {e:?}");
+            }
+        }
+    }
+}
+
 fn run(a: &Args) -> Result<()> {
     if let Err(e) = pin_to_cpu(a.cpu) {
         warn!("{e}; recording unpinned");
@@ -177,26 +279,7 @@ fn run(a: &Args) -> Result<()> {
         c.topic = format!("{}{}", a.topic_prefix, c.topic);
     }
     let (node, _) = create_node(&a.domain, "arm-record").context("creating the node")?;
-    let subs = topology
-        .roles()
-        .iter()
-        .map(|r| Sub::open(&node, &r.output.service, r.output.contract))
-        .collect::<Result<Vec<_>>>()?;
-    let changes = open_param_changes_service(&node)
-        .context("opening arm/params/changes")?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscribing to arm/params/changes: {e:?}"))?;
-    let motion = open_motion_service(&node)
-        .context("opening arm/motion")?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscribing to arm/motion: {e:?}"))?;
-    let progress = open_record_progress_service(&node)
-        .context("opening arm/record/progress")?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("publishing arm/record/progress: {e:?}"))?;
+    let mut ports = Ports::open(&node, &topology)?;
     let file = File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let mut rec = Recorder::with_prefix(
         BufWriter::with_capacity(1 << 20, file),
@@ -215,54 +298,15 @@ fn run(a: &Args) -> Result<()> {
     let linger = Duration::from_millis(a.linger_ms);
     let (mut last_new, mut after_sleep) = (Instant::now(), false);
     let mut last_drain = Instant::now();
-    let (mut published, mut progress_failures) = (None, 0u64);
     loop {
         let stopping = stop_requested();
         let since = last_drain.elapsed();
         last_drain = Instant::now();
-        let (mut got, mut batch) = (0, 0);
-        for (ch, sub) in subs.iter().enumerate() {
-            let n = sub.drain(ch, &mut rec)?;
-            got += n;
-            batch = batch.max(n);
-        }
-        let (mut param_events, mut goal_events) = (0, 0);
-        while let Some(c) = changes
-            .receive()
-            .map_err(|e| anyhow::anyhow!("receiving arm/params/changes: {e:?}"))?
-        {
-            rec.param_change(&c)?;
-            param_events += 1;
-        }
-        while let Some(e) = motion
-            .receive()
-            .map_err(|e| anyhow::anyhow!("receiving arm/motion: {e:?}"))?
-        {
-            rec.motion_event(&e)?;
-            goal_events += 1;
-        }
-        let batch = fullest(batch as usize, usize::max(param_events, goal_events));
+        let (got, batch) = ports.drain(&mut rec)?;
         if got > 0 {
             last_new = Instant::now();
         }
-        let through = rec.recorded_through();
-        if through != published {
-            if let Some(seq) = through {
-                let sent = progress.send_copy(RecordProgress {
-                    header: SampleHeader::new(0, seq),
-                });
-                if let Err(e) = sent {
-                    // A lockstep driver then waits for its stall timeout and goes on
-                    // without the recorder: reported there; the recording stays whole
-                    // until then.
-                    progress_failures += 1;
-                    if progress_failures == 1 {
-                        warn!("cannot publish arm/record/progress: {e:?}");
-                    }
-                }
-            }
-            published = through;
-        }
+        ports.publish_progress(rec.recorded_through());
         // Stopped (the launcher, Ctrl-C): the queues were drained once more above.
         if stopping || (rec.saw_final_sample() && last_new.elapsed() > linger) {
             break;
