@@ -142,6 +142,36 @@ pub fn onlooker_subscriber_at<T: Contract>(
         .map_err(|source| EndpointOpenError::Subscriber { service, source })
 }
 
+/// An onlooker's subscribers to the event services (the recorder, the bridge): the live
+/// parameter changes as they took effect (`arm/params/changes`) and the goal events
+/// (`arm/motion`).
+#[allow(clippy::type_complexity)]
+pub fn onlooker_event_subscribers(
+    node: &Node<Ipc>,
+) -> Result<
+    (
+        Subscriber<Ipc, shared_types::params::ParamChange, ()>,
+        Subscriber<Ipc, shared_types::motion::MotionEvent, ()>,
+    ),
+    EndpointOpenError,
+> {
+    let changes = shared_types::params::open_param_changes_service(node)?
+        .subscriber_builder()
+        .create()
+        .map_err(|source| EndpointOpenError::Subscriber {
+            service: shared_types::params::PARAM_CHANGES_SERVICE,
+            source,
+        })?;
+    let motion = shared_types::motion::open_motion_service(node)?
+        .subscriber_builder()
+        .create()
+        .map_err(|source| EndpointOpenError::Subscriber {
+            service: shared_types::motion::MOTION_SERVICE,
+            source,
+        })?;
+    Ok((changes, motion))
+}
+
 /// Failure to send a sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum SendError {

@@ -71,8 +71,8 @@ pub use args::{
 pub use clock::{instant_at_monotonic, monotonic_at_instant, monotonic_ns};
 pub use csv_log::{CsvLog, CsvLogError, CsvLogStats, CsvRecord};
 pub use endpoint::{
-    doorbell_name, onlooker_subscriber, onlooker_subscriber_at, EndpointOpenError, RecvError,
-    SampleRx, SampleTx, SendError, Waiter, WakeMark, DOORBELL_SUFFIX,
+    doorbell_name, onlooker_event_subscribers, onlooker_subscriber, onlooker_subscriber_at,
+    EndpointOpenError, RecvError, SampleRx, SampleTx, SendError, Waiter, WakeMark, DOORBELL_SUFFIX,
 };
 pub use host::CpuTimes;
 pub use latency::{LatencyRecorder, LatencySummary};

@@ -8,11 +8,11 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
 mod common;
-use common::{bin_dir, child_named, launcher_in, scenario_with, serial, tmp, Launch};
+use common::{child_named, launch_recorded, serial, tmp};
 
 /// Messages per topic, read with the Rust crate's streaming reader: to the end of the data,
 /// or to where a file without its end stops.
@@ -71,31 +71,23 @@ print(json.dumps({"counts": counts, "end": end}))
 fn a_killed_recorder_leaves_a_recording_that_reads_to_its_last_complete_chunk() {
     let _turn = serial();
     let dir = tmp("record_killed");
-    // Long enough that the kill lands mid-run; the launcher is stopped after it.
-    let cfg = scenario_with(&dir, 60.0, &[]);
-    let out = dir.join("out");
-    let mut launch = Launch(
-        launcher_in(&bin_dir(), &cfg, &out, &["--domain", "sys_record_killed"])
-            .args(["--ndo", "on", "--no-plots", "--no-preflight"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
+    // Long enough that the kill lands mid-run; the launcher is stopped after it. A few
+    // chunks on disk first (zstd-compressed JSON: some tens of kB each).
+    let (mut launch, pid) = launch_recorded(
+        &dir,
+        60.0,
+        &[
+            "--domain",
+            "sys_record_killed",
+            "--ndo",
+            "on",
+            "--no-plots",
+            "--no-preflight",
+        ],
+        100_000,
     );
     let launcher = launch.0.id();
-    let mcap_path = out.join("ndo_on").join("run.mcap");
-    // A few chunks on disk (zstd-compressed JSON: some tens of kB each).
-    let mut recorder = None;
-    arm_testkit::wait_until(
-        Duration::from_secs(120),
-        || {
-            recorder = recorder.or_else(|| child_named(launcher, "arm-record"));
-            let size = std::fs::metadata(&mcap_path).map_or(0, |m| m.len());
-            recorder.is_some() && size >= 100_000
-        },
-        || format!("{} did not grow", mcap_path.display()),
-    );
-    let pid = recorder.unwrap();
+    let mcap_path = dir.join("out").join("ndo_on").join("run.mcap");
     let st = Command::new("kill")
         .args(["-KILL", &pid.to_string()])
         .status()

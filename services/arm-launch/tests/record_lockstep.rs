@@ -6,7 +6,6 @@
 //! the driver's stall timeout, and the run completes.
 
 use std::path::Path;
-use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use arm_report::summary::read_summary;
@@ -14,37 +13,22 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 
 mod common;
-use common::{
-    bin_dir, child_named, driver_summary, launcher_in, scenario_with, serial, tmp, Launch,
-};
+use common::{driver_summary, launch_recorded, serial, tmp, Launch};
 
 /// Starts a recorded lockstep run of `duration_s` in `domain`; returns it and the recorder's
 /// pid once `run.mcap` holds its first chunk (the loop is running).
 fn start(dir: &Path, duration_s: f64, domain: &str, extra: &[&str]) -> (Launch, u32) {
-    let cfg = scenario_with(dir, duration_s, &[]);
-    let out = dir.join("out");
-    let launch = Launch(
-        launcher_in(&bin_dir(), &cfg, &out, &["--domain", domain])
-            .args(["--mode", "lockstep", "--ndo", "on", "--no-plots"])
-            .args(extra)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let launcher = launch.0.id();
-    let mcap_path = out.join("ndo_on").join("run.mcap");
-    let mut recorder = None;
-    arm_testkit::wait_until(
-        Duration::from_secs(120),
-        || {
-            recorder = recorder.or_else(|| child_named(launcher, "arm-record"));
-            let size = std::fs::metadata(&mcap_path).map_or(0, |m| m.len());
-            recorder.is_some() && size > 10_000
-        },
-        || format!("{} did not grow", mcap_path.display()),
-    );
-    (launch, recorder.unwrap())
+    let mut args = vec![
+        "--domain",
+        domain,
+        "--mode",
+        "lockstep",
+        "--ndo",
+        "on",
+        "--no-plots",
+    ];
+    args.extend_from_slice(extra);
+    launch_recorded(dir, duration_s, &args, 10_001)
 }
 
 fn wait_exit(launch: &mut Launch) -> std::process::ExitStatus {

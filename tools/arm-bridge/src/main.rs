@@ -38,8 +38,6 @@ use arm_top::procs::CpuReader;
 use arm_top::summary::{Refused, Summary};
 use clap::Parser;
 use iceoryx2::port::subscriber::Subscriber;
-use shared_types::motion::open_motion_service;
-use shared_types::params::open_param_changes_service;
 use shared_types::remote::{key, Leaf, REMOTE_VERSION};
 use shared_types::{Contract, Ipc, SensorSample, StateEstimate, TorqueCommand};
 use tracing::{error, info, warn};
@@ -310,27 +308,6 @@ fn run(a: &Args, refusals: &Arc<Refusals>) -> Result<()> {
     result
 }
 
-/// Subscribers of the loop's parameter changes and goal events.
-#[allow(clippy::type_complexity)]
-fn event_subscribers(
-    node: &iceoryx2::node::Node<Ipc>,
-) -> Result<(
-    Subscriber<Ipc, shared_types::params::ParamChange, ()>,
-    Subscriber<Ipc, shared_types::motion::MotionEvent, ()>,
-)> {
-    let changes = open_param_changes_service(node)
-        .context("opening arm/params/changes")?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscribing to arm/params/changes: {e:?}"))?;
-    let motion = open_motion_service(node)
-        .context("opening arm/motion")?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscribing to arm/motion: {e:?}"))?;
-    Ok((changes, motion))
-}
-
 /// The onlooker's loop: drains the loop's queues into the outlet until the run ends.
 fn pump(
     a: &Args,
@@ -345,7 +322,7 @@ fn pump(
     let sensor = subscriber::<SensorSample>(&node, s)?;
     let estimate = subscriber::<StateEstimate>(&node, e)?;
     let command = subscriber::<TorqueCommand>(&node, c)?;
-    let (changes, motion) = event_subscribers(&node)?;
+    let (changes, motion) = arm_ipc::onlooker_event_subscribers(&node)?;
     if let Some(r) = &a.ready_file {
         std::fs::write(r, b"").with_context(|| format!("writing {}", r.display()))?;
     }

@@ -22,8 +22,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use arm_ipc::{
-    create_node, init_tracing, onlooker_subscriber_at, parse_domain, pin_to_cpu,
-    raise_ordinary_priority, stop_requested, LoopMeter,
+    create_node, init_tracing, onlooker_event_subscribers, onlooker_subscriber_at, parse_domain,
+    pin_to_cpu, raise_ordinary_priority, stop_requested, LoopMeter,
 };
 use arm_record::pace::{fullest, DrainPace};
 use arm_record::{channels_of, Recorder, COUNTS_FILE};
@@ -31,8 +31,8 @@ use arm_schema::{Contract as Kind, Topology};
 use clap::Parser;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use shared_types::motion::{open_motion_service, MotionEvent};
-use shared_types::params::{open_param_changes_service, ParamChange};
+use shared_types::motion::MotionEvent;
+use shared_types::params::ParamChange;
 use shared_types::record::{open_record_progress_service, RecordProgress};
 use shared_types::{
     Contract, Ipc, SampleHeader, SensorSample, StateEstimate, TorqueCommand, RECORDER_BUFFER_SIZE,
@@ -181,16 +181,7 @@ impl Ports {
             .iter()
             .map(|r| Sub::open(node, &r.output.service, r.output.contract))
             .collect::<Result<Vec<_>>>()?;
-        let changes = open_param_changes_service(node)
-            .context("opening arm/params/changes")?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("subscribing to arm/params/changes: {e:?}"))?;
-        let motion = open_motion_service(node)
-            .context("opening arm/motion")?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("subscribing to arm/motion: {e:?}"))?;
+        let (changes, motion) = onlooker_event_subscribers(node)?;
         let progress = open_record_progress_service(node)
             .context("opening arm/record/progress")?
             .publisher_builder()

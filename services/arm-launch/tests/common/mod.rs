@@ -294,3 +294,36 @@ impl Drop for Launch {
         }
     }
 }
+
+/// `arm-launch` of the paper scenario of `duration_s` in `dir`, recorded, with `args`, its
+/// output discarded; returns it and its recorder's pid once `run.mcap` holds at least
+/// `mcap_bytes` (the loop is running).
+pub fn launch_recorded(
+    dir: &Path,
+    duration_s: f64,
+    args: &[&str],
+    mcap_bytes: u64,
+) -> (Launch, u32) {
+    let cfg = scenario_with(dir, duration_s, &[]);
+    let out = dir.join("out");
+    let launch = Launch(
+        launcher_in(&bin_dir(), &cfg, &out, args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let launcher = launch.0.id();
+    let mcap_path = out.join("ndo_on").join("run.mcap");
+    let mut recorder = None;
+    arm_testkit::wait_until(
+        Duration::from_secs(120),
+        || {
+            recorder = recorder.or_else(|| child_named(launcher, "arm-record"));
+            let size = std::fs::metadata(&mcap_path).map_or(0, |m| m.len());
+            recorder.is_some() && size >= mcap_bytes
+        },
+        || format!("{} did not grow", mcap_path.display()),
+    );
+    (launch, recorder.unwrap())
+}
