@@ -19,6 +19,8 @@ if [[ ! -d "$target_dir/debug" ]] && (( avail_gb < NEED_GB )); then
     echo "test.sh: only ${avail_gb} GB free for $target_dir; a clean test build needs about ${NEED_GB} GB" >&2
     exit 1
 fi
+# The several-arms benchmark's miss classification (which misses are the host's).
+PYTHONDONTWRITEBYTECODE=1 python3 -m unittest discover -s bench/arms -p 'test_*.py'
 # System tests start the real binaries; build them once up front.
 cargo build --workspace --bins --examples
 cargo test --workspace -- --test-threads=2

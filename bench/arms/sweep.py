@@ -14,6 +14,7 @@ arm's p99.99 reaches 1 ms.
 Writes JSON (the raw figures) and Markdown (the tables, knees and causes).
 """
 import argparse
+import bisect
 import csv
 import json
 import os
@@ -63,7 +64,11 @@ def run_k(bins, work, k, n, rate, cycles, phase, extra):
     arms = json.loads((out / "arms.json").read_text())["arms"] if (out / "arms.json").exists() else []
     jitter_f = out / "host_jitter.json"
     jitter = json.loads(jitter_f.read_text()) if jitter_f.exists() else None
-    per_arm = [arm_figures(Path(a["out"]) / "ndo_on", a, gaps) for a in arms]
+    runs = [Path(a["out"]) / "ndo_on" for a in arms]
+    late = [late_starts(run) for run in runs]
+    per_arm = [arm_figures(run, a, gaps, sorted(
+        t for j, b in enumerate(arms) if j != i and b["core"] == a["core"] for t in late[j]))
+        for i, (run, a) in enumerate(zip(runs, arms))]
     steal = [a["steal_pct"] for a in per_arm if a.get("steal_pct") is not None]
     res = {
         "k": k, "n": n, "rate_hz": rate, "cycles": cycles, "tick_phase": phase,
@@ -81,27 +86,53 @@ def run_k(bins, work, k, n, rate, cycles, phase, extra):
     return res
 
 
-def witnessed(run, d, gaps):
-    """The arm's misses the driver did not put on the host, during which the witness on
-    the arm's core saw the core not run at all (its interval [t_k - period, t_k+1])."""
-    grid = d.get("tick_grid")
-    if not grid or not gaps:
-        return 0
+def tick_instants(run):
+    """Each row of the arm's timing.csv with the instant its tick was due on the grid
+    (`CLOCK_MONOTONIC` ns), or nothing for a run off the grid."""
+    try:
+        grid = json.loads((run / "driver_summary.json").read_text()).get("tick_grid")
+        with open(run / "timing.csv") as f:
+            rows = list(csv.DictReader(f))
+    except (OSError, ValueError):
+        return []
+    if not grid:
+        return []
     period, late = grid["period_ns"], grid["late_start_periods"]
-    n = 0
-    with open(run / "timing.csv") as f:
-        for r in csv.DictReader(f):
-            flags = int(r["flags"])
-            if not flags & 1 or flags & 8:
-                continue
-            t = grid["epoch_ns"] + (late + int(r["seq"])) * period
-            lo, hi = t - period, t + period
-            n += any(a < hi and b > lo for a, b in gaps)
-    return n
+    return [(int(r["flags"]), grid["epoch_ns"] + (late + int(r["seq"])) * period, period)
+            for r in rows]
 
 
-def arm_figures(run, arm, gaps):
-    """One arm's figures from its run folder."""
+def late_starts(run):
+    """When the arm's ticks started over a quarter period late (the row's host-late flag): its
+    driver, the highest of the loop's processes on its core, was not run then."""
+    return [t for flags, t, _ in tick_instants(run) if flags & 8]
+
+
+def witnessed(run, gaps, neighbours):
+    """The arm's misses the driver did not put on the host, split by who saw its core stop
+    during the tick (the interval [t_k - period, t_k + period]):
+    - the witness: one of its wake-ups on the arm's core came over 200 µs late;
+    - a neighbour: another arm's driver on the same core started its tick over a quarter
+      period late. The witness wakes once a period, so a pause between two of its wake-ups
+      escapes it; the drivers of the other arms on the core are more witnesses, each at
+      its own phase. Nothing of the loop outranks a driver there but the other drivers,
+      whose ticks are tens of microseconds, so a late start is the machine's.
+    Returns (by the witness, by a neighbour only)."""
+    by_witness = by_neighbour = 0
+    for flags, t, period in tick_instants(run):
+        if not flags & 1 or flags & 8:
+            continue
+        lo, hi = t - period, t + period
+        if any(a < hi and b > lo for a, b in gaps):
+            by_witness += 1
+        elif bisect.bisect_right(neighbours, hi) > bisect.bisect_left(neighbours, lo):
+            by_neighbour += 1
+    return by_witness, by_neighbour
+
+
+def arm_figures(run, arm, gaps, neighbours):
+    """One arm's figures from its run folder; `neighbours`: the late tick starts of the
+    other arms on its core (sorted)."""
     f = {"name": arm["name"], "core": arm["core"], "phase_ns": arm["phase_ns"]}
     try:
         s = json.loads((run / "summary.json").read_text())
@@ -113,6 +144,7 @@ def arm_figures(run, arm, gaps):
     procs = s.get("processes") or {}
     rec = run / "record.json"
     grid = d.get("tick_grid") or {}
+    seen = witnessed(run, gaps.get(arm["core"], []), neighbours)
     f.update({
         "completed": s["completed"],
         "safe_stop": None if not s.get("safe_stop") else s["safe_stop"]["fault"],
@@ -120,7 +152,7 @@ def arm_figures(run, arm, gaps):
         "p50_us": lat["p50_ns"] / 1e3, "p99_us": lat["p99_ns"] / 1e3,
         "p9999_us": lat["p9999_ns"] / 1e3, "max_us": lat["max_ns"] / 1e3,
         "misses": d["deadline_misses"], "misses_host": d["deadline_misses_host"],
-        "misses_witnessed": witnessed(run, d, gaps.get(arm["core"], [])),
+        "misses_witnessed": seen[0], "misses_neighbour": seen[1],
         "cpu_loop_pct": sum(p["cpu_pct"] for p in procs.values()),
         "cpu_by_process": {r: round(p["cpu_pct"], 2) for r, p in procs.items()},
         "cpu_recorder_pct": json.loads(rec.read_text())["cpu_pct"] if rec.exists() else None,
@@ -134,10 +166,12 @@ def arm_figures(run, arm, gaps):
 
 
 def own_misses(a):
-    """Misses neither the driver nor the witness put on the host. The driver's host count
-    also covers misses its rows do not flag (a late return from its wait), so the witness's
-    can overlap it: never below 0."""
-    return max(0, a["misses"] - a["misses_host"] - a["misses_witnessed"])
+    """Misses neither the driver, the witness nor a neighbour put on the host. The driver's
+    host count also covers misses its rows do not flag (a late return from its wait), so
+    the others can overlap it: never below 0. (Reports from before the neighbours were
+    counted have no `misses_neighbour`.)"""
+    return max(0, a["misses"] - a["misses_host"] - a["misses_witnessed"]
+               - a.get("misses_neighbour", 0))
 
 
 def verdict(r):
@@ -545,9 +579,12 @@ def render(rep):
         "(`arm-bench witness`: one SCHED_FIFO 99 thread per core waking every 1 ms, above "
         "every loop process) during the run, its wake-ups later than 200 µs, when the core ran "
         "nothing at all; and the steal during the run. A miss is the host's when its driver "
-        "found its own tick or wait late (the driver's count), or when the witness saw its "
-        "core stop during that tick. Goal per arm: misses not caused by the host < 1e-4 of "
-        "its cycles, p99.99 < 1 ms.",
+        "found its own tick or wait late (the driver's count), or when, within a period of "
+        "that tick, the witness saw its core stop or another arm's driver on its core "
+        "started a tick over a quarter period late (the witness wakes once a period, and "
+        "a pause between two of its wake-ups escapes it; the other drivers on the core, "
+        "above every other loop process, wake at their own phases). Goal per arm: misses "
+        "not caused by the host < 1e-4 of its cycles, p99.99 < 1 ms.",
         "",
     ]
     stamps = rep.get("stamps") or {}
