@@ -67,8 +67,8 @@ def run_k(bins, work, k, n, rate, cycles, phase, extra):
     runs = [Path(a["out"]) / "ndo_on" for a in arms]
     late = [late_starts(run) for run in runs]
     per_arm = [arm_figures(run, a, gaps, sorted(
-        t for j, b in enumerate(arms) if j != i and b["core"] == a["core"] for t in late[j]))
-        for i, (run, a) in enumerate(zip(runs, arms))]
+        t for j, b in enumerate(arms) if b["core"] == a["core"] for t in late[j]))
+        for run, a in zip(runs, arms)]
     steal = [a["steal_pct"] for a in per_arm if a.get("steal_pct") is not None]
     res = {
         "k": k, "n": n, "rate_hz": rate, "cycles": cycles, "tick_phase": phase,
@@ -108,31 +108,33 @@ def late_starts(run):
     return [t for flags, t, _ in tick_instants(run) if flags & 8]
 
 
-def witnessed(run, gaps, neighbours):
+def witnessed(run, gaps, late):
     """The arm's misses the driver did not put on the host, split by who saw its core stop
-    during the tick (the interval [t_k - period, t_k + period]):
+    within a period of the tick (the interval [t_k - period, t_k + period]):
     - the witness: one of its wake-ups on the arm's core came over 200 µs late;
-    - a neighbour: another arm's driver on the same core started its tick over a quarter
-      period late. The witness wakes once a period, so a pause between two of its wake-ups
-      escapes it; the drivers of the other arms on the core are more witnesses, each at
-      its own phase. Nothing of the loop outranks a driver there but the other drivers,
-      whose ticks are tens of microseconds, so a late start is the machine's.
-    Returns (by the witness, by a neighbour only)."""
-    by_witness = by_neighbour = 0
+    - a driver: the arm's own driver at the tick before or after, or another arm's driver
+      on the same core, started a tick over a quarter period late (`late`, sorted). The
+      witness wakes once a millisecond, so a pause between two of its wake-ups, or shorter
+      than its 200 µs, escapes it; the drivers on the core are more witnesses, at every
+      tick of theirs. Nothing of the loop outranks a driver there but the other drivers,
+      whose ticks are tens of microseconds, so a late start is the machine's. A miss right
+      after a late tick is the host's too: the late tick's work pushed it back.
+    Returns (by the witness, by a driver only)."""
+    by_witness = by_driver = 0
     for flags, t, period in tick_instants(run):
         if not flags & 1 or flags & 8:
             continue
         lo, hi = t - period, t + period
         if any(a < hi and b > lo for a, b in gaps):
             by_witness += 1
-        elif bisect.bisect_right(neighbours, hi) > bisect.bisect_left(neighbours, lo):
-            by_neighbour += 1
-    return by_witness, by_neighbour
+        elif bisect.bisect_right(late, hi) > bisect.bisect_left(late, lo):
+            by_driver += 1
+    return by_witness, by_driver
 
 
-def arm_figures(run, arm, gaps, neighbours):
-    """One arm's figures from its run folder; `neighbours`: the late tick starts of the
-    other arms on its core (sorted)."""
+def arm_figures(run, arm, gaps, late):
+    """One arm's figures from its run folder; `late`: the late tick starts of every arm on
+    its core, its own included (sorted)."""
     f = {"name": arm["name"], "core": arm["core"], "phase_ns": arm["phase_ns"]}
     try:
         s = json.loads((run / "summary.json").read_text())
@@ -144,7 +146,7 @@ def arm_figures(run, arm, gaps, neighbours):
     procs = s.get("processes") or {}
     rec = run / "record.json"
     grid = d.get("tick_grid") or {}
-    seen = witnessed(run, gaps.get(arm["core"], []), neighbours)
+    seen = witnessed(run, gaps.get(arm["core"], []), late)
     f.update({
         "completed": s["completed"],
         "safe_stop": None if not s.get("safe_stop") else s["safe_stop"]["fault"],
@@ -152,7 +154,7 @@ def arm_figures(run, arm, gaps, neighbours):
         "p50_us": lat["p50_ns"] / 1e3, "p99_us": lat["p99_ns"] / 1e3,
         "p9999_us": lat["p9999_ns"] / 1e3, "max_us": lat["max_ns"] / 1e3,
         "misses": d["deadline_misses"], "misses_host": d["deadline_misses_host"],
-        "misses_witnessed": seen[0], "misses_neighbour": seen[1],
+        "misses_witnessed": seen[0], "misses_core_late": seen[1],
         "cpu_loop_pct": sum(p["cpu_pct"] for p in procs.values()),
         "cpu_by_process": {r: round(p["cpu_pct"], 2) for r, p in procs.items()},
         "cpu_recorder_pct": json.loads(rec.read_text())["cpu_pct"] if rec.exists() else None,
@@ -166,12 +168,12 @@ def arm_figures(run, arm, gaps, neighbours):
 
 
 def own_misses(a):
-    """Misses neither the driver, the witness nor a neighbour put on the host. The driver's
-    host count also covers misses its rows do not flag (a late return from its wait), so
-    the others can overlap it: never below 0. (Reports from before the neighbours were
-    counted have no `misses_neighbour`.)"""
+    """Misses neither the driver, the witness nor the core's late ticks put on the host. The
+    driver's host count also covers misses its rows do not flag (a late return from its
+    wait), so the others can overlap it: never below 0. (Reports from before the late
+    ticks were counted have no `misses_core_late`.)"""
     return max(0, a["misses"] - a["misses_host"] - a["misses_witnessed"]
-               - a.get("misses_neighbour", 0))
+               - a.get("misses_core_late", 0))
 
 
 def verdict(r):
@@ -580,11 +582,12 @@ def render(rep):
         "every loop process) during the run, its wake-ups later than 200 µs, when the core ran "
         "nothing at all; and the steal during the run. A miss is the host's when its driver "
         "found its own tick or wait late (the driver's count), or when, within a period of "
-        "that tick, the witness saw its core stop or another arm's driver on its core "
-        "started a tick over a quarter period late (the witness wakes once a period, and "
-        "a pause between two of its wake-ups escapes it; the other drivers on the core, "
-        "above every other loop process, wake at their own phases). Goal per arm: misses "
-        "not caused by the host < 1e-4 of its cycles, p99.99 < 1 ms.",
+        "that tick, the witness saw its core stop or a driver on its core (its own at the "
+        "tick before or after, or another arm's) started a tick over a quarter period late "
+        "(the witness wakes once a millisecond, and a pause between two of its wake-ups "
+        "escapes it; the drivers, above every other loop process, see the core at each "
+        "of their ticks). Goal per arm: misses not caused by the host < 1e-4 of its "
+        "cycles, p99.99 < 1 ms.",
         "",
     ]
     stamps = rep.get("stamps") or {}

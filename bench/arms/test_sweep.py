@@ -1,6 +1,6 @@
 """Tests of the several-arms benchmark's miss classification (sweep.py) on run folders
-written here: which misses the driver, the witness or a neighbouring arm's driver put on
-the host, and the verdict built on what is left. Run by scripts/test.sh."""
+written here: which misses the driver, the witness or the late ticks of the drivers on the
+arm's core put on the host, and the verdict built on what is left. Run by scripts/test.sh."""
 import json
 import sys
 import tempfile
@@ -52,6 +52,11 @@ class Classification(unittest.TestCase):
         neighbour = write_run(self.dir / "b", self.epoch + 250_000, {5: HOST_LATE})
         self.assertEqual(sweep.witnessed(run, [], sweep.late_starts(neighbour)), (0, 1))
 
+    def test_a_miss_next_to_its_own_drivers_late_tick_is_the_hosts(self):
+        # Tick 4 started late and missed; tick 5 started on time and missed as well.
+        run = write_run(self.dir / "a", self.epoch, {4: MISS | HOST_LATE, 5: MISS})
+        self.assertEqual(sweep.witnessed(run, [], sweep.late_starts(run)), (0, 1))
+
     def test_a_miss_far_from_every_pause_is_the_loops_own(self):
         run = write_run(self.dir / "a", self.epoch, {5: MISS, 12: MISS})
         far_gap = (self.at(9), self.at(9) + 500_000)
@@ -82,7 +87,7 @@ class Classification(unittest.TestCase):
 class Verdict(unittest.TestCase):
     def arm(self, **kw):
         a = {"name": "arm0", "completed": True, "safe_stop": None, "cycles": 20_000,
-             "misses": 10, "misses_host": 6, "misses_witnessed": 1, "misses_neighbour": 1,
+             "misses": 10, "misses_host": 6, "misses_witnessed": 1, "misses_core_late": 1,
              "p9999_us": 500.0}
         a.update(kw)
         return a
@@ -91,7 +96,7 @@ class Verdict(unittest.TestCase):
         self.assertEqual(sweep.own_misses(self.arm()), 2)
         self.assertEqual(sweep.own_misses(self.arm(misses_host=10)), 0)
         old = self.arm()
-        del old["misses_neighbour"]
+        del old["misses_core_late"]
         self.assertEqual(sweep.own_misses(old), 3)
 
     def test_two_own_misses_in_20000_cycles_fail_the_goal(self):
@@ -101,7 +106,7 @@ class Verdict(unittest.TestCase):
         self.assertIn("arm0: 2 misses not caused by the host", v["why"])
 
     def test_one_own_miss_in_20000_cycles_passes(self):
-        r = {"k": 1, "arms": [self.arm(misses_neighbour=2)]}
+        r = {"k": 1, "arms": [self.arm(misses_core_late=2)]}
         self.assertEqual(sweep.verdict(r), {"ok": True, "why": []})
 
     def test_a_p9999_over_a_millisecond_fails(self):
