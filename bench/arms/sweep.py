@@ -65,10 +65,11 @@ def run_k(bins, work, k, n, rate, cycles, phase, extra):
     jitter_f = out / "host_jitter.json"
     jitter = json.loads(jitter_f.read_text()) if jitter_f.exists() else None
     runs = [Path(a["out"]) / "ndo_on" for a in arms]
-    late = [late_starts(run) for run in runs]
-    per_arm = [arm_figures(run, a, gaps, sorted(
+    ticks = [tick_instants(run) for run in runs]
+    late = [late_starts(t) for t in ticks]
+    per_arm = [arm_figures(run, a, gaps, ticks[i], sorted(
         t for j, b in enumerate(arms) if b["core"] == a["core"] for t in late[j]))
-        for run, a in zip(runs, arms)]
+        for i, (run, a) in enumerate(zip(runs, arms))]
     steal = [a["steal_pct"] for a in per_arm if a.get("steal_pct") is not None]
     res = {
         "k": k, "n": n, "rate_hz": rate, "cycles": cycles, "tick_phase": phase,
@@ -102,14 +103,16 @@ def tick_instants(run):
             for r in rows]
 
 
-def late_starts(run):
-    """When the arm's ticks started over a quarter period late (the row's host-late flag): its
-    driver, the highest of the loop's processes on its core, was not run then."""
-    return [t for flags, t, _ in tick_instants(run) if flags & 8]
+def late_starts(ticks):
+    """When the arm's ticks (`tick_instants`) started over a quarter period late (the row's
+    host-late flag): its driver, the highest of the loop's processes on its core, was not
+    run then."""
+    return [t for flags, t, _ in ticks if flags & 8]
 
 
-def witnessed(run, gaps, late):
-    """The arm's misses the driver did not put on the host, split by who saw its core stop
+def witnessed(ticks, gaps, late):
+    """The arm's misses (`ticks`: its `tick_instants`) the driver did not put on the host,
+    split by who saw its core stop
     within a period of the tick (the interval [t_k - period, t_k + period]):
     - the witness: one of its wake-ups on the arm's core came over 200 µs late;
     - a driver: the arm's own driver at the tick before or after, or another arm's driver
@@ -121,7 +124,7 @@ def witnessed(run, gaps, late):
       after a late tick is the host's too: the late tick's work pushed it back.
     Returns (by the witness, by a driver only)."""
     by_witness = by_driver = 0
-    for flags, t, period in tick_instants(run):
+    for flags, t, period in ticks:
         if not flags & 1 or flags & 8:
             continue
         lo, hi = t - period, t + period
@@ -132,9 +135,9 @@ def witnessed(run, gaps, late):
     return by_witness, by_driver
 
 
-def arm_figures(run, arm, gaps, late):
-    """One arm's figures from its run folder; `late`: the late tick starts of every arm on
-    its core, its own included (sorted)."""
+def arm_figures(run, arm, gaps, ticks, late):
+    """One arm's figures from its run folder; `ticks`: its `tick_instants`; `late`: the late
+    tick starts of every arm on its core, its own included (sorted)."""
     f = {"name": arm["name"], "core": arm["core"], "phase_ns": arm["phase_ns"]}
     try:
         s = json.loads((run / "summary.json").read_text())
@@ -146,7 +149,7 @@ def arm_figures(run, arm, gaps, late):
     procs = s.get("processes") or {}
     rec = run / "record.json"
     grid = d.get("tick_grid") or {}
-    seen = witnessed(run, gaps.get(arm["core"], []), late)
+    seen = witnessed(ticks, gaps.get(arm["core"], []), late)
     f.update({
         "completed": s["completed"],
         "safe_stop": None if not s.get("safe_stop") else s["safe_stop"]["fault"],

@@ -11,6 +11,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import sweep  # noqa: E402
 
 PERIOD = 1_000_000
+ticks = sweep.tick_instants
 MISS, HOST_LATE = 1, 8
 
 
@@ -39,49 +40,50 @@ class Classification(unittest.TestCase):
 
     def test_late_starts_are_the_host_late_rows(self):
         run = write_run(self.dir / "a", self.epoch, {3: HOST_LATE, 5: MISS, 7: MISS | HOST_LATE})
-        self.assertEqual(sweep.late_starts(run), [self.at(3), self.at(7)])
+        self.assertEqual(sweep.late_starts(ticks(run)), [self.at(3), self.at(7)])
 
     def test_a_miss_during_a_witnessed_pause_is_the_hosts(self):
         run = write_run(self.dir / "a", self.epoch, {5: MISS})
         gap = (self.at(5) + 300_000, self.at(5) + 900_000)
-        self.assertEqual(sweep.witnessed(run, [gap], []), (1, 0))
+        self.assertEqual(sweep.witnessed(ticks(run), [gap], []), (1, 0))
 
     def test_a_miss_next_to_a_neighbours_late_start_is_the_hosts(self):
         run = write_run(self.dir / "a", self.epoch, {5: MISS})
         # Another arm on the core, 250 µs after this one, started its tick 5 late.
         neighbour = write_run(self.dir / "b", self.epoch + 250_000, {5: HOST_LATE})
-        self.assertEqual(sweep.witnessed(run, [], sweep.late_starts(neighbour)), (0, 1))
+        late = sweep.late_starts(ticks(neighbour))
+        self.assertEqual(sweep.witnessed(ticks(run), [], late), (0, 1))
 
     def test_a_miss_next_to_its_own_drivers_late_tick_is_the_hosts(self):
         # Tick 4 started late and missed; tick 5 started on time and missed as well.
         run = write_run(self.dir / "a", self.epoch, {4: MISS | HOST_LATE, 5: MISS})
-        self.assertEqual(sweep.witnessed(run, [], sweep.late_starts(run)), (0, 1))
+        self.assertEqual(sweep.witnessed(ticks(run), [], sweep.late_starts(ticks(run))), (0, 1))
 
     def test_a_miss_far_from_every_pause_is_the_loops_own(self):
         run = write_run(self.dir / "a", self.epoch, {5: MISS, 12: MISS})
         far_gap = (self.at(9), self.at(9) + 500_000)
         far_late = [self.at(2) - 1, self.at(15)]
-        self.assertEqual(sweep.witnessed(run, [far_gap], far_late), (0, 0))
+        self.assertEqual(sweep.witnessed(ticks(run), [far_gap], far_late), (0, 0))
 
     def test_the_window_is_one_period_either_side(self):
         run = write_run(self.dir / "a", self.epoch, {5: MISS})
         inside = [self.at(6) - 1]
         outside = [self.at(6) + 1]
-        self.assertEqual(sweep.witnessed(run, [], inside), (0, 1))
-        self.assertEqual(sweep.witnessed(run, [], outside), (0, 0))
+        self.assertEqual(sweep.witnessed(ticks(run), [], inside), (0, 1))
+        self.assertEqual(sweep.witnessed(ticks(run), [], outside), (0, 0))
 
     def test_misses_the_driver_put_on_the_host_are_not_counted_again(self):
         run = write_run(self.dir / "a", self.epoch, {5: MISS | HOST_LATE})
         gap = (self.at(5), self.at(5) + 500_000)
-        self.assertEqual(sweep.witnessed(run, [gap], [self.at(5)]), (0, 0))
+        self.assertEqual(sweep.witnessed(ticks(run), [gap], [self.at(5)]), (0, 0))
 
     def test_a_run_off_the_grid_has_no_instants(self):
         run = self.dir / "a"
         run.mkdir()
         (run / "driver_summary.json").write_text(json.dumps({"tick_grid": None}))
         (run / "timing.csv").write_text("seq,flags\n0,1\n")
-        self.assertEqual(sweep.tick_instants(run), [])
-        self.assertEqual(sweep.witnessed(run, [(0, 10**18)], []), (0, 0))
+        self.assertEqual(ticks(run), [])
+        self.assertEqual(sweep.witnessed(ticks(run), [(0, 10**18)], []), (0, 0))
 
 
 class Verdict(unittest.TestCase):
